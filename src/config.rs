@@ -1,0 +1,334 @@
+//! Configuration: one typed section per component, loaded from one TOML file.
+//!
+//! Each key is declared once, in a `config_section!` block, with its doc
+//! (which states the unit), its default and its valid range. From that one
+//! declaration come the struct, its `Default`, its validation (which names the
+//! key) and the documented default file of `ridgeline config --print-default`.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::terrain::features::{FeatureBins, FeatureParams, RoughnessKind};
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{path}: `{key}` = {value} is out of range: {expected}")]
+    OutOfRange {
+        path: String,
+        key: String,
+        value: String,
+        expected: String,
+    },
+}
+
+/// TOML text of one value, as the default file shows it.
+fn toml_value<T: Serialize>(value: &T) -> String {
+    toml::Value::try_from(value)
+        .map(|v| v.to_string())
+        .unwrap_or_else(|e| format!("\"<unprintable: {e}>\""))
+}
+
+macro_rules! config_section {
+    (
+        $(#[doc = $sdoc:literal])*
+        pub struct $name:ident in $section:literal {
+            $(
+                $(#[doc = $doc:literal])*
+                pub $field:ident : $ty:ty = $default:expr, valid if $check:expr, $expect:literal;
+            )*
+        }
+    ) => {
+        $(#[doc = $sdoc])*
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $( $(#[doc = $doc])* pub $field: $ty, )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Self { $( $field: $default, )* }
+            }
+        }
+
+        impl $name {
+            /// The TOML table this section is read from.
+            pub const SECTION: &'static str = $section;
+
+            /// Check every key against its range; the error names the key.
+            pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
+                $(
+                    let check: fn(&$ty) -> bool = $check;
+                    if !check(&self.$field) {
+                        return Err(ConfigError::OutOfRange {
+                            path: path.to_string(),
+                            key: concat!($section, ".", stringify!($field)).to_string(),
+                            value: toml_value(&self.$field),
+                            expected: $expect.to_string(),
+                        });
+                    }
+                )*
+                Ok(())
+            }
+
+            fn write_documented(&self, out: &mut String) {
+                $( out.push_str(concat!("#", $sdoc, "\n")); )*
+                out.push_str(concat!("[", $section, "]\n"));
+                $(
+                    $( out.push_str(concat!("#", $doc, "\n")); )*
+                    out.push_str(concat!("# valid: ", $expect, "\n"));
+                    out.push_str(&format!("{} = {}\n\n", stringify!($field), toml_value(&self.$field)));
+                )*
+            }
+        }
+    };
+}
+
+fn positive(v: &f64) -> bool {
+    v.is_finite() && *v > 0.0
+}
+
+config_section! {
+    /// The robot's geometry and limits (an AgileX Scout 2.0-class skid-steer base).
+    pub struct RobotConfig in "robot" {
+        /// Wheel diameter d (m): the roughness scale of eq. 4.
+        pub wheel_diameter_m: f64 = 0.33, valid if |v| *v > 0.01 && *v < 5.0, "0.01 < d < 5";
+        /// Ground clearance (m): a step taller than this is impassable.
+        pub ground_clearance_m: f64 = 0.135, valid if |v| *v > 0.0 && *v < 2.0, "0 < clearance < 2";
+        /// Steepest slope the robot climbs without tipping (rad; 0.5236 = 30°).
+        pub max_slope_rad: f64 = 0.5236, valid if |v| *v > 0.0 && *v < 1.5707, "0 < slope < π/2";
+        /// Footprint length along the robot's x axis (m).
+        pub length_m: f64 = 0.93, valid if positive, "> 0";
+        /// Footprint width along the robot's y axis (m).
+        pub width_m: f64 = 0.70, valid if positive, "> 0";
+    }
+}
+
+config_section! {
+    /// Terrain features (eq. 3, 4) and their binning into the k² feature states.
+    pub struct FeatureConfig in "features" {
+        /// Window side N in cells for the plane fit (odd).
+        pub window_cells: usize = 5, valid if |n| *n % 2 == 1 && (3..=51).contains(n), "odd, 3 ≤ N ≤ 51";
+        /// Roughness form: "std" (the paper's eq. 4, std about the window mean) or
+        /// "plane_residual" (RMS residual about the fitted plane, zero on smooth inclines).
+        pub roughness: RoughnessKind = RoughnessKind::Std, valid if |_| true, "\"std\" or \"plane_residual\"";
+        /// Number of intervals k per feature; there are k² feature states.
+        pub bins: usize = 10, valid if |k| (2..=64).contains(k), "2 ≤ k ≤ 64";
+        /// Slope that maps to 1 on the [0, 1] feature scale (rad; 0.7854 = 45°); steeper saturates.
+        pub slope_scale_rad: f64 = 0.7854, valid if positive, "> 0";
+        /// Roughness that maps to 1 on the [0, 1] feature scale (dimensionless); rougher saturates.
+        pub roughness_scale: f64 = 0.3, valid if positive, "> 0";
+    }
+}
+
+config_section! {
+    /// The risk cost map (eq. 15, 16) and the hard limits from robot geometry.
+    pub struct CostmapConfig in "costmap" {
+        /// C_max: cells with cost above it are lethal (eq. 16).
+        pub c_max: f64 = 1.0, valid if positive, "> 0";
+        /// Cost of cells whose features are unknown (NaN); inf makes them lethal.
+        pub unknown_cost: f64 = 1.0, valid if |v| *v >= 0.0, "≥ 0 (inf allowed)";
+        /// Lethal where the slope exceeds robot.max_slope_rad, whatever the reward says.
+        pub lethal_slope: bool = true, valid if |_| true, "true or false";
+        /// Lethal where the step to a neighbour exceeds robot.ground_clearance_m.
+        pub lethal_step: bool = true, valid if |_| true, "true or false";
+    }
+}
+
+config_section! {
+    /// The simulated world's ground-truth risk, used only to judge and to
+    /// demonstrate, never given to the learner.
+    pub struct GroundTruthConfig in "ground_truth" {
+        /// Cost per metre on flat, smooth ground.
+        pub base_cost_per_m: f64 = 1.0, valid if positive, "> 0";
+        /// Weight of tip-over risk, (slope / robot.max_slope_rad)², per metre.
+        pub tip_weight: f64 = 12.0, valid if |v| *v >= 0.0 && v.is_finite(), "≥ 0";
+        /// Weight of wheel-scale roughness, (plane-residual std / wheel diameter) / 0.1, per metre.
+        pub roughness_weight: f64 = 6.0, valid if |v| *v >= 0.0 && v.is_finite(), "≥ 0";
+    }
+}
+
+config_section! {
+    /// The simulated human demonstrator of the test scenarios.
+    pub struct DemonstratorConfig in "demonstrator" {
+        /// Number of demonstrations per scenario.
+        pub demos: usize = 20, valid if |n| (1..=1000).contains(n), "1 ≤ n ≤ 1000";
+        /// Boltzmann temperature of the route choice, in units of true cost
+        /// (higher: more varied, less careful routes).
+        pub temperature: f64 = 0.4, valid if positive, "> 0";
+        /// Amplitude of each demonstrator's personal cost perturbation (relative, 0 = none).
+        pub preference_noise: f64 = 0.3, valid if |v| (0.0..=2.0).contains(v), "0 ≤ a ≤ 2";
+        /// Length over which the driven line is smoothed (m).
+        pub smoothing_m: f64 = 0.6, valid if |v| (0.0..=5.0).contains(v), "0 ≤ s ≤ 5";
+        /// Driving speed (m/s).
+        pub speed_m_s: f64 = 1.0, valid if |v| *v > 0.05 && *v <= 5.0, "0.05 < v ≤ 5";
+        /// Pose sample rate of the recorded demonstrations (Hz).
+        pub sample_rate_hz: f64 = 10.0, valid if |v| (10.0..=1000.0).contains(v), "10 ≤ f ≤ 1000";
+    }
+}
+
+config_section! {
+    /// Sensor-like noise added to generated scenario DEMs.
+    pub struct ScenarioConfig in "scenario" {
+        /// Standard deviation of the height noise (m).
+        pub noise_std_m: f64 = 0.01, valid if |v| (0.0..=0.5).contains(v), "0 ≤ σ ≤ 0.5";
+        /// Fraction of cells left unknown (NaN), as a LiDAR leaves gaps.
+        pub dropout_fraction: f64 = 0.002, valid if |v| (0.0..0.5).contains(v), "0 ≤ f < 0.5";
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub robot: RobotConfig,
+    pub features: FeatureConfig,
+    pub costmap: CostmapConfig,
+    pub ground_truth: GroundTruthConfig,
+    pub demonstrator: DemonstratorConfig,
+    pub scenario: ScenarioConfig,
+}
+
+impl Config {
+    /// Load and validate a TOML file; keys left out take their defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: p.clone(),
+            source,
+        })?;
+        Self::parse(&text, &p)
+    }
+
+    /// Parse and validate TOML text; `path` names it in errors.
+    pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate(path)?;
+        Ok(config)
+    }
+
+    /// Load `path` if given, else the defaults.
+    pub fn load_or_default(path: Option<&Path>) -> Result<Self, ConfigError> {
+        path.map_or_else(|| Ok(Self::default()), Self::load)
+    }
+
+    pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
+        self.robot.validate(path)?;
+        self.features.validate(path)?;
+        self.costmap.validate(path)?;
+        self.ground_truth.validate(path)?;
+        self.demonstrator.validate(path)?;
+        self.scenario.validate(path)
+    }
+
+    /// The documented default configuration file.
+    pub fn documented_default() -> String {
+        let d = Self::default();
+        let mut out = String::from(
+            "# Ridgeline configuration (/etc/ridgeline/ridgeline.toml on the robot).\n\
+             # Every key is optional; a key left out takes the value shown here.\n\
+             # Units are SI and part of each key's name or doc.\n\n",
+        );
+        d.robot.write_documented(&mut out);
+        d.features.write_documented(&mut out);
+        d.costmap.write_documented(&mut out);
+        d.ground_truth.write_documented(&mut out);
+        d.demonstrator.write_documented(&mut out);
+        d.scenario.write_documented(&mut out);
+        out
+    }
+
+    /// What the feature computation needs from the configuration.
+    pub fn feature_params(&self) -> FeatureParams {
+        FeatureParams {
+            window_cells: self.features.window_cells,
+            wheel_diameter_m: self.robot.wheel_diameter_m,
+            roughness: self.features.roughness,
+        }
+    }
+
+    /// How features are cut into feature states.
+    pub fn feature_bins(&self) -> FeatureBins {
+        FeatureBins {
+            bins: self.features.bins,
+            slope_scale_rad: self.features.slope_scale_rad,
+            roughness_scale: self.features.roughness_scale,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn documented_default_parses_back_to_the_default() {
+        let text = Config::documented_default();
+        assert!(text.contains("wheel_diameter_m = 0.33"));
+        assert!(text.contains("# Wheel diameter d (m)"));
+        assert!(text.contains("roughness = \"std\""));
+        assert_eq!(
+            Config::parse(&text, "default.toml").unwrap(),
+            Config::default()
+        );
+    }
+
+    #[test]
+    fn partial_file_keeps_other_defaults() {
+        let c = Config::parse("[features]\nwindow_cells = 7\n", "x.toml").unwrap();
+        assert_eq!(c.features.window_cells, 7);
+        assert_eq!(c.features.bins, 10);
+        assert_eq!(c.robot, RobotConfig::default());
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_name_the_key() {
+        let err = Config::parse("[features]\nwindow_size = 7\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("window_size") && err.contains("x.toml"),
+            "{err}"
+        );
+        let err = Config::parse("[robots]\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("robots"), "{err}");
+        let err = Config::parse("[features]\nwindow_cells = 4\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("features.window_cells") && err.contains("odd"),
+            "{err}"
+        );
+        let err = Config::parse("[robot]\nmax_slope_rad = nan\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("robot.max_slope_rad"), "{err}");
+        let err = Config::parse("[features]\nroughness = \"rms\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("rms") && err.contains("plane_residual"),
+            "{err}"
+        );
+        let err = Config::parse("[costmap]\nc_max = \"one\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("c_max"), "{err}");
+        let c = Config::parse("[costmap]\nunknown_cost = inf\n", "x.toml").unwrap();
+        assert!(c.costmap.unknown_cost.is_infinite());
+    }
+}

@@ -1,0 +1,4 @@
+//! File formats a person hands to Ridgeline or gets back from it (DESIGN.md §5).
+
+pub mod dem;
+pub mod npy;

@@ -1,0 +1,14 @@
+//! Ridgeline: onboard firmware for a wheeled robot on uneven terrain.
+//!
+//! LiDAR points → elevation map → per-cell slope and roughness → feature
+//! states → reward learned from demonstrations (MCE IRL) → risk cost map →
+//! Hybrid A* → MPC → wheel commands. See DESIGN.md for the method's equations;
+//! every equation lives in one function whose doc comment cites it.
+
+pub mod config;
+pub mod costmap;
+pub mod files;
+pub mod render;
+pub mod reward;
+pub mod sim;
+pub mod terrain;

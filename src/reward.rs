@@ -1,0 +1,160 @@
+//! The learned reward θ over feature states and its file, `reward.json` (DESIGN.md §5).
+//!
+//! The file carries everything needed to turn a DEM into the same feature
+//! states the reward was learned on (k, feature scales, window N, wheel
+//! diameter, roughness form), so a cost map built from it never mixes settings.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::terrain::features::{FeatureBins, FeatureParams, RoughnessKind};
+
+#[derive(Debug, Error)]
+pub enum RewardError {
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a reward file: {message}")]
+    Parse { path: String, message: String },
+    #[error("{path}: {what}")]
+    Invalid { path: String, what: String },
+}
+
+/// R_θ(s) = θ·φ(s) = θ_s (eq. 1, 10) and how states were formed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reward {
+    /// θ, one weight per feature state s = bγ·k + bω (k² values).
+    pub theta: Vec<f64>,
+    /// k, intervals per feature.
+    pub bins: usize,
+    /// Slope that maps to 1 on the feature scale (rad).
+    pub slope_scale_rad: f64,
+    /// Roughness that maps to 1 on the feature scale.
+    pub roughness_scale: f64,
+    /// Window side N (cells).
+    pub window_cells: usize,
+    /// Wheel diameter d (m) of eq. 4.
+    pub wheel_diameter_m: f64,
+    /// Roughness form the features were computed with.
+    pub roughness: RoughnessKind,
+    /// Everything the learner records about how θ was obtained (discount,
+    /// iterations, convergence trace, digest of the demonstrations).
+    #[serde(default)]
+    pub training: serde_json::Map<String, serde_json::Value>,
+}
+
+impl Reward {
+    pub fn load(path: &Path) -> Result<Self, RewardError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| RewardError::Read {
+            path: p.clone(),
+            source,
+        })?;
+        let reward: Reward = serde_json::from_str(&text).map_err(|e| RewardError::Parse {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        reward
+            .validate()
+            .map_err(|what| RewardError::Invalid { path: p, what })?;
+        Ok(reward)
+    }
+
+    /// The consistency a cost map relies on.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(2..=64).contains(&self.bins) {
+            return Err(format!("bins = {} must be in 2..=64", self.bins));
+        }
+        if self.theta.len() != self.bins * self.bins {
+            return Err(format!(
+                "theta holds {} values; bins = {} needs k² = {}",
+                self.theta.len(),
+                self.bins,
+                self.bins * self.bins
+            ));
+        }
+        if let Some(i) = self.theta.iter().position(|t| !t.is_finite()) {
+            return Err(format!("theta[{i}] = {} is not finite", self.theta[i]));
+        }
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} must be > 0"))
+            }
+        };
+        positive("slope_scale_rad", self.slope_scale_rad)?;
+        positive("roughness_scale", self.roughness_scale)?;
+        positive("wheel_diameter_m", self.wheel_diameter_m)?;
+        if self.window_cells % 2 == 0 || !(3..=51).contains(&self.window_cells) {
+            return Err(format!(
+                "window_cells = {} must be odd, 3..=51",
+                self.window_cells
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn feature_bins(&self) -> FeatureBins {
+        FeatureBins {
+            bins: self.bins,
+            slope_scale_rad: self.slope_scale_rad,
+            roughness_scale: self.roughness_scale,
+        }
+    }
+
+    pub fn feature_params(&self) -> FeatureParams {
+        FeatureParams {
+            window_cells: self.window_cells,
+            wheel_diameter_m: self.wheel_diameter_m,
+            roughness: self.roughness,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reward() -> Reward {
+        Reward {
+            theta: vec![0.0; 4],
+            bins: 2,
+            slope_scale_rad: 0.8,
+            roughness_scale: 0.3,
+            window_cells: 5,
+            wheel_diameter_m: 0.33,
+            roughness: RoughnessKind::Std,
+            training: Default::default(),
+        }
+    }
+
+    #[test]
+    fn file_round_trips_and_bad_files_say_why() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("reward.json");
+        std::fs::write(&path, serde_json::to_string(&reward()).unwrap()).unwrap();
+        assert_eq!(Reward::load(&path).unwrap(), reward());
+
+        let mut r = reward();
+        r.theta.pop();
+        std::fs::write(&path, serde_json::to_string(&r).unwrap()).unwrap();
+        let err = Reward::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("k² = 4") && err.contains("reward.json"),
+            "{err}"
+        );
+
+        std::fs::write(&path, "{\"theta\": [1, 2]}").unwrap();
+        let err = Reward::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("not a reward file") && err.contains("bins"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,6 @@
+//! Terrain: the grid, slope/roughness features and their binning into feature states.
+
+pub mod features;
+mod grid;
+
+pub use grid::{Cell, Grid, GridError, GridGeometry};

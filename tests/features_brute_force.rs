@@ -1,0 +1,120 @@
+//! The O(cells) sliding-moment features against a brute-force least-squares
+//! plane fit per window (nalgebra SVD), on random DEMs with random NaN holes.
+
+use nalgebra::{DMatrix, DVector};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use ridgeline::terrain::features::{FeatureParams, RoughnessKind, compute_features};
+use ridgeline::terrain::{Cell, Grid, GridGeometry};
+
+/// Slope, std roughness and plane-residual roughness of one window, by the book.
+fn brute_force(dem: &Grid<f64>, cell: Cell, n: usize, d: f64) -> Option<(f64, f64, f64)> {
+    let h = (n / 2) as isize;
+    let g = dem.geometry();
+    let mut pts = Vec::new();
+    for dr in -h..=h {
+        for dc in -h..=h {
+            let (r, c) = (cell.row as isize + dr, cell.col as isize + dc);
+            if r < 0 || c < 0 {
+                continue;
+            }
+            let nb = Cell::new(r as usize, c as usize);
+            if let Some(&z) = dem.get(nb) {
+                if !z.is_nan() {
+                    let [x, y] = g.cell_center(nb);
+                    pts.push((r, c, x, y, z));
+                }
+            }
+        }
+    }
+    if pts.len() < 3 {
+        return None;
+    }
+    // Collinear iff every cross product of offsets from the first point is zero.
+    let (r0, c0) = (pts[0].0, pts[0].1);
+    let (r1, c1) = (pts[1].0 - r0, pts[1].1 - c0);
+    let collinear = pts.iter().all(|p| (p.0 - r0) * c1 - (p.1 - c0) * r1 == 0);
+    if collinear {
+        return None;
+    }
+    let x = DMatrix::from_fn(pts.len(), 3, |i, j| [pts[i].2, pts[i].3, 1.0][j]);
+    let z = DVector::from_iterator(pts.len(), pts.iter().map(|p| p.4));
+    let coef = x.clone().svd(true, true).solve(&z, 1e-15).unwrap();
+    let (a, b) = (coef[0], coef[1]);
+    let slope = (a * a + b * b).sqrt().atan();
+    let n = pts.len() as f64;
+    let mean = z.sum() / n;
+    let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let resid = (&x * &coef - &z).norm_squared() / n;
+    Some((slope, std / d, resid.sqrt() / d))
+}
+
+fn random_dem(seed: u64, rows: usize, cols: usize, holes: f64, offset: f64) -> Grid<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let g = GridGeometry::new(
+        rows,
+        cols,
+        rng.random_range(0.05..0.5),
+        [rng.random_range(-50.0..50.0), 3.0],
+    )
+    .unwrap();
+    let (ax, ay) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+    let data = (0..rows * cols)
+        .map(|i| {
+            let c = g.cell_at(i);
+            if rng.random_bool(holes) {
+                f64::NAN
+            } else {
+                offset
+                    + ax * c.col as f64 * 0.1
+                    + ay * c.row as f64 * 0.1
+                    + rng.random_range(-0.3..0.3)
+            }
+        })
+        .collect();
+    Grid::from_vec(g, data).unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn sliding_moments_match_brute_force(
+        seed in any::<u64>(),
+        rows in 1usize..28,
+        cols in 1usize..28,
+        half in 1usize..5,
+        holes in prop_oneof![Just(0.0), 0.0f64..0.6],
+        offset in prop_oneof![Just(0.0), -400.0f64..400.0],
+    ) {
+        let n = 2 * half + 1;
+        let dem = random_dem(seed, rows, cols, holes, offset);
+        let d = 0.33;
+        let std_params = FeatureParams { window_cells: n, wheel_diameter_m: d, roughness: RoughnessKind::Std };
+        let fast_std = compute_features(&dem, &std_params);
+        let fast_res = compute_features(&dem, &FeatureParams { roughness: RoughnessKind::PlaneResidual, ..std_params });
+        for i in 0..rows * cols {
+            let cell = dem.geometry().cell_at(i);
+            let got = (fast_std.slope_rad.data()[i], fast_std.roughness.data()[i], fast_res.roughness.data()[i]);
+            match brute_force(&dem, cell, n, d) {
+                None => prop_assert!(got.0.is_nan() && got.1.is_nan() && got.2.is_nan(), "{cell:?}: {got:?} should be unknown"),
+                Some((slope, std, resid)) => {
+                    prop_assert!((got.0 - slope).abs() < 1e-9, "{cell:?} slope {} vs {}", got.0, slope);
+                    prop_assert!((got.1 - std).abs() < 1e-9, "{cell:?} std {} vs {}", got.1, std);
+                    prop_assert!((got.2 - resid).abs() < 1e-9, "{cell:?} residual {} vs {}", got.2, resid);
+                    prop_assert_eq!(fast_res.slope_rad.data()[i], got.0);
+                }
+            }
+        }
+    }
+}
+
+/// Eq. 3 as the paper writes it, π/2 − asin(1/√(A²+B²+1)), equals the atan form.
+#[test]
+fn eq3_forms_agree() {
+    for (a, b) in [(0.3, -0.4), (1.0, 2.0), (-0.05, 0.02), (5.0, 0.0)] {
+        let paper = std::f64::consts::FRAC_PI_2 - (1.0 / (a * a + b * b + 1.0f64).sqrt()).asin();
+        let ours = ridgeline::terrain::features::slope_from_plane(a, b);
+        assert!((paper - ours).abs() < 1e-7, "{paper} vs {ours}");
+    }
+}
