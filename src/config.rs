@@ -162,9 +162,9 @@ config_section! {
     pub struct DemonstratorConfig in "demonstrator" {
         /// Number of demonstrations per scenario.
         pub demos: usize = 20, valid if |n| (1..=1000).contains(n), "1 ≤ n ≤ 1000";
-        /// Boltzmann temperature of the route choice, in units of true cost
-        /// (higher: more varied, less careful routes).
-        pub temperature: f64 = 0.4, valid if positive, "> 0";
+        /// Boltzmann temperature of each move's choice, in units of true cost
+        /// (a 0.1 m move on flat ground costs 0.1; higher: more wandering).
+        pub temperature: f64 = 0.03, valid if positive, "> 0";
         /// Amplitude of each demonstrator's personal cost perturbation (relative, 0 = none).
         pub preference_noise: f64 = 0.3, valid if |v| (0.0..=2.0).contains(v), "0 ≤ a ≤ 2";
         /// Length over which the driven line is smoothed (m).

@@ -1,1 +1,7 @@
+//! The simulated world: terrain scenarios (the paper's A, B, C), their
+//! ground-truth risk, and a simulated human demonstrator.
 
+pub mod demonstrator;
+mod noise;
+pub mod risk;
+pub mod scenario;

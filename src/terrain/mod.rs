@@ -2,5 +2,6 @@
 
 pub mod features;
 mod grid;
+pub mod search;
 
 pub use grid::{Cell, Grid, GridError, GridGeometry};
