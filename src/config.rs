@@ -5,6 +5,7 @@
 //! declaration come the struct, its `Default`, its validation (which names the
 //! key) and the documented default file of `ridgeline config --print-default`.
 
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, FRAC_PI_6};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -105,7 +106,7 @@ config_section! {
         /// Ground clearance (m): a step taller than this is impassable.
         pub ground_clearance_m: f64 = 0.135, valid if |v| *v > 0.0 && *v < 2.0, "0 < clearance < 2";
         /// Steepest slope the robot climbs without tipping (rad; 0.5236 = 30°).
-        pub max_slope_rad: f64 = 0.5236, valid if |v| *v > 0.0 && *v < 1.5707, "0 < slope < π/2";
+        pub max_slope_rad: f64 = FRAC_PI_6, valid if |v| *v > 0.0 && *v < FRAC_PI_2, "0 < slope < π/2";
         /// Footprint length along the robot's x axis (m).
         pub length_m: f64 = 0.93, valid if positive, "> 0";
         /// Footprint width along the robot's y axis (m).
@@ -124,7 +125,7 @@ config_section! {
         /// Number of intervals k per feature; there are k² feature states.
         pub bins: usize = 10, valid if |k| (2..=64).contains(k), "2 ≤ k ≤ 64";
         /// Slope that maps to 1 on the [0, 1] feature scale (rad; 0.7854 = 45°); steeper saturates.
-        pub slope_scale_rad: f64 = 0.7854, valid if positive, "> 0";
+        pub slope_scale_rad: f64 = FRAC_PI_4, valid if positive, "> 0";
         /// Roughness that maps to 1 on the [0, 1] feature scale (dimensionless); rougher saturates.
         pub roughness_scale: f64 = 0.3, valid if positive, "> 0";
     }

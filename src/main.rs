@@ -1,1 +1,158 @@
-fn main() {}
+//! The `ridgeline` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use ridgeline::commands;
+use ridgeline::config::Config;
+use ridgeline::files::dem::GeometryOverride;
+use ridgeline::sim::scenario::ScenarioName;
+
+#[derive(Parser)]
+#[command(
+    name = "ridgeline",
+    version,
+    about = "Learned risk cost maps, planning and control for a wheeled robot on uneven terrain"
+)]
+struct Cli {
+    /// Configuration file (TOML); keys left out take their defaults.
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate a terrain scenario with simulated demonstrations.
+    Scenario {
+        /// A: hill (training), B: uneven mounds, C: urban curb with ramps.
+        #[arg(long, value_enum)]
+        name: ScenarioName,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Number of demonstrations (default: demonstrator.demos of the config).
+        #[arg(long)]
+        demos: Option<usize>,
+        #[arg(long, value_name = "DIR")]
+        out_dir: PathBuf,
+    },
+    /// Slope, roughness, feature states and the cost map of a DEM.
+    Costmap {
+        /// DEM: .npy (with a .json sidecar) or .asc.
+        #[arg(long, value_name = "FILE")]
+        dem: PathBuf,
+        /// Learned reward (reward.json); without it the cost is the geometric γ + ω.
+        #[arg(long, value_name = "FILE")]
+        reward: Option<PathBuf>,
+        /// Cell side (m), overriding the DEM's own.
+        #[arg(long)]
+        resolution: Option<f64>,
+        /// World x,y (m) of the outer corner of cell (0, 0), overriding the DEM's own.
+        #[arg(long, value_parser = parse_origin, allow_hyphen_values = true)]
+        origin: Option<[f64; 2]>,
+        #[arg(long, value_name = "DIR")]
+        out_dir: PathBuf,
+    },
+    /// Show or check the configuration.
+    Config {
+        /// Print the full documented default configuration.
+        #[arg(long)]
+        print_default: bool,
+        /// Check a configuration file and print it with every default filled in.
+        #[arg(long, value_name = "FILE")]
+        check: Option<PathBuf>,
+    },
+}
+
+fn parse_origin(text: &str) -> Result<[f64; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let parse = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite());
+    match parts.as_slice() {
+        [x, y] => match (parse(x), parse(y)) {
+            (Some(x), Some(y)) => Ok([x, y]),
+            _ => Err(format!("'{text}' is not two finite numbers x,y (m)")),
+        },
+        _ => Err(format!(
+            "'{text}' is not of the form x,y (m), for example --origin=-10,-10"
+        )),
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let config = Config::load_or_default(cli.config.as_deref())?;
+    match cli.command {
+        Command::Scenario {
+            name,
+            seed,
+            demos,
+            out_dir,
+        } => {
+            let s = commands::scenario(name, seed, demos, &config, &out_dir)?;
+            println!(
+                "scenario {name:?}, seed {seed}: 20 m × 20 m at 0.1 m, {} demonstrations (mean length {:.1} m)",
+                s.demos, s.mean_length_m
+            );
+            for f in &s.files {
+                println!("  wrote {}", f.display());
+            }
+        }
+        Command::Costmap {
+            dem,
+            reward,
+            resolution,
+            origin,
+            out_dir,
+        } => {
+            let overrides = GeometryOverride {
+                resolution_m: resolution,
+                origin_m: origin,
+            };
+            let s = commands::costmap(&dem, overrides, reward.as_deref(), &config, &out_dir)?;
+            let total = (s.rows * s.cols) as f64;
+            println!(
+                "{} cost map of {} × {} cells: {:.1}% known, {:.1}% lethal, {:.1}% unknown, highest finite cost {:.3}; features in {:.2} ms",
+                if s.learned { "learned" } else { "geometric" },
+                s.rows,
+                s.cols,
+                100.0 * s.known as f64 / total,
+                100.0 * s.lethal as f64 / total,
+                100.0 * s.unknown as f64 / total,
+                s.max_finite_cost,
+                s.features_ms
+            );
+            for f in &s.files {
+                println!("  wrote {}", f.display());
+            }
+        }
+        Command::Config {
+            print_default,
+            check,
+        } => match (print_default, check) {
+            (true, _) => print!("{}", Config::documented_default()),
+            (false, Some(path)) => {
+                let c = Config::load(&path)?;
+                println!("# {}: valid", path.display());
+                print!(
+                    "{}",
+                    toml::to_string(&c).context("printing the configuration")?
+                );
+            }
+            (false, None) => anyhow::bail!("say what to do: --print-default or --check FILE"),
+        },
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -114,7 +114,7 @@ proptest! {
 fn eq3_forms_agree() {
     for (a, b) in [(0.3, -0.4), (1.0, 2.0), (-0.05, 0.02), (5.0, 0.0)] {
         let paper = std::f64::consts::FRAC_PI_2 - (1.0 / (a * a + b * b + 1.0f64).sqrt()).asin();
-        let ours = ridgeline::terrain::features::slope_from_plane(a, b);
+        let ours = ridgeline::terrain::features::slope_from_gradient_sq(a * a + b * b);
         assert!((paper - ours).abs() < 1e-7, "{paper} vs {ours}");
     }
 }

@@ -1,4 +1,5 @@
 //! File formats a person hands to Ridgeline or gets back from it (DESIGN.md §5).
 
 pub mod dem;
+pub mod demo;
 pub mod npy;

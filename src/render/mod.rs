@@ -1,1 +1,333 @@
+//! Pictures of maps: the hill-shaded scenario with its demonstrations and the
+//! cost map with its colour bar. North is up (row 0 at the bottom); every
+//! picture carries a scale bar and a legend.
 
+mod canvas;
+
+use std::path::Path;
+
+use canvas::{BLACK, WHITE, shade};
+pub use canvas::{Canvas, PngError, Rgb, ramp};
+
+use crate::terrain::{Cell, Grid, GridGeometry};
+
+/// Terrain tint, low to high.
+const TERRAIN: [Rgb; 5] = [
+    [46, 110, 62],
+    [120, 160, 80],
+    [210, 200, 130],
+    [170, 120, 80],
+    [240, 240, 240],
+];
+/// Perceptually ordered cost colours (close to viridis), cheap to dear.
+const COST: [Rgb; 6] = [
+    [68, 1, 84],
+    [59, 82, 139],
+    [33, 145, 140],
+    [94, 201, 98],
+    [190, 223, 38],
+    [253, 231, 37],
+];
+const LETHAL: Rgb = [200, 20, 30];
+const UNKNOWN: Rgb = [150, 150, 150];
+const DEMO_COLOURS: [Rgb; 4] = [[20, 60, 200], [0, 150, 220], [120, 40, 180], [0, 90, 140]];
+const START: Rgb = [0, 170, 60];
+const GOAL: Rgb = [230, 110, 0];
+
+/// Pixels per cell and the frame around the map.
+struct Layout {
+    px_per_cell: f64,
+    margin: i64,
+    map_w: i64,
+    map_h: i64,
+    legend_w: i64,
+}
+
+impl Layout {
+    fn new(geometry: &GridGeometry, legend_w: i64) -> Self {
+        let longest = geometry.rows().max(geometry.cols()) as f64;
+        let px_per_cell = (600.0 / longest).clamp(1.0, 8.0);
+        Self {
+            px_per_cell,
+            margin: 40,
+            map_w: (geometry.cols() as f64 * px_per_cell).round() as i64,
+            map_h: (geometry.rows() as f64 * px_per_cell).round() as i64,
+            legend_w,
+        }
+    }
+
+    fn canvas(&self) -> Canvas {
+        Canvas::new(
+            (2 * self.margin + self.map_w + self.legend_w) as usize,
+            (2 * self.margin + self.map_h.max(420) + 30) as usize,
+            WHITE,
+        )
+    }
+
+    /// Pixel of a world point; north up.
+    fn to_px(&self, g: &GridGeometry, x: f64, y: f64) -> [f64; 2] {
+        let [x0, y0] = g.origin_m();
+        let s = self.px_per_cell / g.resolution_m();
+        [
+            self.margin as f64 + (x - x0) * s,
+            self.margin as f64 + self.map_h as f64 - (y - y0) * s,
+        ]
+    }
+
+    /// Paint every cell with `colour(cell)`.
+    fn paint_cells(&self, canvas: &mut Canvas, g: &GridGeometry, colour: impl Fn(Cell) -> Rgb) {
+        for py in 0..self.map_h {
+            for px in 0..self.map_w {
+                let col = ((px as f64 + 0.5) / self.px_per_cell) as usize;
+                let row_from_top = ((py as f64 + 0.5) / self.px_per_cell) as usize;
+                let row = g.rows() - 1 - row_from_top.min(g.rows() - 1);
+                canvas.put(
+                    self.margin + px,
+                    self.margin + py,
+                    colour(Cell::new(row, col.min(g.cols() - 1))),
+                );
+            }
+        }
+        canvas.stroke_rect(
+            self.margin - 1,
+            self.margin - 1,
+            self.map_w + 2,
+            self.map_h + 2,
+            BLACK,
+        );
+    }
+
+    /// Scale bar below the map and a north arrow at the top of the legend column.
+    fn scale_and_north(&self, canvas: &mut Canvas, g: &GridGeometry) {
+        let width_m = g.size_m()[0];
+        let bar_m = [0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0]
+            .into_iter()
+            .rev()
+            .find(|&m| m <= width_m / 3.0)
+            .unwrap_or(width_m / 3.0);
+        let bar_px = (bar_m / g.resolution_m() * self.px_per_cell).round() as i64;
+        let (x, y) = (self.margin, self.margin + self.map_h + 14);
+        canvas.fill_rect(x, y, bar_px, 5, BLACK);
+        canvas.fill_rect(x, y - 4, 2, 13, BLACK);
+        canvas.fill_rect(x + bar_px - 2, y - 4, 2, 13, BLACK);
+        let label = if bar_m >= 1.0 {
+            format!("{bar_m:.0} m")
+        } else {
+            format!("{bar_m} m")
+        };
+        canvas.text(x + bar_px + 8, y - 2, &label, 1, BLACK);
+        // North arrow, outside the map so it never hides a cell.
+        let (lx, ly) = self.legend_origin();
+        let (nx, ny) = (lx as f64 + 10.0, ly as f64 - 44.0);
+        canvas.line([nx, ny + 22.0], [nx, ny], 3.0, BLACK);
+        canvas.line([nx - 6.0, ny + 7.0], [nx, ny], 3.0, BLACK);
+        canvas.line([nx + 6.0, ny + 7.0], [nx, ny], 3.0, BLACK);
+        canvas.text(nx as i64 - 3, ny as i64 + 23, "N", 1, BLACK);
+    }
+
+    /// Top-left of the legend column, right of the map, below the north arrow.
+    fn legend_origin(&self) -> (i64, i64) {
+        (2 * self.margin + self.map_w - 16, self.margin + 48)
+    }
+}
+
+/// Light intensity of each cell from a sun in the north-west, 45° up; NaN cells 0.
+pub fn hillshade(dem: &Grid<f64>) -> Grid<f64> {
+    let g = *dem.geometry();
+    let res = g.resolution_m();
+    let (az, alt) = (315f64.to_radians(), 45f64.to_radians());
+    let sun = [alt.cos() * az.sin(), alt.cos() * az.cos(), alt.sin()];
+    let z = |r: isize, c: isize| -> f64 {
+        let r = r.clamp(0, g.rows() as isize - 1) as usize;
+        let c = c.clamp(0, g.cols() as isize - 1) as usize;
+        dem[Cell::new(r, c)]
+    };
+    Grid::from_vec(
+        g,
+        (0..g.len())
+            .map(|i| {
+                let Cell { row, col } = g.cell_at(i);
+                let (r, c) = (row as isize, col as isize);
+                let centre = z(r, c);
+                let pick = |v: f64| if v.is_nan() { centre } else { v };
+                let dzdx = (pick(z(r, c + 1)) - pick(z(r, c - 1))) / (2.0 * res);
+                let dzdy = (pick(z(r + 1, c)) - pick(z(r - 1, c))) / (2.0 * res);
+                let n = [-dzdx, -dzdy, 1.0];
+                let norm = (n[0] * n[0] + n[1] * n[1] + 1.0).sqrt();
+                let lit = (n[0] * sun[0] + n[1] * sun[1] + n[2] * sun[2]) / norm;
+                if centre.is_nan() { 0.0 } else { lit.max(0.0) }
+            })
+            .collect(),
+    )
+    .expect("same geometry")
+}
+
+/// A disc region drawn on the scenario picture.
+pub struct RegionMark {
+    pub center_m: [f64; 2],
+    pub radius_m: f64,
+}
+
+/// The scenario picture: hill-shaded DEM tinted by height, demonstrations,
+/// start and goal regions, scale bar, north arrow, legend.
+pub fn scenario_png(
+    path: &Path,
+    title: &str,
+    dem: &Grid<f64>,
+    demos: &[Vec<[f64; 2]>],
+    start: &RegionMark,
+    goal: &RegionMark,
+) -> Result<(), PngError> {
+    let g = *dem.geometry();
+    let layout = Layout::new(&g, 190);
+    let mut canvas = layout.canvas();
+    let shadeg = hillshade(dem);
+    let known = dem.data().iter().filter(|v| !v.is_nan());
+    let (lo, hi) = known.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+        (l.min(v), h.max(v))
+    });
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    layout.paint_cells(&mut canvas, &g, |c| {
+        let z = dem[c];
+        if z.is_nan() {
+            UNKNOWN
+        } else {
+            shade(ramp(&TERRAIN, (z - lo) / span), 0.35 + 0.75 * shadeg[c])
+        }
+    });
+    for (i, demo) in demos.iter().enumerate() {
+        let colour = DEMO_COLOURS[i % DEMO_COLOURS.len()];
+        for w in demo.windows(2) {
+            canvas.line(
+                layout.to_px(&g, w[0][0], w[0][1]),
+                layout.to_px(&g, w[1][0], w[1][1]),
+                2.0,
+                colour,
+            );
+        }
+    }
+    let px_per_m = layout.px_per_cell / g.resolution_m();
+    for (region, colour) in [(start, START), (goal, GOAL)] {
+        let c = layout.to_px(&g, region.center_m[0], region.center_m[1]);
+        canvas.circle(c, region.radius_m * px_per_m, 3.0, colour);
+    }
+    layout.scale_and_north(&mut canvas, &g);
+    canvas.text(layout.margin, 12, title, 2, BLACK);
+
+    let (lx, mut ly) = layout.legend_origin();
+    canvas.text(lx, ly, "Legend", 1, BLACK);
+    ly += 18;
+    canvas.line(
+        [lx as f64, ly as f64 + 4.0],
+        [lx as f64 + 24.0, ly as f64 + 4.0],
+        2.0,
+        DEMO_COLOURS[0],
+    );
+    canvas.text(lx + 32, ly, &format!("demos ({})", demos.len()), 1, BLACK);
+    ly += 18;
+    canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, START);
+    canvas.text(lx + 32, ly, "start region", 1, BLACK);
+    ly += 18;
+    canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, GOAL);
+    canvas.text(lx + 32, ly, "goal region", 1, BLACK);
+    ly += 18;
+    canvas.fill_rect(lx + 6, ly, 12, 10, UNKNOWN);
+    canvas.text(lx + 32, ly, "unknown", 1, BLACK);
+    ly += 26;
+    canvas.text(lx, ly, "elevation (m)", 1, BLACK);
+    ly += 14;
+    colour_bar(&mut canvas, lx, ly, &TERRAIN, lo, hi, "");
+    canvas.write_png(path)
+}
+
+/// A vertical colour bar with ticks at the bottom, middle and top.
+fn colour_bar(canvas: &mut Canvas, x: i64, y: i64, stops: &[Rgb], lo: f64, hi: f64, suffix: &str) {
+    let h = 160;
+    for i in 0..h {
+        let t = 1.0 - i as f64 / (h - 1) as f64;
+        canvas.fill_rect(x, y + i, 20, 1, ramp(stops, t));
+    }
+    canvas.stroke_rect(x - 1, y - 1, 22, h + 2, BLACK);
+    for (k, t) in [(0, 1.0), (1, 0.5), (2, 0.0)] {
+        let ty = y + k * (h - 1) / 2;
+        canvas.fill_rect(x + 20, ty, 5, 1, BLACK);
+        canvas.text(
+            x + 30,
+            ty - 3,
+            &format!("{:.2}{suffix}", lo + t * (hi - lo)),
+            1,
+            BLACK,
+        );
+    }
+}
+
+/// The cost-map picture: cost colour map with colour bar, lethal and unknown
+/// cells in their own colours, scale bar, north arrow.
+pub fn costmap_png(
+    path: &Path,
+    title: &str,
+    cost: &Grid<f64>,
+    unknown: &Grid<bool>,
+    c_max: f64,
+) -> Result<(), PngError> {
+    let g = *cost.geometry();
+    let layout = Layout::new(&g, 170);
+    let mut canvas = layout.canvas();
+    layout.paint_cells(&mut canvas, &g, |c| {
+        let v = cost[c];
+        if unknown[c] {
+            UNKNOWN
+        } else if v.is_infinite() {
+            LETHAL
+        } else {
+            ramp(&COST, v / c_max)
+        }
+    });
+    layout.scale_and_north(&mut canvas, &g);
+    canvas.text(layout.margin, 12, title, 2, BLACK);
+    let (lx, mut ly) = layout.legend_origin();
+    canvas.text(lx, ly, "cost", 1, BLACK);
+    ly += 14;
+    colour_bar(&mut canvas, lx, ly, &COST, 0.0, c_max, "");
+    ly += 180;
+    canvas.fill_rect(lx, ly, 20, 12, LETHAL);
+    canvas.text(lx + 30, ly + 2, "lethal", 1, BLACK);
+    ly += 20;
+    canvas.fill_rect(lx, ly, 20, 12, UNKNOWN);
+    canvas.text(lx + 30, ly + 2, "unknown", 1, BLACK);
+    canvas.write_png(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn north_is_up_and_lethal_unknown_are_distinct() {
+        // A 4 × 4 grid: row 3 (north) lethal, cell (0, 0) unknown.
+        let g = GridGeometry::new(4, 4, 1.0, [0.0, 0.0]).unwrap();
+        let mut cost = Grid::filled(g, 0.5);
+        for c in 0..4 {
+            cost[Cell::new(3, c)] = f64::INFINITY;
+        }
+        let mut unknown = Grid::filled(g, false);
+        unknown[Cell::new(0, 0)] = true;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.png");
+        costmap_png(&path, "t", &cost, &unknown, 1.0).unwrap();
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        let layout = Layout::new(&g, 170);
+        let at = |x: f64, y: f64| {
+            let [px, py] = layout.to_px(&g, x, y);
+            let i = (py as usize * info.width as usize + px as usize) * 3;
+            [buf[i], buf[i + 1], buf[i + 2]]
+        };
+        assert_eq!(at(2.5, 3.5), LETHAL, "north row at the top");
+        assert_eq!(at(0.5, 0.5), UNKNOWN, "south-west cell at the bottom left");
+        assert_eq!(at(2.5, 1.5), ramp(&COST, 0.5));
+    }
+}

@@ -28,8 +28,11 @@ pub const SCENARIO_RESOLUTION_M: f64 = 0.1;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 pub enum ScenarioName {
+    #[value(name = "A", alias = "a")]
     A,
+    #[value(name = "B", alias = "b")]
     B,
+    #[value(name = "C", alias = "c")]
     C,
 }
 
@@ -75,7 +78,7 @@ pub fn generate(name: ScenarioName, seed: u64, config: &Config) -> Scenario {
     let mut terrain_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e77_a1e5);
     let g = geometry();
     let extent = g.size_m()[0];
-    let (surface, start, goal): (Box<dyn Fn(f64, f64) -> f64>, Region, Region) = match name {
+    let (surface, start, goal): Layout = match name {
         ScenarioName::A => hill(&mut terrain_rng, extent),
         ScenarioName::B => mounds(&mut terrain_rng, extent),
         ScenarioName::C => urban(&mut terrain_rng, extent),
@@ -224,7 +227,7 @@ fn mounds(rng: &mut ChaCha8Rng, extent: f64) -> Layout {
         hi = hi.max(z);
     }
     let scale = if hi > lo { 1.5 / (hi - lo) } else { 1.0 };
-    let surface = move |x: f64, y: f64| (raw(x, y) - lo) * scale.min(1.0);
+    let surface = move |x: f64, y: f64| (raw(x, y) - lo) * scale;
     let start = Region {
         center_m: [2.0, 2.0],
         radius_m: 1.0,

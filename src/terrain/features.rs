@@ -40,19 +40,22 @@ pub struct FeatureParams {
     pub roughness: RoughnessKind,
 }
 
-/// Slope γ (rad) of the plane z = A·x + B·y + C, eq. 3:
-/// γ = π/2 − asin(1/√(A² + B² + 1)), computed as the equal and better
-/// conditioned atan(√(A² + B²)).
-pub fn slope_from_plane(a: f64, b: f64) -> f64 {
-    a.hypot(b).atan()
+/// Slope γ (rad) of the plane z = A·x + B·y + C from its squared gradient
+/// A² + B², eq. 3: γ = π/2 − asin(1/√(A² + B² + 1)), computed as the equal and
+/// better conditioned atan(√(A² + B²)).
+#[inline(always)]
+pub fn slope_from_gradient_sq(gradient_sq: f64) -> f64 {
+    super::math::atan(gradient_sq.sqrt())
 }
 
 /// Roughness ω of eq. 4: a height spread (m), given as its variance (m²),
 /// divided by the wheel diameter d (m). With the variance of the window
 /// heights about their mean this is exactly eq. 4; with the mean squared
 /// residual about the fitted plane it is the [`RoughnessKind::PlaneResidual`] form.
+#[inline(always)]
 pub fn roughness_from_variance(variance_m2: f64, wheel_diameter_m: f64) -> f64 {
-    variance_m2.max(0.0).sqrt() / wheel_diameter_m
+    // A product with the reciprocal: in a loop the division is hoisted out.
+    variance_m2.max(0.0).sqrt() * (1.0 / wheel_diameter_m)
 }
 
 /// The window sums of one cell, in cells (u along columns, v along rows, both
@@ -71,33 +74,30 @@ pub struct WindowMoments {
     pub szz: f64,
 }
 
-/// Slope and roughness of one window, or `None` when it holds fewer than 3
-/// valid cells or they are collinear. `resolution_m` turns the per-cell
-/// gradient into dz/dx, dz/dy.
-pub fn plane_features(
-    m: &WindowMoments,
-    resolution_m: f64,
-    params: &FeatureParams,
-) -> Option<(f64, f64)> {
-    if m.n < 3.0 {
-        return None;
-    }
+/// Least-squares plane of one window: (A² + B², height variance) with the
+/// variance about the mean or about the plane per `roughness`; both NaN when
+/// the window holds fewer than 3 valid cells or they are collinear.
+/// `resolution_m` turns the per-cell gradient into dz/dx, dz/dy.
+#[inline(always)]
+pub fn plane_fit(m: &WindowMoments, resolution_m: f64, roughness: RoughnessKind) -> (f64, f64) {
     // n² × the centred second moments. For the mask terms these are integers,
     // so det == 0 exactly when the valid cells are collinear.
     let duu = m.n * m.suu - m.su * m.su;
     let dvv = m.n * m.svv - m.sv * m.sv;
     let duv = m.n * m.suv - m.su * m.sv;
     let det = duu * dvv - duv * duv;
-    if det < 0.5 {
-        return None;
-    }
     let duz = m.n * m.suz - m.su * m.sz;
     let dvz = m.n * m.svz - m.sv * m.sz;
-    let a = (dvv * duz - duv * dvz) / det;
-    let b = (duu * dvz - duv * duz) / det;
-    let slope = slope_from_plane(a / resolution_m, b / resolution_m);
+    // One division serves both 1/det and 1/n².
+    let n2 = m.n * m.n;
+    let inverse = 1.0 / (det * n2);
+    let (inv_det, inv_n2) = (inverse * n2, inverse * det);
+    let a = (dvv * duz - duv * dvz) * inv_det;
+    let b = (duu * dvz - duv * duz) * inv_det;
+    // A product with the reciprocal: in a loop the division is hoisted out.
+    let gradient_sq = (a * a + b * b) * (1.0 / (resolution_m * resolution_m));
     let dzz = m.n * m.szz - m.sz * m.sz;
-    let spread_n2 = match params.roughness {
+    let spread_n2 = match roughness {
         RoughnessKind::Std => dzz,
         RoughnessKind::PlaneResidual => dzz - a * duz - b * dvz,
     };
@@ -106,12 +106,13 @@ pub fn plane_features(
     let variance = if spread_n2 <= floor {
         0.0
     } else {
-        spread_n2 / (m.n * m.n)
+        spread_n2 * inv_n2
     };
-    Some((
-        slope,
-        roughness_from_variance(variance, params.wheel_diameter_m),
-    ))
+    if m.n < 3.0 || det < 0.5 {
+        (f64::NAN, f64::NAN)
+    } else {
+        (gradient_sq, variance)
+    }
 }
 
 /// Slope, roughness and step height of every cell of a DEM.
@@ -136,9 +137,9 @@ impl FeatureMaps {
     }
 }
 
-/// Six rows of vertical window moments, one value per column.
+/// The six vertical window moments (sums down a column of the window).
 #[derive(Debug, Clone)]
-struct ColumnMoments {
+struct VerticalMoments {
     /// Σ m, Σ v·m, Σ v²·m over the valid-cell mask m.
     m0: Vec<f64>,
     m1: Vec<f64>,
@@ -149,96 +150,428 @@ struct ColumnMoments {
     zz0: Vec<f64>,
 }
 
+impl VerticalMoments {
+    fn zeros(len: usize) -> Self {
+        let v = vec![0.0; len];
+        Self {
+            m0: v.clone(),
+            m1: v.clone(),
+            m2: v.clone(),
+            z0: v.clone(),
+            z1: v.clone(),
+            zz0: v,
+        }
+    }
+}
+
+/// Output rows processed side by side: the lanes of the horizontal pass.
+const LANES: usize = 8;
+/// Columns whose window sums are gathered before their planes are fitted.
+const CHUNK: usize = 32;
+/// Largest window half-width supported (N ≤ 51).
+pub const MAX_HALF_WINDOW: usize = 25;
+/// Zero columns either side of a block, so windows that overhang the map
+/// read zeros instead of testing bounds.
+const PAD: usize = MAX_HALF_WINDOW + 1;
+
+/// The ten window sums of `CHUNK` columns × `LANES` rows, index `c·LANES + lane`.
+#[derive(Debug, Clone)]
+struct WindowChunk {
+    n: Vec<f64>,
+    su: Vec<f64>,
+    sv: Vec<f64>,
+    suu: Vec<f64>,
+    svv: Vec<f64>,
+    suv: Vec<f64>,
+    sz: Vec<f64>,
+    suz: Vec<f64>,
+    svz: Vec<f64>,
+    szz: Vec<f64>,
+}
+
+impl WindowChunk {
+    fn zeros() -> Self {
+        let v = vec![0.0; CHUNK * LANES];
+        Self {
+            n: v.clone(),
+            su: v.clone(),
+            sv: v.clone(),
+            suu: v.clone(),
+            svv: v.clone(),
+            suv: v.clone(),
+            sz: v.clone(),
+            suz: v.clone(),
+            svz: v.clone(),
+            szz: v,
+        }
+    }
+}
+
+/// Running horizontal window sums of `LANES` cells side by side.
+#[derive(Debug, Clone, Copy, Default)]
+struct LaneSums {
+    n: [f64; LANES],
+    su: [f64; LANES],
+    sv: [f64; LANES],
+    suu: [f64; LANES],
+    svv: [f64; LANES],
+    suv: [f64; LANES],
+    sz: [f64; LANES],
+    suz: [f64; LANES],
+    svz: [f64; LANES],
+    szz: [f64; LANES],
+}
+
 /// Scratch memory for [`FeatureWorkspace::compute`], allocated once for a map
-/// size so that repeated computation (the cost-map updater) allocates nothing.
+/// width so that repeated computation (the cost-map updater) allocates nothing.
+///
+/// The vertical pass slides down the rows working on whole rows (vector code
+/// across columns). Every `LANES` rows its moments are laid side by side,
+/// column-major within the block, so the horizontal pass slides along the
+/// columns working on `LANES` rows at once (vector code across rows); the
+/// plane fits then run over contiguous chunks of cells.
 #[derive(Debug, Clone)]
 pub struct FeatureWorkspace {
     cols: usize,
-    acc: ColumnMoments,
+    /// Running vertical moments of the current row, one value per column.
+    vertical: VerticalMoments,
+    /// Vertical moments of a block of `LANES` rows, row after row.
+    stage: VerticalMoments,
+    /// The same, rows side by side: index `(PAD + c)·LANES + lane`, zero outside the map.
+    block: VerticalMoments,
+    /// Window sums of a chunk of the block.
+    chunk: WindowChunk,
+    /// Per cell of the block: the slope (rad).
+    slope: Vec<f64>,
+    /// Per cell of the block: the roughness.
+    roughness: Vec<f64>,
+    /// A row of unknown heights: a row outside the map.
+    nan_row: Vec<f64>,
 }
 
 impl FeatureWorkspace {
     pub fn new(cols: usize) -> Self {
-        let row = vec![0.0; cols];
         Self {
             cols,
-            acc: ColumnMoments {
-                m0: row.clone(),
-                m1: row.clone(),
-                m2: row.clone(),
-                z0: row.clone(),
-                z1: row.clone(),
-                zz0: row,
-            },
+            vertical: VerticalMoments::zeros(cols),
+            stage: VerticalMoments::zeros(cols * LANES),
+            block: VerticalMoments::zeros((cols + 2 * PAD) * LANES),
+            chunk: WindowChunk::zeros(),
+            slope: vec![0.0; cols * LANES],
+            roughness: vec![0.0; cols * LANES],
+            nan_row: vec![f64::NAN; cols],
         }
     }
 
     /// Compute slope, roughness and step height of every cell of `dem` into `out`
-    /// (same geometry). Allocates nothing when `dem.cols()` matches the workspace.
+    /// (same geometry). Allocates nothing when the map width matches the workspace.
     pub fn compute(&mut self, dem: &Grid<f64>, params: &FeatureParams, out: &mut FeatureMaps) {
         assert_eq!(
             dem.geometry(),
             out.slope_rad.geometry(),
             "feature maps must match the DEM"
         );
+        assert!(
+            params.window_cells % 2 == 1 && params.window_cells / 2 <= MAX_HALF_WINDOW,
+            "window_cells = {} must be odd and at most {} (validated with the configuration)",
+            params.window_cells,
+            2 * MAX_HALF_WINDOW + 1
+        );
         if self.cols != dem.cols() {
             *self = Self::new(dem.cols());
         }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has just been checked to support AVX-512F.
+            unsafe { self.compute_avx512(dem, params, out) };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has just been checked to support AVX2.
+            unsafe { self.compute_avx2(dem, params, out) };
+            return;
+        }
+        self.compute_portable(dem, params, out);
+    }
+
+    /// The same code compiled for AVX2: four lanes per vector instead of two.
+    /// IEEE arithmetic without contraction gives bit-identical results.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn compute_avx2(
+        &mut self,
+        dem: &Grid<f64>,
+        params: &FeatureParams,
+        out: &mut FeatureMaps,
+    ) {
+        self.compute_portable(dem, params, out);
+    }
+
+    /// The same code compiled for AVX-512: eight lanes per vector.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn compute_avx512(
+        &mut self,
+        dem: &Grid<f64>,
+        params: &FeatureParams,
+        out: &mut FeatureMaps,
+    ) {
+        self.compute_portable(dem, params, out);
+    }
+
+    #[inline(always)]
+    fn compute_portable(&mut self, dem: &Grid<f64>, params: &FeatureParams, out: &mut FeatureMaps) {
         self.plane_features(dem, params, out);
         step_height_into(dem, &mut out.step_m);
     }
 
+    #[inline(always)]
     fn plane_features(&mut self, dem: &Grid<f64>, params: &FeatureParams, out: &mut FeatureMaps) {
         let (rows, cols) = (dem.rows(), dem.cols());
         let h = params.window_cells / 2;
-        let resolution = dem.geometry().resolution_m();
         let z_ref = mean_height(dem.data());
-        let acc = &mut self.acc;
-        for v in [
-            &mut acc.m0,
-            &mut acc.m1,
-            &mut acc.m2,
-            &mut acc.z0,
-            &mut acc.z1,
-            &mut acc.zz0,
-        ] {
-            v.fill(0.0);
-        }
-        // Window of output row 0: rows 0..=h, at offsets v = row.
-        for r in 0..=h.min(rows - 1) {
-            let v = r as f64;
-            for (c, &z) in dem.row(r).iter().enumerate() {
-                let (m, dz) = masked(z, z_ref);
-                acc.m0[c] += m;
-                acc.m1[c] += v * m;
-                acc.m2[c] += v * v * m;
-                acc.z0[c] += dz;
-                acc.z1[c] += v * dz;
-                acc.zz0[c] += dz * dz;
+        {
+            let acc = &mut self.vertical;
+            for v in [
+                &mut acc.m0,
+                &mut acc.m1,
+                &mut acc.m2,
+                &mut acc.z0,
+                &mut acc.z1,
+                &mut acc.zz0,
+            ] {
+                v.fill(0.0);
+            }
+            // Window of output row 0: rows 0..=h, at offsets v = row.
+            for r in 0..=h.min(rows - 1) {
+                let v = r as f64;
+                for (c, &z) in dem.row(r).iter().enumerate() {
+                    let (m, dz) = masked(z, z_ref);
+                    acc.m0[c] += m;
+                    acc.m1[c] += v * m;
+                    acc.m2[c] += v * v * m;
+                    acc.z0[c] += dz;
+                    acc.z1[c] += v * dz;
+                    acc.zz0[c] += dz * dz;
+                }
             }
         }
-        for r in 0..rows {
-            if r > 0 {
-                // Slide the window from centre row r−1 to r: row r−1−h leaves at
-                // offset −h−1, row r+h enters at offset h.
-                let leaving = (r - 1).checked_sub(h).map(|lr| dem.row(lr));
-                let entering = (r + h < rows).then(|| dem.row(r + h));
-                slide_down(acc, leaving, entering, h, z_ref);
+        let mut first = 0;
+        while first < rows {
+            let in_block = LANES.min(rows - first);
+            let acc = &mut self.vertical;
+            for lane in 0..LANES {
+                let r = first + lane;
+                if lane < in_block && r > 0 {
+                    // Slide from centre row r−1 to r: row r−1−h leaves at offset
+                    // −h−1, row r+h enters at offset h.
+                    let none = &self.nan_row[..];
+                    let leaving = (r - 1).checked_sub(h).map_or(none, |lr| dem.row(lr));
+                    let entering = if r + h < rows { dem.row(r + h) } else { none };
+                    slide_down(acc, leaving, entering, h, z_ref);
+                }
+                // Lanes past the last row hold empty windows: NaN features, never stored.
+                let st = &mut self.stage;
+                for (dst, src) in [
+                    (&mut st.m0, &acc.m0),
+                    (&mut st.m1, &acc.m1),
+                    (&mut st.m2, &acc.m2),
+                    (&mut st.z0, &acc.z0),
+                    (&mut st.z1, &acc.z1),
+                    (&mut st.zz0, &acc.zz0),
+                ] {
+                    let row = &mut dst[lane * cols..(lane + 1) * cols];
+                    if lane < in_block {
+                        row.copy_from_slice(src);
+                    } else {
+                        row.fill(0.0);
+                    }
+                }
             }
-            let slope_row = &mut out.slope_rad.data_mut()[r * cols..(r + 1) * cols];
-            let rough_row = &mut out.roughness.data_mut()[r * cols..(r + 1) * cols];
-            features_along_row(acc, h, resolution, params, slope_row, rough_row);
+            // Lay the block's rows side by side: one contiguous store of LANES per column.
+            let (st, b) = (&self.stage, &mut self.block);
+            for (dst, src) in [
+                (&mut b.m0, &st.m0),
+                (&mut b.m1, &st.m1),
+                (&mut b.m2, &st.m2),
+                (&mut b.z0, &st.z0),
+                (&mut b.z1, &st.z1),
+                (&mut b.zz0, &st.zz0),
+            ] {
+                transpose_block(src, &mut dst[PAD * LANES..(PAD + cols) * LANES], cols);
+            }
+            self.block_features(dem.geometry().resolution_m(), h, params);
+            for lane in 0..in_block {
+                let r = first + lane;
+                let slope_row = &mut out.slope_rad.data_mut()[r * cols..(r + 1) * cols];
+                for (o, s) in slope_row.iter_mut().zip(self.slope.chunks_exact(LANES)) {
+                    *o = s[lane];
+                }
+                let rough_row = &mut out.roughness.data_mut()[r * cols..(r + 1) * cols];
+                for (o, w) in rough_row.iter_mut().zip(self.roughness.chunks_exact(LANES)) {
+                    *o = w[lane];
+                }
+            }
+            first += in_block;
+        }
+    }
+
+    /// Horizontal window sums along the block, chunk by chunk, and the
+    /// features of every cell of the block.
+    #[inline(always)]
+    fn block_features(&mut self, resolution_m: f64, h: usize, params: &FeatureParams) {
+        let cols = self.cols;
+        let b = &self.block;
+        // Lanes of map column c (which may lie in the zero padding).
+        let lanes = |v: &[f64], c: isize| -> [f64; LANES] {
+            let i = (c + PAD as isize) as usize * LANES;
+            v[i..i + LANES].try_into().expect("LANES values")
+        };
+        let mut w = LaneSums::default();
+        // Window of column 0: columns 0..=h at offsets u = col.
+        for c in 0..=h as isize {
+            let u = c as f64;
+            let (m0, m1, m2) = (lanes(&b.m0, c), lanes(&b.m1, c), lanes(&b.m2, c));
+            let (z0, z1, zz0) = (lanes(&b.z0, c), lanes(&b.z1, c), lanes(&b.zz0, c));
+            for l in 0..LANES {
+                w.n[l] += m0[l];
+                w.su[l] += u * m0[l];
+                w.suu[l] += u * u * m0[l];
+                w.sv[l] += m1[l];
+                w.suv[l] += u * m1[l];
+                w.svv[l] += m2[l];
+                w.sz[l] += z0[l];
+                w.suz[l] += u * z0[l];
+                w.svz[l] += z1[l];
+                w.szz[l] += zz0[l];
+            }
+        }
+        let (hl, he) = ((h + 1) as f64, h as f64);
+        let k = &mut self.chunk;
+        for start in (0..cols).step_by(CHUNK) {
+            let end = (start + CHUNK).min(cols);
+            for c in start..end {
+                if c > 0 {
+                    // Column c−1−h leaves at offset −h−1, column c+h enters at offset h.
+                    let (lc, ec) = (c as isize - 1 - h as isize, (c + h) as isize);
+                    let (l0, e0) = (lanes(&b.m0, lc), lanes(&b.m0, ec));
+                    let (l1, e1) = (lanes(&b.m1, lc), lanes(&b.m1, ec));
+                    let (l2, e2) = (lanes(&b.m2, lc), lanes(&b.m2, ec));
+                    let (lz, ez) = (lanes(&b.z0, lc), lanes(&b.z0, ec));
+                    let (lz1, ez1) = (lanes(&b.z1, lc), lanes(&b.z1, ec));
+                    let (lzz, ezz) = (lanes(&b.zz0, lc), lanes(&b.zz0, ec));
+                    for l in 0..LANES {
+                        w.suu[l] += -2.0 * w.su[l] + w.n[l] - hl * hl * l0[l] + he * he * e0[l];
+                        w.su[l] += -w.n[l] + hl * l0[l] + he * e0[l];
+                        w.n[l] += -l0[l] + e0[l];
+                        w.suv[l] += -w.sv[l] + hl * l1[l] + he * e1[l];
+                        w.sv[l] += -l1[l] + e1[l];
+                        w.svv[l] += -l2[l] + e2[l];
+                        w.suz[l] += -w.sz[l] + hl * lz[l] + he * ez[l];
+                        w.sz[l] += -lz[l] + ez[l];
+                        w.svz[l] += -lz1[l] + ez1[l];
+                        w.szz[l] += -lzz[l] + ezz[l];
+                    }
+                }
+                let at = (c - start) * LANES;
+                for (dst, src) in [
+                    (&mut k.n, &w.n),
+                    (&mut k.su, &w.su),
+                    (&mut k.sv, &w.sv),
+                    (&mut k.suu, &w.suu),
+                    (&mut k.svv, &w.svv),
+                    (&mut k.suv, &w.suv),
+                    (&mut k.sz, &w.sz),
+                    (&mut k.suz, &w.suz),
+                    (&mut k.svz, &w.svz),
+                    (&mut k.szz, &w.szz),
+                ] {
+                    dst[at..at + LANES].copy_from_slice(src);
+                }
+            }
+            // The planes of the chunk: contiguous, branch-free, vector code.
+            let len = (end - start) * LANES;
+            let slope = &mut self.slope[start * LANES..start * LANES + len];
+            let rough = &mut self.roughness[start * LANES..start * LANES + len];
+            let (n, su, sv, suu, svv) = (
+                &k.n[..len],
+                &k.su[..len],
+                &k.sv[..len],
+                &k.suu[..len],
+                &k.svv[..len],
+            );
+            let (suv, sz, suz, svz, szz) = (
+                &k.suv[..len],
+                &k.sz[..len],
+                &k.suz[..len],
+                &k.svz[..len],
+                &k.szz[..len],
+            );
+            for i in 0..len {
+                let m = WindowMoments {
+                    n: n[i],
+                    su: su[i],
+                    sv: sv[i],
+                    suu: suu[i],
+                    svv: svv[i],
+                    suv: suv[i],
+                    sz: sz[i],
+                    suz: suz[i],
+                    svz: svz[i],
+                    szz: szz[i],
+                };
+                let (g, var) = plane_fit(&m, resolution_m, params.roughness);
+                slope[i] = slope_from_gradient_sq(g);
+                let r = roughness_from_variance(var, params.wheel_diameter_m);
+                rough[i] = if var.is_nan() { f64::NAN } else { r };
+            }
         }
     }
 }
 
-/// Mean of the known heights (0 when none), the reference that keeps sums small.
+/// `LANES` rows of `cols` values, row after row, into column-major order
+/// (`dst[c·LANES + lane] = src[lane·cols + c]`), in `LANES` × `LANES` tiles
+/// that stay in registers.
+#[inline(always)]
+fn transpose_block(src: &[f64], dst: &mut [f64], cols: usize) {
+    let rows: [&[f64]; LANES] = std::array::from_fn(|l| &src[l * cols..(l + 1) * cols]);
+    let full = cols / LANES * LANES;
+    for c0 in (0..full).step_by(LANES) {
+        let tile: [[f64; LANES]; LANES] =
+            std::array::from_fn(|l| rows[l][c0..c0 + LANES].try_into().expect("LANES values"));
+        let out: &mut [f64; LANES * LANES] = (&mut dst[c0 * LANES..(c0 + LANES) * LANES])
+            .try_into()
+            .expect("a tile");
+        for c in 0..LANES {
+            for l in 0..LANES {
+                out[c * LANES + l] = tile[l][c];
+            }
+        }
+    }
+    for c in full..cols {
+        for l in 0..LANES {
+            dst[c * LANES + l] = rows[l][c];
+        }
+    }
+}
+
+/// Mean of about a thousand known heights spread over the map (0 when none
+/// is known): the reference that keeps the window sums small. Any height
+/// within the data's range serves; a sample costs a fraction of a full pass.
+#[inline(always)]
 fn mean_height(z: &[f64]) -> f64 {
+    let stride = (z.len() / 1024).max(1);
     let (sum, n) = z
         .iter()
+        .step_by(stride)
         .filter(|v| !v.is_nan())
         .fold((0.0, 0usize), |(s, n), &v| (s + v, n + 1));
-    if n == 0 { 0.0 } else { sum / n as f64 }
+    if n > 0 {
+        return sum / n as f64;
+    }
+    // The sample saw only unknown cells: take any known one.
+    z.iter().copied().find(|v| !v.is_nan()).unwrap_or(0.0)
 }
 
 /// (mask, height − reference) of a cell; unknown cells contribute (0, 0).
@@ -251,110 +584,104 @@ fn masked(z: f64, z_ref: f64) -> (f64, f64) {
     }
 }
 
-/// Move the vertical window moments one row down.
-fn slide_down(
-    acc: &mut ColumnMoments,
-    leaving: Option<&[f64]>,
-    entering: Option<&[f64]>,
-    h: usize,
-    z_ref: f64,
-) {
+/// Move the vertical window moments one row down: `leaving` leaves at offset
+/// −h−1, `entering` enters at offset h (a row of NaN stands for no row).
+#[inline(always)]
+fn slide_down(acc: &mut VerticalMoments, leaving: &[f64], entering: &[f64], h: usize, z_ref: f64) {
     let cols = acc.m0.len();
     let (hl, he) = ((h + 1) as f64, h as f64);
+    // Equal lengths, stated once, let the compiler drop bounds checks and vectorise.
+    let (leaving, entering) = (&leaving[..cols], &entering[..cols]);
+    let (m0, m1, m2) = (
+        &mut acc.m0[..cols],
+        &mut acc.m1[..cols],
+        &mut acc.m2[..cols],
+    );
+    let (z0, z1, zz0) = (
+        &mut acc.z0[..cols],
+        &mut acc.z1[..cols],
+        &mut acc.zz0[..cols],
+    );
     for c in 0..cols {
-        let (ml, zl) = leaving.map_or((0.0, 0.0), |row| masked(row[c], z_ref));
-        let (me, ze) = entering.map_or((0.0, 0.0), |row| masked(row[c], z_ref));
+        let (ml, zl) = masked(leaving[c], z_ref);
+        let (me, ze) = masked(entering[c], z_ref);
         // Re-centring on the next row: Σ(v−1)·a = Σv·a − Σa, Σ(v−1)²·a = Σv²·a − 2Σv·a + Σa.
-        let (m0, m1) = (acc.m0[c], acc.m1[c]);
-        acc.m2[c] += -2.0 * m1 + m0 - hl * hl * ml + he * he * me;
-        acc.m1[c] += -m0 + hl * ml + he * me;
-        acc.m0[c] += -ml + me;
-        let z0 = acc.z0[c];
-        acc.z1[c] += -z0 + hl * zl + he * ze;
-        acc.z0[c] += -zl + ze;
-        acc.zz0[c] += -zl * zl + ze * ze;
-    }
-}
-
-/// Horizontal window moments along one row of vertical moments, and the
-/// features of each cell of the row.
-fn features_along_row(
-    acc: &ColumnMoments,
-    h: usize,
-    resolution_m: f64,
-    params: &FeatureParams,
-    slope_out: &mut [f64],
-    rough_out: &mut [f64],
-) {
-    let cols = acc.m0.len();
-    let mut w = WindowMoments::default();
-    // Window of column 0: columns 0..=h at offsets u = col.
-    for c in 0..=h.min(cols - 1) {
-        let u = c as f64;
-        w.n += acc.m0[c];
-        w.su += u * acc.m0[c];
-        w.suu += u * u * acc.m0[c];
-        w.sv += acc.m1[c];
-        w.suv += u * acc.m1[c];
-        w.svv += acc.m2[c];
-        w.sz += acc.z0[c];
-        w.suz += u * acc.z0[c];
-        w.svz += acc.z1[c];
-        w.szz += acc.zz0[c];
-    }
-    let (hl, he) = ((h + 1) as f64, h as f64);
-    for c in 0..cols {
-        if c > 0 {
-            let l = (c - 1).checked_sub(h);
-            let e = (c + h < cols).then_some(c + h);
-            let take = |v: &[f64], i: Option<usize>| i.map_or(0.0, |i| v[i]);
-            let (l0, e0) = (take(&acc.m0, l), take(&acc.m0, e));
-            let (l1, e1) = (take(&acc.m1, l), take(&acc.m1, e));
-            let (l2, e2) = (take(&acc.m2, l), take(&acc.m2, e));
-            let (lz, ez) = (take(&acc.z0, l), take(&acc.z0, e));
-            let (lz1, ez1) = (take(&acc.z1, l), take(&acc.z1, e));
-            let (lzz, ezz) = (take(&acc.zz0, l), take(&acc.zz0, e));
-            w.suu += -2.0 * w.su + w.n - hl * hl * l0 + he * he * e0;
-            w.su += -w.n + hl * l0 + he * e0;
-            w.n += -l0 + e0;
-            w.suv += -w.sv + hl * l1 + he * e1;
-            w.sv += -l1 + e1;
-            w.svv += -l2 + e2;
-            w.suz += -w.sz + hl * lz + he * ez;
-            w.sz += -lz + ez;
-            w.svz += -lz1 + ez1;
-            w.szz += -lzz + ezz;
-        }
-        let (slope, rough) =
-            plane_features(&w, resolution_m, params).unwrap_or((f64::NAN, f64::NAN));
-        slope_out[c] = slope;
-        rough_out[c] = rough;
+        let (a0, a1) = (m0[c], m1[c]);
+        m2[c] += -2.0 * a1 + a0 - hl * hl * ml + he * he * me;
+        m1[c] += -a0 + hl * ml + he * me;
+        m0[c] += -ml + me;
+        let b0 = z0[c];
+        z1[c] += -b0 + hl * zl + he * ze;
+        z0[c] += -zl + ze;
+        zz0[c] += -zl * zl + ze * ze;
     }
 }
 
 /// Step height of every cell: the largest |Δz| to a known 8-neighbour (m);
 /// NaN for unknown cells and for cells with no known neighbour.
+///
+/// A difference involving an unknown cell is NaN and never wins `d > best`,
+/// so unknown neighbours drop out without a branch; a cell left at the −1
+/// sentinel had no known neighbour. Interior cells take a branch-free path
+/// over whole rows (vector code); the border ring takes the bounds-checked one.
+#[inline(always)]
 pub fn step_height_into(dem: &Grid<f64>, out: &mut Grid<f64>) {
+    #[inline(always)]
+    fn raise(best: f64, d: f64) -> f64 {
+        if d > best { d } else { best }
+    }
+    #[inline(always)]
+    fn finish(best: f64) -> f64 {
+        if best < 0.0 { f64::NAN } else { best }
+    }
     let (rows, cols) = (dem.rows(), dem.cols());
     let z = dem.data();
     let o = out.data_mut();
-    for r in 0..rows {
-        for c in 0..cols {
-            let zc = z[r * cols + c];
-            let mut step = f64::NAN;
-            if !zc.is_nan() {
-                for nr in r.saturating_sub(1)..=(r + 1).min(rows - 1) {
-                    for nc in c.saturating_sub(1)..=(c + 1).min(cols - 1) {
-                        let d = (z[nr * cols + nc] - zc).abs();
-                        // NaN neighbours fail the comparison; max ignores NaN.
-                        if (nr, nc) != (r, c) && !d.is_nan() {
-                            step = step.max(d);
-                        }
-                    }
+    let border = |r: usize, c: usize| {
+        let zc = z[r * cols + c];
+        let mut best = -1.0;
+        for nr in r.saturating_sub(1)..=(r + 1).min(rows - 1) {
+            for nc in c.saturating_sub(1)..=(c + 1).min(cols - 1) {
+                if (nr, nc) != (r, c) {
+                    best = raise(best, (z[nr * cols + nc] - zc).abs());
                 }
             }
-            o[r * cols + c] = step;
         }
+        finish(best)
+    };
+    for r in 0..rows {
+        if r == 0 || r + 1 == rows || cols < 3 {
+            for c in 0..cols {
+                o[r * cols + c] = border(r, c);
+            }
+            continue;
+        }
+        // Slices of one stated length let the compiler drop bounds checks and vectorise.
+        let (dn, row, up) = (
+            &z[(r - 1) * cols..][..cols],
+            &z[r * cols..][..cols],
+            &z[(r + 1) * cols..][..cols],
+        );
+        let here = &mut o[r * cols..][..cols];
+        for c in 1..cols - 1 {
+            let zc = row[c];
+            let mut best = -1.0;
+            for n in [
+                row[c - 1],
+                row[c + 1],
+                dn[c - 1],
+                dn[c],
+                dn[c + 1],
+                up[c - 1],
+                up[c],
+                up[c + 1],
+            ] {
+                best = raise(best, (n - zc).abs());
+            }
+            here[c] = finish(best);
+        }
+        here[0] = border(r, 0);
+        here[cols - 1] = border(r, cols - 1);
     }
 }
 
@@ -487,6 +814,35 @@ mod tests {
         let f = compute_features(&d, &params(3, RoughnessKind::Std));
         assert!(f.slope_rad[Cell::new(2, 2)].is_finite());
         assert!(f.step_m[Cell::new(0, 0)].is_nan());
+    }
+
+    /// Every compiled variant (portable, AVX2, AVX-512) gives the same bits.
+    #[test]
+    fn vector_variants_agree_to_the_bit() {
+        let mut d = dem(37, 29, |x, y| (3.0 * x).sin() + 0.2 * y * y);
+        for i in (0..d.data().len()).step_by(7) {
+            d.data_mut()[i] = f64::NAN;
+        }
+        let p = params(7, RoughnessKind::PlaneResidual);
+        let bits = |m: &FeatureMaps| {
+            [&m.slope_rad, &m.roughness, &m.step_m]
+                .iter()
+                .flat_map(|g| g.data().iter().map(|v| v.to_bits()))
+                .collect::<Vec<_>>()
+        };
+        let mut ws = FeatureWorkspace::new(d.cols());
+        let mut portable = FeatureMaps::unknown(*d.geometry());
+        ws.compute_portable(&d, &p, &mut portable);
+        let mut dispatched = FeatureMaps::unknown(*d.geometry());
+        ws.compute(&d, &p, &mut dispatched);
+        assert_eq!(bits(&portable), bits(&dispatched));
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            let mut avx2 = FeatureMaps::unknown(*d.geometry());
+            // SAFETY: checked just above.
+            unsafe { ws.compute_avx2(&d, &p, &mut avx2) };
+            assert_eq!(bits(&portable), bits(&avx2));
+        }
     }
 
     #[test]

@@ -2,6 +2,7 @@
 
 pub mod features;
 mod grid;
+pub mod math;
 pub mod search;
 
 pub use grid::{Cell, Grid, GridError, GridGeometry};

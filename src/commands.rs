@@ -1,0 +1,217 @@
+//! The offline commands of the `ridgeline` binary, as library functions over
+//! typed arguments so tests can run them without a shell.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use log::{info, warn};
+
+use crate::config::Config;
+use crate::costmap::{CostModel, LethalLimits, state_preference};
+use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
+use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
+use crate::render::{RegionMark, costmap_png, scenario_png};
+use crate::reward::Reward;
+use crate::sim::demonstrator::demonstrate;
+use crate::sim::risk::ground_truth;
+use crate::sim::scenario::{ScenarioName, generate};
+use crate::terrain::Grid;
+use crate::terrain::features::compute_features;
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create output folder {}", dir.display()))
+}
+
+/// What `ridgeline scenario` wrote.
+#[derive(Debug)]
+pub struct ScenarioSummary {
+    pub demos: usize,
+    pub mean_length_m: f64,
+    pub files: Vec<PathBuf>,
+}
+
+/// `ridgeline scenario`: generate a terrain scenario with demonstrations into `out_dir`.
+pub fn scenario(
+    name: ScenarioName,
+    seed: u64,
+    demos: Option<usize>,
+    config: &Config,
+    out_dir: &Path,
+) -> Result<ScenarioSummary> {
+    let count = demos.unwrap_or(config.demonstrator.demos);
+    if count == 0 {
+        bail!("--demos 0: a demonstration set needs at least one demonstration");
+    }
+    create_dir(out_dir)?;
+    let s = generate(name, seed, config);
+    let truth = ground_truth(&s.truth, config);
+    let drives = demonstrate(
+        &truth,
+        &s.start,
+        &s.goal,
+        count,
+        &config.demonstrator,
+        &config.robot,
+        seed,
+    )
+    .with_context(|| format!("scenario {name:?} seed {seed}: the simulated demonstrator failed"))?;
+
+    let mut files = Vec::new();
+    let dem_path = out_dir.join("dem.npy");
+    save_grid_npy(&dem_path, &s.dem, true)?;
+    files.extend([dem_path.clone(), dem_path.with_extension("json")]);
+    let mut names = Vec::new();
+    let mut total_length = 0.0;
+    for (i, d) in drives.iter().enumerate() {
+        let file = demo_file_name(i);
+        let path = out_dir.join(&file);
+        write_demo_csv(&path, d)?;
+        total_length += d
+            .windows(2)
+            .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
+            .sum::<f64>();
+        names.push(file);
+        files.push(path);
+    }
+    let meta = SetMeta {
+        scenario: Some(name),
+        seed: Some(seed),
+        dem: "dem.npy".into(),
+        demos: names,
+        robot: config.robot.clone(),
+        start_region: s.start,
+        goal_region: s.goal,
+    };
+    let meta_path = out_dir.join("meta.json");
+    meta.save(&meta_path)?;
+    files.push(meta_path);
+
+    let lines: Vec<Vec<[f64; 2]>> = drives
+        .iter()
+        .map(|d| d.iter().map(|p| [p.x, p.y]).collect())
+        .collect();
+    let png_path = out_dir.join("scenario.png");
+    let mark = |r: &crate::sim::scenario::Region| RegionMark {
+        center_m: r.center_m,
+        radius_m: r.radius_m,
+    };
+    scenario_png(
+        &png_path,
+        &format!("Scenario {name:?}, seed {seed}"),
+        &s.dem,
+        &lines,
+        &mark(&s.start),
+        &mark(&s.goal),
+    )?;
+    files.push(png_path);
+    Ok(ScenarioSummary {
+        demos: count,
+        mean_length_m: total_length / count as f64,
+        files,
+    })
+}
+
+/// What `ridgeline costmap` computed.
+#[derive(Debug)]
+pub struct CostmapSummary {
+    pub rows: usize,
+    pub cols: usize,
+    pub known: usize,
+    pub lethal: usize,
+    pub unknown: usize,
+    pub max_finite_cost: f64,
+    pub features_ms: f64,
+    pub learned: bool,
+    pub files: Vec<PathBuf>,
+}
+
+/// `ridgeline costmap`: features, feature states and cost map of a DEM into `out_dir`.
+pub fn costmap(
+    dem_path: &Path,
+    overrides: GeometryOverride,
+    reward_path: Option<&Path>,
+    config: &Config,
+    out_dir: &Path,
+) -> Result<CostmapSummary> {
+    let dem = load_dem(dem_path, overrides)?;
+    let reward = reward_path.map(Reward::load).transpose()?;
+    let (params, bins) = match &reward {
+        Some(r) => {
+            if r.feature_params() != config.feature_params()
+                || r.feature_bins() != config.feature_bins()
+            {
+                warn!(
+                    "the reward was learned with other feature settings than the configuration; \
+                     using the reward's (N = {}, k = {}, d = {} m)",
+                    r.window_cells, r.bins, r.wheel_diameter_m
+                );
+            }
+            (r.feature_params(), r.feature_bins())
+        }
+        None => (config.feature_params(), config.feature_bins()),
+    };
+    create_dir(out_dir)?;
+    let t0 = Instant::now();
+    let features = compute_features(&dem, &params);
+    let features_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let states = bins.state_map(&features);
+    let preference = reward.as_ref().map(|r| state_preference(&r.theta));
+    let model = CostModel {
+        bins,
+        preference: preference.as_deref(),
+        c_max: config.costmap.c_max,
+        unknown_cost: config.costmap.unknown_cost,
+        limits: LethalLimits::from_config(&config.robot, &config.costmap),
+    };
+    let cost = model.cost_map(&features);
+    let unknown: Grid<bool> = states.map(|&s| s < 0);
+
+    let mut files = Vec::new();
+    for (name, grid) in [
+        ("slope.npy", &features.slope_rad),
+        ("roughness.npy", &features.roughness),
+        ("cost.npy", &cost),
+    ] {
+        let path = out_dir.join(name);
+        save_grid_npy(&path, grid, true)?;
+        files.push(path);
+    }
+    let state_path = out_dir.join("state.npy");
+    save_grid_npy_i32(&state_path, &states)?;
+    files.push(state_path);
+    let png_path = out_dir.join("costmap.png");
+    let title = if reward.is_some() {
+        "Learned risk cost"
+    } else {
+        "Geometric cost (slope + roughness)"
+    };
+    costmap_png(&png_path, title, &cost, &unknown, config.costmap.c_max)?;
+    files.push(png_path);
+
+    let n_unknown = unknown.data().iter().filter(|&&u| u).count();
+    let lethal = cost.data().iter().filter(|c| c.is_infinite()).count();
+    let max_finite_cost = cost
+        .data()
+        .iter()
+        .copied()
+        .filter(|c| c.is_finite())
+        .fold(0.0, f64::max);
+    info!(
+        "features of {} × {} cells in {features_ms:.2} ms",
+        dem.rows(),
+        dem.cols()
+    );
+    Ok(CostmapSummary {
+        rows: dem.rows(),
+        cols: dem.cols(),
+        known: dem.geometry().len() - n_unknown,
+        lethal,
+        unknown: n_unknown,
+        max_finite_cost,
+        features_ms,
+        learned: reward.is_some(),
+        files,
+    })
+}
