@@ -54,11 +54,27 @@ pub fn demonstrate(
     seed: u64,
 ) -> Result<Vec<Vec<DemoPose>>, DemonstratorError> {
     let body = truth.inflated_hazard(robot.width_m / 2.0);
+    // Drivers keep a little more room than their body needs, so the smoothed
+    // line rarely has to be pulled back towards the cell path; where that
+    // closes the way, they drive with no margin.
+    let mut roomy = truth.inflated_hazard(robot.width_m / 2.0 + CLEARANCE_MARGIN_M);
+    // Nor do they drive along the edge of the mapped ground, beyond which they know nothing.
+    let g = *roomy.geometry();
+    let edge = ((robot.width_m / 2.0 + CLEARANCE_MARGIN_M) / g.resolution_m()).ceil() as usize;
+    for i in 0..g.len() {
+        let c = g.cell_at(i);
+        if c.row < edge || c.col < edge || c.row + edge >= g.rows() || c.col + edge >= g.cols() {
+            roomy.data_mut()[i] = true;
+        }
+    }
     (0..count)
         .map(|index| {
-            let mut rng =
-                ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
-            drive(truth, &body, start, goal, config, &mut rng, index)
+            let rng_seed = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64;
+            let mut rng = ChaCha8Rng::seed_from_u64(rng_seed);
+            drive(truth, &roomy, &body, start, goal, config, &mut rng, index).or_else(|_| {
+                let mut rng = ChaCha8Rng::seed_from_u64(rng_seed);
+                drive(truth, &body, &body, start, goal, config, &mut rng, index)
+            })
         })
         .collect()
 }
@@ -92,8 +108,13 @@ fn passable_point(
     })
 }
 
+/// Extra room a driver keeps from hazards beyond the robot's half-width (m).
+const CLEARANCE_MARGIN_M: f64 = 0.2;
+
+#[allow(clippy::too_many_arguments)]
 fn drive(
     truth: &GroundTruth,
+    route_body: &Grid<bool>,
     body: &Grid<bool>,
     start: &Region,
     goal: &Region,
@@ -102,8 +123,8 @@ fn drive(
     index: usize,
 ) -> Result<Vec<DemoPose>, DemonstratorError> {
     let geometry = *truth.cost_per_m.geometry();
-    let p0 = passable_point(truth, body, start, "start", rng)?;
-    let p1 = passable_point(truth, body, goal, "goal", rng)?;
+    let p0 = passable_point(truth, route_body, start, "start", rng)?;
+    let p1 = passable_point(truth, route_body, goal, "goal", rng)?;
     let start_cell = geometry.cell_of(p0[0], p0[1]).expect("sampled inside");
     let goal_cell = geometry.cell_of(p1[0], p1[1]).expect("sampled inside");
 
@@ -114,7 +135,7 @@ fn drive(
             .map(|i| {
                 let c = geometry.cell_at(i);
                 let [x, y] = geometry.cell_center(c);
-                if body[c] {
+                if route_body[c] {
                     f64::INFINITY
                 } else {
                     truth.cost_per_m.data()[i] * (config.preference_noise * taste.at(x, y)).exp()
@@ -128,7 +149,7 @@ fn drive(
     let step_cost = |a: Cell, b: Cell, length: f64| {
         if a.row != b.row
             && a.col != b.col
-            && (body[Cell::new(a.row, b.col)] || body[Cell::new(b.row, a.col)])
+            && (route_body[Cell::new(a.row, b.col)] || route_body[Cell::new(b.row, a.col)])
         {
             return f64::INFINITY;
         }
@@ -189,13 +210,28 @@ fn drive(
     let mut line: Vec<[f64; 2]> = cells.iter().map(|&c| geometry.cell_center(c)).collect();
     line[0] = p0;
     *line.last_mut().expect("at least the start") = p1;
-    let safe = |poses: &[DemoPose]| {
-        poses
-            .iter()
-            .all(|p| geometry.cell_of(p.x, p.y).is_some_and(|c| !body[c]))
-    };
-    // Smooth as much as configured, less where smoothing would cut into a hazard.
+    let safe_point = |p: &[f64; 2]| geometry.cell_of(p[0], p[1]).is_some_and(|c| !body[c]);
+    let safe = |poses: &[DemoPose]| poses.iter().all(|p| safe_point(&[p.x, p.y]));
+    // Smooth as much as configured (two passes of a moving average, nearly a
+    // Gaussian), less at the points where that would cut into a hazard.
     let mut window = (config.smoothing_m / geometry.resolution_m()).round() as usize;
+    let levels: Vec<Vec<[f64; 2]>> =
+        std::iter::successors(Some(window), |&w| (w > 0).then_some(w / 2))
+            .map(|w| moving_average(&moving_average(&line, w), w))
+            .collect();
+    let blended: Vec<[f64; 2]> = (0..line.len())
+        .map(|i| {
+            levels
+                .iter()
+                .map(|l| l[i])
+                .find(|p| safe_point(p))
+                .unwrap_or(line[i])
+        })
+        .collect();
+    let poses = sample_at_speed(&blended, config.speed_m_s, config.sample_rate_hz);
+    if safe(&poses) {
+        return Ok(poses);
+    }
     loop {
         let poses = sample_at_speed(
             &moving_average(&line, window),
@@ -209,23 +245,41 @@ fn drive(
     }
 }
 
-/// Centred moving average over `window` points either side, endpoints kept.
+/// Centred moving average over `window` points either side. Beyond the ends
+/// the line is continued by point reflection (p₋ₖ = 2p₀ − pₖ), which keeps
+/// the endpoints fixed and straightens the line into them.
 fn moving_average(points: &[[f64; 2]], window: usize) -> Vec<[f64; 2]> {
-    let n = points.len();
+    let n = points.len() as isize;
+    let at = |k: isize| -> [f64; 2] {
+        let reflect = |end: [f64; 2], p: [f64; 2]| [2.0 * end[0] - p[0], 2.0 * end[1] - p[1]];
+        if k < 0 {
+            reflect(points[0], points[(-k).min(n - 1) as usize])
+        } else if k >= n {
+            reflect(
+                points[n as usize - 1],
+                points[(2 * (n - 1) - k).max(0) as usize],
+            )
+        } else {
+            points[k as usize]
+        }
+    };
+    let w = window as isize;
+    let k = (2 * w + 1) as f64;
     (0..n)
         .map(|i| {
-            let w = window.min(i).min(n - 1 - i);
-            let span = &points[i - w..=i + w];
-            let k = span.len() as f64;
-            [
-                span.iter().map(|p| p[0]).sum::<f64>() / k,
-                span.iter().map(|p| p[1]).sum::<f64>() / k,
-            ]
+            let (mut x, mut y) = (0.0, 0.0);
+            for j in i - w..=i + w {
+                let p = at(j);
+                x += p[0];
+                y += p[1];
+            }
+            [x / k, y / k]
         })
         .collect()
 }
 
-/// Poses along a polyline at `speed`, one every 1/`rate_hz` s, the end included.
+/// Poses along a polyline at `speed`, one every 1/`rate_hz` s, the end
+/// included; heading from the neighbouring samples, as an INS would see it.
 fn sample_at_speed(points: &[[f64; 2]], speed: f64, rate_hz: f64) -> Vec<DemoPose> {
     let mut arc = vec![0.0];
     for w in points.windows(2) {
@@ -239,41 +293,41 @@ fn sample_at_speed(points: &[[f64; 2]], speed: f64, rate_hz: f64) -> Vec<DemoPos
         stations.push(total);
     }
     let mut seg = 0;
-    let at = |s: f64, seg: &mut usize| {
-        while *seg + 2 < arc.len() && arc[*seg + 1] < s {
-            *seg += 1;
-        }
-        let len = arc[*seg + 1] - arc[*seg];
-        let f = if len > 0.0 {
-            ((s - arc[*seg]) / len).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let (a, b) = (points[*seg], points[*seg + 1]);
-        (
-            [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])],
-            (b[1] - a[1]).atan2(b[0] - a[0]),
-        )
-    };
-    if points.len() < 2 {
-        return points
-            .iter()
-            .map(|p| DemoPose {
-                t: 0.0,
-                x: p[0],
-                y: p[1],
-                yaw: 0.0,
-            })
-            .collect();
-    }
-    stations
+    let positions: Vec<[f64; 2]> = stations
         .iter()
         .map(|&s| {
-            let (p, yaw) = at(s, &mut seg);
+            while seg + 2 < arc.len() && arc[seg + 1] < s {
+                seg += 1;
+            }
+            if points.len() < 2 {
+                return points[0];
+            }
+            let len = arc[seg + 1] - arc[seg];
+            let f = if len > 0.0 {
+                ((s - arc[seg]) / len).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (a, b) = (points[seg], points[seg + 1]);
+            [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]
+        })
+        .collect();
+    let n = positions.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (
+                positions[i.saturating_sub(1)],
+                positions[(i + 1).min(n - 1)],
+            );
+            let yaw = if n > 1 {
+                (b[1] - a[1]).atan2(b[0] - a[0])
+            } else {
+                0.0
+            };
             DemoPose {
-                t: s / speed,
-                x: p[0],
-                y: p[1],
+                t: stations[i] / speed,
+                x: positions[i][0],
+                y: positions[i][1],
                 yaw,
             }
         })
@@ -312,6 +366,17 @@ mod tests {
                     assert!(dt > 0.0 && dt <= 0.1 + 1e-9, "≥ 10 Hz: {dt}");
                     assert!((w[1].x - w[0].x).hypot(w[1].y - w[0].y) <= 0.1 + 1e-9);
                 }
+                // Drivable: the heading turns no faster than a skid-steer base can.
+                let yaw_rate = d
+                    .windows(3)
+                    .map(|w| {
+                        let dyaw = (w[2].yaw - w[0].yaw + std::f64::consts::PI)
+                            .rem_euclid(std::f64::consts::TAU)
+                            - std::f64::consts::PI;
+                        dyaw.abs() / (w[2].t - w[0].t)
+                    })
+                    .fold(0.0, f64::max);
+                assert!(yaw_rate < 3.0, "{name:?}: yaw rate {yaw_rate:.2} rad/s");
                 for p in d {
                     let c = truth.cost_per_m.geometry().cell_of(p.x, p.y).unwrap();
                     assert!(
@@ -349,6 +414,7 @@ mod tests {
         assert_eq!(poses[0].t, 0.0);
         let last = poses.last().unwrap();
         assert!((last.t - 1.55).abs() < 1e-12 && (last.y - 0.55).abs() < 1e-12);
-        assert!((poses[12].yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!((poses[13].yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!(poses[3].yaw.abs() < 1e-12);
     }
 }

@@ -1,0 +1,91 @@
+//! Time as an injected resource: the real monotonic clock, and a manual one
+//! that tests advance by hand.
+
+use std::cell::Cell;
+use std::time::{Duration, Instant};
+
+/// A monotonic clock. Time never goes backwards.
+pub trait Clock {
+    /// Time since the clock's own epoch.
+    fn now(&self) -> Duration;
+}
+
+/// The operating system's monotonic clock; its epoch is its creation.
+#[derive(Debug, Clone, Copy)]
+pub struct MonotonicClock {
+    epoch: Instant,
+}
+
+impl MonotonicClock {
+    pub fn new() -> Self {
+        Self {
+            epoch: Instant::now(),
+        }
+    }
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn now(&self) -> Duration {
+        self.epoch.elapsed()
+    }
+}
+
+/// A clock that moves only when told to.
+#[derive(Debug, Default)]
+pub struct ManualClock {
+    now: Cell<Duration>,
+}
+
+impl ManualClock {
+    pub fn new(start: Duration) -> Self {
+        Self {
+            now: Cell::new(start),
+        }
+    }
+
+    /// Move time forward by `step`.
+    pub fn advance(&self, step: Duration) {
+        self.now.set(self.now.get() + step);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> Duration {
+        self.now.get()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn elapsed(clock: &impl Clock, since: Duration) -> Duration {
+        clock.now() - since
+    }
+
+    #[test]
+    fn manual_clock_moves_only_when_advanced() {
+        let c = ManualClock::new(Duration::from_secs(5));
+        let t0 = c.now();
+        assert_eq!(elapsed(&c, t0), Duration::ZERO);
+        c.advance(Duration::from_millis(20));
+        assert_eq!(elapsed(&c, t0), Duration::from_millis(20));
+    }
+
+    #[test]
+    fn monotonic_clock_never_goes_back() {
+        let c = MonotonicClock::new();
+        let mut last = c.now();
+        for _ in 0..1000 {
+            let t = c.now();
+            assert!(t >= last);
+            last = t;
+        }
+    }
+}

@@ -1,0 +1,332 @@
+//! The `ridgeline` binary end to end: scenario → costmap, the files it
+//! writes, and the errors a person sees for bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use ridgeline::files::dem::{GeometryOverride, load_dem};
+use ridgeline::files::demo::{SetMeta, read_demo_csv};
+use ridgeline::files::npy::{NpyData, read_npy};
+
+fn ridgeline(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run the ridgeline binary")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = ridgeline(args);
+    assert!(
+        out.status.success(),
+        "ridgeline {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = ridgeline(args);
+    assert!(!out.status.success(), "ridgeline {args:?} should fail");
+    String::from_utf8(out.stderr).unwrap()
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let info = decoder.read_info().unwrap();
+    (info.info().width, info.info().height)
+}
+
+#[test]
+fn scenario_then_costmap_writes_a_consistent_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("A");
+    let set_s = set.to_str().unwrap();
+    let stdout = ok(&[
+        "scenario",
+        "--name",
+        "A",
+        "--seed",
+        "3",
+        "--demos",
+        "5",
+        "--out-dir",
+        set_s,
+    ]);
+    assert!(stdout.contains("5 demonstrations"), "{stdout}");
+
+    let meta = SetMeta::load(&set.join("meta.json")).unwrap();
+    assert_eq!(meta.demos.len(), 5);
+    assert_eq!(meta.seed, Some(3));
+    let dem = load_dem(&set.join(&meta.dem), GeometryOverride::default()).unwrap();
+    assert_eq!((dem.rows(), dem.cols()), (200, 200));
+    assert_eq!(dem.geometry().resolution_m(), 0.1);
+    for d in &meta.demos {
+        let poses = read_demo_csv(&set.join(d)).unwrap();
+        let (a, b) = (poses[0], *poses.last().unwrap());
+        assert!(meta.start_region.contains(a.x, a.y) && meta.goal_region.contains(b.x, b.y));
+    }
+    let (w, h) = png_size(&set.join("scenario.png"));
+    assert!(w > 600 && h > 600, "{w}×{h}");
+
+    let out = set.join("costmap");
+    let stdout = ok(&[
+        "costmap",
+        "--dem",
+        set.join("dem.npy").to_str().unwrap(),
+        "--out-dir",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        stdout.contains("geometric cost map of 200 × 200 cells"),
+        "{stdout}"
+    );
+    let state = read_npy(&out.join("state.npy")).unwrap();
+    let NpyData::I32(states) = state.data else {
+        panic!("state.npy must be int32")
+    };
+    assert!(states.iter().all(|&s| (-1..100).contains(&s)));
+    let cost = read_npy(&out.join("cost.npy")).unwrap();
+    let NpyData::F32(cost) = cost.data else {
+        panic!("cost.npy must be float32")
+    };
+    let slope = read_npy(&out.join("slope.npy")).unwrap().to_f64();
+    let rough = read_npy(&out.join("roughness.npy")).unwrap().to_f64();
+    // The hill's front face is lethal; known cheap cells are γ + ω.
+    assert!(cost.iter().filter(|c| c.is_infinite()).count() > 100);
+    for i in 0..cost.len() {
+        if states[i] >= 0 && cost[i].is_finite() {
+            let geometric = (slope[i] + rough[i]) as f32;
+            assert!(
+                (cost[i] - geometric).abs() <= 1e-6 * geometric.max(1.0),
+                "cell {i}"
+            );
+        }
+        if states[i] < 0 {
+            assert!(slope[i].is_nan());
+        }
+    }
+    assert!(png_size(&out.join("costmap.png")).0 > 600);
+    // Every .npy has its sidecar, so outputs load like inputs.
+    let back = load_dem(&out.join("roughness.npy"), GeometryOverride::default()).unwrap();
+    assert_eq!(back.geometry(), dem.geometry());
+    assert!(out.join("cost.json").exists() && out.join("state.json").exists());
+}
+
+#[test]
+fn same_seed_writes_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    for d in [&a, &b] {
+        ok(&[
+            "scenario",
+            "--name",
+            "C",
+            "--seed",
+            "11",
+            "--demos",
+            "3",
+            "--out-dir",
+            d.to_str().unwrap(),
+        ]);
+    }
+    for f in [
+        "dem.npy",
+        "demo-000.csv",
+        "demo-002.csv",
+        "meta.json",
+        "scenario.png",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}
+
+#[test]
+fn learned_reward_changes_the_cost_and_bad_rewards_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("B");
+    ok(&[
+        "scenario",
+        "--name",
+        "B",
+        "--demos",
+        "1",
+        "--out-dir",
+        set.to_str().unwrap(),
+    ]);
+    // A reward that prefers flat smooth ground (state 0) over everything else.
+    let mut theta = vec![-1.0; 100];
+    theta[0] = 0.0;
+    let reward = serde_json::json!({
+        "theta": theta, "bins": 10, "slope_scale_rad": 0.7853981633974483,
+        "roughness_scale": 0.3, "window_cells": 5, "wheel_diameter_m": 0.33, "roughness": "std"
+    });
+    let reward_path = dir.path().join("reward.json");
+    std::fs::write(&reward_path, reward.to_string()).unwrap();
+    let (geo, learned) = (dir.path().join("geo"), dir.path().join("learned"));
+    let dem = set.join("dem.npy");
+    ok(&[
+        "costmap",
+        "--dem",
+        dem.to_str().unwrap(),
+        "--out-dir",
+        geo.to_str().unwrap(),
+    ]);
+    let stdout = ok(&[
+        "costmap",
+        "--dem",
+        dem.to_str().unwrap(),
+        "--reward",
+        reward_path.to_str().unwrap(),
+        "--out-dir",
+        learned.to_str().unwrap(),
+    ]);
+    assert!(stdout.starts_with("learned cost map"), "{stdout}");
+    let g = read_npy(&geo.join("cost.npy")).unwrap().to_f64();
+    let l = read_npy(&learned.join("cost.npy")).unwrap().to_f64();
+    let s = read_npy(&geo.join("state.npy")).unwrap().to_f64();
+    let mut scaled = 0;
+    for i in 0..g.len() {
+        if s[i] == 0.0 {
+            assert_eq!(
+                g[i], l[i],
+                "the most preferred state keeps its geometric cost"
+            );
+        } else if l[i].is_finite() {
+            assert!((l[i] - g[i] * std::f64::consts::E).abs() < 1e-5 * l[i].max(1.0));
+            scaled += 1;
+        }
+    }
+    assert!(scaled > 1000);
+
+    std::fs::write(&reward_path, r#"{"theta": [0.0, 1.0], "bins": 10}"#).unwrap();
+    let err = fails(&[
+        "costmap",
+        "--dem",
+        dem.to_str().unwrap(),
+        "--reward",
+        reward_path.to_str().unwrap(),
+        "--out-dir",
+        learned.to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("reward.json") && err.contains("slope_scale_rad"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bad_input_gets_an_error_that_names_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = d.join("out");
+    let out_s = out.to_str().unwrap();
+
+    let err = fails(&[
+        "costmap",
+        "--dem",
+        d.join("missing.npy").to_str().unwrap(),
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(
+        err.contains("missing.npy") && err.contains("cannot read"),
+        "{err}"
+    );
+
+    let truncated = d.join("t.npy");
+    std::fs::write(
+        &truncated,
+        b"\x93NUMPY\x01\x00\x76\x00{'descr': '<f4', 'fortran_order': False, 'shape': (3, 3), }",
+    )
+    .unwrap();
+    let err = fails(&[
+        "costmap",
+        "--dem",
+        truncated.to_str().unwrap(),
+        "--resolution",
+        "0.1",
+        "--origin=0,0",
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(err.contains("t.npy") && err.contains("truncated"), "{err}");
+
+    let asc = d.join("g.asc");
+    std::fs::write(
+        &asc,
+        "ncols 6\nnrows 6\nxllcorner -3\nyllcorner -3\ncellsize 0.5\nNODATA_value -1\n".to_string()
+            + &"0 0.1 0.2 0.3 0.4 -1\n".repeat(6),
+    )
+    .unwrap();
+    let stdout = ok(&[
+        "costmap",
+        "--dem",
+        asc.to_str().unwrap(),
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(stdout.contains("6 × 6 cells"), "{stdout}");
+    let back = load_dem(&out.join("slope.npy"), GeometryOverride::default()).unwrap();
+    assert_eq!(back.geometry().origin_m(), [-3.0, -3.0]);
+    let err = fails(&[
+        "costmap",
+        "--dem",
+        asc.to_str().unwrap(),
+        "--origin",
+        "1;2",
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(err.contains("x,y"), "{err}");
+
+    let config = d.join("bad.toml");
+    std::fs::write(&config, "[features]\nwindow = 5\n").unwrap();
+    let err = fails(&[
+        "--config",
+        config.to_str().unwrap(),
+        "config",
+        "--check",
+        config.to_str().unwrap(),
+    ]);
+    assert!(err.contains("bad.toml") && err.contains("window"), "{err}");
+    std::fs::write(&config, "[robot]\nwheel_diameter_m = -1\n").unwrap();
+    let err = fails(&[
+        "scenario",
+        "--name",
+        "A",
+        "--config",
+        config.to_str().unwrap(),
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(err.contains("robot.wheel_diameter_m"), "{err}");
+    let err = fails(&["scenario", "--name", "D", "--out-dir", out_s]);
+    assert!(err.contains("possible values"), "{err}");
+}
+
+#[test]
+fn printed_default_config_is_valid_and_documented() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = ok(&["config", "--print-default"]);
+    for key in [
+        "[robot]",
+        "wheel_diameter_m",
+        "[features]",
+        "window_cells",
+        "[costmap]",
+        "c_max",
+        "# valid:",
+    ] {
+        assert!(text.contains(key), "{key} missing");
+    }
+    let path = dir.path().join("ridgeline.toml");
+    std::fs::write(&path, &text).unwrap();
+    let checked = ok(&["config", "--check", path.to_str().unwrap()]);
+    assert!(checked.contains("valid"), "{checked}");
+}
