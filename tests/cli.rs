@@ -163,7 +163,7 @@ fn learned_reward_changes_the_cost_and_bad_rewards_are_refused() {
     let mut theta = vec![-1.0; 100];
     theta[0] = 0.0;
     let reward = serde_json::json!({
-        "theta": theta, "bins": 10, "slope_scale_rad": 0.7853981633974483,
+        "theta": theta, "bins": 10, "slope_scale_rad": std::f64::consts::FRAC_PI_4,
         "roughness_scale": 0.3, "window_cells": 5, "wheel_diameter_m": 0.33, "roughness": "std"
     });
     let reward_path = dir.path().join("reward.json");
