@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use log::{info, warn};
+use log::warn;
 
 use crate::config::Config;
 use crate::costmap::{CostModel, LethalLimits, state_preference};
@@ -198,11 +198,6 @@ pub fn costmap(
         .copied()
         .filter(|c| c.is_finite())
         .fold(0.0, f64::max);
-    info!(
-        "features of {} × {} cells in {features_ms:.2} ms",
-        dem.rows(),
-        dem.cols()
-    );
     Ok(CostmapSummary {
         rows: dem.rows(),
         cols: dem.cols(),

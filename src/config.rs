@@ -15,11 +15,8 @@ use crate::terrain::features::{FeatureBins, FeatureParams, RoughnessKind};
 
 #[derive(Debug, Error)]
 pub enum ConfigError {
-    #[error("{path}: cannot read: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {cause}")]
+    Read { path: String, cause: std::io::Error },
     #[error("{path}: {message}")]
     Parse { path: String, message: String },
     #[error("{path}: `{key}` = {value} is out of range: {expected}")]
@@ -203,9 +200,9 @@ impl Config {
     /// Load and validate a TOML file; keys left out take their defaults.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Read {
             path: p.clone(),
-            source,
+            cause,
         })?;
         Self::parse(&text, &p)
     }

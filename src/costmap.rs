@@ -79,6 +79,7 @@ impl CostModel<'_> {
     }
 
     /// The cost of every cell into `out` (same geometry); allocates nothing.
+    #[inline(never)]
     pub fn cost_map_into(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
         assert_eq!(
             features.slope_rad.geometry(),

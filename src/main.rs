@@ -81,6 +81,31 @@ fn parse_origin(text: &str) -> Result<[f64; 2], String> {
     }
 }
 
+/// One line naming the files written into `dir`, runs of numbered files shortened.
+fn print_written(dir: &std::path::Path, files: &[PathBuf]) {
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_name().map_or_else(
+                || f.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            )
+        })
+        .collect();
+    let demos: Vec<&String> = names.iter().filter(|n| n.starts_with("demo-")).collect();
+    let mut shown: Vec<String> = names
+        .iter()
+        .filter(|n| !n.starts_with("demo-"))
+        .cloned()
+        .collect();
+    match demos.as_slice() {
+        [] => {}
+        [one] => shown.push((*one).clone()),
+        [first, .., last] => shown.push(format!("{first} … {last}")),
+    }
+    println!("  wrote into {}: {}", dir.display(), shown.join(", "));
+}
+
 fn run(cli: Cli) -> Result<()> {
     let config = Config::load_or_default(cli.config.as_deref())?;
     match cli.command {
@@ -95,9 +120,7 @@ fn run(cli: Cli) -> Result<()> {
                 "scenario {name:?}, seed {seed}: 20 m × 20 m at 0.1 m, {} demonstrations (mean length {:.1} m)",
                 s.demos, s.mean_length_m
             );
-            for f in &s.files {
-                println!("  wrote {}", f.display());
-            }
+            print_written(&out_dir, &s.files);
         }
         Command::Costmap {
             dem,
@@ -113,7 +136,7 @@ fn run(cli: Cli) -> Result<()> {
             let s = commands::costmap(&dem, overrides, reward.as_deref(), &config, &out_dir)?;
             let total = (s.rows * s.cols) as f64;
             println!(
-                "{} cost map of {} × {} cells: {:.1}% known, {:.1}% lethal, {:.1}% unknown, highest finite cost {:.3}; features in {:.2} ms",
+                "{} cost map of {} × {} cells: {:.1}% known, {:.1}% lethal, {:.1}% unknown, highest finite cost {:.3}; features in {:.2} ms (one cold run)",
                 if s.learned { "learned" } else { "geometric" },
                 s.rows,
                 s.cols,
@@ -123,9 +146,7 @@ fn run(cli: Cli) -> Result<()> {
                 s.max_finite_cost,
                 s.features_ms
             );
-            for f in &s.files {
-                println!("  wrote {}", f.display());
-            }
+            print_written(&out_dir, &s.files);
         }
         Command::Config {
             print_default,

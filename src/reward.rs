@@ -13,11 +13,8 @@ use crate::terrain::features::{FeatureBins, FeatureParams, RoughnessKind};
 
 #[derive(Debug, Error)]
 pub enum RewardError {
-    #[error("{path}: cannot read: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {cause}")]
+    Read { path: String, cause: std::io::Error },
     #[error("{path}: not a reward file: {message}")]
     Parse { path: String, message: String },
     #[error("{path}: {what}")]
@@ -51,9 +48,9 @@ pub struct Reward {
 impl Reward {
     pub fn load(path: &Path) -> Result<Self, RewardError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| RewardError::Read {
+        let text = std::fs::read_to_string(path).map_err(|cause| RewardError::Read {
             path: p.clone(),
-            source,
+            cause,
         })?;
         let reward: Reward = serde_json::from_str(&text).map_err(|e| RewardError::Parse {
             path: p.clone(),

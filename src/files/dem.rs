@@ -20,16 +20,10 @@ use crate::terrain::{Grid, GridError, GridGeometry};
 pub enum DemError {
     #[error(transparent)]
     Npy(#[from] NpyError),
-    #[error("{path}: cannot read: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: cannot write: {source}")]
-    Write {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {cause}")]
+    Read { path: String, cause: std::io::Error },
+    #[error("{path}: cannot write: {cause}")]
+    Write { path: String, cause: std::io::Error },
     #[error(
         "{npy}: its resolution and origin are unknown: write {sidecar} beside it \
          ({{\"resolution\": 0.1, \"origin\": [x0, y0]}}) or pass --resolution and --origin"
@@ -43,8 +37,8 @@ pub enum DemError {
         line: usize,
         what: String,
     },
-    #[error("{path}: {source}")]
-    Geometry { path: String, source: GridError },
+    #[error("{path}: {cause}")]
+    Geometry { path: String, cause: GridError },
     #[error(
         "{path}: cell (row {row}, col {col}) holds {value}; elevations must be finite metres or NaN for unknown"
     )]
@@ -122,10 +116,10 @@ fn load_npy_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
         });
     };
     let geometry =
-        GridGeometry::new(array.rows, array.cols, resolution, origin).map_err(|source| {
+        GridGeometry::new(array.rows, array.cols, resolution, origin).map_err(|cause| {
             DemError::Geometry {
                 path: p.clone(),
-                source,
+                cause,
             }
         })?;
     finite_or_nan(
@@ -136,9 +130,9 @@ fn load_npy_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
 
 fn read_sidecar(path: &Path) -> Result<Sidecar, DemError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| DemError::Read {
+    let text = std::fs::read_to_string(path).map_err(|cause| DemError::Read {
         path: p.clone(),
-        source,
+        cause,
     })?;
     serde_json::from_str(&text).map_err(|e| DemError::Sidecar {
         path: p,
@@ -164,9 +158,9 @@ fn finite_or_nan(grid: Grid<f64>, path: &str) -> Result<Grid<f64>, DemError> {
 /// optional `nodata_value`.
 fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, DemError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| DemError::Read {
+    let text = std::fs::read_to_string(path).map_err(|cause| DemError::Read {
         path: p.clone(),
-        source,
+        cause,
     })?;
     let asc_err = |line: usize, what: String| DemError::Asc {
         path: p.clone(),
@@ -283,9 +277,9 @@ fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
         overrides.resolution_m.unwrap_or(cellsize),
         overrides.origin_m.unwrap_or(origin),
     )
-    .map_err(|source| DemError::Geometry {
+    .map_err(|cause| DemError::Geometry {
         path: p.clone(),
-        source,
+        cause,
     })?;
     finite_or_nan(Grid::from_vec(geometry, values).expect("sized above"), &p)
 }
@@ -324,9 +318,9 @@ fn save_npy_with_sidecar(
         origin: geometry.origin_m(),
     };
     let text = serde_json::to_string_pretty(&sidecar).expect("sidecar serialises") + "\n";
-    std::fs::write(&side, text).map_err(|source| DemError::Write {
+    std::fs::write(&side, text).map_err(|cause| DemError::Write {
         path: side.display().to_string(),
-        source,
+        cause,
     })
 }
 

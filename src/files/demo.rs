@@ -17,16 +17,10 @@ pub const DEMO_HEADER: &str = "t,x,y,yaw";
 
 #[derive(Debug, Error)]
 pub enum DemoFileError {
-    #[error("{path}: cannot read: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: cannot write: {source}")]
-    Write {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {cause}")]
+    Read { path: String, cause: std::io::Error },
+    #[error("{path}: cannot write: {cause}")]
+    Write { path: String, cause: std::io::Error },
     #[error("{path}: line {line}: {what}")]
     Line {
         path: String,
@@ -58,9 +52,9 @@ pub struct SetMeta {
 impl SetMeta {
     pub fn load(path: &Path) -> Result<Self, DemoFileError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| DemoFileError::Read {
+        let text = std::fs::read_to_string(path).map_err(|cause| DemoFileError::Read {
             path: p.clone(),
-            source,
+            cause,
         })?;
         serde_json::from_str(&text).map_err(|e| DemoFileError::Meta {
             path: p,
@@ -70,9 +64,9 @@ impl SetMeta {
 
     pub fn save(&self, path: &Path) -> Result<(), DemoFileError> {
         let text = serde_json::to_string_pretty(self).expect("meta serialises") + "\n";
-        std::fs::write(path, text).map_err(|source| DemoFileError::Write {
+        std::fs::write(path, text).map_err(|cause| DemoFileError::Write {
             path: path.display().to_string(),
-            source,
+            cause,
         })
     }
 }
@@ -90,9 +84,9 @@ pub fn write_demo_csv(path: &Path, poses: &[DemoPose]) -> Result<(), DemoFileErr
     for p in poses {
         writeln!(text, "{},{},{},{}", p.t, p.x, p.y, p.yaw).expect("writing to a String");
     }
-    std::fs::write(path, text).map_err(|source| DemoFileError::Write {
+    std::fs::write(path, text).map_err(|cause| DemoFileError::Write {
         path: path.display().to_string(),
-        source,
+        cause,
     })
 }
 
@@ -100,9 +94,9 @@ pub fn write_demo_csv(path: &Path, poses: &[DemoPose]) -> Result<(), DemoFileErr
 /// strictly increasing. Errors name the file and line.
 pub fn read_demo_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| DemoFileError::Read {
+    let text = std::fs::read_to_string(path).map_err(|cause| DemoFileError::Read {
         path: p.clone(),
-        source,
+        cause,
     })?;
     let err = |line: usize, what: String| DemoFileError::Line {
         path: p.clone(),

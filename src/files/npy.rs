@@ -12,16 +12,10 @@ const MAGIC: &[u8; 6] = b"\x93NUMPY";
 
 #[derive(Debug, Error)]
 pub enum NpyError {
-    #[error("{path}: cannot read: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: cannot write: {source}")]
-    Write {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {cause}")]
+    Read { path: String, cause: std::io::Error },
+    #[error("{path}: cannot write: {cause}")]
+    Write { path: String, cause: std::io::Error },
     #[error("{path}: not a .npy file (the first bytes are not \\x93NUMPY)")]
     NotNpy { path: String },
     #[error("{path}: .npy format version {major}.{minor} is not supported (1.0, 2.0 and 3.0 are)")]
@@ -92,9 +86,9 @@ impl Kind {
 /// Read a 2-D `.npy` file. Fortran-ordered files are transposed into row-major order.
 pub fn read_npy(path: &Path) -> Result<NpyArray, NpyError> {
     let p = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| NpyError::Read {
+    let bytes = std::fs::read(path).map_err(|cause| NpyError::Read {
         path: p.clone(),
-        source,
+        cause,
     })?;
     parse_npy(&bytes, &p)
 }
@@ -322,9 +316,9 @@ pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
     let bytes = encode_npy(array);
     std::fs::File::create(path)
         .and_then(|mut f| f.write_all(&bytes))
-        .map_err(|source| NpyError::Write {
+        .map_err(|cause| NpyError::Write {
             path: path.display().to_string(),
-            source,
+            cause,
         })
 }
 

@@ -715,7 +715,8 @@ impl FeatureBins {
         if value.is_nan() {
             return None;
         }
-        let unit = (value / scale).clamp(0.0, 1.0);
+        // A product with the reciprocal: in a loop the division is hoisted out.
+        let unit = (value * (1.0 / scale)).clamp(0.0, 1.0);
         Some(((unit * self.bins as f64) as usize).min(self.bins - 1))
     }
 
