@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use log::warn;
 
 use crate::config::Config;
-use crate::costmap::{CostModel, LethalLimits, state_preference};
+use crate::costmap::{CostModel, LethalLimits, inverse_preference};
 use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
 use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
 use crate::render::{RegionMark, costmap_png, scenario_png};
@@ -157,10 +157,10 @@ pub fn costmap(
     let features = compute_features(&dem, &params);
     let features_ms = t0.elapsed().as_secs_f64() * 1e3;
     let states = bins.state_map(&features);
-    let preference = reward.as_ref().map(|r| state_preference(&r.theta));
+    let factors = reward.as_ref().map(|r| inverse_preference(&r.theta));
     let model = CostModel {
         bins,
-        preference: preference.as_deref(),
+        inverse_preference: factors.as_deref(),
         c_max: config.costmap.c_max,
         unknown_cost: config.costmap.unknown_cost,
         limits: LethalLimits::from_config(&config.robot, &config.costmap),

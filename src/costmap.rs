@@ -5,25 +5,29 @@ use crate::config::{CostmapConfig, RobotConfig};
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureBins, FeatureMaps};
 
-/// The preference of every feature state, in (0, 1], from the reward θ: the
-/// positive, monotone map that eq. 15 inverts. We use
-/// `preference(s) = exp(θ_s − max θ)`: positive, 1 for the most preferred
-/// state, strictly increasing in θ_s, so the inverse exists and a more
-/// preferred state always costs less. Differences of θ keep their meaning
-/// (a state one nat less rewarded costs e times more).
-pub fn state_preference(theta: &[f64]) -> Vec<f64> {
+/// R_θ⁻¹ of every feature state, the factor eq. 15 multiplies γ + ω by.
+///
+/// The reward is first mapped to a positive, monotone preference in (0, 1]:
+/// `preference(s) = exp(θ_s − max θ)`, 1 for the most preferred state and
+/// strictly increasing in θ_s, so its inverse exists and a more preferred
+/// state always costs less. Differences of θ keep their meaning: a state one
+/// nat less rewarded costs e times more. This returns the inverse,
+/// `exp(max θ − θ_s)` ≥ 1, so that building a cost map multiplies instead of
+/// dividing.
+pub fn inverse_preference(theta: &[f64]) -> Vec<f64> {
     let max = theta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    theta.iter().map(|t| (t - max).exp()).collect()
+    theta.iter().map(|t| (max - t).exp()).collect()
 }
 
-/// Cost of one cell, eq. 15: C = (γ + ω) · R⁻¹(s), with R⁻¹ = 1 / preference.
-/// Without a learned reward every preference is 1 and this is the paper's
-/// geometric cost γ + ω.
-pub fn risk_cost(slope_rad: f64, roughness: f64, preference: f64) -> f64 {
-    (slope_rad + roughness) / preference
+/// Cost of one cell, eq. 15: C = (γ + ω) · R⁻¹(s). Without a learned reward
+/// R⁻¹ is 1 and this is the paper's geometric cost γ + ω.
+#[inline(always)]
+pub fn risk_cost(slope_rad: f64, roughness: f64, inverse_preference: f64) -> f64 {
+    (slope_rad + roughness) * inverse_preference
 }
 
 /// Eq. 16: a cell whose cost exceeds C_max is lethal (+∞).
+#[inline(always)]
 pub fn apply_lethal_threshold(cost: f64, c_max: f64) -> f64 {
     if cost > c_max { f64::INFINITY } else { cost }
 }
@@ -46,6 +50,7 @@ impl LethalLimits {
     }
 
     /// Whether a cell with these features breaks a geometric limit. NaN never does.
+    #[inline(always)]
     pub fn is_lethal(&self, slope_rad: f64, step_m: f64) -> bool {
         self.max_slope_rad.is_some_and(|m| slope_rad > m)
             || self.max_step_m.is_some_and(|m| step_m > m)
@@ -56,8 +61,8 @@ impl LethalLimits {
 #[derive(Debug, Clone, Copy)]
 pub struct CostModel<'a> {
     pub bins: FeatureBins,
-    /// Preference per feature state ([`state_preference`]); `None`: geometric cost.
-    pub preference: Option<&'a [f64]>,
+    /// R_θ⁻¹ per feature state ([`inverse_preference`]); `None`: geometric cost.
+    pub inverse_preference: Option<&'a [f64]>,
     /// C_max of eq. 16.
     pub c_max: f64,
     /// Cost of cells whose features are unknown.
@@ -68,32 +73,77 @@ pub struct CostModel<'a> {
 impl CostModel<'_> {
     /// Cost of one cell (+∞ lethal, `unknown_cost` where features are NaN).
     pub fn cell_cost(&self, slope_rad: f64, roughness: f64, step_m: f64) -> f64 {
-        if self.limits.is_lethal(slope_rad, step_m) {
-            return f64::INFINITY;
-        }
-        let Some(state) = self.bins.feature_state(slope_rad, roughness) else {
-            return self.unknown_cost;
+        let factor = self.factor_of(slope_rad, roughness);
+        self.cost_with_factor(slope_rad, roughness, step_m, factor)
+    }
+
+    /// R_θ⁻¹ of the cell's feature state; 1 without a reward, any value for unknown cells.
+    #[inline(always)]
+    fn factor_of(&self, slope_rad: f64, roughness: f64) -> f64 {
+        self.inverse_preference.map_or(1.0, |p| {
+            p[self.bins.feature_state(slope_rad, roughness).unwrap_or(0)]
+        })
+    }
+
+    /// The one rule of a cell's cost, given its R_θ⁻¹: unknown, eq. 15 with
+    /// eq. 16, then the geometric limits over everything.
+    #[inline(always)]
+    fn cost_with_factor(&self, slope_rad: f64, roughness: f64, step_m: f64, factor: f64) -> f64 {
+        let cost = if slope_rad.is_nan() || roughness.is_nan() {
+            self.unknown_cost
+        } else {
+            apply_lethal_threshold(risk_cost(slope_rad, roughness, factor), self.c_max)
         };
-        let preference = self.preference.map_or(1.0, |p| p[state]);
-        apply_lethal_threshold(risk_cost(slope_rad, roughness, preference), self.c_max)
+        if self.limits.is_lethal(slope_rad, step_m) {
+            f64::INFINITY
+        } else {
+            cost
+        }
     }
 
     /// The cost of every cell into `out` (same geometry); allocates nothing.
-    #[inline(never)]
     pub fn cost_map_into(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
         assert_eq!(
             features.slope_rad.geometry(),
             out.geometry(),
             "cost map must match the features"
         );
-        let cells = features
-            .slope_rad
-            .data()
-            .iter()
-            .zip(features.roughness.data())
-            .zip(features.step_m.data());
-        for (c, ((&g, &w), &s)) in out.data_mut().iter_mut().zip(cells) {
-            *c = self.cell_cost(g, w, s);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has just been checked to support AVX2.
+            unsafe { self.cost_map_avx2(features, out) };
+            return;
+        }
+        self.cost_map_portable(features, out);
+    }
+
+    /// The same loop compiled for AVX2 (vector conversions and gathers);
+    /// bit-identical results.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn cost_map_avx2(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
+        self.cost_map_portable(features, out);
+    }
+
+    #[inline(always)]
+    fn cost_map_portable(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
+        // Two copies of the loop: without a reward it needs no feature state.
+        match self.inverse_preference {
+            None => self.fill(features, out, |_, _| 1.0),
+            Some(_) => self.fill(features, out, |g, w| self.factor_of(g, w)),
+        }
+    }
+
+    #[inline(always)]
+    fn fill(&self, features: &FeatureMaps, out: &mut Grid<f64>, factor: impl Fn(f64, f64) -> f64) {
+        let n = out.data().len();
+        let (g, w, s) = (
+            &features.slope_rad.data()[..n],
+            &features.roughness.data()[..n],
+            &features.step_m.data()[..n],
+        );
+        for (i, c) in out.data_mut().iter_mut().enumerate() {
+            *c = self.cost_with_factor(g[i], w[i], s[i], factor(g[i], w[i]));
         }
     }
 
@@ -108,14 +158,14 @@ impl CostModel<'_> {
 mod tests {
     use super::*;
 
-    fn model(preference: Option<&[f64]>) -> CostModel<'_> {
+    fn model(inverse_preference: Option<&[f64]>) -> CostModel<'_> {
         CostModel {
             bins: FeatureBins {
                 bins: 2,
                 slope_scale_rad: 1.0,
                 roughness_scale: 1.0,
             },
-            preference,
+            inverse_preference,
             c_max: 1.0,
             unknown_cost: 0.75,
             limits: LethalLimits {
@@ -149,9 +199,10 @@ mod tests {
 
     #[test]
     fn preferred_states_cost_less() {
-        let pref = state_preference(&[0.0, -1.0, 2.0, 2.0]);
+        let pref = inverse_preference(&[0.0, -1.0, 2.0, 2.0]);
         assert_eq!(pref[2], 1.0);
-        assert!(pref.iter().all(|&p| p > 0.0 && p <= 1.0));
+        assert!(pref.iter().all(|&p| p >= 1.0));
+        assert!(pref[1] > pref[0], "less reward, higher cost factor");
         let mut m = model(Some(&pref));
         m.c_max = 10.0;
         // Same features, state 0 (θ=0) vs. a state with higher θ costs less.

@@ -126,7 +126,53 @@ pub struct FeatureMaps {
     pub step_m: Grid<f64>,
 }
 
+/// Rows of feature maps to be computed: whole rows from `first_row` on.
+#[derive(Debug)]
+pub struct FeatureRowsMut<'a> {
+    pub first_row: usize,
+    pub slope_rad: &'a mut [f64],
+    pub roughness: &'a mut [f64],
+    pub step_m: &'a mut [f64],
+}
+
+/// Rows computed as one piece; the unit of [`FeatureWorkspace::compute_rows`].
+pub const BAND_ROWS: usize = 32;
+
 impl FeatureMaps {
+    /// All rows, to compute in one call.
+    pub fn all_rows_mut(&mut self) -> FeatureRowsMut<'_> {
+        FeatureRowsMut {
+            first_row: 0,
+            slope_rad: self.slope_rad.data_mut(),
+            roughness: self.roughness.data_mut(),
+            step_m: self.step_m.data_mut(),
+        }
+    }
+
+    /// Rows before and from `row`, to compute apart (for example on two threads).
+    pub fn split_rows_mut(&mut self, row: usize) -> (FeatureRowsMut<'_>, FeatureRowsMut<'_>) {
+        let (rows, cols) = (self.slope_rad.rows(), self.slope_rad.cols());
+        let row = row.min(rows);
+        let at = row * cols;
+        let (s0, s1) = self.slope_rad.data_mut().split_at_mut(at);
+        let (r0, r1) = self.roughness.data_mut().split_at_mut(at);
+        let (t0, t1) = self.step_m.data_mut().split_at_mut(at);
+        (
+            FeatureRowsMut {
+                first_row: 0,
+                slope_rad: s0,
+                roughness: r0,
+                step_m: t0,
+            },
+            FeatureRowsMut {
+                first_row: row,
+                slope_rad: s1,
+                roughness: r1,
+                step_m: t1,
+            },
+        )
+    }
+
     /// Maps of NaN on `geometry`, to be filled by [`FeatureWorkspace::compute`].
     pub fn unknown(geometry: GridGeometry) -> Self {
         Self {
@@ -271,28 +317,56 @@ impl FeatureWorkspace {
             out.slope_rad.geometry(),
             "feature maps must match the DEM"
         );
+        self.compute_rows(dem, params, out.all_rows_mut());
+    }
+
+    /// Compute the features of the rows `out` covers. Rows are computed in
+    /// bands of [`BAND_ROWS`], each from the DEM alone, so the result of a
+    /// cell does not depend on which other rows are computed with it: a part
+    /// computed alone (another thread's half, a region recomputed after an
+    /// update) is bit-identical to the same rows of a full computation.
+    /// `out.first_row` must therefore be a multiple of [`BAND_ROWS`].
+    pub fn compute_rows(
+        &mut self,
+        dem: &Grid<f64>,
+        params: &FeatureParams,
+        mut out: FeatureRowsMut<'_>,
+    ) {
+        let cols = dem.cols();
         assert!(
             params.window_cells % 2 == 1 && params.window_cells / 2 <= MAX_HALF_WINDOW,
             "window_cells = {} must be odd and at most {} (validated with the configuration)",
             params.window_cells,
             2 * MAX_HALF_WINDOW + 1
         );
-        if self.cols != dem.cols() {
-            *self = Self::new(dem.cols());
+        assert_eq!(
+            out.first_row % BAND_ROWS,
+            0,
+            "rows must start on a band boundary"
+        );
+        assert!(
+            out.slope_rad.len() == out.roughness.len()
+                && out.slope_rad.len() == out.step_m.len()
+                && out.slope_rad.len() % cols == 0
+                && out.first_row + out.slope_rad.len() / cols <= dem.rows(),
+            "output rows must be whole rows of the DEM"
+        );
+        if self.cols != cols {
+            *self = Self::new(cols);
         }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has just been checked to support AVX-512F.
-            unsafe { self.compute_avx512(dem, params, out) };
+            unsafe { self.compute_avx512(dem, params, &mut out) };
             return;
         }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has just been checked to support AVX2.
-            unsafe { self.compute_avx2(dem, params, out) };
+            unsafe { self.compute_avx2(dem, params, &mut out) };
             return;
         }
-        self.compute_portable(dem, params, out);
+        self.compute_portable(dem, params, &mut out);
     }
 
     /// The same code compiled for AVX2: four lanes per vector instead of two.
@@ -303,7 +377,7 @@ impl FeatureWorkspace {
         &mut self,
         dem: &Grid<f64>,
         params: &FeatureParams,
-        out: &mut FeatureMaps,
+        out: &mut FeatureRowsMut<'_>,
     ) {
         self.compute_portable(dem, params, out);
     }
@@ -315,22 +389,50 @@ impl FeatureWorkspace {
         &mut self,
         dem: &Grid<f64>,
         params: &FeatureParams,
-        out: &mut FeatureMaps,
+        out: &mut FeatureRowsMut<'_>,
     ) {
         self.compute_portable(dem, params, out);
     }
 
     #[inline(always)]
-    fn compute_portable(&mut self, dem: &Grid<f64>, params: &FeatureParams, out: &mut FeatureMaps) {
-        self.plane_features(dem, params, out);
-        step_height_into(dem, &mut out.step_m);
+    fn compute_portable(
+        &mut self,
+        dem: &Grid<f64>,
+        params: &FeatureParams,
+        out: &mut FeatureRowsMut<'_>,
+    ) {
+        let cols = dem.cols();
+        let rows = out.slope_rad.len() / cols;
+        for start in (0..rows).step_by(BAND_ROWS) {
+            let end = (start + BAND_ROWS).min(rows);
+            let first = out.first_row + start;
+            let cells = start * cols..end * cols;
+            self.plane_features_band(
+                dem,
+                params,
+                first..out.first_row + end,
+                &mut out.slope_rad[cells.clone()],
+                &mut out.roughness[cells.clone()],
+            );
+            step_height_rows(dem, first, &mut out.step_m[cells]);
+        }
     }
 
+    /// Slope and roughness of the DEM rows `band` into `slope` / `rough` (those rows only).
     #[inline(always)]
-    fn plane_features(&mut self, dem: &Grid<f64>, params: &FeatureParams, out: &mut FeatureMaps) {
+    fn plane_features_band(
+        &mut self,
+        dem: &Grid<f64>,
+        params: &FeatureParams,
+        band: std::ops::Range<usize>,
+        slope_out: &mut [f64],
+        rough_out: &mut [f64],
+    ) {
         let (rows, cols) = (dem.rows(), dem.cols());
         let h = params.window_cells / 2;
-        let z_ref = mean_height(dem.data());
+        // Everything the band reads, and nothing else, decides its result.
+        let read = band.start.saturating_sub(h)..(band.end + h).min(rows);
+        let z_ref = mean_height(&dem.data()[read.start * cols..read.end * cols]);
         {
             let acc = &mut self.vertical;
             for v in [
@@ -343,9 +445,9 @@ impl FeatureWorkspace {
             ] {
                 v.fill(0.0);
             }
-            // Window of output row 0: rows 0..=h, at offsets v = row.
-            for r in 0..=h.min(rows - 1) {
-                let v = r as f64;
+            // Window of the band's first row: rows within h of it, at offsets v = row − first.
+            for r in read.start..=(band.start + h).min(rows - 1) {
+                let v = r as f64 - band.start as f64;
                 for (c, &z) in dem.row(r).iter().enumerate() {
                     let (m, dz) = masked(z, z_ref);
                     acc.m0[c] += m;
@@ -357,13 +459,13 @@ impl FeatureWorkspace {
                 }
             }
         }
-        let mut first = 0;
-        while first < rows {
-            let in_block = LANES.min(rows - first);
+        let mut first = band.start;
+        while first < band.end {
+            let in_block = LANES.min(band.end - first);
             let acc = &mut self.vertical;
             for lane in 0..LANES {
                 let r = first + lane;
-                if lane < in_block && r > 0 {
+                if lane < in_block && r > band.start {
                     // Slide from centre row r−1 to r: row r−1−h leaves at offset
                     // −h−1, row r+h enters at offset h.
                     let none = &self.nan_row[..];
@@ -403,12 +505,12 @@ impl FeatureWorkspace {
             }
             self.block_features(dem.geometry().resolution_m(), h, params);
             for lane in 0..in_block {
-                let r = first + lane;
-                let slope_row = &mut out.slope_rad.data_mut()[r * cols..(r + 1) * cols];
+                let at = (first - band.start + lane) * cols;
+                let slope_row = &mut slope_out[at..at + cols];
                 for (o, s) in slope_row.iter_mut().zip(self.slope.chunks_exact(LANES)) {
                     *o = s[lane];
                 }
-                let rough_row = &mut out.roughness.data_mut()[r * cols..(r + 1) * cols];
+                let rough_row = &mut rough_out[at..at + cols];
                 for (o, w) in rough_row.iter_mut().zip(self.roughness.chunks_exact(LANES)) {
                     *o = w[lane];
                 }
@@ -626,6 +728,12 @@ fn slide_down(acc: &mut VerticalMoments, leaving: &[f64], entering: &[f64], h: u
 /// over whole rows (vector code); the border ring takes the bounds-checked one.
 #[inline(always)]
 pub fn step_height_into(dem: &Grid<f64>, out: &mut Grid<f64>) {
+    step_height_rows(dem, 0, out.data_mut());
+}
+
+/// [`step_height_into`] for the DEM rows from `first_row` that `out` covers.
+#[inline(always)]
+fn step_height_rows(dem: &Grid<f64>, first_row: usize, out: &mut [f64]) {
     #[inline(always)]
     fn raise(best: f64, d: f64) -> f64 {
         if d > best { d } else { best }
@@ -636,7 +744,6 @@ pub fn step_height_into(dem: &Grid<f64>, out: &mut Grid<f64>) {
     }
     let (rows, cols) = (dem.rows(), dem.cols());
     let z = dem.data();
-    let o = out.data_mut();
     let border = |r: usize, c: usize| {
         let zc = z[r * cols + c];
         let mut best = -1.0;
@@ -649,10 +756,11 @@ pub fn step_height_into(dem: &Grid<f64>, out: &mut Grid<f64>) {
         }
         finish(best)
     };
-    for r in 0..rows {
+    for (i, here) in out.chunks_exact_mut(cols).enumerate() {
+        let r = first_row + i;
         if r == 0 || r + 1 == rows || cols < 3 {
-            for c in 0..cols {
-                o[r * cols + c] = border(r, c);
+            for (c, o) in here.iter_mut().enumerate() {
+                *o = border(r, c);
             }
             continue;
         }
@@ -662,7 +770,7 @@ pub fn step_height_into(dem: &Grid<f64>, out: &mut Grid<f64>) {
             &z[r * cols..][..cols],
             &z[(r + 1) * cols..][..cols],
         );
-        let here = &mut o[r * cols..][..cols];
+        let here = &mut here[..cols];
         for c in 1..cols - 1 {
             let zc = row[c];
             let mut best = -1.0;
@@ -711,16 +819,18 @@ impl FeatureBins {
 
     /// Interval index of a feature value scaled by `scale` to [0, 1]
     /// (saturating): intervals [0, 1/k), …, [(k−1)/k, 1]. `None` for NaN.
+    #[inline(always)]
     pub fn bin(&self, value: f64, scale: f64) -> Option<usize> {
-        if value.is_nan() {
-            return None;
-        }
         // A product with the reciprocal: in a loop the division is hoisted out.
+        // Computed before the NaN test so that cost-map loops stay branch-free.
         let unit = (value * (1.0 / scale)).clamp(0.0, 1.0);
-        Some(((unit * self.bins as f64) as usize).min(self.bins - 1))
+        // Through i32: float → u64 conversion is slow on x86-64 (k ≤ 64 fits anyway).
+        let bin = ((unit * self.bins as f64) as i32 as usize).min(self.bins - 1);
+        (!value.is_nan()).then_some(bin)
     }
 
     /// Feature state s = bγ·k + bω of a cell, `None` (unknown) if either feature is NaN.
+    #[inline(always)]
     pub fn feature_state(&self, slope_rad: f64, roughness: f64) -> Option<usize> {
         let bg = self.bin(slope_rad, self.slope_scale_rad)?;
         let bw = self.bin(roughness, self.roughness_scale)?;
@@ -833,7 +943,7 @@ mod tests {
         };
         let mut ws = FeatureWorkspace::new(d.cols());
         let mut portable = FeatureMaps::unknown(*d.geometry());
-        ws.compute_portable(&d, &p, &mut portable);
+        ws.compute_portable(&d, &p, &mut portable.all_rows_mut());
         let mut dispatched = FeatureMaps::unknown(*d.geometry());
         ws.compute(&d, &p, &mut dispatched);
         assert_eq!(bits(&portable), bits(&dispatched));
@@ -841,8 +951,33 @@ mod tests {
         if std::arch::is_x86_feature_detected!("avx2") {
             let mut avx2 = FeatureMaps::unknown(*d.geometry());
             // SAFETY: checked just above.
-            unsafe { ws.compute_avx2(&d, &p, &mut avx2) };
+            unsafe { ws.compute_avx2(&d, &p, &mut avx2.all_rows_mut()) };
             assert_eq!(bits(&portable), bits(&avx2));
+        }
+    }
+
+    /// Rows computed apart, in two calls as two threads would, equal the
+    /// same rows of one full computation, to the bit.
+    #[test]
+    fn bands_computed_apart_equal_the_whole() {
+        let mut d = dem(3 * BAND_ROWS + 5, 23, |x, y| (2.0 * x).cos() * y + 0.1 * x);
+        for i in (3..d.data().len()).step_by(11) {
+            d.data_mut()[i] = f64::NAN;
+        }
+        let p = params(9, RoughnessKind::Std);
+        let whole = compute_features(&d, &p);
+        let mut parts = FeatureMaps::unknown(*d.geometry());
+        let (a, b) = parts.split_rows_mut(2 * BAND_ROWS);
+        let mut ws = FeatureWorkspace::new(d.cols());
+        ws.compute_rows(&d, &p, b);
+        ws.compute_rows(&d, &p, a);
+        for (x, y) in [
+            (&whole.slope_rad, &parts.slope_rad),
+            (&whole.roughness, &parts.roughness),
+            (&whole.step_m, &parts.step_m),
+        ] {
+            let bits = |g: &Grid<f64>| g.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(x), bits(y));
         }
     }
 
