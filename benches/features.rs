@@ -44,7 +44,11 @@ fn features(c: &mut Criterion) {
         inverse_preference: None,
         c_max: config.costmap.c_max,
         unknown_cost: config.costmap.unknown_cost,
-        limits: LethalLimits::from_config(&config.robot, &config.costmap),
+        limits: LethalLimits::from_config(
+            &config.robot,
+            &config.costmap,
+            dem.geometry().resolution_m(),
+        ),
     };
     // Real features, not whatever an earlier (perhaps filtered-out) bench left.
     ws.compute(dem, &config.feature_params(), &mut out);

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use log::warn;
 
 use crate::config::Config;
@@ -41,9 +41,9 @@ pub fn scenario(
     out_dir: &Path,
 ) -> Result<ScenarioSummary> {
     let count = demos.unwrap_or(config.demonstrator.demos);
-    if count == 0 {
-        bail!("--demos 0: a demonstration set needs at least one demonstration");
-    }
+    let mut checked = config.demonstrator.clone();
+    checked.demos = count;
+    checked.validate("--demos")?;
     create_dir(out_dir)?;
     let s = generate(name, seed, config);
     let truth = ground_truth(&s.truth, config);
@@ -113,15 +113,57 @@ pub fn scenario(
     })
 }
 
+/// The feature settings in which a reward differs from the configuration, as `key: reward (config)`.
+fn feature_setting_differences(r: &Reward, config: &Config) -> Vec<String> {
+    let f = &config.features;
+    let mut out = Vec::new();
+    let mut differ = |key: &str, reward: String, configured: String| {
+        if reward != configured {
+            out.push(format!("{key} = {reward} (configuration: {configured})"));
+        }
+    };
+    differ(
+        "window_cells",
+        r.window_cells.to_string(),
+        f.window_cells.to_string(),
+    );
+    differ("bins", r.bins.to_string(), f.bins.to_string());
+    differ(
+        "slope_scale_rad",
+        r.slope_scale_rad.to_string(),
+        f.slope_scale_rad.to_string(),
+    );
+    differ(
+        "roughness_scale",
+        r.roughness_scale.to_string(),
+        f.roughness_scale.to_string(),
+    );
+    differ(
+        "roughness",
+        format!("{:?}", r.roughness),
+        format!("{:?}", f.roughness),
+    );
+    differ(
+        "wheel_diameter_m",
+        r.wheel_diameter_m.to_string(),
+        config.robot.wheel_diameter_m.to_string(),
+    );
+    out
+}
+
 /// What `ridgeline costmap` computed.
 #[derive(Debug)]
 pub struct CostmapSummary {
     pub rows: usize,
     pub cols: usize,
-    pub known: usize,
+    /// Cells with a finite cost from known features.
+    pub traversable: usize,
+    /// Cells of infinite cost (eq. 16 or a geometric limit).
     pub lethal: usize,
+    /// Cells whose features are unknown and that no limit makes lethal.
     pub unknown: usize,
-    pub max_finite_cost: f64,
+    /// Lowest and highest cost of the traversable cells, if there are any.
+    pub cost_range: Option<(f64, f64)>,
     pub features_ms: f64,
     pub learned: bool,
     pub files: Vec<PathBuf>,
@@ -139,13 +181,12 @@ pub fn costmap(
     let reward = reward_path.map(Reward::load).transpose()?;
     let (params, bins) = match &reward {
         Some(r) => {
-            if r.feature_params() != config.feature_params()
-                || r.feature_bins() != config.feature_bins()
-            {
+            let differences = feature_setting_differences(r, config);
+            if !differences.is_empty() {
                 warn!(
-                    "the reward was learned with other feature settings than the configuration; \
-                     using the reward's (N = {}, k = {}, d = {} m)",
-                    r.window_cells, r.bins, r.wheel_diameter_m
+                    "the reward was learned with other feature settings than the configuration's; \
+                     using the reward's: {}",
+                    differences.join(", ")
                 );
             }
             (r.feature_params(), r.feature_bins())
@@ -163,10 +204,25 @@ pub fn costmap(
         inverse_preference: factors.as_deref(),
         c_max: config.costmap.c_max,
         unknown_cost: config.costmap.unknown_cost,
-        limits: LethalLimits::from_config(&config.robot, &config.costmap),
+        limits: LethalLimits::from_config(
+            &config.robot,
+            &config.costmap,
+            dem.geometry().resolution_m(),
+        ),
     };
     let cost = model.cost_map(&features);
-    let unknown: Grid<bool> = states.map(|&s| s < 0);
+    // Lethal wins over unknown: a cell whose window is too sparse for a plane
+    // but whose step to a neighbour is too tall is lethal, and drawn so.
+    let unknown: Grid<bool> = Grid::from_vec(
+        *cost.geometry(),
+        states
+            .data()
+            .iter()
+            .zip(cost.data())
+            .map(|(&s, c)| s < 0 && c.is_finite())
+            .collect(),
+    )
+    .expect("same geometry");
 
     let mut files = Vec::new();
     for (name, grid) in [
@@ -192,19 +248,24 @@ pub fn costmap(
 
     let n_unknown = unknown.data().iter().filter(|&&u| u).count();
     let lethal = cost.data().iter().filter(|c| c.is_infinite()).count();
-    let max_finite_cost = cost
+    let traversable = cost
         .data()
         .iter()
-        .copied()
-        .filter(|c| c.is_finite())
-        .fold(0.0, f64::max);
+        .zip(states.data())
+        .filter(|(c, s)| c.is_finite() && **s >= 0)
+        .map(|(c, _)| *c);
+    let cost_range = traversable
+        .clone()
+        .fold(None, |range: Option<(f64, f64)>, c| {
+            Some(range.map_or((c, c), |(lo, hi)| (lo.min(c), hi.max(c))))
+        });
     Ok(CostmapSummary {
         rows: dem.rows(),
         cols: dem.cols(),
-        known: dem.geometry().len() - n_unknown,
+        traversable: traversable.count(),
         lethal,
         unknown: n_unknown,
-        max_finite_cost,
+        cost_range,
         features_ms,
         learned: reward.is_some(),
         files,

@@ -11,7 +11,9 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::terrain::features::{FeatureBins, FeatureParams, RoughnessKind};
+use crate::terrain::features::{
+    BINS_RANGE, FeatureBins, FeatureParams, RoughnessKind, window_cells_valid,
+};
 
 #[derive(Debug, Error)]
 pub enum ConfigError {
@@ -30,9 +32,19 @@ pub enum ConfigError {
 
 /// TOML text of one value, as the default file shows it.
 fn toml_value<T: Serialize>(value: &T) -> String {
-    toml::Value::try_from(value)
-        .map(|v| v.to_string())
-        .unwrap_or_else(|e| format!("\"<unprintable: {e}>\""))
+    match toml::Value::try_from(value) {
+        Ok(toml::Value::Float(f)) if f.is_finite() => {
+            let text = crate::terrain::short(f);
+            // TOML needs a decimal point or an exponent in a float.
+            if text.contains(['.', 'e']) {
+                text
+            } else {
+                format!("{text}.0")
+            }
+        }
+        Ok(v) => v.to_string(),
+        Err(e) => format!("\"<unprintable: {e}>\""),
+    }
 }
 
 macro_rules! config_section {
@@ -105,9 +117,9 @@ config_section! {
         /// Steepest slope the robot climbs without tipping (rad; 0.5236 = 30°).
         pub max_slope_rad: f64 = FRAC_PI_6, valid if |v| *v > 0.0 && *v < FRAC_PI_2, "0 < slope < π/2";
         /// Footprint length along the robot's x axis (m).
-        pub length_m: f64 = 0.93, valid if positive, "> 0";
+        pub length_m: f64 = 0.93, valid if |v| *v > 0.0 && *v < 10.0, "0 < length < 10";
         /// Footprint width along the robot's y axis (m).
-        pub width_m: f64 = 0.70, valid if positive, "> 0";
+        pub width_m: f64 = 0.70, valid if |v| *v > 0.0 && *v < 10.0, "0 < width < 10";
     }
 }
 
@@ -115,12 +127,12 @@ config_section! {
     /// Terrain features (eq. 3, 4) and their binning into the k² feature states.
     pub struct FeatureConfig in "features" {
         /// Window side N in cells for the plane fit (odd).
-        pub window_cells: usize = 5, valid if |n| *n % 2 == 1 && (3..=51).contains(n), "odd, 3 ≤ N ≤ 51";
+        pub window_cells: usize = 5, valid if |n| window_cells_valid(*n), "odd, 3 ≤ N ≤ 51";
         /// Roughness form: "std" (the paper's eq. 4, std about the window mean) or
         /// "plane_residual" (RMS residual about the fitted plane, zero on smooth inclines).
         pub roughness: RoughnessKind = RoughnessKind::Std, valid if |_| true, "\"std\" or \"plane_residual\"";
         /// Number of intervals k per feature; there are k² feature states.
-        pub bins: usize = 10, valid if |k| (2..=64).contains(k), "2 ≤ k ≤ 64";
+        pub bins: usize = 10, valid if |k| BINS_RANGE.contains(k), "2 ≤ k ≤ 64";
         /// Slope that maps to 1 on the [0, 1] feature scale (rad; 0.7854 = 45°); steeper saturates.
         pub slope_scale_rad: f64 = FRAC_PI_4, valid if positive, "> 0";
         /// Roughness that maps to 1 on the [0, 1] feature scale (dimensionless); rougher saturates.
@@ -147,11 +159,11 @@ config_section! {
     /// demonstrate, never given to the learner.
     pub struct GroundTruthConfig in "ground_truth" {
         /// Cost per metre on flat, smooth ground.
-        pub base_cost_per_m: f64 = 1.0, valid if positive, "> 0";
+        pub base_cost_per_m: f64 = 1.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < c ≤ 1e6";
         /// Weight of tip-over risk, (slope / robot.max_slope_rad)², per metre.
-        pub tip_weight: f64 = 12.0, valid if |v| *v >= 0.0 && v.is_finite(), "≥ 0";
+        pub tip_weight: f64 = 12.0, valid if |v| (0.0..=1e6).contains(v), "0 ≤ w ≤ 1e6";
         /// Weight of wheel-scale roughness, (plane-residual std / wheel diameter) / 0.1, per metre.
-        pub roughness_weight: f64 = 6.0, valid if |v| *v >= 0.0 && v.is_finite(), "≥ 0";
+        pub roughness_weight: f64 = 6.0, valid if |v| (0.0..=1e6).contains(v), "0 ≤ w ≤ 1e6";
     }
 }
 
@@ -162,7 +174,7 @@ config_section! {
         pub demos: usize = 20, valid if |n| (1..=1000).contains(n), "1 ≤ n ≤ 1000";
         /// Boltzmann temperature of each move's choice, in units of true cost
         /// (a 0.1 m move on flat ground costs 0.1; higher: more wandering).
-        pub temperature: f64 = 0.03, valid if positive, "> 0";
+        pub temperature: f64 = 0.03, valid if |v| *v > 0.0 && *v <= 10.0, "0 < T ≤ 10";
         /// Amplitude of each demonstrator's personal cost perturbation (relative, 0 = none).
         pub preference_noise: f64 = 0.3, valid if |v| (0.0..=2.0).contains(v), "0 ≤ a ≤ 2";
         /// Length over which the driven line is smoothed (m).

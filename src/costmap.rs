@@ -13,11 +13,20 @@ use crate::terrain::features::{FeatureBins, FeatureMaps};
 /// state always costs less. Differences of θ keep their meaning: a state one
 /// nat less rewarded costs e times more. This returns the inverse,
 /// `exp(max θ − θ_s)` ≥ 1, so that building a cost map multiplies instead of
-/// dividing.
+/// dividing. It is capped at `f64::MAX` so that (γ + ω) = 0 never meets an
+/// infinite factor (0 · ∞ is NaN); a reward file whose θ spans more than
+/// [`MAX_THETA_SPAN`] is refused before it gets here.
 pub fn inverse_preference(theta: &[f64]) -> Vec<f64> {
     let max = theta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    theta.iter().map(|t| (max - t).exp()).collect()
+    theta
+        .iter()
+        .map(|t| (max - t).exp().min(f64::MAX))
+        .collect()
 }
+
+/// Largest max θ − min θ (nats) a reward may span: beyond it exp() overflows
+/// and the least preferred states would have no finite cost factor.
+pub const MAX_THETA_SPAN: f64 = 700.0;
 
 /// Cost of one cell, eq. 15: C = (γ + ω) · R⁻¹(s). Without a learned reward
 /// R⁻¹ is 1 and this is the paper's geometric cost γ + ω.
@@ -32,20 +41,55 @@ pub fn apply_lethal_threshold(cost: f64, c_max: f64) -> f64 {
     if cost > c_max { f64::INFINITY } else { cost }
 }
 
+/// Why a cell is impassable whatever the reward says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Hazard {
+    /// A step taller than the ground clearance.
+    Step,
+    /// A slope above the robot's tip-over limit.
+    TipOver,
+}
+
 /// Geometric limits that make a cell lethal regardless of the reward.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LethalLimits {
     /// Steepest climbable slope (rad), `None` if the rule is off.
     pub max_slope_rad: Option<f64>,
-    /// Tallest passable step (m), `None` if the rule is off.
+    /// Largest height change to a neighbour that is not a step (m), `None`
+    /// if the rule is off: see [`LethalLimits::from_config`].
     pub max_step_m: Option<f64>,
 }
 
 impl LethalLimits {
-    pub fn from_config(robot: &RobotConfig, costmap: &CostmapConfig) -> Self {
+    /// The limits of a robot on a map of `resolution_m`.
+    ///
+    /// A height change between neighbouring cells is a step when it is taller
+    /// than the ground clearance *and* steeper than a climbable slope over the
+    /// distance between the cells (√2·resolution at most): on a coarse map a
+    /// smooth incline also changes height by more than the clearance from cell
+    /// to cell, and that is the slope rule's business. At 0.1 m the second
+    /// condition allows 0.08 m and the rule is the clearance alone; on maps
+    /// coarser than clearance / (√2·tan γ_max) ≈ 0.17 m a step and a steep
+    /// ramp cannot be told apart, and steps are judged as slopes.
+    pub fn from_config(robot: &RobotConfig, costmap: &CostmapConfig, resolution_m: f64) -> Self {
+        let climbable_rise_m = std::f64::consts::SQRT_2 * resolution_m * robot.max_slope_rad.tan();
         Self {
             max_slope_rad: costmap.lethal_slope.then_some(robot.max_slope_rad),
-            max_step_m: costmap.lethal_step.then_some(robot.ground_clearance_m),
+            max_step_m: costmap
+                .lethal_step
+                .then_some(robot.ground_clearance_m.max(climbable_rise_m)),
+        }
+    }
+
+    /// Which limit a cell with these features breaks, if any; a step first. NaN breaks none.
+    #[inline(always)]
+    pub fn hazard(&self, slope_rad: f64, step_m: f64) -> Option<Hazard> {
+        if self.max_step_m.is_some_and(|m| step_m > m) {
+            Some(Hazard::Step)
+        } else if self.max_slope_rad.is_some_and(|m| slope_rad > m) {
+            Some(Hazard::TipOver)
+        } else {
+            None
         }
     }
 
@@ -86,7 +130,9 @@ impl CostModel<'_> {
     }
 
     /// The one rule of a cell's cost, given its R_θ⁻¹: unknown, eq. 15 with
-    /// eq. 16, then the geometric limits over everything.
+    /// eq. 16, then the geometric limits over everything (a cell whose window
+    /// is too sparse for a plane but whose step to a neighbour is known to be
+    /// too tall is lethal, not unknown).
     #[inline(always)]
     fn cost_with_factor(&self, slope_rad: f64, roughness: f64, step_m: f64, factor: f64) -> f64 {
         let cost = if slope_rad.is_nan() || roughness.is_nan() {
@@ -195,6 +241,31 @@ mod tests {
             max_step_m: None,
         };
         assert!(off.cell_cost(0.51, 0.0, 0.14).is_finite());
+    }
+
+    #[test]
+    fn steps_are_steps_only_where_a_slope_could_not_make_them() {
+        let (robot, costmap) = (RobotConfig::default(), CostmapConfig::default());
+        let fine = LethalLimits::from_config(&robot, &costmap, 0.1);
+        assert_eq!(fine.max_step_m, Some(robot.ground_clearance_m));
+        assert_eq!(fine.hazard(0.1, 0.18), Some(Hazard::Step));
+        assert_eq!(fine.hazard(0.6, 0.0), Some(Hazard::TipOver));
+        assert_eq!(fine.hazard(f64::NAN, f64::NAN), None);
+        // A smooth 15° incline at 0.7 m cells rises 0.27 m per diagonal cell: a slope, not a step.
+        let coarse = LethalLimits::from_config(&robot, &costmap, 0.7);
+        let rise = 0.7 * std::f64::consts::SQRT_2 * 15f64.to_radians().tan();
+        assert!(rise > robot.ground_clearance_m);
+        assert_eq!(coarse.hazard(15f64.to_radians(), rise), None);
+    }
+
+    #[test]
+    fn extreme_rewards_never_make_nan_costs() {
+        let factors = inverse_preference(&[0.0, -1000.0, 0.0, 0.0]);
+        assert_eq!(factors[1], f64::MAX);
+        let m = model(Some(&factors));
+        // Flat smooth ground in the hated state: γ + ω = 0, cost 0, not 0·∞.
+        let c = m.cell_cost(0.0, 0.0, 0.0);
+        assert!(!c.is_nan(), "{c}");
     }
 
     #[test]

@@ -57,6 +57,7 @@ enum Command {
         out_dir: PathBuf,
     },
     /// Show or check the configuration.
+    #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
         /// Print the full documented default configuration.
         #[arg(long)]
@@ -134,16 +135,19 @@ fn run(cli: Cli) -> Result<()> {
                 origin_m: origin,
             };
             let s = commands::costmap(&dem, overrides, reward.as_deref(), &config, &out_dir)?;
-            let total = (s.rows * s.cols) as f64;
+            let share = |n: usize| 100.0 * n as f64 / (s.rows * s.cols) as f64;
+            let range = s.cost_range.map_or_else(
+                || "none".to_string(),
+                |(lo, hi)| format!("cost {lo:.3}–{hi:.3}"),
+            );
             println!(
-                "{} cost map of {} × {} cells: {:.1}% known, {:.1}% lethal, {:.1}% unknown, highest finite cost {:.3}; features in {:.2} ms (one cold run)",
+                "{} cost map of {} × {} cells: {:.1}% traversable ({range}), {:.1}% lethal, {:.1}% unknown; features in {:.2} ms (one cold run)",
                 if s.learned { "learned" } else { "geometric" },
                 s.rows,
                 s.cols,
-                100.0 * s.known as f64 / total,
-                100.0 * s.lethal as f64 / total,
-                100.0 * s.unknown as f64 / total,
-                s.max_finite_cost,
+                share(s.traversable),
+                share(s.lethal),
+                share(s.unknown),
                 s.features_ms
             );
             print_written(&out_dir, &s.files);
@@ -151,9 +155,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Config {
             print_default,
             check,
-        } => match (print_default, check) {
-            (true, _) => print!("{}", Config::documented_default()),
-            (false, Some(path)) => {
+        } => match check {
+            None => {
+                debug_assert!(print_default, "clap requires one of the two");
+                print!("{}", Config::documented_default());
+            }
+            Some(path) => {
                 let c = Config::load(&path)?;
                 println!("# {}: valid", path.display());
                 print!(
@@ -161,7 +168,6 @@ fn run(cli: Cli) -> Result<()> {
                     toml::to_string(&c).context("printing the configuration")?
                 );
             }
-            (false, None) => anyhow::bail!("say what to do: --print-default or --check FILE"),
         },
     }
     Ok(())

@@ -9,7 +9,10 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::terrain::features::{FeatureBins, FeatureParams, RoughnessKind};
+use crate::costmap::MAX_THETA_SPAN;
+use crate::terrain::features::{
+    BINS_RANGE, FeatureBins, FeatureParams, RoughnessKind, window_cells_valid,
+};
 
 #[derive(Debug, Error)]
 pub enum RewardError {
@@ -64,8 +67,8 @@ impl Reward {
 
     /// The consistency a cost map relies on.
     pub fn validate(&self) -> Result<(), String> {
-        if !(2..=64).contains(&self.bins) {
-            return Err(format!("bins = {} must be in 2..=64", self.bins));
+        if !BINS_RANGE.contains(&self.bins) {
+            return Err(format!("bins = {} must be in {BINS_RANGE:?}", self.bins));
         }
         if self.theta.len() != self.bins * self.bins {
             return Err(format!(
@@ -78,6 +81,19 @@ impl Reward {
         if let Some(i) = self.theta.iter().position(|t| !t.is_finite()) {
             return Err(format!("theta[{i}] = {} is not finite", self.theta[i]));
         }
+        let (lo, hi) = self
+            .theta
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &t| {
+                (l.min(t), h.max(t))
+            });
+        if hi - lo > MAX_THETA_SPAN {
+            return Err(format!(
+                "theta spans {:.1} nats (from {lo} to {hi}); more than {MAX_THETA_SPAN} leaves no finite cost for the least \
+                 preferred states: retrain with an L2 penalty",
+                hi - lo
+            ));
+        }
         let positive = |name: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
@@ -88,7 +104,7 @@ impl Reward {
         positive("slope_scale_rad", self.slope_scale_rad)?;
         positive("roughness_scale", self.roughness_scale)?;
         positive("wheel_diameter_m", self.wheel_diameter_m)?;
-        if self.window_cells % 2 == 0 || !(3..=51).contains(&self.window_cells) {
+        if !window_cells_valid(self.window_cells) {
             return Err(format!(
                 "window_cells = {} must be odd, 3..=51",
                 self.window_cells
@@ -146,6 +162,12 @@ mod tests {
             err.contains("k² = 4") && err.contains("reward.json"),
             "{err}"
         );
+
+        let mut r = reward();
+        r.theta[3] = -800.0;
+        std::fs::write(&path, serde_json::to_string(&r).unwrap()).unwrap();
+        let err = Reward::load(&path).unwrap_err().to_string();
+        assert!(err.contains("spans 800.0 nats"), "{err}");
 
         std::fs::write(&path, "{\"theta\": [1, 2]}").unwrap();
         let err = Reward::load(&path).unwrap_err().to_string();

@@ -285,6 +285,49 @@ fn bad_input_gets_an_error_that_names_it() {
     ]);
     assert!(err.contains("x,y"), "{err}");
 
+    // A header that promises more than the file holds is refused before allocating.
+    let huge = d.join("huge.asc");
+    std::fs::write(
+        &huge,
+        "ncols 100000000\nnrows 100000000\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n",
+    )
+    .unwrap();
+    let err = fails(&[
+        "costmap",
+        "--dem",
+        huge.to_str().unwrap(),
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(
+        err.contains("huge.asc") && err.contains("promises"),
+        "{err}"
+    );
+    // A bad flag is named as the flag, not blamed on the file.
+    let err = fails(&[
+        "costmap",
+        "--dem",
+        asc.to_str().unwrap(),
+        "--resolution=-1",
+        "--out-dir",
+        out_s,
+    ]);
+    assert!(err.starts_with("error: --resolution"), "{err}");
+    // A byte-order mark before the header is fine.
+    let bom = d.join("bom.asc");
+    std::fs::write(
+        &bom,
+        "\u{feff}ncols 3\nnrows 3\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n4 5 6\n7 8 9\n",
+    )
+    .unwrap();
+    ok(&[
+        "costmap",
+        "--dem",
+        bom.to_str().unwrap(),
+        "--out-dir",
+        out_s,
+    ]);
+
     let config = d.join("bad.toml");
     std::fs::write(&config, "[features]\nwindow = 5\n").unwrap();
     let err = fails(&[

@@ -1,7 +1,8 @@
 //! The O(cells) sliding-moment features against a brute-force least-squares
-//! plane fit per window (nalgebra SVD), on random DEMs with random NaN holes.
+//! plane fit per window (normal equations about the window's centroid, solved
+//! with nalgebra), on random DEMs with random NaN holes.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{Matrix2, Vector2};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -38,16 +39,34 @@ fn brute_force(dem: &Grid<f64>, cell: Cell, n: usize, d: f64) -> Option<(f64, f6
     if collinear {
         return None;
     }
-    let x = DMatrix::from_fn(pts.len(), 3, |i, j| [pts[i].2, pts[i].3, 1.0][j]);
-    let z = DVector::from_iterator(pts.len(), pts.iter().map(|p| p.4));
-    let coef = x.clone().svd(true, true).solve(&z, 1e-15).unwrap();
-    let (a, b) = (coef[0], coef[1]);
-    let slope = (a * a + b * b).sqrt().atan();
+    // Least squares by the normal equations about the window's centroid, in
+    // world coordinates, summed directly over the window: a different route
+    // from the sliding moments under test.
     let n = pts.len() as f64;
-    let mean = z.sum() / n;
-    let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let resid = (&x * &coef - &z).norm_squared() / n;
-    Some((slope, std / d, resid.sqrt() / d))
+    let mean = |f: fn(&(isize, isize, f64, f64, f64)) -> f64| pts.iter().map(f).sum::<f64>() / n;
+    let (mx, my, mz) = (mean(|p| p.2), mean(|p| p.3), mean(|p| p.4));
+    let (mut sxx, mut sxy, mut syy, mut sxz, mut syz, mut szz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in &pts {
+        let (dx, dy, dz) = (p.2 - mx, p.3 - my, p.4 - mz);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+        sxz += dx * dz;
+        syz += dy * dz;
+        szz += dz * dz;
+    }
+    let ab = Matrix2::new(sxx, sxy, sxy, syy)
+        .lu()
+        .solve(&Vector2::new(sxz, syz))
+        .expect("not collinear");
+    let (a, b) = (ab[0], ab[1]);
+    let slope = (a * a + b * b).sqrt().atan();
+    let std = (szz / n).sqrt();
+    let residual: f64 = pts
+        .iter()
+        .map(|p| (p.4 - mz - a * (p.2 - mx) - b * (p.3 - my)).powi(2))
+        .sum();
+    Some((slope, std / d, (residual / n).sqrt() / d))
 }
 
 fn random_dem(seed: u64, rows: usize, cols: usize, holes: f64, offset: f64) -> Grid<f64> {
@@ -77,13 +96,15 @@ fn random_dem(seed: u64, rows: usize, cols: usize, holes: f64, offset: f64) -> G
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Maps up to 70 cells a side cross the 32-row bands, the 8-row blocks
+    /// and the 32-column chunks of the implementation.
     #[test]
     fn sliding_moments_match_brute_force(
         seed in any::<u64>(),
-        rows in 1usize..28,
-        cols in 1usize..28,
-        half in 1usize..5,
+        rows in 1usize..70,
+        cols in 1usize..70,
+        half in prop_oneof![1usize..5, Just(25)],
         holes in prop_oneof![Just(0.0), 0.0f64..0.6],
         offset in prop_oneof![Just(0.0), -400.0f64..400.0],
     ) {
@@ -115,6 +136,6 @@ fn eq3_forms_agree() {
     for (a, b) in [(0.3, -0.4), (1.0, 2.0), (-0.05, 0.02), (5.0, 0.0)] {
         let paper = std::f64::consts::FRAC_PI_2 - (1.0 / (a * a + b * b + 1.0f64).sqrt()).asin();
         let ours = ridgeline::terrain::features::slope_from_gradient_sq(a * a + b * b);
-        assert!((paper - ours).abs() < 1e-7, "{paper} vs {ours}");
+        assert!((paper - ours).abs() < 1e-12, "{paper} vs {ours}");
     }
 }

@@ -79,13 +79,11 @@ mod tests {
     }
 
     #[test]
-    fn monotonic_clock_never_goes_back() {
+    fn monotonic_clock_starts_at_its_creation_and_follows_real_time() {
         let c = MonotonicClock::new();
-        let mut last = c.now();
-        for _ in 0..1000 {
-            let t = c.now();
-            assert!(t >= last);
-            last = t;
-        }
+        let t0 = c.now();
+        assert!(t0 < Duration::from_millis(100), "epoch is creation: {t0:?}");
+        std::thread::sleep(Duration::from_millis(5));
+        assert!(elapsed(&c, t0) >= Duration::from_millis(5));
     }
 }

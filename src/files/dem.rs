@@ -39,8 +39,13 @@ pub enum DemError {
     },
     #[error("{path}: {cause}")]
     Geometry { path: String, cause: GridError },
+    #[error("--{flag}: {cause}")]
+    Flag {
+        flag: &'static str,
+        cause: GridError,
+    },
     #[error(
-        "{path}: cell (row {row}, col {col}) holds {value}; elevations must be finite metres or NaN for unknown"
+        "{path}: cell (row {row}, col {col}) holds {value}; elevations must be metres within ±100 km, or NaN for unknown"
     )]
     NonFinite {
         path: String,
@@ -79,6 +84,19 @@ pub fn sidecar_path(npy: &Path) -> PathBuf {
 /// Load a DEM from `.npy` (+ sidecar) or `.asc`, applying command-line overrides.
 pub fn load_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, DemError> {
     let p = path.display().to_string();
+    // Bad flags are the flags' fault, not the file's.
+    if let Some(r) = overrides.resolution_m {
+        GridGeometry::new(1, 1, r, [0.0, 0.0]).map_err(|cause| DemError::Flag {
+            flag: "resolution",
+            cause,
+        })?;
+    }
+    if let Some(o) = overrides.origin_m {
+        GridGeometry::new(1, 1, 1.0, o).map_err(|cause| DemError::Flag {
+            flag: "origin",
+            cause,
+        })?;
+    }
     match path
         .extension()
         .and_then(|e| e.to_str())
@@ -140,8 +158,15 @@ fn read_sidecar(path: &Path) -> Result<Sidecar, DemError> {
     })
 }
 
+/// Heights beyond this magnitude (m) are not terrain but a unit or file error.
+pub const MAX_ABS_ELEVATION_M: f64 = 1e5;
+
 fn finite_or_nan(grid: Grid<f64>, path: &str) -> Result<Grid<f64>, DemError> {
-    if let Some(i) = grid.data().iter().position(|v| v.is_infinite()) {
+    if let Some(i) = grid
+        .data()
+        .iter()
+        .position(|v| v.abs() > MAX_ABS_ELEVATION_M)
+    {
         let cell = grid.geometry().cell_at(i);
         return Err(DemError::NonFinite {
             path: path.to_string(),
@@ -167,6 +192,8 @@ fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
         line,
         what,
     };
+    // A UTF-8 byte-order mark, as some Windows tools write, is not part of the first key.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let mut header = std::collections::BTreeMap::<String, (f64, usize)>::new();
     let mut lines = text.lines().enumerate().peekable();
     while let Some((n, line)) = lines.peek().copied() {
@@ -199,6 +226,12 @@ fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
             .next()
             .and_then(|v| v.parse().ok())
             .ok_or_else(|| asc_err(n + 1, format!("header key '{key}' needs a number")))?;
+        if let Some(&(_, first)) = header.get(&key) {
+            return Err(asc_err(
+                n + 1,
+                format!("header key '{key}' given twice (first on line {first})"),
+            ));
+        }
         header.insert(key, (value, n + 1));
         lines.next();
     }
@@ -241,8 +274,15 @@ fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
         corner("yllcorner", "yllcenter")?,
     ];
     let nodata = header.get("nodata_value").map(|&(v, _)| v);
-
-    let mut values = vec![f64::NAN; rows * cols];
+    // Every value takes at least two bytes ("0 "): a header that promises
+    // more than the file can hold is refused before anything is allocated.
+    let cells = rows.checked_mul(cols).filter(|&n| n <= text.len() / 2 + 1).ok_or_else(|| {
+        asc_err(
+            1,
+            format!("header promises nrows × ncols = {rows} × {cols} values, more than the file's {} bytes can hold", text.len()),
+        )
+    })?;
+    let mut values = vec![f64::NAN; cells];
     let mut read = 0usize;
     for (n, line) in lines {
         for word in line.split_whitespace() {

@@ -41,6 +41,11 @@ pub enum DemonstratorError {
         "demonstration {index}: the goal cannot be reached from the start without crossing a hazard"
     )]
     Unreachable { index: usize },
+    #[error(
+        "demonstration {index}: the walk did not reach the goal within {moves} moves; \
+         lower demonstrator.temperature"
+    )]
+    Wandered { index: usize, moves: usize },
 }
 
 /// Drive `count` demonstrations from `start` to `goal`, seeded.
@@ -204,7 +209,10 @@ fn drive(
         here = next;
     }
     if here != goal_cell {
-        return Err(DemonstratorError::Unreachable { index });
+        return Err(DemonstratorError::Wandered {
+            index,
+            moves: cells.len(),
+        });
     }
 
     let mut line: Vec<[f64; 2]> = cells.iter().map(|&c| geometry.cell_center(c)).collect();
@@ -347,16 +355,19 @@ mod tests {
         for name in [ScenarioName::A, ScenarioName::C] {
             let s = generate(name, 5, &config);
             let truth = ground_truth(&s.truth, &config);
-            let demos = demonstrate(
-                &truth,
-                &s.start,
-                &s.goal,
-                6,
-                &config.demonstrator,
-                &config.robot,
-                5,
-            )
-            .unwrap();
+            let drive_six = || {
+                demonstrate(
+                    &truth,
+                    &s.start,
+                    &s.goal,
+                    6,
+                    &config.demonstrator,
+                    &config.robot,
+                    5,
+                )
+                .unwrap()
+            };
+            let demos = drive_six();
             let body = truth.inflated_hazard(config.robot.width_m / 2.0);
             for d in &demos {
                 let (first, last) = (d[0], *d.last().unwrap());
@@ -393,17 +404,7 @@ mod tests {
                     .any(|w| (w[0].x - w[1].x).hypot(w[0].y - w[1].y) > 0.3)
             );
             // Same seed, same drives.
-            let again = demonstrate(
-                &truth,
-                &s.start,
-                &s.goal,
-                6,
-                &config.demonstrator,
-                &config.robot,
-                5,
-            )
-            .unwrap();
-            assert_eq!(demos, again);
+            assert_eq!(demos, drive_six());
         }
     }
 

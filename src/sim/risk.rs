@@ -3,18 +3,11 @@
 //! height against ground clearance. It judges and demonstrates; the learner
 //! never sees it.
 
-use crate::config::{Config, GroundTruthConfig, RobotConfig};
+use crate::config::{Config, CostmapConfig, GroundTruthConfig, RobotConfig};
+pub use crate::costmap::Hazard;
+use crate::costmap::LethalLimits;
 use crate::terrain::features::{FeatureMaps, FeatureParams, RoughnessKind, compute_features};
 use crate::terrain::{Cell, Grid};
-
-/// Why a cell is impassable.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Hazard {
-    /// Slope above the robot's tip-over limit.
-    TipOver,
-    /// A step taller than the ground clearance.
-    Step,
-}
 
 /// The true risk of every cell.
 #[derive(Debug, Clone)]
@@ -48,6 +41,12 @@ pub fn ground_truth(truth: &Grid<f64>, config: &Config) -> GroundTruth {
         roughness: RoughnessKind::PlaneResidual,
     };
     let features = compute_features(truth, &params);
+    // The physics' limits are the robot's, whatever the cost-map switches say.
+    let limits = LethalLimits::from_config(
+        &config.robot,
+        &CostmapConfig::default(),
+        truth.geometry().resolution_m(),
+    );
     let mut hazard = Grid::filled(*truth.geometry(), None);
     let mut cost = Grid::filled(*truth.geometry(), f64::INFINITY);
     for i in 0..truth.geometry().len() {
@@ -56,13 +55,7 @@ pub fn ground_truth(truth: &Grid<f64>, config: &Config) -> GroundTruth {
             features.roughness.data()[i],
             features.step_m.data()[i],
         );
-        let h = if s > config.robot.ground_clearance_m {
-            Some(Hazard::Step)
-        } else if g > config.robot.max_slope_rad {
-            Some(Hazard::TipOver)
-        } else {
-            None
-        };
+        let h = limits.hazard(g, s);
         hazard.data_mut()[i] = h;
         if h.is_none() && g.is_finite() && w.is_finite() {
             cost.data_mut()[i] = true_cost_per_m(g, w, &config.robot, &config.ground_truth);
@@ -80,7 +73,10 @@ impl GroundTruth {
     /// body would overlap one when its centre is there.
     pub fn inflated_hazard(&self, radius_m: f64) -> Grid<bool> {
         let g = *self.hazard.geometry();
-        let r = (radius_m / g.resolution_m()).ceil() as isize;
+        // No body reaches further than the map is wide.
+        let r = (radius_m / g.resolution_m())
+            .ceil()
+            .min((g.rows() + g.cols()) as f64) as isize;
         let r2 = (radius_m / g.resolution_m()).powi(2);
         let mut out = Grid::filled(g, false);
         for i in 0..g.len() {

@@ -216,6 +216,14 @@ const LANES: usize = 8;
 const CHUNK: usize = 32;
 /// Largest window half-width supported (N ≤ 51).
 pub const MAX_HALF_WINDOW: usize = 25;
+
+/// Whether `n` is a valid window side N: odd, 3 ≤ N ≤ 51.
+pub fn window_cells_valid(n: usize) -> bool {
+    n % 2 == 1 && (3..=2 * MAX_HALF_WINDOW + 1).contains(&n)
+}
+
+/// Valid numbers of intervals k per feature.
+pub const BINS_RANGE: std::ops::RangeInclusive<usize> = 2..=64;
 /// Zero columns either side of a block, so windows that overhang the map
 /// read zeros instead of testing bounds.
 const PAD: usize = MAX_HALF_WINDOW + 1;
@@ -334,7 +342,7 @@ impl FeatureWorkspace {
     ) {
         let cols = dem.cols();
         assert!(
-            params.window_cells % 2 == 1 && params.window_cells / 2 <= MAX_HALF_WINDOW,
+            window_cells_valid(params.window_cells),
             "window_cells = {} must be odd and at most {} (validated with the configuration)",
             params.window_cells,
             2 * MAX_HALF_WINDOW + 1
@@ -726,12 +734,7 @@ fn slide_down(acc: &mut VerticalMoments, leaving: &[f64], entering: &[f64], h: u
 /// so unknown neighbours drop out without a branch; a cell left at the −1
 /// sentinel had no known neighbour. Interior cells take a branch-free path
 /// over whole rows (vector code); the border ring takes the bounds-checked one.
-#[inline(always)]
-pub fn step_height_into(dem: &Grid<f64>, out: &mut Grid<f64>) {
-    step_height_rows(dem, 0, out.data_mut());
-}
-
-/// [`step_height_into`] for the DEM rows from `first_row` that `out` covers.
+/// This computes the DEM rows from `first_row` that `out` covers.
 #[inline(always)]
 fn step_height_rows(dem: &Grid<f64>, first_row: usize, out: &mut [f64]) {
     #[inline(always)]
@@ -924,7 +927,14 @@ mod tests {
         d[Cell::new(3, 2)] = 2.0;
         let f = compute_features(&d, &params(3, RoughnessKind::Std));
         assert!(f.slope_rad[Cell::new(2, 2)].is_finite());
-        assert!(f.step_m[Cell::new(0, 0)].is_nan());
+        // (4, 4) is known, but none of its neighbours is: no step height.
+        assert!(f.step_m[Cell::new(4, 4)].is_nan());
+        assert!(f.step_m[Cell::new(0, 0)].is_nan(), "unknown cell");
+        assert_eq!(
+            f.step_m[Cell::new(2, 1)],
+            1.0,
+            "to (2, 0), (2, 2) and (3, 2)"
+        );
     }
 
     /// Every compiled variant (portable, AVX2, AVX-512) gives the same bits.

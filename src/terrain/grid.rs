@@ -13,9 +13,9 @@ use thiserror::Error;
 pub enum GridError {
     #[error("grid has {rows} × {cols} cells; both must be at least 1")]
     Empty { rows: usize, cols: usize },
-    #[error("grid resolution {0} m is not a positive finite number")]
+    #[error("grid resolution {} m is not between 1 µm and 1000 km", short(*.0))]
     BadResolution(f64),
-    #[error("grid origin ({0}, {1}) m is not finite")]
+    #[error("grid origin ({}, {}) m is not finite", short(*.0), short(*.1))]
     BadOrigin(f64, f64),
     #[error("grid data holds {actual} values but {rows} × {cols} = {expected} are needed")]
     WrongLength {
@@ -25,6 +25,20 @@ pub enum GridError {
         actual: usize,
     },
 }
+
+/// A number as a person reads it: plain where that is short, else in exponent form.
+pub fn short(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || (1e-4..1e9).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
+/// Finest cell side a grid may have (m); finer is a unit error.
+pub const MIN_RESOLUTION_M: f64 = 1e-6;
+/// Coarsest cell side a grid may have (m).
+pub const MAX_RESOLUTION_M: f64 = 1e6;
 
 /// A cell address. `row` grows with y, `col` with x.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -58,7 +72,7 @@ impl GridGeometry {
         if rows == 0 || cols == 0 {
             return Err(GridError::Empty { rows, cols });
         }
-        if !(resolution_m.is_finite() && resolution_m > 0.0) {
+        if !(MIN_RESOLUTION_M..=MAX_RESOLUTION_M).contains(&resolution_m) {
             return Err(GridError::BadResolution(resolution_m));
         }
         if !(origin_m[0].is_finite() && origin_m[1].is_finite()) {
@@ -124,21 +138,6 @@ impl GridGeometry {
         }
         let cell = Cell::new(cy as usize, cx as usize);
         self.contains(cell).then_some(cell)
-    }
-
-    /// The cell holding (x, y) clamped to the grid, for callers that must
-    /// have a cell (for example the nearest cell to a goal just outside).
-    pub fn clamped_cell_of(&self, x: f64, y: f64) -> Cell {
-        let cx = ((x - self.origin_m[0]) / self.resolution_m).floor();
-        let cy = ((y - self.origin_m[1]) / self.resolution_m).floor();
-        let clamp = |v: f64, n: usize| {
-            if v.is_nan() || v < 0.0 {
-                0
-            } else {
-                (v as usize).min(n - 1)
-            }
-        };
-        Cell::new(clamp(cy, self.rows), clamp(cx, self.cols))
     }
 
     /// World (x, y) of a cell's centre (m).
@@ -301,10 +300,8 @@ mod tests {
     }
 
     #[test]
-    fn clamping_and_neighbours_stay_inside() {
+    fn neighbours_stay_inside() {
         let g = geo();
-        assert_eq!(g.clamped_cell_of(-100.0, 100.0), Cell::new(2, 0));
-        assert_eq!(g.clamped_cell_of(f64::NAN, f64::NAN), Cell::new(0, 0));
         assert_eq!(g.neighbours8(Cell::new(0, 0)).count(), 3);
         assert_eq!(g.neighbours8(Cell::new(1, 1)).count(), 8);
         assert_eq!(g.neighbours8(Cell::new(2, 3)).count(), 3);
@@ -315,6 +312,7 @@ mod tests {
         assert!(GridGeometry::new(0, 3, 0.1, [0.0, 0.0]).is_err());
         assert!(GridGeometry::new(3, 3, 0.0, [0.0, 0.0]).is_err());
         assert!(GridGeometry::new(3, 3, f64::NAN, [0.0, 0.0]).is_err());
+        assert!(GridGeometry::new(3, 3, 1e-320, [0.0, 0.0]).is_err());
         assert!(GridGeometry::new(3, 3, 0.1, [f64::INFINITY, 0.0]).is_err());
         assert!(Grid::from_vec(geo(), vec![0.0; 11]).is_err());
         let grid = Grid::from_vec(geo(), (0..12).collect::<Vec<_>>()).unwrap();
