@@ -9,6 +9,7 @@ pub mod commands;
 pub mod config;
 pub mod costmap;
 pub mod files;
+pub mod irl;
 pub mod render;
 pub mod reward;
 pub mod sim;

@@ -148,26 +148,34 @@ impl GridGeometry {
         ]
     }
 
-    /// The up-to-8 neighbours of a cell that lie inside the grid.
+    /// The up-to-8 neighbours of a cell that lie inside the grid, in the order of [`MOVES`].
     pub fn neighbours8(&self, cell: Cell) -> impl Iterator<Item = Cell> + '_ {
-        const OFFSETS: [(isize, isize); 8] = [
-            (0, 1),
-            (1, 1),
-            (1, 0),
-            (1, -1),
-            (0, -1),
-            (-1, -1),
-            (-1, 0),
-            (-1, 1),
-        ];
-        OFFSETS.iter().filter_map(move |&(dr, dc)| {
-            let row = cell.row.checked_add_signed(dr)?;
-            let col = cell.col.checked_add_signed(dc)?;
-            let n = Cell::new(row, col);
-            self.contains(n).then_some(n)
-        })
+        MOVES.iter().filter_map(move |&m| self.step(cell, m))
+    }
+
+    /// The cell one move from `cell`, `None` off the grid.
+    pub fn step(&self, cell: Cell, (dr, dc): (isize, isize)) -> Option<Cell> {
+        let n = Cell::new(
+            cell.row.checked_add_signed(dr)?,
+            cell.col.checked_add_signed(dc)?,
+        );
+        self.contains(n).then_some(n)
     }
 }
+
+/// The 8 neighbour moves as (Δrow, Δcol), numbered 0–7 counter-clockwise from
+/// east: 0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (row grows northwards).
+/// These are the actions of the feature-state MDP.
+pub const MOVES: [(isize, isize); 8] = [
+    (0, 1),
+    (1, 1),
+    (1, 0),
+    (1, -1),
+    (0, -1),
+    (-1, -1),
+    (-1, 0),
+    (-1, 1),
+];
 
 /// Values on a grid, row-major.
 #[derive(Debug, Clone, PartialEq)]
