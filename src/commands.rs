@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-use log::warn;
+use anyhow::{Context, Result, bail};
+use log::{info, warn};
 
 use crate::config::Config;
 use crate::costmap::{CostModel, LethalLimits, inverse_preference};
@@ -183,9 +183,10 @@ pub fn costmap(
         Some(r) => {
             let differences = feature_setting_differences(r, config);
             if !differences.is_empty() {
-                warn!(
-                    "the reward was learned with other feature settings than the configuration's; \
-                     using the reward's: {}",
+                bail!(
+                    "{}: the reward was learned with other feature settings than the configuration's: {}; \
+                     set these in the configuration (the states would mean something else otherwise) or retrain",
+                    reward_path.map_or_else(String::new, |p| p.display().to_string()),
                     differences.join(", ")
                 );
             }
@@ -270,4 +271,204 @@ pub fn costmap(
         learned: reward.is_some(),
         files,
     })
+}
+
+/// What `ridgeline train` did.
+#[derive(Debug)]
+pub struct TrainSummary {
+    pub demos_used: usize,
+    /// Demonstrations left out, with the reason.
+    pub skipped: Vec<String>,
+    pub training: crate::irl::mce::Training,
+    pub optimisation_s: f64,
+    pub wall_s: f64,
+    pub files: Vec<PathBuf>,
+}
+
+/// `ridgeline train`: learn a reward from the demonstration set in `set_dir`.
+pub fn train(
+    set_dir: &Path,
+    config: &Config,
+    out: &Path,
+    dump_mdp: Option<&Path>,
+    plot: Option<&Path>,
+    progress: impl FnMut(usize, f64),
+) -> Result<TrainSummary> {
+    use crate::files::demo::read_demo_csv;
+    use crate::irl::mce::{mean_demo_length, train_with_progress};
+    use crate::irl::mdp::FeatureMdp;
+    use crate::irl::trajectory::{cell_path, state_actions};
+    use sha2::{Digest, Sha256};
+
+    let started = Instant::now();
+    let meta_path = set_dir.join("meta.json");
+    let meta = SetMeta::load(&meta_path).with_context(|| {
+        format!(
+            "{} is not a demonstration set (it needs meta.json, the DEM and demo-NNN.csv)",
+            set_dir.display()
+        )
+    })?;
+    let dem_path = set_dir.join(&meta.dem);
+    let dem = load_dem(&dem_path, GeometryOverride::default())?;
+    let mut digest = Sha256::new();
+    digest.update(
+        std::fs::read(&dem_path).with_context(|| format!("{}: cannot read", dem_path.display()))?,
+    );
+
+    let params = config.feature_params();
+    let bins = config.feature_bins();
+    let features = compute_features(&dem, &params);
+    let n_features = bins.state_count();
+    let states = bins
+        .state_map(&features)
+        .map(|&s| if s < 0 { n_features } else { s as usize });
+    let mdp = FeatureMdp::estimate(&states, n_features);
+
+    let mut demos = Vec::new();
+    let mut used = Vec::new();
+    let mut skipped = Vec::new();
+    for name in &meta.demos {
+        let path = set_dir.join(name);
+        let outcome = read_demo_csv(&path)
+            .map_err(anyhow::Error::from)
+            .and_then(|poses| {
+                cell_path(&poses, dem.geometry())
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+            });
+        match outcome {
+            Ok(cells) => {
+                demos.push(state_actions(&cells, &states));
+                digest.update(
+                    std::fs::read(&path)
+                        .with_context(|| format!("{}: cannot read", path.display()))?,
+                );
+                used.push(name.clone());
+            }
+            Err(e) => {
+                warn!("skipping {name}: {e:#}");
+                skipped.push(format!("{e:#}"));
+            }
+        }
+    }
+    if demos.is_empty() {
+        bail!(
+            "{}: no usable demonstration ({} listed in meta.json); {}",
+            set_dir.display(),
+            meta.demos.len(),
+            skipped.first().map_or("the list is empty", String::as_str)
+        );
+    }
+
+    let settings = config.mce_settings();
+    let t0 = Instant::now();
+    let training = train_with_progress(&mdp, &demos, &settings, progress);
+    let optimisation_s = t0.elapsed().as_secs_f64();
+    let gradient_norm = training.gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
+    let final_max_step = training
+        .trace_log10_max_step
+        .last()
+        .map_or(f64::NAN, |l| 10f64.powf(*l));
+
+    let training_meta = serde_json::json!({
+        "discount": settings.discount,
+        "l2": settings.l2,
+        "optimiser": "adam",
+        "learning_rate": settings.learning_rate,
+        "value_tolerance": settings.value_tolerance,
+        "convergence": settings.convergence,
+        "iterations": training.iterations,
+        "stop_reason": training.stop,
+        "final_max_step": final_max_step,
+        "gradient_norm": gradient_norm,
+        "trace_log10_max_step": training.trace_log10_max_step,
+        "demonstrations": {
+            "set": set_dir.display().to_string(),
+            "sha256": format!("{:x}", digest.finalize()),
+            "used": used,
+            "skipped": skipped,
+        },
+    });
+    let reward = Reward {
+        theta: training.theta.clone(),
+        bins: bins.bins,
+        slope_scale_rad: bins.slope_scale_rad,
+        roughness_scale: bins.roughness_scale,
+        window_cells: params.window_cells,
+        wheel_diameter_m: params.wheel_diameter_m,
+        roughness: params.roughness,
+        training: match training_meta {
+            serde_json::Value::Object(map) => map,
+            _ => unreachable!("built as an object"),
+        },
+    };
+    let mut files = vec![out.to_path_buf()];
+    write_json(out, &reward)?;
+
+    if let Some(path) = dump_mdp {
+        let transitions: Vec<(usize, usize, usize, f64)> = (0..mdp.n_states)
+            .flat_map(|s| (0..crate::irl::mdp::N_ACTIONS).map(move |a| (s, a)))
+            .flat_map(|(s, a)| {
+                mdp.successors(s, a)
+                    .iter()
+                    .map(move |&(s2, p)| (s, a, s2, p))
+            })
+            .collect();
+        let dump = serde_json::json!({
+            "n_states": mdp.n_states,
+            "n_feature_states": mdp.n_features,
+            "unknown_state": mdp.n_features,
+            "n_actions": crate::irl::mdp::N_ACTIONS,
+            "actions": "0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (row grows northwards)",
+            "transitions": transitions,
+            "discount": settings.discount,
+            "l2": settings.l2,
+            "mean_demo_length": mean_demo_length(&demos),
+            "gradient_definition": "(empirical - expected - l2 * mean_demo_length * theta) / mean_demo_length, per feature state",
+            "demos": demos.iter().map(|d| serde_json::json!({"states": d.states, "actions": d.actions})).collect::<Vec<_>>(),
+            "theta": training.theta,
+            "empirical_feature_expectation": &training.empirical_visits[..mdp.n_features],
+            "expected_feature_expectation": &training.expected_visits[..mdp.n_features],
+            "gradient": training.gradient,
+        });
+        write_json(path, &dump)?;
+        files.push(path.to_path_buf());
+    }
+    if let Some(path) = plot {
+        crate::render::line_plot_png(
+            path,
+            "MCE IRL convergence",
+            "iteration",
+            "log10 max |dtheta|",
+            &training.trace_log10_max_step,
+            Some(settings.convergence.log10()),
+        )?;
+        files.push(path.to_path_buf());
+    }
+    info!(
+        "trained on {} demonstrations in {optimisation_s:.3} s",
+        demos.len()
+    );
+    Ok(TrainSummary {
+        demos_used: demos.len(),
+        skipped: reward.training["demonstrations"]["skipped"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|v| v.as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default(),
+        training,
+        optimisation_s,
+        wall_s: started.elapsed().as_secs_f64(),
+        files,
+    })
+}
+
+/// Write pretty JSON, via a temporary file and a rename so a crash never leaves half a file.
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).context("serialising JSON")? + "\n";
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
 }

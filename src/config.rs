@@ -155,6 +155,26 @@ config_section! {
 }
 
 config_section! {
+    /// Learning the reward by MCE IRL (eq. 11–14).
+    pub struct IrlConfig in "irl" {
+        /// Discount λ of the soft value iteration (eq. 14).
+        pub discount: f64 = 0.95, valid if |v| *v > 0.0 && *v < 1.0, "0 < λ < 1";
+        /// Soft value iteration stops when no log Z(s) changes by more than this.
+        pub value_tolerance: f64 = 1e-9, valid if |v| *v > 0.0 && *v < 1.0, "0 < tol < 1";
+        /// Cap on soft value iteration sweeps per gradient step.
+        pub max_value_iterations: usize = 5000, valid if |n| (1..=1_000_000).contains(n), "1 ≤ n ≤ 1e6";
+        /// L2 penalty on θ, per visit fraction (keeps unvisited states from drifting to −∞).
+        pub l2: f64 = 0.01, valid if |v| (0.0..=100.0).contains(v), "0 ≤ l2 ≤ 100";
+        /// Adam step size (nats of θ per step).
+        pub learning_rate: f64 = 0.2, valid if |v| *v > 0.0 && *v <= 10.0, "0 < η ≤ 10";
+        /// Training stops when the largest |Δθ| of a step is below this (the paper: 1e-4).
+        pub convergence: f64 = 1e-4, valid if |v| *v > 0.0 && *v < 1.0, "0 < ε < 1";
+        /// Cap on gradient steps; reaching it is reported.
+        pub max_iterations: usize = 5000, valid if |n| (1..=1_000_000).contains(n), "1 ≤ n ≤ 1e6";
+    }
+}
+
+config_section! {
     /// The simulated world's ground-truth risk, used only to judge and to
     /// demonstrate, never given to the learner.
     pub struct GroundTruthConfig in "ground_truth" {
@@ -203,6 +223,7 @@ pub struct Config {
     pub robot: RobotConfig,
     pub features: FeatureConfig,
     pub costmap: CostmapConfig,
+    pub irl: IrlConfig,
     pub ground_truth: GroundTruthConfig,
     pub demonstrator: DemonstratorConfig,
     pub scenario: ScenarioConfig,
@@ -238,6 +259,7 @@ impl Config {
         self.robot.validate(path)?;
         self.features.validate(path)?;
         self.costmap.validate(path)?;
+        self.irl.validate(path)?;
         self.ground_truth.validate(path)?;
         self.demonstrator.validate(path)?;
         self.scenario.validate(path)
@@ -254,6 +276,7 @@ impl Config {
         d.robot.write_documented(&mut out);
         d.features.write_documented(&mut out);
         d.costmap.write_documented(&mut out);
+        d.irl.write_documented(&mut out);
         d.ground_truth.write_documented(&mut out);
         d.demonstrator.write_documented(&mut out);
         d.scenario.write_documented(&mut out);
@@ -266,6 +289,20 @@ impl Config {
             window_cells: self.features.window_cells,
             wheel_diameter_m: self.robot.wheel_diameter_m,
             roughness: self.features.roughness,
+        }
+    }
+
+    /// What the learner needs from the configuration.
+    pub fn mce_settings(&self) -> crate::irl::mce::MceSettings {
+        let i = &self.irl;
+        crate::irl::mce::MceSettings {
+            discount: i.discount,
+            value_tolerance: i.value_tolerance,
+            max_value_iterations: i.max_value_iterations,
+            l2: i.l2,
+            learning_rate: i.learning_rate,
+            convergence: i.convergence,
+            max_iterations: i.max_iterations,
         }
     }
 

@@ -56,6 +56,21 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         out_dir: PathBuf,
     },
+    /// Learn a reward from a demonstration set by MCE IRL.
+    Train {
+        /// The demonstration set (meta.json, the DEM, demo-NNN.csv).
+        #[arg(long, value_name = "DIR")]
+        demos: PathBuf,
+        /// Where to write the learned reward.
+        #[arg(long, value_name = "FILE", default_value = "reward.json")]
+        out: PathBuf,
+        /// Also write the exact problem solved (MDP, demonstrations, result) as JSON.
+        #[arg(long, value_name = "FILE")]
+        dump_mdp: Option<PathBuf>,
+        /// Also draw the convergence curve (log10 max |Δθ| per iteration) as PNG.
+        #[arg(long, value_name = "FILE")]
+        plot: Option<PathBuf>,
+    },
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -151,6 +166,61 @@ fn run(cli: Cli) -> Result<()> {
                 s.features_ms
             );
             print_written(&out_dir, &s.files);
+        }
+        Command::Train {
+            demos,
+            out,
+            dump_mdp,
+            plot,
+        } => {
+            use std::io::IsTerminal;
+            let terminal = std::io::stderr().is_terminal();
+            let progress = |k: usize, step: f64| {
+                if terminal && k % 10 == 0 {
+                    eprint!("\r  iteration {k}: max |Δθ| = {step:.2e}   ");
+                }
+            };
+            let s = commands::train(
+                &demos,
+                &config,
+                &out,
+                dump_mdp.as_deref(),
+                plot.as_deref(),
+                progress,
+            )?;
+            if terminal {
+                eprintln!();
+            }
+            let t = &s.training;
+            let (lo, hi) = t
+                .theta
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                    (l.min(v), h.max(v))
+                });
+            println!(
+                "trained on {} demonstrations{}: {} iterations, {} (final max |Δθ| {:.1e}), gradient norm {:.1e}, θ in [{lo:.2}, {hi:.2}]; optimisation {:.3} s, whole command {:.3} s",
+                s.demos_used,
+                if s.skipped.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({} skipped, see the warnings)", s.skipped.len())
+                },
+                t.iterations,
+                match t.stop {
+                    ridgeline::irl::mce::StopReason::Converged => "converged",
+                    ridgeline::irl::mce::StopReason::IterationCap => "stopped at the iteration cap",
+                },
+                t.trace_log10_max_step
+                    .last()
+                    .map_or(f64::NAN, |l| 10f64.powf(*l)),
+                t.gradient.iter().map(|g| g * g).sum::<f64>().sqrt(),
+                s.optimisation_s,
+                s.wall_s
+            );
+            for f in &s.files {
+                println!("  wrote {}", f.display());
+            }
         }
         Command::Config {
             print_default,

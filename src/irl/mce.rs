@@ -59,7 +59,8 @@ pub fn state_reward(theta: &[f64], mdp: &FeatureMdp) -> Vec<f64> {
 /// log Z(s,a) = R(s) + λ Σ_{s'} P(s'|s,a) log Z(s'),  log Z(s) = log Σ_a exp log Z(s,a),
 /// iterated from the `log_z` given (a warm start) until the largest change
 /// is below `tolerance` or `max_iterations`. Writes log Z(s,a) into `log_z_sa`
-/// (index s·8 + a) and returns the number of sweeps.
+/// (index s·8 + a) and returns the number of sweeps. Sweeps update in place
+/// (Gauss–Seidel), which reaches the same fixed point in fewer sweeps.
 pub fn soft_value_iteration(
     mdp: &FeatureMdp,
     reward: &[f64],
@@ -70,6 +71,7 @@ pub fn soft_value_iteration(
     log_z_sa: &mut [f64],
 ) -> usize {
     for sweep in 1..=max_iterations {
+        let mut change = 0.0f64;
         for s in 0..mdp.n_states {
             for a in 0..N_ACTIONS {
                 let next: f64 = mdp
@@ -79,9 +81,6 @@ pub fn soft_value_iteration(
                     .sum();
                 log_z_sa[s * N_ACTIONS + a] = reward[s] + discount * next;
             }
-        }
-        let mut change = 0.0f64;
-        for s in 0..mdp.n_states {
             let v = log_sum_exp(&log_z_sa[s * N_ACTIONS..(s + 1) * N_ACTIONS]);
             change = change.max((v - log_z[s]).abs());
             log_z[s] = v;
@@ -222,6 +221,21 @@ pub struct Training {
 
 /// Learn θ from demonstrations.
 pub fn train(mdp: &FeatureMdp, demos: &[StateActions], settings: &MceSettings) -> Training {
+    train_with_progress(mdp, demos, settings, |_, _| {})
+}
+
+/// The mean length (states) of the demonstrations: the gradient's normaliser.
+pub fn mean_demo_length(demos: &[StateActions]) -> f64 {
+    demos.iter().map(|d| d.states.len() as f64).sum::<f64>() / demos.len().max(1) as f64
+}
+
+/// [`train`], calling `progress(iteration, max |Δθ|)` after every step.
+pub fn train_with_progress(
+    mdp: &FeatureMdp,
+    demos: &[StateActions],
+    settings: &MceSettings,
+    mut progress: impl FnMut(usize, f64),
+) -> Training {
     let n = mdp.n_features;
     let episodes: Vec<(usize, usize)> = demos
         .iter()
@@ -238,15 +252,20 @@ pub fn train(mdp: &FeatureMdp, demos: &[StateActions], settings: &MceSettings) -
     let mut value_sweeps = 0;
     let mut stop = StopReason::IterationCap;
     let mut iterations = 0;
-    let (mut grad, mut expected) = (vec![0.0; n], vec![0.0; mdp.n_states]);
+    let (mut grad, mut expected);
+    let mut last_step = f64::INFINITY;
     for k in 1..=settings.max_iterations {
         iterations = k;
         let reward = state_reward(&theta, mdp);
+        // Far from the optimum the gradient needs no tight values: solve to a
+        // tolerance that follows the step size, never looser than 1e-3 nor
+        // tighter than the configured one.
+        let tolerance = (0.01 * last_step).clamp(settings.value_tolerance, 1e-3);
         value_sweeps += soft_value_iteration(
             mdp,
             &reward,
             settings.discount,
-            settings.value_tolerance,
+            tolerance,
             settings.max_value_iterations,
             &mut log_z,
             &mut log_z_sa,
@@ -265,12 +284,29 @@ pub fn train(mdp: &FeatureMdp, demos: &[StateActions], settings: &MceSettings) -
             theta[s] += step;
             max_step = max_step.max(step.abs());
         }
+        last_step = max_step;
         trace.push(max_step.max(1e-300).log10());
+        progress(k, max_step);
         if max_step < settings.convergence {
             stop = StopReason::Converged;
             break;
         }
     }
+    // The reported expectations and gradient belong to the final θ, with values
+    // solved to the configured tolerance.
+    let reward = state_reward(&theta, mdp);
+    value_sweeps += soft_value_iteration(
+        mdp,
+        &reward,
+        settings.discount,
+        settings.value_tolerance,
+        settings.max_value_iterations,
+        &mut log_z,
+        &mut log_z_sa,
+    );
+    expected = expected_visits(mdp, &soft_policy(&log_z, &log_z_sa), &episodes);
+    grad = gradient(&empirical, &expected, &theta, settings.l2 * mean_length);
+    grad.iter_mut().for_each(|g| *g /= mean_length);
     Training {
         theta,
         iterations,

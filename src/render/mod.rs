@@ -298,6 +298,84 @@ pub fn costmap_png(
     canvas.write_png(path)
 }
 
+/// A line plot of `values` against their index (the convergence curve of
+/// training: log10 max |Δθ| per iteration), with axes, ticks and a dashed
+/// line at `threshold`.
+pub fn line_plot_png(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    values: &[f64],
+    threshold: Option<f64>,
+) -> Result<(), PngError> {
+    let (w, h, left, right, top, bottom) = (720i64, 440i64, 80i64, 20i64, 40i64, 50i64);
+    let mut canvas = Canvas::new(w as usize, h as usize, WHITE);
+    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    let (mut lo, mut hi) = finite
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
+    if let Some(t) = threshold {
+        lo = lo.min(t);
+        hi = hi.max(t);
+    }
+    if !(lo.is_finite() && hi.is_finite()) {
+        (lo, hi) = (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        (lo, hi) = (lo - 0.5, hi + 0.5);
+    }
+    let (lo, hi) = (lo.floor(), hi.ceil());
+    let n = values.len().max(2);
+    let (pw, ph) = ((w - left - right) as f64, (h - top - bottom) as f64);
+    let to_px = |i: usize, v: f64| -> [f64; 2] {
+        [
+            left as f64 + pw * i as f64 / (n - 1) as f64,
+            top as f64 + ph * (1.0 - (v - lo) / (hi - lo)),
+        ]
+    };
+    canvas.stroke_rect(left, top, w - left - right, h - top - bottom, BLACK);
+    for k in 0..=4 {
+        let v = lo + (hi - lo) * k as f64 / 4.0;
+        let [_, y] = to_px(0, v);
+        canvas.fill_rect(left - 5, y as i64, 5, 1, BLACK);
+        canvas.text(8, y as i64 - 3, &format!("{v:.1}"), 1, BLACK);
+        let i = (n - 1) * k / 4;
+        let [x, _] = to_px(i, lo);
+        canvas.fill_rect(x as i64, h - bottom, 1, 5, BLACK);
+        canvas.text(
+            x as i64 - 8,
+            h - bottom + 10,
+            &format!("{}", i + 1),
+            1,
+            BLACK,
+        );
+    }
+    if let Some(t) = threshold {
+        let [_, y] = to_px(0, t);
+        for x in (left..w - right).step_by(8) {
+            canvas.fill_rect(x, y as i64, 4, 1, [200, 20, 30]);
+        }
+    }
+    for (i, pair) in values.windows(2).enumerate() {
+        if pair[0].is_finite() && pair[1].is_finite() {
+            canvas.line(to_px(i, pair[0]), to_px(i + 1, pair[1]), 2.0, [20, 60, 200]);
+        }
+    }
+    canvas.text(left, 12, title, 2, BLACK);
+    canvas.text(
+        left + (w - left - right) / 2 - 40,
+        h - 18,
+        x_label,
+        1,
+        BLACK,
+    );
+    canvas.text(8, top - 14, y_label, 1, BLACK);
+    canvas.write_png(path)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
