@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use log::{info, warn};
+use log::warn;
 
 use crate::config::Config;
 use crate::costmap::{CostModel, LethalLimits, inverse_preference};
@@ -444,10 +444,6 @@ pub fn train(
         )?;
         files.push(path.to_path_buf());
     }
-    info!(
-        "trained on {} demonstrations in {optimisation_s:.3} s",
-        demos.len()
-    );
     Ok(TrainSummary {
         demos_used: demos.len(),
         skipped: reward.training["demonstrations"]["skipped"]

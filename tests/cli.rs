@@ -373,3 +373,95 @@ fn printed_default_config_is_valid_and_documented() {
     let checked = ok(&["config", "--check", path.to_str().unwrap()]);
     assert!(checked.contains("valid"), "{checked}");
 }
+
+#[test]
+fn train_learns_from_a_set_and_explains_bad_sets() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("C");
+    ok(&[
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "4",
+        "--out-dir",
+        set.to_str().unwrap(),
+    ]);
+    // One recording is broken: it is skipped with a warning, the rest is used.
+    std::fs::write(set.join("demo-002.csv"), "t,x,y,yaw\n0,1,1,0\n0,2,2,0\n").unwrap();
+    let reward = dir.path().join("reward.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args([
+            "train",
+            "--demos",
+            set.to_str().unwrap(),
+            "--out",
+            reward.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("trained on 3 demonstrations (1 skipped"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("converged") && stdout.contains("gradient norm"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("demo-002.csv") && stderr.contains("line 3"),
+        "{stderr}"
+    );
+    let text = std::fs::read_to_string(&reward).unwrap();
+    for key in [
+        "\"theta\"",
+        "\"stop_reason\"",
+        "\"trace_log10_max_step\"",
+        "\"sha256\"",
+        "\"optimiser\"",
+    ] {
+        assert!(text.contains(key), "{key} missing from reward.json");
+    }
+
+    // The reward's feature settings must be the configuration's.
+    let config = dir.path().join("k8.toml");
+    std::fs::write(&config, "[features]\nbins = 8\n").unwrap();
+    let err = fails(&[
+        "--config",
+        config.to_str().unwrap(),
+        "costmap",
+        "--dem",
+        set.join("dem.npy").to_str().unwrap(),
+        "--reward",
+        reward.to_str().unwrap(),
+        "--out-dir",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
+    assert!(err.contains("bins = 10 (configuration: 8)"), "{err}");
+
+    // No meta.json, or nothing usable: an error that says what a set needs.
+    let err = fails(&[
+        "train",
+        "--demos",
+        dir.path().to_str().unwrap(),
+        "--out",
+        reward.to_str().unwrap(),
+    ]);
+    assert!(err.contains("meta.json"), "{err}");
+    for i in [0, 1, 3] {
+        std::fs::write(set.join(format!("demo-00{i}.csv")), "t,x,y,yaw\n0,-5,1,0\n").unwrap();
+    }
+    let err = fails(&[
+        "train",
+        "--demos",
+        set.to_str().unwrap(),
+        "--out",
+        reward.to_str().unwrap(),
+    ]);
+    assert!(err.contains("no usable demonstration"), "{err}");
+}

@@ -309,7 +309,7 @@ pub fn line_plot_png(
     values: &[f64],
     threshold: Option<f64>,
 ) -> Result<(), PngError> {
-    let (w, h, left, right, top, bottom) = (720i64, 440i64, 80i64, 20i64, 40i64, 50i64);
+    let (w, h, left, right, top, bottom) = (720i64, 460i64, 80i64, 20i64, 60i64, 50i64);
     let mut canvas = Canvas::new(w as usize, h as usize, WHITE);
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     let (mut lo, mut hi) = finite
