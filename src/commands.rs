@@ -294,9 +294,10 @@ pub fn train(
     plot: Option<&Path>,
     progress: impl FnMut(usize, f64),
 ) -> Result<TrainSummary> {
-    use crate::files::demo::read_demo_csv;
+    use crate::files::demo::read_demo_csv_lines;
     use crate::irl::mce::{mean_demo_length, train_with_progress};
     use crate::irl::mdp::FeatureMdp;
+    use crate::irl::trajectory::TrajectoryError;
     use crate::irl::trajectory::{cell_path, state_actions};
     use sha2::{Digest, Sha256};
 
@@ -310,10 +311,27 @@ pub fn train(
     })?;
     let dem_path = set_dir.join(&meta.dem);
     let dem = load_dem(&dem_path, GeometryOverride::default())?;
+    // The digest covers every file the problem depends on, each as name, length, bytes.
     let mut digest = Sha256::new();
-    digest.update(
-        std::fs::read(&dem_path).with_context(|| format!("{}: cannot read", dem_path.display()))?,
-    );
+    let mut hash_file = |path: &Path| -> Result<()> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        digest.update((name.len() as u64).to_le_bytes());
+        digest.update(name.as_bytes());
+        digest.update((bytes.len() as u64).to_le_bytes());
+        digest.update(&bytes);
+        Ok(())
+    };
+    hash_file(&meta_path)?;
+    hash_file(&dem_path)?;
+    let sidecar = crate::files::dem::sidecar_path(&dem_path);
+    if sidecar.exists() {
+        hash_file(&sidecar)?;
+    }
 
     let params = config.feature_params();
     let bins = config.feature_bins();
@@ -329,19 +347,20 @@ pub fn train(
     let mut skipped = Vec::new();
     for name in &meta.demos {
         let path = set_dir.join(name);
-        let outcome = read_demo_csv(&path)
+        let outcome = read_demo_csv_lines(&path)
             .map_err(anyhow::Error::from)
-            .and_then(|poses| {
-                cell_path(&poses, dem.geometry())
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+            .and_then(|(poses, lines)| {
+                cell_path(&poses, dem.geometry()).map_err(|e| match e {
+                    TrajectoryError::Outside { pose, .. } => {
+                        anyhow::anyhow!("{}: line {}: {e}", path.display(), lines[pose])
+                    }
+                    other => anyhow::anyhow!("{}: {other}", path.display()),
+                })
             });
         match outcome {
             Ok(cells) => {
                 demos.push(state_actions(&cells, &states));
-                digest.update(
-                    std::fs::read(&path)
-                        .with_context(|| format!("{}: cannot read", path.display()))?,
-                );
+                hash_file(&path)?;
                 used.push(name.clone());
             }
             Err(e) => {
@@ -359,10 +378,42 @@ pub fn train(
         );
     }
 
+    let known_visits = demos
+        .iter()
+        .flat_map(|d| &d.states)
+        .filter(|&&s| s < n_features)
+        .count();
+    if known_visits == 0 {
+        bail!(
+            "{}: the demonstrations cross no cell with known features (is the DEM empty there?); nothing to learn from",
+            set_dir.display()
+        );
+    }
     let settings = config.mce_settings();
     let t0 = Instant::now();
     let training = train_with_progress(&mdp, &demos, &settings, progress);
     let optimisation_s = t0.elapsed().as_secs_f64();
+    if training.value_caps > 0 {
+        warn!(
+            "{} soft value iterations stopped at irl.max_value_iterations = {} before irl.value_tolerance; \
+             the gradient is approximate: raise the cap, or lower irl.discount",
+            training.value_caps, settings.max_value_iterations
+        );
+    }
+    // States absent from the training ground were never shown to anyone: they
+    // get the lowest θ learned for a state that was, not the neutral 0 the
+    // L2 penalty leaves them at (which would rank them above avoided ground).
+    let seen_min = (0..n_features)
+        .filter(|&s| mdp.cells_of_state[s] > 0)
+        .map(|s| training.theta[s])
+        .fold(f64::INFINITY, f64::min);
+    let unseen: Vec<usize> = (0..n_features)
+        .filter(|&s| mdp.cells_of_state[s] == 0)
+        .collect();
+    let mut theta = training.theta.clone();
+    for &s in &unseen {
+        theta[s] = seen_min;
+    }
     let gradient_norm = training.gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
     let final_max_step = training
         .trace_log10_max_step
@@ -381,6 +432,10 @@ pub fn train(
         "final_max_step": final_max_step,
         "gradient_norm": gradient_norm,
         "trace_log10_max_step": training.trace_log10_max_step,
+        "value_sweeps": training.value_sweeps,
+        "value_sweeps_capped": training.value_caps,
+        "unseen_states": unseen,
+        "unseen_states_rule": "theta of feature states with no cell on the training DEM is set to the lowest theta of the states that have cells",
         "demonstrations": {
             "set": set_dir.display().to_string(),
             "sha256": format!("{:x}", digest.finalize()),
@@ -389,7 +444,7 @@ pub fn train(
         },
     });
     let reward = Reward {
-        theta: training.theta.clone(),
+        theta,
         bins: bins.bins,
         slope_scale_rad: bins.slope_scale_rad,
         roughness_scale: bins.roughness_scale,

@@ -160,7 +160,7 @@ config_section! {
         /// Discount λ of the soft value iteration (eq. 14).
         pub discount: f64 = 0.95, valid if |v| *v > 0.0 && *v < 1.0, "0 < λ < 1";
         /// Soft value iteration stops when no log Z(s) changes by more than this.
-        pub value_tolerance: f64 = 1e-9, valid if |v| *v > 0.0 && *v < 1.0, "0 < tol < 1";
+        pub value_tolerance: f64 = 1e-9, valid if |v| *v > 0.0 && *v <= 1e-3, "0 < tol ≤ 1e-3";
         /// Cap on soft value iteration sweeps per gradient step.
         pub max_value_iterations: usize = 5000, valid if |n| (1..=1_000_000).contains(n), "1 ≤ n ≤ 1e6";
         /// L2 penalty on θ, per visit fraction (keeps unvisited states from drifting to −∞).
@@ -168,7 +168,7 @@ config_section! {
         /// Adam step size (nats of θ per step).
         pub learning_rate: f64 = 0.2, valid if |v| *v > 0.0 && *v <= 10.0, "0 < η ≤ 10";
         /// Training stops when the largest |Δθ| of a step is below this (the paper: 1e-4).
-        pub convergence: f64 = 1e-4, valid if |v| *v > 0.0 && *v < 1.0, "0 < ε < 1";
+        pub convergence: f64 = 1e-4, valid if |v| *v > 0.0 && *v <= 1e-2, "0 < ε ≤ 0.01";
         /// Cap on gradient steps; reaching it is reported.
         pub max_iterations: usize = 5000, valid if |n| (1..=1_000_000).contains(n), "1 ≤ n ≤ 1e6";
     }

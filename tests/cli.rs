@@ -388,7 +388,11 @@ fn train_learns_from_a_set_and_explains_bad_sets() {
         set.to_str().unwrap(),
     ]);
     // One recording is broken: it is skipped with a warning, the rest is used.
-    std::fs::write(set.join("demo-002.csv"), "t,x,y,yaw\n0,1,1,0\n0,2,2,0\n").unwrap();
+    std::fs::write(
+        set.join("demo-002.csv"),
+        "t,x,y,yaw\n0,10,1,0\n\n\n1,25,2,0\n",
+    )
+    .unwrap();
     let reward = dir.path().join("reward.json");
     let out = Command::new(env!("CARGO_BIN_EXE_ridgeline"))
         .args([
@@ -414,7 +418,7 @@ fn train_learns_from_a_set_and_explains_bad_sets() {
         "{stdout}"
     );
     assert!(
-        stderr.contains("demo-002.csv") && stderr.contains("line 3"),
+        stderr.contains("demo-002.csv") && stderr.contains("line 5") && stderr.contains("outside"),
         "{stderr}"
     );
     let text = std::fs::read_to_string(&reward).unwrap();

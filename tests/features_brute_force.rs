@@ -95,6 +95,60 @@ fn random_dem(seed: u64, rows: usize, cols: usize, holes: f64, offset: f64) -> G
     Grid::from_vec(g, data).unwrap()
 }
 
+/// Every cell of one random DEM against the brute force; the first disagreement as an error.
+fn check(
+    seed: u64,
+    rows: usize,
+    cols: usize,
+    half: usize,
+    holes: f64,
+    offset: f64,
+) -> Result<(), String> {
+    let n = 2 * half + 1;
+    let dem = random_dem(seed, rows, cols, holes, offset);
+    let d = 0.33;
+    let std_params = FeatureParams {
+        window_cells: n,
+        wheel_diameter_m: d,
+        roughness: RoughnessKind::Std,
+    };
+    let fast_std = compute_features(&dem, &std_params);
+    let fast_res = compute_features(
+        &dem,
+        &FeatureParams {
+            roughness: RoughnessKind::PlaneResidual,
+            ..std_params
+        },
+    );
+    for i in 0..rows * cols {
+        let cell = dem.geometry().cell_at(i);
+        let got = (
+            fast_std.slope_rad.data()[i],
+            fast_std.roughness.data()[i],
+            fast_res.roughness.data()[i],
+        );
+        match brute_force(&dem, cell, n, d) {
+            None if got.0.is_nan() && got.1.is_nan() && got.2.is_nan() => {}
+            None => return Err(format!("{cell:?}: {got:?} should be unknown")),
+            Some((slope, std, resid)) => {
+                for (what, ours, theirs) in [
+                    ("slope", got.0, slope),
+                    ("std", got.1, std),
+                    ("residual", got.2, resid),
+                ] {
+                    if (ours - theirs).abs() >= 1e-9 {
+                        return Err(format!("{cell:?} {what} {ours} vs {theirs}"));
+                    }
+                }
+                if fast_res.slope_rad.data()[i] != got.0 {
+                    return Err(format!("{cell:?}: slope depends on the roughness form"));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
     /// Maps up to 70 cells a side cross the 32-row bands, the 8-row blocks
@@ -108,26 +162,16 @@ proptest! {
         holes in prop_oneof![Just(0.0), 0.0f64..0.6],
         offset in prop_oneof![Just(0.0), -400.0f64..400.0],
     ) {
-        let n = 2 * half + 1;
-        let dem = random_dem(seed, rows, cols, holes, offset);
-        let d = 0.33;
-        let std_params = FeatureParams { window_cells: n, wheel_diameter_m: d, roughness: RoughnessKind::Std };
-        let fast_std = compute_features(&dem, &std_params);
-        let fast_res = compute_features(&dem, &FeatureParams { roughness: RoughnessKind::PlaneResidual, ..std_params });
-        for i in 0..rows * cols {
-            let cell = dem.geometry().cell_at(i);
-            let got = (fast_std.slope_rad.data()[i], fast_std.roughness.data()[i], fast_res.roughness.data()[i]);
-            match brute_force(&dem, cell, n, d) {
-                None => prop_assert!(got.0.is_nan() && got.1.is_nan() && got.2.is_nan(), "{cell:?}: {got:?} should be unknown"),
-                Some((slope, std, resid)) => {
-                    prop_assert!((got.0 - slope).abs() < 1e-9, "{cell:?} slope {} vs {}", got.0, slope);
-                    prop_assert!((got.1 - std).abs() < 1e-9, "{cell:?} std {} vs {}", got.1, std);
-                    prop_assert!((got.2 - resid).abs() < 1e-9, "{cell:?} residual {} vs {}", got.2, resid);
-                    prop_assert_eq!(fast_res.slope_rad.data()[i], got.0);
-                }
-            }
-        }
+        check(seed, rows, cols, half, holes, offset).map_err(TestCaseError::fail)?;
     }
+}
+
+/// Cases the property test once found: windows of three or four cells whose
+/// plane fits almost exactly, where the sliding sums lose the residual.
+#[test]
+fn near_exact_fits_found_by_the_property_test() {
+    check(3560353798116862130, 28, 52, 1, 0.5865309016745968, 0.0).unwrap();
+    check(16689980981837858460, 6, 24, 1, 0.5016855260813834, 0.0).unwrap();
 }
 
 /// Eq. 3 as the paper writes it, π/2 − asin(1/√(A²+B²+1)), equals the atan form.

@@ -93,6 +93,12 @@ pub fn write_demo_csv(path: &Path, poses: &[DemoPose]) -> Result<(), DemoFileErr
 /// Read one demonstration CSV: header `t,x,y,yaw`, finite numbers, time
 /// strictly increasing. Errors name the file and line.
 pub fn read_demo_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
+    read_demo_csv_lines(path).map(|(poses, _)| poses)
+}
+
+/// [`read_demo_csv`], with the file line (1-based) of every pose, so later
+/// errors can name the line too.
+pub fn read_demo_csv_lines(path: &Path) -> Result<(Vec<DemoPose>, Vec<usize>), DemoFileError> {
     let p = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|cause| DemoFileError::Read {
         path: p.clone(),
@@ -115,6 +121,7 @@ pub fn read_demo_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
         }
     }
     let mut poses: Vec<DemoPose> = Vec::new();
+    let mut line_numbers = Vec::new();
     for (n, line) in lines {
         let line_no = n + 1;
         if line.trim().is_empty() {
@@ -149,8 +156,9 @@ pub fn read_demo_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
             y: v[2],
             yaw: v[3],
         });
+        line_numbers.push(line_no);
     }
-    Ok(poses)
+    Ok((poses, line_numbers))
 }
 
 /// The demonstration files of a set folder, from its `meta.json`.

@@ -59,7 +59,8 @@ pub fn state_reward(theta: &[f64], mdp: &FeatureMdp) -> Vec<f64> {
 /// log Z(s,a) = R(s) + λ Σ_{s'} P(s'|s,a) log Z(s'),  log Z(s) = log Σ_a exp log Z(s,a),
 /// iterated from the `log_z` given (a warm start) until the largest change
 /// is below `tolerance` or `max_iterations`. Writes log Z(s,a) into `log_z_sa`
-/// (index s·8 + a) and returns the number of sweeps. Sweeps update in place
+/// (index s·8 + a) and returns the number of sweeps (equal to
+/// `max_iterations` when the cap stopped it). Sweeps update in place
 /// (Gauss–Seidel), which reaches the same fixed point in fewer sweeps.
 pub fn soft_value_iteration(
     mdp: &FeatureMdp,
@@ -217,6 +218,8 @@ pub struct Training {
     pub empirical_visits: Vec<f64>,
     pub expected_visits: Vec<f64>,
     pub value_sweeps: usize,
+    /// Soft value iterations that stopped at their cap instead of the tolerance.
+    pub value_caps: usize,
 }
 
 /// Learn θ from demonstrations.
@@ -250,6 +253,20 @@ pub fn train_with_progress(
     let mut log_z_sa = vec![0.0; mdp.n_states * N_ACTIONS];
     let mut trace = Vec::new();
     let mut value_sweeps = 0;
+    let mut value_caps = 0;
+    let mut solve = |reward: &[f64], tolerance: f64, log_z: &mut [f64], log_z_sa: &mut [f64]| {
+        let sweeps = soft_value_iteration(
+            mdp,
+            reward,
+            settings.discount,
+            tolerance,
+            settings.max_value_iterations,
+            log_z,
+            log_z_sa,
+        );
+        value_sweeps += sweeps;
+        value_caps += usize::from(sweeps >= settings.max_value_iterations);
+    };
     let mut stop = StopReason::IterationCap;
     let mut iterations = 0;
     let (mut grad, mut expected);
@@ -260,16 +277,8 @@ pub fn train_with_progress(
         // Far from the optimum the gradient needs no tight values: solve to a
         // tolerance that follows the step size, never looser than 1e-3 nor
         // tighter than the configured one.
-        let tolerance = (0.01 * last_step).clamp(settings.value_tolerance, 1e-3);
-        value_sweeps += soft_value_iteration(
-            mdp,
-            &reward,
-            settings.discount,
-            tolerance,
-            settings.max_value_iterations,
-            &mut log_z,
-            &mut log_z_sa,
-        );
+        let tolerance = (0.01 * last_step).min(1e-3).max(settings.value_tolerance);
+        solve(&reward, tolerance, &mut log_z, &mut log_z_sa);
         let policy = soft_policy(&log_z, &log_z_sa);
         expected = expected_visits(mdp, &policy, &episodes);
         grad = gradient(&empirical, &expected, &theta, settings.l2 * mean_length);
@@ -295,15 +304,7 @@ pub fn train_with_progress(
     // The reported expectations and gradient belong to the final θ, with values
     // solved to the configured tolerance.
     let reward = state_reward(&theta, mdp);
-    value_sweeps += soft_value_iteration(
-        mdp,
-        &reward,
-        settings.discount,
-        settings.value_tolerance,
-        settings.max_value_iterations,
-        &mut log_z,
-        &mut log_z_sa,
-    );
+    solve(&reward, settings.value_tolerance, &mut log_z, &mut log_z_sa);
     expected = expected_visits(mdp, &soft_policy(&log_z, &log_z_sa), &episodes);
     grad = gradient(&empirical, &expected, &theta, settings.l2 * mean_length);
     grad.iter_mut().for_each(|g| *g /= mean_length);
@@ -316,6 +317,7 @@ pub fn train_with_progress(
         empirical_visits: empirical,
         expected_visits: expected,
         value_sweeps,
+        value_caps,
     }
 }
 
@@ -341,6 +343,7 @@ mod tests {
             n_states: 3,
             n_features: 3,
             transitions,
+            cells_of_state: vec![1, 1, 1],
         }
     }
 

@@ -21,43 +21,54 @@ pub struct FeatureMdp {
     pub n_features: usize,
     /// For each (s, a) at index s·N_ACTIONS + a: the (s', P(s'|s,a)) with P > 0, s' ascending.
     pub transitions: Vec<Vec<(usize, f64)>>,
+    /// How many cells of the training DEM have each state.
+    pub cells_of_state: Vec<usize>,
 }
 
 impl FeatureMdp {
     /// Count transitions on a grid of states (`k²` marks unknown cells).
+    /// Counting sorts (s, a, s') triples, so memory follows the map, not k⁴.
     pub fn estimate(states: &Grid<usize>, n_features: usize) -> Self {
         let n_states = n_features + 1;
         let g = *states.geometry();
-        let mut counts = vec![vec![0u32; n_states]; n_states * N_ACTIONS];
+        let mut triples: Vec<(usize, usize)> = Vec::with_capacity(g.len() * N_ACTIONS);
+        let mut cells_of_state = vec![0usize; n_states];
         for i in 0..g.len() {
             let cell = g.cell_at(i);
             let s = states.data()[i];
+            cells_of_state[s] += 1;
             for (a, &m) in MOVES.iter().enumerate() {
                 if let Some(n) = g.step(cell, m) {
-                    counts[s * N_ACTIONS + a][states[n]] += 1;
+                    triples.push((s * N_ACTIONS + a, states[n]));
                 }
             }
         }
-        let transitions = counts
-            .iter()
-            .enumerate()
-            .map(|(sa, row)| {
-                let total: u32 = row.iter().sum();
-                if total == 0 {
-                    vec![(sa / N_ACTIONS, 1.0)]
-                } else {
-                    row.iter()
-                        .enumerate()
-                        .filter(|&(_, &c)| c > 0)
-                        .map(|(s2, &c)| (s2, f64::from(c) / f64::from(total)))
-                        .collect()
-                }
-            })
-            .collect();
+        triples.sort_unstable();
+        let mut transitions: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n_states * N_ACTIONS];
+        let mut i = 0;
+        while i < triples.len() {
+            let sa = triples[i].0;
+            let end = i + triples[i..].iter().take_while(|t| t.0 == sa).count();
+            let total = (end - i) as f64;
+            let mut j = i;
+            while j < end {
+                let s2 = triples[j].1;
+                let run = triples[j..end].iter().take_while(|t| t.1 == s2).count();
+                transitions[sa].push((s2, run as f64 / total));
+                j += run;
+            }
+            i = end;
+        }
+        for (sa, row) in transitions.iter_mut().enumerate() {
+            if row.is_empty() {
+                row.push((sa / N_ACTIONS, 1.0));
+            }
+        }
         Self {
             n_states,
             n_features,
             transitions,
+            cells_of_state,
         }
     }
 
@@ -87,5 +98,6 @@ mod tests {
         // From state 0 going east: cells (0,0)→(0,1)=0, (0,1)→(0,2)=1, (1,0)→(1,1)=unknown,
         // (2,0)→(2,1)=0, (2,1)→(2,2)=1, (1,1) is unknown, not state 0: 2×0, 2×1, 1×unknown.
         assert_eq!(mdp.successors(0, 0), &[(0, 0.4), (1, 0.4), (2, 0.2)]);
+        assert_eq!(mdp.cells_of_state, vec![5, 3, 1]);
     }
 }

@@ -7,9 +7,9 @@ use crate::terrain::{Cell, Grid, GridGeometry, MOVES};
 
 #[derive(Debug, Error, PartialEq)]
 pub enum TrajectoryError {
-    /// `line` is the CSV line of the pose (header is line 1).
-    #[error("line {line}: pose ({x}, {y}) m lies outside the DEM")]
-    Outside { line: usize, x: f64, y: f64 },
+    /// `pose` is the index of the pose in the demonstration (0-based).
+    #[error("pose {pose} at ({x}, {y}) m lies outside the DEM")]
+    Outside { pose: usize, x: f64, y: f64 },
     #[error("the demonstration stays within {cells} cell(s); at least 2 distinct cells are needed")]
     TooShort { cells: usize },
 }
@@ -32,7 +32,7 @@ pub fn cell_path(
     let mut cells: Vec<Cell> = Vec::with_capacity(poses.len());
     for (i, p) in poses.iter().enumerate() {
         let cell = geometry.cell_of(p.x, p.y).ok_or(TrajectoryError::Outside {
-            line: i + 2,
+            pose: i,
             x: p.x,
             y: p.y,
         })?;
@@ -139,7 +139,7 @@ mod tests {
         assert_eq!(
             cell_path(&[pose(0.5, 0.5), pose(12.0, 0.5)], &g),
             Err(TrajectoryError::Outside {
-                line: 3,
+                pose: 1,
                 x: 12.0,
                 y: 0.5
             })

@@ -101,10 +101,14 @@ pub fn plane_fit(m: &WindowMoments, resolution_m: f64, roughness: RoughnessKind)
         RoughnessKind::Std => dzz,
         RoughnessKind::PlaneResidual => dzz - a * duz - b * dvz,
     };
-    // A spread below the rounding noise of the sums is zero, not √noise.
-    let floor = 1e-12 * m.n * m.szz.abs();
-    let variance = if spread_n2 <= floor {
-        0.0
+    // A spread that is the small difference of large terms (an almost exact
+    // fit, heights far from the reference) has lost most of its digits, and
+    // the square root of the roughness would magnify what is left: such a
+    // window is marked (variance −1) for the direct two-pass computation of
+    // [`exact_window_features`].
+    let scale = m.n * m.szz.abs() + (a * duz).abs() + (b * dvz).abs();
+    let variance = if spread_n2 <= 1e-6 * scale {
+        -1.0
     } else {
         spread_n2 * inv_n2
     };
@@ -113,6 +117,59 @@ pub fn plane_fit(m: &WindowMoments, resolution_m: f64, roughness: RoughnessKind)
     } else {
         (gradient_sq, variance)
     }
+}
+
+/// Roughness of the window around (row, col) by a direct two-pass
+/// computation: centroid first, then sums of centred products and of the
+/// residuals themselves. O(N²); used only for windows whose sliding moments
+/// lost their precision (see [`plane_fit`]), so the result never depends on
+/// how far the heights lie from the reference.
+pub fn exact_window_roughness(
+    dem: &Grid<f64>,
+    row: usize,
+    col: usize,
+    h: usize,
+    params: &FeatureParams,
+) -> f64 {
+    let (rows, cols) = (dem.rows(), dem.cols());
+    let (r0, r1) = (row.saturating_sub(h), (row + h).min(rows - 1));
+    let (c0, c1) = (col.saturating_sub(h), (col + h).min(cols - 1));
+    let points = || {
+        (r0..=r1)
+            .flat_map(move |r| (c0..=c1).map(move |c| (r, c)))
+            .filter_map(|(r, c)| {
+                let z = dem.data()[r * cols + c];
+                (!z.is_nan()).then_some((c as f64 - col as f64, r as f64 - row as f64, z))
+            })
+    };
+    let (mut n, mut su, mut sv, mut sz) = (0.0, 0.0, 0.0, 0.0);
+    for (u, v, z) in points() {
+        n += 1.0;
+        su += u;
+        sv += v;
+        sz += z;
+    }
+    let (mu, mv, mz) = (su / n, sv / n, sz / n);
+    let (mut cuu, mut cvv, mut cuv, mut cuz, mut cvz, mut czz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for (u, v, z) in points() {
+        let (du, dv, dz) = (u - mu, v - mv, z - mz);
+        cuu += du * du;
+        cvv += dv * dv;
+        cuv += du * dv;
+        cuz += du * dz;
+        cvz += dv * dz;
+        czz += dz * dz;
+    }
+    let det = cuu * cvv - cuv * cuv;
+    let a = (cvv * cuz - cuv * cvz) / det;
+    let b = (cuu * cvz - cuv * cuz) / det;
+    let spread = match params.roughness {
+        RoughnessKind::Std => czz,
+        RoughnessKind::PlaneResidual => points()
+            .map(|(u, v, z)| (z - mz - a * (u - mu) - b * (v - mv)).powi(2))
+            .sum(),
+    };
+    roughness_from_variance(spread / n, params.wheel_diameter_m)
 }
 
 /// Slope, roughness and step height of every cell of a DEM.
@@ -522,6 +579,13 @@ impl FeatureWorkspace {
                 for (o, w) in rough_row.iter_mut().zip(self.roughness.chunks_exact(LANES)) {
                     *o = w[lane];
                 }
+                let r = first + lane;
+                for c in 0..cols {
+                    if rough_out[at + c] < 0.0 {
+                        // The slope is well conditioned; only the spread is recomputed.
+                        rough_out[at + c] = exact_window_roughness(dem, r, c, h, params);
+                    }
+                }
             }
             first += in_block;
         }
@@ -634,7 +698,8 @@ impl FeatureWorkspace {
                 let (g, var) = plane_fit(&m, resolution_m, params.roughness);
                 slope[i] = slope_from_gradient_sq(g);
                 let r = roughness_from_variance(var, params.wheel_diameter_m);
-                rough[i] = if var.is_nan() { f64::NAN } else { r };
+                // NaN stays NaN; −1 marks a window to recompute exactly.
+                rough[i] = if var.is_nan() || var < 0.0 { var } else { r };
             }
         }
     }
