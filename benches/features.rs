@@ -4,7 +4,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
-use ridgeline::costmap::{CostModel, LethalLimits, inverse_preference};
+use ridgeline::costmap::{CostModel, inverse_preference};
 use ridgeline::sim::scenario::{ScenarioName, generate};
 use ridgeline::terrain::Grid;
 use ridgeline::terrain::features::{BAND_ROWS, FeatureMaps, FeatureWorkspace, RoughnessKind};
@@ -39,17 +39,7 @@ fn features(c: &mut Criterion) {
             });
         })
     });
-    let model = CostModel {
-        bins: config.feature_bins(),
-        inverse_preference: None,
-        c_max: config.costmap.c_max,
-        unknown_cost: config.costmap.unknown_cost,
-        limits: LethalLimits::from_config(
-            &config.robot,
-            &config.costmap,
-            dem.geometry().resolution_m(),
-        ),
-    };
+    let model = CostModel::from_config(&config, dem.geometry().resolution_m(), None);
     // Real features, not whatever an earlier (perhaps filtered-out) bench left.
     ws.compute(dem, &config.feature_params(), &mut out);
     let mut cost = Grid::filled(*dem.geometry(), 0.0);

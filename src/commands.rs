@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use log::warn;
 
 use crate::config::Config;
-use crate::costmap::{CostModel, LethalLimits, inverse_preference};
+use crate::costmap::{CostModel, inverse_preference};
 use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
 use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
 use crate::render::{RegionMark, costmap_png, scenario_png};
@@ -179,38 +179,25 @@ pub fn costmap(
 ) -> Result<CostmapSummary> {
     let dem = load_dem(dem_path, overrides)?;
     let reward = reward_path.map(Reward::load).transpose()?;
-    let (params, bins) = match &reward {
-        Some(r) => {
-            let differences = feature_setting_differences(r, config);
-            if !differences.is_empty() {
-                bail!(
-                    "{}: the reward was learned with other feature settings than the configuration's: {}; \
-                     set these in the configuration (the states would mean something else otherwise) or retrain",
-                    reward_path.map_or_else(String::new, |p| p.display().to_string()),
-                    differences.join(", ")
-                );
-            }
-            (r.feature_params(), r.feature_bins())
+    if let Some(r) = &reward {
+        let differences = feature_setting_differences(r, config);
+        if !differences.is_empty() {
+            bail!(
+                "{}: the reward was learned with other feature settings than the configuration's: {}; \
+                 set these in the configuration (the states would mean something else otherwise) or retrain",
+                reward_path.map_or_else(String::new, |p| p.display().to_string()),
+                differences.join(", ")
+            );
         }
-        None => (config.feature_params(), config.feature_bins()),
-    };
+    }
+    let (params, bins) = (config.feature_params(), config.feature_bins());
     create_dir(out_dir)?;
     let t0 = Instant::now();
     let features = compute_features(&dem, &params);
     let features_ms = t0.elapsed().as_secs_f64() * 1e3;
     let states = bins.state_map(&features);
     let factors = reward.as_ref().map(|r| inverse_preference(&r.theta));
-    let model = CostModel {
-        bins,
-        inverse_preference: factors.as_deref(),
-        c_max: config.costmap.c_max,
-        unknown_cost: config.costmap.unknown_cost,
-        limits: LethalLimits::from_config(
-            &config.robot,
-            &config.costmap,
-            dem.geometry().resolution_m(),
-        ),
-    };
+    let model = CostModel::from_config(config, dem.geometry().resolution_m(), factors.as_deref());
     let cost = model.cost_map(&features);
     // Lethal wins over unknown: a cell whose window is too sparse for a plane
     // but whose step to a neighbour is too tall is lethal, and drawn so.

@@ -1,7 +1,7 @@
 //! Reward → risk cost map (eq. 15, 16), with hard lethal limits from the
 //! robot's geometry applied whatever the reward says.
 
-use crate::config::{CostmapConfig, RobotConfig};
+use crate::config::{Config, CostmapConfig, RobotConfig};
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureBins, FeatureMaps};
 
@@ -114,7 +114,23 @@ pub struct CostModel<'a> {
     pub limits: LethalLimits,
 }
 
-impl CostModel<'_> {
+impl<'a> CostModel<'a> {
+    /// The cost model of the configuration for a map of `resolution_m`, with
+    /// the R_θ⁻¹ table of a learned reward or none (geometric cost).
+    pub fn from_config(
+        config: &Config,
+        resolution_m: f64,
+        inverse_preference: Option<&'a [f64]>,
+    ) -> Self {
+        Self {
+            bins: config.feature_bins(),
+            inverse_preference,
+            c_max: config.costmap.c_max,
+            unknown_cost: config.costmap.unknown_cost,
+            limits: LethalLimits::from_config(&config.robot, &config.costmap, resolution_m),
+        }
+    }
+
     /// Cost of one cell (+∞ lethal, `unknown_cost` where features are NaN).
     pub fn cell_cost(&self, slope_rad: f64, roughness: f64, step_m: f64) -> f64 {
         let factor = self.factor_of(slope_rad, roughness);
