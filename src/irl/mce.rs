@@ -277,7 +277,7 @@ pub fn train_with_progress(
         // Far from the optimum the gradient needs no tight values: solve to a
         // tolerance that follows the step size, never looser than 1e-3 nor
         // tighter than the configured one.
-        let tolerance = (0.01 * last_step).min(1e-3).max(settings.value_tolerance);
+        let tolerance = (0.1 * last_step).min(1e-3).max(settings.value_tolerance);
         solve(&reward, tolerance, &mut log_z, &mut log_z_sa);
         let policy = soft_policy(&log_z, &log_z_sa);
         expected = expected_visits(mdp, &policy, &episodes);
