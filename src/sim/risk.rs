@@ -109,17 +109,21 @@ mod tests {
     use super::*;
     use crate::sim::scenario::{CURB_HEIGHT_M, ScenarioName, generate};
 
+    fn count(truth: &GroundTruth, hazard: Hazard) -> usize {
+        truth
+            .hazard
+            .data()
+            .iter()
+            .filter(|h| **h == Some(hazard))
+            .count()
+    }
+
     #[test]
     fn hill_front_is_tip_over_and_curb_is_a_step() {
         let config = Config::default();
         let a = generate(ScenarioName::A, 1, &config);
         let truth = ground_truth(&a.truth, &config);
-        let tip = truth
-            .hazard
-            .data()
-            .iter()
-            .filter(|h| **h == Some(Hazard::TipOver))
-            .count();
+        let tip = count(&truth, Hazard::TipOver);
         assert!(
             tip > 100,
             "the steep front face is impassable ({tip} cells)"
@@ -135,12 +139,7 @@ mod tests {
         let c = generate(ScenarioName::C, 1, &config);
         assert!(CURB_HEIGHT_M > config.robot.ground_clearance_m);
         let truth = ground_truth(&c.truth, &config);
-        let steps = truth
-            .hazard
-            .data()
-            .iter()
-            .filter(|h| **h == Some(Hazard::Step))
-            .count();
+        let steps = count(&truth, Hazard::Step);
         // The curb runs across the map, two cells thick, less the ramps, and the planter box.
         assert!((300..700).contains(&steps), "{steps}");
     }
