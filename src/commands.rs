@@ -387,20 +387,8 @@ pub fn train(
             training.value_caps, settings.max_value_iterations
         );
     }
-    // States absent from the training ground were never shown to anyone: they
-    // get the lowest θ learned for a state that was, not the neutral 0 the
-    // L2 penalty leaves them at (which would rank them above avoided ground).
-    let seen_min = (0..n_features)
-        .filter(|&s| mdp.cells_of_state[s] > 0)
-        .map(|s| training.theta[s])
-        .fold(f64::INFINITY, f64::min);
-    let unseen: Vec<usize> = (0..n_features)
-        .filter(|&s| mdp.cells_of_state[s] == 0)
-        .collect();
     let mut theta = training.theta.clone();
-    for &s in &unseen {
-        theta[s] = seen_min;
-    }
+    let unseen = crate::irl::mce::assign_unseen_states(&mut theta, &mdp);
     let gradient_norm = training.gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
     let final_max_step = training
         .trace_log10_max_step

@@ -103,6 +103,16 @@ macro_rules! config_section {
     };
 }
 
+/// Which Reeds-Shepp heuristic the planner uses (eq. 18).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum RsHeuristic {
+    /// Eq. 17 summed along the shortest Reeds-Shepp curve (the paper's form).
+    Cost,
+    /// w1 times the curve's length: admissible, ignores the terrain.
+    Length,
+}
+
 fn positive(v: &f64) -> bool {
     v.is_finite() && *v > 0.0
 }
@@ -151,6 +161,60 @@ config_section! {
         pub lethal_slope: bool = true, valid if |_| true, "true or false";
         /// Lethal where the step to a neighbour exceeds robot.ground_clearance_m.
         pub lethal_step: bool = true, valid if |_| true, "true or false";
+    }
+}
+
+config_section! {
+    /// The risk-aware Hybrid A* planner (eq. 17, 18).
+    pub struct PlannerConfig in "planner" {
+        /// w1 of eq. 17: cost per metre driven.
+        pub length_weight: f64 = 1.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < w1 ≤ 1e6";
+        /// w2 of eq. 17: cost per metre driven per unit of cell cost C (0: distance only,
+        /// the "standard" planner of the paper's Table 3).
+        pub risk_weight: f64 = 10.0, valid if |v| (0.0..=1e6).contains(v), "0 ≤ w2 ≤ 1e6";
+        /// Minimum turning radius of the motion primitives and Reeds-Shepp curves (m).
+        pub min_turning_radius_m: f64 = 1.0, valid if |v| *v >= 0.05 && *v <= 100.0, "0.05 ≤ R ≤ 100";
+        /// Heading bins of the search (72: 5° each).
+        pub headings: usize = 72, valid if |n| (8..=720).contains(n), "8 ≤ n ≤ 720";
+        /// Allow reverse motion primitives.
+        pub allow_reverse: bool = true, valid if |_| true, "true or false";
+        /// Cost of reversing, as a multiple of the same motion forward.
+        pub reverse_penalty: f64 = 2.0, valid if |v| *v >= 1.0 && *v <= 100.0, "1 ≤ p ≤ 100";
+        /// Cost added at every change between forward and reverse (same unit as w1·m).
+        pub direction_change_penalty: f64 = 2.0, valid if |v| (0.0..=1e6).contains(v), "0 ≤ p ≤ 1e6";
+        /// Extra cost factor on turning primitives (0: a turn costs what a straight of the
+        /// same length costs).
+        pub turn_penalty: f64 = 0.05, valid if |v| (0.0..=10.0).contains(v), "0 ≤ p ≤ 10";
+        /// Add in-place turn primitives (a skid-steer base can; the paper's planner does not).
+        pub in_place_turns: bool = false, valid if |_| true, "true or false";
+        /// Cost of an in-place turn per radian of heading change (same unit as w1·m).
+        pub in_place_turn_cost_per_rad: f64 = 1.0, valid if |v| (0.0..=1e6).contains(v), "0 ≤ c ≤ 1e6";
+        /// Reeds-Shepp heuristic h_rs of eq. 18: "cost" (eq. 17 summed along the shortest
+        /// curve, the paper's form) or "length" (w1 · its length: admissible).
+        pub rs_heuristic: RsHeuristic = RsHeuristic::Cost, valid if |_| true, "\"cost\" or \"length\"";
+        /// ε of weighted A*: the search orders nodes by g + ε·h. 1 is the paper's
+        /// A*; above 1 it expands far fewer nodes on noisy cost maps for a path
+        /// at most ε times the cost of the best one (for an admissible h).
+        pub heuristic_weight: f64 = 1.0, valid if |v| *v >= 1.0 && *v <= 10.0, "1 ≤ ε ≤ 10";
+        /// Analytic expansion: a Reeds-Shepp shot to the goal is accepted when its eq. 17
+        /// cost is at most this factor times the node's 2-D heuristic plus the slack below.
+        pub shot_cost_ratio: f64 = 1.15, valid if |v| *v >= 1.0 && *v <= 100.0, "1 ≤ r ≤ 100";
+        /// Slack of the shot's cost bound, in metres of flat ground (× w1): room for the
+        /// manoeuvre a heading change near the goal needs.
+        pub shot_slack_m: f64 = 2.0, valid if |v| (0.0..=1e3).contains(v), "0 ≤ s ≤ 1000";
+        /// A shot is tried every this many expansions far from the goal, every expansion
+        /// within shot_always_within_m of it.
+        pub shot_interval: usize = 20, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// Distance to the goal (m) within which a shot is tried at every expansion.
+        pub shot_always_within_m: f64 = 3.0, valid if |v| (0.0..=1e3).contains(v), "0 ≤ d ≤ 1000";
+        /// The search gives up after this long (ms) and returns its best partial path, flagged.
+        pub time_limit_ms: f64 = 1000.0, valid if |v| *v > 0.0 && *v <= 3.6e6, "0 < t ≤ 3.6e6";
+        /// Largest number of search nodes (the pool is allocated once at this size).
+        pub max_nodes: usize = 1_000_000, valid if |n| (1000..=100_000_000).contains(n), "1e3 ≤ n ≤ 1e8";
+        /// Spacing of the poses of a planned path (m).
+        pub path_step_m: f64 = 0.1, valid if |v| *v >= 0.005 && *v <= 10.0, "0.005 ≤ s ≤ 10";
+        /// Extra margin around the footprint rectangle for collision checks (m).
+        pub footprint_margin_m: f64 = 0.05, valid if |v| (0.0..=5.0).contains(v), "0 ≤ m ≤ 5";
     }
 }
 
@@ -223,6 +287,7 @@ pub struct Config {
     pub robot: RobotConfig,
     pub features: FeatureConfig,
     pub costmap: CostmapConfig,
+    pub planner: PlannerConfig,
     pub irl: IrlConfig,
     pub ground_truth: GroundTruthConfig,
     pub demonstrator: DemonstratorConfig,
@@ -259,6 +324,7 @@ impl Config {
         self.robot.validate(path)?;
         self.features.validate(path)?;
         self.costmap.validate(path)?;
+        self.planner.validate(path)?;
         self.irl.validate(path)?;
         self.ground_truth.validate(path)?;
         self.demonstrator.validate(path)?;
@@ -276,6 +342,7 @@ impl Config {
         d.robot.write_documented(&mut out);
         d.features.write_documented(&mut out);
         d.costmap.write_documented(&mut out);
+        d.planner.write_documented(&mut out);
         d.irl.write_documented(&mut out);
         d.ground_truth.write_documented(&mut out);
         d.demonstrator.write_documented(&mut out);

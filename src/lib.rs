@@ -10,6 +10,8 @@ pub mod config;
 pub mod costmap;
 pub mod files;
 pub mod irl;
+pub mod metrics;
+pub mod plan;
 pub mod render;
 pub mod reward;
 pub mod sim;

@@ -2,18 +2,15 @@
 //! `dem.json`), `meta.json`, and one CSV per demonstration with header
 //! `t,x,y,yaw` (s, m, m, rad; world frame).
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::csv::{CsvError, read_table, write_table};
 use crate::config::RobotConfig;
 use crate::sim::demonstrator::DemoPose;
 use crate::sim::scenario::{Region, ScenarioName};
-
-/// The header every demonstration CSV starts with.
-pub const DEMO_HEADER: &str = "t,x,y,yaw";
 
 #[derive(Debug, Error)]
 pub enum DemoFileError {
@@ -21,12 +18,8 @@ pub enum DemoFileError {
     Read { path: String, cause: std::io::Error },
     #[error("{path}: cannot write: {cause}")]
     Write { path: String, cause: std::io::Error },
-    #[error("{path}: line {line}: {what}")]
-    Line {
-        path: String,
-        line: usize,
-        what: String,
-    },
+    #[error(transparent)]
+    Csv(#[from] CsvError),
     #[error("{path}: {what}")]
     Meta { path: String, what: String },
 }
@@ -76,18 +69,16 @@ pub fn demo_file_name(index: usize) -> String {
     format!("demo-{index:03}.csv")
 }
 
+/// The columns of a demonstration CSV.
+const DEMO_COLUMNS: [&str; 4] = ["t", "x", "y", "yaw"];
+
 /// Write one demonstration as CSV. Values are printed with enough digits to read back exactly.
 pub fn write_demo_csv(path: &Path, poses: &[DemoPose]) -> Result<(), DemoFileError> {
-    let mut text = String::with_capacity(poses.len() * 48);
-    text.push_str(DEMO_HEADER);
-    text.push('\n');
-    for p in poses {
-        writeln!(text, "{},{},{},{}", p.t, p.x, p.y, p.yaw).expect("writing to a String");
-    }
-    std::fs::write(path, text).map_err(|cause| DemoFileError::Write {
-        path: path.display().to_string(),
-        cause,
-    })
+    Ok(write_table(
+        path,
+        DEMO_COLUMNS,
+        poses.iter().map(|p| [p.t, p.x, p.y, p.yaw]),
+    )?)
 }
 
 /// Read one demonstration CSV: header `t,x,y,yaw`, finite numbers, time
@@ -99,64 +90,22 @@ pub fn read_demo_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
 /// [`read_demo_csv`], with the file line (1-based) of every pose, so later
 /// errors can name the line too.
 pub fn read_demo_csv_lines(path: &Path) -> Result<(Vec<DemoPose>, Vec<usize>), DemoFileError> {
-    let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|cause| DemoFileError::Read {
-        path: p.clone(),
-        cause,
-    })?;
-    let err = |line: usize, what: String| DemoFileError::Line {
-        path: p.clone(),
-        line,
-        what,
-    };
-    let mut lines = text.lines().enumerate();
-    match lines.next() {
-        Some((_, h)) if h.trim().replace(' ', "") == DEMO_HEADER => {}
-        Some((_, h)) => return Err(err(1, format!("header is '{h}', expected '{DEMO_HEADER}'"))),
-        None => {
-            return Err(err(
-                1,
-                format!("file is empty, expected header '{DEMO_HEADER}'"),
-            ));
-        }
-    }
-    let mut poses: Vec<DemoPose> = Vec::new();
-    let mut line_numbers = Vec::new();
-    for (n, line) in lines {
-        let line_no = n + 1;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != 4 {
-            return Err(err(
-                line_no,
-                format!("{} fields, expected 4 (t,x,y,yaw)", fields.len()),
-            ));
-        }
-        let mut v = [0.0; 4];
-        for (i, (f, name)) in fields.iter().zip(["t", "x", "y", "yaw"]).enumerate() {
-            v[i] = f
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| err(line_no, format!("{name} = '{f}' is not a finite number")))?;
-        }
+    let rows = read_table(path, DEMO_COLUMNS)?;
+    let mut poses: Vec<DemoPose> = Vec::with_capacity(rows.len());
+    let mut line_numbers = Vec::with_capacity(rows.len());
+    for (line, [t, x, y, yaw]) in rows {
         if let Some(prev) = poses.last() {
-            if v[0] <= prev.t {
-                return Err(err(
-                    line_no,
-                    format!("time {} s does not increase (previous {} s)", v[0], prev.t),
-                ));
+            if t <= prev.t {
+                return Err(CsvError::Line {
+                    path: path.display().to_string(),
+                    line,
+                    what: format!("time {t} s does not increase (previous {} s)", prev.t),
+                }
+                .into());
             }
         }
-        poses.push(DemoPose {
-            t: v[0],
-            x: v[1],
-            y: v[2],
-            yaw: v[3],
-        });
-        line_numbers.push(line_no);
+        poses.push(DemoPose { t, x, y, yaw });
+        line_numbers.push(line);
     }
     Ok((poses, line_numbers))
 }

@@ -227,6 +227,25 @@ pub fn train(mdp: &FeatureMdp, demos: &[StateActions], settings: &MceSettings) -
     train_with_progress(mdp, demos, settings, |_, _| {})
 }
 
+/// Feature states with no cell on the training DEM were never shown to
+/// anyone: they get the lowest θ learned for a state that was, not the
+/// neutral 0 the L2 penalty leaves them at (which would rank them above
+/// avoided ground). Returns those states.
+pub fn assign_unseen_states(theta: &mut [f64], mdp: &FeatureMdp) -> Vec<usize> {
+    let n = mdp.n_features;
+    let seen_min = (0..n)
+        .filter(|&s| mdp.cells_of_state[s] > 0)
+        .map(|s| theta[s])
+        .fold(f64::INFINITY, f64::min);
+    let unseen: Vec<usize> = (0..n).filter(|&s| mdp.cells_of_state[s] == 0).collect();
+    if seen_min.is_finite() {
+        for &s in &unseen {
+            theta[s] = seen_min;
+        }
+    }
+    unseen
+}
+
 /// The mean length (states) of the demonstrations: the gradient's normaliser.
 pub fn mean_demo_length(demos: &[StateActions]) -> f64 {
     demos.iter().map(|d| d.states.len() as f64).sum::<f64>() / demos.len().max(1) as f64

@@ -29,21 +29,31 @@ pub fn cell_path(
     poses: &[DemoPose],
     geometry: &GridGeometry,
 ) -> Result<Vec<Cell>, TrajectoryError> {
-    let mut cells: Vec<Cell> = Vec::with_capacity(poses.len());
-    for (i, p) in poses.iter().enumerate() {
-        let cell = geometry.cell_of(p.x, p.y).ok_or(TrajectoryError::Outside {
-            pose: i,
-            x: p.x,
-            y: p.y,
-        })?;
+    let cells = cells_crossed(poses.iter().map(|p| [p.x, p.y]), geometry)?;
+    if cells.len() < 2 {
+        return Err(TrajectoryError::TooShort { cells: cells.len() });
+    }
+    Ok(cells)
+}
+
+/// The 8-connected sequence of cells a polyline through `points` (world x, y)
+/// crosses, as [`cell_path`] describes; `Outside` names the first point off
+/// the grid.
+pub fn cells_crossed(
+    points: impl IntoIterator<Item = [f64; 2]>,
+    geometry: &GridGeometry,
+) -> Result<Vec<Cell>, TrajectoryError> {
+    let points = points.into_iter();
+    let mut cells: Vec<Cell> = Vec::with_capacity(points.size_hint().0);
+    for (i, [x, y]) in points.enumerate() {
+        let cell = geometry
+            .cell_of(x, y)
+            .ok_or(TrajectoryError::Outside { pose: i, x, y })?;
         match cells.last().copied() {
             None => cells.push(cell),
             Some(last) if last == cell => {}
             Some(last) => line_walk(last, cell, &mut cells),
         }
-    }
-    if cells.len() < 2 {
-        return Err(TrajectoryError::TooShort { cells: cells.len() });
     }
     Ok(cells)
 }

@@ -2,6 +2,7 @@
 //! ground-truth risk, and a simulated human demonstrator.
 
 pub mod demonstrator;
+pub mod learn;
 mod noise;
 pub mod risk;
 pub mod scenario;

@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::noise::ValueNoise;
 use crate::config::Config;
+use crate::plan::{Pose, wrap_angle};
 use crate::terrain::{Grid, GridGeometry};
 
 /// Cells per side of every scenario.
@@ -275,6 +276,51 @@ fn urban(rng: &mut ChaCha8Rng, extent: f64) -> Layout {
         radius_m: 1.0,
     };
     (Box::new(surface), start, goal)
+}
+
+/// `n` start/goal pose pairs drawn around the scenario's start and goal
+/// regions (uniform in each disc, headings toward the goal ± 45°), keeping
+/// only pairs `valid` accepts (say, both poses collision-free). Deterministic
+/// for a seed; fewer than `n` if 1000·n draws do not find them.
+pub fn query_pairs(
+    scenario: &Scenario,
+    n: usize,
+    seed: u64,
+    mut valid: impl FnMut(Pose, Pose) -> bool,
+) -> Vec<(Pose, Pose)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9a1e_5eed);
+    let in_disc = |rng: &mut ChaCha8Rng, r: &Region| {
+        let radius = r.radius_m * rng.random::<f64>().sqrt();
+        let angle = rng.random_range(0.0..std::f64::consts::TAU);
+        [
+            r.center_m[0] + radius * angle.cos(),
+            r.center_m[1] + radius * angle.sin(),
+        ]
+    };
+    let mut pairs = Vec::with_capacity(n);
+    for _ in 0..n.saturating_mul(1000) {
+        if pairs.len() == n {
+            break;
+        }
+        let a = in_disc(&mut rng, &scenario.start);
+        let b = in_disc(&mut rng, &scenario.goal);
+        let bearing = (b[1] - a[1]).atan2(b[0] - a[0]);
+        let spread = std::f64::consts::FRAC_PI_4;
+        let start = Pose::new(
+            a[0],
+            a[1],
+            wrap_angle(bearing + rng.random_range(-spread..spread)),
+        );
+        let goal = Pose::new(
+            b[0],
+            b[1],
+            wrap_angle(bearing + rng.random_range(-spread..spread)),
+        );
+        if valid(start, goal) {
+            pairs.push((start, goal));
+        }
+    }
+    pairs
 }
 
 #[cfg(test)]

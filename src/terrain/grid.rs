@@ -131,9 +131,11 @@ impl GridGeometry {
     /// The cell holding world point (x, y), `None` outside the grid or for a
     /// non-finite point. Cells are half-open: a point on the far edge is outside.
     pub fn cell_of(&self, x: f64, y: f64) -> Option<Cell> {
-        let cx = ((x - self.origin_m[0]) / self.resolution_m).floor();
-        let cy = ((y - self.origin_m[1]) / self.resolution_m).floor();
-        if !(cx.is_finite() && cy.is_finite()) || cx < 0.0 || cy < 0.0 {
+        let cx = (x - self.origin_m[0]) / self.resolution_m;
+        let cy = (y - self.origin_m[1]) / self.resolution_m;
+        // Non-negative and finite: truncation is floor (and, unlike `floor`
+        // on baseline x86-64, not a library call in the planner's inner loop).
+        if !(cx >= 0.0 && cy >= 0.0 && cx.is_finite() && cy.is_finite()) {
             return None;
         }
         let cell = Cell::new(cy as usize, cx as usize);

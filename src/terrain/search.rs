@@ -2,90 +2,242 @@
 //! cell's cost-to-go. Used by the simulated demonstrator and, with the cost of
 //! eq. 17, by the planner's 2-D heuristic.
 
-use std::cmp::Ordering;
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use super::{Cell, Grid, GridGeometry};
+use super::{Cell, Grid, GridGeometry, MOVES};
 
-#[derive(PartialEq)]
-struct Entry {
-    cost: f64,
-    index: usize,
+/// A reusable Dijkstra search: its queues keep their capacity from one run
+/// to the next, so repeated runs on one map size allocate nothing.
+#[derive(Debug, Default)]
+pub struct Dijkstra {
+    heap: Heap,
+    buckets: Buckets,
 }
 
-impl Eq for Entry {}
+/// The queue of a Dijkstra run: pops entries in non-decreasing cost order
+/// (within the guarantees of the implementation), stale entries included.
+trait MonotoneQueue {
+    fn clear(&mut self);
+    fn push(&mut self, cost: f64, index: u32);
+    fn pop(&mut self) -> Option<(f64, u32)>;
+}
 
-impl Ord for Entry {
-    fn cmp(&self, other: &Self) -> Ordering {
-        // Min-heap on cost; ties broken by index for a deterministic order.
-        other
-            .cost
-            .total_cmp(&self.cost)
-            .then_with(|| other.index.cmp(&self.index))
+/// Binary min-heap on (cost bits, cell index): non-negative `f64`s order
+/// like their bit patterns, and equal costs pop in index order.
+#[derive(Debug, Default)]
+struct Heap(BinaryHeap<Reverse<(u64, u32)>>);
+
+impl MonotoneQueue for Heap {
+    fn clear(&mut self) {
+        self.0.clear();
+    }
+    fn push(&mut self, cost: f64, index: u32) {
+        self.0.push(Reverse((cost.to_bits(), index)));
+    }
+    fn pop(&mut self) -> Option<(f64, u32)> {
+        self.0
+            .pop()
+            .map(|Reverse((bits, i))| (f64::from_bits(bits), i))
     }
 }
 
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
+/// Dial's bucket queue: bucket b holds costs in [b·w, (b+1)·w). When every
+/// edge costs at least the width w, no entry of a bucket can improve another
+/// of the same bucket, so popping a bucket in any order is exact Dijkstra.
+/// A ring of ⌈max edge / w⌉ + 2 buckets suffices, since pushes never land
+/// further ahead than one edge.
+#[derive(Debug, Default)]
+struct Buckets {
+    ring: Vec<Vec<(f64, u32)>>,
+    width: f64,
+    /// Absolute number of the bucket being popped.
+    current: usize,
+    len: usize,
+}
+
+impl Buckets {
+    fn configure(&mut self, width: f64, max_edge: f64) {
+        let n = (max_edge / width).ceil() as usize + 2;
+        if self.ring.len() < n {
+            self.ring.resize_with(n, Vec::new);
+        }
+        self.width = width;
     }
 }
 
-/// Cost-to-go to `goal` of every cell, +∞ where the goal cannot be reached.
-///
-/// `edge_cost(from, to, length_m)` is the cost of moving from `from` to its
-/// 8-neighbour `to` (`length_m` = resolution or √2·resolution); a non-finite
-/// or negative value forbids the move. The search runs backwards from the
-/// goal, so `to` is always the cell whose cost-to-go is already settled.
-pub fn cost_to_go(
-    geometry: &GridGeometry,
+impl MonotoneQueue for Buckets {
+    fn clear(&mut self) {
+        self.ring.iter_mut().for_each(Vec::clear);
+        self.current = 0;
+        self.len = 0;
+    }
+    fn push(&mut self, cost: f64, index: u32) {
+        let n = self.ring.len();
+        // Never behind the bucket being popped, never a full ring ahead
+        // (floating-point rounding at the edges at most).
+        let b = ((cost / self.width) as usize).clamp(self.current, self.current + n - 1);
+        self.ring[b % n].push((cost, index));
+        self.len += 1;
+    }
+    fn pop(&mut self) -> Option<(f64, u32)> {
+        if self.len == 0 {
+            return None;
+        }
+        let n = self.ring.len();
+        loop {
+            if let Some(e) = self.ring[self.current % n].pop() {
+                self.len -= 1;
+                return Some(e);
+            }
+            self.current += 1;
+        }
+    }
+}
+
+/// Largest ring of buckets used; beyond it the binary heap is used.
+const MAX_BUCKETS: f64 = 65_536.0;
+
+impl Dijkstra {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Cost-to-go to `goal` of every cell of `out`, +∞ where the goal cannot
+    /// be reached (everywhere if `goal` is outside the grid).
+    ///
+    /// `edge_cost(from, to, length_m)` is the cost of moving from `from` to its
+    /// 8-neighbour `to` (`length_m` = resolution or √2·resolution); a non-finite
+    /// or negative value forbids the move. The search runs backwards from the
+    /// goal, so `to` is always the cell whose cost-to-go is already settled.
+    pub fn cost_to_go_into(
+        &mut self,
+        goal: Cell,
+        edge_cost: impl FnMut(Cell, Cell, f64) -> f64,
+        out: &mut Grid<f64>,
+    ) {
+        run(&mut self.heap, goal, edge_cost, out);
+    }
+
+    /// [`Self::cost_to_go_into`] when every allowed edge is known to cost
+    /// between `min_edge` > 0 and `max_edge`: a bucket queue then makes the
+    /// search several times faster with the same result (exact Dijkstra).
+    pub fn cost_to_go_bounded_into(
+        &mut self,
+        goal: Cell,
+        edge_cost: impl FnMut(Cell, Cell, f64) -> f64,
+        (min_edge, max_edge): (f64, f64),
+        out: &mut Grid<f64>,
+    ) {
+        let ratio = max_edge / min_edge;
+        if min_edge > 0.0 && ratio.is_finite() && ratio <= MAX_BUCKETS {
+            self.buckets.configure(min_edge, max_edge);
+            run(&mut self.buckets, goal, edge_cost, out);
+        } else {
+            run(&mut self.heap, goal, edge_cost, out);
+        }
+    }
+}
+
+/// The one Dijkstra loop, over either queue.
+fn run(
+    queue: &mut impl MonotoneQueue,
     goal: Cell,
     mut edge_cost: impl FnMut(Cell, Cell, f64) -> f64,
-) -> Grid<f64> {
-    let mut dist = Grid::filled(*geometry, f64::INFINITY);
-    let Some(goal_index) = geometry.index(goal) else {
-        return dist;
-    };
+    out: &mut Grid<f64>,
+) {
+    let geometry = *out.geometry();
+    let (rows, cols) = (geometry.rows() as isize, geometry.cols() as isize);
     let res = geometry.resolution_m();
-    let mut heap = BinaryHeap::new();
-    dist.data_mut()[goal_index] = 0.0;
-    heap.push(Entry {
-        cost: 0.0,
-        index: goal_index,
+    let lengths = MOVES.map(|(dr, dc)| {
+        if dr != 0 && dc != 0 {
+            res * std::f64::consts::SQRT_2
+        } else {
+            res
+        }
     });
-    while let Some(Entry { cost, index }) = heap.pop() {
-        if cost > dist.data()[index] {
+    let dist = out.data_mut();
+    dist.fill(f64::INFINITY);
+    let Some(goal_index) = geometry.index(goal) else {
+        return;
+    };
+    queue.clear();
+    dist[goal_index] = 0.0;
+    queue.push(0.0, goal_index as u32);
+    while let Some((cost, index)) = queue.pop() {
+        let index = index as usize;
+        if cost > dist[index] {
             continue;
         }
         let to = geometry.cell_at(index);
-        for from in geometry.neighbours8(to) {
-            let diagonal = from.row != to.row && from.col != to.col;
-            let length = if diagonal {
-                res * std::f64::consts::SQRT_2
-            } else {
-                res
-            };
+        for (&(dr, dc), &length) in MOVES.iter().zip(&lengths) {
+            let (r, c) = (to.row as isize + dr, to.col as isize + dc);
+            if r < 0 || c < 0 || r >= rows || c >= cols {
+                continue;
+            }
+            let from = Cell::new(r as usize, c as usize);
             let step = edge_cost(from, to, length);
             if !(step.is_finite() && step >= 0.0) {
                 continue;
             }
             let candidate = cost + step;
             let fi = from.row * geometry.cols() + from.col;
-            if candidate < dist.data()[fi] {
-                dist.data_mut()[fi] = candidate;
-                heap.push(Entry {
-                    cost: candidate,
-                    index: fi,
-                });
+            if candidate < dist[fi] {
+                dist[fi] = candidate;
+                queue.push(candidate, fi as u32);
             }
         }
     }
+}
+
+/// Cost-to-go to `goal` of every cell (see [`Dijkstra::cost_to_go_into`]).
+pub fn cost_to_go(
+    geometry: &GridGeometry,
+    goal: Cell,
+    edge_cost: impl FnMut(Cell, Cell, f64) -> f64,
+) -> Grid<f64> {
+    let mut dist = Grid::filled(*geometry, f64::INFINITY);
+    Dijkstra::new().cost_to_go_into(goal, edge_cost, &mut dist);
     dist
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bucket_queue_gives_the_heaps_result() {
+        let g = GridGeometry::new(60, 70, 0.1, [0.0, 0.0]).unwrap();
+        let rate = |c: Cell| {
+            let v = ((c.row * 31 + c.col * 17) % 23) as f64 / 23.0;
+            if (c.row * 7 + c.col * 3) % 41 == 0 {
+                f64::INFINITY
+            } else {
+                1.0 + 10.0 * v
+            }
+        };
+        // Walls forbid entering and leaving: some cells are cut off.
+        let edge = |from: Cell, to: Cell, l: f64| {
+            if rate(from).is_infinite() {
+                f64::INFINITY
+            } else {
+                l * rate(to)
+            }
+        };
+        let mut d = Dijkstra::new();
+        for goal in [Cell::new(0, 1), Cell::new(30, 40), Cell::new(59, 69)] {
+            assert!(rate(goal).is_finite());
+            let mut a = Grid::filled(g, 0.0);
+            let mut b = Grid::filled(g, 0.0);
+            d.cost_to_go_into(goal, edge, &mut a);
+            d.cost_to_go_bounded_into(goal, edge, (0.1, 0.1 * 2f64.sqrt() * 11.0), &mut b);
+            for (x, y) in a.data().iter().zip(b.data()) {
+                assert!(x == y || (x - y).abs() <= 1e-12 * x.abs(), "{x} vs {y}");
+            }
+            assert!(a.data().iter().any(|v| v.is_infinite()));
+            assert!(a.data().iter().filter(|v| v.is_finite()).count() > 3000);
+        }
+    }
 
     #[test]
     fn uniform_cost_gives_octile_distance_and_walls_block() {

@@ -1,0 +1,182 @@
+//! Speed of planning (issue 4), on the learned cost maps of scenarios A, B, C
+//! (reward learned on A's 20 demonstrations, reused on B and C as in the
+//! paper), with 30 start/goal pairs per scenario drawn around its regions.
+//!
+//! * `h2d/*`: the 2-D heuristic's Dijkstra on a 200 × 200 map (target ≤ 2 ms);
+//! * `reeds_shepp/shortest`: one shortest-curve query;
+//! * `plan/*`: one whole query, cycling through the 30 pairs; after the
+//!   criterion groups, the median and p95 per plan (target: median ≤ 5 ms,
+//!   p95 ≤ 20 ms) and expansions per millisecond are printed per scenario.
+//!
+//! Run with `cargo bench --bench plan`.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use ridgeline::config::Config;
+use ridgeline::costmap::{CostModel, inverse_preference};
+use ridgeline::plan::hybrid_astar::Planner;
+use ridgeline::plan::{Pose, reeds_shepp};
+use ridgeline::sim::learn::learn_reward;
+use ridgeline::sim::scenario::{ScenarioName, generate, query_pairs};
+use ridgeline::terrain::Grid;
+use ridgeline::terrain::features::compute_features;
+use ridgeline_hal::MonotonicClock;
+
+struct Case {
+    name: ScenarioName,
+    cost: Grid<f64>,
+    pairs: Vec<(Pose, Pose)>,
+}
+
+fn cases(config: &Config) -> Vec<Case> {
+    let a = generate(ScenarioName::A, 1, config);
+    let (theta, _) = learn_reward(&a, config, 20, 1).expect("scenario A demonstrations");
+    let factors = inverse_preference(&theta);
+    [ScenarioName::A, ScenarioName::B, ScenarioName::C]
+        .into_iter()
+        .map(|name| {
+            let s = generate(name, 1, config);
+            let features = compute_features(&s.dem, &config.feature_params());
+            let model =
+                CostModel::from_config(config, s.dem.geometry().resolution_m(), Some(&factors));
+            let cost = model.cost_map(&features);
+            let mut planner = Planner::new(*cost.geometry(), config);
+            planner.set_map(&cost).unwrap();
+            // The learned map can make a region lethal (B's goal corner on
+            // seed 1); widen the regions until 30 free pairs are found.
+            let mut pairs = Vec::new();
+            for widen in [1.0, 2.0, 3.0, 4.0] {
+                let mut wide = s.clone();
+                wide.start.radius_m *= widen;
+                wide.goal.radius_m *= widen;
+                pairs = query_pairs(&wide, 30, 7, |a, b| {
+                    planner.pose_error("start", a).is_none()
+                        && planner.pose_error("goal", b).is_none()
+                });
+                if pairs.len() == 30 {
+                    if widen > 1.0 {
+                        println!(
+                            "scenario {name:?}: regions widened {widen}× to find 30 free pairs"
+                        );
+                    }
+                    break;
+                }
+            }
+            assert_eq!(
+                pairs.len(),
+                30,
+                "scenario {name:?}: too few free poses near its regions"
+            );
+            Case { name, cost, pairs }
+        })
+        .collect()
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn plan(c: &mut Criterion) {
+    let config = Config::default();
+    let cases = cases(&config);
+    let clock = MonotonicClock::new();
+
+    let mut group = c.benchmark_group("h2d");
+    for case in &cases {
+        let mut planner = Planner::new(*case.cost.geometry(), &config);
+        let goal = case.pairs[0].1;
+        group.bench_function(format!("dijkstra_200x200_{:?}", case.name), |b| {
+            b.iter(|| {
+                planner.heuristic_2d(black_box(&case.cost), goal).unwrap();
+            })
+        });
+    }
+    group.finish();
+
+    let mut group = c.benchmark_group("reeds_shepp");
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let queries: Vec<(Pose, Pose)> = (0..1024)
+        .map(|_| {
+            let mut pose = || {
+                Pose::new(
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-3.2..3.2),
+                )
+            };
+            (pose(), pose())
+        })
+        .collect();
+    let mut i = 0;
+    group.bench_function("shortest", |b| {
+        b.iter(|| {
+            i = (i + 1) % queries.len();
+            let (a, g) = queries[i];
+            reeds_shepp::shortest(black_box(a), black_box(g), 1.0)
+        })
+    });
+    group.finish();
+
+    let mut group = c.benchmark_group("plan");
+    group.sample_size(30);
+    let mut summaries = Vec::new();
+    for case in &cases {
+        let mut planner = Planner::new(*case.cost.geometry(), &config);
+        let mut out = Vec::new();
+        let mut i = 0;
+        group.bench_function(format!("scenario_{:?}", case.name), |b| {
+            b.iter(|| {
+                i = (i + 1) % case.pairs.len();
+                let (s, g) = case.pairs[i];
+                let _ = planner.plan(black_box(&case.cost), s, g, &clock, &mut out);
+            })
+        });
+        // Per-plan distribution: every pair five times, each a fresh query
+        // (h_2d recomputed: consecutive pairs have different goals). Only
+        // under `cargo bench`: `cargo test --all-targets` runs benches once.
+        if !std::env::args().any(|a| a == "--bench") {
+            continue;
+        }
+        let (mut ms, mut rate, mut failures) = (Vec::new(), Vec::new(), 0);
+        for _ in 0..5 {
+            for &(s, g) in &case.pairs {
+                let t = Instant::now();
+                let result = planner.plan(&case.cost, s, g, &clock, &mut out);
+                let elapsed = t.elapsed().as_secs_f64() * 1e3;
+                ms.push(elapsed);
+                match result {
+                    Ok(r) => rate.push(r.expansions as f64 / elapsed),
+                    Err(_) => failures += 1,
+                }
+            }
+        }
+        ms.sort_by(f64::total_cmp);
+        rate.sort_by(f64::total_cmp);
+        summaries.push(format!(
+            "scenario {:?}: {} plans, median {:.2} ms, p95 {:.2} ms, max {:.2} ms, \
+             median {:.0} expansions/ms, {} failed",
+            case.name,
+            ms.len(),
+            percentile(&ms, 0.5),
+            percentile(&ms, 0.95),
+            ms[ms.len() - 1],
+            if rate.is_empty() {
+                0.0
+            } else {
+                percentile(&rate, 0.5)
+            },
+            failures / 5
+        ));
+    }
+    group.finish();
+    for s in summaries {
+        println!("{s}");
+    }
+}
+
+criterion_group!(benches, plan);
+criterion_main!(benches);

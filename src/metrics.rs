@@ -1,0 +1,59 @@
+//! How good a trajectory is (paper §4.3, §5.2; DESIGN.md §4 "Metrics").
+
+use crate::irl::trajectory::{TrajectoryError, cells_crossed};
+use crate::terrain::{Grid, GridGeometry};
+
+/// TL: length of the polyline through `points` (m).
+pub fn trajectory_length(points: impl IntoIterator<Item = [f64; 2]>) -> f64 {
+    let mut points = points.into_iter();
+    let Some(mut last) = points.next() else {
+        return 0.0;
+    };
+    points
+        .map(|p| {
+            let d = (p[0] - last[0]).hypot(p[1] - last[1]);
+            last = p;
+            d
+        })
+        .sum()
+}
+
+/// CSR: the sum of γ + ω over the cells the trajectory passes (each cell of
+/// its 8-connected cell sequence once per visit), divided by its length TL.
+/// Cells whose features are unknown (NaN) add nothing. `None` for a
+/// trajectory of zero length.
+pub fn csr(
+    points: impl IntoIterator<Item = [f64; 2]> + Clone,
+    slope_rad: &Grid<f64>,
+    roughness: &Grid<f64>,
+) -> Result<Option<f64>, TrajectoryError> {
+    let geometry: &GridGeometry = slope_rad.geometry();
+    let tl = trajectory_length(points.clone());
+    let cells = cells_crossed(points, geometry)?;
+    let sum: f64 = cells
+        .iter()
+        .map(|&c| slope_rad[c] + roughness[c])
+        .filter(|v| !v.is_nan())
+        .sum();
+    Ok((tl > 0.0).then(|| sum / tl))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn length_and_csr_of_a_straight_line() {
+        let g = GridGeometry::new(10, 10, 0.1, [0.0, 0.0]).unwrap();
+        let slope = Grid::filled(g, 0.2);
+        let mut rough = Grid::filled(g, 0.05);
+        rough.data_mut()[5] = f64::NAN; // row 0, col 5: unknown, adds nothing
+        let pts = [[0.05, 0.05], [0.55, 0.05], [0.95, 0.05]];
+        assert!((trajectory_length(pts) - 0.9).abs() < 1e-12);
+        // Cells (0,0)..(0,9): 10 cells, one unknown: 9 × 0.25 / 0.9.
+        let v = csr(pts, &slope, &rough).unwrap().unwrap();
+        assert!((v - 9.0 * 0.25 / 0.9).abs() < 1e-12, "{v}");
+        assert_eq!(csr([[0.05, 0.05]], &slope, &rough).unwrap(), None);
+        assert!(csr([[0.05, 0.05], [5.0, 0.0]], &slope, &rough).is_err());
+    }
+}

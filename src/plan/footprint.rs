@@ -1,0 +1,294 @@
+//! The robot's rectangular footprint against lethal cells.
+//!
+//! A pose collides when the centre of a lethal cell lies inside the
+//! footprint rectangle grown by the configured margin and by half a cell
+//! diagonal (the pose may be anywhere inside its cell, and the check works
+//! from the cell's centre). The cells each heading covers are listed once per
+//! query; a distance field (octile distance from each cell to the nearest
+//! lethal cell) answers most checks without visiting them: a pose closer to a
+//! lethal cell than the rectangle's inscribed radius collides, one farther
+//! than its circumscribed radius does not, and only poses in between walk the
+//! list. Both shortcuts give exactly what the list would.
+
+use std::f64::consts::SQRT_2;
+
+use crate::terrain::{Cell, Grid, GridGeometry};
+
+/// Largest ratio of octile to Euclidean distance (at 22.5°): octile / this ≤ Euclidean.
+const OCTILE_OVER_EUCLID: f64 = 1.082_392_200_292_394;
+
+/// Octile distance (in cells) from each cell's centre to the nearest lethal
+/// cell's centre; cells off the map count as lethal when `outside_lethal`.
+#[derive(Debug, Clone)]
+pub struct LethalField {
+    geometry: GridGeometry,
+    distance_cells: Vec<f32>,
+    outside_lethal: bool,
+}
+
+impl LethalField {
+    pub fn new(geometry: GridGeometry) -> Self {
+        Self {
+            geometry,
+            distance_cells: vec![f32::INFINITY; geometry.len()],
+            outside_lethal: false,
+        }
+    }
+
+    /// Recompute from a cost map (+∞ = lethal); allocates nothing. Two
+    /// raster passes of the 1/√2 chamfer give the exact octile distance.
+    pub fn update(&mut self, cost: &Grid<f64>, outside_lethal: bool) {
+        assert_eq!(cost.geometry(), &self.geometry, "lethal field geometry");
+        self.outside_lethal = outside_lethal;
+        let (rows, cols) = (self.geometry.rows(), self.geometry.cols());
+        let d = &mut self.distance_cells;
+        for (i, (di, c)) in d.iter_mut().zip(cost.data()).enumerate() {
+            *di = if c.is_infinite() {
+                0.0
+            } else if outside_lethal {
+                let (r, c) = (i / cols, i % cols);
+                (r + 1).min(c + 1).min(rows - r).min(cols - c) as f32
+            } else {
+                f32::INFINITY
+            };
+        }
+        let diag = SQRT_2 as f32;
+        for r in 0..rows {
+            for c in 0..cols {
+                let i = r * cols + c;
+                let mut v = d[i];
+                if c > 0 {
+                    v = v.min(d[i - 1] + 1.0);
+                }
+                if r > 0 {
+                    v = v.min(d[i - cols] + 1.0);
+                    if c > 0 {
+                        v = v.min(d[i - cols - 1] + diag);
+                    }
+                    if c + 1 < cols {
+                        v = v.min(d[i - cols + 1] + diag);
+                    }
+                }
+                d[i] = v;
+            }
+        }
+        for r in (0..rows).rev() {
+            for c in (0..cols).rev() {
+                let i = r * cols + c;
+                let mut v = d[i];
+                if c + 1 < cols {
+                    v = v.min(d[i + 1] + 1.0);
+                }
+                if r + 1 < rows {
+                    v = v.min(d[i + cols] + 1.0);
+                    if c + 1 < cols {
+                        v = v.min(d[i + cols + 1] + diag);
+                    }
+                    if c > 0 {
+                        v = v.min(d[i + cols - 1] + diag);
+                    }
+                }
+                d[i] = v;
+            }
+        }
+    }
+
+    /// Octile distance (cells) from `index`'s centre to the nearest lethal centre.
+    #[inline(always)]
+    pub fn distance_cells(&self, index: usize) -> f32 {
+        self.distance_cells[index]
+    }
+
+    pub fn outside_lethal(&self) -> bool {
+        self.outside_lethal
+    }
+}
+
+/// The footprint's cells for each heading of the search lattice.
+#[derive(Debug, Clone)]
+pub struct Footprint {
+    /// Half length and half width of the grown rectangle (m).
+    half_length_m: f64,
+    half_width_m: f64,
+    resolution_m: f64,
+    /// Inscribed and circumscribed radius of the grown rectangle (cells).
+    inscribed_cells: f32,
+    circumscribed_cells: f32,
+    /// (Δrow, Δcol) of every covered cell, heading after heading.
+    offsets: Vec<(i32, i32)>,
+    /// Start of each heading's run in `offsets` (one more entry than headings).
+    starts: Vec<usize>,
+}
+
+impl Footprint {
+    /// A `length_m × width_m` rectangle centred on the pose, grown by
+    /// `margin_m`, on a grid of `resolution_m`, for `headings` headings.
+    pub fn new(
+        length_m: f64,
+        width_m: f64,
+        margin_m: f64,
+        resolution_m: f64,
+        headings: usize,
+    ) -> Self {
+        let grow = margin_m + resolution_m * SQRT_2 / 2.0;
+        let (hl, hw) = (length_m / 2.0 + grow, width_m / 2.0 + grow);
+        let circumscribed = hl.hypot(hw);
+        let reach = (circumscribed / resolution_m).ceil() as usize + 1;
+        let per_heading = (2 * reach + 1) * (2 * reach + 1);
+        Self {
+            half_length_m: hl,
+            half_width_m: hw,
+            resolution_m,
+            inscribed_cells: (hl.min(hw) / resolution_m) as f32,
+            circumscribed_cells: (circumscribed / resolution_m * OCTILE_OVER_EUCLID) as f32,
+            offsets: Vec::with_capacity(per_heading * headings),
+            starts: Vec::with_capacity(headings + 1),
+        }
+    }
+
+    /// List the covered cells for headings `yaw0 + i·2π/headings`.
+    pub fn set_headings(&mut self, yaw0: f64, headings: usize) {
+        self.offsets.clear();
+        self.starts.clear();
+        let res = self.resolution_m;
+        let reach = (self.half_length_m.hypot(self.half_width_m) / res).ceil() as i32;
+        for h in 0..headings {
+            self.starts.push(self.offsets.len());
+            let (s, c) = (yaw0 + h as f64 * std::f64::consts::TAU / headings as f64).sin_cos();
+            for dr in -reach..=reach {
+                for dc in -reach..=reach {
+                    let (x, y) = (dc as f64 * res, dr as f64 * res);
+                    let along = x * c + y * s;
+                    let across = -x * s + y * c;
+                    if along.abs() <= self.half_length_m && across.abs() <= self.half_width_m {
+                        self.offsets.push((dr, dc));
+                    }
+                }
+            }
+        }
+        self.starts.push(self.offsets.len());
+    }
+
+    /// Inscribed radius of the grown rectangle (cells): a cell whose centre
+    /// is this close to a lethal one can hold the robot at no heading.
+    pub fn inscribed_cells(&self) -> f32 {
+        self.inscribed_cells
+    }
+
+    /// Whether the robot at `cell` with lattice heading `heading` covers a
+    /// lethal cell (or leaves the map where that is lethal).
+    #[inline]
+    pub fn collides(&self, field: &LethalField, cell: Cell, heading: usize) -> bool {
+        let g = &field.geometry;
+        let d = field.distance_cells(cell.row * g.cols() + cell.col);
+        if d <= self.inscribed_cells {
+            return true;
+        }
+        if d > self.circumscribed_cells {
+            return false;
+        }
+        self.first_contact(field, cell, heading).is_some()
+    }
+
+    /// What the footprint at `cell` with lattice heading `heading` touches
+    /// first, walking the list: for messages and for the ambiguous band.
+    pub fn first_contact(
+        &self,
+        field: &LethalField,
+        cell: Cell,
+        heading: usize,
+    ) -> Option<Contact> {
+        let g = &field.geometry;
+        let (rows, cols) = (g.rows() as i32, g.cols() as i32);
+        for &(dr, dc) in &self.offsets[self.starts[heading]..self.starts[heading + 1]] {
+            let (r, c) = (cell.row as i32 + dr, cell.col as i32 + dc);
+            if r < 0 || c < 0 || r >= rows || c >= cols {
+                if field.outside_lethal {
+                    return Some(Contact::OffMap);
+                }
+                continue;
+            }
+            if field.distance_cells((r * cols + c) as usize) == 0.0 {
+                return Some(Contact::Lethal(Cell::new(r as usize, c as usize)));
+            }
+        }
+        None
+    }
+}
+
+/// What a footprint touched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Contact {
+    /// A lethal cell.
+    Lethal(Cell),
+    /// Ground beyond the map's edge, where unknown ground is lethal.
+    OffMap,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn field_is_the_octile_distance_and_shortcuts_agree_with_the_list() {
+        let g = GridGeometry::new(40, 50, 0.1, [0.0, 0.0]).unwrap();
+        let mut cost = Grid::filled(g, 0.1);
+        let lethal = [Cell::new(10, 10), Cell::new(30, 35), Cell::new(22, 5)];
+        for &c in &lethal {
+            cost[c] = f64::INFINITY;
+        }
+        let mut field = LethalField::new(g);
+        field.update(&cost, false);
+        for r in 0..40usize {
+            for c in 0..50usize {
+                let octile = lethal
+                    .iter()
+                    .map(|l| {
+                        let (a, b) = (r.abs_diff(l.row) as f64, c.abs_diff(l.col) as f64);
+                        a.max(b) + (SQRT_2 - 1.0) * a.min(b)
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                let got = field.distance_cells(r * 50 + c) as f64;
+                assert!((got - octile).abs() < 1e-4, "({r},{c}): {got} vs {octile}");
+            }
+        }
+        let mut fp = Footprint::new(0.93, 0.70, 0.05, 0.1, 72);
+        fp.set_headings(0.3, 72);
+        for outside_lethal in [false, true] {
+            field.update(&cost, outside_lethal);
+            for h in [0, 9, 17, 40] {
+                for r in 0..40 {
+                    for c in 0..50 {
+                        let cell = Cell::new(r, c);
+                        let slow = fp.first_contact(&field, cell, h).is_some();
+                        assert_eq!(fp.collides(&field, cell, h), slow, "({r},{c}) heading {h}");
+                    }
+                }
+            }
+        }
+        // Map edges: lethal only when asked for.
+        let clear = Grid::filled(g, 0.1);
+        field.update(&clear, true);
+        assert!(fp.collides(&field, Cell::new(1, 25), 0));
+        assert!(!fp.collides(&field, Cell::new(20, 25), 0));
+        field.update(&clear, false);
+        assert!(!fp.collides(&field, Cell::new(1, 25), 0));
+    }
+
+    #[test]
+    fn footprint_turns_with_the_heading() {
+        let mut fp = Footprint::new(1.0, 0.2, 0.0, 0.1, 4);
+        fp.set_headings(0.0, 4);
+        let span = |h: usize| {
+            let cells = &fp.offsets[fp.starts[h]..fp.starts[h + 1]];
+            let cols =
+                cells.iter().map(|o| o.1).max().unwrap() - cells.iter().map(|o| o.1).min().unwrap();
+            let rows =
+                cells.iter().map(|o| o.0).max().unwrap() - cells.iter().map(|o| o.0).min().unwrap();
+            (rows, cols)
+        };
+        let (r0, c0) = span(0);
+        let (r1, c1) = span(1);
+        assert!(c0 > r0 && r1 > c1, "{r0}x{c0} then {r1}x{c1}");
+    }
+}
