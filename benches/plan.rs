@@ -1,6 +1,7 @@
-//! Speed of planning (issue 4), on the learned cost maps of scenarios A, B, C
-//! (reward learned on A's 20 demonstrations, reused on B and C as in the
-//! paper), with 30 start/goal pairs per scenario drawn around its regions.
+//! Speed of planning (issue 4): scenario A's learned cost map and the
+//! geometric cost maps of A, B and C, with 30 start/goal pairs per map drawn
+//! around the scenario's regions. `RIDGELINE_BENCH_CONFIG=file.toml` benches
+//! another configuration.
 //!
 //! * `h2d/*`: the 2-D heuristic's Dijkstra on a 200 × 200 map (target ≤ 2 ms);
 //! * `reeds_shepp/shortest`: one shortest-curve query;
@@ -27,53 +28,52 @@ use ridgeline::terrain::features::compute_features;
 use ridgeline_hal::MonotonicClock;
 
 struct Case {
-    name: ScenarioName,
+    name: String,
     cost: Grid<f64>,
     pairs: Vec<(Pose, Pose)>,
 }
 
+/// The configuration: the default, or the file `RIDGELINE_BENCH_CONFIG` names.
+fn config() -> Config {
+    std::env::var_os("RIDGELINE_BENCH_CONFIG").map_or_else(Config::default, |p| {
+        Config::load(std::path::Path::new(&p)).expect("RIDGELINE_BENCH_CONFIG")
+    })
+}
+
+/// Scenario A's learned cost map (the reward learned on it) and the
+/// geometric cost maps (γ + ω) of A, B and C. The reward learned on A makes
+/// B's and C's passages lethal (see the README), so they are planned on
+/// their geometric maps.
 fn cases(config: &Config) -> Vec<Case> {
     let a = generate(ScenarioName::A, 1, config);
     let (theta, _) = learn_reward(&a, config, 20, 1).expect("scenario A demonstrations");
     let factors = inverse_preference(&theta);
-    [ScenarioName::A, ScenarioName::B, ScenarioName::C]
-        .into_iter()
-        .map(|name| {
-            let s = generate(name, 1, config);
-            let features = compute_features(&s.dem, &config.feature_params());
-            let model =
-                CostModel::from_config(config, s.dem.geometry().resolution_m(), Some(&factors));
-            let cost = model.cost_map(&features);
-            let mut planner = Planner::new(*cost.geometry(), config);
-            planner.set_map(&cost).unwrap();
-            // The learned map can make a region lethal (B's goal corner on
-            // seed 1); widen the regions until 30 free pairs are found.
-            let mut pairs = Vec::new();
-            for widen in [1.0, 2.0, 3.0, 4.0] {
-                let mut wide = s.clone();
-                wide.start.radius_m *= widen;
-                wide.goal.radius_m *= widen;
-                pairs = query_pairs(&wide, 30, 7, |a, b| {
-                    planner.pose_error("start", a).is_none()
-                        && planner.pose_error("goal", b).is_none()
-                });
-                if pairs.len() == 30 {
-                    if widen > 1.0 {
-                        println!(
-                            "scenario {name:?}: regions widened {widen}× to find 30 free pairs"
-                        );
-                    }
-                    break;
-                }
-            }
-            assert_eq!(
-                pairs.len(),
-                30,
-                "scenario {name:?}: too few free poses near its regions"
-            );
-            Case { name, cost, pairs }
-        })
-        .collect()
+    [
+        (ScenarioName::A, true),
+        (ScenarioName::A, false),
+        (ScenarioName::B, false),
+        (ScenarioName::C, false),
+    ]
+    .into_iter()
+    .map(|(name, learned)| {
+        let s = generate(name, 1, config);
+        let features = compute_features(&s.dem, &config.feature_params());
+        let model = CostModel::from_config(
+            config,
+            s.dem.geometry().resolution_m(),
+            learned.then_some(&factors[..]),
+        );
+        let cost = model.cost_map(&features);
+        let mut planner = Planner::new(*cost.geometry(), config);
+        planner.set_map(&cost).unwrap();
+        let pairs = query_pairs(&s, 30, 7, |a, b| {
+            planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
+        });
+        let label = format!("{name:?}_{}", if learned { "learned" } else { "geometric" });
+        assert_eq!(pairs.len(), 30, "{label}: too few free poses in its regions");
+        Case { name: label, cost, pairs }
+    })
+    .collect()
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -81,7 +81,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 fn plan(c: &mut Criterion) {
-    let config = Config::default();
+    let config = config();
     let cases = cases(&config);
     let clock = MonotonicClock::new();
 
@@ -89,7 +89,7 @@ fn plan(c: &mut Criterion) {
     for case in &cases {
         let mut planner = Planner::new(*case.cost.geometry(), &config);
         let goal = case.pairs[0].1;
-        group.bench_function(format!("dijkstra_200x200_{:?}", case.name), |b| {
+        group.bench_function(format!("dijkstra_200x200_{}", case.name), |b| {
             b.iter(|| {
                 planner.heuristic_2d(black_box(&case.cost), goal).unwrap();
             })
@@ -128,7 +128,7 @@ fn plan(c: &mut Criterion) {
         let mut planner = Planner::new(*case.cost.geometry(), &config);
         let mut out = Vec::new();
         let mut i = 0;
-        group.bench_function(format!("scenario_{:?}", case.name), |b| {
+        group.bench_function(format!("scenario_{}", case.name), |b| {
             b.iter(|| {
                 i = (i + 1) % case.pairs.len();
                 let (s, g) = case.pairs[i];
@@ -157,7 +157,7 @@ fn plan(c: &mut Criterion) {
         ms.sort_by(f64::total_cmp);
         rate.sort_by(f64::total_cmp);
         summaries.push(format!(
-            "scenario {:?}: {} plans, median {:.2} ms, p95 {:.2} ms, max {:.2} ms, \
+            "scenario {}: {} plans, median {:.2} ms, p95 {:.2} ms, max {:.2} ms, \
              median {:.0} expansions/ms, {} failed",
             case.name,
             ms.len(),

@@ -219,9 +219,10 @@ pub struct Planner {
     chain: Vec<u32>,
     /// Yaw of lattice heading 0 (the start's yaw) for the current query.
     yaw0: f64,
+    lattice_laid: bool,
     expansions: usize,
-    /// Highest finite cell cost of the map (bounds h_2d's edge costs).
-    max_finite_cost: f64,
+    /// Cost per metre of entering each cell for h_2d (+∞: blocked).
+    h2d_rate: Grid<f64>,
 }
 
 /// Where the search ended.
@@ -308,8 +309,9 @@ impl Planner {
             generation: 0,
             chain: Vec::with_capacity(4096),
             yaw0: 0.0,
+            lattice_laid: false,
             expansions: 0,
-            max_finite_cost: 0.0,
+            h2d_rate: Grid::filled(geometry, f64::INFINITY),
             config: pc,
         }
     }
@@ -396,12 +398,16 @@ impl Planner {
         if changed {
             self.cost.data_mut().copy_from_slice(cost.data());
             self.field.update(cost, self.unknown_lethal);
-            self.max_finite_cost = cost
-                .data()
-                .iter()
-                .copied()
-                .filter(|c| c.is_finite())
-                .fold(0.0, f64::max);
+            // Cost per metre of entering each cell (eq. 17), +∞ where the
+            // robot's centre cannot be.
+            let blocked_within = self.footprint.inscribed_cells();
+            for (i, r) in self.h2d_rate.data_mut().iter_mut().enumerate() {
+                *r = if self.field.distance_cells(i) <= blocked_within {
+                    f64::INFINITY
+                } else {
+                    self.weights.step_cost(1.0, cost.data()[i])
+                };
+            }
             self.map_loaded = true;
             self.h2d_goal = None;
         }
@@ -427,6 +433,10 @@ impl Planner {
 
     /// Lay the heading lattice through `yaw0`: primitive samples and footprint cells.
     fn set_lattice(&mut self, yaw0: f64) {
+        if self.lattice_laid && yaw0 == self.yaw0 {
+            return; // a replan from the same heading
+        }
+        self.lattice_laid = true;
         self.yaw0 = yaw0;
         self.footprint.set_headings(yaw0, self.headings);
         let per = self.samples_per_primitive;
@@ -531,31 +541,13 @@ impl Planner {
     }
 
     /// h_2d: eq. 17 of the best 8-connected route to the goal cell over the
-    /// cells the robot's centre can occupy at some heading.
+    /// cells the robot's centre can occupy at some heading (those farther
+    /// from every lethal cell than the footprint's inscribed radius).
     fn compute_h2d(&mut self, goal: Cell) {
-        let (cost, field, weights) = (&self.cost, &self.field, self.weights);
-        let cols = self.geometry.cols();
-        let blocked_within = self.footprint.inscribed_cells();
-        let blocked = |c: Cell| field.distance_cells(c.row * cols + c.col) <= blocked_within;
-        let res = self.geometry.resolution_m();
-        let bounds = (
-            weights.step_cost(res, 0.0),
-            weights.step_cost(SQRT_2 * res, self.max_finite_cost),
-        );
-        self.dijkstra.cost_to_go_bounded_into(
-            goal,
-            |from, to, length| {
-                if blocked(from) || blocked(to) {
-                    f64::INFINITY
-                } else {
-                    weights.step_cost(length, cost[to])
-                }
-            },
-            bounds,
-            &mut self.h2d,
-        );
+        self.dijkstra.cost_to_go_rates(goal, &self.h2d_rate, &mut self.h2d);
         self.h2d_goal = Some(goal);
     }
+
     fn push(&mut self, id: u32) {
         let n = &self.nodes[id as usize];
         self.queue.push(Reverse(((n.g + n.h).to_bits(), id)));
@@ -969,8 +961,7 @@ mod timing {
         let map = Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.05);
         let config = Config::default();
         let mut p = Planner::new(*map.geometry(), &config);
-        p.cost.data_mut().copy_from_slice(map.data());
-        p.max_finite_cost = 0.05;
+        p.set_map(&map).unwrap();
         for _ in 0..3 {
             let t = std::time::Instant::now();
             p.field.update(&map, false);

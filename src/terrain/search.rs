@@ -13,6 +13,8 @@ use super::{Cell, Grid, GridGeometry, MOVES};
 pub struct Dijkstra {
     heap: Heap,
     buckets: Buckets,
+    padded_rate: Vec<f64>,
+    padded_dist: Vec<f64>,
 }
 
 /// The queue of a Dijkstra run: pops entries in non-decreasing cost order
@@ -45,7 +47,7 @@ impl MonotoneQueue for Heap {
 /// Dial's bucket queue: bucket b holds costs in [b·w, (b+1)·w). When every
 /// edge costs at least the width w, no entry of a bucket can improve another
 /// of the same bucket, so popping a bucket in any order is exact Dijkstra.
-/// A ring of ⌈max edge / w⌉ + 2 buckets suffices, since pushes never land
+/// A ring of ⌈max edge / w⌉ + 2 buckets (rounded up to a power of two) suffices, since pushes never land
 /// further ahead than one edge.
 #[derive(Debug, Default)]
 struct Buckets {
@@ -58,8 +60,9 @@ struct Buckets {
 
 impl Buckets {
     fn configure(&mut self, width: f64, max_edge: f64) {
-        let n = (max_edge / width).ceil() as usize + 2;
-        if self.ring.len() < n {
+        // A power of two, so that the ring index is a mask, not a division.
+        let n = ((max_edge / width).ceil() as usize + 2).next_power_of_two();
+        if self.ring.len() != n {
             self.ring.resize_with(n, Vec::new);
         }
         self.width = width;
@@ -77,7 +80,7 @@ impl MonotoneQueue for Buckets {
         // Never behind the bucket being popped, never a full ring ahead
         // (floating-point rounding at the edges at most).
         let b = ((cost / self.width) as usize).clamp(self.current, self.current + n - 1);
-        self.ring[b % n].push((cost, index));
+        self.ring[b & (n - 1)].push((cost, index));
         self.len += 1;
     }
     fn pop(&mut self) -> Option<(f64, u32)> {
@@ -86,7 +89,7 @@ impl MonotoneQueue for Buckets {
         }
         let n = self.ring.len();
         loop {
-            if let Some(e) = self.ring[self.current % n].pop() {
+            if let Some(e) = self.ring[self.current & (n - 1)].pop() {
                 self.len -= 1;
                 return Some(e);
             }
@@ -119,22 +122,86 @@ impl Dijkstra {
         run(&mut self.heap, goal, edge_cost, out);
     }
 
-    /// [`Self::cost_to_go_into`] when every allowed edge is known to cost
-    /// between `min_edge` > 0 and `max_edge`: a bucket queue then makes the
-    /// search several times faster with the same result (exact Dijkstra).
-    pub fn cost_to_go_bounded_into(
-        &mut self,
-        goal: Cell,
-        edge_cost: impl FnMut(Cell, Cell, f64) -> f64,
-        (min_edge, max_edge): (f64, f64),
-        out: &mut Grid<f64>,
-    ) {
-        let ratio = max_edge / min_edge;
-        if min_edge > 0.0 && ratio.is_finite() && ratio <= MAX_BUCKETS {
-            self.buckets.configure(min_edge, max_edge);
-            run(&mut self.buckets, goal, edge_cost, out);
-        } else {
-            run(&mut self.heap, goal, edge_cost, out);
+
+    /// Cost-to-go to `goal` where moving `l` metres into a cell costs
+    /// `l · rate` of that cell, and a cell of infinite (or NaN, or negative)
+    /// rate can be neither entered nor left: the form of eq. 17. Equal to
+    /// [`Self::cost_to_go_into`] with that edge cost, several times faster:
+    /// the grid is padded with a blocked border (no bounds checks, neighbours
+    /// by index offsets), and when the rates are bounded away from zero the
+    /// queue is Dial's buckets (exact Dijkstra in O(1) per operation).
+    pub fn cost_to_go_rates(&mut self, goal: Cell, rate: &Grid<f64>, out: &mut Grid<f64>) {
+        let geometry = *rate.geometry();
+        assert_eq!(&geometry, out.geometry(), "rate and cost-to-go grids differ");
+        let (rows, cols) = (geometry.rows(), geometry.cols());
+        let pc = cols + 2;
+        let n = (rows + 2) * pc;
+        self.padded_rate.clear();
+        self.padded_rate.resize(n, f64::INFINITY);
+        self.padded_dist.clear();
+        self.padded_dist.resize(n, f64::INFINITY);
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        for r in 0..rows {
+            let row = &rate.data()[r * cols..(r + 1) * cols];
+            let padded = &mut self.padded_rate[(r + 1) * pc + 1..(r + 1) * pc + 1 + cols];
+            for (p, &v) in padded.iter_mut().zip(row) {
+                if v >= 0.0 && v.is_finite() {
+                    *p = v;
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+        }
+        if let Some(g) = geometry.index(goal).map(|_| (goal.row + 1) * pc + goal.col + 1) {
+            let res = geometry.resolution_m();
+            let ratio = std::f64::consts::SQRT_2 * hi / lo;
+            if lo > 0.0 && ratio <= MAX_BUCKETS {
+                self.buckets.configure(res * lo, std::f64::consts::SQRT_2 * res * hi);
+                run_padded(&mut self.buckets, g, pc, res, &self.padded_rate, &mut self.padded_dist);
+            } else {
+                run_padded(&mut self.heap, g, pc, res, &self.padded_rate, &mut self.padded_dist);
+            }
+        }
+        for r in 0..rows {
+            out.data_mut()[r * cols..(r + 1) * cols]
+                .copy_from_slice(&self.padded_dist[(r + 1) * pc + 1..(r + 1) * pc + 1 + cols]);
+        }
+    }
+}
+
+/// Dijkstra on a padded rate grid (see [`Dijkstra::cost_to_go_rates`]).
+fn run_padded(
+    queue: &mut impl MonotoneQueue,
+    goal: usize,
+    pc: usize,
+    res: f64,
+    rate: &[f64],
+    dist: &mut [f64],
+) {
+    let pc = pc as isize;
+    // The moves of MOVES as index offsets, with their length factors.
+    let offsets = MOVES.map(|(dr, dc)| dr * pc + dc);
+    let diagonal = MOVES.map(|(dr, dc)| dr != 0 && dc != 0);
+    queue.clear();
+    dist[goal] = 0.0;
+    queue.push(0.0, goal as u32);
+    while let Some((cost, index)) = queue.pop() {
+        let i = index as usize;
+        if cost > dist[i] {
+            continue;
+        }
+        let straight = res * rate[i];
+        let diag = std::f64::consts::SQRT_2 * straight;
+        for k in 0..8 {
+            let j = (i as isize + offsets[k]) as usize;
+            // Blocked cells have an infinite rate; their `dist` stays +∞ but
+            // `candidate` is compared against it only when they may be left.
+            let candidate = cost + if diagonal[k] { diag } else { straight };
+            let better = candidate < dist[j];
+            if better & rate[j].is_finite() {
+                dist[j] = candidate;
+                queue.push(candidate, j as u32);
+            }
         }
     }
 }
@@ -206,31 +273,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn bucket_queue_gives_the_heaps_result() {
+    fn rate_grid_search_gives_the_general_searchs_result() {
         let g = GridGeometry::new(60, 70, 0.1, [0.0, 0.0]).unwrap();
         let rate = |c: Cell| {
             let v = ((c.row * 31 + c.col * 17) % 23) as f64 / 23.0;
-            if (c.row * 7 + c.col * 3) % 41 == 0 {
-                f64::INFINITY
-            } else {
-                1.0 + 10.0 * v
-            }
+            if (c.row * 7 + c.col * 3) % 41 == 0 { f64::INFINITY } else { 1.0 + 10.0 * v }
         };
-        // Walls forbid entering and leaving: some cells are cut off.
+        let rates = Grid::from_vec(g, (0..g.len()).map(|i| rate(g.cell_at(i))).collect()).unwrap();
+        // Blocked cells can be neither entered nor left.
         let edge = |from: Cell, to: Cell, l: f64| {
-            if rate(from).is_infinite() {
-                f64::INFINITY
-            } else {
-                l * rate(to)
-            }
+            if rate(from).is_infinite() { f64::INFINITY } else { l * rate(to) }
         };
         let mut d = Dijkstra::new();
-        for goal in [Cell::new(0, 1), Cell::new(30, 40), Cell::new(59, 69)] {
+        for (goal, zero_rate) in [(Cell::new(0, 1), false), (Cell::new(30, 40), false), (Cell::new(59, 69), true)] {
             assert!(rate(goal).is_finite());
+            let mut rates = rates.clone();
+            if zero_rate {
+                // A zero rate somewhere: no bucket width, the heap is used.
+                rates[Cell::new(5, 5)] = 0.0;
+            }
+            let edge = |from: Cell, to: Cell, l: f64| if to == Cell::new(5, 5) && zero_rate { 0.0 } else { edge(from, to, l) };
             let mut a = Grid::filled(g, 0.0);
             let mut b = Grid::filled(g, 0.0);
             d.cost_to_go_into(goal, edge, &mut a);
-            d.cost_to_go_bounded_into(goal, edge, (0.1, 0.1 * 2f64.sqrt() * 11.0), &mut b);
+            d.cost_to_go_rates(goal, &rates, &mut b);
             for (x, y) in a.data().iter().zip(b.data()) {
                 assert!(x == y || (x - y).abs() <= 1e-12 * x.abs(), "{x} vs {y}");
             }
