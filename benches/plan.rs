@@ -70,8 +70,16 @@ fn cases(config: &Config) -> Vec<Case> {
             planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
         });
         let label = format!("{name:?}_{}", if learned { "learned" } else { "geometric" });
-        assert_eq!(pairs.len(), 30, "{label}: too few free poses in its regions");
-        Case { name: label, cost, pairs }
+        assert_eq!(
+            pairs.len(),
+            30,
+            "{label}: too few free poses in its regions"
+        );
+        Case {
+            name: label,
+            cost,
+            pairs,
+        }
     })
     .collect()
 }

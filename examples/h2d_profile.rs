@@ -11,6 +11,8 @@ fn main() {
     let mut p = Planner::new(*cost.geometry(), &config);
     let goal = ridgeline::plan::Pose::new(17.0, 10.0, 0.0);
     let t = std::time::Instant::now();
-    for _ in 0..500 { std::hint::black_box(p.heuristic_2d(&cost, goal).unwrap()); }
+    for _ in 0..500 {
+        std::hint::black_box(p.heuristic_2d(&cost, goal).unwrap());
+    }
     println!("{:.3} ms per h2d", t.elapsed().as_secs_f64() * 1e3 / 500.0);
 }

@@ -11,13 +11,17 @@ use crate::config::Config;
 use crate::costmap::{CostModel, inverse_preference};
 use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
 use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
-use crate::render::{RegionMark, costmap_png, scenario_png};
+use crate::files::path::write_path_csv;
+use crate::metrics::{csr, trajectory_length};
+use crate::plan::Pose;
+use crate::plan::hybrid_astar::{PlanError, PlanReport, Planner};
+use crate::render::{PATH_COLOURS, PathMark, RegionMark, costmap_png, plan_png, scenario_png};
 use crate::reward::Reward;
 use crate::sim::demonstrator::demonstrate;
 use crate::sim::risk::ground_truth;
 use crate::sim::scenario::{ScenarioName, generate};
 use crate::terrain::Grid;
-use crate::terrain::features::compute_features;
+use crate::terrain::features::{FeatureMaps, compute_features};
 
 fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
@@ -169,14 +173,28 @@ pub struct CostmapSummary {
     pub files: Vec<PathBuf>,
 }
 
-/// `ridgeline costmap`: features, feature states and cost map of a DEM into `out_dir`.
-pub fn costmap(
+/// A DEM with its features and cost map, as `costmap` and `plan` build them.
+pub struct CostInputs {
+    pub dem: Grid<f64>,
+    pub features: FeatureMaps,
+    /// Feature state per cell, −1 unknown.
+    pub states: Grid<i32>,
+    /// +∞ lethal, `costmap.unknown_cost` where features are unknown.
+    pub cost: Grid<f64>,
+    /// Cells whose features are unknown and that no limit makes lethal.
+    pub unknown: Grid<bool>,
+    pub learned: bool,
+    pub features_ms: f64,
+}
+
+/// Load a DEM (and a learned reward, checked against the configuration's
+/// feature settings) and compute its features and cost map.
+pub fn cost_inputs(
     dem_path: &Path,
     overrides: GeometryOverride,
     reward_path: Option<&Path>,
     config: &Config,
-    out_dir: &Path,
-) -> Result<CostmapSummary> {
+) -> Result<CostInputs> {
     let dem = load_dem(dem_path, overrides)?;
     let reward = reward_path.map(Reward::load).transpose()?;
     if let Some(r) = &reward {
@@ -191,7 +209,6 @@ pub fn costmap(
         }
     }
     let (params, bins) = (config.feature_params(), config.feature_bins());
-    create_dir(out_dir)?;
     let t0 = Instant::now();
     let features = compute_features(&dem, &params);
     let features_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -211,7 +228,35 @@ pub fn costmap(
             .collect(),
     )
     .expect("same geometry");
+    Ok(CostInputs {
+        dem,
+        features,
+        states,
+        cost,
+        unknown,
+        learned: reward.is_some(),
+        features_ms,
+    })
+}
 
+/// `ridgeline costmap`: features, feature states and cost map of a DEM into `out_dir`.
+pub fn costmap(
+    dem_path: &Path,
+    overrides: GeometryOverride,
+    reward_path: Option<&Path>,
+    config: &Config,
+    out_dir: &Path,
+) -> Result<CostmapSummary> {
+    let CostInputs {
+        dem,
+        features,
+        states,
+        cost,
+        unknown,
+        learned,
+        features_ms,
+    } = cost_inputs(dem_path, overrides, reward_path, config)?;
+    create_dir(out_dir)?;
     let mut files = Vec::new();
     for (name, grid) in [
         ("slope.npy", &features.slope_rad),
@@ -226,7 +271,7 @@ pub fn costmap(
     save_grid_npy_i32(&state_path, &states)?;
     files.push(state_path);
     let png_path = out_dir.join("costmap.png");
-    let title = if reward.is_some() {
+    let title = if learned {
         "Learned risk cost"
     } else {
         "Geometric cost (slope + roughness)"
@@ -255,9 +300,142 @@ pub fn costmap(
         unknown: n_unknown,
         cost_range,
         features_ms,
-        learned: reward.is_some(),
+        learned,
         files,
     })
+}
+
+/// The cost function of `ridgeline plan` (the paper's Table 3 compares them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CostFunction {
+    /// Eq. 17 with the configured risk weight w2.
+    Risk,
+    /// Distance only (w2 = 0); lethal cells still blocked.
+    Standard,
+    /// Both, one after the other: the comparison of the paper's Table 3.
+    Both,
+}
+
+/// One plan of `ridgeline plan`.
+#[derive(Debug)]
+pub struct PlanOutcome {
+    /// "risk" or "standard".
+    pub cost_function: &'static str,
+    pub result: Result<PlanReport, PlanError>,
+    /// TL of the written path (m), 0 if none.
+    pub length_m: f64,
+    /// CSR of the written path (DESIGN.md §4), if it has a length.
+    pub csr: Option<f64>,
+    /// The path file, if a path (complete or partial) was written.
+    pub file: Option<PathBuf>,
+    pub poses: usize,
+}
+
+/// `ridgeline plan`: plan on a DEM's cost map from `start` to `goal`; write
+/// the path (for `Both`, the standard one beside it as `<stem>-standard.csv`)
+/// and optionally a picture.
+#[allow(clippy::too_many_arguments)]
+pub fn plan(
+    dem_path: &Path,
+    overrides: GeometryOverride,
+    reward_path: Option<&Path>,
+    config: &Config,
+    start: Pose,
+    goal: Pose,
+    cost_function: CostFunction,
+    out: &Path,
+    png: Option<&Path>,
+) -> Result<Vec<PlanOutcome>> {
+    let inputs = cost_inputs(dem_path, overrides, reward_path, config)?;
+    let functions: &[(&'static str, bool)] = match cost_function {
+        CostFunction::Risk => &[("risk", true)],
+        CostFunction::Standard => &[("standard", false)],
+        CostFunction::Both => &[("risk", true), ("standard", false)],
+    };
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        create_dir(dir)?;
+    }
+    let clock = ridgeline_hal::MonotonicClock::new();
+    let mut outcomes = Vec::new();
+    let mut drawn: Vec<(String, Vec<([f64; 2], i8)>)> = Vec::new();
+    for &(name, risk) in functions {
+        let mut c = config.clone();
+        if !risk {
+            c.planner.risk_weight = 0.0;
+        }
+        let mut planner = Planner::new(*inputs.cost.geometry(), &c);
+        let mut path = Vec::new();
+        let result = planner.plan(&inputs.cost, start, goal, &clock, &mut path);
+        let mut outcome = PlanOutcome {
+            cost_function: name,
+            result,
+            length_m: 0.0,
+            csr: None,
+            file: None,
+            poses: path.len(),
+        };
+        if !path.is_empty() {
+            let file = if functions.len() > 1 && !risk {
+                sibling(out, "-standard")
+            } else {
+                out.to_path_buf()
+            };
+            write_path_csv(&file, &path)?;
+            let points = path.iter().map(|p| [p.x, p.y]);
+            outcome.length_m = trajectory_length(points.clone());
+            outcome.csr = csr(
+                points,
+                &inputs.features.slope_rad,
+                &inputs.features.roughness,
+            )
+            .context("the planned path leaves the map")?;
+            outcome.file = Some(file);
+            drawn.push((
+                format!("{name} ({:.1} m)", outcome.length_m),
+                path.iter().map(|p| ([p.x, p.y], p.dir)).collect(),
+            ));
+        }
+        outcomes.push(outcome);
+    }
+    if let Some(png) = png {
+        let marks: Vec<PathMark> = drawn
+            .iter()
+            .zip(PATH_COLOURS)
+            .map(|((label, points), colour)| PathMark {
+                label,
+                points,
+                colour,
+            })
+            .collect();
+        let title = if inputs.learned {
+            "Plan on the learned risk cost"
+        } else {
+            "Plan on the geometric cost"
+        };
+        plan_png(
+            png,
+            title,
+            &inputs.cost,
+            &inputs.unknown,
+            config.costmap.c_max,
+            &marks,
+            [start.x, start.y, start.yaw],
+            [goal.x, goal.y, goal.yaw],
+        )?;
+    }
+    Ok(outcomes)
+}
+
+/// `dir/stem<suffix>.ext` beside `path`.
+fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}{suffix}.{}", ext.to_string_lossy()),
+        None => format!("{stem}{suffix}"),
+    };
+    path.with_file_name(name)
 }
 
 /// What `ridgeline train` did.

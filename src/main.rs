@@ -5,9 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use ridgeline::commands;
+use ridgeline::commands::{self, CostFunction};
 use ridgeline::config::Config;
 use ridgeline::files::dem::GeometryOverride;
+use ridgeline::plan::Pose;
 use ridgeline::sim::scenario::ScenarioName;
 
 #[derive(Parser)]
@@ -71,6 +72,39 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         plot: Option<PathBuf>,
     },
+    /// Plan a path on a DEM's cost map with the risk-aware Hybrid A*.
+    Plan {
+        /// DEM: .npy (with a .json sidecar) or .asc.
+        #[arg(long, value_name = "FILE")]
+        dem: PathBuf,
+        /// Learned reward (reward.json); without it the cost is the geometric γ + ω.
+        #[arg(long, value_name = "FILE")]
+        reward: Option<PathBuf>,
+        /// Cell side (m), overriding the DEM's own.
+        #[arg(long)]
+        resolution: Option<f64>,
+        /// World x,y (m) of the outer corner of cell (0, 0), overriding the DEM's own.
+        #[arg(long, value_parser = parse_origin, allow_hyphen_values = true)]
+        origin: Option<[f64; 2]>,
+        /// Start pose x,y,yaw (m, m, rad; or the yaw in degrees as 90deg).
+        #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
+        start: Pose,
+        /// Goal pose x,y,yaw (m, m, rad; or the yaw in degrees as 90deg).
+        #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
+        goal: Pose,
+        /// Where to write the path (CSV x,y,yaw,dir).
+        #[arg(long, value_name = "FILE", default_value = "path.csv")]
+        out: PathBuf,
+        /// Also draw the cost map with the path(s) as PNG.
+        #[arg(long, value_name = "FILE")]
+        png: Option<PathBuf>,
+        /// Print one JSON line per plan instead of text.
+        #[arg(long)]
+        json: bool,
+        /// risk: eq. 17; standard: distance only; both: the two compared (the paper's Table 3).
+        #[arg(long, value_enum, default_value_t = CostFunction::Risk)]
+        cost_function: CostFunction,
+    },
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -93,6 +127,27 @@ fn parse_origin(text: &str) -> Result<[f64; 2], String> {
         },
         _ => Err(format!(
             "'{text}' is not of the form x,y (m), for example --origin=-10,-10"
+        )),
+    }
+}
+
+/// `x,y,yaw` with the yaw in radians or, suffixed `deg`, degrees.
+fn parse_pose(text: &str) -> Result<Pose, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let number = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite());
+    let yaw = |s: &str| match s.strip_suffix("deg") {
+        Some(d) => number(d.trim()).map(f64::to_radians),
+        None => number(s),
+    };
+    match parts.as_slice() {
+        [x, y, a] => match (number(x), number(y), yaw(a)) {
+            (Some(x), Some(y), Some(a)) => Ok(Pose::new(x, y, a)),
+            _ => Err(format!(
+                "'{text}' is not three finite numbers x,y,yaw (m, m, rad or e.g. 90deg)"
+            )),
+        },
+        _ => Err(format!(
+            "'{text}' is not of the form x,y,yaw (m, m, rad), for example --start=2,10,0 or --goal=18,10,90deg"
         )),
     }
 }
@@ -120,6 +175,59 @@ fn print_written(dir: &std::path::Path, files: &[PathBuf]) {
         [first, .., last] => shown.push(format!("{first} … {last}")),
     }
     println!("  wrote into {}: {}", dir.display(), shown.join(", "));
+}
+
+/// The plans as text (a TL/CSR table when there are two) or JSON lines.
+fn print_plans(outcomes: &[commands::PlanOutcome], json: bool) {
+    for o in outcomes {
+        let report = o.result.as_ref().ok();
+        if json {
+            let line = serde_json::json!({
+                "cost_function": o.cost_function,
+                "status": o.result.as_ref().map_or_else(|e| e.status(), |_| "reached"),
+                "planning_ms": report.map(|r| r.planning_ms),
+                "length_m": o.length_m,
+                "cost": report.map(|r| r.cost),
+                "csr": o.csr,
+                "expansions": report.map(|r| r.expansions),
+                "error": o.result.as_ref().err().map(|e| e.to_string()),
+            });
+            println!("{line}");
+            continue;
+        }
+        match &o.result {
+            Ok(r) => println!(
+                "{} cost: planned {:.2} m (cost {:.2}, CSR {}) in {:.2} ms, {} expansions{}",
+                o.cost_function,
+                o.length_m,
+                r.cost,
+                o.csr.map_or_else(|| "-".to_string(), |c| format!("{c:.3}")),
+                r.planning_ms,
+                r.expansions,
+                if r.h2d_reused { " (h_2d reused)" } else { "" }
+            ),
+            Err(e) => println!("{} cost: {}", o.cost_function, e.status()),
+        }
+        if let Some(f) = &o.file {
+            println!(
+                "  wrote {} ({} poses{})",
+                f.display(),
+                o.poses,
+                if o.result.is_err() { ", partial" } else { "" }
+            );
+        }
+    }
+    if outcomes.len() > 1 && !json {
+        println!("cost function   TL (m)   CSR");
+        for o in outcomes {
+            println!(
+                "{:<15} {:>6.2}   {}",
+                o.cost_function,
+                o.length_m,
+                o.csr.map_or_else(|| "-".to_string(), |c| format!("{c:.3}"))
+            );
+        }
+    }
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -220,6 +328,43 @@ fn run(cli: Cli) -> Result<()> {
             );
             for f in &s.files {
                 println!("  wrote {}", f.display());
+            }
+        }
+        Command::Plan {
+            dem,
+            reward,
+            resolution,
+            origin,
+            start,
+            goal,
+            out,
+            png,
+            json,
+            cost_function,
+        } => {
+            let overrides = GeometryOverride {
+                resolution_m: resolution,
+                origin_m: origin,
+            };
+            let outcomes = commands::plan(
+                &dem,
+                overrides,
+                reward.as_deref(),
+                &config,
+                start,
+                goal,
+                cost_function,
+                &out,
+                png.as_deref(),
+            )?;
+            print_plans(&outcomes, json);
+            if let Some(png) = &png {
+                if !json {
+                    println!("  wrote {}", png.display());
+                }
+            }
+            if let Some(failed) = outcomes.iter().find_map(|o| o.result.as_ref().err()) {
+                anyhow::bail!("{failed}");
             }
         }
         Command::Config {

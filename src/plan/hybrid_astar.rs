@@ -544,7 +544,8 @@ impl Planner {
     /// cells the robot's centre can occupy at some heading (those farther
     /// from every lethal cell than the footprint's inscribed radius).
     fn compute_h2d(&mut self, goal: Cell) {
-        self.dijkstra.cost_to_go_rates(goal, &self.h2d_rate, &mut self.h2d);
+        self.dijkstra
+            .cost_to_go_rates(goal, &self.h2d_rate, &mut self.h2d);
         self.h2d_goal = Some(goal);
     }
 

@@ -270,6 +270,17 @@ pub fn costmap_png(
     unknown: &Grid<bool>,
     c_max: f64,
 ) -> Result<(), PngError> {
+    let (canvas, ..) = costmap_canvas(title, cost, unknown, c_max);
+    canvas.write_png(path)
+}
+
+/// The cost-map picture as a canvas, its layout and the legend's next free row.
+fn costmap_canvas(
+    title: &str,
+    cost: &Grid<f64>,
+    unknown: &Grid<bool>,
+    c_max: f64,
+) -> (Canvas, Layout, i64) {
     let g = *cost.geometry();
     let layout = Layout::new(&g, 170);
     let mut canvas = layout.canvas();
@@ -295,6 +306,82 @@ pub fn costmap_png(
     ly += 20;
     canvas.fill_rect(lx, ly, 20, 12, UNKNOWN);
     canvas.text(lx + 30, ly + 2, "unknown", 1, BLACK);
+    (canvas, layout, ly + 26)
+}
+
+/// A path drawn on the plan picture: (x, y, driving direction) points.
+pub struct PathMark<'a> {
+    pub label: &'a str,
+    pub points: &'a [([f64; 2], i8)],
+    pub colour: Rgb,
+}
+
+/// Colours of the paths of the plan picture, in order.
+pub const PATH_COLOURS: [Rgb; 2] = [[255, 255, 255], [255, 60, 200]];
+
+#[allow(clippy::too_many_arguments)]
+/// The plan picture: the cost map, the paths (reverse driving dashed), the
+/// start (green) and goal (orange) poses with their headings, legend.
+pub fn plan_png(
+    path: &Path,
+    title: &str,
+    cost: &Grid<f64>,
+    unknown: &Grid<bool>,
+    c_max: f64,
+    paths: &[PathMark<'_>],
+    start: [f64; 3],
+    goal: [f64; 3],
+) -> Result<(), PngError> {
+    let g = *cost.geometry();
+    let (mut canvas, layout, mut ly) = costmap_canvas(title, cost, unknown, c_max);
+    for mark in paths {
+        for (k, w) in mark.points.windows(2).enumerate() {
+            // Reverse driving: every other piece left out, a dashed line.
+            if w[1].1 < 0 && k % 2 == 1 {
+                continue;
+            }
+            let (a, b) = (w[0].0, w[1].0);
+            canvas.line(
+                layout.to_px(&g, a[0], a[1]),
+                layout.to_px(&g, b[0], b[1]),
+                2.5,
+                mark.colour,
+            );
+        }
+    }
+    let px_per_m = layout.px_per_cell / g.resolution_m();
+    for (pose, colour) in [(start, START), (goal, GOAL)] {
+        let c = layout.to_px(&g, pose[0], pose[1]);
+        canvas.disc(c, 6.0, colour);
+        let tip = [
+            c[0] + 0.8 * px_per_m * pose[2].cos(),
+            c[1] - 0.8 * px_per_m * pose[2].sin(),
+        ];
+        canvas.line(c, tip, 3.0, colour);
+    }
+    let lx = layout.legend_origin().0;
+    for mark in paths {
+        canvas.line(
+            [lx as f64, ly as f64 + 4.0],
+            [lx as f64 + 20.0, ly as f64 + 4.0],
+            2.5,
+            BLACK,
+        );
+        canvas.line(
+            [lx as f64 + 1.0, ly as f64 + 4.0],
+            [lx as f64 + 19.0, ly as f64 + 4.0],
+            1.5,
+            mark.colour,
+        );
+        canvas.text(lx + 30, ly, mark.label, 1, BLACK);
+        ly += 18;
+    }
+    for (label, colour) in [("start", START), ("goal", GOAL)] {
+        canvas.disc([lx as f64 + 10.0, ly as f64 + 4.0], 5.0, colour);
+        canvas.text(lx + 30, ly, label, 1, BLACK);
+        ly += 18;
+    }
+    canvas.text(lx, ly, "dashed: reverse", 1, BLACK);
     canvas.write_png(path)
 }
 

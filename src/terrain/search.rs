@@ -122,7 +122,6 @@ impl Dijkstra {
         run(&mut self.heap, goal, edge_cost, out);
     }
 
-
     /// Cost-to-go to `goal` where moving `l` metres into a cell costs
     /// `l · rate` of that cell, and a cell of infinite (or NaN, or negative)
     /// rate can be neither entered nor left: the form of eq. 17. Equal to
@@ -132,7 +131,11 @@ impl Dijkstra {
     /// queue is Dial's buckets (exact Dijkstra in O(1) per operation).
     pub fn cost_to_go_rates(&mut self, goal: Cell, rate: &Grid<f64>, out: &mut Grid<f64>) {
         let geometry = *rate.geometry();
-        assert_eq!(&geometry, out.geometry(), "rate and cost-to-go grids differ");
+        assert_eq!(
+            &geometry,
+            out.geometry(),
+            "rate and cost-to-go grids differ"
+        );
         let (rows, cols) = (geometry.rows(), geometry.cols());
         let pc = cols + 2;
         let n = (rows + 2) * pc;
@@ -152,14 +155,32 @@ impl Dijkstra {
                 }
             }
         }
-        if let Some(g) = geometry.index(goal).map(|_| (goal.row + 1) * pc + goal.col + 1) {
+        if let Some(g) = geometry
+            .index(goal)
+            .map(|_| (goal.row + 1) * pc + goal.col + 1)
+        {
             let res = geometry.resolution_m();
             let ratio = std::f64::consts::SQRT_2 * hi / lo;
             if lo > 0.0 && ratio <= MAX_BUCKETS {
-                self.buckets.configure(res * lo, std::f64::consts::SQRT_2 * res * hi);
-                run_padded(&mut self.buckets, g, pc, res, &self.padded_rate, &mut self.padded_dist);
+                self.buckets
+                    .configure(res * lo, std::f64::consts::SQRT_2 * res * hi);
+                run_padded(
+                    &mut self.buckets,
+                    g,
+                    pc,
+                    res,
+                    &self.padded_rate,
+                    &mut self.padded_dist,
+                );
             } else {
-                run_padded(&mut self.heap, g, pc, res, &self.padded_rate, &mut self.padded_dist);
+                run_padded(
+                    &mut self.heap,
+                    g,
+                    pc,
+                    res,
+                    &self.padded_rate,
+                    &mut self.padded_dist,
+                );
             }
         }
         for r in 0..rows {
@@ -277,22 +298,40 @@ mod tests {
         let g = GridGeometry::new(60, 70, 0.1, [0.0, 0.0]).unwrap();
         let rate = |c: Cell| {
             let v = ((c.row * 31 + c.col * 17) % 23) as f64 / 23.0;
-            if (c.row * 7 + c.col * 3) % 41 == 0 { f64::INFINITY } else { 1.0 + 10.0 * v }
+            if (c.row * 7 + c.col * 3) % 41 == 0 {
+                f64::INFINITY
+            } else {
+                1.0 + 10.0 * v
+            }
         };
         let rates = Grid::from_vec(g, (0..g.len()).map(|i| rate(g.cell_at(i))).collect()).unwrap();
         // Blocked cells can be neither entered nor left.
         let edge = |from: Cell, to: Cell, l: f64| {
-            if rate(from).is_infinite() { f64::INFINITY } else { l * rate(to) }
+            if rate(from).is_infinite() {
+                f64::INFINITY
+            } else {
+                l * rate(to)
+            }
         };
         let mut d = Dijkstra::new();
-        for (goal, zero_rate) in [(Cell::new(0, 1), false), (Cell::new(30, 40), false), (Cell::new(59, 69), true)] {
+        for (goal, zero_rate) in [
+            (Cell::new(0, 1), false),
+            (Cell::new(30, 40), false),
+            (Cell::new(59, 69), true),
+        ] {
             assert!(rate(goal).is_finite());
             let mut rates = rates.clone();
             if zero_rate {
                 // A zero rate somewhere: no bucket width, the heap is used.
                 rates[Cell::new(5, 5)] = 0.0;
             }
-            let edge = |from: Cell, to: Cell, l: f64| if to == Cell::new(5, 5) && zero_rate { 0.0 } else { edge(from, to, l) };
+            let edge = |from: Cell, to: Cell, l: f64| {
+                if to == Cell::new(5, 5) && zero_rate {
+                    0.0
+                } else {
+                    edge(from, to, l)
+                }
+            };
             let mut a = Grid::filled(g, 0.0);
             let mut b = Grid::filled(g, 0.0);
             d.cost_to_go_into(goal, edge, &mut a);
