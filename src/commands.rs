@@ -357,7 +357,9 @@ pub fn plan(
     }
     let clock = ridgeline_hal::MonotonicClock::new();
     let mut outcomes = Vec::new();
-    let mut drawn: Vec<(String, Vec<([f64; 2], i8)>)> = Vec::new();
+    // (legend label, (x, y) and direction of every pose) per path drawn.
+    type Drawn = (String, Vec<([f64; 2], i8)>);
+    let mut drawn: Vec<Drawn> = Vec::new();
     for &(name, risk) in functions {
         let mut c = config.clone();
         if !risk {
