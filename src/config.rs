@@ -200,10 +200,10 @@ config_section! {
         pub heuristic_weight: f64 = 1.3, valid if |v| *v >= 1.0 && *v <= 10.0, "1 ≤ ε ≤ 10";
         /// Analytic expansion: a Reeds-Shepp shot to the goal is accepted when its eq. 17
         /// cost is at most this factor times the node's 2-D heuristic plus the slack below.
-        pub shot_cost_ratio: f64 = 1.15, valid if |v| *v >= 1.0 && *v <= 100.0, "1 ≤ r ≤ 100";
+        pub shot_cost_ratio: f64 = 1.05, valid if |v| *v >= 1.0 && *v <= 100.0, "1 ≤ r ≤ 100";
         /// Slack of the shot's cost bound, in metres of flat ground (× w1): room for the
         /// manoeuvre a heading change near the goal needs.
-        pub shot_slack_m: f64 = 2.0, valid if |v| (0.0..=1e3).contains(v), "0 ≤ s ≤ 1000";
+        pub shot_slack_m: f64 = 0.5, valid if |v| (0.0..=1e3).contains(v), "0 ≤ s ≤ 1000";
         /// A shot is tried every this many expansions far from the goal, every expansion
         /// within shot_always_within_m of it.
         pub shot_interval: usize = 20, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";

@@ -507,7 +507,7 @@ impl Planner {
             let contact = match contact {
                 Contact::Lethal(c) => {
                     let [x, y] = g.cell_center(c);
-                    format!("a lethal cell at ({}, {})", short(x), short(y))
+                    format!("a lethal cell at ({x:.2}, {y:.2})")
                 }
                 Contact::OffMap => {
                     "the map's edge (unknown ground is lethal in this configuration)".to_string()

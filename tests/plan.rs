@@ -1,0 +1,413 @@
+//! The planner's promises (issue 4 §5): paths start and end at the requested
+//! poses, are continuous, never turn tighter than the minimum radius, keep
+//! the footprint off lethal cells, and the risk cost takes a cheap detour the
+//! standard cost does not; every failure has its own error.
+
+use std::cell::Cell as StdCell;
+use std::f64::consts::PI;
+use std::time::Duration;
+
+use ridgeline::config::Config;
+use ridgeline::costmap::{CostModel, inverse_preference};
+use ridgeline::plan::hybrid_astar::{PlanError, Planner};
+use ridgeline::plan::{PathPose, Pose, wrap_angle};
+use ridgeline::sim::learn::learn_reward;
+use ridgeline::sim::scenario::{ScenarioName, generate, query_pairs};
+use ridgeline::terrain::features::compute_features;
+use ridgeline::terrain::{Cell, Grid, GridGeometry};
+use ridgeline_hal::{Clock, ManualClock, MonotonicClock};
+
+fn geometry() -> GridGeometry {
+    GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap()
+}
+
+/// Every cell whose centre lies inside the robot's exact rectangle at `pose`.
+fn footprint_cells(g: &GridGeometry, config: &Config, pose: &PathPose) -> Vec<Cell> {
+    let (hl, hw) = (config.robot.length_m / 2.0, config.robot.width_m / 2.0);
+    let (s, c) = pose.yaw.sin_cos();
+    let mut cells = Vec::new();
+    for row in 0..g.rows() {
+        for col in 0..g.cols() {
+            let [x, y] = g.cell_center(Cell::new(row, col));
+            let (dx, dy) = (x - pose.x, y - pose.y);
+            if dx.abs() > 1.5 || dy.abs() > 1.5 {
+                continue;
+            }
+            let along = dx * c + dy * s;
+            let across = -dx * s + dy * c;
+            if along.abs() <= hl && across.abs() <= hw {
+                cells.push(Cell::new(row, col));
+            }
+        }
+    }
+    cells
+}
+
+/// Check every promise about a path planned from `start` to `goal`.
+fn check_path(path: &[PathPose], start: Pose, goal: Pose, cost: &Grid<f64>, config: &Config) {
+    let first = path[0];
+    assert!((first.x - start.x).abs() < 1e-9 && (first.y - start.y).abs() < 1e-9);
+    assert!(wrap_angle(first.yaw - start.yaw).abs() < 1e-9);
+    let last = path[path.len() - 1];
+    assert!(
+        (last.x - goal.x).abs() < 1e-6 && (last.y - goal.y).abs() < 1e-6,
+        "{last:?} vs {goal:?}"
+    );
+    assert!(wrap_angle(last.yaw - goal.yaw).abs() < 1e-6);
+    let step = config.planner.path_step_m;
+    let curvature = 1.0 / config.planner.min_turning_radius_m;
+    for w in path.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let d = (b.x - a.x).hypot(b.y - a.y);
+        assert!(d <= step + 1e-9, "poses {d} m apart: {a:?} {b:?}");
+        let turn = wrap_angle(b.yaw - a.yaw).abs();
+        // On an arc the chord is 2R·sin(Δθ/2) ≤ the arc length Δθ·R: bound
+        // the curvature by the turn over the arc length the chord implies.
+        if turn > 1e-12 {
+            let arc = 2.0 * (d / 2.0 * curvature).asin() / curvature;
+            assert!(
+                turn <= arc * curvature * (1.0 + 1e-6) + 1e-9,
+                "turned {turn} rad over {d} m: {a:?} {b:?}"
+            );
+        }
+        // The pose moves the way its dir column says.
+        if d > 1e-9 {
+            let along = (b.x - a.x) * a.yaw.cos() + (b.y - a.y) * a.yaw.sin();
+            assert_eq!(along.signum() as i8, b.dir, "{a:?} → {b:?}");
+        }
+    }
+    let g = cost.geometry();
+    for p in path {
+        for c in footprint_cells(g, config, p) {
+            assert!(
+                cost[c].is_finite(),
+                "footprint at {p:?} covers lethal cell {c:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn paths_on_the_scenarios_keep_every_promise() {
+    let config = Config::default();
+    let a = generate(ScenarioName::A, 1, &config);
+    let (theta, _) = learn_reward(&a, &config, 20, 1).unwrap();
+    let factors = inverse_preference(&theta);
+    let clock = MonotonicClock::new();
+    for (name, learned) in [(ScenarioName::A, true), (ScenarioName::C, false)] {
+        let s = generate(name, 1, &config);
+        let features = compute_features(&s.dem, &config.feature_params());
+        let cost = CostModel::from_config(&config, 0.1, learned.then_some(&factors[..]))
+            .cost_map(&features);
+        assert!(
+            cost.data().iter().any(|c| c.is_infinite()),
+            "the map has obstacles"
+        );
+        let mut planner = Planner::new(geometry(), &config);
+        planner.set_map(&cost).unwrap();
+        let pairs = query_pairs(&s, 4, 11, |a, b| {
+            planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
+        });
+        assert_eq!(pairs.len(), 4);
+        let mut path = Vec::new();
+        for (start, goal) in pairs {
+            let report = planner
+                .plan(&cost, start, goal, &clock, &mut path)
+                .unwrap_or_else(|e| panic!("{name:?} {start:?} → {goal:?}: {e}"));
+            assert!(report.analytic && report.expansions > 0);
+            let tl: f64 = path
+                .windows(2)
+                .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
+                .sum();
+            assert!(
+                (tl - report.length_m).abs() < 0.01 * report.length_m,
+                "{tl} vs {report:?}"
+            );
+            check_path(&path, start, goal, &cost, &config);
+        }
+    }
+}
+
+#[test]
+fn manoeuvres_in_open_ground_reverse_and_turn_within_the_radius() {
+    let config = Config::default();
+    let cost = Grid::filled(geometry(), 0.05);
+    let mut planner = Planner::new(geometry(), &config);
+    let mut path = Vec::new();
+    let clock = MonotonicClock::new();
+    for (start, goal) in [
+        (Pose::new(10.0, 10.0, 0.0), Pose::new(10.0, 10.0, PI)), // turn around on the spot
+        (Pose::new(10.0, 10.0, 0.0), Pose::new(8.0, 10.0, 0.0)), // straight back
+        (Pose::new(5.0, 5.0, 0.3), Pose::new(6.0, 7.0, -2.0)),
+    ] {
+        planner.plan(&cost, start, goal, &clock, &mut path).unwrap();
+        check_path(&path, start, goal, &cost, &config);
+    }
+    // Two metres straight back is driven in reverse.
+    planner
+        .plan(
+            &cost,
+            Pose::new(10.0, 10.0, 0.0),
+            Pose::new(8.0, 10.0, 0.0),
+            &clock,
+            &mut path,
+        )
+        .unwrap();
+    assert!(path[1..].iter().all(|p| p.dir == -1), "{path:?}");
+}
+
+/// A map with a costly-but-legal band 3 m deep across the straight route, a
+/// cheap gap at the far west end of it, and lethal walls nowhere.
+fn band_map() -> Grid<f64> {
+    let g = geometry();
+    let mut cost = Grid::filled(g, 0.02);
+    for row in 85..115 {
+        for col in 30..200 {
+            cost[Cell::new(row, col)] = 0.9;
+        }
+    }
+    cost
+}
+
+fn band_share(path: &[PathPose]) -> f64 {
+    let inside = path
+        .iter()
+        .filter(|p| (8.5..11.5).contains(&p.y) && p.x >= 3.0)
+        .count();
+    inside as f64 / path.len() as f64
+}
+
+#[test]
+fn risk_cost_takes_the_cheap_detour_and_standard_cost_does_not() {
+    let cost = band_map();
+    let (start, goal) = (
+        Pose::new(12.0, 3.0, PI / 2.0),
+        Pose::new(12.0, 17.0, PI / 2.0),
+    );
+    let clock = MonotonicClock::new();
+    let mut risk = Config::default();
+    risk.planner.heuristic_weight = 1.0;
+    let mut standard = risk.clone();
+    standard.planner.risk_weight = 0.0;
+    let mut path = Vec::new();
+
+    let r = Planner::new(geometry(), &risk)
+        .plan(&cost, start, goal, &clock, &mut path)
+        .unwrap();
+    let risky_share = band_share(&path);
+    check_path(&path, start, goal, &cost, &risk);
+    assert!(
+        path.iter().any(|p| p.x < 3.0),
+        "the risk path goes round by the gap"
+    );
+    assert!(risky_share < 0.02, "risk path in the band: {risky_share}");
+
+    let s = Planner::new(geometry(), &standard)
+        .plan(&cost, start, goal, &clock, &mut path)
+        .unwrap();
+    let standard_share = band_share(&path);
+    assert!(
+        standard_share > 0.1,
+        "standard path in the band: {standard_share}"
+    );
+    assert!(
+        s.length_m < 0.6 * r.length_m,
+        "standard {} m, risk {} m",
+        s.length_m,
+        r.length_m
+    );
+}
+
+#[test]
+fn each_failure_has_its_own_message() {
+    let config = Config::default();
+    let mut cost = Grid::filled(geometry(), 0.05);
+    // A lethal wall across the whole map at y = 10 m, and a lethal cell at (15, 5).
+    for col in 0..200 {
+        cost[Cell::new(100, col)] = f64::INFINITY;
+    }
+    cost[Cell::new(50, 150)] = f64::INFINITY;
+    let mut planner = Planner::new(geometry(), &config);
+    let clock = MonotonicClock::new();
+    let mut path = Vec::new();
+    let mut plan = |start: Pose, goal: Pose| {
+        planner
+            .plan(&cost, start, goal, &clock, &mut path)
+            .unwrap_err()
+    };
+    let ok = Pose::new(5.0, 5.0, 0.0);
+
+    let e = plan(Pose::new(-1.0, 5.0, 0.0), Pose::new(8.0, 5.0, 0.0));
+    assert!(
+        matches!(e, PlanError::OutsideMap { which: "start", .. }),
+        "{e}"
+    );
+    assert!(
+        e.to_string().contains("outside the map") && e.to_string().contains("0..20"),
+        "{e}"
+    );
+
+    let e = plan(ok, Pose::new(15.05, 5.05, 0.0));
+    assert!(
+        matches!(e, PlanError::InLethalCell { which: "goal", .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("lethal cell"), "{e}");
+
+    let e = plan(ok, Pose::new(15.4, 5.05, 0.0));
+    assert!(
+        matches!(e, PlanError::FootprintCollision { which: "goal", .. }),
+        "{e}"
+    );
+    assert!(
+        e.to_string().contains("footprint") && e.to_string().contains("(15.05, 5.05)"),
+        "{e}"
+    );
+
+    let e = plan(ok, Pose::new(5.0, 15.0, 0.0));
+    assert!(matches!(e, PlanError::Unreachable { .. }), "{e}");
+    assert!(e.to_string().contains("unreachable"), "{e}");
+    assert_eq!(e.status(), "unreachable");
+
+    let e = plan(Pose::new(f64::NAN, 5.0, 0.0), ok);
+    assert!(
+        matches!(e, PlanError::NotFinite { which: "start", .. }),
+        "{e}"
+    );
+
+    let small = Grid::filled(GridGeometry::new(10, 10, 0.1, [0.0, 0.0]).unwrap(), 0.0);
+    let e = planner
+        .plan(&small, ok, ok, &clock, &mut Vec::new())
+        .unwrap_err();
+    assert!(matches!(e, PlanError::GeometryMismatch { .. }), "{e}");
+}
+
+#[test]
+fn a_pocket_the_footprint_cannot_leave_is_unreachable_after_the_search() {
+    // The robot stands in a 1.4 m × 1.4 m pocket whose only exit is a 0.9 m
+    // passage: its centre fits through on the grid, the footprint at any
+    // heading that enters the passage does too, but no curve of radius 1 m
+    // gets out. h_2d is finite; only the search finds out.
+    let mut config = Config::default();
+    config.planner.time_limit_ms = 60_000.0;
+    let g = geometry();
+    let mut cost = Grid::filled(g, 0.05);
+    let wall = |x0: f64, x1: f64, y0: f64, y1: f64, cost: &mut Grid<f64>| {
+        for row in 0..200 {
+            for col in 0..200 {
+                let [x, y] = g.cell_center(Cell::new(row, col));
+                if (x0..=x1).contains(&x) && (y0..=y1).contains(&y) {
+                    cost[Cell::new(row, col)] = f64::INFINITY;
+                }
+            }
+        }
+    };
+    // Pocket [9.3, 10.7] × [9.3, 10.7] walled, with an exit eastwards y ∈ [9.55, 10.45].
+    wall(9.2, 10.8, 9.2, 9.3, &mut cost);
+    wall(9.2, 10.8, 10.7, 10.8, &mut cost);
+    wall(9.2, 9.3, 9.2, 10.8, &mut cost);
+    wall(10.7, 10.8, 9.2, 9.5, &mut cost);
+    wall(10.7, 10.8, 10.5, 10.8, &mut cost);
+    let mut planner = Planner::new(g, &config);
+    let start = Pose::new(10.0, 10.0, PI / 2.0);
+    let goal = Pose::new(16.0, 10.0, 0.0);
+    let result = planner.plan(&cost, start, goal, &MonotonicClock::new(), &mut Vec::new());
+    match result {
+        Err(PlanError::Unreachable { expansions, .. }) => assert!(expansions > 0),
+        Err(PlanError::FootprintCollision { .. }) => {
+            panic!("the start must fit: the pocket is larger than the footprint")
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+/// A clock that moves 10 ms every time it is read.
+struct Ticking(StdCell<Duration>);
+
+impl Clock for Ticking {
+    fn now(&self) -> Duration {
+        let t = self.0.get() + Duration::from_millis(10);
+        self.0.set(t);
+        t
+    }
+}
+
+#[test]
+fn the_time_limit_returns_the_best_partial_path_flagged() {
+    let mut config = Config::default();
+    // The clock is read at the start and every 64 expansions: the limit
+    // passes at the second check.
+    config.planner.time_limit_ms = 15.0;
+    config.planner.heuristic_weight = 1.0;
+    let cost = band_map();
+    let mut planner = Planner::new(geometry(), &config);
+    let mut path = Vec::new();
+    let (start, goal) = (
+        Pose::new(12.0, 3.0, PI / 2.0),
+        Pose::new(12.0, 17.0, PI / 2.0),
+    );
+    let e = planner
+        .plan(
+            &cost,
+            start,
+            goal,
+            &Ticking(StdCell::new(Duration::ZERO)),
+            &mut path,
+        )
+        .unwrap_err();
+    assert!(e.is_partial(), "{e}");
+    assert_eq!(e.status(), "partial_time_limit");
+    let PlanError::TimeLimit {
+        partial_length_m,
+        remaining_m,
+        ..
+    } = e
+    else {
+        unreachable!()
+    };
+    assert!(path.len() >= 2 && partial_length_m > 0.0 && remaining_m > 0.0);
+    assert_eq!((path[0].x, path[0].y), (start.x, start.y));
+    // The manual clock never moves: no limit.
+    planner
+        .plan(
+            &cost,
+            start,
+            goal,
+            &ManualClock::new(Duration::ZERO),
+            &mut path,
+        )
+        .unwrap();
+}
+
+#[test]
+fn h2d_is_reused_for_the_same_goal_on_the_same_map_only() {
+    let config = Config::default();
+    let mut cost = Grid::filled(geometry(), 0.05);
+    let mut planner = Planner::new(geometry(), &config);
+    let clock = MonotonicClock::new();
+    let mut path = Vec::new();
+    let goal = Pose::new(15.0, 15.0, 0.0);
+    let first = planner
+        .plan(&cost, Pose::new(3.0, 3.0, 0.0), goal, &clock, &mut path)
+        .unwrap();
+    assert!(!first.h2d_reused);
+    let again = planner
+        .plan(&cost, Pose::new(4.0, 3.0, 0.5), goal, &clock, &mut path)
+        .unwrap();
+    assert!(again.h2d_reused);
+    cost[Cell::new(5, 5)] = f64::INFINITY;
+    let changed = planner
+        .plan(&cost, Pose::new(4.0, 3.0, 0.5), goal, &clock, &mut path)
+        .unwrap();
+    assert!(!changed.h2d_reused);
+    let other = planner
+        .plan(
+            &cost,
+            Pose::new(4.0, 3.0, 0.5),
+            Pose::new(15.0, 12.0, 0.0),
+            &clock,
+            &mut path,
+        )
+        .unwrap();
+    assert!(!other.h2d_reused);
+}
