@@ -469,3 +469,104 @@ fn train_learns_from_a_set_and_explains_bad_sets() {
     ]);
     assert!(err.contains("no usable demonstration"), "{err}");
 }
+
+#[test]
+fn plan_writes_a_path_a_picture_and_json_and_names_bad_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("C");
+    let set_s = set.to_str().unwrap();
+    ok(&[
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "1",
+        "--out-dir",
+        set_s,
+    ]);
+    let meta = SetMeta::load(&set.join("meta.json")).unwrap();
+    let [sx, sy] = meta.start_region.center_m;
+    let [gx, gy] = meta.goal_region.center_m;
+    let dem = set.join("dem.npy");
+    let dem_s = dem.to_str().unwrap();
+    let out = dir.path().join("plans/path.csv");
+    let png = dir.path().join("plans/plan.png");
+    let (start, goal) = (format!("{sx},{sy},90deg"), format!("{gx},{gy},1.5708"));
+    let stdout = ok(&[
+        "plan",
+        "--dem",
+        dem_s,
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+        "--out",
+        out.to_str().unwrap(),
+        "--png",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    let line: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(line["status"], "reached", "{line}");
+    assert_eq!(line["cost_function"], "risk");
+    for key in ["planning_ms", "length_m", "cost", "csr", "expansions"] {
+        assert!(
+            line[key].as_f64().is_some_and(|v| v > 0.0),
+            "{key} in {line}"
+        );
+    }
+    // The curb lies between start and goal: the path is longer than the straight line.
+    let straight = (gx - sx).hypot(gy - sy);
+    assert!(line["length_m"].as_f64().unwrap() > straight, "{line}");
+    let poses = ridgeline::files::path::read_path_csv(&out).unwrap();
+    assert!((poses[0].x - sx).abs() < 1e-9 && (poses[0].y - sy).abs() < 1e-9);
+    let end = poses.last().unwrap();
+    assert!((end.x - gx).abs() < 1e-6 && (end.y - gy).abs() < 1e-6);
+    assert!(
+        std::fs::read_to_string(&out)
+            .unwrap()
+            .starts_with("x,y,yaw,dir\n")
+    );
+    assert!(png_size(&png).0 > 400);
+
+    // Both cost functions: two paths, a TL/CSR table.
+    let stdout = ok(&[
+        "plan",
+        "--dem",
+        dem_s,
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+        "--out",
+        out.to_str().unwrap(),
+        "--cost-function",
+        "both",
+    ]);
+    assert!(stdout.contains("cost function   TL (m)   CSR"), "{stdout}");
+    assert!(
+        stdout.contains("risk") && stdout.contains("standard"),
+        "{stdout}"
+    );
+    assert!(dir.path().join("plans/path-standard.csv").exists());
+
+    // Bad requests, each with its message.
+    let e = fails(&["plan", "--dem", dem_s, "--start", "1,2", "--goal", &goal]);
+    assert!(e.contains("x,y,yaw") && e.contains("--start"), "{e}");
+    let e = fails(&[
+        "plan",
+        "--dem",
+        dem_s,
+        "--start",
+        &start,
+        "--goal",
+        "50,10,0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(e.contains("goal (50, 10) is outside the map"), "{e}");
+    let e = fails(&[
+        "plan", "--dem", dem_s, "--start", "nan,1,0", "--goal", &goal,
+    ]);
+    assert!(e.contains("finite"), "{e}");
+}

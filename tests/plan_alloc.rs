@@ -1,0 +1,86 @@
+//! A planning query allocates nothing once the planner has warmed up (issue 4
+//! §3: node pool, queue and bin table are allocated when it is made). Counted
+//! by a global allocator, per thread, so other tests do not interfere.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use ridgeline::config::Config;
+use ridgeline::plan::Pose;
+use ridgeline::plan::hybrid_astar::Planner;
+use ridgeline::terrain::{Grid, GridGeometry};
+use ridgeline_hal::MonotonicClock;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        // SAFETY: the caller's contract is passed on unchanged.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: as above.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        // SAFETY: as above.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
+
+#[test]
+fn queries_after_the_first_allocate_nothing() {
+    let before = allocations();
+    drop(std::hint::black_box(vec![1u8; 10]));
+    assert!(allocations() > before, "the counter counts");
+    let g = GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap();
+    let mut cost = Grid::filled(g, 0.05);
+    // An obstacle to go round, so the search really searches.
+    for row in 60..140 {
+        for col in 95..105 {
+            cost.data_mut()[row * 200 + col] = f64::INFINITY;
+        }
+    }
+    let config = Config::default();
+    let mut planner = Planner::new(g, &config);
+    let clock = MonotonicClock::new();
+    let mut path = Vec::with_capacity(4096);
+    let warm = planner
+        .plan(
+            &cost,
+            Pose::new(3.0, 10.0, 0.0),
+            Pose::new(17.0, 10.0, 0.0),
+            &clock,
+            &mut path,
+        )
+        .unwrap();
+    assert!(warm.expansions > 10, "{warm:?}");
+    for (start, goal) in [
+        (Pose::new(3.0, 9.0, 0.4), Pose::new(17.0, 11.0, -0.2)),
+        (Pose::new(17.0, 11.0, 3.0), Pose::new(3.0, 3.0, 1.0)),
+        (Pose::new(5.0, 17.0, -1.0), Pose::new(15.0, 3.0, 0.0)),
+    ] {
+        let before = allocations();
+        let report = planner.plan(&cost, start, goal, &clock, &mut path).unwrap();
+        let during = allocations() - before;
+        assert_eq!(
+            during, 0,
+            "{start:?} → {goal:?} allocated {during} times ({report:?})"
+        );
+        assert!(report.expansions > 0 && path.len() > 10);
+    }
+}
