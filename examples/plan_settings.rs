@@ -1,0 +1,86 @@
+//! The planner's heuristic settings compared (the README's "Why these
+//! defaults"): for each of the paper's `cost` Reeds-Shepp heuristic and the
+//! admissible `length` one, at ε = 1 and the default ε, the median number of
+//! expansions and the total eq. 17 cost of the paths of 10 start/goal pairs
+//! on scenario A's learned cost map and A, B, C's geometric ones.
+//!
+//! `cargo run --release --example plan_settings`
+
+use ridgeline::config::{Config, RsHeuristic};
+use ridgeline::costmap::{CostModel, inverse_preference};
+use ridgeline::plan::hybrid_astar::Planner;
+use ridgeline::sim::learn::learn_reward;
+use ridgeline::sim::scenario::{ScenarioName, generate, query_pairs};
+use ridgeline::terrain::features::compute_features;
+use ridgeline_hal::MonotonicClock;
+
+fn main() {
+    let base = Config::default();
+    let a = generate(ScenarioName::A, 1, &base);
+    let (theta, _) = learn_reward(&a, &base, 20, 1).expect("scenario A demonstrations");
+    let factors = inverse_preference(&theta);
+    let maps: Vec<_> = [
+        (ScenarioName::A, true),
+        (ScenarioName::A, false),
+        (ScenarioName::B, false),
+        (ScenarioName::C, false),
+    ]
+    .into_iter()
+    .map(|(name, learned)| {
+        let s = generate(name, 1, &base);
+        let features = compute_features(&s.dem, &base.feature_params());
+        let cost =
+            CostModel::from_config(&base, 0.1, learned.then_some(&factors[..])).cost_map(&features);
+        let mut planner = Planner::new(*cost.geometry(), &base);
+        planner.set_map(&cost).unwrap();
+        let pairs = query_pairs(&s, 10, 7, |a, b| {
+            planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
+        });
+        let label = format!("{name:?} {}", if learned { "learned" } else { "geometric" });
+        (label, cost, pairs)
+    })
+    .collect();
+    println!(
+        "| setting | {} |",
+        maps.iter()
+            .map(|m| m.0.clone())
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    println!("|---|{}", "---|".repeat(maps.len()));
+    let default_weight = base.planner.heuristic_weight;
+    for (form, weight) in [
+        (RsHeuristic::Cost, 1.0),
+        (RsHeuristic::Cost, default_weight),
+        (RsHeuristic::Length, 1.0),
+        (RsHeuristic::Length, default_weight),
+    ] {
+        let mut config = base.clone();
+        config.planner.rs_heuristic = form;
+        config.planner.heuristic_weight = weight;
+        let mut cells = Vec::new();
+        for (_, cost, pairs) in &maps {
+            let mut planner = Planner::new(*cost.geometry(), &config);
+            let mut out = Vec::new();
+            let (mut expansions, mut total, mut failed) = (Vec::new(), 0.0, 0);
+            for &(s, g) in pairs {
+                match planner.plan(cost, s, g, &MonotonicClock::new(), &mut out) {
+                    Ok(r) => {
+                        expansions.push(r.expansions);
+                        total += r.cost;
+                    }
+                    Err(_) => failed += 1,
+                }
+            }
+            expansions.sort_unstable();
+            let median = expansions.get(expansions.len() / 2).copied().unwrap_or(0);
+            let failed = if failed > 0 {
+                format!(", {failed} failed")
+            } else {
+                String::new()
+            };
+            cells.push(format!("{median} exp, cost {total:.0}{failed}"));
+        }
+        println!("| `{form:?}` h_rs, ε = {weight} | {} |", cells.join(" | "));
+    }
+}
