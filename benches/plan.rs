@@ -18,20 +18,10 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use ridgeline::config::Config;
-use ridgeline::costmap::{CostModel, inverse_preference};
 use ridgeline::plan::hybrid_astar::Planner;
 use ridgeline::plan::{Pose, reeds_shepp};
-use ridgeline::sim::learn::learn_reward;
-use ridgeline::sim::scenario::{ScenarioName, generate, query_pairs};
-use ridgeline::terrain::Grid;
-use ridgeline::terrain::features::compute_features;
+use ridgeline::sim::learn::planning_cases;
 use ridgeline_hal::MonotonicClock;
-
-struct Case {
-    name: String,
-    cost: Grid<f64>,
-    pairs: Vec<(Pose, Pose)>,
-}
 
 /// The configuration: the default, or the file `RIDGELINE_BENCH_CONFIG` names.
 fn config() -> Config {
@@ -40,68 +30,35 @@ fn config() -> Config {
     })
 }
 
-/// Scenario A's learned cost map (the reward learned on it) and the
-/// geometric cost maps (γ + ω) of A, B and C. The reward learned on A makes
-/// B's and C's passages lethal (see the README), so they are planned on
-/// their geometric maps.
-fn cases(config: &Config) -> Vec<Case> {
-    let a = generate(ScenarioName::A, 1, config);
-    let (theta, _) = learn_reward(&a, config, 20, 1).expect("scenario A demonstrations");
-    let factors = inverse_preference(&theta);
-    [
-        (ScenarioName::A, true),
-        (ScenarioName::A, false),
-        (ScenarioName::B, false),
-        (ScenarioName::C, false),
-    ]
-    .into_iter()
-    .map(|(name, learned)| {
-        let s = generate(name, 1, config);
-        let features = compute_features(&s.dem, &config.feature_params());
-        let model = CostModel::from_config(
-            config,
-            s.dem.geometry().resolution_m(),
-            learned.then_some(&factors[..]),
-        );
-        let cost = model.cost_map(&features);
-        let mut planner = Planner::new(*cost.geometry(), config);
-        planner.set_map(&cost).unwrap();
-        let pairs = query_pairs(&s, 30, 7, |a, b| {
-            planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
-        });
-        let label = format!("{name:?}_{}", if learned { "learned" } else { "geometric" });
-        assert_eq!(
-            pairs.len(),
-            30,
-            "{label}: too few free poses in its regions"
-        );
-        Case {
-            name: label,
-            cost,
-            pairs,
-        }
-    })
-    .collect()
-}
-
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 fn plan(c: &mut Criterion) {
     let config = config();
-    let cases = cases(&config);
+    let cases = planning_cases(&config, 30, 7).expect("scenario A demonstrations");
+    for case in &cases {
+        assert_eq!(
+            case.pairs.len(),
+            30,
+            "{}: too few free poses in its regions",
+            case.label
+        );
+    }
     let clock = MonotonicClock::new();
 
     let mut group = c.benchmark_group("h2d");
     for case in &cases {
         let mut planner = Planner::new(*case.cost.geometry(), &config);
         let goal = case.pairs[0].1;
-        group.bench_function(format!("dijkstra_200x200_{}", case.name), |b| {
-            b.iter(|| {
-                planner.heuristic_2d(black_box(&case.cost), goal).unwrap();
-            })
-        });
+        group.bench_function(
+            format!("dijkstra_200x200_{}", case.label.replace(' ', "_")),
+            |b| {
+                b.iter(|| {
+                    planner.heuristic_2d(black_box(&case.cost), goal).unwrap();
+                })
+            },
+        );
     }
     group.finish();
 
@@ -136,7 +93,7 @@ fn plan(c: &mut Criterion) {
         let mut planner = Planner::new(*case.cost.geometry(), &config);
         let mut out = Vec::new();
         let mut i = 0;
-        group.bench_function(format!("scenario_{}", case.name), |b| {
+        group.bench_function(format!("scenario_{}", case.label.replace(' ', "_")), |b| {
             b.iter(|| {
                 i = (i + 1) % case.pairs.len();
                 let (s, g) = case.pairs[i];
@@ -167,7 +124,7 @@ fn plan(c: &mut Criterion) {
         summaries.push(format!(
             "scenario {}: {} plans, median {:.2} ms, p95 {:.2} ms, max {:.2} ms, \
              median {:.0} expansions/ms, {} failed",
-            case.name,
+            case.label,
             ms.len(),
             percentile(&ms, 0.5),
             percentile(&ms, 0.95),

@@ -7,37 +7,19 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
 use ridgeline::irl::mce::train;
 use ridgeline::irl::mdp::FeatureMdp;
-use ridgeline::irl::trajectory::{cell_path, state_actions};
-use ridgeline::sim::demonstrator::demonstrate;
-use ridgeline::sim::risk::ground_truth;
+use ridgeline::sim::learn::scenario_problem;
 use ridgeline::sim::scenario::{ScenarioName, generate};
 use ridgeline::terrain::features::compute_features;
 
 fn mce_irl(c: &mut Criterion) {
     let config = Config::default();
     let s = generate(ScenarioName::A, 1, &config);
-    let truth = ground_truth(&s.truth, &config);
-    let drives = demonstrate(
-        &truth,
-        &s.start,
-        &s.goal,
-        20,
-        &config.demonstrator,
-        &config.robot,
-        1,
-    )
-    .unwrap();
+    let (mdp, demos) = scenario_problem(&s, &config, 20, 1).unwrap();
     let bins = config.feature_bins();
-    let features = compute_features(&s.dem, &config.feature_params());
     let k2 = bins.state_count();
     let states = bins
-        .state_map(&features)
+        .state_map(&compute_features(&s.dem, &config.feature_params()))
         .map(|&v| if v < 0 { k2 } else { v as usize });
-    let mdp = FeatureMdp::estimate(&states, k2);
-    let demos: Vec<_> = drives
-        .iter()
-        .map(|d| state_actions(&cell_path(d, s.dem.geometry()).unwrap(), &states))
-        .collect();
     let settings = config.mce_settings();
     let mut group = c.benchmark_group("irl");
     group.sample_size(20);

@@ -7,43 +7,17 @@
 //! `cargo run --release --example plan_settings`
 
 use ridgeline::config::{Config, RsHeuristic};
-use ridgeline::costmap::{CostModel, inverse_preference};
 use ridgeline::plan::hybrid_astar::Planner;
-use ridgeline::sim::learn::learn_reward;
-use ridgeline::sim::scenario::{ScenarioName, generate, query_pairs};
-use ridgeline::terrain::features::compute_features;
+use ridgeline::sim::learn::planning_cases;
 use ridgeline_hal::MonotonicClock;
 
 fn main() {
     let base = Config::default();
-    let a = generate(ScenarioName::A, 1, &base);
-    let (theta, _) = learn_reward(&a, &base, 20, 1).expect("scenario A demonstrations");
-    let factors = inverse_preference(&theta);
-    let maps: Vec<_> = [
-        (ScenarioName::A, true),
-        (ScenarioName::A, false),
-        (ScenarioName::B, false),
-        (ScenarioName::C, false),
-    ]
-    .into_iter()
-    .map(|(name, learned)| {
-        let s = generate(name, 1, &base);
-        let features = compute_features(&s.dem, &base.feature_params());
-        let cost =
-            CostModel::from_config(&base, 0.1, learned.then_some(&factors[..])).cost_map(&features);
-        let mut planner = Planner::new(*cost.geometry(), &base);
-        planner.set_map(&cost).unwrap();
-        let pairs = query_pairs(&s, 10, 7, |a, b| {
-            planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
-        });
-        let label = format!("{name:?} {}", if learned { "learned" } else { "geometric" });
-        (label, cost, pairs)
-    })
-    .collect();
+    let maps = planning_cases(&base, 10, 7).expect("scenario A demonstrations");
     println!(
         "| setting | {} |",
         maps.iter()
-            .map(|m| m.0.clone())
+            .map(|m| m.label.clone())
             .collect::<Vec<_>>()
             .join(" | ")
     );
@@ -59,7 +33,8 @@ fn main() {
         config.planner.rs_heuristic = form;
         config.planner.heuristic_weight = weight;
         let mut cells = Vec::new();
-        for (_, cost, pairs) in &maps {
+        for case in &maps {
+            let (cost, pairs) = (&case.cost, &case.pairs);
             let mut planner = Planner::new(*cost.geometry(), &config);
             let mut out = Vec::new();
             let (mut expansions, mut total, mut failed) = (Vec::new(), 0.0, 0);

@@ -25,6 +25,32 @@ struct Cli {
     command: Command,
 }
 
+/// The DEM a cost map is made of, and the reward that prices it.
+#[derive(clap::Args)]
+struct MapArgs {
+    /// DEM: .npy (with a .json sidecar) or .asc.
+    #[arg(long, value_name = "FILE")]
+    dem: PathBuf,
+    /// Learned reward (reward.json); without it the cost is the geometric γ + ω.
+    #[arg(long, value_name = "FILE")]
+    reward: Option<PathBuf>,
+    /// Cell side (m), overriding the DEM's own.
+    #[arg(long)]
+    resolution: Option<f64>,
+    /// World x,y (m) of the outer corner of cell (0, 0), overriding the DEM's own.
+    #[arg(long, value_parser = parse_origin, allow_hyphen_values = true)]
+    origin: Option<[f64; 2]>,
+}
+
+impl MapArgs {
+    fn overrides(&self) -> GeometryOverride {
+        GeometryOverride {
+            resolution_m: self.resolution,
+            origin_m: self.origin,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Generate a terrain scenario with simulated demonstrations.
@@ -42,18 +68,8 @@ enum Command {
     },
     /// Slope, roughness, feature states and the cost map of a DEM.
     Costmap {
-        /// DEM: .npy (with a .json sidecar) or .asc.
-        #[arg(long, value_name = "FILE")]
-        dem: PathBuf,
-        /// Learned reward (reward.json); without it the cost is the geometric γ + ω.
-        #[arg(long, value_name = "FILE")]
-        reward: Option<PathBuf>,
-        /// Cell side (m), overriding the DEM's own.
-        #[arg(long)]
-        resolution: Option<f64>,
-        /// World x,y (m) of the outer corner of cell (0, 0), overriding the DEM's own.
-        #[arg(long, value_parser = parse_origin, allow_hyphen_values = true)]
-        origin: Option<[f64; 2]>,
+        #[command(flatten)]
+        map: MapArgs,
         #[arg(long, value_name = "DIR")]
         out_dir: PathBuf,
     },
@@ -74,18 +90,8 @@ enum Command {
     },
     /// Plan a path on a DEM's cost map with the risk-aware Hybrid A*.
     Plan {
-        /// DEM: .npy (with a .json sidecar) or .asc.
-        #[arg(long, value_name = "FILE")]
-        dem: PathBuf,
-        /// Learned reward (reward.json); without it the cost is the geometric γ + ω.
-        #[arg(long, value_name = "FILE")]
-        reward: Option<PathBuf>,
-        /// Cell side (m), overriding the DEM's own.
-        #[arg(long)]
-        resolution: Option<f64>,
-        /// World x,y (m) of the outer corner of cell (0, 0), overriding the DEM's own.
-        #[arg(long, value_parser = parse_origin, allow_hyphen_values = true)]
-        origin: Option<[f64; 2]>,
+        #[command(flatten)]
+        map: MapArgs,
         /// Start pose x,y,yaw (m, m, rad; or the yaw in degrees as 90deg).
         #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
         start: Pose,
@@ -246,18 +252,14 @@ fn run(cli: Cli) -> Result<()> {
             );
             print_written(&out_dir, &s.files);
         }
-        Command::Costmap {
-            dem,
-            reward,
-            resolution,
-            origin,
-            out_dir,
-        } => {
-            let overrides = GeometryOverride {
-                resolution_m: resolution,
-                origin_m: origin,
-            };
-            let s = commands::costmap(&dem, overrides, reward.as_deref(), &config, &out_dir)?;
+        Command::Costmap { map, out_dir } => {
+            let s = commands::costmap(
+                &map.dem,
+                map.overrides(),
+                map.reward.as_deref(),
+                &config,
+                &out_dir,
+            )?;
             let share = |n: usize| 100.0 * n as f64 / (s.rows * s.cols) as f64;
             let range = s.cost_range.map_or_else(
                 || "none".to_string(),
@@ -331,10 +333,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Plan {
-            dem,
-            reward,
-            resolution,
-            origin,
+            map,
             start,
             goal,
             out,
@@ -342,14 +341,10 @@ fn run(cli: Cli) -> Result<()> {
             json,
             cost_function,
         } => {
-            let overrides = GeometryOverride {
-                resolution_m: resolution,
-                origin_m: origin,
-            };
             let outcomes = commands::plan(
-                &dem,
-                overrides,
-                reward.as_deref(),
+                &map.dem,
+                map.overrides(),
+                map.reward.as_deref(),
                 &config,
                 start,
                 goal,

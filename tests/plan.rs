@@ -8,12 +8,9 @@ use std::f64::consts::PI;
 use std::time::Duration;
 
 use ridgeline::config::Config;
-use ridgeline::costmap::{CostModel, inverse_preference};
 use ridgeline::plan::hybrid_astar::{PlanError, Planner};
 use ridgeline::plan::{PathPose, Pose, wrap_angle};
-use ridgeline::sim::learn::learn_reward;
-use ridgeline::sim::scenario::{ScenarioName, generate, query_pairs};
-use ridgeline::terrain::features::compute_features;
+use ridgeline::sim::learn::planning_cases;
 use ridgeline::terrain::{Cell, Grid, GridGeometry};
 use ridgeline_hal::{Clock, ManualClock, MonotonicClock};
 
@@ -90,30 +87,21 @@ fn check_path(path: &[PathPose], start: Pose, goal: Pose, cost: &Grid<f64>, conf
 #[test]
 fn paths_on_the_scenarios_keep_every_promise() {
     let config = Config::default();
-    let a = generate(ScenarioName::A, 1, &config);
-    let (theta, _) = learn_reward(&a, &config, 20, 1).unwrap();
-    let factors = inverse_preference(&theta);
     let clock = MonotonicClock::new();
-    for (name, learned) in [(ScenarioName::A, true), (ScenarioName::C, false)] {
-        let s = generate(name, 1, &config);
-        let features = compute_features(&s.dem, &config.feature_params());
-        let cost = CostModel::from_config(&config, 0.1, learned.then_some(&factors[..]))
-            .cost_map(&features);
+    for case in planning_cases(&config, 3, 11).unwrap() {
+        let cost = &case.cost;
         assert!(
             cost.data().iter().any(|c| c.is_infinite()),
-            "the map has obstacles"
+            "{}: the map has obstacles",
+            case.label
         );
+        assert_eq!(case.pairs.len(), 3, "{}", case.label);
         let mut planner = Planner::new(geometry(), &config);
-        planner.set_map(&cost).unwrap();
-        let pairs = query_pairs(&s, 4, 11, |a, b| {
-            planner.pose_error("start", a).is_none() && planner.pose_error("goal", b).is_none()
-        });
-        assert_eq!(pairs.len(), 4);
         let mut path = Vec::new();
-        for (start, goal) in pairs {
+        for &(start, goal) in &case.pairs {
             let report = planner
-                .plan(&cost, start, goal, &clock, &mut path)
-                .unwrap_or_else(|e| panic!("{name:?} {start:?} → {goal:?}: {e}"));
+                .plan(cost, start, goal, &clock, &mut path)
+                .unwrap_or_else(|e| panic!("{}: {start:?} → {goal:?}: {e}", case.label));
             assert!(report.analytic && report.expansions > 0);
             let tl: f64 = path
                 .windows(2)
@@ -123,7 +111,7 @@ fn paths_on_the_scenarios_keep_every_promise() {
                 (tl - report.length_m).abs() < 0.01 * report.length_m,
                 "{tl} vs {report:?}"
             );
-            check_path(&path, start, goal, &cost, &config);
+            check_path(&path, start, goal, cost, &config);
         }
     }
 }

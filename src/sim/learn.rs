@@ -5,20 +5,26 @@
 use super::demonstrator::{DemonstratorError, demonstrate};
 use super::risk::ground_truth;
 use super::scenario::Scenario;
+use super::scenario::{ScenarioName, generate, query_pairs};
 use crate::config::Config;
+use crate::costmap::{CostModel, inverse_preference};
 use crate::irl::mce::{Training, assign_unseen_states, train};
 use crate::irl::mdp::FeatureMdp;
-use crate::irl::trajectory::{cell_path, state_actions};
+use crate::irl::trajectory::{StateActions, cell_path, state_actions};
+use crate::plan::Pose;
+use crate::plan::hybrid_astar::Planner;
+use crate::terrain::Grid;
 use crate::terrain::features::compute_features;
 
-/// θ learned from `demos` simulated demonstrations on `scenario` (unseen
-/// states assigned as `ridgeline train` does), with the training record.
-pub fn learn_reward(
+/// The learning problem of a scenario: the feature-state MDP of its DEM and
+/// `demos` simulated demonstrations as state-action sequences (those the
+/// DEM cannot hold are left out).
+pub fn scenario_problem(
     scenario: &Scenario,
     config: &Config,
     demos: usize,
     seed: u64,
-) -> Result<(Vec<f64>, Training), DemonstratorError> {
+) -> Result<(FeatureMdp, Vec<StateActions>), DemonstratorError> {
     let truth = ground_truth(&scenario.truth, config);
     let drives = demonstrate(
         &truth,
@@ -36,13 +42,77 @@ pub fn learn_reward(
         .state_map(&features)
         .map(|&v| if v < 0 { k2 } else { v as usize });
     let mdp = FeatureMdp::estimate(&states, k2);
-    let demos: Vec<_> = drives
+    let demos = drives
         .iter()
         .filter_map(|d| cell_path(d, scenario.dem.geometry()).ok())
         .map(|cells| state_actions(&cells, &states))
         .collect();
+    Ok((mdp, demos))
+}
+
+/// θ learned from `demos` simulated demonstrations on `scenario` (unseen
+/// states assigned as `ridgeline train` does), with the training record.
+pub fn learn_reward(
+    scenario: &Scenario,
+    config: &Config,
+    demos: usize,
+    seed: u64,
+) -> Result<(Vec<f64>, Training), DemonstratorError> {
+    let (mdp, demos) = scenario_problem(scenario, config, demos, seed)?;
     let training = train(&mdp, &demos, &config.mce_settings());
     let mut theta = training.theta.clone();
     assign_unseen_states(&mut theta, &mdp);
     Ok((theta, training))
+}
+
+/// A cost map with start/goal pairs to plan between.
+pub struct PlanningCase {
+    /// "A learned", "B geometric", …
+    pub label: String,
+    pub cost: Grid<f64>,
+    pub pairs: Vec<(Pose, Pose)>,
+}
+
+/// The planner's benchmark cases: scenario A's learned cost map (the reward
+/// learned on A's 20 demonstrations) and the geometric cost maps (γ + ω) of
+/// A, B and C (that reward makes B's and C's passages lethal: see the
+/// README), each with `pairs` start/goal pairs drawn around the scenario's
+/// regions where the robot fits (fewer if the regions hold fewer).
+pub fn planning_cases(
+    config: &Config,
+    pairs: usize,
+    seed: u64,
+) -> Result<Vec<PlanningCase>, DemonstratorError> {
+    let a = generate(ScenarioName::A, 1, config);
+    let (theta, _) = learn_reward(&a, config, 20, 1)?;
+    let factors = inverse_preference(&theta);
+    let cases = [
+        (ScenarioName::A, true),
+        (ScenarioName::A, false),
+        (ScenarioName::B, false),
+        (ScenarioName::C, false),
+    ];
+    Ok(cases
+        .into_iter()
+        .map(|(name, learned)| {
+            let s = generate(name, 1, config);
+            let features = compute_features(&s.dem, &config.feature_params());
+            let model = CostModel::from_config(
+                config,
+                s.dem.geometry().resolution_m(),
+                learned.then_some(&factors[..]),
+            );
+            let cost = model.cost_map(&features);
+            let mut planner = Planner::new(*cost.geometry(), config);
+            let pairs = match planner.set_map(&cost) {
+                Ok(_) => query_pairs(&s, pairs, seed, |a, b| {
+                    planner.pose_error("start", a).is_none()
+                        && planner.pose_error("goal", b).is_none()
+                }),
+                Err(_) => Vec::new(),
+            };
+            let label = format!("{name:?} {}", if learned { "learned" } else { "geometric" });
+            PlanningCase { label, cost, pairs }
+        })
+        .collect())
 }
