@@ -492,20 +492,17 @@ fn plan_writes_a_path_a_picture_and_json_and_names_bad_poses() {
     let out = dir.path().join("plans/path.csv");
     let png = dir.path().join("plans/plan.png");
     let (start, goal) = (format!("{sx},{sy},90deg"), format!("{gx},{gy},1.5708"));
-    let stdout = ok(&[
-        "plan",
-        "--dem",
-        dem_s,
-        "--start",
-        &start,
-        "--goal",
-        &goal,
-        "--out",
-        out.to_str().unwrap(),
-        "--png",
-        png.to_str().unwrap(),
-        "--json",
-    ]);
+    let out_s = out.to_str().unwrap();
+    let plan_args = |extra: &[&'static str]| -> Vec<String> {
+        let base = [
+            "plan", "--dem", dem_s, "--start", &start, "--goal", &goal, "--out", out_s,
+        ];
+        base.iter().chain(extra).map(|s| s.to_string()).collect()
+    };
+    let args = plan_args(&["--json", "--png"]);
+    let mut args: Vec<&str> = args.iter().map(String::as_str).collect();
+    args.push(png.to_str().unwrap());
+    let stdout = ok(&args);
     let line: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(line["status"], "reached", "{line}");
     assert_eq!(line["cost_function"], "risk");
@@ -530,19 +527,8 @@ fn plan_writes_a_path_a_picture_and_json_and_names_bad_poses() {
     assert!(png_size(&png).0 > 400);
 
     // Both cost functions: two paths, a TL/CSR table.
-    let stdout = ok(&[
-        "plan",
-        "--dem",
-        dem_s,
-        "--start",
-        &start,
-        "--goal",
-        &goal,
-        "--out",
-        out.to_str().unwrap(),
-        "--cost-function",
-        "both",
-    ]);
+    let args = plan_args(&["--cost-function", "both"]);
+    let stdout = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(stdout.contains("cost function   TL (m)   CSR"), "{stdout}");
     assert!(
         stdout.contains("risk") && stdout.contains("standard"),
