@@ -35,7 +35,7 @@ use thiserror::Error;
 use super::cost::{CostWeights, heuristic};
 use super::footprint::{Contact, Footprint, LethalField};
 use super::motion::Piece;
-use super::reeds_shepp::{self, RsPath, Steer};
+use super::reeds_shepp::{self, RsPath};
 use super::{PathPose, Pose, wrap_angle};
 use crate::config::{Config, PlannerConfig, RsHeuristic};
 use crate::terrain::search::Dijkstra;
@@ -918,60 +918,5 @@ fn rs_pieces(path: &RsPath, radius_m: f64) -> impl Iterator<Item = Piece> + '_ {
     path.segments()
         .iter()
         .filter(|s| s.length_m != 0.0)
-        .map(move |s| {
-            let curvature = match s.steer {
-                Steer::Left => 1.0 / radius_m,
-                Steer::Straight => 0.0,
-                Steer::Right => -1.0 / radius_m,
-            };
-            Piece::arc(curvature, s.length_m)
-        })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use ridgeline_hal::MonotonicClock;
-
-    fn flat(cost: f64) -> Grid<f64> {
-        Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), cost)
-    }
-
-    #[test]
-    fn smoke() {
-        let map = flat(0.05);
-        let config = Config::default();
-        let mut planner = Planner::new(*map.geometry(), &config);
-        let mut out = Vec::new();
-        let clock = MonotonicClock::new();
-        for (s, g) in [
-            (Pose::new(2.0, 2.0, 0.0), Pose::new(15.0, 15.0, 1.5)),
-            (Pose::new(2.0, 2.0, 0.0), Pose::new(2.0, 2.0, 3.1)),
-            (Pose::new(10.0, 10.0, 0.0), Pose::new(8.0, 10.0, 0.0)),
-        ] {
-            let r = planner.plan(&map, s, g, &clock, &mut out).unwrap();
-            eprintln!("{r:?} poses {}", out.len());
-        }
-    }
-}
-#[cfg(test)]
-mod timing {
-    use super::*;
-    #[test]
-    fn t() {
-        let map = Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.05);
-        let config = Config::default();
-        let mut p = Planner::new(*map.geometry(), &config);
-        p.set_map(&map).unwrap();
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            p.field.update(&map, false);
-            let t1 = t.elapsed();
-            p.compute_h2d(Cell::new(100, 100));
-            let t2 = t.elapsed();
-            p.set_lattice(0.3);
-            let t3 = t.elapsed();
-            eprintln!("field {t1:?} h2d {:?} lattice {:?}", t2 - t1, t3 - t2);
-        }
-    }
+        .map(move |s| s.piece(radius_m))
 }

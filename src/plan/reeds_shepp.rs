@@ -65,6 +65,7 @@
 //! kept, so [`shortest_length`] and [`RsPath::length_m`] agree up to
 //! rounding.
 
+use super::motion::Piece;
 use super::{Pose, wrap_angle};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use std::fmt;
@@ -121,6 +122,17 @@ pub struct Segment {
 }
 
 impl Segment {
+    /// The segment as a motion piece on arcs of radius `radius_m`: curvature
+    /// +1/R (left), 0 or −1/R (right), the same signed length.
+    pub fn piece(&self, radius_m: f64) -> Piece {
+        let curvature = match self.steer {
+            Steer::Left => 1.0 / radius_m,
+            Steer::Straight => 0.0,
+            Steer::Right => -1.0 / radius_m,
+        };
+        Piece::arc(curvature, self.length_m)
+    }
+
     /// +1 for forwards, −1 for reverse (a zero length counts as forwards).
     pub fn direction(&self) -> i8 {
         if self.length_m < 0.0 { -1 } else { 1 }
@@ -348,19 +360,14 @@ fn wrapped(p: Pose) -> Pose {
 }
 
 /// Pose after driving the signed length `ds` (metres) with `steer` from `p`
-/// on arcs of radius `r`: for an arc the heading turns by ±ds/r and the
-/// position follows the circle through `p` (closed form).
+/// on arcs of radius `r`: the closed form of [`Piece::advance`].
 fn advance(p: Pose, steer: Steer, ds: f64, r: f64) -> Pose {
-    let (s0, c0) = p.yaw.sin_cos();
-    match steer {
-        Steer::Straight => Pose::new(p.x + ds * c0, p.y + ds * s0, p.yaw),
-        Steer::Left | Steer::Right => {
-            let k = if steer == Steer::Left { 1.0 } else { -1.0 };
-            let yaw = p.yaw + k * ds / r;
-            let (s1, c1) = yaw.sin_cos();
-            Pose::new(p.x + k * r * (s1 - s0), p.y - k * r * (c1 - c0), yaw)
-        }
+    Segment {
+        steer,
+        length_m: ds,
     }
+    .piece(r)
+    .advance(p, ds)
 }
 
 /// Emits the regular samples s = k·step, k·step < `s_end`, of one segment
