@@ -49,7 +49,7 @@ fn plan(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("h2d");
     for case in &cases {
-        let mut planner = Planner::new(*case.cost.geometry(), &config);
+        let mut planner = Planner::new(*case.cost.geometry(), &config).unwrap();
         let goal = case.pairs[0].1;
         group.bench_function(
             format!("dijkstra_200x200_{}", case.label.replace(' ', "_")),
@@ -90,7 +90,7 @@ fn plan(c: &mut Criterion) {
     group.sample_size(30);
     let mut summaries = Vec::new();
     for case in &cases {
-        let mut planner = Planner::new(*case.cost.geometry(), &config);
+        let mut planner = Planner::new(*case.cost.geometry(), &config).unwrap();
         let mut out = Vec::new();
         let mut i = 0;
         group.bench_function(format!("scenario_{}", case.label.replace(' ', "_")), |b| {

@@ -35,7 +35,7 @@ fn main() {
         let mut cells = Vec::new();
         for case in &maps {
             let (cost, pairs) = (&case.cost, &case.pairs);
-            let mut planner = Planner::new(*cost.geometry(), &config);
+            let mut planner = Planner::new(*cost.geometry(), &config).unwrap();
             let mut out = Vec::new();
             let (mut expansions, mut total, mut failed) = (Vec::new(), 0.0, 0);
             for &(s, g) in pairs {

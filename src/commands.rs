@@ -365,7 +365,7 @@ pub fn plan(
         if !risk {
             c.planner.risk_weight = 0.0;
         }
-        let mut planner = Planner::new(*inputs.cost.geometry(), &c);
+        let mut planner = Planner::new(*inputs.cost.geometry(), &c)?;
         let mut path = Vec::new();
         let result = planner.plan(&inputs.cost, start, goal, &clock, &mut path);
         let mut outcome = PlanOutcome {

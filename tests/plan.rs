@@ -96,7 +96,7 @@ fn paths_on_the_scenarios_keep_every_promise() {
             case.label
         );
         assert_eq!(case.pairs.len(), 3, "{}", case.label);
-        let mut planner = Planner::new(geometry(), &config);
+        let mut planner = Planner::new(geometry(), &config).unwrap();
         let mut path = Vec::new();
         for &(start, goal) in &case.pairs {
             let report = planner
@@ -120,7 +120,7 @@ fn paths_on_the_scenarios_keep_every_promise() {
 fn manoeuvres_in_open_ground_reverse_and_turn_within_the_radius() {
     let config = Config::default();
     let cost = Grid::filled(geometry(), 0.05);
-    let mut planner = Planner::new(geometry(), &config);
+    let mut planner = Planner::new(geometry(), &config).unwrap();
     let mut path = Vec::new();
     let clock = MonotonicClock::new();
     for (start, goal) in [
@@ -180,6 +180,7 @@ fn risk_cost_takes_the_cheap_detour_and_standard_cost_does_not() {
     let mut path = Vec::new();
 
     let r = Planner::new(geometry(), &risk)
+        .unwrap()
         .plan(&cost, start, goal, &clock, &mut path)
         .unwrap();
     let risky_share = band_share(&path);
@@ -191,6 +192,7 @@ fn risk_cost_takes_the_cheap_detour_and_standard_cost_does_not() {
     assert!(risky_share < 0.02, "risk path in the band: {risky_share}");
 
     let s = Planner::new(geometry(), &standard)
+        .unwrap()
         .plan(&cost, start, goal, &clock, &mut path)
         .unwrap();
     let standard_share = band_share(&path);
@@ -215,7 +217,7 @@ fn each_failure_has_its_own_message() {
         cost[Cell::new(100, col)] = f64::INFINITY;
     }
     cost[Cell::new(50, 150)] = f64::INFINITY;
-    let mut planner = Planner::new(geometry(), &config);
+    let mut planner = Planner::new(geometry(), &config).unwrap();
     let clock = MonotonicClock::new();
     let mut path = Vec::new();
     let mut plan = |start: Pose, goal: Pose| {
@@ -296,7 +298,7 @@ fn a_pocket_the_footprint_cannot_leave_is_unreachable_after_the_search() {
     wall(9.2, 9.3, 9.2, 10.8, &mut cost);
     wall(10.7, 10.8, 9.2, 9.5, &mut cost);
     wall(10.7, 10.8, 10.5, 10.8, &mut cost);
-    let mut planner = Planner::new(g, &config);
+    let mut planner = Planner::new(g, &config).unwrap();
     let start = Pose::new(10.0, 10.0, PI / 2.0);
     let goal = Pose::new(16.0, 10.0, 0.0);
     let result = planner.plan(&cost, start, goal, &MonotonicClock::new(), &mut Vec::new());
@@ -328,7 +330,7 @@ fn the_time_limit_returns_the_best_partial_path_flagged() {
     config.planner.time_limit_ms = 15.0;
     config.planner.heuristic_weight = 1.0;
     let cost = band_map();
-    let mut planner = Planner::new(geometry(), &config);
+    let mut planner = Planner::new(geometry(), &config).unwrap();
     let mut path = Vec::new();
     let (start, goal) = (
         Pose::new(12.0, 3.0, PI / 2.0),
@@ -371,7 +373,7 @@ fn the_time_limit_returns_the_best_partial_path_flagged() {
 fn h2d_is_reused_for_the_same_goal_on_the_same_map_only() {
     let config = Config::default();
     let mut cost = Grid::filled(geometry(), 0.05);
-    let mut planner = Planner::new(geometry(), &config);
+    let mut planner = Planner::new(geometry(), &config).unwrap();
     let clock = MonotonicClock::new();
     let mut path = Vec::new();
     let goal = Pose::new(15.0, 15.0, 0.0);
@@ -398,4 +400,19 @@ fn h2d_is_reused_for_the_same_goal_on_the_same_map_only() {
         )
         .unwrap();
     assert!(!other.h2d_reused);
+}
+
+#[test]
+fn a_planner_too_large_for_memory_is_refused_with_the_reason() {
+    let mut config = Config::default();
+    let huge = GridGeometry::new(20_000, 20_000, 0.1, [0.0, 0.0]).unwrap();
+    let e = Planner::new(huge, &config).err().expect("refused");
+    assert!(
+        e.to_string().contains("search bins") && e.to_string().contains("planner.headings"),
+        "{e}"
+    );
+    config.planner.min_turning_radius_m = 100.0;
+    let fine = GridGeometry::new(100, 100, 1e-4, [0.0, 0.0]).unwrap();
+    let e = Planner::new(fine, &config).err().expect("refused");
+    assert!(e.to_string().contains("min_turning_radius_m"), "{e}");
 }

@@ -56,7 +56,7 @@ fn queries_after_the_first_allocate_nothing() {
         }
     }
     let config = Config::default();
-    let mut planner = Planner::new(g, &config);
+    let mut planner = Planner::new(g, &config).unwrap();
     let clock = MonotonicClock::new();
     let mut path = Vec::with_capacity(4096);
     let warm = planner

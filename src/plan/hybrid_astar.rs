@@ -53,6 +53,8 @@ pub enum PlanError {
         got_rows: usize,
         got_cols: usize,
     },
+    #[error("the planner cannot be made: {what}")]
+    TooLarge { what: String },
     #[error("the {which} ({x}, {y}, yaw {yaw}) is not a finite pose")]
     NotFinite {
         which: &'static str,
@@ -117,7 +119,9 @@ impl PlanError {
     /// A short machine-readable name.
     pub fn status(&self) -> &'static str {
         match self {
-            Self::GeometryMismatch { .. } | Self::NotFinite { .. } => "bad_request",
+            Self::GeometryMismatch { .. } | Self::NotFinite { .. } | Self::TooLarge { .. } => {
+                "bad_request"
+            }
             Self::OutsideMap { .. } => "outside_map",
             Self::InLethalCell { .. } | Self::FootprintCollision { .. } => "in_collision",
             Self::Unreachable { .. } => "unreachable",
@@ -187,6 +191,11 @@ struct Node {
 
 const NO_PARENT: u32 = u32::MAX;
 
+/// Largest bin table (cells × headings): 8 bytes each, touched lazily.
+const MAX_BINS: usize = 1 << 27;
+/// Largest primitive sample table (headings × primitives × samples).
+const MAX_SAMPLES: usize = 1 << 21;
+
 /// The planner and all its memory.
 pub struct Planner {
     geometry: GridGeometry,
@@ -233,8 +242,8 @@ enum Outcome {
 
 impl Planner {
     /// A planner for maps of `geometry` with the configuration's planner,
-    /// robot and cost-map sections.
-    pub fn new(geometry: GridGeometry, config: &Config) -> Self {
+    /// robot and cost-map sections; all its memory is allocated here.
+    pub fn new(geometry: GridGeometry, config: &Config) -> Result<Self, PlanError> {
         let pc = config.planner.clone();
         let res = geometry.resolution_m();
         let headings = pc.headings;
@@ -277,8 +286,29 @@ impl Planner {
         }
         let samples_per_primitive = (arc_m / (res / 2.0)).ceil() as usize;
         let cells = geometry.len();
-        let bins = cells * headings;
-        Self {
+        let bins = cells.saturating_mul(headings);
+        if bins > MAX_BINS {
+            return Err(PlanError::TooLarge {
+                what: format!(
+                    "{} × {} cells × {headings} headings is {bins} search bins (at most {MAX_BINS}); \
+                     plan on a smaller or coarser map, or lower planner.headings",
+                    geometry.rows(),
+                    geometry.cols()
+                ),
+            });
+        }
+        let samples = headings * primitives.len() * samples_per_primitive;
+        if samples > MAX_SAMPLES {
+            return Err(PlanError::TooLarge {
+                what: format!(
+                    "primitives {arc_m:.3} m long sampled every {:.4} m at {headings} headings need \
+                     {samples} samples (at most {MAX_SAMPLES}); the turning radius \
+                     (planner.min_turning_radius_m = {radius_m}) is very large for cells of {res} m",
+                    res / 2.0
+                ),
+            });
+        }
+        Ok(Self {
             geometry,
             weights: CostWeights::from_config(&pc),
             c_max: config.costmap.c_max,
@@ -313,7 +343,7 @@ impl Planner {
             expansions: 0,
             h2d_rate: Grid::filled(geometry, f64::INFINITY),
             config: pc,
-        }
+        })
     }
 
     pub fn geometry(&self) -> &GridGeometry {

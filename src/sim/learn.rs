@@ -103,9 +103,12 @@ pub fn planning_cases(
                 learned.then_some(&factors[..]),
             );
             let cost = model.cost_map(&features);
-            let mut planner = Planner::new(*cost.geometry(), config);
-            let pairs = match planner.set_map(&cost) {
-                Ok(_) => query_pairs(&s, pairs, seed, |a, b| {
+            let planner = Planner::new(*cost.geometry(), config).and_then(|mut p| {
+                p.set_map(&cost)?;
+                Ok(p)
+            });
+            let pairs = match planner {
+                Ok(mut planner) => query_pairs(&s, pairs, seed, |a, b| {
                     planner.pose_error("start", a).is_none()
                         && planner.pose_error("goal", b).is_none()
                 }),
