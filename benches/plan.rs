@@ -4,6 +4,7 @@
 //! another configuration.
 //!
 //! * `h2d/*`: the 2-D heuristic's Dijkstra on a 200 × 200 map (target ≤ 2 ms);
+//! * `map_update/*`: loading a changed cost map (distance field, h_2d rates);
 //! * `reeds_shepp/shortest`: one shortest-curve query;
 //! * `plan/*`: one whole query, cycling through the 30 pairs; after the
 //!   criterion groups, the median and p95 per plan (target: median ≤ 5 ms,
@@ -56,6 +57,27 @@ fn plan(c: &mut Criterion) {
             |b| {
                 b.iter(|| {
                     planner.heuristic_2d(black_box(&case.cost), goal).unwrap();
+                })
+            },
+        );
+    }
+    group.finish();
+
+    // A changed map: copy, distance field to the lethal cells, h_2d's rates.
+    let mut group = c.benchmark_group("map_update");
+    for case in &cases {
+        let mut planner = Planner::new(*case.cost.geometry(), &config).unwrap();
+        let mut other = case.cost.clone();
+        other.data_mut()[0] += 1e-3;
+        let mut flip = false;
+        group.bench_function(
+            format!("set_map_200x200_{}", case.label.replace(' ', "_")),
+            |b| {
+                b.iter(|| {
+                    flip = !flip;
+                    planner
+                        .set_map(black_box(if flip { &other } else { &case.cost }))
+                        .unwrap()
                 })
             },
         );

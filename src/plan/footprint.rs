@@ -36,59 +36,65 @@ impl LethalField {
     }
 
     /// Recompute from a cost map (+∞ = lethal); allocates nothing. Two
-    /// raster passes of the 1/√2 chamfer give the exact octile distance.
+    /// raster passes of the 1/√2 chamfer give the exact octile distance;
+    /// each row takes the row before it in one vectorisable sweep, then
+    /// its own left (right) neighbour in a second, which is the same
+    /// recurrence as the cell-by-cell raster order.
     pub fn update(&mut self, cost: &Grid<f64>, outside_lethal: bool) {
         assert_eq!(cost.geometry(), &self.geometry, "lethal field geometry");
         self.outside_lethal = outside_lethal;
         let (rows, cols) = (self.geometry.rows(), self.geometry.cols());
         let d = &mut self.distance_cells;
-        for (i, (di, c)) in d.iter_mut().zip(cost.data()).enumerate() {
-            *di = if c.is_infinite() {
-                0.0
-            } else if outside_lethal {
-                let (r, c) = (i / cols, i % cols);
-                (r + 1).min(c + 1).min(rows - r).min(cols - c) as f32
-            } else {
-                f32::INFINITY
-            };
+        for r in 0..rows {
+            let row = &mut d[r * cols..(r + 1) * cols];
+            let costs = &cost.data()[r * cols..(r + 1) * cols];
+            for (c, (di, cost)) in row.iter_mut().zip(costs).enumerate() {
+                *di = if cost.is_infinite() {
+                    0.0
+                } else if outside_lethal {
+                    (r + 1).min(c + 1).min(rows - r).min(cols - c) as f32
+                } else {
+                    f32::INFINITY
+                };
+            }
         }
         let diag = SQRT_2 as f32;
+        // Row `r` from the finished row `from` beside it (the one before in
+        // the forward pass, after in the backward one).
+        let from_row = |d: &mut [f32], r: usize, from: usize| {
+            let (a, b) = d.split_at_mut(r.max(from) * cols);
+            let (row, other) = if r > from {
+                (&mut b[..cols], &a[from * cols..(from + 1) * cols])
+            } else {
+                (&mut a[r * cols..(r + 1) * cols], &b[..cols])
+            };
+            for (v, c) in row.iter_mut().zip(other) {
+                *v = v.min(c + 1.0);
+            }
+            // Diagonals, as whole shifted slices so the loops vectorise.
+            for (v, c) in row[1..].iter_mut().zip(&other[..cols - 1]) {
+                *v = v.min(c + diag);
+            }
+            for (v, c) in row[..cols - 1].iter_mut().zip(&other[1..]) {
+                *v = v.min(c + diag);
+            }
+        };
         for r in 0..rows {
-            for c in 0..cols {
-                let i = r * cols + c;
-                let mut v = d[i];
-                if c > 0 {
-                    v = v.min(d[i - 1] + 1.0);
-                }
-                if r > 0 {
-                    v = v.min(d[i - cols] + 1.0);
-                    if c > 0 {
-                        v = v.min(d[i - cols - 1] + diag);
-                    }
-                    if c + 1 < cols {
-                        v = v.min(d[i - cols + 1] + diag);
-                    }
-                }
-                d[i] = v;
+            if r > 0 {
+                from_row(d, r, r - 1);
+            }
+            let row = &mut d[r * cols..(r + 1) * cols];
+            for c in 1..cols {
+                row[c] = row[c].min(row[c - 1] + 1.0);
             }
         }
         for r in (0..rows).rev() {
-            for c in (0..cols).rev() {
-                let i = r * cols + c;
-                let mut v = d[i];
-                if c + 1 < cols {
-                    v = v.min(d[i + 1] + 1.0);
-                }
-                if r + 1 < rows {
-                    v = v.min(d[i + cols] + 1.0);
-                    if c + 1 < cols {
-                        v = v.min(d[i + cols + 1] + diag);
-                    }
-                    if c > 0 {
-                        v = v.min(d[i + cols - 1] + diag);
-                    }
-                }
-                d[i] = v;
+            if r + 1 < rows {
+                from_row(d, r, r + 1);
+            }
+            let row = &mut d[r * cols..(r + 1) * cols];
+            for c in (0..cols.saturating_sub(1)).rev() {
+                row[c] = row[c].min(row[c + 1] + 1.0);
             }
         }
     }
