@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use ridgeline::config::Config;
 use ridgeline::plan::hybrid_astar::{PlanError, Planner};
+use ridgeline::plan::motion::Piece;
 use ridgeline::plan::{PathPose, Pose, wrap_angle};
 use ridgeline::sim::learn::planning_cases;
 use ridgeline::terrain::{Cell, Grid, GridGeometry};
@@ -18,26 +19,57 @@ fn geometry() -> GridGeometry {
     GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap()
 }
 
-/// Every cell whose centre lies inside the robot's exact rectangle at `pose`.
-fn footprint_cells(g: &GridGeometry, config: &Config, pose: &PathPose) -> Vec<Cell> {
+/// Every cell whose centre lies inside the robot's exact (ungrown) rectangle at `pose`.
+fn footprint_cells(g: &GridGeometry, config: &Config, pose: &Pose) -> Vec<Cell> {
     let (hl, hw) = (config.robot.length_m / 2.0, config.robot.width_m / 2.0);
     let (s, c) = pose.yaw.sin_cos();
+    let res = g.resolution_m();
+    let reach = hl.hypot(hw);
+    let span = |v: f64, n: usize| {
+        let lo = ((v - reach) / res - 1.0).floor().max(0.0) as usize;
+        let hi = (((v + reach) / res + 1.0).ceil().max(0.0) as usize).min(n);
+        lo..hi
+    };
+    let [x0, y0] = g.origin_m();
     let mut cells = Vec::new();
-    for row in 0..g.rows() {
-        for col in 0..g.cols() {
+    for row in span(pose.y - y0, g.rows()) {
+        for col in span(pose.x - x0, g.cols()) {
             let [x, y] = g.cell_center(Cell::new(row, col));
             let (dx, dy) = (x - pose.x, y - pose.y);
-            if dx.abs() > 1.5 || dy.abs() > 1.5 {
-                continue;
-            }
-            let along = dx * c + dy * s;
-            let across = -dx * s + dy * c;
-            if along.abs() <= hl && across.abs() <= hw {
+            if (dx * c + dy * s).abs() <= hl && (-dx * s + dy * c).abs() <= hw {
                 cells.push(Cell::new(row, col));
             }
         }
     }
     cells
+}
+
+/// Poses every tenth of the way along each step of a path: the arc through
+/// two consecutive poses (a turn in place where they share a position), so
+/// that the footprint is checked where it sweeps, not only where it is listed.
+fn densified(path: &[PathPose]) -> Vec<Pose> {
+    let mut out = vec![Pose::new(path[0].x, path[0].y, path[0].yaw)];
+    for w in path.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let chord = (b.x - a.x).hypot(b.y - a.y);
+        let turn = wrap_angle(b.yaw - a.yaw);
+        let from = Pose::new(a.x, a.y, a.yaw);
+        for k in 1..=10 {
+            let f = k as f64 / 10.0;
+            out.push(if chord < 1e-12 {
+                Pose::new(a.x, a.y, a.yaw + f * turn)
+            } else {
+                let arc = if turn.abs() < 1e-12 {
+                    chord
+                } else {
+                    chord * (turn / 2.0) / (turn / 2.0).sin()
+                };
+                let length = b.dir as f64 * arc;
+                Piece::arc(turn / length, length).advance(from, f * length)
+            });
+        }
+    }
+    out
 }
 
 /// Check every promise about a path planned from `start` to `goal`.
@@ -60,8 +92,14 @@ fn check_path(path: &[PathPose], start: Pose, goal: Pose, cost: &Grid<f64>, conf
         let turn = wrap_angle(b.yaw - a.yaw).abs();
         // On an arc the chord is 2R·sin(Δθ/2) ≤ the arc length Δθ·R: bound
         // the curvature by the turn over the arc length the chord implies.
-        if turn > 1e-12 {
-            let arc = 2.0 * (d / 2.0 * curvature).asin() / curvature;
+        // A turn in place only where the configuration allows one.
+        if turn > 1e-12 && d < 1e-12 {
+            assert!(
+                config.planner.in_place_turns,
+                "turned {turn} rad on the spot: {a:?} {b:?}"
+            );
+        } else if turn > 1e-12 {
+            let arc = 2.0 * (d / 2.0 * curvature).min(1.0).asin() / curvature;
             assert!(
                 turn <= arc * curvature * (1.0 + 1e-6) + 1e-9,
                 "turned {turn} rad over {d} m: {a:?} {b:?}"
@@ -74,8 +112,8 @@ fn check_path(path: &[PathPose], start: Pose, goal: Pose, cost: &Grid<f64>, conf
         }
     }
     let g = cost.geometry();
-    for p in path {
-        for c in footprint_cells(g, config, p) {
+    for p in densified(path) {
+        for c in footprint_cells(g, config, &p) {
             assert!(
                 cost[c].is_finite(),
                 "footprint at {p:?} covers lethal cell {c:?}"
@@ -274,10 +312,10 @@ fn each_failure_has_its_own_message() {
 
 #[test]
 fn a_pocket_the_footprint_cannot_leave_is_unreachable_after_the_search() {
-    // The robot stands in a 1.4 m × 1.4 m pocket whose only exit is a 0.9 m
-    // passage: its centre fits through on the grid, the footprint at any
-    // heading that enters the passage does too, but no curve of radius 1 m
-    // gets out. h_2d is finite; only the search finds out.
+    // The robot stands facing north in a 1.6 m × 1.6 m pocket whose only
+    // exit is a 1.2 m passage to the east: its centre fits through on the
+    // grid (h_2d is finite), but no sequence of arcs of radius 1 m turns it
+    // east inside the pocket. Only the search finds out.
     let mut config = Config::default();
     config.planner.time_limit_ms = 60_000.0;
     let g = geometry();
@@ -292,12 +330,12 @@ fn a_pocket_the_footprint_cannot_leave_is_unreachable_after_the_search() {
             }
         }
     };
-    // Pocket [9.3, 10.7] × [9.3, 10.7] walled, with an exit eastwards y ∈ [9.55, 10.45].
-    wall(9.2, 10.8, 9.2, 9.3, &mut cost);
-    wall(9.2, 10.8, 10.7, 10.8, &mut cost);
-    wall(9.2, 9.3, 9.2, 10.8, &mut cost);
-    wall(10.7, 10.8, 9.2, 9.5, &mut cost);
-    wall(10.7, 10.8, 10.5, 10.8, &mut cost);
+    // Pocket [9.2, 10.8]² walled, with an exit eastwards y ∈ [9.4, 10.6].
+    wall(9.1, 10.9, 9.1, 9.2, &mut cost);
+    wall(9.1, 10.9, 10.8, 10.9, &mut cost);
+    wall(9.1, 9.2, 9.1, 10.9, &mut cost);
+    wall(10.8, 10.9, 9.1, 9.4, &mut cost);
+    wall(10.8, 10.9, 10.6, 10.9, &mut cost);
     let mut planner = Planner::new(g, &config).unwrap();
     let start = Pose::new(10.0, 10.0, PI / 2.0);
     let goal = Pose::new(16.0, 10.0, 0.0);
@@ -404,15 +442,155 @@ fn h2d_is_reused_for_the_same_goal_on_the_same_map_only() {
 
 #[test]
 fn a_planner_too_large_for_memory_is_refused_with_the_reason() {
-    let mut config = Config::default();
+    let config = Config::default();
     let huge = GridGeometry::new(20_000, 20_000, 0.1, [0.0, 0.0]).unwrap();
     let e = Planner::new(huge, &config).err().expect("refused");
     assert!(
         e.to_string().contains("search bins") && e.to_string().contains("planner.headings"),
         "{e}"
     );
-    config.planner.min_turning_radius_m = 100.0;
     let fine = GridGeometry::new(100, 100, 1e-4, [0.0, 0.0]).unwrap();
     let e = Planner::new(fine, &config).err().expect("refused");
-    assert!(e.to_string().contains("min_turning_radius_m"), "{e}");
+    assert!(
+        e.to_string().contains("footprint covers too many cells"),
+        "{e}"
+    );
+}
+
+/// A map scattered with single lethal cells (deterministic).
+fn speckled(every: u64) -> Grid<f64> {
+    let mut cost = Grid::filled(geometry(), 0.05);
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    for v in cost.data_mut() {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        if x % every == 0 {
+            *v = f64::INFINITY;
+        }
+    }
+    cost
+}
+
+#[test]
+fn tight_turns_small_margins_and_turns_in_place_sweep_clear_of_lethal_cells() {
+    // Short queries among scattered single lethal cells: where a corner of
+    // the footprint swings much farther than the centre moves (small radius)
+    // or turns on the spot, and no margin hides a coarse sampling.
+    let cost = speckled(250);
+    let clock = MonotonicClock::new();
+    let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+    let mut uniform = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        (rng >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for (radius, margin, in_place) in [(0.05, 0.0, false), (0.3, 0.0, false), (0.05, 0.0, true)] {
+        let mut config = Config::default();
+        config.planner.min_turning_radius_m = radius;
+        config.planner.footprint_margin_m = margin;
+        config.planner.in_place_turns = in_place;
+        let mut planner = Planner::new(geometry(), &config).unwrap();
+        planner.set_map(&cost).unwrap();
+        let mut path = Vec::new();
+        let mut planned = 0;
+        while planned < 60 {
+            let start = Pose::new(
+                2.0 + 16.0 * uniform(),
+                2.0 + 16.0 * uniform(),
+                7.0 * uniform(),
+            );
+            let goal = Pose::new(
+                (start.x + 6.0 * uniform() - 3.0).clamp(1.0, 19.0),
+                (start.y + 6.0 * uniform() - 3.0).clamp(1.0, 19.0),
+                7.0 * uniform(),
+            );
+            if planner.pose_error("start", start).is_some()
+                || planner.pose_error("goal", goal).is_some()
+            {
+                continue;
+            }
+            if planner.plan(&cost, start, goal, &clock, &mut path).is_ok() {
+                check_path(&path, start, goal, &cost, &config);
+                planned += 1;
+            }
+        }
+    }
+}
+
+#[test]
+fn a_goal_the_pose_check_accepts_is_accepted_by_plan_whatever_the_start_yaw() {
+    let config = Config::default();
+    let cost = speckled(150);
+    let mut planner = Planner::new(geometry(), &config).unwrap();
+    planner.set_map(&cost).unwrap();
+    let clock = MonotonicClock::new();
+    let mut path = Vec::new();
+    let mut tried = 0;
+    for k in 0..200 {
+        let f = k as f64;
+        let goal = Pose::new(3.0 + (f * 0.37) % 14.0, 3.0 + (f * 0.61) % 14.0, f * 0.77);
+        let start = Pose::new(10.0, 10.0, f * 0.123);
+        if planner.pose_error("goal", goal).is_some()
+            || planner.pose_error("start", start).is_some()
+        {
+            continue;
+        }
+        tried += 1;
+        if let Err(e) = planner.plan(&cost, start, goal, &clock, &mut path) {
+            assert!(
+                !matches!(
+                    e,
+                    PlanError::FootprintCollision { .. } | PlanError::InLethalCell { .. }
+                ),
+                "{goal:?}: {e}"
+            );
+        }
+    }
+    assert!(tried > 20, "{tried}");
+}
+
+#[test]
+fn a_turn_in_place_is_checked_through_every_heading_it_sweeps() {
+    // Free ground is exactly the robot's (grown) rectangle at 0° and at 45°
+    // about one point, lethal everywhere else: turning on the spot from one
+    // to the other sweeps the corners over lethal cells, so there is no way.
+    let mut config = Config::default();
+    config.planner.min_turning_radius_m = 0.05; // turns in place of 45°
+    config.planner.in_place_turns = true;
+    config.planner.footprint_margin_m = 0.0;
+    let g = geometry();
+    let res = g.resolution_m();
+    let (hl, hw) = (config.robot.length_m / 2.0, config.robot.width_m / 2.0);
+    // The growth of the planner's lattice check, so both end poses pass it.
+    let quarter = res / 4.0;
+    let grow =
+        res * 2f64.sqrt() / 2.0 + (hl + quarter).hypot(hw + quarter) * PI / 72.0 + quarter + 0.005;
+    let (cx, cy) = (10.05, 10.05);
+    let mut cost = Grid::filled(g, f64::INFINITY);
+    for row in 0..200 {
+        for col in 0..200 {
+            let [x, y] = g.cell_center(Cell::new(row, col));
+            for yaw in [0.0, PI / 4.0] {
+                let (s, c) = f64::sin_cos(yaw);
+                let (dx, dy) = (x - cx, y - cy);
+                if (dx * c + dy * s).abs() <= hl + grow && (-dx * s + dy * c).abs() <= hw + grow {
+                    cost[Cell::new(row, col)] = 0.05;
+                }
+            }
+        }
+    }
+    let mut planner = Planner::new(g, &config).unwrap();
+    let (start, goal) = (Pose::new(cx, cy, 0.0), Pose::new(cx, cy, PI / 4.0));
+    planner.set_map(&cost).unwrap();
+    assert!(
+        planner.pose_error("start", start).is_none() && planner.pose_error("goal", goal).is_none()
+    );
+    let mut path = Vec::new();
+    match planner.plan(&cost, start, goal, &MonotonicClock::new(), &mut path) {
+        Err(PlanError::Unreachable { .. }) => {}
+        Ok(_) => panic!("turned through lethal ground: {path:?}"),
+        Err(e) => panic!("{e}"),
+    }
 }

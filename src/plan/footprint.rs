@@ -1,14 +1,22 @@
 //! The robot's rectangular footprint against lethal cells.
 //!
 //! A pose collides when the centre of a lethal cell lies inside the
-//! footprint rectangle grown by the configured margin and by half a cell
-//! diagonal (the pose may be anywhere inside its cell, and the check works
-//! from the cell's centre). The cells each heading covers are listed once per
-//! query; a distance field (octile distance from each cell to the nearest
-//! lethal cell) answers most checks without visiting them: a pose closer to a
-//! lethal cell than the rectangle's inscribed radius collides, one farther
-//! than its circumscribed radius does not, and only poses in between walk the
-//! list. Both shortcuts give exactly what the list would.
+//! footprint rectangle grown by the configured margin and a quarter cell
+//! (samples along a motion are spaced so that no point of the footprint
+//! moves more than half a cell between two, so this covers the swept area;
+//! the exact check,
+//! [`Footprint::exact_contact`], used for start, goal and Reeds-Shepp
+//! shots). The search's motion primitives use a faster, conservative check:
+//! the cells each lattice heading covers, listed once per query from the
+//! cell's centre, for a rectangle grown further by half a cell diagonal (the
+//! pose may be anywhere in its cell) and by the sweep of half a heading step
+//! (a sample's yaw is rounded to the nearest lattice heading), so it never
+//! passes a pose the exact check refuses. A distance field (octile distance
+//! from each cell to the nearest lethal cell) answers most checks of either
+//! kind without visiting cells: a pose closer to a lethal cell than the
+//! rectangle's inscribed radius collides, one farther than its
+//! circumscribed radius does not, and only poses in between walk the cells.
+//! Both shortcuts give exactly what the walk would.
 
 use std::f64::consts::SQRT_2;
 
@@ -110,46 +118,68 @@ impl LethalField {
     }
 }
 
-/// The footprint's cells for each heading of the search lattice.
+/// The footprint's cells for each heading of the search lattice, and the
+/// exact check.
 #[derive(Debug, Clone)]
 pub struct Footprint {
-    /// Half length and half width of the grown rectangle (m).
-    half_length_m: f64,
-    half_width_m: f64,
+    /// Half length and half width of the rectangle grown by the margin and a
+    /// quarter cell (m).
+    exact_half_m: (f64, f64),
+    /// The same grown for the lattice check (m).
+    lattice_half_m: (f64, f64),
     resolution_m: f64,
-    /// Inscribed and circumscribed radius of the grown rectangle (cells).
+    /// Inscribed and circumscribed radius of the lattice rectangle (cells;
+    /// the circumscribed one scaled to compare with octile distances).
     inscribed_cells: f32,
     circumscribed_cells: f32,
+    /// Cells a lattice heading's list spans at most from the centre.
+    reach: i32,
     /// (Δrow, Δcol) of every covered cell, heading after heading.
     offsets: Vec<(i32, i32)>,
     /// Start of each heading's run in `offsets` (one more entry than headings).
     starts: Vec<usize>,
 }
 
+/// Largest footprint table (cells tried per heading × headings).
+pub const MAX_FOOTPRINT_CELLS: usize = 1 << 24;
+
 impl Footprint {
     /// A `length_m × width_m` rectangle centred on the pose, grown by
-    /// `margin_m`, on a grid of `resolution_m`, for `headings` headings.
+    /// `margin_m`, on a grid of `resolution_m`, for `headings` lattice
+    /// headings; `None` if its table would exceed [`MAX_FOOTPRINT_CELLS`].
     pub fn new(
         length_m: f64,
         width_m: f64,
         margin_m: f64,
         resolution_m: f64,
         headings: usize,
-    ) -> Self {
-        let grow = margin_m + resolution_m * SQRT_2 / 2.0;
-        let (hl, hw) = (length_m / 2.0 + grow, width_m / 2.0 + grow);
+    ) -> Option<Self> {
+        // Samples along a motion are close enough that no point of the
+        // footprint moves more than half a cell between two of them, so the
+        // swept area lies within a quarter cell of the samples' rectangles.
+        let grow_exact = margin_m + resolution_m / 4.0;
+        let exact = (length_m / 2.0 + grow_exact, width_m / 2.0 + grow_exact);
+        let half_step = std::f64::consts::PI / headings as f64;
+        let grow = resolution_m * SQRT_2 / 2.0 + exact.0.hypot(exact.1) * half_step;
+        let (hl, hw) = (exact.0 + grow, exact.1 + grow);
         let circumscribed = hl.hypot(hw);
-        let reach = (circumscribed / resolution_m).ceil() as usize + 1;
-        let per_heading = (2 * reach + 1) * (2 * reach + 1);
-        Self {
-            half_length_m: hl,
-            half_width_m: hw,
+        let reach = (circumscribed / resolution_m).ceil() + 1.0;
+        let per_heading = (2.0 * reach + 1.0).powi(2);
+        if !(per_heading * headings as f64 <= MAX_FOOTPRINT_CELLS as f64) {
+            return None;
+        }
+        // The rectangle's own cells, not the square around it, plus a rim.
+        let estimate = ((2.0 * hl / resolution_m + 3.0) * (2.0 * hw / resolution_m + 3.0)) as usize;
+        Some(Self {
+            exact_half_m: exact,
+            lattice_half_m: (hl, hw),
             resolution_m,
             inscribed_cells: (hl.min(hw) / resolution_m) as f32,
             circumscribed_cells: (circumscribed / resolution_m * OCTILE_OVER_EUCLID) as f32,
-            offsets: Vec::with_capacity(per_heading * headings),
+            reach: reach as i32,
+            offsets: Vec::with_capacity(estimate.min(per_heading as usize) * headings),
             starts: Vec::with_capacity(headings + 1),
-        }
+        })
     }
 
     /// List the covered cells for headings `yaw0 + i·2π/headings`.
@@ -157,7 +187,8 @@ impl Footprint {
         self.offsets.clear();
         self.starts.clear();
         let res = self.resolution_m;
-        let reach = (self.half_length_m.hypot(self.half_width_m) / res).ceil() as i32;
+        let (hl, hw) = self.lattice_half_m;
+        let reach = self.reach;
         for h in 0..headings {
             self.starts.push(self.offsets.len());
             let (s, c) = (yaw0 + h as f64 * std::f64::consts::TAU / headings as f64).sin_cos();
@@ -166,7 +197,7 @@ impl Footprint {
                     let (x, y) = (dc as f64 * res, dr as f64 * res);
                     let along = x * c + y * s;
                     let across = -x * s + y * c;
-                    if along.abs() <= self.half_length_m && across.abs() <= self.half_width_m {
+                    if along.abs() <= hl && across.abs() <= hw {
                         self.offsets.push((dr, dc));
                     }
                 }
@@ -175,14 +206,21 @@ impl Footprint {
         self.starts.push(self.offsets.len());
     }
 
-    /// Inscribed radius of the grown rectangle (cells): a cell whose centre
-    /// is this close to a lethal one can hold the robot at no heading.
+    /// Inscribed radius of the lattice rectangle (cells): a cell whose
+    /// centre is this close to a lethal one can hold the robot at no heading.
     pub fn inscribed_cells(&self) -> f32 {
         self.inscribed_cells
     }
 
+    /// Circumscribed radius of the lattice rectangle (m): how far a corner
+    /// is from the centre, which bounds how far it sweeps on a turn.
+    pub fn circumscribed_m(&self) -> f64 {
+        self.lattice_half_m.0.hypot(self.lattice_half_m.1)
+    }
+
     /// Whether the robot at `cell` with lattice heading `heading` covers a
-    /// lethal cell (or leaves the map where that is lethal).
+    /// lethal cell (or leaves the map where that is lethal), by the
+    /// conservative lattice check.
     #[inline]
     pub fn collides(&self, field: &LethalField, cell: Cell, heading: usize) -> bool {
         let g = &field.geometry;
@@ -196,8 +234,66 @@ impl Footprint {
         self.first_contact(field, cell, heading).is_some()
     }
 
-    /// What the footprint at `cell` with lattice heading `heading` touches
-    /// first, walking the list: for messages and for the ambiguous band.
+    /// What the exact footprint at `pose` touches, if anything: a lethal cell
+    /// whose centre lies inside the rectangle grown by the margin and a
+    /// quarter cell, or the
+    /// map's edge where that is lethal. `None` also for a pose off the map
+    /// whose footprint touches nothing (the caller checks the pose itself).
+    pub fn exact_contact(&self, field: &LethalField, pose: super::Pose) -> Option<Contact> {
+        let g = &field.geometry;
+        let res = self.resolution_m;
+        let (hl, hw) = self.exact_half_m;
+        if let Some(cell) = g.cell_of(pose.x, pose.y) {
+            // The pose is within half a diagonal of its cell's centre.
+            let d = field.distance_cells(cell.row * g.cols() + cell.col) as f64 * res;
+            let slack = res * SQRT_2 / 2.0;
+            if d + slack <= hl.min(hw) {
+                // Some lethal centre (or the edge) is inside the inscribed circle.
+                return Some(self.walk_exact(field, pose).unwrap_or(Contact::OffMap));
+            }
+            if d / OCTILE_OVER_EUCLID - slack > hl.hypot(hw) {
+                return None;
+            }
+        }
+        self.walk_exact(field, pose)
+    }
+
+    /// The exact check, cell by cell over the rectangle's bounding box.
+    fn walk_exact(&self, field: &LethalField, pose: super::Pose) -> Option<Contact> {
+        let g = &field.geometry;
+        let res = self.resolution_m;
+        let (hl, hw) = self.exact_half_m;
+        let [x0, y0] = g.origin_m();
+        let (s, c) = pose.yaw.sin_cos();
+        let reach = hl.hypot(hw);
+        let col_lo = ((pose.x - reach - x0) / res - 0.5).floor() as i64;
+        let col_hi = ((pose.x + reach - x0) / res - 0.5).ceil() as i64;
+        let row_lo = ((pose.y - reach - y0) / res - 0.5).floor() as i64;
+        let row_hi = ((pose.y + reach - y0) / res - 0.5).ceil() as i64;
+        let (rows, cols) = (g.rows() as i64, g.cols() as i64);
+        for r in row_lo..=row_hi {
+            for col in col_lo..=col_hi {
+                let (x, y) = (x0 + (col as f64 + 0.5) * res, y0 + (r as f64 + 0.5) * res);
+                let (dx, dy) = (x - pose.x, y - pose.y);
+                if (dx * c + dy * s).abs() > hl || (-dx * s + dy * c).abs() > hw {
+                    continue;
+                }
+                if r < 0 || col < 0 || r >= rows || col >= cols {
+                    if field.outside_lethal {
+                        return Some(Contact::OffMap);
+                    }
+                    continue;
+                }
+                if field.distance_cells((r * cols + col) as usize) == 0.0 {
+                    return Some(Contact::Lethal(Cell::new(r as usize, col as usize)));
+                }
+            }
+        }
+        None
+    }
+
+    /// What the lattice footprint at `cell` with lattice heading `heading`
+    /// touches first, walking the list: for the ambiguous band.
     pub fn first_contact(
         &self,
         field: &LethalField,
@@ -258,7 +354,7 @@ mod tests {
                 assert!((got - octile).abs() < 1e-4, "({r},{c}): {got} vs {octile}");
             }
         }
-        let mut fp = Footprint::new(0.93, 0.70, 0.05, 0.1, 72);
+        let mut fp = Footprint::new(0.93, 0.70, 0.05, 0.1, 72).unwrap();
         fp.set_headings(0.3, 72);
         for outside_lethal in [false, true] {
             field.update(&cost, outside_lethal);
@@ -283,7 +379,7 @@ mod tests {
 
     #[test]
     fn footprint_turns_with_the_heading() {
-        let mut fp = Footprint::new(1.0, 0.2, 0.0, 0.1, 4);
+        let mut fp = Footprint::new(1.0, 0.2, 0.0, 0.1, 4).unwrap();
         fp.set_headings(0.0, 4);
         let span = |h: usize| {
             let cells = &fp.offsets[fp.starts[h]..fp.starts[h + 1]];

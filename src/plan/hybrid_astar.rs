@@ -33,7 +33,7 @@ use ridgeline_hal::Clock;
 use thiserror::Error;
 
 use super::cost::{CostWeights, heuristic};
-use super::footprint::{Contact, Footprint, LethalField};
+use super::footprint::{Contact, Footprint, LethalField, MAX_FOOTPRINT_CELLS};
 use super::motion::Piece;
 use super::reeds_shepp::{self, RsPath};
 use super::{PathPose, Pose, wrap_angle};
@@ -232,6 +232,9 @@ pub struct Planner {
     expansions: usize,
     /// Cost per metre of entering each cell for h_2d (+∞: blocked).
     h2d_rate: Grid<f64>,
+    /// How far the footprint's corner is from its centre (m): sets the
+    /// collision sampling step on arcs.
+    sweep_m: f64,
 }
 
 /// Where the search ended.
@@ -249,10 +252,29 @@ impl Planner {
         let headings = pc.headings;
         let bin_rad = TAU / headings as f64;
         let radius_m = pc.min_turning_radius_m;
-        // Primitives turn by whole lattice steps and are long enough to leave
-        // the cell they start in.
-        let turn_steps = ((SQRT_2 * res) / (bin_rad * radius_m)).ceil().max(1.0) as i32;
+        // Primitives turn by whole lattice steps, at most an eighth of a turn,
+        // and are long enough to leave the cell they start in (the arcs, if
+        // an eighth of a turn allows it; straights always).
+        let turn_steps = ((SQRT_2 * res) / (bin_rad * radius_m))
+            .ceil()
+            .clamp(1.0, (headings / 8).max(1) as f64) as i32;
         let arc_m = turn_steps as f64 * bin_rad * radius_m;
+        let straight_m = arc_m.max(SQRT_2 * res * 1.01);
+        let Some(footprint) = Footprint::new(
+            config.robot.length_m,
+            config.robot.width_m,
+            pc.footprint_margin_m,
+            res,
+            headings,
+        ) else {
+            return Err(PlanError::TooLarge {
+                what: format!(
+                    "the footprint covers too many cells of {res} m at {headings} headings \
+                     (at most {MAX_FOOTPRINT_CELLS} in all); plan on a coarser map or lower planner.headings"
+                ),
+            });
+        };
+        let sweep_m = footprint.circumscribed_m();
         let mut primitives = Vec::new();
         let directions: &[i8] = if pc.allow_reverse { &[1, -1] } else { &[1] };
         for &dir in directions {
@@ -262,8 +284,9 @@ impl Planner {
                 if turn != 0 {
                     factor *= 1.0 + pc.turn_penalty;
                 }
+                let length = if turn == 0 { straight_m } else { arc_m };
                 primitives.push(Primitive {
-                    piece: Piece::arc(curvature, dir as f64 * arc_m),
+                    piece: Piece::arc(curvature, dir as f64 * length),
                     // Heading change κ·s: reverse on a left arc turns clockwise.
                     turn_steps: turn * dir as i32 * turn_steps,
                     dir,
@@ -284,7 +307,18 @@ impl Planner {
                 });
             }
         }
-        let samples_per_primitive = (arc_m / (res / 2.0)).ceil() as usize;
+        let samples_per_primitive = primitives
+            .iter()
+            .map(|p| {
+                if p.piece.length_m == 0.0 {
+                    p.turn_steps.unsigned_abs() as usize
+                } else {
+                    let step = sample_step(res, sweep_m, p.piece.curvature_per_m);
+                    (p.piece.length_m.abs() / step).ceil() as usize
+                }
+            })
+            .max()
+            .unwrap_or(1);
         let cells = geometry.len();
         let bins = cells.saturating_mul(headings);
         if bins > MAX_BINS {
@@ -322,13 +356,8 @@ impl Planner {
             dijkstra: Dijkstra::new(),
             h2d: Grid::filled(geometry, f64::INFINITY),
             h2d_goal: None,
-            footprint: Footprint::new(
-                config.robot.length_m,
-                config.robot.width_m,
-                pc.footprint_margin_m,
-                res,
-                headings,
-            ),
+            footprint,
+            sweep_m,
             samples: vec![Sample::default(); headings * primitives.len() * samples_per_primitive],
             primitives,
             samples_per_primitive,
@@ -470,37 +499,50 @@ impl Planner {
         self.yaw0 = yaw0;
         self.footprint.set_headings(yaw0, self.headings);
         let per = self.samples_per_primitive;
-        let step = self.geometry.resolution_m() / 2.0;
-        for h in 0..self.headings {
-            let yaw = yaw0 + h as f64 * self.bin_rad;
+        let res = self.geometry.resolution_m();
+        let (headings, bin) = (self.headings, self.bin_rad);
+        let lattice = |turns: i64| turns.rem_euclid(headings as i64) as u16;
+        for h in 0..headings {
+            let yaw = yaw0 + h as f64 * bin;
             for (p, prim) in self.primitives.iter().enumerate() {
                 let base = (h * self.primitives.len() + p) * per;
                 let slots = &mut self.samples[base..base + per];
                 let mut k = 0;
-                let origin = Pose::new(0.0, 0.0, yaw);
-                let (n_steps, headings, bin) = (prim.turn_steps, self.headings, self.bin_rad);
-                prim.piece.for_each_sample(origin, step, |pose, travelled| {
-                    if k < per {
-                        let turned = wrap_angle(pose.yaw - yaw0);
-                        let lattice = (turned / bin).round() as i64;
+                if prim.piece.length_m == 0.0 {
+                    // A turn in place: every lattice heading it sweeps through.
+                    let sign = prim.turn_steps.signum() as i64;
+                    for i in 1..=prim.turn_steps.unsigned_abs() as i64 {
                         slots[k] = Sample {
-                            dx: pose.x,
-                            dy: pose.y,
-                            heading: lattice.rem_euclid(headings as i64) as u16,
-                            length_m: travelled,
+                            dx: 0.0,
+                            dy: 0.0,
+                            heading: lattice(h as i64 + sign * i),
+                            length_m: 0.0,
                         };
                         k += 1;
                     }
-                });
-                // The end sample's heading is exactly the primitive's.
-                let end = if k == 0 { 0 } else { k - 1 };
-                slots[end].heading =
-                    ((h as i64 + n_steps as i64).rem_euclid(headings as i64)) as u16;
+                } else {
+                    let step = sample_step(res, self.sweep_m, prim.piece.curvature_per_m);
+                    prim.piece.for_each_sample(
+                        Pose::new(0.0, 0.0, yaw),
+                        step,
+                        |pose, travelled| {
+                            if k < per {
+                                let turned = (wrap_angle(pose.yaw - yaw0) / bin).round() as i64;
+                                slots[k] = Sample {
+                                    dx: pose.x,
+                                    dy: pose.y,
+                                    heading: lattice(turned),
+                                    length_m: travelled,
+                                };
+                                k += 1;
+                            }
+                        },
+                    );
+                    // The end sample's heading is exactly the primitive's.
+                    slots[k - 1].heading = lattice(h as i64 + prim.turn_steps as i64);
+                }
                 for s in &mut slots[k..] {
-                    *s = Sample {
-                        length_m: -1.0,
-                        ..*s
-                    };
+                    s.length_m = -1.0;
                 }
             }
         }
@@ -529,11 +571,9 @@ impl Planner {
                 y: pose.y,
             });
         }
-        // The footprint at the pose's own heading, which need not be on the
-        // lattice (the goal's): the nearest lattice heading is within half a
-        // step, well inside the footprint's margin for 72 headings.
-        let heading = self.lattice_index(pose.yaw);
-        if let Some(contact) = self.footprint.first_contact(&self.field, cell, heading) {
+        // The exact footprint at the pose's own yaw, the same check whatever
+        // lattice a query lays (the goal's yaw need not be on it).
+        if let Some(contact) = self.footprint.exact_contact(&self.field, pose) {
             let contact = match contact {
                 Contact::Lethal(c) => {
                     let [x, y] = g.cell_center(c);
@@ -552,17 +592,6 @@ impl Planner {
             });
         }
         Ok(cell)
-    }
-
-    /// Nearest lattice heading to `yaw`.
-    fn lattice_index(&self, yaw: f64) -> usize {
-        let start_yaw = self.lattice_yaw0();
-        let steps = (wrap_angle(yaw - start_yaw) / self.bin_rad).round() as i64;
-        steps.rem_euclid(self.headings as i64) as usize
-    }
-
-    fn lattice_yaw0(&self) -> f64 {
-        self.yaw0
     }
 
     /// The yaw of lattice heading `h`.
@@ -852,18 +881,13 @@ impl Planner {
             }
             let mut ok = true;
             let mut piece_cost = 0.0;
-            piece.for_each_sample(pose, res / 2.0, |p, travelled| {
+            let step = sample_step(res, self.sweep_m, piece.curvature_per_m);
+            piece.for_each_sample(pose, step, |p, travelled| {
                 if !ok {
                     return;
                 }
                 match self.geometry.cell_of(p.x, p.y) {
-                    Some(cell)
-                        if !self.footprint.collides(
-                            &self.field,
-                            cell,
-                            self.lattice_index(p.yaw),
-                        ) =>
-                    {
+                    Some(cell) if self.footprint.exact_contact(&self.field, p).is_none() => {
                         piece_cost += self.weights.step_cost(travelled, self.cost[cell]);
                     }
                     _ => ok = false,
@@ -949,4 +973,11 @@ fn rs_pieces(path: &RsPath, radius_m: f64) -> impl Iterator<Item = Piece> + '_ {
         .iter()
         .filter(|s| s.length_m != 0.0)
         .map(move |s| s.piece(radius_m))
+}
+
+/// Collision sampling step along a piece of `curvature_per_m`: half a cell
+/// for the centre, shortened on arcs so that the footprint's corner, `sweep_m`
+/// from the centre, also moves at most half a cell between samples.
+fn sample_step(resolution_m: f64, sweep_m: f64, curvature_per_m: f64) -> f64 {
+    resolution_m / 2.0 / (1.0 + sweep_m * curvature_per_m.abs())
 }
