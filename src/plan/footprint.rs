@@ -165,7 +165,8 @@ impl Footprint {
         let circumscribed = hl.hypot(hw);
         let reach = (circumscribed / resolution_m).ceil() + 1.0;
         let per_heading = (2.0 * reach + 1.0).powi(2);
-        if !(per_heading * headings as f64 <= MAX_FOOTPRINT_CELLS as f64) {
+        let cells = per_heading * headings as f64;
+        if cells.is_nan() || cells > MAX_FOOTPRINT_CELLS as f64 {
             return None;
         }
         // The rectangle's own cells, not the square around it, plus a rim.
