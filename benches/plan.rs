@@ -68,7 +68,8 @@ fn plan(c: &mut Criterion) {
     for case in &cases {
         let mut planner = Planner::new(*case.cost.geometry(), &config).unwrap();
         let mut other = case.cost.clone();
-        other.data_mut()[0] += 1e-3;
+        let finite = other.data().iter().position(|c| c.is_finite()).unwrap();
+        other.data_mut()[finite] += 1e-3;
         let mut flip = false;
         group.bench_function(
             format!("set_map_200x200_{}", case.label.replace(' ', "_")),
