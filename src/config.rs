@@ -191,12 +191,12 @@ config_section! {
         pub in_place_turn_cost_per_rad: f64 = 1.0, valid if |v| (0.0..=1e6).contains(v), "0 ≤ c ≤ 1e6";
         /// Reeds-Shepp heuristic h_rs of eq. 18: "length" (w1 · the shortest curve's
         /// length: admissible) or "cost" (eq. 17 summed along that curve, lethal cells at
-        /// C_max: the paper's form, which on the test scenarios expands 2–130× more nodes
-        /// and finds 15–35% costlier paths; see the README).
+        /// C_max: the paper's form, which on the test scenarios expands 4–120× more nodes
+        /// and finds 15–28% costlier paths; see the README).
         pub rs_heuristic: RsHeuristic = RsHeuristic::Length, valid if |_| true, "\"cost\" or \"length\"";
         /// ε of weighted A*: the search orders nodes by g + ε·h. 1 is plain A* (the
-        /// paper's); 1.3 expands 4–40× fewer nodes on the test scenarios' noisy cost maps
-        /// for paths 3–6% costlier (at most ε times the best for an admissible h).
+        /// paper's); 1.3 expands 5–50× fewer nodes on the test scenarios' noisy cost maps
+        /// for paths 1–6% costlier (at most ε times the best for an admissible h).
         pub heuristic_weight: f64 = 1.3, valid if |v| *v >= 1.0 && *v <= 10.0, "1 ≤ ε ≤ 10";
         /// Analytic expansion: a Reeds-Shepp shot to the goal is accepted when its eq. 17
         /// cost is at most this factor times the node's 2-D heuristic plus the slack below.
