@@ -595,3 +595,28 @@ proptest! {
         });
     }
 }
+
+/// Lengths from an independent implementation (OMPL), kept as data: a wrong
+/// or missing curve family would make some shortest length differ.
+#[test]
+fn lengths_agree_with_an_independent_implementation() {
+    let text = include_str!("data/reeds_shepp_ompl.txt");
+    let mut checked = 0;
+    for line in text
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+    {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|f| f.parse().unwrap())
+            .collect();
+        let (a, b) = (Pose::new(v[0], v[1], v[2]), Pose::new(v[3], v[4], v[5]));
+        let ours = rs::shortest(a, b, v[6]).unwrap().length_m();
+        assert!(
+            (ours - v[7]).abs() <= 1e-8 * v[7].max(1.0),
+            "{line}: ours {ours}"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 60);
+}
