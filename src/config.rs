@@ -221,6 +221,46 @@ config_section! {
 }
 
 config_section! {
+    /// The MPC path tracker (linear time-varying, ADMM with a cached Riccati step).
+    pub struct MpcConfig in "mpc" {
+        /// Horizon N (control periods).
+        pub horizon: usize = 20, valid if |n| (2..=200).contains(n), "2 ≤ N ≤ 200";
+        /// Control period (s).
+        pub period_s: f64 = 0.02, valid if |v| *v >= 0.001 && *v <= 1.0, "0.001 ≤ Δt ≤ 1";
+        /// Weight on the along-track error (1/m²).
+        pub q_along: f64 = 10.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < q ≤ 1e6";
+        /// Weight on the cross-track error (1/m²).
+        pub q_cross: f64 = 50.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < q ≤ 1e6";
+        /// Weight on the heading error (1/rad²).
+        pub q_heading: f64 = 10.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < q ≤ 1e6";
+        /// Weight on the speed's distance from the reference speed (s²/m²).
+        pub r_v: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 1e6, "0 < r ≤ 1e6";
+        /// Weight on the turn rate's distance from the reference turn rate (s²/rad²).
+        pub r_omega: f64 = 0.2, valid if |v| *v > 0.0 && *v <= 1e6, "0 < r ≤ 1e6";
+        /// Weight on the speed's change per control period (s²/m²).
+        pub r_dv: f64 = 5.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < r ≤ 1e6";
+        /// Weight on the turn rate's change per control period (s²/rad²).
+        pub r_domega: f64 = 1.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < r ≤ 1e6";
+        /// Factor on the state weights at the end of the horizon.
+        pub terminal_weight: f64 = 5.0, valid if |v| *v >= 1.0 && *v <= 1e3, "1 ≤ w ≤ 1000";
+        /// Speed limit |v| (m/s; the paper's robot: 2).
+        pub v_max_m_s: f64 = 2.0, valid if |v| *v > 0.0 && *v <= 20.0, "0 < v ≤ 20";
+        /// Turn-rate limit |ω| (rad/s).
+        pub omega_max_rad_s: f64 = 1.5, valid if |v| *v > 0.0 && *v <= 20.0, "0 < ω ≤ 20";
+        /// Acceleration limit (m/s²): |Δv| ≤ this × period per step.
+        pub accel_max_m_s2: f64 = 1.5, valid if |v| *v > 0.0 && *v <= 50.0, "0 < a ≤ 50";
+        /// Angular acceleration limit (rad/s²): |Δω| ≤ this × period per step.
+        pub angular_accel_max_rad_s2: f64 = 4.0, valid if |v| *v > 0.0 && *v <= 100.0, "0 < α ≤ 100";
+        /// ADMM penalty ρ.
+        pub rho: f64 = 3.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < ρ ≤ 1e6";
+        /// Cap on ADMM iterations per solve; reaching it is reported.
+        pub max_iterations: usize = 100, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// ADMM stops when primal and dual residuals are below this.
+        pub tolerance: f64 = 1e-3, valid if |v| *v > 0.0 && *v <= 1.0, "0 < tol ≤ 1";
+    }
+}
+
+config_section! {
     /// Learning the reward by MCE IRL (eq. 11–14).
     pub struct IrlConfig in "irl" {
         /// Discount λ of the soft value iteration (eq. 14).
@@ -290,6 +330,7 @@ pub struct Config {
     pub features: FeatureConfig,
     pub costmap: CostmapConfig,
     pub planner: PlannerConfig,
+    pub mpc: MpcConfig,
     pub irl: IrlConfig,
     pub ground_truth: GroundTruthConfig,
     pub demonstrator: DemonstratorConfig,
@@ -327,6 +368,7 @@ impl Config {
         self.features.validate(path)?;
         self.costmap.validate(path)?;
         self.planner.validate(path)?;
+        self.mpc.validate(path)?;
         self.irl.validate(path)?;
         self.ground_truth.validate(path)?;
         self.demonstrator.validate(path)?;
@@ -345,6 +387,7 @@ impl Config {
         d.features.write_documented(&mut out);
         d.costmap.write_documented(&mut out);
         d.planner.write_documented(&mut out);
+        d.mpc.write_documented(&mut out);
         d.irl.write_documented(&mut out);
         d.ground_truth.write_documented(&mut out);
         d.demonstrator.write_documented(&mut out);

@@ -7,6 +7,7 @@
 
 pub mod commands;
 pub mod config;
+pub mod control;
 pub mod costmap;
 pub mod files;
 pub mod irl;
