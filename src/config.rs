@@ -261,6 +261,56 @@ config_section! {
 }
 
 config_section! {
+    /// Path tracking: the reference's speed profile and the run's end.
+    pub struct TrackerConfig in "tracker" {
+        /// Cruise speed along the path (m/s).
+        pub cruise_speed_m_s: f64 = 1.0, valid if |v| *v > 0.0 && *v <= 20.0, "0 < v ≤ 20";
+        /// Slow-down on costly ground: the speed is divided by 1 + this × C of the cell.
+        pub cost_slowdown: f64 = 1.0, valid if |v| (0.0..=100.0).contains(v), "0 ≤ k ≤ 100";
+        /// Acceleration and deceleration of the reference profile (m/s²); it stops at
+        /// every change of direction and at the goal.
+        pub profile_accel_m_s2: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 20.0, "0 < a ≤ 20";
+        /// The reference waits for the robot when the robot's place on the path is more than
+        /// this far behind it in time (s).
+        pub max_lag_s: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 60.0, "0 < t ≤ 60";
+        /// Reached: within this distance of the goal (m) and slower than goal_speed_m_s.
+        pub goal_tolerance_m: f64 = 0.1, valid if |v| *v > 0.0 && *v <= 10.0, "0 < d ≤ 10";
+        /// Speed below which the robot counts as stopped (m/s).
+        pub goal_speed_m_s: f64 = 0.05, valid if |v| *v > 0.0 && *v <= 1.0, "0 < v ≤ 1";
+        /// A run fails when it takes longer than the reference's duration plus this (s).
+        pub timeout_margin_s: f64 = 15.0, valid if |v| *v > 0.0 && *v <= 3600.0, "0 < t ≤ 3600";
+    }
+}
+
+config_section! {
+    /// The simulated robot: a skid-steer base on the DEM.
+    pub struct SimRobotConfig in "sim_robot" {
+        /// Integration rate (Hz).
+        pub rate_hz: f64 = 200.0, valid if |v| *v >= 100.0 && *v <= 10_000.0, "100 ≤ f ≤ 10000";
+        /// First-order lag of the wheel drives (s).
+        pub actuator_time_constant_s: f64 = 0.05, valid if |v| *v > 0.0 && *v <= 5.0, "0 < τ ≤ 5";
+        /// Physical speed limit (m/s).
+        pub max_speed_m_s: f64 = 2.0, valid if |v| *v > 0.0 && *v <= 20.0, "0 < v ≤ 20";
+        /// Physical acceleration limit (m/s²).
+        pub max_accel_m_s2: f64 = 2.0, valid if |v| *v > 0.0 && *v <= 50.0, "0 < a ≤ 50";
+        /// Physical turn-rate limit (rad/s).
+        pub max_yaw_rate_rad_s: f64 = 2.0, valid if |v| *v > 0.0 && *v <= 20.0, "0 < ω ≤ 20";
+        /// Physical angular acceleration limit (rad/s²).
+        pub max_yaw_accel_rad_s2: f64 = 6.0, valid if |v| *v > 0.0 && *v <= 100.0, "0 < α ≤ 100";
+        /// Speed lost to slip per radian of ground slope (fraction; 0 = no slip).
+        pub slip_per_rad: f64 = 0.2, valid if |v| (0.0..=2.0).contains(v), "0 ≤ s ≤ 2";
+        /// Standard deviation of the speed noise, relative to the speed.
+        pub speed_noise: f64 = 0.01, valid if |v| (0.0..=1.0).contains(v), "0 ≤ σ ≤ 1";
+        /// Standard deviation of the turn-rate noise (rad/s).
+        pub yaw_rate_noise_rad_s: f64 = 0.01, valid if |v| (0.0..=1.0).contains(v), "0 ≤ σ ≤ 1";
+        /// Distance between front and rear axles (m).
+        pub wheelbase_m: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 10.0, "0 < b ≤ 10";
+        /// Distance between left and right wheels (m).
+        pub track_m: f64 = 0.58, valid if |v| *v > 0.0 && *v <= 10.0, "0 < t ≤ 10";
+    }
+}
+
+config_section! {
     /// Learning the reward by MCE IRL (eq. 11–14).
     pub struct IrlConfig in "irl" {
         /// Discount λ of the soft value iteration (eq. 14).
@@ -331,6 +381,8 @@ pub struct Config {
     pub costmap: CostmapConfig,
     pub planner: PlannerConfig,
     pub mpc: MpcConfig,
+    pub tracker: TrackerConfig,
+    pub sim_robot: SimRobotConfig,
     pub irl: IrlConfig,
     pub ground_truth: GroundTruthConfig,
     pub demonstrator: DemonstratorConfig,
@@ -369,6 +421,8 @@ impl Config {
         self.costmap.validate(path)?;
         self.planner.validate(path)?;
         self.mpc.validate(path)?;
+        self.tracker.validate(path)?;
+        self.sim_robot.validate(path)?;
         self.irl.validate(path)?;
         self.ground_truth.validate(path)?;
         self.demonstrator.validate(path)?;
@@ -388,6 +442,8 @@ impl Config {
         d.costmap.write_documented(&mut out);
         d.planner.write_documented(&mut out);
         d.mpc.write_documented(&mut out);
+        d.tracker.write_documented(&mut out);
+        d.sim_robot.write_documented(&mut out);
         d.irl.write_documented(&mut out);
         d.ground_truth.write_documented(&mut out);
         d.demonstrator.write_documented(&mut out);

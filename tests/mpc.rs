@@ -48,7 +48,11 @@ fn clarabel_first_change(p: &Problem) -> [f64; 2] {
     let (mut ai, mut aj, mut av, mut b) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut row = 0;
     for k in 0..n {
-        let known = if k == 0 { p.a[0] * p.s0 } else { nalgebra::Vector5::zeros() };
+        let known = if k == 0 {
+            p.a[0] * p.s0
+        } else {
+            nalgebra::Vector5::zeros()
+        };
         for r in 0..5 {
             ai.push(row);
             aj.push(s_at(k + 1) + r);
@@ -118,7 +122,11 @@ fn arc_reference(start: Pose, v: f64, kappa: f64, dt: f64, n: usize) -> Vec<RefP
             let t = k as f64 * dt;
             let s = v * t;
             let (x, y, yaw) = if kappa.abs() < 1e-9 {
-                (start.x + s * start.yaw.cos(), start.y + s * start.yaw.sin(), start.yaw)
+                (
+                    start.x + s * start.yaw.cos(),
+                    start.y + s * start.yaw.sin(),
+                    start.yaw,
+                )
             } else {
                 let yaw = start.yaw + kappa * s;
                 (
@@ -127,23 +135,35 @@ fn arc_reference(start: Pose, v: f64, kappa: f64, dt: f64, n: usize) -> Vec<RefP
                     yaw,
                 )
             };
-            RefPoint { x, y, yaw, v, omega: kappa * v }
+            RefPoint {
+                x,
+                y,
+                yaw,
+                v,
+                omega: kappa * v,
+            }
         })
         .collect()
 }
 
 #[test]
 fn the_command_is_the_qps_optimum_and_inside_every_bound() {
-    let mut settings = MpcConfig::default();
-    settings.max_iterations = 5000;
-    settings.tolerance = 1e-7;
+    let settings = MpcConfig {
+        max_iterations: 5000,
+        tolerance: 1e-7,
+        ..MpcConfig::default()
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut active = 0;
     for trial in 0..40 {
         let mut mpc = Mpc::new(&settings);
         let v = rng.random_range(-1.8..1.8);
         let kappa = rng.random_range(-1.0..1.0);
-        let start = Pose::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-3.0..3.0));
+        let start = Pose::new(
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-3.0..3.0),
+        );
         let refs = arc_reference(start, v, kappa, settings.period_s, settings.horizon);
         let pose = Pose::new(
             start.x + rng.random_range(-0.3..0.3),
@@ -170,28 +190,45 @@ fn the_command_is_the_qps_optimum_and_inside_every_bound() {
             }
         }
     }
-    assert!(active > 5, "the instances exercise the rate bounds ({active} active)");
+    assert!(
+        active > 5,
+        "the instances exercise the rate bounds ({active} active)"
+    );
 }
 
 #[test]
 fn default_settings_converge_within_the_cap_on_typical_instances() {
     let settings = MpcConfig::default();
     let mut mpc = Mpc::new(&settings);
-    let refs = arc_reference(Pose::new(0.0, 0.0, 0.0), 1.0, 0.5, settings.period_s, settings.horizon);
+    let refs = arc_reference(
+        Pose::new(0.0, 0.0, 0.0),
+        1.0,
+        0.5,
+        settings.period_s,
+        settings.horizon,
+    );
     let out = mpc.solve(Pose::new(0.05, -0.05, 0.05), [1.0, 0.5], &refs);
-    assert!(out.converged && out.iterations < settings.max_iterations, "{out:?}");
+    assert!(
+        out.converged && out.iterations < settings.max_iterations,
+        "{out:?}"
+    );
     let expected = clarabel_first_change(mpc.problem());
-    assert!((out.command[0] - 1.0 - expected[0]).abs() < 1e-3 && (out.command[1] - 0.5 - expected[1]).abs() < 1e-3);
+    assert!(
+        (out.command[0] - 1.0 - expected[0]).abs() < 1e-3
+            && (out.command[1] - 0.5 - expected[1]).abs() < 1e-3
+    );
 }
 
 #[test]
 #[ignore]
 fn rho_scan() {
     for (rho, tol) in [(1.0, 1e-3), (3.0, 1e-3), (10.0, 1e-3)] {
-        let mut settings = MpcConfig::default();
-        settings.rho = rho;
-        settings.tolerance = tol;
-        settings.max_iterations = 2000;
+        let settings = MpcConfig {
+            rho,
+            tolerance: tol,
+            max_iterations: 2000,
+            ..MpcConfig::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let mut its = Vec::new();
         let mut err: f64 = 0.0;
@@ -201,14 +238,24 @@ fn rho_scan() {
             let kappa = rng.random_range(-1.0..1.0);
             let start = Pose::new(0.0, 0.0, rng.random_range(-3.0..3.0));
             let refs = arc_reference(start, v, kappa, settings.period_s, settings.horizon);
-            let pose = Pose::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), start.yaw + rng.random_range(-0.2..0.2));
-            let u_prev = [v + rng.random_range(-0.2..0.2), kappa * v + rng.random_range(-0.2..0.2)];
+            let pose = Pose::new(
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+                start.yaw + rng.random_range(-0.2..0.2),
+            );
+            let u_prev = [
+                v + rng.random_range(-0.2..0.2),
+                kappa * v + rng.random_range(-0.2..0.2),
+            ];
             let out = mpc.solve(pose, u_prev, &refs);
             its.push(out.iterations);
             let e = clarabel_first_change(mpc.problem());
             err = err.max((out.command[0] - u_prev[0].clamp(-2.0, 2.0) - e[0]).abs());
         }
         its.sort();
-        println!("rho {rho} tol {tol}: median {} max {} iterations, max error {err:.2e}", its[20], its[39]);
+        println!(
+            "rho {rho} tol {tol}: median {} max {} iterations, max error {err:.2e}",
+            its[20], its[39]
+        );
     }
 }

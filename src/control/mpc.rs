@@ -173,7 +173,11 @@ impl Mpc {
     /// Solve for the command at `pose`, the last command `u_prev` (v, ω)
     /// and the reference `refs` (N + 1 points, one control period apart).
     pub fn solve(&mut self, pose: Pose, u_prev: [f64; 2], refs: &[RefPoint]) -> MpcOutput {
-        assert_eq!(refs.len(), self.problem.horizon + 1, "one reference point per horizon step and one more");
+        assert_eq!(
+            refs.len(),
+            self.problem.horizon + 1,
+            "one reference point per horizon step and one more"
+        );
         self.linearise(pose, u_prev, refs);
         self.factor();
         self.shift_warm_start();
@@ -191,14 +195,17 @@ impl Mpc {
             (primal, dual) = (0.0, 0.0);
             let pb = &self.problem;
             for k in 0..n {
-                let new_z = (self.du[k] + self.y[k]).zip_zip_map(&pb.du_lo, &pb.du_hi, |x, lo, hi| x.clamp(lo, hi));
+                let new_z =
+                    (self.du[k] + self.y[k])
+                        .zip_zip_map(&pb.du_lo, &pb.du_hi, |x, lo, hi| x.clamp(lo, hi));
                 dual = dual.max((new_z - self.z[k]).component_mul(&rho_du).amax());
                 self.z[k] = new_z;
                 self.y[k] += self.du[k] - self.z[k];
                 primal = primal.max((self.du[k] - self.z[k]).amax());
             }
             for k in 1..=n {
-                let new_v = (self.s[k] + self.g[k]).zip_zip_map(&pb.s_lo, &pb.s_hi, |x, lo, hi| x.clamp(lo, hi));
+                let new_v = (self.s[k] + self.g[k])
+                    .zip_zip_map(&pb.s_lo, &pb.s_hi, |x, lo, hi| x.clamp(lo, hi));
                 let change = (new_v - self.v[k]).component_mul(&rho_s);
                 dual = dual.max(change.amax());
                 self.v[k] = new_v;
@@ -303,7 +310,11 @@ impl Mpc {
             let h_inv = h.try_inverse().unwrap_or_else(Matrix2::zeros);
             let k_gain = h_inv * (b.transpose() * p * a);
             let acl = a - b * k_gain;
-            let q_bar = if k == 0 { Matrix5::zeros() } else { pb.q[k] + rho_s };
+            let q_bar = if k == 0 {
+                Matrix5::zeros()
+            } else {
+                pb.q[k] + rho_s
+            };
             self.p[k] = q_bar + k_gain.transpose() * r_bar * k_gain + acl.transpose() * p * acl;
             self.k_gain[k] = k_gain;
             self.h_inv[k] = h_inv;
@@ -339,7 +350,8 @@ impl Mpc {
             if k > 0 {
                 let q_lin = pb.ql[k] - (self.v[k] - self.g[k]).component_mul(&self.rho_s);
                 let kt = self.k_gain[k].transpose();
-                self.plin[k] = q_lin - kt * r_lin + kt * r_bar * d + self.acl_t[k] * (w - p * pb.b[k] * d);
+                self.plin[k] =
+                    q_lin - kt * r_lin + kt * r_bar * d + self.acl_t[k] * (w - p * pb.b[k] * d);
             }
         }
     }

@@ -5,4 +5,5 @@ pub mod demonstrator;
 pub mod learn;
 mod noise;
 pub mod risk;
+pub mod robot;
 pub mod scenario;

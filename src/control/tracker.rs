@@ -1,0 +1,373 @@
+//! From a planned path to commands: the path's time-parameterised reference,
+//! and the tracking run of the MPC on the simulated robot.
+
+use ridgeline_hal::Clock;
+use thiserror::Error;
+
+use super::mpc::{Mpc, MpcOutput, RefPoint};
+use crate::config::Config;
+use crate::plan::{PathPose, Pose, wrap_angle};
+use crate::sim::robot::{Failure, SimRobot};
+use crate::terrain::Grid;
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TrackError {
+    #[error("the path has {0} pose(s); at least 2 are needed")]
+    TooShort(usize),
+    #[error("pose {index} of the path ({x}, {y}) is not finite")]
+    NotFinite { index: usize, x: f64, y: f64 },
+    #[error("the robot cannot start at the path's first pose: {0}")]
+    Start(Failure),
+}
+
+/// A path with a speed and a time at every pose.
+#[derive(Debug, Clone)]
+pub struct Reference {
+    poses: Vec<PathPose>,
+    /// Unsigned speed at each pose (m/s).
+    speed: Vec<f64>,
+    /// Time of each pose from the start (s).
+    time: Vec<f64>,
+}
+
+impl Reference {
+    /// The speed profile: the cruise speed, divided by 1 + `cost_slowdown`·C
+    /// of the cell under each pose (`cost_at`), from rest at the start to
+    /// rest at every change of direction and at the goal, accelerating and
+    /// braking at `profile_accel_m_s2`.
+    pub fn new(
+        path: &[PathPose],
+        cost_at: impl Fn(f64, f64) -> f64,
+        config: &Config,
+    ) -> Result<Self, TrackError> {
+        if path.len() < 2 {
+            return Err(TrackError::TooShort(path.len()));
+        }
+        if let Some((index, p)) = path
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite()))
+        {
+            return Err(TrackError::NotFinite {
+                index,
+                x: p.x,
+                y: p.y,
+            });
+        }
+        let t = &config.tracker;
+        let n = path.len();
+        let ds: Vec<f64> = (0..n)
+            .map(|i| {
+                if i == 0 {
+                    0.0
+                } else {
+                    (path[i].x - path[i - 1].x).hypot(path[i].y - path[i - 1].y)
+                }
+            })
+            .collect();
+        let mut speed: Vec<f64> = path
+            .iter()
+            .map(|p| {
+                let c = cost_at(p.x, p.y);
+                let c = if c.is_finite() { c.max(0.0) } else { 0.0 };
+                t.cruise_speed_m_s / (1.0 + t.cost_slowdown * c)
+            })
+            .collect();
+        speed[0] = 0.0;
+        speed[n - 1] = 0.0;
+        for i in 1..n - 1 {
+            if path[i + 1].dir != path[i].dir {
+                speed[i] = 0.0; // a cusp
+            }
+        }
+        let a = t.profile_accel_m_s2;
+        for i in 1..n {
+            speed[i] = speed[i].min((speed[i - 1].powi(2) + 2.0 * a * ds[i]).sqrt());
+        }
+        for i in (0..n - 1).rev() {
+            speed[i] = speed[i].min((speed[i + 1].powi(2) + 2.0 * a * ds[i + 1]).sqrt());
+        }
+        let mut time = vec![0.0; n];
+        for i in 1..n {
+            let mean = 0.5 * (speed[i - 1] + speed[i]);
+            time[i] = time[i - 1]
+                + if ds[i] == 0.0 {
+                    0.0
+                } else {
+                    ds[i] / mean.max(1e-3)
+                };
+        }
+        Ok(Self {
+            poses: path.to_vec(),
+            speed,
+            time,
+        })
+    }
+
+    /// Duration of the reference (s).
+    pub fn duration_s(&self) -> f64 {
+        self.time[self.time.len() - 1]
+    }
+
+    pub fn goal(&self) -> Pose {
+        let p = self.poses[self.poses.len() - 1];
+        Pose::new(p.x, p.y, p.yaw)
+    }
+
+    /// The reference at time `t`: pose interpolated between the path's poses,
+    /// signed speed, turn rate; at rest on the goal after the end.
+    pub fn at(&self, t: f64) -> RefPoint {
+        let n = self.poses.len();
+        let i = self.time.partition_point(|&ti| ti <= t);
+        if i >= n {
+            let p = self.poses[n - 1];
+            return RefPoint {
+                x: p.x,
+                y: p.y,
+                yaw: p.yaw,
+                v: 0.0,
+                omega: 0.0,
+            };
+        }
+        let i = i.max(1);
+        let (a, b) = (self.poses[i - 1], self.poses[i]);
+        let span = self.time[i] - self.time[i - 1];
+        let f = if span > 0.0 {
+            ((t - self.time[i - 1]) / span).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let turn = wrap_angle(b.yaw - a.yaw);
+        let speed = self.speed[i - 1] + f * (self.speed[i] - self.speed[i - 1]);
+        RefPoint {
+            x: a.x + f * (b.x - a.x),
+            y: a.y + f * (b.y - a.y),
+            yaw: wrap_angle(a.yaw + f * turn),
+            v: b.dir as f64 * speed,
+            omega: if span > 0.0 { turn / span } else { 0.0 },
+        }
+    }
+
+    /// The pose index whose time is at or after `t`.
+    fn index_at(&self, t: f64) -> usize {
+        self.time
+            .partition_point(|&ti| ti < t)
+            .min(self.poses.len() - 1)
+    }
+
+    /// Nearest point of the path to (x, y) among the segments whose poses
+    /// are within `back` before and `ahead` after `around`, not across a
+    /// change of direction: (distance, index of the segment's end, yaw there).
+    fn nearest(
+        &self,
+        x: f64,
+        y: f64,
+        around: usize,
+        back: usize,
+        ahead: usize,
+    ) -> (f64, usize, f64) {
+        let n = self.poses.len();
+        let dir = self.poses[around.max(1)].dir;
+        let mut lo = around.saturating_sub(back).max(1);
+        while lo < around && self.poses[lo].dir != dir {
+            lo += 1;
+        }
+        let mut hi = (around + ahead).min(n - 1);
+        while hi > around && self.poses[hi].dir != dir {
+            hi -= 1;
+        }
+        let mut best = (f64::INFINITY, around, self.poses[around].yaw);
+        for i in lo.min(hi)..=hi {
+            let (a, b) = (self.poses[i - 1], self.poses[i]);
+            let (dx, dy) = (b.x - a.x, b.y - a.y);
+            let len2 = dx * dx + dy * dy;
+            let f = if len2 > 0.0 {
+                (((x - a.x) * dx + (y - a.y) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let d = (a.x + f * dx - x).hypot(a.y + f * dy - y);
+            if d < best.0 {
+                best = (d, i, wrap_angle(a.yaw + f * wrap_angle(b.yaw - a.yaw)));
+            }
+        }
+        best
+    }
+}
+
+/// Why a tracking run ended without reaching the goal.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum RunFailure {
+    #[error(transparent)]
+    Robot(#[from] Failure),
+    #[error(
+        "not at the goal {limit_s:.1} s after the start (the reference takes {reference_s:.1} s); {distance_m:.2} m from it"
+    )]
+    Timeout {
+        limit_s: f64,
+        reference_s: f64,
+        distance_m: f64,
+    },
+}
+
+impl RunFailure {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Robot(f) => f.kind(),
+            Self::Timeout { .. } => "timeout",
+        }
+    }
+}
+
+/// One control period of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunSample {
+    pub t: f64,
+    pub pose: Pose,
+    /// The robot's actual speed and turn rate.
+    pub v: f64,
+    pub omega: f64,
+    /// The command sent this period.
+    pub command: [f64; 2],
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    /// Distance to the path and heading error against it.
+    pub cross_track_m: f64,
+    pub heading_error_rad: f64,
+    /// Time of the MPC solve (µs) and its report.
+    pub solve_us: f64,
+    pub mpc: MpcOutput,
+}
+
+/// A whole run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub reached: bool,
+    pub failure: Option<RunFailure>,
+    pub samples: Vec<RunSample>,
+    /// Distance from the goal where the run ended (m).
+    pub goal_distance_m: f64,
+}
+
+impl Run {
+    pub fn time_s(&self) -> f64 {
+        self.samples.last().map_or(0.0, |s| s.t)
+    }
+
+    fn stat(&self, f: impl Fn(&RunSample) -> f64) -> (f64, f64) {
+        let n = self.samples.len().max(1) as f64;
+        let rms = (self.samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
+        let max = self.samples.iter().map(|s| f(s).abs()).fold(0.0, f64::max);
+        (rms, max)
+    }
+
+    /// RMS and largest distance to the path (m).
+    pub fn cross_track_m(&self) -> (f64, f64) {
+        self.stat(|s| s.cross_track_m)
+    }
+
+    /// RMS and largest heading error (rad).
+    pub fn heading_error_rad(&self) -> (f64, f64) {
+        self.stat(|s| s.heading_error_rad)
+    }
+
+    /// Median and 99th percentile of the solve times (µs).
+    pub fn solve_us_percentiles(&self) -> (f64, f64) {
+        let mut t: Vec<f64> = self.samples.iter().map(|s| s.solve_us).collect();
+        if t.is_empty() {
+            return (0.0, 0.0);
+        }
+        t.sort_by(f64::total_cmp);
+        let at = |p: f64| t[((t.len() - 1) as f64 * p).round() as usize];
+        (at(0.5), at(0.99))
+    }
+
+    /// Largest |roll| and |pitch| (rad).
+    pub fn max_roll_pitch_rad(&self) -> (f64, f64) {
+        (self.stat(|s| s.roll_rad).1, self.stat(|s| s.pitch_rad).1)
+    }
+}
+
+/// Drive `path` on `dem` with the MPC: the robot starts at rest on the first
+/// pose and the run ends at the goal (within `tracker.goal_tolerance_m`,
+/// stopped), at a failure of the simulated robot, or at the timeout.
+/// `cost_at` gives the cell cost for the speed profile; `clock` times solves.
+pub fn track(
+    dem: &Grid<f64>,
+    path: &[PathPose],
+    cost_at: impl Fn(f64, f64) -> f64,
+    config: &Config,
+    seed: u64,
+    clock: &dyn Clock,
+) -> Result<Run, TrackError> {
+    let reference = Reference::new(path, cost_at, config)?;
+    let start = Pose::new(path[0].x, path[0].y, path[0].yaw);
+    let mut robot = SimRobot::new(dem, &config.sim_robot, &config.robot, start, seed)
+        .map_err(TrackError::Start)?;
+    let mut mpc = Mpc::new(&config.mpc);
+    let dt = config.mpc.period_s;
+    let tc = &config.tracker;
+    let limit_s = reference.duration_s() + tc.timeout_margin_s;
+    let mut refs = vec![RefPoint::default(); mpc.horizon() + 1];
+    let mut samples = Vec::with_capacity((limit_s / dt) as usize + 2);
+    let goal = reference.goal();
+    let (mut t_ref, mut u_prev) = (0.0, [0.0, 0.0]);
+    let window = (2.0 / config.planner.path_step_m).ceil() as usize;
+    let (mut failure, mut reached) = (None, false);
+    loop {
+        let s = *robot.state();
+        let around = reference.index_at(t_ref);
+        let (cross, index, path_yaw) =
+            reference.nearest(s.pose.x, s.pose.y, around, window, window / 4);
+        // The reference waits for a robot that lags.
+        t_ref = t_ref.min(reference.time[index] + tc.max_lag_s);
+        for (k, r) in refs.iter_mut().enumerate() {
+            *r = reference.at(t_ref + k as f64 * dt);
+        }
+        let t0 = clock.now();
+        let out = mpc.solve(s.pose, u_prev, &refs);
+        let solve_us = (clock.now().saturating_sub(t0)).as_secs_f64() * 1e6;
+        let goal_distance = (s.pose.x - goal.x).hypot(s.pose.y - goal.y);
+        samples.push(RunSample {
+            t: s.t,
+            pose: s.pose,
+            v: s.v,
+            omega: s.omega,
+            command: out.command,
+            roll_rad: s.roll_rad,
+            pitch_rad: s.pitch_rad,
+            cross_track_m: cross,
+            heading_error_rad: wrap_angle(s.pose.yaw - path_yaw),
+            solve_us,
+            mpc: out,
+        });
+        if t_ref >= reference.duration_s()
+            && goal_distance <= tc.goal_tolerance_m
+            && s.v.abs() < tc.goal_speed_m_s
+        {
+            reached = true;
+            break;
+        }
+        if s.t > limit_s {
+            failure = Some(RunFailure::Timeout {
+                limit_s,
+                reference_s: reference.duration_s(),
+                distance_m: goal_distance,
+            });
+            break;
+        }
+        if let Err(f) = robot.step(out.command, dt) {
+            failure = Some(f.into());
+            break;
+        }
+        u_prev = out.command;
+        t_ref += dt;
+    }
+    let end = robot.state().pose;
+    Ok(Run {
+        reached,
+        failure,
+        samples,
+        goal_distance_m: (end.x - goal.x).hypot(end.y - goal.y),
+    })
+}

@@ -1,0 +1,145 @@
+//! Tracking (issue 5 §4): straight line, arc and a Reeds-Shepp path with a
+//! cusp tracked on flat ground at 1 m/s within 5 cm RMS, bounds never broken
+//! by a command, a stop within 0.1 m of the goal, and a step taller than the
+//! clearance ending the run as a strike.
+
+use std::f64::consts::PI;
+
+use ridgeline::config::Config;
+use ridgeline::control::tracker::{RunFailure, track};
+use ridgeline::plan::motion::Piece;
+use ridgeline::plan::{PathPose, Pose, reeds_shepp};
+use ridgeline::sim::robot::Failure;
+use ridgeline::terrain::{Grid, GridGeometry};
+use ridgeline_hal::MonotonicClock;
+
+fn flat() -> Grid<f64> {
+    Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.0)
+}
+
+/// Poses every 0.1 m along pieces from `start`.
+fn path_of(start: Pose, pieces: &[Piece]) -> Vec<PathPose> {
+    let mut out = vec![PathPose {
+        x: start.x,
+        y: start.y,
+        yaw: start.yaw,
+        dir: pieces[0].direction(),
+    }];
+    let mut pose = start;
+    for piece in pieces {
+        piece.for_each_sample(pose, 0.1, |p, _| {
+            out.push(PathPose {
+                x: p.x,
+                y: p.y,
+                yaw: p.yaw,
+                dir: piece.direction(),
+            })
+        });
+        pose = piece.end(pose);
+    }
+    out
+}
+
+fn check(path: &[PathPose], dem: &Grid<f64>, label: &str) {
+    let config = Config::default();
+    let run = track(dem, path, |_, _| 0.0, &config, 3, &MonotonicClock::new()).unwrap();
+    let (rms, max) = run.cross_track_m();
+    assert!(
+        run.reached,
+        "{label}: {:?} after {:.1} s, {:.2} m from the goal",
+        run.failure,
+        run.time_s(),
+        run.goal_distance_m
+    );
+    assert!(
+        rms <= 0.05,
+        "{label}: cross-track RMS {rms:.3} m (max {max:.3})"
+    );
+    assert!(
+        run.goal_distance_m <= 0.1,
+        "{label}: stopped {:.3} m from the goal",
+        run.goal_distance_m
+    );
+    let m = &config.mpc;
+    let mut prev = [0.0, 0.0];
+    for s in &run.samples {
+        let [v, w] = s.command;
+        assert!(
+            v.abs() <= m.v_max_m_s && w.abs() <= m.omega_max_rad_s,
+            "{label}: {s:?}"
+        );
+        assert!(
+            (v - prev[0]).abs() <= m.accel_max_m_s2 * m.period_s + 1e-12,
+            "{label}: Δv {s:?}"
+        );
+        assert!(
+            (w - prev[1]).abs() <= m.angular_accel_max_rad_s2 * m.period_s + 1e-12,
+            "{label}: Δω {s:?}"
+        );
+        prev = s.command;
+    }
+    let top = run.samples.iter().map(|s| s.v.abs()).fold(0.0, f64::max);
+    assert!(top > 0.8, "{label}: reached cruise speed ({top:.2} m/s)");
+    eprintln!(
+        "{label}: {:.1} s, RMS {rms:.4} m, max {max:.4} m, solve p50/p99 {:?} µs",
+        run.time_s(),
+        run.solve_us_percentiles()
+    );
+}
+
+#[test]
+fn a_straight_line_is_tracked() {
+    check(
+        &path_of(Pose::new(3.0, 10.0, 0.0), &[Piece::arc(0.0, 12.0)]),
+        &flat(),
+        "straight",
+    );
+}
+
+#[test]
+fn a_circle_arc_is_tracked() {
+    check(
+        &path_of(Pose::new(5.0, 4.0, 0.0), &[Piece::arc(0.5, PI * 2.0)]),
+        &flat(),
+        "arc R 2 m",
+    );
+}
+
+#[test]
+fn a_reeds_shepp_path_with_a_cusp_is_tracked() {
+    let (a, b) = (Pose::new(8.0, 8.0, 0.0), Pose::new(9.0, 9.5, PI));
+    let rs = reeds_shepp::shortest(a, b, 1.0).unwrap();
+    let pieces: Vec<Piece> = rs.segments().iter().map(|s| s.piece(1.0)).collect();
+    assert!(
+        pieces.iter().any(|p| p.direction() < 0) && pieces.iter().any(|p| p.direction() > 0),
+        "{rs}"
+    );
+    check(
+        &path_of(a, &pieces),
+        &flat(),
+        &format!("Reeds-Shepp {}", rs.word()),
+    );
+}
+
+#[test]
+fn a_step_taller_than_the_clearance_is_a_strike() {
+    let config = Config::default();
+    let mut dem = flat();
+    for row in 0..200 {
+        for col in 100..200 {
+            dem.data_mut()[row * 200 + col] = config.robot.ground_clearance_m + 0.05;
+        }
+    }
+    let path = path_of(Pose::new(5.0, 10.0, 0.0), &[Piece::arc(0.0, 10.0)]);
+    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    assert!(!run.reached);
+    match run.failure {
+        Some(RunFailure::Robot(Failure::Strike { x, step_m, .. })) => {
+            assert!(
+                (x - 10.0).abs() < 0.2 && step_m > config.robot.ground_clearance_m,
+                "{x} {step_m}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+}
