@@ -1,0 +1,114 @@
+//! Speed of one MPC solve, N = 20 (issue 5): target median ≤ 20 µs, p99 ≤ 50
+//! µs. The solves are those of a closed loop: the simulated robot tracks a
+//! path with a cusp (forward arc, reverse arc, forward), the MPC warm-started
+//! from the previous period as on the robot; only the solves are timed.
+//! After criterion's mean, the median and p99 over one whole run are printed.
+//!
+//! Run with `cargo bench --bench mpc`.
+
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use ridgeline::config::Config;
+use ridgeline::control::mpc::{Mpc, RefPoint};
+use ridgeline::plan::motion::Piece;
+use ridgeline::plan::{PathPose, Pose};
+use ridgeline::sim::robot::SimRobot;
+use ridgeline::terrain::{Grid, GridGeometry};
+
+/// The path: 3 m forward on a left arc, 2 m back on a right arc, 3 m forward.
+fn path() -> Vec<PathPose> {
+    let pieces = [
+        Piece::arc(0.5, 3.0),
+        Piece::arc(-0.5, -2.0),
+        Piece::arc(0.0, 3.0),
+    ];
+    let mut pose = Pose::new(5.0, 5.0, 0.0);
+    let mut out = vec![PathPose {
+        x: pose.x,
+        y: pose.y,
+        yaw: pose.yaw,
+        dir: 1,
+    }];
+    for piece in pieces {
+        piece.for_each_sample(pose, 0.1, |p, _| {
+            out.push(PathPose {
+                x: p.x,
+                y: p.y,
+                yaw: p.yaw,
+                dir: piece.direction(),
+            })
+        });
+        pose = piece.end(pose);
+    }
+    out
+}
+
+/// One closed-loop run, calling `solve_timed` for every period; returns the solve times.
+fn closed_loop(config: &Config) -> Vec<Duration> {
+    use ridgeline::control::tracker::Reference;
+    let dem = Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.0);
+    let path = path();
+    let reference = Reference::new(&path, |_, _| 0.0, config).unwrap();
+    let start = Pose::new(path[0].x, path[0].y, path[0].yaw);
+    let mut robot = SimRobot::new(&dem, &config.sim_robot, &config.robot, start, 1).unwrap();
+    let mut mpc = Mpc::new(&config.mpc);
+    let dt = config.mpc.period_s;
+    let mut refs = vec![RefPoint::default(); config.mpc.horizon + 1];
+    let (mut u, mut times) = ([0.0, 0.0], Vec::new());
+    let mut t = 0.0;
+    while t < reference.duration_s() + 1.0 {
+        for (k, r) in refs.iter_mut().enumerate() {
+            *r = reference.at(t + k as f64 * dt);
+        }
+        let pose = robot.state().pose;
+        let t0 = Instant::now();
+        let out = mpc.solve(std::hint::black_box(pose), u, &refs);
+        times.push(t0.elapsed());
+        u = out.command;
+        robot.step(u, dt).unwrap();
+        t += dt;
+    }
+    times
+}
+
+fn mpc(c: &mut Criterion) {
+    let config = Config::default();
+    let mut group = c.benchmark_group("mpc");
+    group.bench_function("solve_n20_closed_loop", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            let mut done = 0;
+            while done < iters {
+                for t in closed_loop(&config) {
+                    if done == iters {
+                        break;
+                    }
+                    total += t;
+                    done += 1;
+                }
+            }
+            total
+        })
+    });
+    group.finish();
+    if std::env::args().any(|a| a == "--bench") {
+        let mut us: Vec<f64> = (0..5)
+            .flat_map(|_| closed_loop(&config))
+            .map(|d| d.as_secs_f64() * 1e6)
+            .collect();
+        us.sort_by(f64::total_cmp);
+        let at = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
+        println!(
+            "MPC solve, N = {}: {} solves, median {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+            config.mpc.horizon,
+            us.len(),
+            at(0.5),
+            at(0.99),
+            us[us.len() - 1]
+        );
+    }
+}
+
+criterion_group!(benches, mpc);
+criterion_main!(benches);
