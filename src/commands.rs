@@ -8,10 +8,12 @@ use anyhow::{Context, Result, bail};
 use log::warn;
 
 use crate::config::Config;
+use crate::control::tracker::Run;
 use crate::costmap::{CostModel, inverse_preference};
+use crate::files::csv::write_table;
 use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
 use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
-use crate::files::path::write_path_csv;
+use crate::files::path::{read_path_csv, write_path_csv};
 use crate::metrics::{csr, trajectory_length};
 use crate::plan::Pose;
 use crate::plan::hybrid_astar::{PlanError, PlanReport, Planner};
@@ -426,6 +428,97 @@ pub fn plan(
         )?;
     }
     Ok(outcomes)
+}
+
+/// What `ridgeline track` did.
+#[derive(Debug)]
+pub struct TrackSummary {
+    pub run: Run,
+    pub files: Vec<PathBuf>,
+}
+
+/// `ridgeline track`: drive a planned path with the MPC on the simulated
+/// robot over the DEM; the speed profile slows on costly cells (the learned
+/// cost with a reward, the geometric one without).
+#[allow(clippy::too_many_arguments)]
+pub fn track(
+    dem_path: &Path,
+    overrides: GeometryOverride,
+    reward_path: Option<&Path>,
+    config: &Config,
+    path_file: &Path,
+    seed: u64,
+    out: Option<&Path>,
+    png: Option<&Path>,
+) -> Result<TrackSummary> {
+    let inputs = cost_inputs(dem_path, overrides, reward_path, config)?;
+    let path = read_path_csv(path_file)?;
+    let c_max = config.costmap.c_max;
+    let cost = &inputs.cost;
+    let cost_at = |x: f64, y: f64| {
+        cost.at_world(x, y)
+            .map_or(c_max, |&c| if c.is_finite() { c } else { c_max })
+    };
+    let run = crate::control::tracker::track(
+        &inputs.dem,
+        &path,
+        cost_at,
+        config,
+        seed,
+        &ridgeline_hal::MonotonicClock::new(),
+    )
+    .with_context(|| format!("{}: cannot track this path", path_file.display()))?;
+    let mut files = Vec::new();
+    if let Some(out) = out {
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            create_dir(dir)?;
+        }
+        write_table(
+            out,
+            ["t", "x", "y", "yaw", "v", "omega"],
+            run.samples
+                .iter()
+                .map(|s| [s.t, s.pose.x, s.pose.y, s.pose.yaw, s.v, s.omega]),
+        )?;
+        files.push(out.to_path_buf());
+    }
+    if let Some(png) = png {
+        let planned: Vec<([f64; 2], i8)> = path.iter().map(|p| ([p.x, p.y], p.dir)).collect();
+        let driven: Vec<([f64; 2], i8)> = run
+            .samples
+            .iter()
+            .map(|s| ([s.pose.x, s.pose.y], if s.v < 0.0 { -1 } else { 1 }))
+            .collect();
+        let marks = [
+            PathMark {
+                label: "planned",
+                points: &planned,
+                colour: PATH_COLOURS[0],
+            },
+            PathMark {
+                label: "driven",
+                points: &driven,
+                colour: PATH_COLOURS[1],
+            },
+        ];
+        let (first, last) = (path[0], path[path.len() - 1]);
+        plan_png(
+            png,
+            if run.reached {
+                "Tracked: reached the goal"
+            } else {
+                "Tracked: failed"
+            },
+            &inputs.cost,
+            &inputs.unknown,
+            c_max,
+            &marks,
+            [first.x, first.y, first.yaw],
+            [last.x, last.y, last.yaw],
+        )?;
+        files.push(png.to_path_buf());
+    }
+    Ok(TrackSummary { run, files })
 }
 
 /// `dir/stem<suffix>.ext` beside `path`.

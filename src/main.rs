@@ -111,6 +111,26 @@ enum Command {
         #[arg(long, value_enum, default_value_t = CostFunction::Risk)]
         cost_function: CostFunction,
     },
+    /// Drive a planned path with the MPC on the simulated robot over the DEM.
+    Track {
+        #[command(flatten)]
+        map: MapArgs,
+        /// The path (CSV x,y,yaw,dir, as `plan` writes it).
+        #[arg(long, value_name = "FILE")]
+        path: PathBuf,
+        /// Seed of the robot's noise; the same seed gives the same run.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Also write the driven trajectory (CSV t,x,y,yaw,v,omega).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Also draw the path and the driven trajectory over the cost map as PNG.
+        #[arg(long, value_name = "FILE")]
+        png: Option<PathBuf>,
+        /// Print one JSON line instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -360,6 +380,72 @@ fn run(cli: Cli) -> Result<()> {
             }
             if let Some(failed) = outcomes.iter().find_map(|o| o.result.as_ref().err()) {
                 anyhow::bail!("{failed}");
+            }
+        }
+        Command::Track {
+            map,
+            path,
+            seed,
+            out,
+            png,
+            json,
+        } => {
+            let s = commands::track(
+                &map.dem,
+                map.overrides(),
+                map.reward.as_deref(),
+                &config,
+                &path,
+                seed,
+                out.as_deref(),
+                png.as_deref(),
+            )?;
+            let run = &s.run;
+            let (rms, max) = run.cross_track_m();
+            let (heading_rms, _) = run.heading_error_rad();
+            let (p50, p99) = run.solve_us_percentiles();
+            let (roll, pitch) = run.max_roll_pitch_rad();
+            let (iterations_max, capped) = run.mpc_iterations();
+            if json {
+                let line = serde_json::json!({
+                    "reached": run.reached,
+                    "time_s": run.time_s(),
+                    "cross_track_rms_m": rms,
+                    "cross_track_max_m": max,
+                    "heading_rms_rad": heading_rms,
+                    "solve_us_p50": p50,
+                    "solve_us_p99": p99,
+                    "max_roll_rad": roll,
+                    "max_pitch_rad": pitch,
+                    "goal_distance_m": run.goal_distance_m,
+                    "mpc_iterations_max": iterations_max,
+                    "mpc_solves_at_cap": capped,
+                    "solves": run.samples.len(),
+                    "failure": run.failure.as_ref().map(|f| f.to_string()),
+                    "failure_kind": run.failure.as_ref().map(|f| f.kind()),
+                });
+                println!("{line}");
+            } else {
+                println!(
+                    "{} after {:.2} s: cross-track RMS {rms:.3} m (max {max:.3} m), heading RMS {heading_rms:.3} rad, \
+                     MPC solve p50 {p50:.1} µs / p99 {p99:.1} µs, max roll {roll:.3} rad, max pitch {pitch:.3} rad",
+                    if run.reached {
+                        format!("reached the goal ({:.3} m from it)", run.goal_distance_m)
+                    } else {
+                        "did not reach the goal".to_string()
+                    },
+                    run.time_s()
+                );
+                println!(
+                    "  {} MPC solves, at most {iterations_max} ADMM iterations, {capped} stopped at mpc.max_iterations",
+                    run.samples.len()
+                );
+                for f in &s.files {
+                    println!("  wrote {}", f.display());
+                }
+            }
+            if let Some(f) = &run.failure {
+                anyhow::bail!("the run failed: {f}");
             }
         }
         Command::Config {

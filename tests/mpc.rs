@@ -197,25 +197,45 @@ fn the_command_is_the_qps_optimum_and_inside_every_bound() {
 }
 
 #[test]
-fn default_settings_converge_within_the_cap_on_typical_instances() {
+fn warm_started_solves_with_default_settings_converge_and_match_the_qp() {
+    // A closed loop on an arc: the robot follows the MPC's own prediction.
     let settings = MpcConfig::default();
     let mut mpc = Mpc::new(&settings);
-    let refs = arc_reference(
-        Pose::new(0.0, 0.0, 0.0),
-        1.0,
-        0.5,
-        settings.period_s,
-        settings.horizon,
-    );
-    let out = mpc.solve(Pose::new(0.05, -0.05, 0.05), [1.0, 0.5], &refs);
+    let dt = settings.period_s;
+    let (mut pose, mut u) = (Pose::new(0.05, -0.05, 0.05), [0.0, 0.0]);
+    let mut converged = 0;
+    for tick in 0..150 {
+        let t = tick as f64 * dt;
+        let start = arc_reference(Pose::new(0.0, 0.0, 0.0), 1.0, 0.5, dt, tick)[tick];
+        let refs = arc_reference(
+            Pose::new(start.x, start.y, start.yaw),
+            1.0,
+            0.5,
+            dt,
+            settings.horizon,
+        );
+        let out = mpc.solve(pose, u, &refs);
+        if out.converged {
+            converged += 1;
+        }
+        assert!(out.primal_residual < 1e-2, "t {t}: {out:?}");
+        if tick % 25 == 24 {
+            let expected = clarabel_first_change(mpc.problem());
+            for i in 0..2 {
+                let err = (out.command[i] - u[i] - expected[i]).abs();
+                assert!(err < 1e-3, "t {t}: input {i} off by {err} ({out:?})");
+            }
+        }
+        u = out.command;
+        pose = ridgeline::plan::motion::Piece::arc(
+            if u[0].abs() > 1e-9 { u[1] / u[0] } else { 0.0 },
+            u[0] * dt,
+        )
+        .end(pose);
+    }
     assert!(
-        out.converged && out.iterations < settings.max_iterations,
-        "{out:?}"
-    );
-    let expected = clarabel_first_change(mpc.problem());
-    assert!(
-        (out.command[0] - 1.0 - expected[0]).abs() < 1e-3
-            && (out.command[1] - 0.5 - expected[1]).abs() < 1e-3
+        converged >= 140,
+        "{converged} of 150 warm-started solves converged"
     );
 }
 

@@ -84,10 +84,18 @@ pub struct Mpc {
     /// unbounded error components.
     rho_s: Vector5<f64>,
     rho_du: Vector2<f64>,
-    // Riccati cache of the current solve.
+    // Riccati cache of the current solve: gains, and the products of the
+    // backward pass that do not change between ADMM iterations.
     k_gain: Vec<Matrix2x5<f64>>,
     h_inv: Vec<Matrix2<f64>>,
+    /// H⁻¹ B̃ᵀ.
+    h_inv_bt: Vec<Matrix2x5<f64>>,
     acl_t: Vec<Matrix5<f64>>,
+    /// P_{k+1} c̃_k and P_{k+1} B̃_k.
+    p_c: Vec<Vector5<f64>>,
+    p_b: Vec<Matrix5x2<f64>>,
+    /// Kᵀ R̄.
+    kt_r: Vec<Matrix5x2<f64>>,
     p: Vec<Matrix5<f64>>,
     // ADMM iterates.
     s: Vec<Vector5<f64>>,
@@ -136,7 +144,11 @@ impl Mpc {
             rho_du,
             k_gain: vec![Matrix2x5::zeros(); n],
             h_inv: vec![Matrix2::zeros(); n],
+            h_inv_bt: vec![Matrix2x5::zeros(); n],
             acl_t: vec![Matrix5::zeros(); n],
+            p_c: vec![Vector5::zeros(); n],
+            p_b: vec![Matrix5x2::zeros(); n],
+            kt_r: vec![Matrix5x2::zeros(); n],
             p: vec![Matrix5::zeros(); n + 1],
             s: vec![Vector5::zeros(); n + 1],
             du: vec![Vector2::zeros(); n],
@@ -305,7 +317,7 @@ impl Mpc {
         let r_bar = pb.r + Matrix2::from_diagonal(&self.rho_du);
         self.p[n] = pb.q[n] + rho_s;
         for k in (0..n).rev() {
-            let (a, b, p) = (&pb.a[k], &pb.b[k], &self.p[k + 1]);
+            let (a, b, p) = (&pb.a[k], &pb.b[k], self.p[k + 1]);
             let h = r_bar + b.transpose() * p * b;
             let h_inv = h.try_inverse().unwrap_or_else(Matrix2::zeros);
             let k_gain = h_inv * (b.transpose() * p * a);
@@ -318,7 +330,11 @@ impl Mpc {
             self.p[k] = q_bar + k_gain.transpose() * r_bar * k_gain + acl.transpose() * p * acl;
             self.k_gain[k] = k_gain;
             self.h_inv[k] = h_inv;
+            self.h_inv_bt[k] = h_inv * b.transpose();
             self.acl_t[k] = acl.transpose();
+            self.p_c[k] = p * pb.c[k];
+            self.p_b[k] = p * b;
+            self.kt_r[k] = k_gain.transpose() * r_bar;
         }
     }
 
@@ -339,31 +355,40 @@ impl Mpc {
     fn backward(&mut self) {
         let pb = &self.problem;
         let n = pb.horizon;
-        let r_bar = pb.r + Matrix2::from_diagonal(&self.rho_du);
         self.plin[n] = pb.ql[n] - (self.v[n] - self.g[n]).component_mul(&self.rho_s);
         for k in (0..n).rev() {
             let r_lin = -(self.z[k] - self.y[k]).component_mul(&self.rho_du);
-            let p = &self.p[k + 1];
-            let w = p * pb.c[k] + self.plin[k + 1];
-            let d = self.h_inv[k] * (pb.b[k].transpose() * w + r_lin);
+            let w = self.p_c[k] + self.plin[k + 1];
+            let d = self.h_inv_bt[k] * w + self.h_inv[k] * r_lin;
             self.d[k] = d;
             if k > 0 {
                 let q_lin = pb.ql[k] - (self.v[k] - self.g[k]).component_mul(&self.rho_s);
-                let kt = self.k_gain[k].transpose();
-                self.plin[k] =
-                    q_lin - kt * r_lin + kt * r_bar * d + self.acl_t[k] * (w - p * pb.b[k] * d);
+                // Kᵀ(R̄ d − r) with Kᵀ R̄ cached: one 5×2 product less.
+                let kt_r_d = self.kt_r[k] * d - self.k_gain[k].tr_mul(&r_lin);
+                self.plin[k] = q_lin + kt_r_d + self.acl_t[k] * (w - self.p_b[k] * d);
             }
         }
     }
 
-    /// Forward rollout with the cached gains.
+    /// Forward rollout with the cached gains. Ã and B̃ are mostly identity
+    /// and zeros: the step is written out (the dense matrices stay in the
+    /// problem for anyone who checks it).
     fn forward(&mut self) {
         let pb = &self.problem;
         self.s[0] = pb.s0;
         for k in 0..pb.horizon {
-            let du = -(self.k_gain[k] * self.s[k]) - self.d[k];
+            let s = self.s[k];
+            let du = -(self.k_gain[k] * s) - self.d[k];
             self.du[k] = du;
-            self.s[k + 1] = pb.a[k] * self.s[k] + pb.b[k] * du + pb.c[k];
+            let (a, b, c) = (&pb.a[k], &pb.b[k], &pb.c[k]);
+            let (u0, u1) = (s[3] + du[0], s[4] + du[1]);
+            self.s[k + 1] = Vector5::new(
+                s[0] + a[(0, 2)] * s[2] + b[(0, 0)] * u0 + c[0],
+                s[1] + a[(1, 2)] * s[2] + b[(1, 0)] * u0 + c[1],
+                s[2] + b[(2, 1)] * u1 + c[2],
+                u0,
+                u1,
+            );
         }
     }
 }

@@ -282,6 +282,19 @@ impl Run {
         (at(0.5), at(0.99))
     }
 
+    /// Largest number of ADMM iterations of a solve, and how many solves
+    /// stopped at the cap before the tolerance.
+    pub fn mpc_iterations(&self) -> (usize, usize) {
+        let max = self
+            .samples
+            .iter()
+            .map(|s| s.mpc.iterations)
+            .max()
+            .unwrap_or(0);
+        let capped = self.samples.iter().filter(|s| !s.mpc.converged).count();
+        (max, capped)
+    }
+
     /// Largest |roll| and |pitch| (rad).
     pub fn max_roll_pitch_rad(&self) -> (f64, f64) {
         (self.stat(|s| s.roll_rad).1, self.stat(|s| s.pitch_rad).1)

@@ -10,8 +10,9 @@
 //! come from the DEM under the four wheels (bilinear). A roll or pitch beyond
 //! `robot.max_slope_rad` is a tip-over, a wheel whose cell's height differs
 //! from the cell it was on by more than `robot.ground_clearance_m` is a
-//! strike (it met a step taller than the clearance), and a wheel off the map or over unknown ground ends the run too:
-//! each is a [`Failure`] naming where.
+//! strike (it met a step taller than the clearance), and a wheel off the map
+//! ends the run too: each is a [`Failure`] naming where. Gaps of unknown
+//! height in the DEM are bridged from the known cells around them.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,7 +45,7 @@ pub enum Failure {
         step_m: f64,
         clearance_m: f64,
     },
-    #[error("a wheel left the known ground at ({x:.2}, {y:.2}) (off the map or unknown height)")]
+    #[error("a wheel left the map at ({x:.2}, {y:.2})")]
     OffMap { x: f64, y: f64 },
 }
 
@@ -206,27 +207,29 @@ impl<'a> SimRobot<'a> {
     }
 
     /// Ground under each wheel: bilinear height, and the height of its cell
-    /// (a step between cells shows whole there).
+    /// (a step between cells shows whole there). Unknown cells (NaN, gaps
+    /// in a LiDAR map) are bridged: the known corners are interpolated, and
+    /// a wheel over a cell of unknown height keeps the height it had.
     fn wheel_heights(&self, pose: Pose) -> Result<([f64; 4], [f64; 4]), Failure> {
-        let (mut z, mut cell_z) = ([0.0; 4], [0.0; 4]);
+        let (mut z, mut cell_z) = (self.wheel_z, self.wheel_cell_z);
         for i in 0..4 {
             let [x, y] = self.wheel_position(pose, i);
-            let off = Failure::OffMap { x, y };
-            z[i] = bilinear(self.dem, x, y).ok_or(off)?;
-            cell_z[i] = self
-                .dem
-                .at_world(x, y)
-                .copied()
-                .filter(|v| v.is_finite())
-                .ok_or(off)?;
+            let cell = self.dem.at_world(x, y).ok_or(Failure::OffMap { x, y })?;
+            if let Some(h) = bilinear(self.dem, x, y) {
+                z[i] = h;
+            }
+            if cell.is_finite() {
+                cell_z[i] = *cell;
+            }
         }
         Ok((z, cell_z))
     }
 }
 
-/// Height of the DEM at (x, y), bilinear between cell centres (nearest cell
-/// within half a cell of the edge); `None` off the map or where a cell used
-/// is unknown.
+/// Height of the DEM at (x, y), bilinear between cell centres (clamped
+/// within half a cell of the edge), the unknown corners left out and the
+/// weights of the others renormalised; `None` off the map or where all four
+/// are unknown.
 pub fn bilinear(dem: &Grid<f64>, x: f64, y: f64) -> Option<f64> {
     let g = dem.geometry();
     g.cell_of(x, y)?;
@@ -237,10 +240,21 @@ pub fn bilinear(dem: &Grid<f64>, x: f64, y: f64) -> Option<f64> {
     let (c0, r0) = (fx.floor() as usize, fy.floor() as usize);
     let (c1, r1) = ((c0 + 1).min(g.cols() - 1), (r0 + 1).min(g.rows() - 1));
     let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
-    let at = |r: usize, c: usize| dem.data()[r * g.cols() + c];
-    let z = (1.0 - ty) * ((1.0 - tx) * at(r0, c0) + tx * at(r0, c1))
-        + ty * ((1.0 - tx) * at(r1, c0) + tx * at(r1, c1));
-    z.is_finite().then_some(z)
+    let corners = [
+        (r0, c0, (1.0 - tx) * (1.0 - ty)),
+        (r0, c1, tx * (1.0 - ty)),
+        (r1, c0, (1.0 - tx) * ty),
+        (r1, c1, tx * ty),
+    ];
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for (r, c, w) in corners {
+        let z = dem.data()[r * g.cols() + c];
+        if z.is_finite() {
+            sum += w * z;
+            weight += w;
+        }
+    }
+    (weight > 1e-12).then(|| sum / weight)
 }
 
 /// A standard normal draw (Box–Muller).
