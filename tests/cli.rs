@@ -556,3 +556,85 @@ fn plan_writes_a_path_a_picture_and_json_and_names_bad_poses() {
     ]);
     assert!(e.contains("finite"), "{e}");
 }
+
+#[test]
+fn track_drives_a_planned_path_and_reports_a_strike() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("C");
+    let set_s = set.to_str().unwrap();
+    ok(&[
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "1",
+        "--out-dir",
+        set_s,
+    ]);
+    let meta = SetMeta::load(&set.join("meta.json")).unwrap();
+    let [sx, sy] = meta.start_region.center_m;
+    let [gx, gy] = meta.goal_region.center_m;
+    let dem = set.join("dem.npy");
+    let dem_s = dem.to_str().unwrap();
+    let path = dir.path().join("path.csv");
+    let path_s = path.to_str().unwrap();
+    let (start, goal) = (format!("{sx},{sy},90deg"), format!("{gx},{gy},90deg"));
+    ok(&[
+        "plan", "--dem", dem_s, "--start", &start, "--goal", &goal, "--out", path_s,
+    ]);
+    let run = dir.path().join("run.csv");
+    let png = dir.path().join("track.png");
+    let stdout = ok(&[
+        "track",
+        "--dem",
+        dem_s,
+        "--path",
+        path_s,
+        "--out",
+        run.to_str().unwrap(),
+        "--png",
+        png.to_str().unwrap(),
+        "--json",
+        "--seed",
+        "4",
+    ]);
+    let line: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(line["reached"], true, "{line}");
+    assert!(line["failure"].is_null());
+    for key in [
+        "time_s",
+        "cross_track_rms_m",
+        "cross_track_max_m",
+        "heading_rms_rad",
+        "solve_us_p50",
+        "solve_us_p99",
+        "max_roll_rad",
+        "max_pitch_rad",
+    ] {
+        assert!(
+            line[key].as_f64().is_some_and(|v| v >= 0.0),
+            "{key} in {line}"
+        );
+    }
+    assert!(line["cross_track_rms_m"].as_f64().unwrap() < 0.05, "{line}");
+    let text = std::fs::read_to_string(&run).unwrap();
+    assert!(text.starts_with("t,x,y,yaw,v,omega\n") && text.lines().count() > 100);
+    assert!(png_size(&png).0 > 400);
+
+    // Straight north across the curb, away from its ramps: a strike,
+    // reported, and a failing exit.
+    let mut text = String::from("x,y,yaw,dir\n");
+    for k in 0..=80 {
+        text.push_str(&format!("{sx},{},1.5708,1\n", sy + 0.1 * k as f64));
+    }
+    std::fs::write(&path, text).unwrap();
+    let out = ridgeline(&["track", "--dem", dem_s, "--path", path_s, "--json"]);
+    assert!(!out.status.success());
+    let line: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!(line["reached"], false);
+    assert_eq!(line["failure_kind"], "strike", "{line}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("strike at"));
+    let e = fails(&["track", "--dem", dem_s, "--path", "/nonexistent/path.csv"]);
+    assert!(e.contains("/nonexistent/path.csv"), "{e}");
+}
