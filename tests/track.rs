@@ -143,3 +143,49 @@ fn a_step_taller_than_the_clearance_is_a_strike() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn a_slope_beyond_the_limit_tips_the_robot_over() {
+    let config = Config::default();
+    let mut dem = flat();
+    // From x = 10 m the ground rises at 40°, steeper than the 30° limit.
+    let rise = 40f64.to_radians().tan();
+    for row in 0..200 {
+        for col in 100..200 {
+            dem.data_mut()[row * 200 + col] = (col as f64 - 99.5) * 0.1 * rise;
+        }
+    }
+    let path = path_of(Pose::new(5.0, 10.0, 0.0), &[Piece::arc(0.0, 12.0)]);
+    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    match run.failure {
+        Some(RunFailure::Robot(Failure::TipOver { x, pitch_rad, .. })) => {
+            assert!(
+                x > 9.5 && x < 11.0 && pitch_rad.abs() > config.robot.max_slope_rad,
+                "{x} {pitch_rad}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_run_and_another_seed_another() {
+    let config = Config::default();
+    let path = path_of(Pose::new(5.0, 4.0, 0.0), &[Piece::arc(0.5, 3.0)]);
+    let run = |seed| {
+        track(
+            &flat(),
+            &path,
+            |_, _| 0.0,
+            &config,
+            seed,
+            &MonotonicClock::new(),
+        )
+        .unwrap()
+    };
+    let poses =
+        |r: &ridgeline::control::tracker::Run| r.samples.iter().map(|s| s.pose).collect::<Vec<_>>();
+    let (a, b, c) = (run(7), run(7), run(8));
+    assert_eq!(poses(&a), poses(&b));
+    assert_ne!(poses(&a), poses(&c));
+}
