@@ -16,7 +16,7 @@ use ridgeline::control::tracker::Reference;
 use ridgeline::costmap::CostModel;
 use ridgeline::plan::hybrid_astar::Planner;
 use ridgeline::plan::motion::Piece;
-use ridgeline::plan::{PathPose, Pose};
+use ridgeline::plan::{PathPose, Pose, path_of_pieces};
 use ridgeline::sim::robot::SimRobot;
 use ridgeline::sim::scenario::{ScenarioName, generate};
 use ridgeline::terrain::features::compute_features;
@@ -30,25 +30,7 @@ fn path() -> Vec<PathPose> {
         Piece::arc(-0.5, -2.0),
         Piece::arc(0.0, 3.0),
     ];
-    let mut pose = Pose::new(5.0, 5.0, 0.0);
-    let mut out = vec![PathPose {
-        x: pose.x,
-        y: pose.y,
-        yaw: pose.yaw,
-        dir: 1,
-    }];
-    for piece in pieces {
-        piece.for_each_sample(pose, 0.1, |p, _| {
-            out.push(PathPose {
-                x: p.x,
-                y: p.y,
-                yaw: p.yaw,
-                dir: piece.direction(),
-            })
-        });
-        pose = piece.end(pose);
-    }
-    out
+    path_of_pieces(Pose::new(5.0, 5.0, 0.0), &pieces, 0.1)
 }
 
 /// Scenario A's DEM, its geometric cost and a plan across it.

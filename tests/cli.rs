@@ -38,6 +38,27 @@ fn png_size(path: &Path) -> (u32, u32) {
     (info.info().width, info.info().height)
 }
 
+/// Scenario C with one demonstration in `dir/C`: its DEM and its start and
+/// goal region centres.
+fn scenario_c(dir: &Path) -> (std::path::PathBuf, [f64; 2], [f64; 2]) {
+    let set = dir.join("C");
+    ok(&[
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "1",
+        "--out-dir",
+        set.to_str().unwrap(),
+    ]);
+    let meta = SetMeta::load(&set.join("meta.json")).unwrap();
+    (
+        set.join("dem.npy"),
+        meta.start_region.center_m,
+        meta.goal_region.center_m,
+    )
+}
+
 #[test]
 fn scenario_then_costmap_writes_a_consistent_set() {
     let dir = tempfile::tempdir().unwrap();
@@ -473,21 +494,7 @@ fn train_learns_from_a_set_and_explains_bad_sets() {
 #[test]
 fn plan_writes_a_path_a_picture_and_json_and_names_bad_poses() {
     let dir = tempfile::tempdir().unwrap();
-    let set = dir.path().join("C");
-    let set_s = set.to_str().unwrap();
-    ok(&[
-        "scenario",
-        "--name",
-        "C",
-        "--demos",
-        "1",
-        "--out-dir",
-        set_s,
-    ]);
-    let meta = SetMeta::load(&set.join("meta.json")).unwrap();
-    let [sx, sy] = meta.start_region.center_m;
-    let [gx, gy] = meta.goal_region.center_m;
-    let dem = set.join("dem.npy");
+    let (dem, [sx, sy], [gx, gy]) = scenario_c(dir.path());
     let dem_s = dem.to_str().unwrap();
     let out = dir.path().join("plans/path.csv");
     let png = dir.path().join("plans/plan.png");
@@ -560,21 +567,7 @@ fn plan_writes_a_path_a_picture_and_json_and_names_bad_poses() {
 #[test]
 fn track_drives_a_planned_path_and_reports_a_strike() {
     let dir = tempfile::tempdir().unwrap();
-    let set = dir.path().join("C");
-    let set_s = set.to_str().unwrap();
-    ok(&[
-        "scenario",
-        "--name",
-        "C",
-        "--demos",
-        "1",
-        "--out-dir",
-        set_s,
-    ]);
-    let meta = SetMeta::load(&set.join("meta.json")).unwrap();
-    let [sx, sy] = meta.start_region.center_m;
-    let [gx, gy] = meta.goal_region.center_m;
-    let dem = set.join("dem.npy");
+    let (dem, [sx, sy], [gx, gy]) = scenario_c(dir.path());
     let dem_s = dem.to_str().unwrap();
     let path = dir.path().join("path.csv");
     let path_s = path.to_str().unwrap();

@@ -8,7 +8,7 @@ use std::f64::consts::PI;
 use ridgeline::config::Config;
 use ridgeline::control::tracker::{RunFailure, track};
 use ridgeline::plan::motion::Piece;
-use ridgeline::plan::{PathPose, Pose, reeds_shepp};
+use ridgeline::plan::{PathPose, Pose, path_of_pieces, reeds_shepp};
 use ridgeline::sim::robot::Failure;
 use ridgeline::terrain::{Grid, GridGeometry};
 use ridgeline_hal::MonotonicClock;
@@ -19,25 +19,7 @@ fn flat() -> Grid<f64> {
 
 /// Poses every 0.1 m along pieces from `start`.
 fn path_of(start: Pose, pieces: &[Piece]) -> Vec<PathPose> {
-    let mut out = vec![PathPose {
-        x: start.x,
-        y: start.y,
-        yaw: start.yaw,
-        dir: pieces[0].direction(),
-    }];
-    let mut pose = start;
-    for piece in pieces {
-        piece.for_each_sample(pose, 0.1, |p, _| {
-            out.push(PathPose {
-                x: p.x,
-                y: p.y,
-                yaw: p.yaw,
-                dir: piece.direction(),
-            })
-        });
-        pose = piece.end(pose);
-    }
-    out
+    path_of_pieces(start, pieces, 0.1)
 }
 
 fn check(path: &[PathPose], dem: &Grid<f64>, label: &str) {

@@ -36,7 +36,7 @@ use super::cost::{CostWeights, heuristic};
 use super::footprint::{Contact, Footprint, LethalField, MAX_FOOTPRINT_CELLS};
 use super::motion::Piece;
 use super::reeds_shepp::{self, RsPath};
-use super::{PathPose, Pose, wrap_angle};
+use super::{PathPose, Pose, append_piece, wrap_angle};
 use crate::config::{Config, PlannerConfig, RsHeuristic};
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, GridGeometry, short};
@@ -929,15 +929,7 @@ impl Planner {
             dir: 1,
         });
         let mut emit = |piece: Piece, from: Pose, out: &mut Vec<PathPose>| {
-            let dir = piece.direction();
-            piece.for_each_sample(from, step, |p, _| {
-                out.push(PathPose {
-                    x: p.x,
-                    y: p.y,
-                    yaw: p.yaw,
-                    dir,
-                })
-            });
+            append_piece(out, from, piece, step);
             length += piece.length_m.abs();
         };
         for w in (0..self.chain.len() - 1).rev() {

@@ -39,3 +39,35 @@ pub fn wrap_angle(angle: f64) -> f64 {
     let a = angle.rem_euclid(TAU);
     if a > PI { a - TAU } else { a }
 }
+
+/// Append the poses of `piece` driven from `from`, every `step_m` at most
+/// and exactly at its end, each with the piece's direction (the poses of a
+/// path between its start and the piece's end).
+pub fn append_piece(out: &mut Vec<PathPose>, from: Pose, piece: motion::Piece, step_m: f64) {
+    let dir = piece.direction();
+    piece.for_each_sample(from, step_m, |p, _| {
+        out.push(PathPose {
+            x: p.x,
+            y: p.y,
+            yaw: p.yaw,
+            dir,
+        })
+    });
+}
+
+/// A path of poses every `step_m` along `pieces` driven one after the other from `start`.
+pub fn path_of_pieces(start: Pose, pieces: &[motion::Piece], step_m: f64) -> Vec<PathPose> {
+    let dir = pieces.first().map_or(1, |p| p.direction());
+    let mut out = vec![PathPose {
+        x: start.x,
+        y: start.y,
+        yaw: start.yaw,
+        dir,
+    }];
+    let mut pose = start;
+    for &piece in pieces {
+        append_piece(&mut out, pose, piece, step_m);
+        pose = piece.end(pose);
+    }
+    out
+}
