@@ -253,6 +253,8 @@ config_section! {
         pub angular_accel_max_rad_s2: f64 = 4.0, valid if |v| *v > 0.0 && *v <= 100.0, "0 < α ≤ 100";
         /// ADMM penalty ρ.
         pub rho: f64 = 3.0, valid if |v| *v > 0.0 && *v <= 1e6, "0 < ρ ≤ 1e6";
+        /// ADMM over-relaxation α (1: none; 1.5–1.8 usually converges faster).
+        pub relaxation: f64 = 1.6, valid if |v| *v > 0.0 && *v < 2.0, "0 < α < 2";
         /// Cap on ADMM iterations per solve; reaching it is reported.
         pub max_iterations: usize = 100, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
         /// ADMM stops when primal and dual residuals are below this.

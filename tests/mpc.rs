@@ -245,9 +245,16 @@ fn warm_started_solves_with_default_settings_converge_and_match_the_qp() {
 #[test]
 #[ignore]
 fn rho_scan() {
-    for (rho, tol) in [(1.0, 1e-3), (3.0, 1e-3), (10.0, 1e-3)] {
+    for (rho, tol, relaxation) in [
+        (3.0, 1e-3, 1.0),
+        (1.0, 1e-3, 1.6),
+        (3.0, 1e-3, 1.6),
+        (10.0, 1e-3, 1.6),
+        (3.0, 1e-3, 1.8),
+    ] {
         let settings = MpcConfig {
             rho,
+            relaxation,
             tolerance: tol,
             max_iterations: 2000,
             ..MpcConfig::default()

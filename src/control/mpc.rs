@@ -206,22 +206,26 @@ impl Mpc {
             // Projection of the split variables, dual update, residuals.
             (primal, dual) = (0.0, 0.0);
             let pb = &self.problem;
+            // Over-relaxed (α) split: the relaxed primal iterate is
+            // projected, which speeds ADMM up with the same fixed point.
+            let alpha = self.settings.relaxation;
             for k in 0..n {
-                let new_z =
-                    (self.du[k] + self.y[k])
-                        .zip_zip_map(&pb.du_lo, &pb.du_hi, |x, lo, hi| x.clamp(lo, hi));
+                let relaxed = self.du[k] * alpha + self.z[k] * (1.0 - alpha);
+                let new_z = (relaxed + self.y[k])
+                    .zip_zip_map(&pb.du_lo, &pb.du_hi, |x, lo, hi| x.clamp(lo, hi));
                 dual = dual.max((new_z - self.z[k]).component_mul(&rho_du).amax());
                 self.z[k] = new_z;
-                self.y[k] += self.du[k] - self.z[k];
+                self.y[k] += relaxed - self.z[k];
                 primal = primal.max((self.du[k] - self.z[k]).amax());
             }
             for k in 1..=n {
-                let new_v = (self.s[k] + self.g[k])
+                let relaxed = self.s[k] * alpha + self.v[k] * (1.0 - alpha);
+                let new_v = (relaxed + self.g[k])
                     .zip_zip_map(&pb.s_lo, &pb.s_hi, |x, lo, hi| x.clamp(lo, hi));
                 let change = (new_v - self.v[k]).component_mul(&rho_s);
                 dual = dual.max(change.amax());
                 self.v[k] = new_v;
-                self.g[k] += (self.s[k] - self.v[k]).component_mul(&mask);
+                self.g[k] += (relaxed - self.v[k]).component_mul(&mask);
                 primal = primal.max((self.s[k] - self.v[k]).component_mul(&mask).amax());
             }
             if primal <= self.settings.tolerance && dual <= self.settings.tolerance {
