@@ -69,7 +69,7 @@ fn closed_loop(
     };
     let reference = Reference::new(path, cost_at, config).unwrap();
     let start = Pose::new(path[0].x, path[0].y, path[0].yaw);
-    let mut robot = SimRobot::new(dem, &config.sim_robot, &config.robot, start, 1).unwrap();
+    let mut robot = SimRobot::new(dem, config, start, 1).unwrap();
     let mut mpc = Mpc::new(&config.mpc);
     let dt = config.mpc.period_s;
     let mut refs = vec![RefPoint::default(); config.mpc.horizon + 1];

@@ -273,10 +273,15 @@ config_section! {
         /// every change of direction and at the goal.
         pub profile_accel_m_s2: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 20.0, "0 < a ≤ 20";
         /// The reference waits for the robot when the robot's place on the path is more than
-        /// this far behind it in time (s).
+        /// this far behind it in time (s) and the robot is farther than goal_tolerance_m
+        /// from the reference point.
         pub max_lag_s: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 60.0, "0 < t ≤ 60";
         /// Reached: within this distance of the goal (m) and slower than goal_speed_m_s.
         pub goal_tolerance_m: f64 = 0.1, valid if |v| *v > 0.0 && *v <= 10.0, "0 < d ≤ 10";
+        /// Reached also needs the heading within this of the goal's (rad).
+        pub goal_heading_tolerance_rad: f64 = 0.15, valid if |v| *v > 0.0 && *v <= 3.2, "0 < θ ≤ 3.2";
+        /// Turn rate of the reference through a turn in place (rad/s).
+        pub turn_in_place_rate_rad_s: f64 = 0.5, valid if |v| *v > 0.0 && *v <= 20.0, "0 < ω ≤ 20";
         /// Speed below which the robot counts as stopped (m/s).
         pub goal_speed_m_s: f64 = 0.05, valid if |v| *v > 0.0 && *v <= 1.0, "0 < v ≤ 1";
         /// A run fails when it takes longer than the reference's duration plus this (s).

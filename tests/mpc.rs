@@ -289,3 +289,31 @@ fn rho_scan() {
         );
     }
 }
+
+#[test]
+fn non_finite_input_brakes_instead_of_solving() {
+    let settings = MpcConfig::default();
+    let mut mpc = Mpc::new(&settings);
+    let refs = arc_reference(
+        Pose::new(0.0, 0.0, 0.0),
+        1.0,
+        0.0,
+        settings.period_s,
+        settings.horizon,
+    );
+    let out = mpc.solve(Pose::new(f64::NAN, 0.0, 0.0), [1.0, 0.5], &refs);
+    assert!(
+        !out.converged && out.primal_residual.is_infinite(),
+        "{out:?}"
+    );
+    let dv = settings.accel_max_m_s2 * settings.period_s;
+    assert!(
+        (out.command[0] - (1.0 - dv)).abs() < 1e-12 && out.command[1] < 0.5,
+        "{out:?}"
+    );
+    let out = mpc.solve(Pose::new(0.0, 0.0, 0.0), [f64::NAN, 0.0], &refs);
+    assert!(out.command.iter().all(|c| c.is_finite()) && !out.converged);
+    // And the next finite problem is solved as usual.
+    let out = mpc.solve(Pose::new(0.0, 0.0, 0.0), [1.0, 0.0], &refs);
+    assert!(out.converged, "{out:?}");
+}

@@ -171,3 +171,170 @@ fn the_same_seed_gives_the_same_run_and_another_seed_another() {
     assert_eq!(poses(&a), poses(&b));
     assert_ne!(poses(&a), poses(&c));
 }
+
+#[test]
+fn turns_in_place_are_timed_stopped_at_and_tracked() {
+    let config = Config::default();
+    // A turn on the spot alone: reached only once the heading is there.
+    let path = [
+        PathPose {
+            x: 10.0,
+            y: 10.0,
+            yaw: 0.0,
+            dir: 1,
+        },
+        PathPose {
+            x: 10.0,
+            y: 10.0,
+            yaw: PI / 2.0,
+            dir: 1,
+        },
+    ];
+    let run = track(
+        &flat(),
+        &path,
+        |_, _| 0.0,
+        &config,
+        1,
+        &MonotonicClock::new(),
+    )
+    .unwrap();
+    assert!(run.reached, "{:?}", run.failure);
+    let last = run.samples.last().unwrap();
+    assert!(
+        (last.pose.yaw - PI / 2.0).abs() <= config.tracker.goal_heading_tolerance_rad,
+        "{last:?}"
+    );
+    assert!(
+        run.time_s() > 2.0,
+        "turned at the reference's rate, not at once: {} s",
+        run.time_s()
+    );
+    // 3 m, a quarter turn on the spot, 3 m.
+    let mut path = path_of(Pose::new(4.0, 4.0, 0.0), &[Piece::arc(0.0, 3.0)]);
+    let corner = *path.last().unwrap();
+    path.push(PathPose {
+        yaw: PI / 2.0,
+        ..corner
+    });
+    let rest = path_of(
+        Pose::new(corner.x, corner.y, PI / 2.0),
+        &[Piece::arc(0.0, 3.0)],
+    );
+    path.extend_from_slice(&rest[1..]);
+    let run = track(
+        &flat(),
+        &path,
+        |_, _| 0.0,
+        &config,
+        1,
+        &MonotonicClock::new(),
+    )
+    .unwrap();
+    let (rms, max) = run.cross_track_m();
+    assert!(
+        run.reached && rms <= 0.05 && max <= 0.15,
+        "{:?}: RMS {rms}, max {max}",
+        run.failure
+    );
+    assert_eq!(run.mpc_iterations().1, 0, "no solve stopped at the cap");
+}
+
+#[test]
+fn coarse_maps_gaps_and_unknown_starts_are_no_strike_or_tip_over() {
+    let mut config = Config::default();
+    // 0.5 m cells, an 18° ramp: climbable, though each cell rises 0.16 m.
+    let g = GridGeometry::new(40, 40, 0.5, [0.0, 0.0]).unwrap();
+    let rise = 18f64.to_radians().tan();
+    let ramp =
+        Grid::from_vec(g, (0..1600).map(|i| (i % 40) as f64 * 0.5 * rise).collect()).unwrap();
+    let path = path_of(Pose::new(3.0, 10.0, 0.0), &[Piece::arc(0.0, 8.0)]);
+    config.tracker.cruise_speed_m_s = 0.5;
+    let run = track(&ramp, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    assert!(run.reached, "{:?}", run.failure);
+    // 0.1 m cells, a 20° ramp with a strip of unknown cells across the path.
+    let rise = 20f64.to_radians().tan();
+    let mut dem = Grid::from_vec(
+        flat().geometry().to_owned(),
+        (0..40000).map(|i| (i % 200) as f64 * 0.1 * rise).collect(),
+    )
+    .unwrap();
+    for row in 0..200 {
+        for col in 100..105 {
+            dem.data_mut()[row * 200 + col] = f64::NAN;
+        }
+    }
+    let path = path_of(Pose::new(6.0, 10.0, 0.0), &[Piece::arc(0.0, 8.0)]);
+    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    assert!(run.reached, "{:?}", run.failure);
+    // A plateau 5 m up with unknown ground under the start.
+    let mut dem = Grid::filled(*flat().geometry(), 5.0);
+    for row in 95..106 {
+        for col in 45..56 {
+            dem.data_mut()[row * 200 + col] = f64::NAN;
+        }
+    }
+    let path = path_of(Pose::new(5.0, 10.0, 0.0), &[Piece::arc(0.0, 5.0)]);
+    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    assert!(run.reached, "{:?}", run.failure);
+}
+
+#[test]
+fn bad_paths_are_errors_not_panics() {
+    use ridgeline::control::tracker::TrackError;
+    let mut config = Config::default();
+    let far = [
+        PathPose {
+            x: 10.0,
+            y: 10.0,
+            yaw: 0.0,
+            dir: 1,
+        },
+        PathPose {
+            x: 1e9,
+            y: 10.0,
+            yaw: 0.0,
+            dir: 1,
+        },
+    ];
+    let e = track(
+        &flat(),
+        &far,
+        |_, _| 0.0,
+        &config,
+        1,
+        &MonotonicClock::new(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, TrackError::OffMap { index: 1, .. }), "{e}");
+    // Poses a metre apart, whatever planner.path_step_m says.
+    config.planner.path_step_m = 1.0;
+    let sparse = path_of_pieces(Pose::new(3.0, 10.0, 0.0), &[Piece::arc(0.0, 10.0)], 1.0);
+    let run = track(
+        &flat(),
+        &sparse,
+        |_, _| 0.0,
+        &config,
+        1,
+        &MonotonicClock::new(),
+    )
+    .unwrap();
+    assert!(run.reached, "{:?}", run.failure);
+    let one = [PathPose {
+        x: 10.0,
+        y: 10.0,
+        yaw: 0.0,
+        dir: 1,
+    }];
+    assert!(matches!(
+        track(
+            &flat(),
+            &one,
+            |_, _| 0.0,
+            &config,
+            1,
+            &MonotonicClock::new()
+        ),
+        Err(TrackError::TooShort(1))
+    ));
+}

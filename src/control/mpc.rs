@@ -66,7 +66,9 @@ pub struct Problem {
 /// What one solve returns.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MpcOutput {
-    /// The command to send now, (v, ω): inside every bound exactly.
+    /// The command to send now, (v, ω): inside the speed bounds, and inside
+    /// the rate bounds around the last command (around the last command
+    /// clamped into the speed bounds, if it was outside them).
     pub command: [f64; 2],
     pub iterations: usize,
     /// Largest violation of a bound by the primal iterate (∞-norm).
@@ -184,12 +186,28 @@ impl Mpc {
 
     /// Solve for the command at `pose`, the last command `u_prev` (v, ω)
     /// and the reference `refs` (N + 1 points, one control period apart).
+    ///
+    /// A non-finite pose, last command or reference point is not solved:
+    /// the output brakes (each command toward zero at its rate bound) and
+    /// reports `converged: false` with infinite residuals.
     pub fn solve(&mut self, pose: Pose, u_prev: [f64; 2], refs: &[RefPoint]) -> MpcOutput {
         assert_eq!(
             refs.len(),
             self.problem.horizon + 1,
             "one reference point per horizon step and one more"
         );
+        let finite = [pose.x, pose.y, pose.yaw, u_prev[0], u_prev[1]]
+            .iter()
+            .all(|v| v.is_finite())
+            && refs.iter().all(|r| {
+                [r.x, r.y, r.yaw, r.v, r.omega]
+                    .iter()
+                    .all(|v| v.is_finite())
+            });
+        if !finite {
+            self.reset();
+            return self.brake(u_prev);
+        }
         self.linearise(pose, u_prev, refs);
         self.factor();
         self.shift_warm_start();
@@ -250,6 +268,29 @@ impl Mpc {
             primal_residual: primal,
             dual_residual: dual,
             converged,
+        }
+    }
+
+    /// Each command one rate step toward zero, inside the speed bounds (a
+    /// non-finite last command is taken as zero).
+    fn brake(&self, u_prev: [f64; 2]) -> MpcOutput {
+        let pb = &self.problem;
+        let mut command = [0.0; 2];
+        for i in 0..2 {
+            let prev = if u_prev[i].is_finite() {
+                u_prev[i]
+            } else {
+                0.0
+            };
+            let prev = prev.clamp(pb.s_lo[3 + i], pb.s_hi[3 + i]);
+            command[i] = 0.0f64.clamp(prev + pb.du_lo[i], prev + pb.du_hi[i]);
+        }
+        MpcOutput {
+            command,
+            iterations: 0,
+            primal_residual: f64::INFINITY,
+            dual_residual: f64::INFINITY,
+            converged: false,
         }
     }
 

@@ -16,6 +16,8 @@ pub enum TrackError {
     TooShort(usize),
     #[error("pose {index} of the path ({x}, {y}) is not finite")]
     NotFinite { index: usize, x: f64, y: f64 },
+    #[error("pose {index} of the path ({x}, {y}) lies outside the DEM")]
+    OffMap { index: usize, x: f64, y: f64 },
     #[error("the robot cannot start at the path's first pose: {0}")]
     Start(Failure),
 }
@@ -28,6 +30,8 @@ pub struct Reference {
     speed: Vec<f64>,
     /// Time of each pose from the start (s).
     time: Vec<f64>,
+    /// Mean distance between consecutive poses (m).
+    spacing_m: f64,
 }
 
 impl Reference {
@@ -75,9 +79,16 @@ impl Reference {
             .collect();
         speed[0] = 0.0;
         speed[n - 1] = 0.0;
-        for i in 1..n - 1 {
-            if path[i + 1].dir != path[i].dir {
+        let turn_in_place =
+            |i: usize| ds[i] == 0.0 && wrap_angle(path[i].yaw - path[i - 1].yaw) != 0.0;
+        for i in 1..n {
+            if i + 1 < n && path[i + 1].dir != path[i].dir {
                 speed[i] = 0.0; // a cusp
+            }
+            if turn_in_place(i) {
+                // At rest before and after a turn on the spot.
+                speed[i - 1] = 0.0;
+                speed[i] = 0.0;
             }
         }
         let a = t.profile_accel_m_s2;
@@ -91,16 +102,20 @@ impl Reference {
         for i in 1..n {
             let mean = 0.5 * (speed[i - 1] + speed[i]);
             time[i] = time[i - 1]
-                + if ds[i] == 0.0 {
+                + if turn_in_place(i) {
+                    wrap_angle(path[i].yaw - path[i - 1].yaw).abs() / t.turn_in_place_rate_rad_s
+                } else if ds[i] == 0.0 {
                     0.0
                 } else {
                     ds[i] / mean.max(1e-3)
                 };
         }
+        let spacing_m = ds.iter().sum::<f64>() / (n - 1) as f64;
         Ok(Self {
             poses: path.to_vec(),
             speed,
             time,
+            spacing_m,
         })
     }
 
@@ -167,12 +182,13 @@ impl Reference {
         ahead: usize,
     ) -> (f64, usize, f64) {
         let n = self.poses.len();
-        let dir = self.poses[around.max(1)].dir;
+        let around = around.max(1);
+        let dir = self.poses[around].dir;
         let mut lo = around.saturating_sub(back).max(1);
         while lo < around && self.poses[lo].dir != dir {
             lo += 1;
         }
-        let mut hi = (around + ahead).min(n - 1);
+        let mut hi = (around + ahead.max(1)).min(n - 1);
         while hi > around && self.poses[hi].dir != dir {
             hi -= 1;
         }
@@ -187,7 +203,9 @@ impl Reference {
                 0.0
             };
             let d = (a.x + f * dx - x).hypot(a.y + f * dy - y);
-            if d < best.0 {
+            // Ties (a turn on the spot: segments of no length) go to the
+            // later pose, so the reference is never held back by them.
+            if d <= best.0 + 1e-9 {
                 best = (d, i, wrap_angle(a.yaw + f * wrap_angle(b.yaw - a.yaw)));
             }
         }
@@ -314,26 +332,41 @@ pub fn track(
     clock: &dyn Clock,
 ) -> Result<Run, TrackError> {
     let reference = Reference::new(path, cost_at, config)?;
+    let off_map = path
+        .iter()
+        .enumerate()
+        .find(|(_, p)| dem.geometry().cell_of(p.x, p.y).is_none());
+    if let Some((index, p)) = off_map {
+        return Err(TrackError::OffMap {
+            index,
+            x: p.x,
+            y: p.y,
+        });
+    }
     let start = Pose::new(path[0].x, path[0].y, path[0].yaw);
-    let mut robot = SimRobot::new(dem, &config.sim_robot, &config.robot, start, seed)
-        .map_err(TrackError::Start)?;
+    let mut robot = SimRobot::new(dem, config, start, seed).map_err(TrackError::Start)?;
     let mut mpc = Mpc::new(&config.mpc);
     let dt = config.mpc.period_s;
     let tc = &config.tracker;
     let limit_s = reference.duration_s() + tc.timeout_margin_s;
     let mut refs = vec![RefPoint::default(); mpc.horizon() + 1];
-    let mut samples = Vec::with_capacity((limit_s / dt) as usize + 2);
+    let mut samples = Vec::with_capacity(((limit_s / dt) as usize).min(1 << 20) + 2);
     let goal = reference.goal();
     let (mut t_ref, mut u_prev) = (0.0, [0.0, 0.0]);
-    let window = (2.0 / config.planner.path_step_m).ceil() as usize;
+    // Look 2 m back and 0.5 m ahead along the path for the robot's place.
+    let window = (2.0 / reference.spacing_m.max(1e-3)).ceil().min(1e6) as usize;
     let (mut failure, mut reached) = (None, false);
     loop {
         let s = *robot.state();
         let around = reference.index_at(t_ref);
         let (cross, index, path_yaw) =
             reference.nearest(s.pose.x, s.pose.y, around, window, window / 4);
-        // The reference waits for a robot that lags.
-        t_ref = t_ref.min(reference.time[index] + tc.max_lag_s);
+        // The reference waits for a robot that lags, in time and in space
+        // (a reference at rest, turning on the spot, is not run away from).
+        let here = reference.at(t_ref);
+        if (here.x - s.pose.x).hypot(here.y - s.pose.y) > tc.goal_tolerance_m {
+            t_ref = t_ref.min(reference.time[index] + tc.max_lag_s);
+        }
         for (k, r) in refs.iter_mut().enumerate() {
             *r = reference.at(t_ref + k as f64 * dt);
         }
@@ -354,8 +387,10 @@ pub fn track(
             solve_us,
             mpc: out,
         });
+        let heading_off = wrap_angle(s.pose.yaw - goal.yaw).abs();
         if t_ref >= reference.duration_s()
             && goal_distance <= tc.goal_tolerance_m
+            && heading_off <= tc.goal_heading_tolerance_rad
             && s.v.abs() < tc.goal_speed_m_s
         {
             reached = true;

@@ -8,17 +8,20 @@
 //! speed loses `slip_per_rad` per radian of ground slope and carries seeded
 //! noise, and the pose moves along the exact arc. Height, roll and pitch
 //! come from the DEM under the four wheels (bilinear). A roll or pitch beyond
-//! `robot.max_slope_rad` is a tip-over, a wheel whose cell's height differs
-//! from the cell it was on by more than `robot.ground_clearance_m` is a
-//! strike (it met a step taller than the clearance), and a wheel off the map
-//! ends the run too: each is a [`Failure`] naming where. Gaps of unknown
-//! height in the DEM are bridged from the known cells around them.
+//! `robot.max_slope_rad` is a tip-over (REP-103 signs: pitch positive nose
+//! down, roll positive left side up), a wheel whose cell's height differs
+//! from the cell it was on by more than the cost map's step threshold (the
+//! ground clearance, on maps fine enough to tell a step from a slope) is a
+//! strike, and a wheel off the map ends the run too: each is a [`Failure`]
+//! naming where. Gaps of unknown height in the DEM are bridged from the
+//! known cells around them (and are never a step).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use thiserror::Error;
 
-use crate::config::{RobotConfig, SimRobotConfig};
+use crate::config::{Config, SimRobotConfig};
+use crate::costmap::LethalLimits;
 use crate::plan::Pose;
 use crate::plan::motion::Piece;
 use crate::terrain::Grid;
@@ -47,6 +50,8 @@ pub enum Failure {
     },
     #[error("a wheel left the map at ({x:.2}, {y:.2})")]
     OffMap { x: f64, y: f64 },
+    #[error("no known ground height near ({x:.2}, {y:.2}): the robot cannot be placed there")]
+    NoKnownGround { x: f64, y: f64 },
 }
 
 impl Failure {
@@ -56,6 +61,7 @@ impl Failure {
             Self::TipOver { .. } => "tip_over",
             Self::Strike { .. } => "strike",
             Self::OffMap { .. } => "off_map",
+            Self::NoKnownGround { .. } => "no_known_ground",
         }
     }
 }
@@ -65,7 +71,8 @@ impl Failure {
 pub struct RobotState {
     pub t: f64,
     pub pose: Pose,
-    /// Actual speed (m/s, signed) and turn rate (rad/s).
+    /// Wheel speed (m/s, signed; the ground speed adds slip and noise) and
+    /// turn rate (rad/s).
     pub v: f64,
     pub omega: f64,
     pub z: f64,
@@ -88,18 +95,27 @@ pub struct SimRobot<'a> {
 
 impl<'a> SimRobot<'a> {
     /// A robot standing still at `pose` on `dem`; `seed` drives its noise.
+    /// The strike threshold is the cost map's step rule
+    /// ([`LethalLimits::from_config`]): the clearance, or on a map so coarse
+    /// that a climbable slope rises more than that from cell to cell, that rise.
     pub fn new(
         dem: &'a Grid<f64>,
-        config: &SimRobotConfig,
-        robot: &RobotConfig,
+        config: &Config,
         pose: Pose,
         seed: u64,
     ) -> Result<Self, Failure> {
+        let robot = &config.robot;
+        let limits =
+            LethalLimits::from_config(robot, &config.costmap, dem.geometry().resolution_m());
+        let climbable =
+            std::f64::consts::SQRT_2 * dem.geometry().resolution_m() * robot.max_slope_rad.tan();
         let mut sim = Self {
             dem,
-            config: config.clone(),
+            config: config.sim_robot.clone(),
             max_slope_rad: robot.max_slope_rad,
-            clearance_m: robot.ground_clearance_m,
+            clearance_m: limits
+                .max_step_m
+                .unwrap_or(robot.ground_clearance_m.max(climbable)),
             state: RobotState {
                 t: 0.0,
                 pose,
@@ -110,9 +126,16 @@ impl<'a> SimRobot<'a> {
                 pitch_rad: 0.0,
             },
             wheel_z: [0.0; 4],
-            wheel_cell_z: [0.0; 4],
+            wheel_cell_z: [f64::NAN; 4],
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0b07),
         };
+        // Wheels that start over unknown ground take the nearest known height.
+        for i in 0..4 {
+            let [x, y] = sim.wheel_position(pose, i);
+            sim.dem.at_world(x, y).ok_or(Failure::OffMap { x, y })?;
+            sim.wheel_z[i] = ground_height(dem, x, y, START_REACH_CELLS)
+                .ok_or(Failure::NoKnownGround { x, y })?;
+        }
         (sim.wheel_z, sim.wheel_cell_z) = sim.wheel_heights(pose)?;
         sim.update_attitude();
         sim.check_attitude()?;
@@ -154,6 +177,8 @@ impl<'a> SimRobot<'a> {
             s.t += h;
             let (wheels, cells) = self.wheel_heights(self.state.pose)?;
             for (i, (&now, &before)) in cells.iter().zip(&self.wheel_cell_z).enumerate() {
+                // NaN on either side (a gap in the map) is no step: a wheel's
+                // first known cell after a gap starts afresh.
                 let step = (now - before).abs();
                 if step > self.clearance_m {
                     let [x, y] = self.wheel_position(self.state.pose, i);
@@ -191,11 +216,9 @@ impl<'a> SimRobot<'a> {
         let c = &self.config;
         let s = &mut self.state;
         s.z = 0.25 * (fl + fr + rl + rr);
+        // REP-103 signs: pitch positive nose down, roll positive left side up.
         s.pitch_rad = (0.5 * (rl + rr) - 0.5 * (fl + fr)).atan2(c.wheelbase_m);
         s.roll_rad = (0.5 * (fl + rl) - 0.5 * (fr + rr)).atan2(c.track_m);
-        // Positive pitch: nose up (front higher); positive roll: right side up.
-        s.pitch_rad = -s.pitch_rad;
-        s.roll_rad = -s.roll_rad;
     }
 
     /// World (x, y) of wheel `i` (FL, FR, RL, RR) at `pose`.
@@ -207,20 +230,18 @@ impl<'a> SimRobot<'a> {
     }
 
     /// Ground under each wheel: bilinear height, and the height of its cell
-    /// (a step between cells shows whole there). Unknown cells (NaN, gaps
-    /// in a LiDAR map) are bridged: the known corners are interpolated, and
-    /// a wheel over a cell of unknown height keeps the height it had.
+    /// (a step between cells shows whole there; NaN where unknown). Gaps in
+    /// a LiDAR map are bridged: the known corners are interpolated, and a
+    /// wheel over unknown ground keeps the height it had.
     fn wheel_heights(&self, pose: Pose) -> Result<([f64; 4], [f64; 4]), Failure> {
         let (mut z, mut cell_z) = (self.wheel_z, self.wheel_cell_z);
         for i in 0..4 {
             let [x, y] = self.wheel_position(pose, i);
             let cell = self.dem.at_world(x, y).ok_or(Failure::OffMap { x, y })?;
-            if let Some(h) = bilinear(self.dem, x, y) {
+            if let Some(h) = ground_height(self.dem, x, y, GAP_REACH_CELLS) {
                 z[i] = h;
             }
-            if cell.is_finite() {
-                cell_z[i] = *cell;
-            }
+            cell_z[i] = *cell;
         }
         Ok((z, cell_z))
     }
@@ -255,6 +276,40 @@ pub fn bilinear(dem: &Grid<f64>, x: f64, y: f64) -> Option<f64> {
         }
     }
     (weight > 1e-12).then(|| sum / weight)
+}
+
+/// How far (cells) a wheel over unknown ground looks for known heights.
+const GAP_REACH_CELLS: isize = 5;
+/// The same when the robot is placed at the start.
+const START_REACH_CELLS: isize = 20;
+
+/// Ground height at (x, y): bilinear where the cells are known; over a gap,
+/// the inverse-square-distance mean of the known cells within `reach`
+/// cells (across a gap this interpolates between its sides); `None` off the
+/// map or with no known cell in reach.
+fn ground_height(dem: &Grid<f64>, x: f64, y: f64, reach: isize) -> Option<f64> {
+    if let Some(z) = bilinear(dem, x, y) {
+        return Some(z);
+    }
+    let g = dem.geometry();
+    let cell = g.cell_of(x, y)?;
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for dr in -reach..=reach {
+        for dc in -reach..=reach {
+            let (r, c) = (cell.row as isize + dr, cell.col as isize + dc);
+            if r < 0 || c < 0 || r >= g.rows() as isize || c >= g.cols() as isize {
+                continue;
+            }
+            let z = dem.data()[r as usize * g.cols() + c as usize];
+            if z.is_finite() {
+                let [cx, cy] = g.cell_center(crate::terrain::Cell::new(r as usize, c as usize));
+                let w = 1.0 / ((cx - x).powi(2) + (cy - y).powi(2)).max(1e-12);
+                sum += w * z;
+                weight += w;
+            }
+        }
+    }
+    (weight > 0.0).then(|| sum / weight)
 }
 
 /// A standard normal draw (Box–Muller).
