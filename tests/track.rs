@@ -6,7 +6,7 @@
 use std::f64::consts::PI;
 
 use ridgeline::config::Config;
-use ridgeline::control::tracker::{RunFailure, track};
+use ridgeline::control::tracker::{Run, RunFailure, track};
 use ridgeline::plan::motion::Piece;
 use ridgeline::plan::{PathPose, Pose, path_of_pieces, reeds_shepp};
 use ridgeline::sim::robot::Failure;
@@ -15,6 +15,11 @@ use ridgeline_hal::MonotonicClock;
 
 fn flat() -> Grid<f64> {
     Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.0)
+}
+
+/// The run of `path` on `dem` with seed 1 and no cost slowdown.
+fn drive(dem: &Grid<f64>, path: &[PathPose], config: &Config) -> Run {
+    track(dem, path, |_, _| 0.0, config, 1, &MonotonicClock::new()).unwrap()
 }
 
 /// Poses every 0.1 m along pieces from `start`.
@@ -113,7 +118,7 @@ fn a_step_taller_than_the_clearance_is_a_strike() {
         }
     }
     let path = path_of(Pose::new(5.0, 10.0, 0.0), &[Piece::arc(0.0, 10.0)]);
-    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    let run = drive(&dem, &path, &config);
     assert!(!run.reached);
     match run.failure {
         Some(RunFailure::Robot(Failure::Strike { x, step_m, .. })) => {
@@ -138,7 +143,7 @@ fn a_slope_beyond_the_limit_tips_the_robot_over() {
         }
     }
     let path = path_of(Pose::new(5.0, 10.0, 0.0), &[Piece::arc(0.0, 12.0)]);
-    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    let run = drive(&dem, &path, &config);
     match run.failure {
         Some(RunFailure::Robot(Failure::TipOver { x, pitch_rad, .. })) => {
             assert!(
@@ -190,15 +195,7 @@ fn turns_in_place_are_timed_stopped_at_and_tracked() {
             dir: 1,
         },
     ];
-    let run = track(
-        &flat(),
-        &path,
-        |_, _| 0.0,
-        &config,
-        1,
-        &MonotonicClock::new(),
-    )
-    .unwrap();
+    let run = drive(&flat(), &path, &config);
     assert!(run.reached, "{:?}", run.failure);
     let last = run.samples.last().unwrap();
     assert!(
@@ -222,15 +219,7 @@ fn turns_in_place_are_timed_stopped_at_and_tracked() {
         &[Piece::arc(0.0, 3.0)],
     );
     path.extend_from_slice(&rest[1..]);
-    let run = track(
-        &flat(),
-        &path,
-        |_, _| 0.0,
-        &config,
-        1,
-        &MonotonicClock::new(),
-    )
-    .unwrap();
+    let run = drive(&flat(), &path, &config);
     let (rms, max) = run.cross_track_m();
     assert!(
         run.reached && rms <= 0.05 && max <= 0.15,
@@ -250,7 +239,7 @@ fn coarse_maps_gaps_and_unknown_starts_are_no_strike_or_tip_over() {
         Grid::from_vec(g, (0..1600).map(|i| (i % 40) as f64 * 0.5 * rise).collect()).unwrap();
     let path = path_of(Pose::new(3.0, 10.0, 0.0), &[Piece::arc(0.0, 8.0)]);
     config.tracker.cruise_speed_m_s = 0.5;
-    let run = track(&ramp, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    let run = drive(&ramp, &path, &config);
     assert!(run.reached, "{:?}", run.failure);
     // 0.1 m cells, a 20° ramp with a strip of unknown cells across the path.
     let rise = 20f64.to_radians().tan();
@@ -265,7 +254,7 @@ fn coarse_maps_gaps_and_unknown_starts_are_no_strike_or_tip_over() {
         }
     }
     let path = path_of(Pose::new(6.0, 10.0, 0.0), &[Piece::arc(0.0, 8.0)]);
-    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    let run = drive(&dem, &path, &config);
     assert!(run.reached, "{:?}", run.failure);
     // A plateau 5 m up with unknown ground under the start.
     let mut dem = Grid::filled(*flat().geometry(), 5.0);
@@ -275,7 +264,7 @@ fn coarse_maps_gaps_and_unknown_starts_are_no_strike_or_tip_over() {
         }
     }
     let path = path_of(Pose::new(5.0, 10.0, 0.0), &[Piece::arc(0.0, 5.0)]);
-    let run = track(&dem, &path, |_, _| 0.0, &config, 1, &MonotonicClock::new()).unwrap();
+    let run = drive(&dem, &path, &config);
     assert!(run.reached, "{:?}", run.failure);
 }
 
@@ -310,15 +299,7 @@ fn bad_paths_are_errors_not_panics() {
     // Poses a metre apart, whatever planner.path_step_m says.
     config.planner.path_step_m = 1.0;
     let sparse = path_of_pieces(Pose::new(3.0, 10.0, 0.0), &[Piece::arc(0.0, 10.0)], 1.0);
-    let run = track(
-        &flat(),
-        &sparse,
-        |_, _| 0.0,
-        &config,
-        1,
-        &MonotonicClock::new(),
-    )
-    .unwrap();
+    let run = drive(&flat(), &sparse, &config);
     assert!(run.reached, "{:?}", run.failure);
     let one = [PathPose {
         x: 10.0,
