@@ -38,6 +38,33 @@ pub fn csr(
     Ok((tl > 0.0).then(|| sum / tl))
 }
 
+/// MHD, eq. 19: the modified Hausdorff distance from trajectory `a` to
+/// trajectory `b`, (1/|a|) Σ_{s∈a} min_{s'∈b} d(s, s'), over the cells each
+/// passes (their centres, metres). Directed: how far, on average, the first
+/// strays from the second. `None` if either passes no cell.
+pub fn mhd(
+    a: impl IntoIterator<Item = [f64; 2]>,
+    b: impl IntoIterator<Item = [f64; 2]>,
+    geometry: &GridGeometry,
+) -> Result<Option<f64>, TrajectoryError> {
+    let (a, b) = (cells_crossed(a, geometry)?, cells_crossed(b, geometry)?);
+    if a.is_empty() || b.is_empty() {
+        return Ok(None);
+    }
+    let centres_b: Vec<[f64; 2]> = b.iter().map(|&c| geometry.cell_center(c)).collect();
+    let sum: f64 = a
+        .iter()
+        .map(|&c| {
+            let [x, y] = geometry.cell_center(c);
+            centres_b
+                .iter()
+                .map(|q| (q[0] - x).hypot(q[1] - y))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum();
+    Ok(Some(sum / a.len() as f64))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -55,5 +82,22 @@ mod tests {
         assert!((v - 9.0 * 0.25 / 0.9).abs() < 1e-12, "{v}");
         assert_eq!(csr([[0.05, 0.05]], &slope, &rough).unwrap(), None);
         assert!(csr([[0.05, 0.05], [5.0, 0.0]], &slope, &rough).is_err());
+    }
+
+    #[test]
+    fn mhd_of_parallel_lines_is_their_distance_and_directed() {
+        let g = GridGeometry::new(20, 20, 0.1, [0.0, 0.0]).unwrap();
+        let a = [[0.05, 0.55], [1.95, 0.55]];
+        let b = [[0.05, 0.25], [1.95, 0.25]];
+        assert!((mhd(a, b, &g).unwrap().unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(mhd(a, a, &g).unwrap(), Some(0.0));
+        // A short stub near the start of a long line is close to it, not the reverse.
+        let stub = [[0.05, 0.35], [0.35, 0.35]];
+        let to_line = mhd(stub, b, &g).unwrap().unwrap();
+        let from_line = mhd(b, stub, &g).unwrap().unwrap();
+        assert!(
+            (to_line - 0.1).abs() < 1e-12 && from_line > 0.5,
+            "{to_line} {from_line}"
+        );
     }
 }

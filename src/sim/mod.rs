@@ -7,3 +7,4 @@ mod noise;
 pub mod risk;
 pub mod robot;
 pub mod scenario;
+pub mod trial;
