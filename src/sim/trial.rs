@@ -144,7 +144,8 @@ mod tests {
         let mut planner = Planner::new(*cost.geometry(), &config).unwrap();
         let [sx, sy] = s.start.center_m;
         let [gx, gy] = s.goal.center_m;
-        let (start, goal) = (Pose::new(sx, sy, 1.5708), Pose::new(gx, gy, 1.5708));
+        let north = std::f64::consts::FRAC_PI_2;
+        let (start, goal) = (Pose::new(sx, sy, north), Pose::new(gx, gy, north));
         let clock = MonotonicClock::new();
         let good = run_trial(
             &mut planner,
