@@ -5,6 +5,7 @@
 //! Hybrid A* → MPC → wheel commands. See DESIGN.md for the method's equations;
 //! every equation lives in one function whose doc comment cites it.
 
+pub mod baselines;
 pub mod commands;
 pub mod config;
 pub mod control;
