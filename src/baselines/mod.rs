@@ -3,6 +3,7 @@
 //! maximum margin planning (MPL, Ratliff, Bagnell & Zinkevich 2006) here;
 //! maximum-entropy IOC (Ziebart et al. 2008) follows with the evaluation.
 
+pub mod ioc;
 pub mod mpl;
 
 use crate::terrain::features::{FeatureBins, FeatureMaps};

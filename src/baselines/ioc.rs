@@ -1,0 +1,339 @@
+//! Maximum-entropy inverse optimal control (Ziebart et al. 2008) on the cell
+//! grid itself: every cell a state, the 8 neighbour moves its actions,
+//! goal-conditioned per demonstration, with a linear reward over each cell's
+//! continuous features: a move of length l into cell s earns
+//! −(l / resolution)·wᵀφ(s) nats. The weights are kept a positive cost
+//! (w ≥ 0, bias ≥ a floor above ln 8 per cell), which keeps every
+//! partition function finite on the loopy grid: from any cell the eight
+//! moves together carry less than the mass they receive.
+//!
+//! Per demonstration and iteration: the soft value V(s) = log Σ_a
+//! exp(−l_a c(s'_a) + V(s'_a)), V(goal) = 0, by Gauss-Seidel sweeps started
+//! from the hard (Dijkstra) value, which bounds it from below; the policy
+//! π(a|s) = exp(−l_a c(s'_a) + V(s'_a) − V(s)); the expected visitation from
+//! the demonstration's start by sweeps in order of increasing V (most moves
+//! climb V toward the goal, so a sweep carries most of the mass); the
+//! expected feature counts. The log-likelihood's gradient is
+//! E[F] − F(demo); w climbs it with a 1/√t step, projected.
+
+use super::{N_FEATURES, path_feature_counts};
+use crate::terrain::search::Dijkstra;
+use crate::terrain::{Cell, Grid, MOVES};
+
+/// Settings of IOC training.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IocSettings {
+    pub learning_rate: f64,
+    /// λ of the L2 regulariser.
+    pub l2: f64,
+    /// Lowest bias weight (cost per metre of flat, smooth ground).
+    pub min_bias: f64,
+    pub max_iterations: usize,
+    /// Stop when the largest |Δw| of an iteration is below this.
+    pub convergence: f64,
+    /// Soft value sweeps stop when no V changes by more than this, or at the cap.
+    pub value_tolerance: f64,
+    pub max_value_sweeps: usize,
+    /// Visitation sweeps stop when less than this much mass is still moving, or at the cap.
+    pub mass_tolerance: f64,
+    pub max_visit_sweeps: usize,
+}
+
+impl Default for IocSettings {
+    fn default() -> Self {
+        Self {
+            learning_rate: 1.0,
+            l2: 0.01,
+            min_bias: 2.5,
+            max_iterations: 200,
+            convergence: 1e-4,
+            value_tolerance: 1e-6,
+            max_value_sweeps: 200,
+            mass_tolerance: 1e-6,
+            max_visit_sweeps: 200,
+        }
+    }
+}
+
+/// What training did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IocTraining {
+    pub w: [f64; N_FEATURES],
+    pub iterations: usize,
+    pub converged: bool,
+    /// log10 of the largest |Δw| per iteration.
+    pub trace_log10_max_step: Vec<f64>,
+    /// Mean negative log-likelihood of the demonstrations per iteration.
+    pub nll: Vec<f64>,
+}
+
+/// Reused buffers of one demonstration's passes.
+struct Work {
+    dijkstra: Dijkstra,
+    rate: Grid<f64>,
+    to_go: Grid<f64>,
+    v: Vec<f64>,
+    order: Vec<u32>,
+    /// π of the 8 moves of every cell (0 off the grid or at the goal).
+    policy: Vec<[f64; 8]>,
+    visits: Vec<f64>,
+    incoming: Vec<f64>,
+}
+
+/// Learn w from demonstrations given as 8-connected cell paths (start first,
+/// goal last) over the feature grid `phi`.
+pub fn train(
+    phi: &Grid<[f64; N_FEATURES]>,
+    demos: &[Vec<Cell>],
+    settings: &IocSettings,
+) -> IocTraining {
+    let g = *phi.geometry();
+    let demos: Vec<&Vec<Cell>> = demos.iter().filter(|d| d.len() >= 2).collect();
+    let mut w = [0.0; N_FEATURES];
+    w[0] = settings.min_bias.max(3.0);
+    let mut training = IocTraining {
+        w,
+        iterations: 0,
+        converged: false,
+        trace_log10_max_step: Vec::new(),
+        nll: Vec::new(),
+    };
+    if demos.is_empty() {
+        return training;
+    }
+    let res = g.resolution_m();
+    let mean_length = demos.iter().map(|d| d.len() as f64 * res).sum::<f64>() / demos.len() as f64;
+    let n = g.len();
+    let mut work = Work {
+        dijkstra: Dijkstra::new(),
+        rate: Grid::filled(g, 0.0),
+        to_go: Grid::filled(g, 0.0),
+        v: vec![0.0; n],
+        order: (0..n as u32).collect(),
+        policy: vec![[0.0; 8]; n],
+        visits: vec![0.0; n],
+        incoming: vec![0.0; n],
+    };
+    for t in 1..=settings.max_iterations {
+        for (r, p) in work.rate.data_mut().iter_mut().zip(phi.data()) {
+            *r = dot(&w, p) / res;
+        }
+        let mut gradient = [0.0; N_FEATURES];
+        let mut nll = 0.0;
+        for demo in &demos {
+            let expected =
+                expected_counts(demo[0], *demo.last().unwrap(), phi, settings, &mut work);
+            let f_demo = path_feature_counts(demo, phi);
+            // −log P(demo) = cost(demo) + V(start).
+            nll += dot(&w, &f_demo) / res + work.v[g.index(demo[0]).unwrap()];
+            for k in 0..N_FEATURES {
+                gradient[k] += (expected[k] - f_demo[k]) / (res * mean_length);
+            }
+        }
+        let count = demos.len() as f64;
+        let step = settings.learning_rate / (t as f64).sqrt();
+        let mut max_step: f64 = 0.0;
+        for k in 0..N_FEATURES {
+            let floor = if k == 0 { settings.min_bias } else { 0.0 };
+            // Descend the negative log-likelihood: its gradient is F(demo) − E[F].
+            let next = (w[k] - step * (settings.l2 * w[k] - gradient[k] / count)).max(floor);
+            max_step = max_step.max((next - w[k]).abs());
+            w[k] = next;
+        }
+        training.iterations = t;
+        training
+            .trace_log10_max_step
+            .push(max_step.max(1e-300).log10());
+        training.nll.push(nll / count);
+        if max_step < settings.convergence {
+            training.converged = true;
+            break;
+        }
+    }
+    training.w = w;
+    training
+}
+
+fn dot(a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Expected feature counts of the maximum-entropy path distribution from
+/// `start` to `goal` under the costs in `work.rate`; leaves V in `work.v`.
+fn expected_counts(
+    start: Cell,
+    goal: Cell,
+    phi: &Grid<[f64; N_FEATURES]>,
+    settings: &IocSettings,
+    work: &mut Work,
+) -> [f64; N_FEATURES] {
+    let g = *phi.geometry();
+    let (rows, cols) = (g.rows() as isize, g.cols() as isize);
+    let res = g.resolution_m();
+    let lengths = MOVES.map(|(dr, dc)| {
+        if dr != 0 && dc != 0 {
+            res * std::f64::consts::SQRT_2
+        } else {
+            res
+        }
+    });
+    let gi = g.index(goal).expect("goal on the grid");
+    let si = g.index(start).expect("start on the grid");
+    // Hard values first: a lower bound of the soft ones.
+    work.dijkstra
+        .cost_to_go_rates(goal, &work.rate, &mut work.to_go);
+    for (v, c) in work.v.iter_mut().zip(work.to_go.data()) {
+        *v = -c;
+    }
+    let neighbour = |i: usize, k: usize| -> Option<usize> {
+        let (r, c) = (
+            (i / cols as usize) as isize + MOVES[k].0,
+            (i % cols as usize) as isize + MOVES[k].1,
+        );
+        (r >= 0 && c >= 0 && r < rows && c < cols).then(|| r as usize * cols as usize + c as usize)
+    };
+    let rate = work.rate.data();
+    for sweep in 0..settings.max_value_sweeps {
+        let mut change: f64 = 0.0;
+        let forward = sweep % 2 == 0;
+        for step in 0..g.len() {
+            let i = if forward { step } else { g.len() - 1 - step };
+            if i == gi || !work.v[i].is_finite() {
+                continue;
+            }
+            let mut terms = [f64::NEG_INFINITY; 8];
+            let mut top = f64::NEG_INFINITY;
+            for k in 0..8 {
+                if let Some(j) = neighbour(i, k) {
+                    let q = -lengths[k] * rate[j] + work.v[j];
+                    terms[k] = q;
+                    top = top.max(q);
+                }
+            }
+            if !top.is_finite() {
+                continue;
+            }
+            let v = top + terms.iter().map(|q| (q - top).exp()).sum::<f64>().ln();
+            change = change.max((v - work.v[i]).abs());
+            work.v[i] = v;
+        }
+        if change < settings.value_tolerance {
+            break;
+        }
+    }
+    // The policy, and the visitation by sweeps in order of increasing V.
+    for i in 0..g.len() {
+        let mut p = [0.0; 8];
+        if i != gi && work.v[i].is_finite() {
+            for (k, pk) in p.iter_mut().enumerate() {
+                if let Some(j) = neighbour(i, k) {
+                    *pk = (-lengths[k] * rate[j] + work.v[j] - work.v[i]).exp();
+                }
+            }
+        }
+        work.policy[i] = p;
+    }
+    let v = &work.v;
+    work.order
+        .sort_unstable_by(|&a, &b| v[a as usize].total_cmp(&v[b as usize]));
+    work.visits.fill(0.0);
+    work.incoming.fill(0.0);
+    work.incoming[si] = 1.0;
+    let mut expected = [0.0; N_FEATURES];
+    for _ in 0..settings.max_visit_sweeps {
+        let mut moving = 0.0;
+        for &i in &work.order {
+            let i = i as usize;
+            let mass = std::mem::take(&mut work.incoming[i]);
+            if mass == 0.0 {
+                continue;
+            }
+            work.visits[i] += mass;
+            if i == gi {
+                continue; // absorbed
+            }
+            for k in 0..8 {
+                let p = work.policy[i][k];
+                if p > 0.0 {
+                    let j = neighbour(i, k).expect("a move with probability stays on the grid");
+                    let flow = mass * p;
+                    work.incoming[j] += flow;
+                    for (e, f) in expected.iter_mut().zip(&phi.data()[j]) {
+                        *e += flow * lengths[k] * f;
+                    }
+                }
+            }
+            moving += mass;
+        }
+        let pending: f64 = work.incoming.iter().sum();
+        if pending < settings.mass_tolerance || moving == 0.0 {
+            break;
+        }
+    }
+    expected
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::cell_features;
+    use super::*;
+    use crate::terrain::GridGeometry;
+    use crate::terrain::features::FeatureBins;
+
+    #[test]
+    fn demonstrations_around_a_rough_patch_teach_that_roughness_costs() {
+        // 50 × 50 at 0.1 m; a rough square in the middle; demonstrations go
+        // round it, from the west edge to the east edge.
+        let g = GridGeometry::new(50, 50, 0.1, [0.0, 0.0]).unwrap();
+        let bins = FeatureBins {
+            bins: 10,
+            slope_scale_rad: 1.0,
+            roughness_scale: 1.0,
+        };
+        let rough = |c: Cell| (15..35).contains(&c.row) && (15..35).contains(&c.col);
+        let phi = Grid::from_vec(
+            g,
+            (0..g.len())
+                .map(|i| {
+                    let c = g.cell_at(i);
+                    cell_features(0.05, if rough(c) { 0.8 } else { 0.02 }, &bins)
+                })
+                .collect(),
+        )
+        .unwrap();
+        let demo = |row: usize| -> Vec<Cell> {
+            let mut cells: Vec<Cell> = (0..=10).map(|c| Cell::new(25, c)).collect();
+            let mut r = 25;
+            while r != row {
+                r = if row > r { r + 1 } else { r - 1 };
+                cells.push(Cell::new(r, 10));
+            }
+            cells.extend((11..40).map(|c| Cell::new(row, c)));
+            while r != 25 {
+                r = if r > 25 { r - 1 } else { r + 1 };
+                cells.push(Cell::new(r, 39));
+            }
+            cells.extend((40..50).map(|c| Cell::new(25, c)));
+            cells
+        };
+        let demos = vec![demo(40), demo(10), demo(42), demo(8)];
+        let settings = IocSettings {
+            max_iterations: 25,
+            ..IocSettings::default()
+        };
+        let t = train(&phi, &demos, &settings);
+        assert!(
+            t.nll.last().unwrap() < &t.nll[0],
+            "likelihood improves: {:?}",
+            t.nll
+        );
+        let cost = |c: Cell| dot(&t.w, &phi[c]);
+        assert!(
+            cost(Cell::new(25, 25)) > 2.0 * cost(Cell::new(5, 5)),
+            "rough {} vs smooth {}: w {:?}",
+            cost(Cell::new(25, 25)),
+            cost(Cell::new(5, 5)),
+            t.w
+        );
+    }
+}
