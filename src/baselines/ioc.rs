@@ -252,14 +252,14 @@ fn expected_counts(
             if i == gi {
                 continue; // absorbed
             }
-            for k in 0..8 {
-                let p = work.policy[i][k];
+            let policy = work.policy[i];
+            for (k, (&p, &l)) in policy.iter().zip(&lengths).enumerate() {
                 if p > 0.0 {
                     let j = neighbour(i, k).expect("a move with probability stays on the grid");
                     let flow = mass * p;
                     work.incoming[j] += flow;
                     for (e, f) in expected.iter_mut().zip(&phi.data()[j]) {
-                        *e += flow * lengths[k] * f;
+                        *e += flow * l * f;
                     }
                 }
             }
