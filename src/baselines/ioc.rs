@@ -18,7 +18,7 @@
 //! expected feature counts. The log-likelihood's gradient is
 //! E[F] − F(demo); w climbs it with a 1/√t step, projected.
 
-use super::{N_FEATURES, path_feature_counts};
+use super::{N_FEATURES, dot, mean_length_m, path_feature_counts, projected_step};
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, MOVES};
 
@@ -104,7 +104,7 @@ pub fn train(
         return training;
     }
     let res = g.resolution_m();
-    let mean_length = demos.iter().map(|d| d.len() as f64 * res).sum::<f64>() / demos.len() as f64;
+    let mean_length = mean_length_m(&demos, res);
     let n = g.len();
     let mut work = Work {
         dijkstra: Dijkstra::new(),
@@ -133,15 +133,16 @@ pub fn train(
             }
         }
         let count = demos.len() as f64;
-        let step = settings.learning_rate / (t as f64).sqrt();
-        let mut max_step: f64 = 0.0;
-        for k in 0..N_FEATURES {
-            let floor = if k == 0 { settings.min_bias } else { 0.0 };
-            // Descend the negative log-likelihood: its gradient is F(demo) − E[F].
-            let next = (w[k] - step * (settings.l2 * w[k] - gradient[k] / count)).max(floor);
-            max_step = max_step.max((next - w[k]).abs());
-            w[k] = next;
-        }
+        // Descend the negative log-likelihood: its gradient is F(demo) − E[F].
+        let descent = gradient.map(|g| -g / count);
+        let max_step = projected_step(
+            &mut w,
+            &descent,
+            t,
+            settings.learning_rate,
+            settings.l2,
+            settings.min_bias,
+        );
         training.iterations = t;
         training
             .trace_log10_max_step
@@ -154,10 +155,6 @@ pub fn train(
     }
     training.w = w;
     training
-}
-
-fn dot(a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Expected feature counts of the maximum-entropy path distribution from

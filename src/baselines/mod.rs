@@ -56,3 +56,40 @@ pub fn path_feature_counts(cells: &[Cell], phi: &Grid<[f64; N_FEATURES]>) -> [f6
     }
     f
 }
+
+/// wᵀφ.
+pub(crate) fn dot(a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Mean length of the demonstrations' cell paths (m).
+pub(crate) fn mean_length_m(demos: &[&Vec<Cell>], resolution_m: f64) -> f64 {
+    demos
+        .iter()
+        .map(|d| d.len() as f64 * resolution_m)
+        .sum::<f64>()
+        / demos.len() as f64
+}
+
+/// One projected (sub)gradient step of both baselines at iteration `t`:
+/// w ← max(floor, w − (η/√t)·(λw + gradient)), the floor `min_bias` for the
+/// bias and 0 for the rest, so every cost stays positive. Returns the
+/// largest |Δw|.
+pub(crate) fn projected_step(
+    w: &mut [f64; N_FEATURES],
+    gradient: &[f64; N_FEATURES],
+    t: usize,
+    learning_rate: f64,
+    l2: f64,
+    min_bias: f64,
+) -> f64 {
+    let step = learning_rate / (t as f64).sqrt();
+    let mut max_step: f64 = 0.0;
+    for k in 0..N_FEATURES {
+        let floor = if k == 0 { min_bias } else { 0.0 };
+        let next = (w[k] - step * (l2 * w[k] + gradient[k])).max(floor);
+        max_step = max_step.max((next - w[k]).abs());
+        w[k] = next;
+    }
+    max_step
+}

@@ -13,7 +13,7 @@
 //! floor). Training stops when no weight moves by more than `convergence`,
 //! or at the cap.
 
-use super::{N_FEATURES, path_feature_counts};
+use super::{N_FEATURES, dot, mean_length_m, path_feature_counts, projected_step};
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, MOVES};
 
@@ -80,7 +80,7 @@ pub fn train(
         return training;
     }
     let res = g.resolution_m();
-    let mean_length = demos.iter().map(|d| d.len() as f64 * res).sum::<f64>() / demos.len() as f64;
+    let mean_length = mean_length_m(&demos, res);
     let mut dijkstra = Dijkstra::new();
     let mut rate = Grid::filled(g, 0.0);
     let mut to_go = Grid::filled(g, 0.0);
@@ -117,14 +117,15 @@ pub fn train(
             }
         }
         let n = demos.len() as f64;
-        let step = settings.learning_rate / (t as f64).sqrt();
-        let mut max_step: f64 = 0.0;
-        for k in 0..N_FEATURES {
-            let floor = if k == 0 { settings.min_bias } else { 0.0 };
-            let next = (w[k] - step * (settings.l2 * w[k] + gradient[k] / n)).max(floor);
-            max_step = max_step.max((next - w[k]).abs());
-            w[k] = next;
-        }
+        let descent = gradient.map(|g| g / n);
+        let max_step = projected_step(
+            &mut w,
+            &descent,
+            t,
+            settings.learning_rate,
+            settings.l2,
+            settings.min_bias,
+        );
         training.iterations = t;
         training
             .trace_log10_max_step
@@ -137,10 +138,6 @@ pub fn train(
     }
     training.w = w;
     training
-}
-
-fn dot(a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// The best path from `start` to `goal` by descending the cost-to-go
