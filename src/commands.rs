@@ -484,11 +484,7 @@ pub fn track(
     }
     if let Some(png) = png {
         let planned: Vec<([f64; 2], i8)> = path.iter().map(|p| ([p.x, p.y], p.dir)).collect();
-        let driven: Vec<([f64; 2], i8)> = run
-            .samples
-            .iter()
-            .map(|s| ([s.pose.x, s.pose.y], if s.v < 0.0 { -1 } else { 1 }))
-            .collect();
+        let driven = run.trace();
         let marks = [
             PathMark {
                 label: "planned",
@@ -770,4 +766,98 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// What `ridgeline eval` is asked to do.
+#[derive(Debug, Clone)]
+pub struct EvalRequest {
+    pub scenarios: Vec<ScenarioName>,
+    /// `None`: `eval.trials` (3 with `quick`).
+    pub trials: Option<usize>,
+    /// `None`: `eval.demos` (5 with `quick`).
+    pub demos: Option<usize>,
+    pub seed: u64,
+    pub test_dems: Vec<PathBuf>,
+    /// Fewer trials, a two-point learning curve: a check in under a minute.
+    pub quick: bool,
+    pub out_dir: PathBuf,
+}
+
+/// What `ridgeline eval` produced.
+pub struct EvalSummary {
+    pub evaluation: crate::eval::Evaluation,
+    pub table: String,
+    pub files: Vec<PathBuf>,
+    pub wall_s: f64,
+}
+
+/// `ridgeline eval`: the paper's comparison into `out_dir` (table.md,
+/// results.json, fig6.png, fig7.png, scenario_X.png).
+pub fn eval(
+    request: &EvalRequest,
+    config: &Config,
+    progress: crate::eval::Progress<'_>,
+) -> Result<EvalSummary> {
+    use crate::eval::{EvalSettings, evaluate, report};
+    let started = Instant::now();
+    let e = &config.eval;
+    let settings = EvalSettings {
+        seed: request.seed,
+        scenarios: request.scenarios.clone(),
+        trials: request.trials.unwrap_or(if request.quick { 3 } else { e.trials }),
+        demos: request.demos.unwrap_or(if request.quick { 5 } else { e.demos }),
+        curve_demos: if request.quick {
+            vec![1, 5]
+        } else {
+            e.curve_demos.clone()
+        },
+        curve_trials: if request.quick { 2 } else { e.curve_trials },
+        test_dems: request
+            .test_dems
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect(),
+    };
+    if settings.trials == 0 || settings.demos == 0 {
+        bail!("--trials and --demos must be at least 1");
+    }
+    let mut dems = Vec::new();
+    for path in &request.test_dems {
+        let dem = load_dem(path, GeometryOverride::default())
+            .with_context(|| format!("--test-dem {}", path.display()))?;
+        let name = path
+            .file_stem()
+            .map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into_owned());
+        dems.push((name, dem));
+    }
+    create_dir(&request.out_dir)?;
+    let clock = ridgeline_hal::MonotonicClock::new();
+    let evaluation = evaluate(&settings, dems, config, &clock, progress)?;
+    let dir = &request.out_dir;
+    let mut files = Vec::new();
+    let table = report::table_md(&evaluation);
+    let table_path = dir.join("table.md");
+    std::fs::write(&table_path, &table)
+        .with_context(|| format!("{}: cannot write", table_path.display()))?;
+    files.push(table_path);
+    let json_path = dir.join("results.json");
+    write_json(&json_path, &report::results_json(&evaluation))?;
+    files.push(json_path);
+    let fig6 = dir.join("fig6.png");
+    report::fig6(&fig6, &evaluation)?;
+    files.push(fig6);
+    let fig7 = dir.join("fig7.png");
+    report::fig7(&fig7, &evaluation, config.irl.convergence)?;
+    files.push(fig7);
+    for (i, t) in evaluation.terrains.iter().enumerate() {
+        let png = dir.join(format!("scenario_{}.png", t.name));
+        report::scenario_png(&png, &evaluation, i, config.costmap.c_max)?;
+        files.push(png);
+    }
+    Ok(EvalSummary {
+        evaluation,
+        table,
+        files,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
 }

@@ -379,6 +379,79 @@ config_section! {
     }
 }
 
+config_section! {
+    /// The MPL baseline of the evaluation (maximum margin planning, Ratliff et al. 2006).
+    pub struct MplConfig in "mpl" {
+        /// Subgradient step at the first iteration; it decays as 1/√t.
+        pub learning_rate: f64 = 1.0, valid if |v| *v > 0.0 && *v <= 100.0, "0 < η ≤ 100";
+        /// L2 penalty λ on the weights.
+        pub l2: f64 = 0.01, valid if |v| (0.0..=100.0).contains(v), "0 ≤ λ ≤ 100";
+        /// Fraction of a cell's cost taken off the cells a demonstration does not cross.
+        pub margin: f64 = 0.5, valid if |v| *v > 0.0 && *v < 1.0, "0 < m < 1";
+        /// Lowest bias weight (cost per metre of flat, smooth ground).
+        pub min_bias: f64 = 0.05, valid if |v| *v > 0.0 && *v <= 100.0, "0 < b ≤ 100";
+        /// Converged when the largest |Δw| of an iteration is below this.
+        pub convergence: f64 = 1e-4, valid if |v| *v > 0.0 && *v <= 1e-2, "0 < ε ≤ 0.01";
+        /// Converged also when the objective has improved by less than plateau_tolerance
+        /// (relative) over this many iterations: subgradient steps never vanish.
+        pub plateau_iterations: usize = 20, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// See plateau_iterations.
+        pub plateau_tolerance: f64 = 1e-3, valid if |v| *v > 0.0 && *v <= 0.1, "0 < ε ≤ 0.1";
+        /// Cap on iterations; reaching it is reported.
+        pub max_iterations: usize = 300, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+    }
+}
+
+config_section! {
+    /// The IOC baseline of the evaluation (maximum-entropy IOC on the cell grid, Ziebart et al. 2008).
+    pub struct IocConfig in "ioc" {
+        /// Gradient step at the first iteration; it decays as 1/√t.
+        pub learning_rate: f64 = 1.0, valid if |v| *v > 0.0 && *v <= 100.0, "0 < η ≤ 100";
+        /// L2 penalty λ on the weights.
+        pub l2: f64 = 0.01, valid if |v| (0.0..=100.0).contains(v), "0 ≤ λ ≤ 100";
+        /// Lowest bias weight (nats per cell of flat, smooth ground); above ln 8 so that
+        /// every partition function on the 8-connected grid is finite.
+        pub min_bias: f64 = 2.5, valid if |v| *v > 8f64.ln() && *v <= 100.0, "ln 8 < b ≤ 100";
+        /// Converged when the largest |Δw| of an iteration is below this.
+        pub convergence: f64 = 1e-4, valid if |v| *v > 0.0 && *v <= 1e-2, "0 < ε ≤ 0.01";
+        /// Converged also when the objective has improved by less than plateau_tolerance
+        /// (relative) over this many iterations.
+        pub plateau_iterations: usize = 10, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// See plateau_iterations.
+        pub plateau_tolerance: f64 = 1e-4, valid if |v| *v > 0.0 && *v <= 0.1, "0 < ε ≤ 0.1";
+        /// Cap on iterations; reaching it is reported.
+        pub max_iterations: usize = 200, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// Soft value sweeps stop when no value changes by more than this (nats).
+        pub value_tolerance: f64 = 1e-4, valid if |v| *v > 0.0 && *v <= 1.0, "0 < tol ≤ 1";
+        /// Cap on soft value sweeps per demonstration and iteration.
+        pub max_value_sweeps: usize = 200, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// Visitation sweeps stop when less than this much probability mass still moves.
+        pub mass_tolerance: f64 = 1e-4, valid if |v| *v > 0.0 && *v <= 1.0, "0 < tol ≤ 1";
+        /// Cap on visitation sweeps per demonstration and iteration.
+        pub max_visit_sweeps: usize = 200, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
+        /// Each demonstration's passes cover only the cells whose best path through them
+        /// costs at most this many nats more than the best path (inf: every cell).
+        pub corridor_nats: f64 = 15.0, valid if |v| *v >= 0.0, "0 ≤ m (inf allowed)";
+    }
+}
+
+config_section! {
+    /// `ridgeline eval`: the paper's comparison of the method with the baselines.
+    pub struct EvalConfig in "eval" {
+        /// Trials (start/goal pairs, each with fresh sensor and robot noise) per scenario.
+        pub trials: usize = 30, valid if |n| (1..=10_000).contains(n), "1 ≤ n ≤ 10000";
+        /// Demonstrations on scenario A that every method learns from.
+        pub demos: usize = 20, valid if |n| (1..=1000).contains(n), "1 ≤ n ≤ 1000";
+        /// Numbers of demonstrations of the learning curve (fig6.png).
+        pub curve_demos: Vec<usize> = vec![1, 5, 10, 15, 20, 25, 30],
+            valid if |v| !v.is_empty() && v.iter().all(|n| (1..=1000).contains(n)), "1 to 1000 each, at least one";
+        /// Trials per point of the learning curve.
+        pub curve_trials: usize = 10, valid if |n| (1..=10_000).contains(n), "1 ≤ n ≤ 10000";
+        /// Start and goal of a user DEM's trials are at least this far apart (m).
+        pub test_dem_min_distance_m: f64 = 8.0, valid if |v| *v > 0.0 && *v <= 1e4, "0 < d ≤ 1e4";
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -394,6 +467,9 @@ pub struct Config {
     pub ground_truth: GroundTruthConfig,
     pub demonstrator: DemonstratorConfig,
     pub scenario: ScenarioConfig,
+    pub mpl: MplConfig,
+    pub ioc: IocConfig,
+    pub eval: EvalConfig,
 }
 
 impl Config {
@@ -433,7 +509,10 @@ impl Config {
         self.irl.validate(path)?;
         self.ground_truth.validate(path)?;
         self.demonstrator.validate(path)?;
-        self.scenario.validate(path)
+        self.scenario.validate(path)?;
+        self.mpl.validate(path)?;
+        self.ioc.validate(path)?;
+        self.eval.validate(path)
     }
 
     /// The documented default configuration file.
@@ -455,6 +534,9 @@ impl Config {
         d.ground_truth.write_documented(&mut out);
         d.demonstrator.write_documented(&mut out);
         d.scenario.write_documented(&mut out);
+        d.mpl.write_documented(&mut out);
+        d.ioc.write_documented(&mut out);
+        d.eval.write_documented(&mut out);
         out
     }
 

@@ -209,6 +209,20 @@ impl<'a> CostModel<'a> {
         }
     }
 
+    /// The cost of every cell with R⁻¹ given by `factor(slope, roughness)`
+    /// instead of the reward's table (the evaluation's baselines, whose
+    /// learned cost is a function of the continuous features); the same
+    /// rule of a cell's cost otherwise.
+    pub fn cost_map_with(
+        &self,
+        features: &FeatureMaps,
+        factor: impl Fn(f64, f64) -> f64,
+    ) -> Grid<f64> {
+        let mut out = Grid::filled(*features.slope_rad.geometry(), 0.0);
+        self.fill(features, &mut out, factor);
+        out
+    }
+
     pub fn cost_map(&self, features: &FeatureMaps) -> Grid<f64> {
         let mut out = Grid::filled(*features.slope_rad.geometry(), 0.0);
         self.cost_map_into(features, &mut out);

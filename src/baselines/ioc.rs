@@ -18,62 +18,19 @@
 //! expected feature counts. The log-likelihood's gradient is
 //! E[F] − F(demo); w climbs it with a 1/√t step, projected.
 
-use super::{N_FEATURES, dot, mean_length_m, path_feature_counts, projected_step};
+use super::{
+    N_FEATURES, Training, dot, l2_penalty, mean_length_m, path_feature_counts, projected_step,
+};
+use crate::config::IocConfig;
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, MOVES};
-
-/// Settings of IOC training.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct IocSettings {
-    pub learning_rate: f64,
-    /// λ of the L2 regulariser.
-    pub l2: f64,
-    /// Lowest bias weight (cost per metre of flat, smooth ground).
-    pub min_bias: f64,
-    pub max_iterations: usize,
-    /// Stop when the largest |Δw| of an iteration is below this.
-    pub convergence: f64,
-    /// Soft value sweeps stop when no V changes by more than this, or at the cap.
-    pub value_tolerance: f64,
-    pub max_value_sweeps: usize,
-    /// Visitation sweeps stop when less than this much mass is still moving, or at the cap.
-    pub mass_tolerance: f64,
-    pub max_visit_sweeps: usize,
-}
-
-impl Default for IocSettings {
-    fn default() -> Self {
-        Self {
-            learning_rate: 1.0,
-            l2: 0.01,
-            min_bias: 2.5,
-            max_iterations: 200,
-            convergence: 1e-4,
-            value_tolerance: 1e-4,
-            max_value_sweeps: 200,
-            mass_tolerance: 1e-4,
-            max_visit_sweeps: 200,
-        }
-    }
-}
-
-/// What training did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct IocTraining {
-    pub w: [f64; N_FEATURES],
-    pub iterations: usize,
-    pub converged: bool,
-    /// log10 of the largest |Δw| per iteration.
-    pub trace_log10_max_step: Vec<f64>,
-    /// Mean negative log-likelihood of the demonstrations per iteration.
-    pub nll: Vec<f64>,
-}
 
 /// Reused buffers of one demonstration's passes.
 struct Work {
     dijkstra: Dijkstra,
     rate: Grid<f64>,
     to_go: Grid<f64>,
+    from_start: Grid<f64>,
     v: Vec<f64>,
     order: Vec<u32>,
     /// π of the 8 moves of every cell (0 off the grid or at the goal).
@@ -87,19 +44,13 @@ struct Work {
 pub fn train(
     phi: &Grid<[f64; N_FEATURES]>,
     demos: &[Vec<Cell>],
-    settings: &IocSettings,
-) -> IocTraining {
+    settings: &IocConfig,
+) -> Training {
     let g = *phi.geometry();
     let demos: Vec<&Vec<Cell>> = demos.iter().filter(|d| d.len() >= 2).collect();
     let mut w = [0.0; N_FEATURES];
     w[0] = settings.min_bias.max(3.0);
-    let mut training = IocTraining {
-        w,
-        iterations: 0,
-        converged: false,
-        trace_log10_max_step: Vec::new(),
-        nll: Vec::new(),
-    };
+    let mut training = Training::start(w);
     if demos.is_empty() {
         return training;
     }
@@ -110,8 +61,9 @@ pub fn train(
         dijkstra: Dijkstra::new(),
         rate: Grid::filled(g, 0.0),
         to_go: Grid::filled(g, 0.0),
+        from_start: Grid::filled(g, 0.0),
         v: vec![0.0; n],
-        order: (0..n as u32).collect(),
+        order: Vec::with_capacity(n),
         policy: vec![[0.0; 8]; n],
         visits: vec![0.0; n],
         incoming: vec![0.0; n],
@@ -143,13 +95,15 @@ pub fn train(
             settings.l2,
             settings.min_bias,
         );
-        training.iterations = t;
-        training
-            .trace_log10_max_step
-            .push(max_step.max(1e-300).log10());
-        training.nll.push(nll / count);
-        if max_step < settings.convergence {
-            training.converged = true;
+        // Per cell of the mean demonstration, as the gradient is.
+        let objective = nll / count / (mean_length / res) + l2_penalty(&w, settings.l2);
+        if training.record(
+            max_step,
+            objective,
+            settings.convergence,
+            settings.plateau_iterations,
+            settings.plateau_tolerance,
+        ) {
             break;
         }
     }
@@ -163,7 +117,7 @@ fn expected_counts(
     start: Cell,
     goal: Cell,
     phi: &Grid<[f64; N_FEATURES]>,
-    settings: &IocSettings,
+    settings: &IocConfig,
     work: &mut Work,
 ) -> [f64; N_FEATURES] {
     let g = *phi.geometry();
@@ -183,6 +137,32 @@ fn expected_counts(
         .cost_to_go_rates(goal, &work.rate, &mut work.to_go);
     for (v, c) in work.v.iter_mut().zip(work.to_go.data()) {
         *v = -c;
+    }
+    // The corridor: cells off it get V = −∞, so no move leads into them.
+    // Costs from the start are those of the reversed moves, which differ
+    // from the forward ones by the end cells' rates at most: hence the slack.
+    work.order.clear();
+    if settings.corridor_nats.is_finite() {
+        let m = settings.corridor_nats;
+        work.dijkstra
+            .cost_to_go_rates(start, &work.rate, &mut work.from_start);
+        let max_rate = work
+            .rate
+            .data()
+            .iter()
+            .copied()
+            .filter(|r| r.is_finite())
+            .fold(0.0, f64::max);
+        let bound = work.to_go.data()[si] + m + 2.0 * std::f64::consts::SQRT_2 * res * max_rate;
+        for (i, (v, d)) in work.v.iter_mut().zip(work.from_start.data()).enumerate() {
+            if -*v + d <= bound {
+                work.order.push(i as u32);
+            } else {
+                *v = f64::NEG_INFINITY;
+            }
+        }
+    } else {
+        work.order.extend(0..g.len() as u32);
     }
     let neighbour = |i: usize, k: usize| -> Option<usize> {
         let (r, c) = (
@@ -229,7 +209,8 @@ fn expected_counts(
     }
     work.order = order;
     // The policy, and the visitation by sweeps in order of increasing V.
-    for i in 0..g.len() {
+    for &i in &work.order {
+        let i = i as usize;
         let mut p = [0.0; 8];
         if i != gi && work.v[i].is_finite() {
             for (k, pk) in p.iter_mut().enumerate() {
@@ -272,7 +253,7 @@ fn expected_counts(
             }
             moving += mass;
         }
-        let pending: f64 = work.incoming.iter().sum();
+        let pending: f64 = work.order.iter().map(|&i| work.incoming[i as usize]).sum();
         if pending < settings.mass_tolerance || moving == 0.0 {
             break;
         }
@@ -286,6 +267,67 @@ mod tests {
     use super::*;
     use crate::terrain::GridGeometry;
     use crate::terrain::features::FeatureBins;
+
+    #[test]
+    fn the_corridor_changes_nothing_measurable() {
+        // Rough ground varying from cell to cell, a long diagonal query.
+        let g = GridGeometry::new(60, 60, 0.1, [0.0, 0.0]).unwrap();
+        let bins = FeatureBins {
+            bins: 10,
+            slope_scale_rad: 1.0,
+            roughness_scale: 1.0,
+        };
+        let phi = Grid::from_vec(
+            g,
+            (0..g.len())
+                .map(|i| {
+                    let wobble = ((i * 7919) % 101) as f64 / 101.0;
+                    cell_features(0.3 * wobble, 0.5 * (1.0 - wobble), &bins)
+                })
+                .collect(),
+        )
+        .unwrap();
+        let w = [2.6, 1.0, 2.0, 0.5, 0.5, 1.0];
+        let n = g.len();
+        let mut work = Work {
+            dijkstra: Dijkstra::new(),
+            rate: phi.map(|p| dot(&w, p) / 0.1),
+            to_go: Grid::filled(g, 0.0),
+            from_start: Grid::filled(g, 0.0),
+            v: vec![0.0; n],
+            order: Vec::with_capacity(n),
+            policy: vec![[0.0; 8]; n],
+            visits: vec![0.0; n],
+            incoming: vec![0.0; n],
+        };
+        let (start, goal) = (Cell::new(3, 4), Cell::new(55, 50));
+        let mut counts = |corridor_nats| {
+            let settings = IocConfig {
+                corridor_nats: corridor_nats.unwrap_or(f64::INFINITY),
+                value_tolerance: 1e-10,
+                mass_tolerance: 1e-10,
+                max_value_sweeps: 2000,
+                max_visit_sweeps: 2000,
+                ..IocConfig::default()
+            };
+            let e = expected_counts(start, goal, &phi, &settings, &mut work);
+            (e, work.order.len())
+        };
+        let (full, all_cells) = counts(None);
+        let (narrow, narrow_cells) = counts(Some(15.0));
+        let (tight, _) = counts(Some(0.0));
+        let rel = |a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs() / y.abs().max(1e-9))
+                .fold(0.0, f64::max)
+        };
+        assert_eq!(all_cells, n);
+        assert!(narrow_cells < n * 6 / 10, "the corridor holds {narrow_cells} of {n} cells");
+        assert!(rel(&narrow, &full) < 1e-6, "{narrow:?} vs {full:?}");
+        // A corridor too tight to hold the distribution is seen.
+        assert!(rel(&tight, &full) > 1e-5, "{tight:?} vs {full:?}");
+    }
 
     #[test]
     fn demonstrations_around_a_rough_patch_teach_that_roughness_costs() {
@@ -324,15 +366,15 @@ mod tests {
             cells
         };
         let demos = vec![demo(40), demo(10), demo(42), demo(8)];
-        let settings = IocSettings {
+        let settings = IocConfig {
             max_iterations: 25,
-            ..IocSettings::default()
+            ..IocConfig::default()
         };
         let t = train(&phi, &demos, &settings);
         assert!(
-            t.nll.last().unwrap() < &t.nll[0],
+            t.objective.last().unwrap() < &t.objective[0],
             "likelihood improves: {:?}",
-            t.nll
+            t.objective
         );
         let cost = |c: Cell| dot(&t.w, &phi[c]);
         assert!(

@@ -1,7 +1,9 @@
 //! The paper's baselines (§5), learning from the same demonstrations as the
 //! method but over each cell's continuous features, without feature states:
-//! maximum margin planning (MPL, Ratliff, Bagnell & Zinkevich 2006) here;
-//! maximum-entropy IOC (Ziebart et al. 2008) follows with the evaluation.
+//! maximum margin planning (MPL, Ratliff, Bagnell & Zinkevich 2006) and
+//! maximum-entropy IOC (Ziebart et al. 2008). Both learn a cost per metre
+//! c(s) = wᵀφ(s) over the features of [`cell_features`]; the evaluation
+//! turns it into eq. 15's factor with [`cost_factor`].
 
 pub mod ioc;
 pub mod mpl;
@@ -57,6 +59,67 @@ pub fn path_feature_counts(cells: &[Cell], phi: &Grid<[f64; N_FEATURES]>) -> [f6
     f
 }
 
+/// What a baseline's training did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Training {
+    pub w: [f64; N_FEATURES],
+    pub iterations: usize,
+    /// Whether a convergence rule (step or plateau) stopped it, not the cap.
+    pub converged: bool,
+    /// log10 of the largest |Δw| per iteration (the paper's Fig. 7).
+    pub trace_log10_max_step: Vec<f64>,
+    /// The objective minimised, per iteration: MPL the mean margin
+    /// violation per metre, IOC the mean negative log-likelihood per cell;
+    /// both plus λ/2·|w|².
+    pub objective: Vec<f64>,
+}
+
+impl Training {
+    fn start(w: [f64; N_FEATURES]) -> Self {
+        Self {
+            w,
+            iterations: 0,
+            converged: false,
+            trace_log10_max_step: Vec::new(),
+            objective: Vec::new(),
+        }
+    }
+
+    /// Record iteration `t` and say whether training has converged: the
+    /// largest step below `convergence`, or the objective's best value of
+    /// the last `plateau` iterations not better than the best before them
+    /// by `tolerance` (relative).
+    fn record(
+        &mut self,
+        max_step: f64,
+        objective: f64,
+        convergence: f64,
+        plateau: usize,
+        tolerance: f64,
+    ) -> bool {
+        self.iterations += 1;
+        self.trace_log10_max_step.push(max_step.max(1e-300).log10());
+        self.objective.push(objective);
+        let o = &self.objective;
+        let plateaued = o.len() > plateau && {
+            let (before, recent) = o.split_at(o.len() - plateau);
+            let best_before = before.iter().copied().fold(f64::INFINITY, f64::min);
+            let best_recent = recent.iter().copied().fold(f64::INFINITY, f64::min);
+            best_recent > best_before - tolerance * best_before.abs()
+        };
+        self.converged = max_step < convergence || plateaued;
+        self.converged
+    }
+}
+
+/// Eq. 15's R⁻¹ of a cell for a baseline: its learned cost per metre over
+/// that of flat, smooth ground (the bias), ≥ 1 since every weight is ≥ 0.
+/// The preference w₀ / wᵀφ lies in (0, 1] and falls as the cost rises, as
+/// the method's does.
+pub fn cost_factor(w: &[f64; N_FEATURES], phi: &[f64; N_FEATURES]) -> f64 {
+    dot(w, phi) / w[0]
+}
+
 /// wᵀφ.
 pub(crate) fn dot(a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
@@ -92,4 +155,33 @@ pub(crate) fn projected_step(
         w[k] = next;
     }
     max_step
+}
+
+/// λ/2·|w|², the regulariser both objectives carry.
+pub(crate) fn l2_penalty(w: &[f64; N_FEATURES], l2: f64) -> f64 {
+    0.5 * l2 * dot(w, w)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plateau_converges_and_progress_does_not() {
+        let mut t = Training::start([1.0; N_FEATURES]);
+        // Falling by 1 % per iteration: never a plateau at 0.1 % over 3.
+        for k in 0..10 {
+            assert!(!t.record(0.5, 100.0 * 0.99f64.powi(k), 1e-4, 3, 1e-3));
+        }
+        // Flat for three iterations: converged.
+        let flat = *t.objective.last().unwrap();
+        assert!(!t.record(0.5, flat, 1e-4, 3, 1e-3));
+        assert!(!t.record(0.5, flat, 1e-4, 3, 1e-3));
+        assert!(t.record(0.5, flat, 1e-4, 3, 1e-3));
+        assert_eq!(t.iterations, 13);
+        // A small step converges at once.
+        let mut t = Training::start([1.0; N_FEATURES]);
+        assert!(t.record(1e-5, 1.0, 1e-4, 3, 1e-3));
+        assert_eq!(t.trace_log10_max_step, vec![-5.0]);
+    }
 }

@@ -11,71 +11,28 @@
 //! the demonstrations' mean length), and w steps against it with a 1/√t
 //! step, projected so that every cost stays positive (w ≥ 0, bias ≥ a
 //! floor). Training stops when no weight moves by more than `convergence`,
-//! or at the cap.
+//! when the objective (mean violation + λ/2·|w|²) has stopped improving, or
+//! at the cap.
 
-use super::{N_FEATURES, dot, mean_length_m, path_feature_counts, projected_step};
+use super::{
+    N_FEATURES, Training, dot, l2_penalty, mean_length_m, path_feature_counts, projected_step,
+};
+use crate::config::MplConfig;
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, MOVES};
-
-/// Settings of MPL training.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MplSettings {
-    /// Step size at the first iteration (it decays as 1/√t).
-    pub learning_rate: f64,
-    /// λ of the L2 regulariser.
-    pub l2: f64,
-    /// Fraction of a cell's cost taken off the cells a demonstration does not cross.
-    pub margin: f64,
-    /// Lowest bias weight (cost per metre of flat, smooth ground).
-    pub min_bias: f64,
-    pub max_iterations: usize,
-    /// Stop when the largest |Δw| of an iteration is below this.
-    pub convergence: f64,
-}
-
-impl Default for MplSettings {
-    fn default() -> Self {
-        Self {
-            learning_rate: 1.0,
-            l2: 0.01,
-            margin: 0.5,
-            min_bias: 0.05,
-            max_iterations: 300,
-            convergence: 1e-4,
-        }
-    }
-}
-
-/// What training did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MplTraining {
-    pub w: [f64; N_FEATURES],
-    pub iterations: usize,
-    pub converged: bool,
-    /// log10 of the largest |Δw| per iteration.
-    pub trace_log10_max_step: Vec<f64>,
-    /// The mean margin violation per iteration: (c(ζ_i) − c_aug(ζ_i*)) / L̄, ≥ 0.
-    pub violation: Vec<f64>,
-}
 
 /// Learn w from demonstrations given as 8-connected cell paths (start first,
 /// goal last; see `irl::trajectory::cell_path`) over the feature grid `phi`.
 pub fn train(
     phi: &Grid<[f64; N_FEATURES]>,
     demos: &[Vec<Cell>],
-    settings: &MplSettings,
-) -> MplTraining {
+    settings: &MplConfig,
+) -> Training {
     let g = *phi.geometry();
     let demos: Vec<&Vec<Cell>> = demos.iter().filter(|d| d.len() >= 2).collect();
     let mut w = [0.0; N_FEATURES];
     w[0] = 1.0;
-    let mut training = MplTraining {
-        w,
-        iterations: 0,
-        converged: false,
-        trace_log10_max_step: Vec::new(),
-        violation: Vec::new(),
-    };
+    let mut training = Training::start(w);
     if demos.is_empty() {
         return training;
     }
@@ -126,13 +83,14 @@ pub fn train(
             settings.l2,
             settings.min_bias,
         );
-        training.iterations = t;
-        training
-            .trace_log10_max_step
-            .push(max_step.max(1e-300).log10());
-        training.violation.push(violation / n / mean_length);
-        if max_step < settings.convergence {
-            training.converged = true;
+        let objective = violation / n / mean_length + l2_penalty(&w, settings.l2);
+        if training.record(
+            max_step,
+            objective,
+            settings.convergence,
+            settings.plateau_iterations,
+            settings.plateau_tolerance,
+        ) {
             break;
         }
     }
@@ -176,19 +134,6 @@ fn descend(start: Cell, goal: Cell, rate: &Grid<f64>, to_go: &Grid<f64>, out: &m
     }
 }
 
-/// R⁻¹ of every cell for eq. 15: the cell's learned cost over the cheapest
-/// cell's, ≥ 1 (the preference c_min / c(s) in (0, 1], as the method's).
-pub fn cost_factors(w: &[f64; N_FEATURES], phi: &Grid<[f64; N_FEATURES]>) -> Grid<f64> {
-    let costs = phi.map(|p| dot(w, p));
-    let min = costs
-        .data()
-        .iter()
-        .copied()
-        .fold(f64::INFINITY, f64::min)
-        .max(1e-12);
-    costs.map(|c| c / min)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -220,9 +165,10 @@ mod tests {
             .collect();
         let features = compute_features(&s.dem, &config.feature_params());
         let phi = super::super::feature_grid(&features, &config.feature_bins());
-        let settings = MplSettings {
+        let settings = MplConfig {
             max_iterations: 60,
-            ..MplSettings::default()
+            plateau_iterations: 1000,
+            ..MplConfig::default()
         };
         let t = train(&phi, &demos, &settings);
         assert!(
@@ -231,10 +177,10 @@ mod tests {
             t.w
         );
         // The margin violation falls as it learns.
-        let (first, last) = (t.violation[0], *t.violation.last().unwrap());
-        assert!(last < 0.7 * first, "violation {first} -> {last}");
+        let (first, last) = (t.objective[0], *t.objective.last().unwrap());
+        assert!(last < 0.7 * first, "objective {first} -> {last}");
         // Cells the drivers crossed cost less on average than the hill they avoided.
-        let factors = cost_factors(&t.w, &phi);
+        let factors = phi.map(|p| super::super::cost_factor(&t.w, p));
         let driven: Vec<f64> = demos.iter().flatten().map(|&c| factors[c]).collect();
         let driven = driven.iter().sum::<f64>() / driven.len() as f64;
         let hazard: Vec<f64> = (0..factors.data().len())

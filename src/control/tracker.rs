@@ -268,6 +268,14 @@ pub struct Run {
 }
 
 impl Run {
+    /// The driven trajectory as (x, y) with the driving direction (−1 reversing).
+    pub fn trace(&self) -> Vec<([f64; 2], i8)> {
+        self.samples
+            .iter()
+            .map(|s| ([s.pose.x, s.pose.y], if s.v < 0.0 { -1 } else { 1 }))
+            .collect()
+    }
+
     pub fn time_s(&self) -> f64 {
         self.samples.last().map_or(0.0, |s| s.t)
     }

@@ -385,9 +385,132 @@ pub fn plan_png(
     canvas.write_png(path)
 }
 
-/// A line plot of `values` against their index (the convergence curve of
-/// training: log10 max |Δθ| per iteration), with axes, ticks and a dashed
-/// line at `threshold`.
+/// One line of a plot.
+pub struct Series<'a> {
+    pub label: &'a str,
+    pub colour: Rgb,
+    /// (x, y) points; non-finite y values break the line.
+    pub points: Vec<[f64; 2]>,
+}
+
+/// One panel of a figure: axes with ticks, lines, an optional dashed
+/// horizontal line, and a legend when there is more than one line.
+pub struct Panel<'a> {
+    pub title: &'a str,
+    pub x_label: &'a str,
+    pub y_label: &'a str,
+    pub series: Vec<Series<'a>>,
+    pub threshold: Option<f64>,
+    /// Round the y range out to whole numbers (log scales).
+    pub integer_y: bool,
+}
+
+/// Colours of the evaluation's methods, in `eval::Method::ALL` order.
+pub const METHOD_COLOURS: [Rgb; 3] = [[20, 60, 200], [230, 110, 0], [0, 150, 60]];
+
+fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+            (l.min(v), h.max(v))
+        });
+    lo.is_finite().then_some((lo, hi))
+}
+
+fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Panel<'_>) {
+    let (left, right, top, bottom) = (80i64, 20i64, 50i64, 50i64);
+    let ys = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p[1]));
+    let (mut lo, mut hi) = range(ys.chain(panel.threshold)).unwrap_or((0.0, 1.0));
+    if hi - lo < 1e-9 {
+        (lo, hi) = (lo - 0.5, hi + 0.5);
+    }
+    if panel.integer_y {
+        (lo, hi) = (lo.floor(), hi.ceil());
+    } else {
+        let pad = 0.05 * (hi - lo);
+        (lo, hi) = (lo - pad, hi + pad);
+    }
+    let xs = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p[0]));
+    let (mut x_lo, mut x_hi) = range(xs).unwrap_or((0.0, 1.0));
+    if x_hi - x_lo < 1e-9 {
+        (x_lo, x_hi) = (x_lo - 0.5, x_hi + 0.5);
+    }
+    let (pw, ph) = ((w - left - right) as f64, (h - top - bottom) as f64);
+    let to_px = |x: f64, y: f64| -> [f64; 2] {
+        [
+            (x0 + left) as f64 + pw * (x - x_lo) / (x_hi - x_lo),
+            (y0 + top) as f64 + ph * (1.0 - (y - lo) / (hi - lo)),
+        ]
+    };
+    canvas.stroke_rect(x0 + left, y0 + top, w - left - right, h - top - bottom, BLACK);
+    let number = |v: f64| {
+        if (v - v.round()).abs() < 1e-9 && v.abs() < 1e6 {
+            format!("{v:.0}")
+        } else if v.abs() >= 10.0 {
+            format!("{v:.1}")
+        } else {
+            format!("{v:.3}")
+        }
+    };
+    for k in 0..=4 {
+        let v = lo + (hi - lo) * k as f64 / 4.0;
+        let [_, y] = to_px(x_lo, v);
+        canvas.fill_rect(x0 + left - 5, y as i64, 5, 1, BLACK);
+        canvas.text(x0 + 8, y as i64 - 3, &number(v), 1, BLACK);
+        let xv = x_lo + (x_hi - x_lo) * k as f64 / 4.0;
+        let [x, _] = to_px(xv, lo);
+        canvas.fill_rect(x as i64, y0 + h - bottom, 1, 5, BLACK);
+        canvas.text(x as i64 - 8, y0 + h - bottom + 10, &number(xv), 1, BLACK);
+    }
+    if let Some(t) = panel.threshold {
+        let [_, y] = to_px(x_lo, t);
+        for x in (x0 + left..x0 + w - right).step_by(8) {
+            canvas.fill_rect(x, y as i64, 4, 1, [200, 20, 30]);
+        }
+    }
+    for s in &panel.series {
+        for pair in s.points.windows(2) {
+            if pair[0][1].is_finite() && pair[1][1].is_finite() {
+                canvas.line(
+                    to_px(pair[0][0], pair[0][1]),
+                    to_px(pair[1][0], pair[1][1]),
+                    2.0,
+                    s.colour,
+                );
+            }
+        }
+        if s.points.len() <= 40 {
+            for p in s.points.iter().filter(|p| p[1].is_finite()) {
+                canvas.disc(to_px(p[0], p[1]), 3.5, s.colour);
+            }
+        }
+    }
+    canvas.text(x0 + left, y0 + 12, panel.title, 2, BLACK);
+    canvas.text(x0 + left + (w - left - right) / 2 - 40, y0 + h - 18, panel.x_label, 1, BLACK);
+    canvas.text(x0 + 8, y0 + top - 14, panel.y_label, 1, BLACK);
+    if panel.series.len() > 1 {
+        let (lx, mut ly) = (x0 + w - right - 110, y0 + top + 10);
+        for s in &panel.series {
+            canvas.line([lx as f64, ly as f64 + 4.0], [lx as f64 + 20.0, ly as f64 + 4.0], 2.0, s.colour);
+            canvas.text(lx + 28, ly, s.label, 1, BLACK);
+            ly += 16;
+        }
+    }
+}
+
+/// Panels side by side, each 720 × 460 pixels, into one PNG.
+pub fn figure_png(path: &Path, panels: &[Panel<'_>]) -> Result<(), PngError> {
+    let (w, h) = (720i64, 460i64);
+    let mut canvas = Canvas::new(w as usize * panels.len().max(1), h as usize, WHITE);
+    for (k, panel) in panels.iter().enumerate() {
+        draw_panel(&mut canvas, k as i64 * w, 0, w, h, panel);
+    }
+    canvas.write_png(path)
+}
+
+/// A line plot of `values` against their index from 1 (the convergence
+/// curve of training: log10 max |Δθ| per iteration), with a dashed line at
+/// `threshold`.
 pub fn line_plot_png(
     path: &Path,
     title: &str,
@@ -396,71 +519,26 @@ pub fn line_plot_png(
     values: &[f64],
     threshold: Option<f64>,
 ) -> Result<(), PngError> {
-    let (w, h, left, right, top, bottom) = (720i64, 460i64, 80i64, 20i64, 60i64, 50i64);
-    let mut canvas = Canvas::new(w as usize, h as usize, WHITE);
-    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
-    let (mut lo, mut hi) = finite
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
-            (l.min(v), h.max(v))
-        });
-    if let Some(t) = threshold {
-        lo = lo.min(t);
-        hi = hi.max(t);
-    }
-    if !(lo.is_finite() && hi.is_finite()) {
-        (lo, hi) = (0.0, 1.0);
-    }
-    if hi - lo < 1e-9 {
-        (lo, hi) = (lo - 0.5, hi + 0.5);
-    }
-    let (lo, hi) = (lo.floor(), hi.ceil());
-    let n = values.len().max(2);
-    let (pw, ph) = ((w - left - right) as f64, (h - top - bottom) as f64);
-    let to_px = |i: usize, v: f64| -> [f64; 2] {
-        [
-            left as f64 + pw * i as f64 / (n - 1) as f64,
-            top as f64 + ph * (1.0 - (v - lo) / (hi - lo)),
-        ]
+    let series = Series {
+        label: "",
+        colour: METHOD_COLOURS[0],
+        points: values
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| [(i + 1) as f64, v])
+            .collect(),
     };
-    canvas.stroke_rect(left, top, w - left - right, h - top - bottom, BLACK);
-    for k in 0..=4 {
-        let v = lo + (hi - lo) * k as f64 / 4.0;
-        let [_, y] = to_px(0, v);
-        canvas.fill_rect(left - 5, y as i64, 5, 1, BLACK);
-        canvas.text(8, y as i64 - 3, &format!("{v:.1}"), 1, BLACK);
-        let i = (n - 1) * k / 4;
-        let [x, _] = to_px(i, lo);
-        canvas.fill_rect(x as i64, h - bottom, 1, 5, BLACK);
-        canvas.text(
-            x as i64 - 8,
-            h - bottom + 10,
-            &format!("{}", i + 1),
-            1,
-            BLACK,
-        );
-    }
-    if let Some(t) = threshold {
-        let [_, y] = to_px(0, t);
-        for x in (left..w - right).step_by(8) {
-            canvas.fill_rect(x, y as i64, 4, 1, [200, 20, 30]);
-        }
-    }
-    for (i, pair) in values.windows(2).enumerate() {
-        if pair[0].is_finite() && pair[1].is_finite() {
-            canvas.line(to_px(i, pair[0]), to_px(i + 1, pair[1]), 2.0, [20, 60, 200]);
-        }
-    }
-    canvas.text(left, 12, title, 2, BLACK);
-    canvas.text(
-        left + (w - left - right) / 2 - 40,
-        h - 18,
-        x_label,
-        1,
-        BLACK,
-    );
-    canvas.text(8, top - 14, y_label, 1, BLACK);
-    canvas.write_png(path)
+    figure_png(
+        path,
+        &[Panel {
+            title,
+            x_label,
+            y_label,
+            series: vec![series],
+            threshold,
+            integer_y: true,
+        }],
+    )
 }
 
 #[cfg(test)]

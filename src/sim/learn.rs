@@ -2,7 +2,7 @@
 //! demonstrations → feature states → MCE IRL → θ. What benchmarks and the
 //! evaluation use; `ridgeline train` does the same from a demonstration set.
 
-use super::demonstrator::{DemonstratorError, demonstrate};
+use super::demonstrator::{DemoPose, DemonstratorError, demonstrate};
 use super::risk::ground_truth;
 use super::scenario::Scenario;
 use super::scenario::{ScenarioName, generate, query_pairs};
@@ -25,8 +25,19 @@ pub fn scenario_problem(
     demos: usize,
     seed: u64,
 ) -> Result<(FeatureMdp, Vec<StateActions>), DemonstratorError> {
+    let drives = scenario_demonstrations(scenario, config, demos, seed)?;
+    Ok(feature_problem(&scenario.dem, &drives, config))
+}
+
+/// `demos` simulated demonstrations on `scenario`, between its regions.
+pub fn scenario_demonstrations(
+    scenario: &Scenario,
+    config: &Config,
+    demos: usize,
+    seed: u64,
+) -> Result<Vec<Vec<DemoPose>>, DemonstratorError> {
     let truth = ground_truth(&scenario.truth, config);
-    let drives = demonstrate(
+    demonstrate(
         &truth,
         &scenario.start,
         &scenario.goal,
@@ -34,9 +45,19 @@ pub fn scenario_problem(
         &config.demonstrator,
         &config.robot,
         seed,
-    )?;
+    )
+}
+
+/// The feature-state MDP of `dem` and the drives as its state-action
+/// sequences (drives the DEM cannot hold are left out): what MCE IRL
+/// learns from.
+pub fn feature_problem(
+    dem: &Grid<f64>,
+    drives: &[Vec<DemoPose>],
+    config: &Config,
+) -> (FeatureMdp, Vec<StateActions>) {
     let bins = config.feature_bins();
-    let features = compute_features(&scenario.dem, &config.feature_params());
+    let features = compute_features(dem, &config.feature_params());
     let k2 = bins.state_count();
     let states = bins
         .state_map(&features)
@@ -44,10 +65,23 @@ pub fn scenario_problem(
     let mdp = FeatureMdp::estimate(&states, k2);
     let demos = drives
         .iter()
-        .filter_map(|d| cell_path(d, scenario.dem.geometry()).ok())
+        .filter_map(|d| cell_path(d, dem.geometry()).ok())
         .map(|cells| state_actions(&cells, &states))
         .collect();
-    Ok((mdp, demos))
+    (mdp, demos)
+}
+
+/// θ learned by MCE IRL on a feature problem, unseen states assigned as
+/// `ridgeline train` does, with the training record.
+pub fn learn_theta(
+    mdp: &FeatureMdp,
+    demos: &[StateActions],
+    config: &Config,
+) -> (Vec<f64>, Training) {
+    let training = train(mdp, demos, &config.mce_settings());
+    let mut theta = training.theta.clone();
+    assign_unseen_states(&mut theta, mdp);
+    (theta, training)
 }
 
 /// θ learned from `demos` simulated demonstrations on `scenario` (unseen
@@ -59,10 +93,7 @@ pub fn learn_reward(
     seed: u64,
 ) -> Result<(Vec<f64>, Training), DemonstratorError> {
     let (mdp, demos) = scenario_problem(scenario, config, demos, seed)?;
-    let training = train(&mdp, &demos, &config.mce_settings());
-    let mut theta = training.theta.clone();
-    assign_unseen_states(&mut theta, &mdp);
-    Ok((theta, training))
+    Ok(learn_theta(&mdp, &demos, config))
 }
 
 /// A cost map with start/goal pairs to plan between.

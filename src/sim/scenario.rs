@@ -92,19 +92,7 @@ pub fn generate(name: ScenarioName, seed: u64, config: &Config) -> Scenario {
         .collect();
     let truth = Grid::from_vec(g, truth_data).expect("sized by geometry");
 
-    let mut sensor_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5e05_0a15);
-    let noise = config.scenario.noise_std_m;
-    let dropout = config.scenario.dropout_fraction;
-    let dem = truth.map(|&z| {
-        // Box–Muller; both draws are taken for every cell so the stream stays aligned.
-        let (u1, u2): (f64, f64) = (
-            sensor_rng.random_range(f64::EPSILON..1.0),
-            sensor_rng.random(),
-        );
-        let gauss = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-        let drop = sensor_rng.random_bool(dropout);
-        if drop { f64::NAN } else { z + noise * gauss }
-    });
+    let dem = sensed(&truth, seed, config);
     Scenario {
         name,
         seed,
@@ -113,6 +101,27 @@ pub fn generate(name: ScenarioName, seed: u64, config: &Config) -> Scenario {
         start,
         goal,
     }
+}
+
+/// What a LiDAR map of `truth` shows: Gaussian height noise of
+/// `scenario.noise_std_m` and `scenario.dropout_fraction` of the cells left
+/// unknown (NaN), drawn from `seed`. Unknown cells of `truth` stay unknown.
+/// A scenario's DEM is this with the scenario's seed; the evaluation draws
+/// fresh noise per trial with other seeds.
+pub fn sensed(truth: &Grid<f64>, seed: u64, config: &Config) -> Grid<f64> {
+    let mut sensor_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5e05_0a15);
+    let noise = config.scenario.noise_std_m;
+    let dropout = config.scenario.dropout_fraction;
+    truth.map(|&z| {
+        // Box–Muller; both draws are taken for every cell so the stream stays aligned.
+        let (u1, u2): (f64, f64) = (
+            sensor_rng.random_range(f64::EPSILON..1.0),
+            sensor_rng.random(),
+        );
+        let gauss = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        let drop = sensor_rng.random_bool(dropout);
+        if drop { f64::NAN } else { z + noise * gauss }
+    })
 }
 
 /// Smooth bump of unit height: a raised cosine of radius 1, zero beyond.

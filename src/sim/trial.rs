@@ -23,8 +23,10 @@ pub enum Verdict {
     NoPlan(PlanError),
     /// The path could not be driven at all.
     Untrackable(TrackError),
-    /// The run ended short of the goal (tip-over, strike, off-map, timeout).
-    RunFailed(String),
+    /// The run ended short of the goal: `kind` is the failure's
+    /// (`tip_over`, `strike`, `off_map`, `no_known_ground`, `timeout`) or
+    /// `not_reached`.
+    RunFailed { kind: &'static str, detail: String },
     /// The goal was reached, but the robot's centre crossed ground-truth
     /// lethal ground on the way (where it was first, m).
     EnteredLethal { x: f64, y: f64 },
@@ -44,9 +46,79 @@ pub struct TrialOutcome {
     pub run: Option<Run>,
 }
 
+impl Verdict {
+    /// One word for tables and JSON: `success`, the planner's status
+    /// (`unreachable`, `partial_time_limit`, …), `untrackable`, the run's
+    /// failure kind, or `entered_lethal`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Success => "success",
+            Self::NoPlan(e) => e.status(),
+            Self::Untrackable(_) => "untrackable",
+            Self::RunFailed { kind, .. } => kind,
+            Self::EnteredLethal { .. } => "entered_lethal",
+        }
+    }
+}
+
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Success => write!(f, "reached the goal"),
+            Self::NoPlan(e) => write!(f, "no plan: {e}"),
+            Self::Untrackable(e) => write!(f, "cannot track the path: {e}"),
+            Self::RunFailed { detail, .. } => write!(f, "{detail}"),
+            Self::EnteredLethal { x, y } => {
+                write!(f, "crossed lethal ground at ({x:.2}, {y:.2}) m")
+            }
+        }
+    }
+}
+
 impl TrialOutcome {
     pub fn success(&self) -> bool {
         self.verdict == Verdict::Success
+    }
+}
+
+/// The planning half of a trial: plan from `start` to `goal` on `cost`,
+/// measure PT, TL and CSR (on the ground truth's features); the verdict is
+/// `Success` if a full plan was found (the learning curve's trials, which
+/// are not driven).
+pub fn plan_only(
+    planner: &mut Planner,
+    cost: &Grid<f64>,
+    truth: &GroundTruth,
+    start: Pose,
+    goal: Pose,
+    clock: &dyn Clock,
+) -> TrialOutcome {
+    let mut path = Vec::new();
+    let report = match planner.plan(cost, start, goal, clock, &mut path) {
+        Ok(r) => r,
+        Err(e) => {
+            return TrialOutcome {
+                verdict: Verdict::NoPlan(e),
+                planning_ms: None,
+                length_m: None,
+                csr: None,
+                path,
+                run: None,
+            };
+        }
+    };
+    let points = path.iter().map(|p| [p.x, p.y]);
+    let length_m = Some(trajectory_length(points.clone()));
+    let csr = csr(points, &truth.features.slope_rad, &truth.features.roughness)
+        .ok()
+        .flatten();
+    TrialOutcome {
+        verdict: Verdict::Success,
+        planning_ms: Some(report.planning_ms),
+        length_m,
+        csr,
+        path,
+        run: None,
     }
 }
 
@@ -65,37 +137,13 @@ pub fn run_trial(
     seed: u64,
     clock: &dyn Clock,
 ) -> TrialOutcome {
-    let mut path = Vec::new();
-    let planned = planner.plan(cost, start, goal, clock, &mut path);
-    let report = match planned {
-        Ok(r) => r,
-        Err(e) => {
-            return TrialOutcome {
-                verdict: Verdict::NoPlan(e),
-                planning_ms: None,
-                length_m: None,
-                csr: None,
-                path,
-                run: None,
-            };
-        }
-    };
-    let points = path.iter().map(|p| [p.x, p.y]);
-    let length_m = Some(trajectory_length(points.clone()));
-    let csr = csr(points, &truth.features.slope_rad, &truth.features.roughness)
-        .ok()
-        .flatten();
+    let mut outcome = plan_only(planner, cost, truth, start, goal, clock);
+    if outcome.planning_ms.is_none() {
+        return outcome;
+    }
     let cost_at = |x: f64, y: f64| {
         cost.at_world(x, y)
             .map_or(config.costmap.c_max, |&c| c.min(config.costmap.c_max))
-    };
-    let mut outcome = TrialOutcome {
-        verdict: Verdict::Success,
-        planning_ms: Some(report.planning_ms),
-        length_m,
-        csr,
-        path,
-        run: None,
     };
     let run = match track(terrain, &outcome.path, cost_at, config, seed, clock) {
         Ok(run) => run,
@@ -105,7 +153,10 @@ pub fn run_trial(
         }
     };
     outcome.verdict = if let Some(f) = &run.failure {
-        Verdict::RunFailed(f.to_string())
+        Verdict::RunFailed {
+            kind: f.kind(),
+            detail: f.to_string(),
+        }
     } else if let Some(s) = run.samples.iter().find(|s| {
         truth
             .hazard
@@ -119,7 +170,10 @@ pub fn run_trial(
     } else if run.reached {
         Verdict::Success
     } else {
-        Verdict::RunFailed("the goal was not reached".to_string())
+        Verdict::RunFailed {
+            kind: "not_reached",
+            detail: "the goal was not reached".to_string(),
+        }
     };
     outcome.run = Some(run);
     outcome
@@ -174,7 +228,10 @@ mod tests {
             &clock,
         );
         match &bad.verdict {
-            Verdict::RunFailed(why) => assert!(why.contains("strike"), "{why}"),
+            Verdict::RunFailed { kind, detail } => {
+                assert_eq!(*kind, "strike", "{detail}");
+                assert!(detail.contains("strike"), "{detail}");
+            }
             other => panic!("{other:?}"),
         }
         assert!(!bad.success());

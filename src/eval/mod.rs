@@ -1,0 +1,665 @@
+//! The paper's comparison (§5, Tables 3–4, Figs. 6–8): the method and two
+//! baselines learn from the same demonstrations on scenario A, each builds
+//! cost maps with eq. 15–16, the same Hybrid A* plans on them, the same MPC
+//! drives the plans on the simulated robot over the true terrain, and each
+//! trial is judged against the ground truth.
+//!
+//! The protocol, per scenario: `eval.trials` start/goal pairs drawn around
+//! the scenario's regions (both poses clear on the true terrain), and for
+//! each trial fresh sensor noise (a new DEM of the same terrain, hence new
+//! features and cost maps for every method) and fresh robot noise. The
+//! rewards are learned once, on scenario A, and reused everywhere.
+//!
+//! Metrics per method: SR over all trials; PT over the trials that
+//! planned; TL, CSR and MHD over the successful trials (a method is not
+//! credited with the short, smooth paths of runs that failed). CSR is
+//! measured on the noise-free surface's features; MHD (eq. 19, on A only)
+//! from the planned path to the union of the demonstrations' cells.
+
+pub mod report;
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::baselines::{self, N_FEATURES, cell_features, cost_factor, feature_grid};
+use crate::config::Config;
+use crate::costmap::{CostModel, inverse_preference};
+use crate::irl::mce::StopReason;
+use crate::irl::trajectory::cell_path;
+use crate::metrics::mhd;
+use crate::plan::hybrid_astar::Planner;
+use crate::plan::{PathPose, Pose, wrap_angle};
+use crate::sim::demonstrator::DemoPose;
+use crate::sim::learn::{feature_problem, learn_theta};
+use crate::sim::risk::{GroundTruth, ground_truth};
+use crate::sim::scenario::{Scenario, query_pairs, sensed};
+use crate::sim::trial::{TrialOutcome, run_trial};
+use crate::terrain::features::{FeatureMaps, compute_features};
+use crate::terrain::{Cell, Grid};
+use ridgeline_hal::Clock;
+
+/// The three methods compared.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+pub enum Method {
+    /// The method: MCE IRL over feature states (eq. 11–15).
+    #[serde(rename = "ours")]
+    Ours,
+    /// Maximum margin planning over per-cell features.
+    #[serde(rename = "MPL")]
+    Mpl,
+    /// Maximum-entropy IOC on the cell grid.
+    #[serde(rename = "IOC")]
+    Ioc,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::Ours, Method::Mpl, Method::Ioc];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ours => "ours",
+            Self::Mpl => "MPL",
+            Self::Ioc => "IOC",
+        }
+    }
+}
+
+/// What a method learned, applicable to the features of any DEM.
+#[derive(Debug, Clone)]
+pub enum Learned {
+    /// θ per feature state and its R⁻¹ table.
+    Ours {
+        theta: Vec<f64>,
+        inverse_preference: Vec<f64>,
+    },
+    /// A baseline's cost weights over [`cell_features`].
+    Baseline { w: [f64; N_FEATURES] },
+}
+
+impl Learned {
+    /// The method's cost map (eq. 15, 16 with the same lethal limits) of
+    /// these features.
+    pub fn cost_map(&self, features: &FeatureMaps, config: &Config) -> Grid<f64> {
+        let res = features.slope_rad.geometry().resolution_m();
+        match self {
+            Self::Ours {
+                inverse_preference, ..
+            } => CostModel::from_config(config, res, Some(inverse_preference)).cost_map(features),
+            Self::Baseline { w } => {
+                let bins = config.feature_bins();
+                CostModel::from_config(config, res, None)
+                    .cost_map_with(features, |g, r| cost_factor(w, &cell_features(g, r, &bins)))
+            }
+        }
+    }
+
+    /// The learned parameters, for the record: θ, or w.
+    pub fn parameters(&self) -> Vec<f64> {
+        match self {
+            Self::Ours { theta, .. } => theta.clone(),
+            Self::Baseline { w } => w.to_vec(),
+        }
+    }
+}
+
+/// How a method's training went.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainingRecord {
+    pub method: Method,
+    pub demos: usize,
+    /// Wall time to the convergence criterion or the cap (s).
+    pub seconds: f64,
+    pub iterations: usize,
+    pub converged: bool,
+    /// log10 max |Δθ| (or |Δw|) per iteration: fig7.png.
+    pub trace_log10_max_step: Vec<f64>,
+    /// θ (ours) or w (baselines).
+    pub parameters: Vec<f64>,
+}
+
+/// Train `method` on demonstrations driven over `dem` (the training DEM).
+pub fn learn(
+    method: Method,
+    dem: &Grid<f64>,
+    drives: &[Vec<DemoPose>],
+    config: &Config,
+) -> (Learned, TrainingRecord) {
+    let t0 = Instant::now();
+    let (learned, iterations, converged, trace) = match method {
+        Method::Ours => {
+            let (mdp, demos) = feature_problem(dem, drives, config);
+            let (theta, t) = learn_theta(&mdp, &demos, config);
+            let inverse = inverse_preference(&theta);
+            let converged = t.stop == StopReason::Converged;
+            (
+                Learned::Ours {
+                    theta,
+                    inverse_preference: inverse,
+                },
+                t.iterations,
+                converged,
+                t.trace_log10_max_step,
+            )
+        }
+        Method::Mpl | Method::Ioc => {
+            let features = compute_features(dem, &config.feature_params());
+            let phi = feature_grid(&features, &config.feature_bins());
+            let cells: Vec<Vec<Cell>> = drives
+                .iter()
+                .filter_map(|d| cell_path(d, dem.geometry()).ok())
+                .collect();
+            let t = if method == Method::Mpl {
+                baselines::mpl::train(&phi, &cells, &config.mpl)
+            } else {
+                baselines::ioc::train(&phi, &cells, &config.ioc)
+            };
+            (
+                Learned::Baseline { w: t.w },
+                t.iterations,
+                t.converged,
+                t.trace_log10_max_step,
+            )
+        }
+    };
+    let record = TrainingRecord {
+        method,
+        demos: drives.len(),
+        seconds: t0.elapsed().as_secs_f64(),
+        iterations,
+        converged,
+        trace_log10_max_step: trace,
+        parameters: learned.parameters(),
+    };
+    (learned, record)
+}
+
+/// A terrain to evaluate on.
+pub struct Terrain {
+    /// "A", "B", "C", or a user DEM's file stem.
+    pub name: String,
+    /// The true surface (m): what the robot drives on, and what each
+    /// trial's DEM is sensed from.
+    pub surface: Grid<f64>,
+    pub truth: GroundTruth,
+    pub pairs: Vec<(Pose, Pose)>,
+    /// The demonstrations' points, where MHD is measured (scenario A).
+    pub demonstrations: Option<Vec<[f64; 2]>>,
+}
+
+/// Whether a pose pair is a fair trial: both poses clear for the robot's
+/// footprint on the true terrain's geometric cost map.
+fn clear_pairs_planner(truth: &GroundTruth, config: &Config) -> Option<Planner> {
+    let res = truth.features.slope_rad.geometry().resolution_m();
+    let cost = CostModel::from_config(config, res, None).cost_map(&truth.features);
+    let mut planner = Planner::new(*cost.geometry(), config).ok()?;
+    planner.set_map(&cost).ok()?;
+    Some(planner)
+}
+
+impl Terrain {
+    /// A generated scenario with `trials` pairs drawn around its regions.
+    pub fn scenario(
+        s: &Scenario,
+        trials: usize,
+        seed: u64,
+        demonstrations: Option<Vec<[f64; 2]>>,
+        config: &Config,
+    ) -> Self {
+        let truth = ground_truth(&s.truth, config);
+        let pairs = match clear_pairs_planner(&truth, config) {
+            Some(mut p) => query_pairs(s, trials, seed, |a, b| {
+                p.pose_error("start", a).is_none() && p.pose_error("goal", b).is_none()
+            }),
+            None => Vec::new(),
+        };
+        Self {
+            name: format!("{:?}", s.name),
+            surface: s.truth.clone(),
+            truth,
+            pairs,
+            demonstrations,
+        }
+    }
+
+    /// A user's DEM, taken as the true surface, with `trials` pairs drawn
+    /// uniformly among cells where the robot fits, at least
+    /// `eval.test_dem_min_distance_m` apart, headings uniform.
+    pub fn user_dem(name: &str, dem: Grid<f64>, trials: usize, seed: u64, config: &Config) -> Self {
+        let truth = ground_truth(&dem, config);
+        let g = *dem.geometry();
+        let mut pairs = Vec::new();
+        if let Some(mut planner) = clear_pairs_planner(&truth, config) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0de5_7de3);
+            let [w, h] = g.size_m();
+            let [x0, y0] = g.origin_m();
+            let min_d = config.eval.test_dem_min_distance_m;
+            let pose = |rng: &mut ChaCha8Rng| {
+                Pose::new(
+                    x0 + rng.random::<f64>() * w,
+                    y0 + rng.random::<f64>() * h,
+                    wrap_angle(rng.random_range(0.0..std::f64::consts::TAU)),
+                )
+            };
+            for _ in 0..trials.saturating_mul(2000) {
+                if pairs.len() == trials {
+                    break;
+                }
+                let (a, b) = (pose(&mut rng), pose(&mut rng));
+                if (a.x - b.x).hypot(a.y - b.y) >= min_d
+                    && planner.pose_error("start", a).is_none()
+                    && planner.pose_error("goal", b).is_none()
+                {
+                    pairs.push((a, b));
+                }
+            }
+        }
+        Self {
+            name: name.to_string(),
+            surface: dem,
+            truth,
+            pairs,
+            demonstrations: None,
+        }
+    }
+}
+
+/// One trial of one method, as results.json records it.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrialRecord {
+    pub trial: usize,
+    /// x, y (m), yaw (rad).
+    pub start: [f64; 3],
+    pub goal: [f64; 3],
+    pub success: bool,
+    /// `success`, the planner's status, `untrackable`, the run's failure kind, `entered_lethal`.
+    pub outcome: &'static str,
+    pub detail: String,
+    pub planning_ms: Option<f64>,
+    pub length_m: Option<f64>,
+    pub csr: Option<f64>,
+    pub mhd_m: Option<f64>,
+}
+
+/// A planned path and what was driven, for the scenario picture.
+#[derive(Debug, Clone)]
+pub struct Drawn {
+    pub method: Method,
+    /// The driven trajectory if the plan was driven, else the planned path;
+    /// with the driving direction.
+    pub points: Vec<([f64; 2], i8)>,
+    pub driven: bool,
+}
+
+/// The first trial of a terrain, kept for its picture.
+#[derive(Debug, Clone)]
+pub struct Example {
+    /// Ours' cost map of the trial's DEM.
+    pub cost: Grid<f64>,
+    pub unknown: Grid<bool>,
+    pub start: Pose,
+    pub goal: Pose,
+    pub drawn: Vec<Drawn>,
+}
+
+/// Every trial of a terrain, per method (in [`Method::ALL`] order).
+pub struct TerrainResult {
+    pub name: String,
+    pub trials: Vec<(Method, Vec<TrialRecord>)>,
+    pub example: Option<Example>,
+}
+
+/// A seed for trial `trial` of terrain `terrain`, mixed from the run's seed
+/// (SplitMix64's finaliser), so that neighbouring trials share nothing.
+pub fn trial_seed(seed: u64, terrain: usize, trial: usize) -> u64 {
+    let mut z = seed
+        .wrapping_add((terrain as u64) << 32)
+        .wrapping_add(trial as u64)
+        .wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The trial's record from its outcome.
+fn record(
+    trial: usize,
+    (start, goal): (Pose, Pose),
+    outcome: &TrialOutcome,
+    demonstrations: Option<&[[f64; 2]]>,
+    geometry: &crate::terrain::GridGeometry,
+) -> TrialRecord {
+    let mhd_m = demonstrations.and_then(|demos| {
+        if outcome.path.is_empty() || outcome.planning_ms.is_none() {
+            return None;
+        }
+        let points = outcome.path.iter().map(|p| [p.x, p.y]);
+        mhd(points, demos.iter().copied(), geometry).ok().flatten()
+    });
+    TrialRecord {
+        trial,
+        start: [start.x, start.y, start.yaw],
+        goal: [goal.x, goal.y, goal.yaw],
+        success: outcome.success(),
+        outcome: outcome.verdict.kind(),
+        detail: outcome.verdict.to_string(),
+        planning_ms: outcome.planning_ms,
+        length_m: outcome.length_m,
+        csr: outcome.csr,
+        mhd_m,
+    }
+}
+
+fn points_of(path: &[PathPose]) -> Vec<([f64; 2], i8)> {
+    path.iter().map(|p| ([p.x, p.y], p.dir)).collect()
+}
+
+/// Run every trial of `terrain` (index `index` among the evaluated ones)
+/// for every learned method; `drive` false plans only (the learning
+/// curve). `progress` is called once per trial and method.
+#[allow(clippy::too_many_arguments)]
+pub fn run_terrain(
+    terrain: &Terrain,
+    index: usize,
+    learned: &[(Method, Learned)],
+    trials: usize,
+    drive: bool,
+    config: &Config,
+    seed: u64,
+    clock: &dyn Clock,
+    progress: &mut dyn FnMut(),
+) -> Result<TerrainResult, crate::plan::hybrid_astar::PlanError> {
+    let geometry = *terrain.surface.geometry();
+    let mut planner = Planner::new(geometry, config)?;
+    let mut per_method: Vec<(Method, Vec<TrialRecord>)> =
+        learned.iter().map(|(m, _)| (*m, Vec::new())).collect();
+    let mut example = None;
+    for (t, &(start, goal)) in terrain.pairs.iter().take(trials).enumerate() {
+        let s = trial_seed(seed, index, t);
+        let dem = sensed(&terrain.surface, s, config);
+        let features = compute_features(&dem, &config.feature_params());
+        let mut drawn = Vec::new();
+        let mut ours_cost = None;
+        for ((method, model), (_, records)) in learned.iter().zip(per_method.iter_mut()) {
+            let cost = model.cost_map(&features, config);
+            let outcome = if drive {
+                run_trial(
+                    &mut planner,
+                    &cost,
+                    &terrain.surface,
+                    &terrain.truth,
+                    start,
+                    goal,
+                    config,
+                    s,
+                    clock,
+                )
+            } else {
+                crate::sim::trial::plan_only(&mut planner, &cost, &terrain.truth, start, goal, clock)
+            };
+            records.push(record(
+                t,
+                (start, goal),
+                &outcome,
+                terrain.demonstrations.as_deref(),
+                &geometry,
+            ));
+            if t == 0 {
+                let driven = outcome.run.is_some();
+                let points = match &outcome.run {
+                    Some(run) => run.trace(),
+                    None => points_of(&outcome.path),
+                };
+                drawn.push(Drawn {
+                    method: *method,
+                    points,
+                    driven,
+                });
+                if *method == Method::Ours {
+                    ours_cost = Some(cost);
+                }
+            }
+            progress();
+        }
+        if let Some(cost) = ours_cost {
+            example = Some(Example {
+                cost,
+                unknown: features.slope_rad.map(|v| v.is_nan()),
+                start,
+                goal,
+                drawn,
+            });
+        }
+    }
+    Ok(TerrainResult {
+        name: terrain.name.clone(),
+        trials: per_method,
+        example,
+    })
+}
+
+/// The demonstrations' points (for MHD).
+pub fn demonstration_points(drives: &[Vec<DemoPose>]) -> Vec<[f64; 2]> {
+    drives.iter().flatten().map(|p| [p.x, p.y]).collect()
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalSettings {
+    pub seed: u64,
+    pub scenarios: Vec<crate::sim::scenario::ScenarioName>,
+    pub trials: usize,
+    pub demos: usize,
+    /// Demonstration counts of the learning curve (empty: no curve).
+    pub curve_demos: Vec<usize>,
+    pub curve_trials: usize,
+    /// Names of the user DEMs evaluated after the scenarios.
+    pub test_dems: Vec<String>,
+}
+
+/// One point of the learning curve (fig6.png).
+#[derive(Debug, Clone, Serialize)]
+pub struct CurvePoint {
+    pub demos: usize,
+    pub method: Method,
+    pub csr: report::Stat,
+    pub mhd_m: report::Stat,
+    pub planned: usize,
+    pub trials: usize,
+    pub training_s: f64,
+}
+
+/// Everything an evaluation produced.
+pub struct Evaluation {
+    pub settings: EvalSettings,
+    /// Each method's training on A with `demos` demonstrations.
+    pub training: Vec<TrainingRecord>,
+    pub terrains: Vec<TerrainResult>,
+    pub curve: Vec<CurvePoint>,
+    /// Names of the terrains with demonstrations (where MHD applies).
+    pub with_demonstrations: Vec<String>,
+}
+
+impl Evaluation {
+    pub fn has_demonstrations(&self, terrain: &str) -> bool {
+        self.with_demonstrations.iter().any(|t| t == terrain)
+    }
+}
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("scenario A's demonstrations: {0}")]
+    Demonstrations(#[from] crate::sim::demonstrator::DemonstratorError),
+    #[error("planner for terrain {terrain}: {source}")]
+    Planner {
+        terrain: String,
+        source: crate::plan::hybrid_astar::PlanError,
+    },
+    #[error("terrain {0}: no start/goal pair where the robot fits; is it all lethal or unknown?")]
+    NoPairs(String),
+}
+
+/// Progress: (work done, work total, what is running).
+pub type Progress<'a> = &'a mut dyn FnMut(u64, u64, &str);
+
+/// The whole comparison: learn on A, run every terrain's trials, and the
+/// learning curve. Scenario terrains are those of seed 1 (the scenarios
+/// `ridgeline scenario` makes); `settings.seed` draws the demonstrations,
+/// the trials' poses and every noise. `test_dems` are user DEMs (name, DEM).
+pub fn evaluate(
+    settings: &EvalSettings,
+    test_dems: Vec<(String, Grid<f64>)>,
+    config: &Config,
+    clock: &dyn Clock,
+    progress: Progress<'_>,
+) -> Result<Evaluation, EvalError> {
+    use crate::sim::learn::scenario_demonstrations;
+    use crate::sim::scenario::{ScenarioName, generate};
+    let seed = settings.seed;
+    let curve_max = settings.curve_demos.iter().copied().max().unwrap_or(0);
+    let a = generate(ScenarioName::A, 1, config);
+    let all_drives = scenario_demonstrations(&a, config, settings.demos.max(curve_max), seed)?;
+    let drives = &all_drives[..settings.demos];
+    let n_terrains = settings.scenarios.len() + test_dems.len();
+    let methods = Method::ALL.len() as u64;
+    let total = methods // main training
+        + (n_terrains * settings.trials) as u64 * methods
+        + settings.curve_demos.len() as u64 * methods * (1 + settings.curve_trials as u64);
+    let mut done = 0u64;
+    let mut training = Vec::new();
+    let mut learned = Vec::new();
+    for m in Method::ALL {
+        progress(done, total, &format!("training {} on A", m.name()));
+        let (l, r) = learn(m, &a.dem, drives, config);
+        log::info!(
+            "{} trained on A in {:.1} s ({} iterations, {})",
+            m.name(),
+            r.seconds,
+            r.iterations,
+            if r.converged { "converged" } else { "cap" }
+        );
+        training.push(r);
+        learned.push((m, l));
+        done += 1;
+    }
+    let mut terrains = Vec::new();
+    let mut with_demonstrations = Vec::new();
+    let mut all: Vec<Terrain> = Vec::new();
+    for &name in &settings.scenarios {
+        let demos = (name == ScenarioName::A).then(|| demonstration_points(drives));
+        let s = if name == ScenarioName::A {
+            a.clone()
+        } else {
+            generate(name, 1, config)
+        };
+        all.push(Terrain::scenario(&s, settings.trials, seed, demos, config));
+    }
+    for (name, dem) in test_dems {
+        all.push(Terrain::user_dem(&name, dem, settings.trials, seed, config));
+    }
+    for (index, terrain) in all.iter().enumerate() {
+        if terrain.pairs.is_empty() {
+            return Err(EvalError::NoPairs(terrain.name.clone()));
+        }
+        if terrain.pairs.len() < settings.trials {
+            log::warn!(
+                "terrain {}: only {} of {} start/goal pairs found where the robot fits",
+                terrain.name,
+                terrain.pairs.len(),
+                settings.trials
+            );
+        }
+        if terrain.demonstrations.is_some() {
+            with_demonstrations.push(terrain.name.clone());
+        }
+        let label = format!("trials on {}", terrain.name);
+        let mut step = || {
+            done += 1;
+            progress(done, total, &label);
+        };
+        let result = run_terrain(
+            terrain,
+            index,
+            &learned,
+            settings.trials,
+            true,
+            config,
+            seed,
+            clock,
+            &mut step,
+        )
+        .map_err(|source| EvalError::Planner {
+            terrain: terrain.name.clone(),
+            source,
+        })?;
+        // Pairs not found count as trials not run; the summary says how many ran.
+        done += ((settings.trials - terrain.pairs.len().min(settings.trials)) * Method::ALL.len()) as u64;
+        terrains.push(result);
+    }
+    // The learning curve on A: plan only, MHD against every demonstration drawn.
+    let mut curve = Vec::new();
+    if !settings.curve_demos.is_empty() {
+        let reference = demonstration_points(&all_drives);
+        let mut a_terrain = Terrain::scenario(&a, settings.curve_trials, seed ^ 0xc0de, Some(reference), config);
+        a_terrain.name = "A (curve)".to_string();
+        for &n in &settings.curve_demos {
+            let mut models = Vec::new();
+            let mut seconds = Vec::new();
+            for m in Method::ALL {
+                progress(done, total, &format!("learning curve: {} with {n} demonstrations", m.name()));
+                let (l, r) = if n == settings.demos {
+                    let i = training.iter().position(|t| t.method == m).expect("trained");
+                    (learned[i].1.clone(), training[i].clone())
+                } else {
+                    learn(m, &a.dem, &all_drives[..n], config)
+                };
+                seconds.push(r.seconds);
+                models.push((m, l));
+                done += 1;
+            }
+            let label = format!("learning curve: trials with {n} demonstrations");
+            let mut step = || {
+                done += 1;
+                progress(done, total, &label);
+            };
+            let r = run_terrain(
+                &a_terrain,
+                usize::MAX >> 1,
+                &models,
+                settings.curve_trials,
+                false,
+                config,
+                seed,
+                clock,
+                &mut step,
+            )
+            .map_err(|source| EvalError::Planner {
+                terrain: a_terrain.name.clone(),
+                source,
+            })?;
+            for ((m, records), s) in r.trials.iter().zip(seconds) {
+                let ok = || records.iter().filter(|t| t.success);
+                curve.push(CurvePoint {
+                    demos: n,
+                    method: *m,
+                    csr: report::Stat::of(ok().filter_map(|t| t.csr)),
+                    mhd_m: report::Stat::of(ok().filter_map(|t| t.mhd_m)),
+                    planned: ok().count(),
+                    trials: records.len(),
+                    training_s: s,
+                });
+            }
+        }
+    }
+    progress(total, total, "done");
+    Ok(Evaluation {
+        settings: settings.clone(),
+        training,
+        terrains,
+        curve,
+        with_demonstrations,
+    })
+}
