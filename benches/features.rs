@@ -49,7 +49,7 @@ fn features(c: &mut Criterion) {
     let theta: Vec<f64> = (0..config.feature_bins().state_count())
         .map(|s| -0.01 * s as f64)
         .collect();
-    let factors = inverse_preference(&theta);
+    let factors = inverse_preference(&theta, config.costmap.max_inverse_preference);
     let learned = CostModel {
         inverse_preference: Some(&factors),
         ..model

@@ -215,7 +215,7 @@ pub fn cost_inputs(
     let features = compute_features(&dem, &params);
     let features_ms = t0.elapsed().as_secs_f64() * 1e3;
     let states = bins.state_map(&features);
-    let factors = reward.as_ref().map(|r| inverse_preference(&r.theta));
+    let factors = reward.as_ref().map(|r| inverse_preference(&r.theta, config.costmap.max_inverse_preference));
     let model = CostModel::from_config(config, dem.geometry().resolution_m(), factors.as_deref());
     let cost = model.cost_map(&features);
     // Lethal wins over unknown: a cell whose window is too sparse for a plane

@@ -155,6 +155,9 @@ config_section! {
     pub struct CostmapConfig in "costmap" {
         /// C_max: cells with cost above it are lethal (eq. 16).
         pub c_max: f64 = 1.0, valid if positive, "> 0";
+        /// R_max: the cost factor R⁻¹ of the least preferred feature state, the most
+        /// preferred having 1 (eq. 15; see costmap::inverse_preference). inf: exp(max θ − θ).
+        pub max_inverse_preference: f64 = 10.0, valid if |v| *v >= 1.0, "≥ 1 (inf allowed)";
         /// Cost of cells whose features are unknown (NaN); inf makes them lethal.
         pub unknown_cost: f64 = 1.0, valid if |v| *v >= 0.0, "≥ 0 (inf allowed)";
         /// Lethal where the slope exceeds robot.max_slope_rad, whatever the reward says.

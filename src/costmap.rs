@@ -8,19 +8,35 @@ use crate::terrain::features::{FeatureBins, FeatureMaps};
 /// R_θ⁻¹ of every feature state, the factor eq. 15 multiplies γ + ω by.
 ///
 /// The reward is first mapped to a positive, monotone preference in (0, 1]:
-/// `preference(s) = exp(θ_s − max θ)`, 1 for the most preferred state and
-/// strictly increasing in θ_s, so its inverse exists and a more preferred
-/// state always costs less. Differences of θ keep their meaning: a state one
-/// nat less rewarded costs e times more. This returns the inverse,
-/// `exp(max θ − θ_s)` ≥ 1, so that building a cost map multiplies instead of
-/// dividing. It is capped at `f64::MAX` so that (γ + ω) = 0 never meets an
-/// infinite factor (0 · ∞ is NaN); a reward file whose θ spans more than
-/// [`MAX_THETA_SPAN`] is refused before it gets here.
-pub fn inverse_preference(theta: &[f64]) -> Vec<f64> {
+///
+/// `preference(s) = exp(−ln(R_max) · (max θ − θ_s) / (max θ − min θ))`,
+///
+/// 1 for the most preferred state, 1/R_max for the least, strictly
+/// increasing in θ_s in between, so its inverse exists and a more preferred
+/// state always costs less. It is exp(θ_s − max θ) with θ rescaled so that
+/// its span is ln R_max nats: MCE IRL's θ spans several nats when the
+/// demonstrations keep to a few states (on scenario A, 6.5), and unscaled
+/// the states nobody drove would cost hundreds of times the driven ones,
+/// which prices every slope as a wall. `max_factor` = R_max
+/// (`costmap.max_inverse_preference`); with R_max = ∞ the mapping is the
+/// unscaled exp(θ_s − max θ). This returns the inverse, ≥ 1, so that
+/// building a cost map multiplies instead of dividing. It is capped at
+/// `f64::MAX` so that (γ + ω) = 0 never meets an infinite factor (0 · ∞ is
+/// NaN); a reward file whose θ spans more than [`MAX_THETA_SPAN`] is
+/// refused before it gets here.
+pub fn inverse_preference(theta: &[f64], max_factor: f64) -> Vec<f64> {
     let max = theta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let min = theta.iter().copied().fold(f64::INFINITY, f64::min);
+    let span = max - min;
+    // Nats of scaled θ per nat of θ.
+    let scale = if max_factor.is_finite() && span > 0.0 {
+        max_factor.ln() / span
+    } else {
+        1.0
+    };
     theta
         .iter()
-        .map(|t| (max - t).exp().min(f64::MAX))
+        .map(|t| (scale * (max - t)).exp().min(f64::MAX))
         .collect()
 }
 
@@ -290,7 +306,7 @@ mod tests {
 
     #[test]
     fn extreme_rewards_never_make_nan_costs() {
-        let factors = inverse_preference(&[0.0, -1000.0, 0.0, 0.0]);
+        let factors = inverse_preference(&[0.0, -1000.0, 0.0, 0.0], f64::INFINITY);
         assert_eq!(factors[1], f64::MAX);
         let m = model(Some(&factors));
         // Flat smooth ground in the hated state: γ + ω = 0, cost 0, not 0·∞.
@@ -299,8 +315,21 @@ mod tests {
     }
 
     #[test]
+    fn the_preference_spans_r_max_and_keeps_the_order() {
+        let theta = [0.0, -1.0, 2.0, 2.0, 5.0];
+        let f = inverse_preference(&theta, 10.0);
+        assert_eq!(f[4], 1.0);
+        assert!((f[1] - 10.0).abs() < 1e-12, "{f:?}");
+        // θ = 2 is 3 of the 6 nats below the top: √10.
+        assert!((f[2] - 10f64.sqrt()).abs() < 1e-12, "{f:?}");
+        assert!(f[1] > f[0] && f[0] > f[2] && f[2] == f[3] && f[3] > f[4]);
+        // A flat reward prices every state alike.
+        assert_eq!(inverse_preference(&[1.5, 1.5], 10.0), vec![1.0, 1.0]);
+    }
+
+    #[test]
     fn preferred_states_cost_less() {
-        let pref = inverse_preference(&[0.0, -1.0, 2.0, 2.0]);
+        let pref = inverse_preference(&[0.0, -1.0, 2.0, 2.0], f64::INFINITY);
         assert_eq!(pref[2], 1.0);
         assert!(pref.iter().all(|&p| p >= 1.0));
         assert!(pref[1] > pref[0], "less reward, higher cost factor");

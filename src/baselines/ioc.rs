@@ -301,7 +301,7 @@ mod tests {
             incoming: vec![0.0; n],
         };
         let (start, goal) = (Cell::new(3, 4), Cell::new(55, 50));
-        let mut counts = |corridor_nats| {
+        let mut counts = |corridor_nats: Option<f64>| {
             let settings = IocConfig {
                 corridor_nats: corridor_nats.unwrap_or(f64::INFINITY),
                 value_tolerance: 1e-10,

@@ -132,7 +132,7 @@ pub fn learn(
         Method::Ours => {
             let (mdp, demos) = feature_problem(dem, drives, config);
             let (theta, t) = learn_theta(&mdp, &demos, config);
-            let inverse = inverse_preference(&theta);
+            let inverse = inverse_preference(&theta, config.costmap.max_inverse_preference);
             let converged = t.stop == StopReason::Converged;
             (
                 Learned::Ours {

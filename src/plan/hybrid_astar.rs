@@ -203,7 +203,6 @@ pub struct Planner {
     weights: CostWeights,
     /// Cost of lethal cells in h_rs, which ignores obstacles (C_max).
     c_max: f64,
-    unknown_lethal: bool,
     radius_m: f64,
     headings: usize,
     bin_rad: f64,
@@ -346,7 +345,6 @@ impl Planner {
             geometry,
             weights: CostWeights::from_config(&pc),
             c_max: config.costmap.c_max,
-            unknown_lethal: config.costmap.unknown_cost.is_infinite(),
             radius_m,
             headings,
             bin_rad,
@@ -456,7 +454,10 @@ impl Planner {
         let changed = !self.map_loaded || self.cost.data() != cost.data();
         if changed {
             self.cost.data_mut().copy_from_slice(cost.data());
-            self.field.update(cost, self.unknown_lethal);
+            // The footprint stays on the map: the ground beyond it is not
+            // known at all, not even as unknown cells are (and on the robot
+            // the map rolls along; a goal beyond it is the runtime's matter).
+            self.field.update(cost, true);
             // Cost per metre of entering each cell (eq. 17), +∞ where the
             // robot's centre cannot be.
             let blocked_within = self.footprint.inscribed_cells();

@@ -116,7 +116,7 @@ pub fn planning_cases(
 ) -> Result<Vec<PlanningCase>, DemonstratorError> {
     let a = generate(ScenarioName::A, 1, config);
     let (theta, _) = learn_reward(&a, config, 20, 1)?;
-    let factors = inverse_preference(&theta);
+    let factors = inverse_preference(&theta, config.costmap.max_inverse_preference);
     let cases = [
         (ScenarioName::A, true),
         (ScenarioName::A, false),
