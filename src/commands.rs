@@ -215,7 +215,9 @@ pub fn cost_inputs(
     let features = compute_features(&dem, &params);
     let features_ms = t0.elapsed().as_secs_f64() * 1e3;
     let states = bins.state_map(&features);
-    let factors = reward.as_ref().map(|r| inverse_preference(&r.theta, config.costmap.max_inverse_preference));
+    let factors = reward
+        .as_ref()
+        .map(|r| inverse_preference(&r.theta, config.costmap.max_inverse_preference));
     let model = CostModel::from_config(config, dem.geometry().resolution_m(), factors.as_deref());
     let cost = model.cost_map(&features);
     // Lethal wins over unknown: a cell whose window is too sparse for a plane
@@ -804,8 +806,12 @@ pub fn eval(
     let settings = EvalSettings {
         seed: request.seed,
         scenarios: request.scenarios.clone(),
-        trials: request.trials.unwrap_or(if request.quick { 3 } else { e.trials }),
-        demos: request.demos.unwrap_or(if request.quick { 5 } else { e.demos }),
+        trials: request
+            .trials
+            .unwrap_or(if request.quick { 3 } else { e.trials }),
+        demos: request
+            .demos
+            .unwrap_or(if request.quick { 5 } else { e.demos }),
         curve_demos: if request.quick {
             vec![1, 5]
         } else {
@@ -825,9 +831,10 @@ pub fn eval(
     for path in &request.test_dems {
         let dem = load_dem(path, GeometryOverride::default())
             .with_context(|| format!("--test-dem {}", path.display()))?;
-        let name = path
-            .file_stem()
-            .map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into_owned());
+        let name = path.file_stem().map_or_else(
+            || path.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        );
         dems.push((name, dem));
     }
     create_dir(&request.out_dir)?;

@@ -154,7 +154,10 @@ config_section! {
     /// The risk cost map (eq. 15, 16) and the hard limits from robot geometry.
     pub struct CostmapConfig in "costmap" {
         /// C_max: cells with cost above it are lethal (eq. 16).
-        pub c_max: f64 = 1.0, valid if positive, "> 0";
+        /// The default is R_max × 1: at the least preferred state a cell is lethal when
+        /// γ + ω > 1; at preferred states, and on a geometric map, only the robot's
+        /// limits below make cells lethal.
+        pub c_max: f64 = 10.0, valid if positive, "> 0";
         /// R_max: the cost factor R⁻¹ of the least preferred feature state, the most
         /// preferred having 1 (eq. 15; see costmap::inverse_preference). inf: exp(max θ − θ).
         pub max_inverse_preference: f64 = 10.0, valid if |v| *v >= 1.0, "≥ 1 (inf allowed)";
@@ -399,7 +402,7 @@ config_section! {
         /// (relative) over this many iterations: subgradient steps never vanish.
         pub plateau_iterations: usize = 20, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
         /// See plateau_iterations.
-        pub plateau_tolerance: f64 = 1e-3, valid if |v| *v > 0.0 && *v <= 0.1, "0 < ε ≤ 0.1";
+        pub plateau_tolerance: f64 = 5e-3, valid if |v| *v > 0.0 && *v <= 0.1, "0 < ε ≤ 0.1";
         /// Cap on iterations; reaching it is reported.
         pub max_iterations: usize = 300, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 1e5";
     }

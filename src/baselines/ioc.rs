@@ -41,11 +41,7 @@ struct Work {
 
 /// Learn w from demonstrations given as 8-connected cell paths (start first,
 /// goal last) over the feature grid `phi`.
-pub fn train(
-    phi: &Grid<[f64; N_FEATURES]>,
-    demos: &[Vec<Cell>],
-    settings: &IocConfig,
-) -> Training {
+pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &IocConfig) -> Training {
     let g = *phi.geometry();
     let demos: Vec<&Vec<Cell>> = demos.iter().filter(|d| d.len() >= 2).collect();
     let mut w = [0.0; N_FEATURES];
@@ -95,8 +91,8 @@ pub fn train(
             settings.l2,
             settings.min_bias,
         );
-        // Per cell of the mean demonstration, as the gradient is.
-        let objective = nll / count / (mean_length / res) + l2_penalty(&w, settings.l2);
+        // Nats per metre of demonstration: the objective whose gradient the step takes.
+        let objective = nll / count / mean_length + l2_penalty(&w, settings.l2);
         if training.record(
             max_step,
             objective,
@@ -323,7 +319,10 @@ mod tests {
                 .fold(0.0, f64::max)
         };
         assert_eq!(all_cells, n);
-        assert!(narrow_cells < n * 6 / 10, "the corridor holds {narrow_cells} of {n} cells");
+        assert!(
+            narrow_cells < n * 6 / 10,
+            "the corridor holds {narrow_cells} of {n} cells"
+        );
         assert!(rel(&narrow, &full) < 1e-6, "{narrow:?} vs {full:?}");
         // A corridor too tight to hold the distribution is seen.
         assert!(rel(&tight, &full) > 1e-5, "{tight:?} vs {full:?}");

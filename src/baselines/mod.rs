@@ -69,7 +69,7 @@ pub struct Training {
     /// log10 of the largest |Δw| per iteration (the paper's Fig. 7).
     pub trace_log10_max_step: Vec<f64>,
     /// The objective minimised, per iteration: MPL the mean margin
-    /// violation per metre, IOC the mean negative log-likelihood per cell;
+    /// violation per metre, IOC the mean negative log-likelihood per metre;
     /// both plus λ/2·|w|².
     pub objective: Vec<f64>,
 }

@@ -23,11 +23,7 @@ use crate::terrain::{Cell, Grid, MOVES};
 
 /// Learn w from demonstrations given as 8-connected cell paths (start first,
 /// goal last; see `irl::trajectory::cell_path`) over the feature grid `phi`.
-pub fn train(
-    phi: &Grid<[f64; N_FEATURES]>,
-    demos: &[Vec<Cell>],
-    settings: &MplConfig,
-) -> Training {
+pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &MplConfig) -> Training {
     let g = *phi.geometry();
     let demos: Vec<&Vec<Cell>> = demos.iter().filter(|d| d.len() >= 2).collect();
     let mut w = [0.0; N_FEATURES];

@@ -116,6 +116,8 @@ pub struct TrainingRecord {
     pub converged: bool,
     /// log10 max |Δθ| (or |Δw|) per iteration: fig7.png.
     pub trace_log10_max_step: Vec<f64>,
+    /// The baselines' objective per iteration (see `baselines::Training`); empty for ours.
+    pub objective: Vec<f64>,
     /// θ (ours) or w (baselines).
     pub parameters: Vec<f64>,
 }
@@ -128,7 +130,7 @@ pub fn learn(
     config: &Config,
 ) -> (Learned, TrainingRecord) {
     let t0 = Instant::now();
-    let (learned, iterations, converged, trace) = match method {
+    let (learned, iterations, converged, trace, objective) = match method {
         Method::Ours => {
             let (mdp, demos) = feature_problem(dem, drives, config);
             let (theta, t) = learn_theta(&mdp, &demos, config);
@@ -142,6 +144,7 @@ pub fn learn(
                 t.iterations,
                 converged,
                 t.trace_log10_max_step,
+                Vec::new(),
             )
         }
         Method::Mpl | Method::Ioc => {
@@ -161,6 +164,7 @@ pub fn learn(
                 t.iterations,
                 t.converged,
                 t.trace_log10_max_step,
+                t.objective,
             )
         }
     };
@@ -171,6 +175,7 @@ pub fn learn(
         iterations,
         converged,
         trace_log10_max_step: trace,
+        objective,
         parameters: learned.parameters(),
     };
     (learned, record)
@@ -397,7 +402,14 @@ pub fn run_terrain(
                     clock,
                 )
             } else {
-                crate::sim::trial::plan_only(&mut planner, &cost, &terrain.truth, start, goal, clock)
+                crate::sim::trial::plan_only(
+                    &mut planner,
+                    &cost,
+                    &terrain.truth,
+                    start,
+                    goal,
+                    clock,
+                )
             };
             records.push(record(
                 t,
@@ -596,22 +608,36 @@ pub fn evaluate(
             source,
         })?;
         // Pairs not found count as trials not run; the summary says how many ran.
-        done += ((settings.trials - terrain.pairs.len().min(settings.trials)) * Method::ALL.len()) as u64;
+        done += ((settings.trials - terrain.pairs.len().min(settings.trials)) * Method::ALL.len())
+            as u64;
         terrains.push(result);
     }
     // The learning curve on A: plan only, MHD against every demonstration drawn.
     let mut curve = Vec::new();
     if !settings.curve_demos.is_empty() {
         let reference = demonstration_points(&all_drives);
-        let mut a_terrain = Terrain::scenario(&a, settings.curve_trials, seed ^ 0xc0de, Some(reference), config);
+        let mut a_terrain = Terrain::scenario(
+            &a,
+            settings.curve_trials,
+            seed ^ 0xc0de,
+            Some(reference),
+            config,
+        );
         a_terrain.name = "A (curve)".to_string();
         for &n in &settings.curve_demos {
             let mut models = Vec::new();
             let mut seconds = Vec::new();
             for m in Method::ALL {
-                progress(done, total, &format!("learning curve: {} with {n} demonstrations", m.name()));
+                progress(
+                    done,
+                    total,
+                    &format!("learning curve: {} with {n} demonstrations", m.name()),
+                );
                 let (l, r) = if n == settings.demos {
-                    let i = training.iter().position(|t| t.method == m).expect("trained");
+                    let i = training
+                        .iter()
+                        .position(|t| t.method == m)
+                        .expect("trained");
                     (learned[i].1.clone(), training[i].clone())
                 } else {
                     learn(m, &a.dem, &all_drives[..n], config)

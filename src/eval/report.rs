@@ -8,9 +8,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 
 use super::{Evaluation, Method, TrialRecord};
-use crate::render::{
-    METHOD_COLOURS, Panel, PathMark, PngError, Series, figure_png, plan_png,
-};
+use crate::render::{METHOD_COLOURS, Panel, PathMark, PngError, Series, figure_png, plan_png};
 
 /// Mean and best (lowest) of a metric over the trials it applies to.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -154,9 +152,16 @@ pub fn table_md(e: &Evaluation) -> String {
         for method in Method::ALL {
             out.push_str(&format!("| {label} | {} |", method.name()));
             for (_, per) in &sums {
-                let stat = per.iter().find(|(m, _)| *m == method).and_then(|(_, s)| pick(s));
+                let stat = per
+                    .iter()
+                    .find(|(m, _)| *m == method)
+                    .and_then(|(_, s)| pick(s));
                 let (mean, best) = stat.map_or((None, None), |s| (s.mean, s.best));
-                out.push_str(&format!(" {} | {} |", cell(mean, digits), cell(best, digits)));
+                out.push_str(&format!(
+                    " {} | {} |",
+                    cell(mean, digits),
+                    cell(best, digits)
+                ));
             }
             out.push('\n');
         }
@@ -183,7 +188,11 @@ pub fn table_md(e: &Evaluation) -> String {
                 .iter()
                 .map(|(k, n)| format!("{k} {n}"))
                 .collect();
-            out.push_str(&format!("| {name} | {} | {} |\n", m.name(), list.join(", ")));
+            out.push_str(&format!(
+                "| {name} | {} | {} |\n",
+                m.name(),
+                list.join(", ")
+            ));
         }
     }
     if !e.curve.is_empty() {
@@ -279,7 +288,12 @@ pub fn fig7(path: &Path, e: &Evaluation, convergence: f64) -> Result<(), PngErro
 
 /// scenario_X.png: the terrain's first trial, ours' cost map under the
 /// three methods' trajectories (driven where the plan was driven).
-pub fn scenario_png(path: &Path, e: &Evaluation, terrain: usize, c_max: f64) -> Result<(), PngError> {
+pub fn scenario_png(
+    path: &Path,
+    e: &Evaluation,
+    terrain: usize,
+    c_max: f64,
+) -> Result<(), PngError> {
     let t = &e.terrains[terrain];
     let Some(x) = &t.example else {
         return Ok(());
@@ -287,7 +301,17 @@ pub fn scenario_png(path: &Path, e: &Evaluation, terrain: usize, c_max: f64) -> 
     let labels: Vec<String> = x
         .drawn
         .iter()
-        .map(|d| format!("{} ({})", d.method.name(), if d.points.is_empty() { "no plan" } else { "driven" }))
+        .map(|d| {
+            format!(
+                "{} ({})",
+                d.method.name(),
+                if d.points.is_empty() {
+                    "no plan"
+                } else {
+                    "driven"
+                }
+            )
+        })
         .collect();
     let marks: Vec<PathMark<'_>> = x
         .drawn

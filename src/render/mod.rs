@@ -419,7 +419,10 @@ fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
 
 fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Panel<'_>) {
     let (left, right, top, bottom) = (80i64, 20i64, 50i64, 50i64);
-    let ys = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p[1]));
+    let ys = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p[1]));
     let (mut lo, mut hi) = range(ys.chain(panel.threshold)).unwrap_or((0.0, 1.0));
     if hi - lo < 1e-9 {
         (lo, hi) = (lo - 0.5, hi + 0.5);
@@ -430,7 +433,10 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
         let pad = 0.05 * (hi - lo);
         (lo, hi) = (lo - pad, hi + pad);
     }
-    let xs = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p[0]));
+    let xs = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p[0]));
     let (mut x_lo, mut x_hi) = range(xs).unwrap_or((0.0, 1.0));
     if x_hi - x_lo < 1e-9 {
         (x_lo, x_hi) = (x_lo - 0.5, x_hi + 0.5);
@@ -442,7 +448,13 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
             (y0 + top) as f64 + ph * (1.0 - (y - lo) / (hi - lo)),
         ]
     };
-    canvas.stroke_rect(x0 + left, y0 + top, w - left - right, h - top - bottom, BLACK);
+    canvas.stroke_rect(
+        x0 + left,
+        y0 + top,
+        w - left - right,
+        h - top - bottom,
+        BLACK,
+    );
     let number = |v: f64| {
         if (v - v.round()).abs() < 1e-9 && v.abs() < 1e6 {
             format!("{v:.0}")
@@ -486,12 +498,23 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
         }
     }
     canvas.text(x0 + left, y0 + 12, panel.title, 2, BLACK);
-    canvas.text(x0 + left + (w - left - right) / 2 - 40, y0 + h - 18, panel.x_label, 1, BLACK);
+    canvas.text(
+        x0 + left + (w - left - right) / 2 - 40,
+        y0 + h - 18,
+        panel.x_label,
+        1,
+        BLACK,
+    );
     canvas.text(x0 + 8, y0 + top - 14, panel.y_label, 1, BLACK);
     if panel.series.len() > 1 {
         let (lx, mut ly) = (x0 + w - right - 110, y0 + top + 10);
         for s in &panel.series {
-            canvas.line([lx as f64, ly as f64 + 4.0], [lx as f64 + 20.0, ly as f64 + 4.0], 2.0, s.colour);
+            canvas.line(
+                [lx as f64, ly as f64 + 4.0],
+                [lx as f64 + 20.0, ly as f64 + 4.0],
+                2.0,
+                s.colour,
+            );
             canvas.text(lx + 28, ly, s.label, 1, BLACK);
             ly += 16;
         }
