@@ -1,4 +1,4 @@
-//! Speed of planning (issue 4): scenario A's learned cost map and the
+//! Speed of planning (issue 4): the learned cost maps of A, B and C (reward learned on A) and the
 //! geometric cost maps of A, B and C, with 30 start/goal pairs per map drawn
 //! around the scenario's regions. `RIDGELINE_BENCH_CONFIG=file.toml` benches
 //! another configuration.

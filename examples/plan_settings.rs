@@ -2,7 +2,7 @@
 //! defaults"): for each of the paper's `cost` Reeds-Shepp heuristic and the
 //! admissible `length` one, at ε = 1 and the default ε, the median number of
 //! expansions and the total eq. 17 cost of the paths of 10 start/goal pairs
-//! on scenario A's learned cost map and A, B, C's geometric ones.
+//! on the learned (reward from A) and geometric cost maps of A, B and C.
 //!
 //! `cargo run --release --example plan_settings`
 

@@ -276,7 +276,7 @@ pub fn fig7(path: &Path, e: &Evaluation, convergence: f64) -> Result<(), PngErro
     figure_png(
         path,
         &[Panel {
-            title: "Training on A: log10 max |dtheta| per iteration",
+            title: "Training on A: log10 max |dtheta|",
             x_label: "iteration",
             y_label: "log10 max |dtheta|",
             series,

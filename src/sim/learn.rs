@@ -104,11 +104,10 @@ pub struct PlanningCase {
     pub pairs: Vec<(Pose, Pose)>,
 }
 
-/// The planner's benchmark cases: scenario A's learned cost map (the reward
-/// learned on A's 20 demonstrations) and the geometric cost maps (γ + ω) of
-/// A, B and C (that reward makes B's and C's passages lethal: see the
-/// README), each with `pairs` start/goal pairs drawn around the scenario's
-/// regions where the robot fits (fewer if the regions hold fewer).
+/// The planner's benchmark cases: the cost maps of A, B and C learned from
+/// A's 20 demonstrations (as the evaluation uses them) and their geometric
+/// cost maps (γ + ω), each with `pairs` start/goal pairs drawn around the
+/// scenario's regions where the robot fits (fewer if the regions hold fewer).
 pub fn planning_cases(
     config: &Config,
     pairs: usize,
@@ -119,6 +118,8 @@ pub fn planning_cases(
     let factors = inverse_preference(&theta, config.costmap.max_inverse_preference);
     let cases = [
         (ScenarioName::A, true),
+        (ScenarioName::B, true),
+        (ScenarioName::C, true),
         (ScenarioName::A, false),
         (ScenarioName::B, false),
         (ScenarioName::C, false),
