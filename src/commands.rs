@@ -770,18 +770,29 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
 }
 
-/// What `ridgeline eval` is asked to do.
-#[derive(Debug, Clone)]
+/// What `ridgeline eval` is asked to do (its command-line arguments).
+#[derive(Debug, Clone, clap::Args)]
 pub struct EvalRequest {
+    /// Scenarios to run trials on (the rewards are always learned on A).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "A,B,C")]
     pub scenarios: Vec<ScenarioName>,
-    /// `None`: `eval.trials` (3 with `quick`).
+    /// Trials per scenario (default: eval.trials of the configuration, 3 with --quick).
+    #[arg(long)]
     pub trials: Option<usize>,
-    /// `None`: `eval.demos` (5 with `quick`).
+    /// Demonstrations on A to learn from (default: eval.demos, 5 with --quick).
+    #[arg(long)]
     pub demos: Option<usize>,
+    /// Seed of the demonstrations, the trials' poses and every noise.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Also evaluate on these DEMs (.npy with .json sidecar, or .asc), start/goal drawn on each.
+    #[arg(long = "test-dem", value_name = "FILE", num_args = 1..)]
     pub test_dems: Vec<PathBuf>,
-    /// Fewer trials, a two-point learning curve: a check in under a minute.
+    /// A quick check (3 trials, 5 demonstrations, a two-point learning curve).
+    #[arg(long)]
     pub quick: bool,
+    /// Where to write table.md, results.json, fig6.png, fig7.png, scenario_X.png.
+    #[arg(long, value_name = "DIR")]
     pub out_dir: PathBuf,
 }
 

@@ -134,29 +134,7 @@ enum Command {
     /// The paper's comparison: the method, MPL and IOC learn from the same
     /// demonstrations on A, plan with the same Hybrid A* and drive with the same
     /// MPC on every scenario; writes table.md, results.json and figures.
-    Eval {
-        /// Scenarios to run trials on (the rewards are always learned on A).
-        #[arg(long, value_enum, value_delimiter = ',', default_value = "A,B,C")]
-        scenarios: Vec<ScenarioName>,
-        /// Trials per scenario (default: eval.trials of the configuration, 3 with --quick).
-        #[arg(long)]
-        trials: Option<usize>,
-        /// Demonstrations on A to learn from (default: eval.demos, 5 with --quick).
-        #[arg(long)]
-        demos: Option<usize>,
-        /// Seed of the demonstrations, the trials' poses and every noise.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Also evaluate on these DEMs (.npy with .json sidecar, or .asc), start/goal drawn on each.
-        #[arg(long = "test-dem", value_name = "FILE", num_args = 1..)]
-        test_dems: Vec<PathBuf>,
-        /// A quick check (3 trials, 5 demonstrations, a two-point learning curve).
-        #[arg(long)]
-        quick: bool,
-        /// Where to write table.md, results.json, fig6.png, fig7.png, scenario_X.png.
-        #[arg(long, value_name = "DIR")]
-        out_dir: PathBuf,
-    },
+    Eval(commands::EvalRequest),
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -474,24 +452,7 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("the run failed: {f}");
             }
         }
-        Command::Eval {
-            scenarios,
-            trials,
-            demos,
-            seed,
-            test_dems,
-            quick,
-            out_dir,
-        } => {
-            let request = commands::EvalRequest {
-                scenarios,
-                trials,
-                demos,
-                seed,
-                test_dems,
-                quick,
-                out_dir,
-            };
+        Command::Eval(request) => {
             let bar = indicatif::ProgressBar::new(1);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(

@@ -2,35 +2,15 @@
 //! writes, and the errors a person sees for bad input.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
 use ridgeline::files::dem::{GeometryOverride, load_dem};
 use ridgeline::files::demo::{SetMeta, read_demo_csv};
 use ridgeline::files::npy::{NpyData, read_npy};
 
-fn ridgeline(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ridgeline"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run the ridgeline binary")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = ridgeline(args);
-    assert!(
-        out.status.success(),
-        "ridgeline {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
-
-fn fails(args: &[&str]) -> String {
-    let out = ridgeline(args);
-    assert!(!out.status.success(), "ridgeline {args:?} should fail");
-    String::from_utf8(out.stderr).unwrap()
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{fails, ok, ridgeline};
 
 fn png_size(path: &Path) -> (u32, u32) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));

@@ -3,27 +3,12 @@
 //! a user DEM evaluated, the same seed giving the same trials.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use serde_json::Value;
 
-fn ridgeline(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ridgeline"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run the ridgeline binary")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = ridgeline(args);
-    assert!(
-        out.status.success(),
-        "ridgeline {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{ok, ridgeline};
 
 const METHODS: [&str; 3] = ["ours", "MPL", "IOC"];
 

@@ -18,9 +18,7 @@
 //! expected feature counts. The log-likelihood's gradient is
 //! E[F] − F(demo); w climbs it with a 1/√t step, projected.
 
-use super::{
-    N_FEATURES, Training, dot, l2_penalty, mean_length_m, path_feature_counts, projected_step,
-};
+use super::{N_FEATURES, Schedule, Training, dot, mean_length_m, path_feature_counts};
 use crate::config::IocConfig;
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, MOVES};
@@ -64,7 +62,8 @@ pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &IocC
         visits: vec![0.0; n],
         incoming: vec![0.0; n],
     };
-    for t in 1..=settings.max_iterations {
+    let schedule = Schedule::from(settings);
+    for _ in 0..settings.max_iterations {
         for (r, p) in work.rate.data_mut().iter_mut().zip(phi.data()) {
             *r = dot(&w, p) / res;
         }
@@ -83,27 +82,10 @@ pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &IocC
         let count = demos.len() as f64;
         // Descend the negative log-likelihood: its gradient is F(demo) − E[F].
         let descent = gradient.map(|g| -g / count);
-        let max_step = projected_step(
-            &mut w,
-            &descent,
-            t,
-            settings.learning_rate,
-            settings.l2,
-            settings.min_bias,
-        );
-        // Nats per metre of demonstration: the objective whose gradient the step takes.
-        let objective = nll / count / mean_length + l2_penalty(&w, settings.l2);
-        if training.record(
-            max_step,
-            objective,
-            settings.convergence,
-            settings.plateau_iterations,
-            settings.plateau_tolerance,
-        ) {
+        if training.step(&mut w, &descent, nll / count / mean_length, &schedule) {
             break;
         }
     }
-    training.w = w;
     training
 }
 

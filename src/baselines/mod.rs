@@ -85,30 +85,72 @@ impl Training {
         }
     }
 
-    /// Record iteration `t` and say whether training has converged: the
-    /// largest step below `convergence`, or the objective's best value of
-    /// the last `plateau` iterations not better than the best before them
-    /// by `tolerance` (relative).
-    fn record(
+    /// One iteration: record the objective at the current `w` (its data
+    /// term plus λ/2·|w|²), take the projected step against `gradient`
+    /// (the data term's), and say whether training has converged: the
+    /// largest step below `s.convergence`, or the best objective of the
+    /// last `s.plateau_iterations` not better than the best before them by
+    /// `s.plateau_tolerance` (relative).
+    fn step(
         &mut self,
-        max_step: f64,
-        objective: f64,
-        convergence: f64,
-        plateau: usize,
-        tolerance: f64,
+        w: &mut [f64; N_FEATURES],
+        gradient: &[f64; N_FEATURES],
+        data_objective: f64,
+        s: &Schedule,
     ) -> bool {
         self.iterations += 1;
+        self.objective.push(data_objective + 0.5 * s.l2 * dot(w, w));
+        let max_step = projected_step(w, gradient, self.iterations, s);
         self.trace_log10_max_step.push(max_step.max(1e-300).log10());
-        self.objective.push(objective);
+        self.w = *w;
         let o = &self.objective;
+        let plateau = s.plateau_iterations;
         let plateaued = o.len() > plateau && {
             let (before, recent) = o.split_at(o.len() - plateau);
             let best_before = before.iter().copied().fold(f64::INFINITY, f64::min);
             let best_recent = recent.iter().copied().fold(f64::INFINITY, f64::min);
-            best_recent > best_before - tolerance * best_before.abs()
+            best_recent > best_before - s.plateau_tolerance * best_before.abs()
         };
-        self.converged = max_step < convergence || plateaued;
+        self.converged = max_step < s.convergence || plateaued;
         self.converged
+    }
+}
+
+/// The step schedule and stopping rules both baselines share (from their
+/// configuration sections).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Schedule {
+    pub learning_rate: f64,
+    pub l2: f64,
+    pub min_bias: f64,
+    pub convergence: f64,
+    pub plateau_iterations: usize,
+    pub plateau_tolerance: f64,
+}
+
+impl From<&crate::config::MplConfig> for Schedule {
+    fn from(c: &crate::config::MplConfig) -> Self {
+        Self {
+            learning_rate: c.learning_rate,
+            l2: c.l2,
+            min_bias: c.min_bias,
+            convergence: c.convergence,
+            plateau_iterations: c.plateau_iterations,
+            plateau_tolerance: c.plateau_tolerance,
+        }
+    }
+}
+
+impl From<&crate::config::IocConfig> for Schedule {
+    fn from(c: &crate::config::IocConfig) -> Self {
+        Self {
+            learning_rate: c.learning_rate,
+            l2: c.l2,
+            min_bias: c.min_bias,
+            convergence: c.convergence,
+            plateau_iterations: c.plateau_iterations,
+            plateau_tolerance: c.plateau_tolerance,
+        }
     }
 }
 
@@ -134,32 +176,25 @@ pub(crate) fn mean_length_m(demos: &[&Vec<Cell>], resolution_m: f64) -> f64 {
         / demos.len() as f64
 }
 
-/// One projected (sub)gradient step of both baselines at iteration `t`:
+/// One projected (sub)gradient step at iteration `t`:
 /// w ← max(floor, w − (η/√t)·(λw + gradient)), the floor `min_bias` for the
 /// bias and 0 for the rest, so every cost stays positive. Returns the
 /// largest |Δw|.
-pub(crate) fn projected_step(
+fn projected_step(
     w: &mut [f64; N_FEATURES],
     gradient: &[f64; N_FEATURES],
     t: usize,
-    learning_rate: f64,
-    l2: f64,
-    min_bias: f64,
+    s: &Schedule,
 ) -> f64 {
-    let step = learning_rate / (t as f64).sqrt();
+    let step = s.learning_rate / (t as f64).sqrt();
     let mut max_step: f64 = 0.0;
     for k in 0..N_FEATURES {
-        let floor = if k == 0 { min_bias } else { 0.0 };
-        let next = (w[k] - step * (l2 * w[k] + gradient[k])).max(floor);
+        let floor = if k == 0 { s.min_bias } else { 0.0 };
+        let next = (w[k] - step * (s.l2 * w[k] + gradient[k])).max(floor);
         max_step = max_step.max((next - w[k]).abs());
         w[k] = next;
     }
     max_step
-}
-
-/// λ/2·|w|², the regulariser both objectives carry.
-pub(crate) fn l2_penalty(w: &[f64; N_FEATURES], l2: f64) -> f64 {
-    0.5 * l2 * dot(w, w)
 }
 
 #[cfg(test)]
@@ -168,20 +203,40 @@ mod tests {
 
     #[test]
     fn a_plateau_converges_and_progress_does_not() {
-        let mut t = Training::start([1.0; N_FEATURES]);
+        let schedule = Schedule {
+            learning_rate: 1.0,
+            l2: 0.0,
+            min_bias: 0.1,
+            convergence: 1e-4,
+            plateau_iterations: 3,
+            plateau_tolerance: 1e-3,
+        };
+        let mut w = [1.0; N_FEATURES];
+        let push = [0.01; N_FEATURES];
+        let mut t = Training::start(w);
         // Falling by 1 % per iteration: never a plateau at 0.1 % over 3.
         for k in 0..10 {
-            assert!(!t.record(0.5, 100.0 * 0.99f64.powi(k), 1e-4, 3, 1e-3));
+            assert!(!t.step(&mut w, &push, 100.0 * 0.99f64.powi(k), &schedule));
         }
         // Flat for three iterations: converged.
         let flat = *t.objective.last().unwrap();
-        assert!(!t.record(0.5, flat, 1e-4, 3, 1e-3));
-        assert!(!t.record(0.5, flat, 1e-4, 3, 1e-3));
-        assert!(t.record(0.5, flat, 1e-4, 3, 1e-3));
+        assert!(!t.step(&mut w, &push, flat, &schedule));
+        assert!(!t.step(&mut w, &push, flat, &schedule));
+        assert!(t.step(&mut w, &push, flat, &schedule));
         assert_eq!(t.iterations, 13);
-        // A small step converges at once.
-        let mut t = Training::start([1.0; N_FEATURES]);
-        assert!(t.record(1e-5, 1.0, 1e-4, 3, 1e-3));
-        assert_eq!(t.trace_log10_max_step, vec![-5.0]);
+        assert_eq!(t.w, w);
+        // A small step converges at once; the projection keeps w ≥ 0 and the bias floor.
+        let mut w = [0.2, 1e-6, 0.0, 0.0, 0.0, 0.0];
+        let mut t = Training::start(w);
+        assert!(t.step(&mut w, &[0.0, 1e-5, 0.0, 0.0, 0.0, 0.0], 1.0, &schedule));
+        assert!(
+            (t.trace_log10_max_step[0] + 6.0).abs() < 1e-9,
+            "{:?}",
+            t.trace_log10_max_step
+        );
+        assert_eq!(w[1], 0.0);
+        let mut t = Training::start(w);
+        t.step(&mut w, &[5.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, &schedule);
+        assert_eq!(w[0], schedule.min_bias);
     }
 }

@@ -14,9 +14,7 @@
 //! when the objective (mean violation + λ/2·|w|²) has stopped improving, or
 //! at the cap.
 
-use super::{
-    N_FEATURES, Training, dot, l2_penalty, mean_length_m, path_feature_counts, projected_step,
-};
+use super::{N_FEATURES, Schedule, Training, dot, mean_length_m, path_feature_counts};
 use crate::config::MplConfig;
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, MOVES};
@@ -39,7 +37,8 @@ pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &MplC
     let mut to_go = Grid::filled(g, 0.0);
     let mut on_demo = Grid::filled(g, false);
     let mut best = Vec::new();
-    for t in 1..=settings.max_iterations {
+    let schedule = Schedule::from(settings);
+    for _ in 0..settings.max_iterations {
         let cost = |w: &[f64; N_FEATURES], c: Cell| dot(w, &phi[c]);
         let mut gradient = [0.0; N_FEATURES];
         let mut violation = 0.0;
@@ -71,26 +70,10 @@ pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &MplC
         }
         let n = demos.len() as f64;
         let descent = gradient.map(|g| g / n);
-        let max_step = projected_step(
-            &mut w,
-            &descent,
-            t,
-            settings.learning_rate,
-            settings.l2,
-            settings.min_bias,
-        );
-        let objective = violation / n / mean_length + l2_penalty(&w, settings.l2);
-        if training.record(
-            max_step,
-            objective,
-            settings.convergence,
-            settings.plateau_iterations,
-            settings.plateau_tolerance,
-        ) {
+        if training.step(&mut w, &descent, violation / n / mean_length, &schedule) {
             break;
         }
     }
-    training.w = w;
     training
 }
 

@@ -518,7 +518,9 @@ pub enum EvalError {
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64, &str);
 
 /// The whole comparison: learn on A, run every terrain's trials, and the
-/// learning curve. Scenario terrains are those of seed 1 (the scenarios
+/// learning curve. Plans are limited by `planner.max_nodes` only (the
+/// wall-clock `planner.time_limit_ms` is lifted), so that the outcome of a
+/// trial does not depend on the machine's load. Scenario terrains are those of seed 1 (the scenarios
 /// `ridgeline scenario` makes); `settings.seed` draws the demonstrations,
 /// the trials' poses and every noise. `test_dems` are user DEMs (name, DEM).
 pub fn evaluate(
@@ -530,6 +532,15 @@ pub fn evaluate(
 ) -> Result<Evaluation, EvalError> {
     use crate::sim::learn::scenario_demonstrations;
     use crate::sim::scenario::{ScenarioName, generate};
+    // Plans end at the node limit, not the wall-clock one, so that a loaded
+    // machine cannot change a trial's outcome; PT is still the wall time.
+    let config = &Config {
+        planner: crate::config::PlannerConfig {
+            time_limit_ms: 3.6e6,
+            ..config.planner.clone()
+        },
+        ..config.clone()
+    };
     let seed = settings.seed;
     let curve_max = settings.curve_demos.iter().copied().max().unwrap_or(0);
     let a = generate(ScenarioName::A, 1, config);

@@ -1,0 +1,30 @@
+//! Running the `ridgeline` binary from an integration test.
+
+use std::process::{Command, Output};
+
+pub fn ridgeline(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run the ridgeline binary")
+}
+
+/// Run it, require success, return stdout.
+pub fn ok(args: &[&str]) -> String {
+    let out = ridgeline(args);
+    assert!(
+        out.status.success(),
+        "ridgeline {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Run it, require failure, return stderr.
+#[allow(dead_code)] // not every test file checks failures
+pub fn fails(args: &[&str]) -> String {
+    let out = ridgeline(args);
+    assert!(!out.status.success(), "ridgeline {args:?} should fail");
+    String::from_utf8(out.stderr).unwrap()
+}
