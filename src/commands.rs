@@ -398,7 +398,7 @@ pub fn plan(
             outcome.file = Some(file);
             drawn.push((
                 format!("{name} ({:.1} m)", outcome.length_m),
-                path.iter().map(|p| ([p.x, p.y], p.dir)).collect(),
+                crate::plan::trace(&path),
             ));
         }
         outcomes.push(outcome);
@@ -485,7 +485,7 @@ pub fn track(
         files.push(out.to_path_buf());
     }
     if let Some(png) = png {
-        let planned: Vec<([f64; 2], i8)> = path.iter().map(|p| ([p.x, p.y], p.dir)).collect();
+        let planned = crate::plan::trace(&path);
         let driven = run.trace();
         let marks = [
             PathMark {
@@ -835,8 +835,11 @@ pub fn eval(
             .map(|p| p.display().to_string())
             .collect(),
     };
-    if settings.trials == 0 || settings.demos == 0 {
-        bail!("--trials and --demos must be at least 1");
+    if !(1..=10_000).contains(&settings.trials) {
+        bail!("--trials {} is out of range: 1 to 10000", settings.trials);
+    }
+    if !(1..=1000).contains(&settings.demos) {
+        bail!("--demos {} is out of range: 1 to 1000", settings.demos);
     }
     let mut dems = Vec::new();
     for path in &request.test_dems {

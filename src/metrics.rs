@@ -1,7 +1,7 @@
 //! How good a trajectory is (paper §4.3, §5.2; DESIGN.md §4 "Metrics").
 
 use crate::irl::trajectory::{TrajectoryError, cells_crossed};
-use crate::terrain::{Grid, GridGeometry};
+use crate::terrain::{Cell, Grid, GridGeometry};
 
 /// TL: length of the polyline through `points` (m).
 pub fn trajectory_length(points: impl IntoIterator<Item = [f64; 2]>) -> f64 {
@@ -38,16 +38,17 @@ pub fn csr(
     Ok((tl > 0.0).then(|| sum / tl))
 }
 
-/// MHD, eq. 19: the modified Hausdorff distance from trajectory `a` to
-/// trajectory `b`, (1/|a|) Σ_{s∈a} min_{s'∈b} d(s, s'), over the cells each
-/// passes (their centres, metres). Directed: how far, on average, the first
-/// strays from the second. `None` if either passes no cell.
+/// MHD, eq. 19: the modified Hausdorff distance from trajectory `a` to the
+/// reference cells `b` (ζ_E: the cells one or more demonstrations pass,
+/// see [`cells_of`]), (1/|a|) Σ_{s∈a} min_{s'∈b} d(s, s'), over the cells
+/// `a` passes (cell centres, metres). Directed: how far, on average, the
+/// trajectory strays from the demonstrations. `None` if either is empty.
 pub fn mhd(
     a: impl IntoIterator<Item = [f64; 2]>,
-    b: impl IntoIterator<Item = [f64; 2]>,
+    b: &[Cell],
     geometry: &GridGeometry,
 ) -> Result<Option<f64>, TrajectoryError> {
-    let (a, b) = (cells_crossed(a, geometry)?, cells_crossed(b, geometry)?);
+    let a = cells_crossed(a, geometry)?;
     if a.is_empty() || b.is_empty() {
         return Ok(None);
     }
@@ -63,6 +64,26 @@ pub fn mhd(
         })
         .sum();
     Ok(Some(sum / a.len() as f64))
+}
+
+/// The cells any of `trajectories` passes, each trajectory walked on its
+/// own (the end of one is never joined to the start of the next), each
+/// cell once.
+pub fn cells_of<T: IntoIterator<Item = [f64; 2]>>(
+    trajectories: impl IntoIterator<Item = T>,
+    geometry: &GridGeometry,
+) -> Result<Vec<Cell>, TrajectoryError> {
+    let mut seen = Grid::filled(*geometry, false);
+    let mut cells = Vec::new();
+    for t in trajectories {
+        for c in cells_crossed(t, geometry)? {
+            if !seen[c] {
+                seen[c] = true;
+                cells.push(c);
+            }
+        }
+    }
+    Ok(cells)
 }
 
 #[cfg(test)]
@@ -89,15 +110,31 @@ mod tests {
         let g = GridGeometry::new(20, 20, 0.1, [0.0, 0.0]).unwrap();
         let a = [[0.05, 0.55], [1.95, 0.55]];
         let b = [[0.05, 0.25], [1.95, 0.25]];
-        assert!((mhd(a, b, &g).unwrap().unwrap() - 0.3).abs() < 1e-12);
-        assert_eq!(mhd(a, a, &g).unwrap(), Some(0.0));
+        let cells = |t: [[f64; 2]; 2]| cells_of([t], &g).unwrap();
+        assert!((mhd(a, &cells(b), &g).unwrap().unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(mhd(a, &cells(a), &g).unwrap(), Some(0.0));
         // A short stub near the start of a long line is close to it, not the reverse.
         let stub = [[0.05, 0.35], [0.35, 0.35]];
-        let to_line = mhd(stub, b, &g).unwrap().unwrap();
-        let from_line = mhd(b, stub, &g).unwrap().unwrap();
+        let to_line = mhd(stub, &cells(b), &g).unwrap().unwrap();
+        let from_line = mhd(b, &cells(stub), &g).unwrap().unwrap();
         assert!(
             (to_line - 0.1).abs() < 1e-12 && from_line > 0.5,
             "{to_line} {from_line}"
         );
+    }
+
+    #[test]
+    fn demonstrations_are_walked_each_on_its_own() {
+        let g = GridGeometry::new(20, 20, 0.1, [0.0, 0.0]).unwrap();
+        // Two drives along the south and north edges, east-bound both: the
+        // first's end and the second's start are not joined by a diagonal.
+        let south = [[0.05, 0.05], [1.95, 0.05]];
+        let north = [[0.05, 1.95], [1.95, 1.95]];
+        let both = cells_of([south, north], &g).unwrap();
+        assert_eq!(both.len(), 40, "two rows of 20, no line between them");
+        // A path through the middle of the map is 0.9 m from both rows.
+        let middle = [[0.05, 0.95], [1.95, 0.95]];
+        let d = mhd(middle, &both, &g).unwrap().unwrap();
+        assert!((d - 0.9).abs() < 1e-12, "{d}");
     }
 }

@@ -212,3 +212,38 @@ fn a_missing_test_dem_is_named() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/terrain.npy"), "{err}");
 }
+
+#[test]
+fn a_test_dem_without_known_ground_is_refused_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let dem = dir.path().join("nothing.asc");
+    let mut text = String::from(
+        "ncols 100\nnrows 100\nxllcorner 0\nyllcorner 0\ncellsize 0.1\nNODATA_value -9999\n",
+    );
+    for _ in 0..100 {
+        text.push_str(&vec!["-9999"; 100].join(" "));
+        text.push('\n');
+    }
+    std::fs::write(&dem, text).unwrap();
+    // With the info log on, which names each training as it ends.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args([
+            "eval",
+            "--quick",
+            "--test-dem",
+            dem.to_str().unwrap(),
+            "--out-dir",
+            dir.path().join("out").to_str().unwrap(),
+        ])
+        .env("RUST_LOG", "info")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("terrain nothing") && err.contains("known, passable ground"),
+        "{err}"
+    );
+    // Refused while drawing the pairs, before any method is trained.
+    assert!(!err.contains("trained on A"), "{err}");
+}

@@ -21,7 +21,7 @@
 use super::{N_FEATURES, Schedule, Training, dot, mean_length_m, path_feature_counts};
 use crate::config::IocConfig;
 use crate::terrain::search::Dijkstra;
-use crate::terrain::{Cell, Grid, MOVES};
+use crate::terrain::{Cell, Grid, MOVES, move_length_m};
 
 /// Reused buffers of one demonstration's passes.
 struct Work {
@@ -101,13 +101,7 @@ fn expected_counts(
     let g = *phi.geometry();
     let (rows, cols) = (g.rows() as isize, g.cols() as isize);
     let res = g.resolution_m();
-    let lengths = MOVES.map(|(dr, dc)| {
-        if dr != 0 && dc != 0 {
-            res * std::f64::consts::SQRT_2
-        } else {
-            res
-        }
-    });
+    let lengths = MOVES.map(|m| move_length_m(m, res));
     let gi = g.index(goal).expect("goal on the grid");
     let si = g.index(start).expect("start on the grid");
     // Hard values first: a lower bound of the soft ones.

@@ -9,7 +9,7 @@ pub mod ioc;
 pub mod mpl;
 
 use crate::terrain::features::{FeatureBins, FeatureMaps};
-use crate::terrain::{Cell, Grid};
+use crate::terrain::{Cell, Grid, move_length_m};
 
 /// Length of a cell's feature vector.
 pub const N_FEATURES: usize = 6;
@@ -41,17 +41,25 @@ pub fn feature_grid(features: &FeatureMaps, bins: &FeatureBins) -> Grid<[f64; N_
 }
 
 /// Σ over the moves of a cell path of (move length) × φ(cell entered): the
-/// feature counts the baselines' path costs are linear in.
+/// feature counts the baselines' path costs are linear in. (The bias
+/// feature is 1, so the first count is the path's length.)
 pub fn path_feature_counts(cells: &[Cell], phi: &Grid<[f64; N_FEATURES]>) -> [f64; N_FEATURES] {
+    weighted_feature_counts(cells, phi, |_| 1.0)
+}
+
+/// [`path_feature_counts`] with each move's term weighted by
+/// `weight(cell entered)`.
+pub(crate) fn weighted_feature_counts(
+    cells: &[Cell],
+    phi: &Grid<[f64; N_FEATURES]>,
+    weight: impl Fn(Cell) -> f64,
+) -> [f64; N_FEATURES] {
     let res = phi.geometry().resolution_m();
     let mut f = [0.0; N_FEATURES];
     for w in cells.windows(2) {
-        let diagonal = w[0].row != w[1].row && w[0].col != w[1].col;
-        let l = if diagonal {
-            res * std::f64::consts::SQRT_2
-        } else {
-            res
-        };
+        let dr = w[1].row as isize - w[0].row as isize;
+        let dc = w[1].col as isize - w[0].col as isize;
+        let l = move_length_m((dr, dc), res) * weight(w[1]);
         for (fi, p) in f.iter_mut().zip(&phi[w[1]]) {
             *fi += l * p;
         }
@@ -167,13 +175,18 @@ pub(crate) fn dot(a: &[f64; N_FEATURES], b: &[f64; N_FEATURES]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Mean length of the demonstrations' cell paths (m).
+/// Mean length of the demonstrations' cell paths (m), diagonal moves √2 long.
 pub(crate) fn mean_length_m(demos: &[&Vec<Cell>], resolution_m: f64) -> f64 {
-    demos
-        .iter()
-        .map(|d| d.len() as f64 * resolution_m)
-        .sum::<f64>()
-        / demos.len() as f64
+    let length = |d: &Vec<Cell>| -> f64 {
+        d.windows(2)
+            .map(|w| {
+                let dr = w[1].row as isize - w[0].row as isize;
+                let dc = w[1].col as isize - w[0].col as isize;
+                move_length_m((dr, dc), resolution_m)
+            })
+            .sum()
+    };
+    demos.iter().map(|d| length(d)).sum::<f64>() / demos.len() as f64
 }
 
 /// One projected (sub)gradient step at iteration `t`:

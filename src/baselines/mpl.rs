@@ -7,17 +7,21 @@
 //! path between its ends: cells off the demonstration cost (1 − margin)·c,
 //! so the planner is drawn to the paths the demonstration should beat. The
 //! subgradient of the regularised margin objective is then
-//! λw + mean_i (F(ζ_i) − F(ζ_i*)) / L̄ (F: feature counts along a path, L̄:
+//! λw + mean_i (F(ζ_i) − F_aug(ζ_i*)) / L̄ (F: feature counts along a path,
+//! F_aug: the same with off-demonstration cells weighed by 1 − margin, L̄:
 //! the demonstrations' mean length), and w steps against it with a 1/√t
 //! step, projected so that every cost stays positive (w ≥ 0, bias ≥ a
 //! floor). Training stops when no weight moves by more than `convergence`,
 //! when the objective (mean violation + λ/2·|w|²) has stopped improving, or
 //! at the cap.
 
-use super::{N_FEATURES, Schedule, Training, dot, mean_length_m, path_feature_counts};
+use super::{
+    N_FEATURES, Schedule, Training, dot, mean_length_m, path_feature_counts,
+    weighted_feature_counts,
+};
 use crate::config::MplConfig;
 use crate::terrain::search::Dijkstra;
-use crate::terrain::{Cell, Grid, MOVES};
+use crate::terrain::{Cell, Grid, MOVES, move_length_m};
 
 /// Learn w from demonstrations given as 8-connected cell paths (start first,
 /// goal last; see `irl::trajectory::cell_path`) over the feature grid `phi`.
@@ -58,11 +62,15 @@ pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &MplC
             let goal = *demo.last().expect("two cells at least");
             dijkstra.cost_to_go_rates(goal, &rate, &mut to_go);
             descend(demo[0], goal, &rate, &to_go, &mut best);
+            let f_demo = path_feature_counts(demo, phi);
+            // The loss-augmented cost is linear in w too: its counts weigh
+            // the cells off the demonstration by 1 − margin.
+            let off = 1.0 - settings.margin;
+            let f_best =
+                weighted_feature_counts(&best, phi, |c| if on_demo[c] { 1.0 } else { off });
             for &c in demo.iter() {
                 on_demo[c] = false;
             }
-            let f_demo = path_feature_counts(demo, phi);
-            let f_best = path_feature_counts(&best, phi);
             violation += dot(&w, &f_demo) - to_go[demo[0]];
             for k in 0..N_FEATURES {
                 gradient[k] += (f_demo[k] - f_best[k]) / mean_length;
@@ -92,11 +100,7 @@ fn descend(start: Cell, goal: Cell, rate: &Grid<f64>, to_go: &Grid<f64>, out: &m
             let Some(n) = g.step(here, (dr, dc)) else {
                 continue;
             };
-            let l = if dr != 0 && dc != 0 {
-                res * std::f64::consts::SQRT_2
-            } else {
-                res
-            };
+            let l = move_length_m((dr, dc), res);
             let v = l * rate[n] + to_go[n];
             if v < best {
                 best = v;

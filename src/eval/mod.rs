@@ -29,9 +29,9 @@ use crate::config::Config;
 use crate::costmap::{CostModel, inverse_preference};
 use crate::irl::mce::StopReason;
 use crate::irl::trajectory::cell_path;
-use crate::metrics::mhd;
+use crate::metrics::{cells_of, mhd};
 use crate::plan::hybrid_astar::Planner;
-use crate::plan::{PathPose, Pose, wrap_angle};
+use crate::plan::{Pose, wrap_angle};
 use crate::sim::demonstrator::DemoPose;
 use crate::sim::learn::{feature_problem, learn_theta};
 use crate::sim::risk::{GroundTruth, ground_truth};
@@ -42,17 +42,20 @@ use crate::terrain::{Cell, Grid};
 use ridgeline_hal::Clock;
 
 /// The three methods compared.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Method {
     /// The method: MCE IRL over feature states (eq. 11–15).
-    #[serde(rename = "ours")]
     Ours,
     /// Maximum margin planning over per-cell features.
-    #[serde(rename = "MPL")]
     Mpl,
     /// Maximum-entropy IOC on the cell grid.
-    #[serde(rename = "IOC")]
     Ioc,
+}
+
+impl Serialize for Method {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
 }
 
 impl Method {
@@ -64,6 +67,11 @@ impl Method {
             Self::Mpl => "MPL",
             Self::Ioc => "IOC",
         }
+    }
+
+    /// Its colour in the figures.
+    pub fn colour(self) -> crate::render::Rgb {
+        crate::render::METHOD_COLOURS[self as usize]
     }
 }
 
@@ -190,18 +198,26 @@ pub struct Terrain {
     pub surface: Grid<f64>,
     pub truth: GroundTruth,
     pub pairs: Vec<(Pose, Pose)>,
-    /// The demonstrations' points, where MHD is measured (scenario A).
-    pub demonstrations: Option<Vec<[f64; 2]>>,
+    /// The cells the demonstrations pass (ζ_E of eq. 19), where MHD is
+    /// measured (scenario A).
+    pub demonstrations: Option<Vec<Cell>>,
 }
 
-/// Whether a pose pair is a fair trial: both poses clear for the robot's
-/// footprint on the true terrain's geometric cost map.
-fn clear_pairs_planner(truth: &GroundTruth, config: &Config) -> Option<Planner> {
+/// The judge of a fair pair: a planner loaded with the true terrain's
+/// geometric cost map, unknown ground lethal; [`fits`] asks it.
+fn pair_judge(truth: &GroundTruth, config: &Config) -> Option<Planner> {
     let res = truth.features.slope_rad.geometry().resolution_m();
-    let cost = CostModel::from_config(config, res, None).cost_map(&truth.features);
+    let mut model = CostModel::from_config(config, res, None);
+    model.unknown_cost = f64::INFINITY;
+    let cost = model.cost_map(&truth.features);
     let mut planner = Planner::new(*cost.geometry(), config).ok()?;
     planner.set_map(&cost).ok()?;
     Some(planner)
+}
+
+/// Whether both poses are clear for the robot's footprint on the judge's map.
+pub fn fits(judge: &mut Planner, start: Pose, goal: Pose) -> bool {
+    judge.pose_error("start", start).is_none() && judge.pose_error("goal", goal).is_none()
 }
 
 impl Terrain {
@@ -210,14 +226,12 @@ impl Terrain {
         s: &Scenario,
         trials: usize,
         seed: u64,
-        demonstrations: Option<Vec<[f64; 2]>>,
+        demonstrations: Option<Vec<Cell>>,
         config: &Config,
     ) -> Self {
         let truth = ground_truth(&s.truth, config);
-        let pairs = match clear_pairs_planner(&truth, config) {
-            Some(mut p) => query_pairs(s, trials, seed, |a, b| {
-                p.pose_error("start", a).is_none() && p.pose_error("goal", b).is_none()
-            }),
+        let pairs = match pair_judge(&truth, config) {
+            Some(mut judge) => query_pairs(s, trials, seed, |a, b| fits(&mut judge, a, b)),
             None => Vec::new(),
         };
         Self {
@@ -236,7 +250,7 @@ impl Terrain {
         let truth = ground_truth(&dem, config);
         let g = *dem.geometry();
         let mut pairs = Vec::new();
-        if let Some(mut planner) = clear_pairs_planner(&truth, config) {
+        if let Some(mut judge) = pair_judge(&truth, config) {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0de5_7de3);
             let [w, h] = g.size_m();
             let [x0, y0] = g.origin_m();
@@ -253,10 +267,7 @@ impl Terrain {
                     break;
                 }
                 let (a, b) = (pose(&mut rng), pose(&mut rng));
-                if (a.x - b.x).hypot(a.y - b.y) >= min_d
-                    && planner.pose_error("start", a).is_none()
-                    && planner.pose_error("goal", b).is_none()
-                {
+                if (a.x - b.x).hypot(a.y - b.y) >= min_d && fits(&mut judge, a, b) {
                     pairs.push((a, b));
                 }
             }
@@ -316,12 +327,17 @@ pub struct TerrainResult {
     pub example: Option<Example>,
 }
 
-/// A seed for trial `trial` of terrain `terrain`, mixed from the run's seed
-/// (SplitMix64's finaliser), so that neighbouring trials share nothing.
-pub fn trial_seed(seed: u64, terrain: usize, trial: usize) -> u64 {
+/// A seed for trial `trial` of the terrain named `terrain`, mixed from the
+/// run's seed (FNV-1a of the name, SplitMix64's finaliser), so that
+/// neighbouring trials share nothing and a terrain's trials do not depend
+/// on which other terrains run.
+pub fn trial_seed(seed: u64, terrain: &str, trial: usize) -> u64 {
+    let name = terrain.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    });
     let mut z = seed
-        .wrapping_add((terrain as u64) << 32)
-        .wrapping_add(trial as u64)
+        .wrapping_add(name)
+        .wrapping_add((trial as u64) << 40)
         .wrapping_add(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -333,7 +349,7 @@ fn record(
     trial: usize,
     (start, goal): (Pose, Pose),
     outcome: &TrialOutcome,
-    demonstrations: Option<&[[f64; 2]]>,
+    demonstrations: Option<&[Cell]>,
     geometry: &crate::terrain::GridGeometry,
 ) -> TrialRecord {
     let mhd_m = demonstrations.and_then(|demos| {
@@ -341,7 +357,7 @@ fn record(
             return None;
         }
         let points = outcome.path.iter().map(|p| [p.x, p.y]);
-        mhd(points, demos.iter().copied(), geometry).ok().flatten()
+        mhd(points, demos, geometry).ok().flatten()
     });
     TrialRecord {
         trial,
@@ -357,17 +373,13 @@ fn record(
     }
 }
 
-fn points_of(path: &[PathPose]) -> Vec<([f64; 2], i8)> {
-    path.iter().map(|p| ([p.x, p.y], p.dir)).collect()
-}
-
-/// Run every trial of `terrain` (index `index` among the evaluated ones)
-/// for every learned method; `drive` false plans only (the learning
-/// curve). `progress` is called once per trial and method.
+/// Run every trial of `terrain` for every learned method, each method with
+/// its own planner (so that none pays another's set-up); `drive` false
+/// plans only (the learning curve). `progress` is called once per trial
+/// and method.
 #[allow(clippy::too_many_arguments)]
 pub fn run_terrain(
     terrain: &Terrain,
-    index: usize,
     learned: &[(Method, Learned)],
     trials: usize,
     drive: bool,
@@ -377,21 +389,25 @@ pub fn run_terrain(
     progress: &mut dyn FnMut(),
 ) -> Result<TerrainResult, crate::plan::hybrid_astar::PlanError> {
     let geometry = *terrain.surface.geometry();
-    let mut planner = Planner::new(geometry, config)?;
+    let mut planners = learned
+        .iter()
+        .map(|_| Planner::new(geometry, config))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut per_method: Vec<(Method, Vec<TrialRecord>)> =
         learned.iter().map(|(m, _)| (*m, Vec::new())).collect();
     let mut example = None;
     for (t, &(start, goal)) in terrain.pairs.iter().take(trials).enumerate() {
-        let s = trial_seed(seed, index, t);
+        let s = trial_seed(seed, &terrain.name, t);
         let dem = sensed(&terrain.surface, s, config);
         let features = compute_features(&dem, &config.feature_params());
         let mut drawn = Vec::new();
         let mut ours_cost = None;
-        for ((method, model), (_, records)) in learned.iter().zip(per_method.iter_mut()) {
+        let runs = learned.iter().zip(per_method.iter_mut()).zip(&mut planners);
+        for (((method, model), (_, records)), planner) in runs {
             let cost = model.cost_map(&features, config);
             let outcome = if drive {
                 run_trial(
-                    &mut planner,
+                    planner,
                     &cost,
                     &terrain.surface,
                     &terrain.truth,
@@ -402,14 +418,7 @@ pub fn run_terrain(
                     clock,
                 )
             } else {
-                crate::sim::trial::plan_only(
-                    &mut planner,
-                    &cost,
-                    &terrain.truth,
-                    start,
-                    goal,
-                    clock,
-                )
+                crate::sim::trial::plan_only(planner, &cost, &terrain.truth, start, goal, clock)
             };
             records.push(record(
                 t,
@@ -422,7 +431,7 @@ pub fn run_terrain(
                 let driven = outcome.run.is_some();
                 let points = match &outcome.run {
                     Some(run) => run.trace(),
-                    None => points_of(&outcome.path),
+                    None => crate::plan::trace(&outcome.path),
                 };
                 drawn.push(Drawn {
                     method: *method,
@@ -452,9 +461,14 @@ pub fn run_terrain(
     })
 }
 
-/// The demonstrations' points (for MHD).
-pub fn demonstration_points(drives: &[Vec<DemoPose>]) -> Vec<[f64; 2]> {
-    drives.iter().flatten().map(|p| [p.x, p.y]).collect()
+/// The cells the drives pass, each drive on its own (ζ_E of MHD); drives
+/// that leave the grid add nothing.
+pub fn demonstration_cells(
+    drives: &[Vec<DemoPose>],
+    geometry: &crate::terrain::GridGeometry,
+) -> Vec<Cell> {
+    let on_grid = drives.iter().filter(|d| cell_path(d, geometry).is_ok());
+    cells_of(on_grid.map(|d| d.iter().map(|p| [p.x, p.y])), geometry).unwrap_or_default()
 }
 
 /// What to evaluate.
@@ -510,8 +524,27 @@ pub enum EvalError {
         terrain: String,
         source: crate::plan::hybrid_astar::PlanError,
     },
-    #[error("terrain {0}: no start/goal pair where the robot fits; is it all lethal or unknown?")]
+    #[error(
+        "terrain {0}: no start/goal pair where the robot fits on known, passable ground; is it all lethal or unknown, or smaller than eval.test_dem_min_distance_m?"
+    )]
     NoPairs(String),
+}
+
+/// Keys of results.json beside the terrains, and the scenarios' names: a
+/// user DEM may not take them.
+const RESERVED: [&str; 6] = ["A", "B", "C", "training", "learning_curve", "settings"];
+
+/// `stem`, or `stem-2`, `stem-3`, … if a terrain already has it or it is
+/// reserved: every terrain's column, JSON key and picture are its own.
+fn unique_name<'a>(stem: &str, taken: impl Iterator<Item = &'a str> + Clone) -> String {
+    let free = |n: &str| !RESERVED.contains(&n) && taken.clone().all(|t| t != n);
+    if free(stem) {
+        return stem.to_string();
+    }
+    (2..)
+        .map(|k| format!("{stem}-{k}"))
+        .find(|n| free(n))
+        .expect("some suffix is free")
 }
 
 /// Progress: (work done, work total, what is running).
@@ -546,10 +579,29 @@ pub fn evaluate(
     let a = generate(ScenarioName::A, 1, config);
     let all_drives = scenario_demonstrations(&a, config, settings.demos.max(curve_max), seed)?;
     let drives = &all_drives[..settings.demos];
-    let n_terrains = settings.scenarios.len() + test_dems.len();
+    // Every terrain and its pairs first: a bad user DEM fails before any training.
+    let mut all: Vec<Terrain> = Vec::new();
+    for &name in &settings.scenarios {
+        let demos =
+            (name == ScenarioName::A).then(|| demonstration_cells(drives, a.dem.geometry()));
+        let s = if name == ScenarioName::A {
+            a.clone()
+        } else {
+            generate(name, 1, config)
+        };
+        all.push(Terrain::scenario(&s, settings.trials, seed, demos, config));
+    }
+    for (name, dem) in test_dems {
+        let name = unique_name(&name, all.iter().map(|t| t.name.as_str()));
+        all.push(Terrain::user_dem(&name, dem, settings.trials, seed, config));
+    }
+    if let Some(t) = all.iter().find(|t| t.pairs.is_empty()) {
+        return Err(EvalError::NoPairs(t.name.clone()));
+    }
     let methods = Method::ALL.len() as u64;
+    let pairs_run: usize = all.iter().map(|t| t.pairs.len().min(settings.trials)).sum();
     let total = methods // main training
-        + (n_terrains * settings.trials) as u64 * methods
+        + pairs_run as u64 * methods
         + settings.curve_demos.len() as u64 * methods * (1 + settings.curve_trials as u64);
     let mut done = 0u64;
     let mut training = Vec::new();
@@ -570,23 +622,7 @@ pub fn evaluate(
     }
     let mut terrains = Vec::new();
     let mut with_demonstrations = Vec::new();
-    let mut all: Vec<Terrain> = Vec::new();
-    for &name in &settings.scenarios {
-        let demos = (name == ScenarioName::A).then(|| demonstration_points(drives));
-        let s = if name == ScenarioName::A {
-            a.clone()
-        } else {
-            generate(name, 1, config)
-        };
-        all.push(Terrain::scenario(&s, settings.trials, seed, demos, config));
-    }
-    for (name, dem) in test_dems {
-        all.push(Terrain::user_dem(&name, dem, settings.trials, seed, config));
-    }
-    for (index, terrain) in all.iter().enumerate() {
-        if terrain.pairs.is_empty() {
-            return Err(EvalError::NoPairs(terrain.name.clone()));
-        }
+    for terrain in &all {
         if terrain.pairs.len() < settings.trials {
             log::warn!(
                 "terrain {}: only {} of {} start/goal pairs found where the robot fits",
@@ -605,7 +641,6 @@ pub fn evaluate(
         };
         let result = run_terrain(
             terrain,
-            index,
             &learned,
             settings.trials,
             true,
@@ -618,15 +653,12 @@ pub fn evaluate(
             terrain: terrain.name.clone(),
             source,
         })?;
-        // Pairs not found count as trials not run; the summary says how many ran.
-        done += ((settings.trials - terrain.pairs.len().min(settings.trials)) * Method::ALL.len())
-            as u64;
         terrains.push(result);
     }
     // The learning curve on A: plan only, MHD against every demonstration drawn.
     let mut curve = Vec::new();
     if !settings.curve_demos.is_empty() {
-        let reference = demonstration_points(&all_drives);
+        let reference = demonstration_cells(&all_drives, a.dem.geometry());
         let mut a_terrain = Terrain::scenario(
             &a,
             settings.curve_trials,
@@ -635,6 +667,9 @@ pub fn evaluate(
             config,
         );
         a_terrain.name = "A (curve)".to_string();
+        if a_terrain.pairs.is_empty() {
+            return Err(EvalError::NoPairs(a_terrain.name));
+        }
         for &n in &settings.curve_demos {
             let mut models = Vec::new();
             let mut seconds = Vec::new();
@@ -664,7 +699,6 @@ pub fn evaluate(
             };
             let r = run_terrain(
                 &a_terrain,
-                usize::MAX >> 1,
                 &models,
                 settings.curve_trials,
                 false,
@@ -699,4 +733,28 @@ pub fn evaluate(
         curve,
         with_demonstrations,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn user_dems_get_names_of_their_own() {
+        let taken = ["A", "B", "flat", "flat-2"];
+        let name = |stem| unique_name(stem, taken.iter().copied());
+        assert_eq!(name("hill"), "hill");
+        assert_eq!(name("flat"), "flat-3");
+        assert_eq!(name("A"), "A-2");
+        assert_eq!(name("C"), "C-2", "a scenario's name, though C is not run");
+        assert_eq!(name("training"), "training-2");
+    }
+
+    #[test]
+    fn trial_seeds_follow_the_terrain_not_its_position() {
+        assert_eq!(trial_seed(1, "B", 3), trial_seed(1, "B", 3));
+        assert_ne!(trial_seed(1, "B", 3), trial_seed(1, "C", 3));
+        assert_ne!(trial_seed(1, "B", 3), trial_seed(1, "B", 4));
+        assert_ne!(trial_seed(1, "B", 3), trial_seed(2, "B", 3));
+    }
 }

@@ -264,7 +264,7 @@ pub fn fig7(path: &Path, e: &Evaluation, convergence: f64) -> Result<(), PngErro
         .iter()
         .map(|t| Series {
             label: t.method.name(),
-            colour: METHOD_COLOURS[Method::ALL.iter().position(|m| *m == t.method).unwrap_or(0)],
+            colour: t.method.colour(),
             points: t
                 .trace_log10_max_step
                 .iter()
@@ -305,10 +305,12 @@ pub fn scenario_png(
             format!(
                 "{} ({})",
                 d.method.name(),
-                if d.points.is_empty() {
+                if d.driven {
+                    "driven"
+                } else if d.points.is_empty() {
                     "no plan"
                 } else {
-                    "driven"
+                    "planned, not driven"
                 }
             )
         })
@@ -320,7 +322,7 @@ pub fn scenario_png(
         .map(|(d, label)| PathMark {
             label,
             points: &d.points,
-            colour: METHOD_COLOURS[Method::ALL.iter().position(|m| *m == d.method).unwrap_or(0)],
+            colour: d.method.colour(),
         })
         .collect();
     plan_png(

@@ -324,7 +324,8 @@ impl Footprint {
 pub enum Contact {
     /// A lethal cell.
     Lethal(Cell),
-    /// Ground beyond the map's edge, where unknown ground is lethal.
+    /// Ground beyond the map's edge (lethal for the planner, which keeps
+    /// the footprint on the map).
     OffMap,
 }
 

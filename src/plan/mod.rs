@@ -32,6 +32,11 @@ pub struct PathPose {
     pub dir: i8,
 }
 
+/// A path as (x, y) points with their driving direction, for pictures.
+pub fn trace(path: &[PathPose]) -> Vec<([f64; 2], i8)> {
+    path.iter().map(|p| ([p.x, p.y], p.dir)).collect()
+}
+
 /// `angle` wrapped into (−π, π].
 #[inline]
 pub fn wrap_angle(angle: f64) -> f64 {

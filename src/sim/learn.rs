@@ -141,8 +141,7 @@ pub fn planning_cases(
             });
             let pairs = match planner {
                 Ok(mut planner) => query_pairs(&s, pairs, seed, |a, b| {
-                    planner.pose_error("start", a).is_none()
-                        && planner.pose_error("goal", b).is_none()
+                    crate::eval::fits(&mut planner, a, b)
                 }),
                 Err(_) => Vec::new(),
             };

@@ -165,6 +165,16 @@ impl GridGeometry {
     }
 }
 
+/// Length of a neighbour move (Δrow, Δcol) on cells of `resolution_m`:
+/// the resolution, √2 times it on a diagonal.
+pub fn move_length_m((dr, dc): (isize, isize), resolution_m: f64) -> f64 {
+    if dr != 0 && dc != 0 {
+        resolution_m * std::f64::consts::SQRT_2
+    } else {
+        resolution_m
+    }
+}
+
 /// The 8 neighbour moves as (Δrow, Δcol), numbered 0–7 counter-clockwise from
 /// east: 0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (row grows northwards).
 /// These are the actions of the feature-state MDP.

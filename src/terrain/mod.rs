@@ -5,4 +5,4 @@ mod grid;
 pub mod math;
 pub mod search;
 
-pub use grid::{Cell, Grid, GridError, GridGeometry, MOVES, short};
+pub use grid::{Cell, Grid, GridError, GridGeometry, MOVES, move_length_m, short};

@@ -237,13 +237,7 @@ fn run(
     let geometry = *out.geometry();
     let (rows, cols) = (geometry.rows() as isize, geometry.cols() as isize);
     let res = geometry.resolution_m();
-    let lengths = MOVES.map(|(dr, dc)| {
-        if dr != 0 && dc != 0 {
-            res * std::f64::consts::SQRT_2
-        } else {
-            res
-        }
-    });
+    let lengths = MOVES.map(|m| super::move_length_m(m, res));
     let dist = out.data_mut();
     dist.fill(f64::INFINITY);
     let Some(goal_index) = geometry.index(goal) else {
