@@ -157,11 +157,11 @@ config_section! {
         /// The default is R_max × 1: at the least preferred state a cell is lethal when
         /// γ + ω > 1; at preferred states, and on a geometric map, only the robot's
         /// limits below make cells lethal.
-        pub c_max: f64 = 100.0, valid if positive, "> 0";
+        pub c_max: f64 = 10.0, valid if positive, "> 0";
         /// R_max: the cost factor R⁻¹ of the least preferred feature state, the most
         /// preferred having 1 (eq. 15; see costmap::inverse_preference). inf: exp(max θ − θ).
-        /// 100 gave the plans closest to the demonstrations on scenario A (see README).
-        pub max_inverse_preference: f64 = 100.0, valid if |v| *v >= 1.0, "≥ 1 (inf allowed)";
+        /// 10 gave the plans closest to the demonstrations on scenario A, seed 2 (see README).
+        pub max_inverse_preference: f64 = 10.0, valid if |v| *v >= 1.0, "≥ 1 (inf allowed)";
         /// Cost of cells whose features are unknown (NaN); inf makes them lethal.
         pub unknown_cost: f64 = 1.0, valid if |v| *v >= 0.0, "≥ 0 (inf allowed)";
         /// Lethal where the slope exceeds robot.max_slope_rad, whatever the reward says.

@@ -199,8 +199,8 @@ fn learned_reward_changes_the_cost_and_bad_rewards_are_refused() {
                 "the most preferred state keeps its geometric cost"
             );
         } else if l[i].is_finite() {
-            // θ spans 1 nat, scaled to ln R_max: every other state costs R_max = 100 times more.
-            assert!((l[i] - g[i] * 100.0).abs() < 1e-5 * l[i].max(1.0));
+            // θ spans 1 nat, scaled to ln R_max: every other state costs R_max = 10 times more.
+            assert!((l[i] - g[i] * 10.0).abs() < 1e-5 * l[i].max(1.0));
             scaled += 1;
         }
     }
