@@ -120,7 +120,8 @@ pub fn table_md(e: &Evaluation) -> String {
     let s = &e.settings;
     let mut out = format!(
         "# Ridgeline evaluation\n\n\
-         Seed {}, {} trials per terrain, rewards learned on scenario A from {} demonstrations. \
+         Seed {}, {} trials per terrain (fewer where fewer start/goal pairs fit: trial_count \
+         in results.json), rewards learned on scenario A from {} demonstrations. \
          SR over all trials; PT over the trials that planned; TL, CSR and MHD over the \
          successful ones (n in results.json). Best = lowest.\n\n",
         s.seed, s.trials, s.demos
