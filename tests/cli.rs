@@ -10,7 +10,7 @@ use ridgeline::files::npy::{NpyData, read_npy};
 
 #[path = "common/cli.rs"]
 mod cli;
-use cli::{fails, ok, ridgeline};
+use cli::{fails, ok, ridgeline, scenario_set};
 
 fn png_size(path: &Path) -> (u32, u32) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
@@ -21,16 +21,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 /// Scenario C with one demonstration in `dir/C`: its DEM and its start and
 /// goal region centres.
 fn scenario_c(dir: &Path) -> (std::path::PathBuf, [f64; 2], [f64; 2]) {
-    let set = dir.join("C");
-    ok(&[
-        "scenario",
-        "--name",
-        "C",
-        "--demos",
-        "1",
-        "--out-dir",
-        set.to_str().unwrap(),
-    ]);
+    let set = scenario_set(dir, "C");
     let meta = SetMeta::load(&set.join("meta.json")).unwrap();
     (
         set.join("dem.npy"),
@@ -150,16 +141,7 @@ fn same_seed_writes_the_same_bytes() {
 #[test]
 fn learned_reward_changes_the_cost_and_bad_rewards_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let set = dir.path().join("B");
-    ok(&[
-        "scenario",
-        "--name",
-        "B",
-        "--demos",
-        "1",
-        "--out-dir",
-        set.to_str().unwrap(),
-    ]);
+    let set = scenario_set(dir.path(), "B");
     // A reward that prefers flat smooth ground (state 0) over everything else.
     let mut theta = vec![-1.0; 100];
     theta[0] = 0.0;

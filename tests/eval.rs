@@ -8,7 +8,7 @@ use serde_json::Value;
 
 #[path = "common/cli.rs"]
 mod cli;
-use cli::{ok, ridgeline};
+use cli::{ok, ridgeline, scenario_set};
 
 const METHODS: [&str; 3] = ["ours", "MPL", "IOC"];
 
@@ -61,16 +61,7 @@ fn row<'a>(table: &'a str, metric: &str, method: &str) -> Vec<&'a str> {
 fn quick_evaluation_is_complete_consistent_and_deterministic() {
     let dir = tempfile::tempdir().unwrap();
     // A user DEM: scenario B written as a demonstration set.
-    let set = dir.path().join("B");
-    ok(&[
-        "scenario",
-        "--name",
-        "B",
-        "--demos",
-        "1",
-        "--out-dir",
-        set.to_str().unwrap(),
-    ]);
+    let set = scenario_set(dir.path(), "B");
     let test_dem = set.join("dem.npy");
     let out = dir.path().join("eval");
     let (table, json) = quick(&out, &test_dem);

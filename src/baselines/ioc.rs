@@ -240,15 +240,20 @@ mod tests {
     use crate::terrain::GridGeometry;
     use crate::terrain::features::FeatureBins;
 
+    /// Features on [0, 1] scales of 1 rad and 1.
+    fn unit_bins() -> FeatureBins {
+        FeatureBins {
+            bins: 10,
+            slope_scale_rad: 1.0,
+            roughness_scale: 1.0,
+        }
+    }
+
     #[test]
     fn the_corridor_changes_nothing_measurable() {
         // Rough ground varying from cell to cell, a long diagonal query.
         let g = GridGeometry::new(60, 60, 0.1, [0.0, 0.0]).unwrap();
-        let bins = FeatureBins {
-            bins: 10,
-            slope_scale_rad: 1.0,
-            roughness_scale: 1.0,
-        };
+        let bins = unit_bins();
         let phi = Grid::from_vec(
             g,
             (0..g.len())
@@ -309,11 +314,7 @@ mod tests {
         // 50 × 50 at 0.1 m; a rough square in the middle; demonstrations go
         // round it, from the west edge to the east edge.
         let g = GridGeometry::new(50, 50, 0.1, [0.0, 0.0]).unwrap();
-        let bins = FeatureBins {
-            bins: 10,
-            slope_scale_rad: 1.0,
-            roughness_scale: 1.0,
-        };
+        let bins = unit_bins();
         let rough = |c: Cell| (15..35).contains(&c.row) && (15..35).contains(&c.col);
         let phi = Grid::from_vec(
             g,

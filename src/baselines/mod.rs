@@ -136,31 +136,24 @@ pub(crate) struct Schedule {
     pub plateau_tolerance: f64,
 }
 
-impl From<&crate::config::MplConfig> for Schedule {
-    fn from(c: &crate::config::MplConfig) -> Self {
-        Self {
-            learning_rate: c.learning_rate,
-            l2: c.l2,
-            min_bias: c.min_bias,
-            convergence: c.convergence,
-            plateau_iterations: c.plateau_iterations,
-            plateau_tolerance: c.plateau_tolerance,
+/// Both baselines' sections carry the schedule's keys under the same names.
+macro_rules! schedule_from {
+    ($($section:ty),*) => {$(
+        impl From<&$section> for Schedule {
+            fn from(c: &$section) -> Self {
+                Self {
+                    learning_rate: c.learning_rate,
+                    l2: c.l2,
+                    min_bias: c.min_bias,
+                    convergence: c.convergence,
+                    plateau_iterations: c.plateau_iterations,
+                    plateau_tolerance: c.plateau_tolerance,
+                }
+            }
         }
-    }
+    )*};
 }
-
-impl From<&crate::config::IocConfig> for Schedule {
-    fn from(c: &crate::config::IocConfig) -> Self {
-        Self {
-            learning_rate: c.learning_rate,
-            l2: c.l2,
-            min_bias: c.min_bias,
-            convergence: c.convergence,
-            plateau_iterations: c.plateau_iterations,
-            plateau_tolerance: c.plateau_tolerance,
-        }
-    }
-}
+schedule_from!(crate::config::MplConfig, crate::config::IocConfig);
 
 /// Eq. 15's R⁻¹ of a cell for a baseline: its learned cost per metre over
 /// that of flat, smooth ground (the bias), ≥ 1 since every weight is ≥ 0.

@@ -1,5 +1,6 @@
 //! Running the `ridgeline` binary from an integration test.
 
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 pub fn ridgeline(args: &[&str]) -> Output {
@@ -27,4 +28,19 @@ pub fn fails(args: &[&str]) -> String {
     let out = ridgeline(args);
     assert!(!out.status.success(), "ridgeline {args:?} should fail");
     String::from_utf8(out.stderr).unwrap()
+}
+
+/// `ridgeline scenario --name NAME --demos 1` into `dir/NAME`; returns that folder.
+pub fn scenario_set(dir: &Path, name: &str) -> PathBuf {
+    let set = dir.join(name);
+    ok(&[
+        "scenario",
+        "--name",
+        name,
+        "--demos",
+        "1",
+        "--out-dir",
+        set.to_str().unwrap(),
+    ]);
+    set
 }
