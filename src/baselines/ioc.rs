@@ -37,6 +37,23 @@ struct Work {
     incoming: Vec<f64>,
 }
 
+impl Work {
+    fn new(g: crate::terrain::GridGeometry) -> Self {
+        let n = g.len();
+        Self {
+            dijkstra: Dijkstra::new(),
+            rate: Grid::filled(g, 0.0),
+            to_go: Grid::filled(g, 0.0),
+            from_start: Grid::filled(g, 0.0),
+            v: vec![0.0; n],
+            order: Vec::with_capacity(n),
+            policy: vec![[0.0; 8]; n],
+            visits: vec![0.0; n],
+            incoming: vec![0.0; n],
+        }
+    }
+}
+
 /// Learn w from demonstrations given as 8-connected cell paths (start first,
 /// goal last) over the feature grid `phi`.
 pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &IocConfig) -> Training {
@@ -50,18 +67,7 @@ pub fn train(phi: &Grid<[f64; N_FEATURES]>, demos: &[Vec<Cell>], settings: &IocC
     }
     let res = g.resolution_m();
     let mean_length = mean_length_m(&demos, res);
-    let n = g.len();
-    let mut work = Work {
-        dijkstra: Dijkstra::new(),
-        rate: Grid::filled(g, 0.0),
-        to_go: Grid::filled(g, 0.0),
-        from_start: Grid::filled(g, 0.0),
-        v: vec![0.0; n],
-        order: Vec::with_capacity(n),
-        policy: vec![[0.0; 8]; n],
-        visits: vec![0.0; n],
-        incoming: vec![0.0; n],
-    };
+    let mut work = Work::new(g);
     let schedule = Schedule::from(settings);
     for _ in 0..settings.max_iterations {
         for (r, p) in work.rate.data_mut().iter_mut().zip(phi.data()) {
@@ -266,17 +272,8 @@ mod tests {
         .unwrap();
         let w = [2.6, 1.0, 2.0, 0.5, 0.5, 1.0];
         let n = g.len();
-        let mut work = Work {
-            dijkstra: Dijkstra::new(),
-            rate: phi.map(|p| dot(&w, p) / 0.1),
-            to_go: Grid::filled(g, 0.0),
-            from_start: Grid::filled(g, 0.0),
-            v: vec![0.0; n],
-            order: Vec::with_capacity(n),
-            policy: vec![[0.0; 8]; n],
-            visits: vec![0.0; n],
-            incoming: vec![0.0; n],
-        };
+        let mut work = Work::new(g);
+        work.rate = phi.map(|p| dot(&w, p) / 0.1);
         let (start, goal) = (Cell::new(3, 4), Cell::new(55, 50));
         let mut counts = |corridor_nats: Option<f64>| {
             let settings = IocConfig {
