@@ -2,9 +2,12 @@
 //!
 //! Traits here are small and injectable so that the algorithms and the
 //! runtime never open a device themselves; every trait comes with a real
-//! implementation and a test one. For now this holds the clock; the LiDAR,
-//! INS and chassis-CAN traits and drivers (DESIGN.md §6) follow.
+//! implementation and a test one. So far: the clock, the CAN bus (an
+//! in-memory bus; SocketCAN follows) and the AgileX chassis protocol and
+//! driver; the LiDAR and INS drivers (DESIGN.md §6) follow.
 
+pub mod agilex;
+pub mod can;
 pub mod clock;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
