@@ -3,11 +3,14 @@
 //! Traits here are small and injectable so that the algorithms and the
 //! runtime never open a device themselves; every trait comes with a real
 //! implementation and a test one. So far: the clock, the CAN bus (an
-//! in-memory bus; SocketCAN follows) and the AgileX chassis protocol and
+//! in-memory bus and SocketCAN) and the AgileX chassis protocol and
 //! driver; the LiDAR and INS drivers (DESIGN.md §6) follow.
 
 pub mod agilex;
+pub mod agilex_twin;
 pub mod can;
 pub mod clock;
+#[cfg(target_os = "linux")]
+pub mod socketcan_bus;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
