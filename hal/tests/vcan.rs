@@ -207,7 +207,10 @@ fn run_on_vcan() {
     assert!(chassis.state().e_stop(), "{:?}", chassis.state().system);
 
     std::thread::sleep(Duration::from_millis(200));
-    let _ = dump.kill();
+    // SIGTERM, so that candump flushes its buffered output before it exits.
+    let _ = Command::new("kill")
+        .args(["-TERM", &dump.id().to_string()])
+        .status();
     let _ = dump.wait();
     let text = std::fs::read_to_string(&dump_path).unwrap();
     let frames: Vec<_> = text
