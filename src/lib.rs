@@ -12,6 +12,7 @@ pub mod control;
 pub mod costmap;
 pub mod eval;
 pub mod files;
+pub mod inspect;
 pub mod irl;
 pub mod metrics;
 pub mod plan;

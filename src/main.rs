@@ -135,6 +135,9 @@ enum Command {
     /// demonstrations on A, plan with the same Hybrid A* and drive with the same
     /// MPC on every scenario; writes table.md, results.json and figures.
     Eval(commands::EvalRequest),
+    /// Field tools: decode what a device sends, one JSON line per message.
+    #[command(subcommand)]
+    Inspect(Inspect),
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -475,6 +478,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!("  wrote {}", f.display());
             }
         }
+        Command::Inspect(what) => inspect(what)?,
         Command::Config {
             print_default,
             check,
@@ -494,6 +498,59 @@ fn run(cli: Cli) -> Result<()> {
         },
     }
     Ok(())
+}
+
+#[derive(Subcommand)]
+enum Inspect {
+    /// Chassis CAN frames (AgileX protocol V2), from a `candump -L` log or a live interface.
+    #[command(group(clap::ArgGroup::new("source").required(true).args(["candump", "iface"])))]
+    Can {
+        /// A `candump -L` log (lines with or without the trailing R/T token).
+        #[arg(long, value_name = "LOG")]
+        candump: Option<PathBuf>,
+        /// A SocketCAN interface (can0, vcan0).
+        #[arg(long, value_name = "IF")]
+        iface: Option<String>,
+        /// Stop after this many frames.
+        #[arg(long)]
+        frames: Option<u64>,
+        /// Stop after this many seconds (live interface only).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+}
+
+fn inspect(what: Inspect) -> Result<()> {
+    match what {
+        Inspect::Can {
+            candump,
+            iface,
+            frames,
+            seconds,
+        } => {
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            let summary = match (candump, iface) {
+                (Some(log), _) => ridgeline::inspect::inspect_candump(&log, frames, &mut out)?,
+                (None, Some(iface)) => {
+                    let mut bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(&iface)?;
+                    ridgeline::inspect::inspect_bus(&mut bus, frames, seconds, &mut out)?
+                }
+                (None, None) => unreachable!("clap requires a source"),
+            };
+            let line = serde_json::json!({
+                "summary": {
+                    "frames": summary.frames,
+                    "unknown_ids": summary.unknown,
+                    "malformed": summary.malformed,
+                    "bad_lines": summary.bad_lines,
+                }
+            });
+            use std::io::Write;
+            writeln!(out, "{line}")?;
+            Ok(())
+        }
+    }
 }
 
 fn main() -> ExitCode {

@@ -594,3 +594,33 @@ fn track_drives_a_planned_path_and_reports_a_strike() {
     let e = fails(&["track", "--dem", dem_s, "--path", "/nonexistent/path.csv"]);
     assert!(e.contains("/nonexistent/path.csv"), "{e}");
 }
+
+#[test]
+fn inspect_can_decodes_a_candump_log_and_names_a_missing_interface() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("bus.log");
+    std::fs::write(
+        &log,
+        "(1700000000.000000) can0 421#0100000000000000\n\
+         (1700000000.020000) can0 111#FF6A000000000000 T\n\
+         (1700000000.100000) can0 311#000003E8FFFFFC18\n\
+         junk\n",
+    )
+    .unwrap();
+    let out = ok(&["inspect", "can", "--candump", log.to_str().unwrap()]);
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 4, "{out}");
+    assert_eq!(lines[1]["v_m_s"], -0.15);
+    assert_eq!(lines[2]["kind"], "odometry");
+    assert_eq!(lines[2]["left_m"], 1.0);
+    assert_eq!(lines[3]["summary"]["frames"], 3);
+    assert_eq!(lines[3]["summary"]["bad_lines"], 1);
+    let err = fails(&["inspect", "can", "--iface", "nosuchcan7"]);
+    assert!(
+        err.contains("nosuchcan7") && err.contains("ip link"),
+        "{err}"
+    );
+}
