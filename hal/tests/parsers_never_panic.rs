@@ -29,3 +29,38 @@ proptest! {
         let _ = parse_candump(&format!("({t}) can0 {id}#{data}{tail}"));
     }
 }
+
+mod sbg_stream {
+    use proptest::prelude::*;
+    use ridgeline_hal::sbg::{StreamParser, decode_log};
+
+    proptest! {
+        #[test]
+        fn any_bytes_in_any_pieces_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..3000), piece in 1usize..200) {
+            let mut p = StreamParser::new();
+            for chunk in bytes.chunks(piece) {
+                let mut rest = chunk;
+                while !rest.is_empty() {
+                    let n = p.push(rest);
+                    rest = &rest[n..];
+                    while let Some(f) = p.next_frame() {
+                        let _ = decode_log(&f);
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn sync_heavy_input_never_panics(bytes in prop::collection::vec(prop::sample::select(vec![0xFFu8, 0x5A, 0x33, 0x00, 0x06, 0x08, 0x10]), 0..3000)) {
+            let mut p = StreamParser::new();
+            let mut rest = &bytes[..];
+            while !rest.is_empty() {
+                let n = p.push(rest);
+                rest = &rest[n..];
+                while let Some(f) = p.next_frame() {
+                    let _ = decode_log(&f);
+                }
+            }
+        }
+    }
+}
