@@ -10,6 +10,7 @@ pub mod agilex;
 pub mod agilex_twin;
 pub mod can;
 pub mod clock;
+pub mod ins;
 pub mod sbg;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
