@@ -14,5 +14,6 @@ pub mod ins;
 pub mod sbg;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
+pub mod stream;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};

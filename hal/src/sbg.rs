@@ -439,6 +439,64 @@ pub fn decode_log(frame: &FrameRef<'_>) -> Result<Log, LogError> {
     })
 }
 
+/// Logs from a byte stream: the parser fed from the stream, frames
+/// decoded, what does not decode counted.
+#[derive(Debug)]
+pub struct SbgReader<S: crate::stream::ByteStream> {
+    stream: S,
+    parser: StreamParser,
+    scratch: [u8; 512],
+    pending: (usize, usize),
+    /// Frames that were valid but not a log this driver reads.
+    pub unsupported: u64,
+    /// Logs shorter than their known fields.
+    pub short: u64,
+}
+
+impl<S: crate::stream::ByteStream> SbgReader<S> {
+    pub fn new(stream: S) -> Self {
+        Self {
+            stream,
+            parser: StreamParser::new(),
+            scratch: [0; 512],
+            pending: (0, 0),
+            unsupported: 0,
+            short: 0,
+        }
+    }
+
+    pub fn counters(&self) -> StreamCounters {
+        self.parser.counters()
+    }
+
+    /// The next log, reading the stream as needed, each read waiting at
+    /// most `timeout`. Stream errors (timeout, closed) are returned as they come.
+    pub fn next_log(
+        &mut self,
+        timeout: std::time::Duration,
+    ) -> Result<Log, crate::stream::StreamError> {
+        loop {
+            // Bytes read but not yet taken by the parser go in first.
+            let (from, to) = self.pending;
+            if from < to {
+                let n = self.parser.push(&self.scratch[from..to]);
+                self.pending = (from + n, to);
+            }
+            while let Some(f) = self.parser.next_frame() {
+                match decode_log(&f) {
+                    Ok(log) => return Ok(log),
+                    Err(LogError::Unsupported { .. }) => self.unsupported += 1,
+                    Err(LogError::Short { .. }) => self.short += 1,
+                }
+            }
+            if self.pending.0 >= self.pending.1 {
+                let n = self.stream.read(&mut self.scratch, timeout)?;
+                self.pending = (0, n);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -586,5 +644,67 @@ mod tests {
             }),
             Err(LogError::Unsupported { .. })
         ));
+    }
+}
+
+#[cfg(test)]
+mod reader_tests {
+    use super::*;
+    use crate::stream::{MemoryStream, StreamErrorKind};
+    use serialport::SerialPort;
+    use std::io::Write;
+    use std::time::Duration;
+
+    fn euler_payload(yaw: f32) -> Vec<u8> {
+        let mut p = vec![0u8; 40];
+        p[12..16].copy_from_slice(&yaw.to_le_bytes());
+        p[28..32].copy_from_slice(&0x34u32.to_le_bytes());
+        p
+    }
+
+    fn stream_of(n: usize) -> Vec<u8> {
+        let mut bytes = vec![0x13, 0x37, 0xFF];
+        for k in 0..n {
+            encode_frame(0, LOG_EKF_EULER, &euler_payload(k as f32), &mut bytes).unwrap();
+            encode_frame(0, 44, &[0; 32], &mut bytes).unwrap(); // IMU_SHORT: not read
+        }
+        bytes
+    }
+
+    #[test]
+    fn a_recorded_stream_gives_every_log_in_order_then_closed() {
+        let mut r = SbgReader::new(MemoryStream::new(stream_of(50), 13));
+        for k in 0..50 {
+            match r.next_log(Duration::ZERO).unwrap() {
+                Log::EkfEuler(e) => assert_eq!(e.rpy_rad[2], k as f32),
+                other => panic!("{other:?}"),
+            }
+        }
+        let end = r.next_log(Duration::ZERO).unwrap_err();
+        assert_eq!(end.kind, StreamErrorKind::Closed);
+        assert_eq!(r.unsupported, 50);
+        assert_eq!(r.counters().frames, 100);
+    }
+
+    #[test]
+    fn a_serial_port_reads_what_the_device_writes() {
+        let (mut device, host) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
+        let path = host.name().expect("the pty's path");
+        drop(host);
+        let stream = crate::stream::SerialStream::open(&path, 115_200).unwrap();
+        let mut r = SbgReader::new(stream);
+        device.write_all(&stream_of(20)).unwrap();
+        for k in 0..20 {
+            match r.next_log(Duration::from_millis(500)).unwrap() {
+                Log::EkfEuler(e) => assert_eq!(e.rpy_rad[2], k as f32),
+                other => panic!("{other:?}"),
+            }
+        }
+        let quiet = r.next_log(Duration::from_millis(30)).unwrap_err();
+        assert_eq!(quiet.kind, StreamErrorKind::Timeout);
+        let missing =
+            crate::stream::SerialStream::open("/dev/nonexistent-tty", 115_200).unwrap_err();
+        assert_eq!(missing.kind, StreamErrorKind::NoDevice);
+        assert!(missing.detail.contains("/dev/nonexistent-tty"));
     }
 }
