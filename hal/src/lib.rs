@@ -11,6 +11,7 @@ pub mod agilex_twin;
 pub mod can;
 pub mod clock;
 pub mod ins;
+pub mod ouster;
 pub mod sbg;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
