@@ -204,31 +204,66 @@ impl Metadata {
     }
 }
 
-/// CRC-64/XZ (ECMA-182 reflected, init and final XOR all ones), the
-/// footer check of the non-legacy profiles.
-pub fn crc64(bytes: &[u8]) -> u64 {
-    const TABLE: [u64; 256] = {
-        let mut t = [0u64; 256];
+/// Slicing-by-8 tables of CRC-64/XZ: `CRC64_TABLES[0]` is the byte-wise
+/// table, `[k][i]` the CRC of byte `i` followed by `k` zero bytes.
+const CRC64_TABLES: [[u64; 256]; 8] = {
+    let mut t = [[0u64; 256]; 8];
+    let mut i = 0;
+    while i < 256 {
+        let mut c = i as u64;
+        let mut k = 0;
+        while k < 8 {
+            c = if c & 1 != 0 {
+                (c >> 1) ^ 0xC96C_5795_D787_0F42
+            } else {
+                c >> 1
+            };
+            k += 1;
+        }
+        t[0][i] = c;
+        i += 1;
+    }
+    let mut k = 1;
+    while k < 8 {
         let mut i = 0;
         while i < 256 {
-            let mut c = i as u64;
-            let mut k = 0;
-            while k < 8 {
-                c = if c & 1 != 0 {
-                    (c >> 1) ^ 0xC96C_5795_D787_0F42
-                } else {
-                    c >> 1
-                };
-                k += 1;
-            }
-            t[i] = c;
+            let prev = t[k - 1][i];
+            t[k][i] = (prev >> 8) ^ t[0][(prev & 0xFF) as usize];
             i += 1;
         }
-        t
-    };
+        k += 1;
+    }
+    t
+};
+
+/// CRC-64/XZ (ECMA-182 reflected, init and final XOR all ones), the
+/// footer check of the non-legacy profiles; eight bytes at a time.
+pub fn crc64(bytes: &[u8]) -> u64 {
+    let t = &CRC64_TABLES;
+    let mut crc = !0u64;
+    let mut chunks = bytes.chunks_exact(8);
+    for c in &mut chunks {
+        let v = crc ^ u64::from_le_bytes(c.try_into().expect("8 bytes"));
+        crc = t[7][(v & 0xFF) as usize]
+            ^ t[6][((v >> 8) & 0xFF) as usize]
+            ^ t[5][((v >> 16) & 0xFF) as usize]
+            ^ t[4][((v >> 24) & 0xFF) as usize]
+            ^ t[3][((v >> 32) & 0xFF) as usize]
+            ^ t[2][((v >> 40) & 0xFF) as usize]
+            ^ t[1][((v >> 48) & 0xFF) as usize]
+            ^ t[0][(v >> 56) as usize];
+    }
+    for &b in chunks.remainder() {
+        crc = t[0][((crc ^ b as u64) & 0xFF) as usize] ^ (crc >> 8);
+    }
+    !crc
+}
+
+/// The same CRC a byte at a time: the reference the fast one is tested against.
+pub fn crc64_bytewise(bytes: &[u8]) -> u64 {
     let mut crc = !0u64;
     for &b in bytes {
-        crc = TABLE[((crc ^ b as u64) & 0xFF) as usize] ^ (crc >> 8);
+        crc = CRC64_TABLES[0][((crc ^ b as u64) & 0xFF) as usize] ^ (crc >> 8);
     }
     !crc
 }

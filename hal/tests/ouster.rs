@@ -5,7 +5,8 @@
 
 use proptest::prelude::*;
 use ridgeline_hal::ouster::{
-    FrameAssembler, Metadata, MetadataError, PacketError, Profile, XyzLut, crc64, encode_packet,
+    FrameAssembler, Metadata, MetadataError, PacketError, Profile, XyzLut, crc64, crc64_bytewise,
+    encode_packet,
 };
 
 fn meta(name: &str) -> Metadata {
@@ -61,6 +62,15 @@ fn bad_metadata_names_the_key() {
 #[test]
 fn crc64_is_xz() {
     assert_eq!(crc64(b"123456789"), 0x995D_C9BB_DF19_39FA);
+    // Eight at a time agrees with a byte at a time at every length and offset.
+    let data: Vec<u8> = (0..300u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    for start in 0..9 {
+        for end in start..data.len() {
+            assert_eq!(crc64(&data[start..end]), crc64_bytewise(&data[start..end]));
+        }
+    }
 }
 
 /// PROTOCOLS.md §1.5, written out in f64 without the table.
