@@ -12,6 +12,7 @@ pub mod can;
 pub mod clock;
 pub mod ins;
 pub mod ouster;
+pub mod pcap;
 pub mod sbg;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;

@@ -217,3 +217,51 @@ proptest! {
         let _ = a.push(&bytes);
     }
 }
+
+#[test]
+fn a_capture_of_fragmented_packets_gives_whole_frames() {
+    use ridgeline_hal::pcap::{PcapReader, write_pcap};
+    let m = both()[1].clone();
+    let range = |u: usize, v: usize| 2000 + (u * 3 + v) as u32;
+    let mut datagrams: Vec<(f64, Vec<u8>)> = Vec::new();
+    for (f, id) in [(0usize, 7u16), (1, 8)] {
+        for (k, p) in frame_packets(&m, id, range).into_iter().enumerate() {
+            datagrams.push((f as f64 * 0.1 + k as f64 * 0.0015, p));
+        }
+    }
+    let mut capture = Vec::new();
+    write_pcap(&datagrams, m.udp_port_lidar, 1500, &mut capture);
+    let mut reader = PcapReader::new("drive.pcap", &capture[..], m.udp_port_lidar).unwrap();
+    let mut a = FrameAssembler::new(m);
+    let mut buf = Vec::new();
+    let mut frames = Vec::new();
+    while reader.next_datagram(&mut buf).unwrap().is_some() {
+        if let Some(f) = a.push(&buf).unwrap() {
+            frames.push((f.frame_id, f.packets, f.range_mm[5 * 1024 + 9]));
+        }
+    }
+    assert_eq!(frames, vec![(7, 64, range(5, 9))]);
+    assert_eq!(reader.counters().datagrams, 128);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn any_capture_bytes_are_read_or_refused_without_panic(body in prop::collection::vec(any::<u8>(), 0..4000), link in prop::sample::select(vec![1u32, 113, 276])) {
+        use ridgeline_hal::pcap::PcapReader;
+        let mut bytes = Vec::new();
+        bytes.extend_from_slice(&0xA1B2_C3D4u32.to_le_bytes());
+        bytes.extend_from_slice(&[2, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0xFF, 0xFF, 0, 0]);
+        bytes.extend_from_slice(&link.to_le_bytes());
+        bytes.extend_from_slice(&body);
+        if let Ok(mut r) = PcapReader::new("fuzz", &bytes[..], 7502) {
+            let mut out = Vec::new();
+            for _ in 0..1000 {
+                match r.next_datagram(&mut out) {
+                    Ok(Some(_)) => {}
+                    _ => break,
+                }
+            }
+        }
+    }
+}
