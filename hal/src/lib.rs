@@ -17,5 +17,6 @@ pub mod sbg;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
 pub mod stream;
+pub mod udp;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
