@@ -8,6 +8,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use ridgeline_hal::agilex::{ControlMode, DecodeError, Feedback, Switch, VehicleState, decode};
 use ridgeline_hal::can::{CanBus, CanErrorKind, CanFrame, parse_candump};
+use ridgeline_hal::sbg::{Log, SbgReader, SolutionStatus};
+use ridgeline_hal::stream::{ByteStream, StreamErrorKind};
 use serde_json::{Value, json};
 
 fn mode_name(m: ControlMode) -> &'static str {
@@ -172,6 +174,113 @@ pub fn inspect_bus(
     }
 }
 
+/// An f32 as the f64 of its shortest decimal form, so JSON shows 0.05, not 0.05000000074505806.
+fn f(x: f32) -> f64 {
+    x.to_string().parse().unwrap_or(f64::NAN)
+}
+
+fn fs<const N: usize>(x: [f32; N]) -> [f64; N] {
+    x.map(f)
+}
+
+fn status_json(s: SolutionStatus) -> Value {
+    json!({
+        "raw": s.0,
+        "mode": format!("{:?}", s.mode()),
+        "attitude_valid": s.attitude_valid(),
+        "heading_valid": s.heading_valid(),
+        "velocity_valid": s.velocity_valid(),
+        "position_valid": s.position_valid(),
+    })
+}
+
+/// One sbgECom log as a JSON object.
+pub fn log_json(log: &Log) -> Value {
+    match log {
+        Log::Status(s) => json!({
+            "kind": "status", "time_us": s.time_us, "general": s.general, "com": s.com,
+            "com2": s.com2, "aiding": s.aiding, "up_time_s": s.up_time_s, "cpu_percent": s.cpu_percent,
+        }),
+        Log::UtcTime(u) => json!({
+            "kind": "utc_time", "time_us": u.time_us, "status": u.status, "date": u.date,
+            "nanosecond": u.nanosecond, "gps_tow_ms": u.gps_tow_ms,
+        }),
+        Log::ImuData(i) => json!({
+            "kind": "imu_data", "time_us": i.time_us, "status": i.status,
+            "accel_m_s2": fs(i.accel_m_s2), "gyro_rad_s": fs(i.gyro_rad_s), "temperature_c": f(i.temperature_c),
+        }),
+        Log::EkfEuler(e) => json!({
+            "kind": "ekf_euler", "time_us": e.time_us, "rpy_rad": fs(e.rpy_rad),
+            "rpy_std_rad": fs(e.rpy_std_rad), "status": status_json(e.status),
+            "mag_decl_incl_rad": e.mag_decl_incl_rad.map(fs),
+        }),
+        Log::EkfQuat(q) => json!({
+            "kind": "ekf_quat", "time_us": q.time_us, "q_wxyz": fs(q.q_wxyz),
+            "rpy_std_rad": fs(q.rpy_std_rad), "status": status_json(q.status),
+        }),
+        Log::EkfNav(n) => json!({
+            "kind": "ekf_nav", "time_us": n.time_us, "velocity_ned_m_s": fs(n.velocity_ned_m_s),
+            "lat_deg": n.lat_deg, "lon_deg": n.lon_deg, "altitude_m": n.altitude_m,
+            "undulation_m": f(n.undulation_m), "position_std_m": fs(n.position_std_m),
+            "status": status_json(n.status),
+        }),
+    }
+}
+
+/// Decode an sbgECom byte stream (a file or a serial port): one JSON line
+/// per log into `out` until the stream ends, `seconds` pass or `logs`
+/// logs were printed; then the summary (frames, CRC errors, resyncs, …).
+pub fn inspect_ins(
+    stream: impl ByteStream,
+    logs: Option<u64>,
+    seconds: Option<f64>,
+    out: &mut dyn Write,
+) -> Result<Value> {
+    let t0 = Instant::now();
+    let mut reader = SbgReader::new(stream);
+    let mut n = 0u64;
+    loop {
+        if logs.is_some_and(|l| n >= l) || seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s)
+        {
+            break;
+        }
+        match reader.next_log(Duration::from_millis(200)) {
+            Ok(log) => {
+                writeln!(out, "{}", log_json(&log))?;
+                n += 1;
+            }
+            Err(e) if e.kind == StreamErrorKind::Timeout => {}
+            Err(e) if e.kind == StreamErrorKind::Closed => break,
+            Err(e) => return Err(e).context("reading the INS"),
+        }
+    }
+    let c = reader.counters();
+    Ok(json!({"summary": {
+        "logs": n, "frames": c.frames, "crc_errors": c.crc_errors, "etx_errors": c.etx_errors,
+        "bad_lengths": c.bad_lengths, "resyncs": c.resyncs, "skipped_bytes": c.skipped_bytes,
+        "unsupported": reader.unsupported, "short": reader.short,
+    }}))
+}
+
+/// A file read as a byte stream (a recording of the serial line).
+pub struct FileStream(pub std::fs::File);
+
+impl ByteStream for FileStream {
+    fn read(
+        &mut self,
+        buf: &mut [u8],
+        _timeout: Duration,
+    ) -> std::result::Result<usize, ridgeline_hal::stream::StreamError> {
+        use ridgeline_hal::stream::StreamError;
+        use std::io::Read;
+        match self.0.read(buf) {
+            Ok(0) => Err(StreamError::new(StreamErrorKind::Closed, "end of file")),
+            Ok(n) => Ok(n),
+            Err(e) => Err(StreamError::new(StreamErrorKind::Other, e.to_string())),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -216,5 +325,32 @@ mod tests {
         assert_eq!(lines[4]["kind"], "unknown");
         let mut out = Vec::new();
         assert_eq!(inspect_candump(&log, Some(2), &mut out).unwrap().frames, 2);
+    }
+
+    #[test]
+    fn an_sbg_recording_becomes_json_lines_with_its_counters() {
+        use ridgeline_hal::sbg::{LOG_EKF_EULER, encode_frame};
+        use ridgeline_hal::stream::MemoryStream;
+        let mut bytes = vec![0xAA, 0xFF];
+        let mut euler = vec![0u8; 40];
+        euler[28..32].copy_from_slice(&0x34u32.to_le_bytes());
+        encode_frame(0, LOG_EKF_EULER, &euler, &mut bytes).unwrap();
+        let mut bad = Vec::new();
+        encode_frame(0, LOG_EKF_EULER, &euler, &mut bad).unwrap();
+        bad[20] ^= 1;
+        bytes.extend_from_slice(&bad);
+        encode_frame(0, LOG_EKF_EULER, &euler, &mut bytes).unwrap();
+        let mut out = Vec::new();
+        let summary = inspect_ins(MemoryStream::new(bytes, 9), None, None, &mut out).unwrap();
+        let lines: Vec<Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2);
+        assert_eq!(lines[0]["kind"], "ekf_euler");
+        assert_eq!(lines[0]["status"]["heading_valid"], true);
+        assert_eq!(summary["summary"]["crc_errors"], 1);
+        assert_eq!(summary["summary"]["frames"], 2);
     }
 }

@@ -518,6 +518,25 @@ enum Inspect {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// INS logs (SBG sbgECom), from a recording of the serial line or a live port.
+    #[command(group(clap::ArgGroup::new("source").required(true).args(["file", "serial"])))]
+    Ins {
+        /// A file of raw bytes from the INS's serial line.
+        #[arg(long, value_name = "FILE")]
+        file: Option<PathBuf>,
+        /// A serial port (say /dev/ttyUSB0).
+        #[arg(long, value_name = "DEV")]
+        serial: Option<String>,
+        /// Baud rate of the serial port (the Ellipse's default).
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Stop after this many logs.
+        #[arg(long)]
+        logs: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
 }
 
 fn inspect(what: Inspect) -> Result<()> {
@@ -548,6 +567,36 @@ fn inspect(what: Inspect) -> Result<()> {
             });
             use std::io::Write;
             writeln!(out, "{line}")?;
+            Ok(())
+        }
+        Inspect::Ins {
+            file,
+            serial,
+            baud,
+            logs,
+            seconds,
+        } => {
+            use std::io::Write;
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            let summary = match (file, serial) {
+                (Some(path), _) => {
+                    let f = std::fs::File::open(&path)
+                        .with_context(|| format!("{}: cannot open", path.display()))?;
+                    ridgeline::inspect::inspect_ins(
+                        ridgeline::inspect::FileStream(f),
+                        logs,
+                        seconds,
+                        &mut out,
+                    )?
+                }
+                (None, Some(dev)) => {
+                    let port = ridgeline_hal::stream::SerialStream::open(&dev, baud)?;
+                    ridgeline::inspect::inspect_ins(port, logs, seconds, &mut out)?
+                }
+                (None, None) => unreachable!("clap requires a source"),
+            };
+            writeln!(out, "{summary}")?;
             Ok(())
         }
     }

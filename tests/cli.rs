@@ -624,3 +624,32 @@ fn inspect_can_decodes_a_candump_log_and_names_a_missing_interface() {
         "{err}"
     );
 }
+
+#[test]
+fn inspect_ins_decodes_a_recording_and_names_a_missing_port() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("ins.bin");
+    // The sbgECom C library's EKF_EULER frame, after garbage, twice.
+    let frame: Vec<u8> = (0..49)
+        .map(|i| {
+            let hex = "ff5a0600280015cd5b07cdcccc3dcdcc4cbe000040400ad7233c0ad7a33c8fc2f53c34000000cdcc4c3dcdcc8c3f503433";
+            u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap()
+        })
+        .collect();
+    let mut bytes = b"\x13\x37noise".to_vec();
+    bytes.extend_from_slice(&frame);
+    bytes.extend_from_slice(&frame);
+    std::fs::write(&rec, bytes).unwrap();
+    let out = ok(&["inspect", "ins", "--file", rec.to_str().unwrap()]);
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "{out}");
+    assert_eq!(lines[0]["rpy_rad"], serde_json::json!([0.1, -0.2, 3.0]));
+    assert_eq!(lines[0]["status"]["mode"], "NavPosition");
+    assert_eq!(lines[2]["summary"]["frames"], 2);
+    assert_eq!(lines[2]["summary"]["skipped_bytes"], 7);
+    let err = fails(&["inspect", "ins", "--serial", "/dev/nonexistent-ins"]);
+    assert!(err.contains("/dev/nonexistent-ins"), "{err}");
+}
