@@ -262,6 +262,89 @@ pub fn inspect_ins(
     }}))
 }
 
+/// Decode lidar packets from `source` into frames with `meta`: one JSON
+/// line of statistics per complete frame, the first `frames` frames'
+/// XYZ (sensor frame, m, NaN for no return; destaggered if asked) into
+/// `out_npy` as float32 of shape (frames, rows, columns, 3). A frame is
+/// complete when the next one begins, so a capture's last frame is not.
+pub fn inspect_lidar(
+    meta: ridgeline_hal::ouster::Metadata,
+    source: &mut dyn ridgeline_hal::udp::DatagramSource,
+    frames: usize,
+    destagger: bool,
+    out_npy: &Path,
+    out: &mut dyn Write,
+) -> Result<Value> {
+    use ridgeline_hal::ouster::FrameAssembler;
+    let (rows, cols) = (meta.pixels_per_column, meta.columns_per_frame);
+    let shift = meta.pixel_shift_by_row.clone();
+    let mut assembler = FrameAssembler::new(meta);
+    let mut buf = vec![0u8; 65_536];
+    let mut xyz: Vec<f32> = Vec::with_capacity(frames * rows * cols * 3);
+    let (mut n, mut refused) = (0usize, 0u64);
+    let mut staggered = Vec::new();
+    while n < frames {
+        let len = match source.recv(&mut buf, Duration::from_secs(1)) {
+            Ok(len) => len,
+            Err(e) if e.kind == StreamErrorKind::Timeout => continue,
+            Err(e) if e.kind == StreamErrorKind::Closed => break,
+            Err(e) => return Err(e).context("reading lidar packets"),
+        };
+        let frame = match assembler.push(&buf[..len]) {
+            Ok(Some(f)) => f,
+            Ok(None) => continue,
+            Err(e) => {
+                if refused == 0 {
+                    log::warn!("a packet was refused: {e}");
+                }
+                refused += 1;
+                continue;
+            }
+        };
+        let mut ranges: Vec<u32> = frame.range_mm.iter().copied().filter(|&r| r > 0).collect();
+        ranges.sort_unstable();
+        let pick = |q: f64| {
+            ranges
+                .get(((ranges.len() as f64 - 1.0) * q) as usize)
+                .map(|&r| r as f64 / 1000.0)
+        };
+        writeln!(
+            out,
+            "{}",
+            json!({
+                "frame_id": frame.frame_id,
+                "packets": frame.packets,
+                "valid_columns": frame.column_valid.iter().filter(|&&v| v).count(),
+                "returns": ranges.len() as f64 / (rows * cols) as f64,
+                "range_m": {"min": pick(0.0), "median": pick(0.5), "max": pick(1.0)},
+            })
+        )?;
+        let points = if destagger {
+            frame.destagger(&frame.xyz, &shift, &mut staggered);
+            &staggered
+        } else {
+            &frame.xyz
+        };
+        xyz.extend(points.iter().flatten());
+        n += 1;
+    }
+    if n == 0 {
+        anyhow::bail!(
+            "no complete lidar frame in the input ({refused} packets refused): is the metadata that of this recording (profile, columns per frame), and does the input hold at least two frames?"
+        );
+    }
+    let bytes = crate::files::npy::encode_npy_f32(&[n, rows, cols, 3], &xyz);
+    std::fs::write(out_npy, bytes)
+        .with_context(|| format!("{}: cannot write", out_npy.display()))?;
+    let c = assembler.counters();
+    Ok(json!({"summary": {
+        "frames_written": n, "shape": [n, rows, cols, 3], "destaggered": destagger,
+        "packets": c.packets, "refused": refused, "crc_errors": c.crc_errors,
+        "dropped_packets": c.dropped_packets, "out_of_order": c.out_of_order,
+        "out": out_npy.display().to_string(),
+    }}))
+}
+
 /// A file read as a byte stream (a recording of the serial line).
 pub struct FileStream(pub std::fs::File);
 
@@ -352,5 +435,47 @@ mod tests {
         assert_eq!(lines[0]["status"]["heading_valid"], true);
         assert_eq!(summary["summary"]["crc_errors"], 1);
         assert_eq!(summary["summary"]["frames"], 2);
+    }
+
+    #[test]
+    fn a_capture_becomes_frames_of_xyz_in_an_npy() {
+        use ridgeline_hal::ouster::{Metadata, encode_packet};
+        use ridgeline_hal::pcap::{PcapReader, write_pcap};
+        use ridgeline_hal::udp::CaptureSource;
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/hal/tests/data/ouster/os0-128-1024x10-legacy.json"
+        ))
+        .unwrap();
+        let m = Metadata::parse(&text).unwrap();
+        let per = m.columns_per_packet;
+        let mut datagrams = Vec::new();
+        for id in 0..3u16 {
+            for p in 0..m.columns_per_frame / per {
+                let ts = vec![0u64; per];
+                let ranges = vec![vec![5000u32; m.pixels_per_column]; per];
+                let mut out = Vec::new();
+                encode_packet(&m, id, p * per, &ts, &ranges, &mut out);
+                datagrams.push((id as f64 * 0.1, out));
+            }
+        }
+        let mut capture = Vec::new();
+        write_pcap(&datagrams, 7502, 9000, &mut capture);
+        let mut source = CaptureSource::new(PcapReader::new("c", &capture[..], 7502).unwrap());
+        let dir = tempfile::tempdir().unwrap();
+        let npy = dir.path().join("xyz.npy");
+        let mut out = Vec::new();
+        let summary = inspect_lidar(m, &mut source, 5, true, &npy, &mut out).unwrap();
+        // Three frames sent: two complete (the third is never closed).
+        assert_eq!(summary["summary"]["frames_written"], 2);
+        assert_eq!(summary["summary"]["shape"], json!([2, 128, 1024, 3]));
+        let line: Value =
+            serde_json::from_str(String::from_utf8(out).unwrap().lines().next().unwrap()).unwrap();
+        assert_eq!(line["returns"], 1.0);
+        assert_eq!(line["range_m"]["median"], 5.0);
+        let bytes = std::fs::read(&npy).unwrap();
+        assert_eq!(bytes.len() % 64, (2 * 128 * 1024 * 3 * 4) % 64);
+        let header = String::from_utf8_lossy(&bytes[10..118]).to_string();
+        assert!(header.contains("'shape': (2, 128, 1024, 3)"), "{header}");
     }
 }

@@ -518,6 +518,28 @@ enum Inspect {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Lidar frames (Ouster), from a pcap capture or live UDP, to XYZ in an .npy.
+    #[command(group(clap::ArgGroup::new("source").required(true).args(["pcap", "udp"])))]
+    Lidar {
+        /// The sensor's metadata JSON (GET http://SENSOR/api/v1/sensor/metadata).
+        #[arg(long, value_name = "FILE")]
+        metadata: PathBuf,
+        /// A pcap capture (UDP to the metadata's lidar port).
+        #[arg(long, value_name = "FILE")]
+        pcap: Option<PathBuf>,
+        /// Listen on this address, say 0.0.0.0:7502.
+        #[arg(long, value_name = "ADDR:PORT")]
+        udp: Option<std::net::SocketAddr>,
+        /// Complete frames to write.
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+        /// Shift each row by its pixel_shift_by_row (an image-like frame).
+        #[arg(long)]
+        destagger: bool,
+        /// Where to write the float32 array (frames, rows, columns, 3), metres.
+        #[arg(long, value_name = "FILE", default_value = "xyz.npy")]
+        out: PathBuf,
+    },
     /// INS logs (SBG sbgECom), from a recording of the serial line or a live port.
     #[command(group(clap::ArgGroup::new("source").required(true).args(["file", "serial"])))]
     Ins {
@@ -567,6 +589,57 @@ fn inspect(what: Inspect) -> Result<()> {
             });
             use std::io::Write;
             writeln!(out, "{line}")?;
+            Ok(())
+        }
+        Inspect::Lidar {
+            metadata,
+            pcap,
+            udp,
+            frames,
+            destagger,
+            out,
+        } => {
+            use std::io::Write;
+            let text = std::fs::read_to_string(&metadata)
+                .with_context(|| format!("{}: cannot read", metadata.display()))?;
+            let meta = ridgeline_hal::ouster::Metadata::parse(&text)
+                .with_context(|| format!("{}", metadata.display()))?;
+            let port = meta.udp_port_lidar;
+            let stdout = std::io::stdout();
+            let mut lines = stdout.lock();
+            let summary = match (pcap, udp) {
+                (Some(path), _) => {
+                    let f = std::fs::File::open(&path)
+                        .with_context(|| format!("{}: cannot open", path.display()))?;
+                    let reader = ridgeline_hal::pcap::PcapReader::new(
+                        &path.display().to_string(),
+                        std::io::BufReader::new(f),
+                        port,
+                    )?;
+                    let mut source = ridgeline_hal::udp::CaptureSource::new(reader);
+                    ridgeline::inspect::inspect_lidar(
+                        meta,
+                        &mut source,
+                        frames,
+                        destagger,
+                        &out,
+                        &mut lines,
+                    )?
+                }
+                (None, Some(addr)) => {
+                    let mut source = ridgeline_hal::udp::UdpSource::bind(addr, 16 << 20)?;
+                    ridgeline::inspect::inspect_lidar(
+                        meta,
+                        &mut source,
+                        frames,
+                        destagger,
+                        &out,
+                        &mut lines,
+                    )?
+                }
+                (None, None) => unreachable!("clap requires a source"),
+            };
+            writeln!(lines, "{summary}")?;
             Ok(())
         }
         Inspect::Ins {

@@ -277,6 +277,38 @@ fn parse_shape(text: &str) -> Option<Vec<usize>> {
         .collect()
 }
 
+/// The magic, version and header of a version 1.0 `.npy` file of this
+/// dtype and shape, in a buffer with room for `data_bytes` more.
+fn npy_header(descr: &str, shape: &[usize], data_bytes: usize) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let shape = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    // Pad so that the data starts on a 64-byte boundary; the header ends in '\n'.
+    let unpadded = MAGIC.len() + 2 + 2 + header.len() + 1;
+    header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + data_bytes);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&[1, 0]);
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out
+}
+
+/// An n-dimensional float32 array as a `.npy` file (C order): for arrays
+/// that are not grids, such as LiDAR frames of shape (frames, rows, cols, 3).
+pub fn encode_npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
+    debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+    let mut out = npy_header("<f4", shape, data.len() * 4);
+    data.iter()
+        .for_each(|x| out.extend_from_slice(&x.to_le_bytes()));
+    out
+}
+
 /// Encode a 2-D array as a version 1.0 `.npy` file (little-endian, C order).
 pub fn encode_npy(array: &NpyArray) -> Vec<u8> {
     let (descr, size) = match array.data {
@@ -284,19 +316,11 @@ pub fn encode_npy(array: &NpyArray) -> Vec<u8> {
         NpyData::F64(_) => ("<f8", 8),
         NpyData::I32(_) => ("<i4", 4),
     };
-    let mut header = format!(
-        "{{'descr': '{descr}', 'fortran_order': False, 'shape': ({}, {}), }}",
-        array.rows, array.cols
+    let mut out = npy_header(
+        descr,
+        &[array.rows, array.cols],
+        array.rows * array.cols * size,
     );
-    // Pad so that the data starts on a 64-byte boundary; the header ends in '\n'.
-    let unpadded = MAGIC.len() + 2 + 2 + header.len() + 1;
-    header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
-    header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + array.rows * array.cols * size);
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&[1, 0]);
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
     match &array.data {
         NpyData::F32(v) => v
             .iter()
