@@ -14,6 +14,7 @@ pub mod ins;
 pub mod ouster;
 pub mod pcap;
 pub mod sbg;
+pub mod sbg_twin;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
 pub mod stream;
