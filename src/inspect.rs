@@ -439,7 +439,7 @@ mod tests {
 
     #[test]
     fn a_capture_becomes_frames_of_xyz_in_an_npy() {
-        use ridgeline_hal::ouster::{Metadata, encode_packet};
+        use ridgeline_hal::ouster::{Metadata, frame_packets};
         use ridgeline_hal::pcap::{PcapReader, write_pcap};
         use ridgeline_hal::udp::CaptureSource;
         let text = std::fs::read_to_string(concat!(
@@ -448,15 +448,10 @@ mod tests {
         ))
         .unwrap();
         let m = Metadata::parse(&text).unwrap();
-        let per = m.columns_per_packet;
         let mut datagrams = Vec::new();
         for id in 0..3u16 {
-            for p in 0..m.columns_per_frame / per {
-                let ts = vec![0u64; per];
-                let ranges = vec![vec![5000u32; m.pixels_per_column]; per];
-                let mut out = Vec::new();
-                encode_packet(&m, id, p * per, &ts, &ranges, &mut out);
-                datagrams.push((id as f64 * 0.1, out));
+            for p in frame_packets(&m, id, |_| 0, |_, _| 5000) {
+                datagrams.push((id as f64 * 0.1, p));
             }
         }
         let mut capture = Vec::new();

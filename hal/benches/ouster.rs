@@ -2,25 +2,15 @@
 //! profiles (issue 7's target: ≤ 1 ms).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use ridgeline_hal::ouster::{FrameAssembler, Metadata, encode_packet};
+use ridgeline_hal::ouster::{FrameAssembler, Metadata, frame_packets};
 
 fn packets(m: &Metadata, frame_id: u16) -> Vec<Vec<u8>> {
-    let per = m.columns_per_packet;
-    (0..m.columns_per_frame / per)
-        .map(|p| {
-            let ts: Vec<u64> = (0..per).map(|c| (p * per + c) as u64 * 97_656).collect();
-            let ranges: Vec<Vec<u32>> = (0..per)
-                .map(|c| {
-                    (0..m.pixels_per_column)
-                        .map(|u| 500 + ((u * 37 + (p * per + c) * 11) % 20_000) as u32)
-                        .collect()
-                })
-                .collect();
-            let mut out = Vec::new();
-            encode_packet(m, frame_id, p * per, &ts, &ranges, &mut out);
-            out
-        })
-        .collect()
+    frame_packets(
+        m,
+        frame_id,
+        |v| v as u64 * 97_656,
+        |u, v| 500 + ((u * 37 + v * 11) % 20_000) as u32,
+    )
 }
 
 fn bench(c: &mut Criterion) {

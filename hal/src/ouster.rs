@@ -640,3 +640,30 @@ pub fn encode_packet(
         out[size - 8..].copy_from_slice(&crc.to_le_bytes());
     }
 }
+
+/// Every packet of one whole frame, column `v` stamped `ts_ns(v)` and
+/// pixel (row `u`, column `v`) at `range_mm(u, v)`: what tests, benches and
+/// the twin feed the assembler.
+pub fn frame_packets(
+    m: &Metadata,
+    frame_id: u16,
+    ts_ns: impl Fn(usize) -> u64,
+    range_mm: impl Fn(usize, usize) -> u32,
+) -> Vec<Vec<u8>> {
+    let per = m.columns_per_packet;
+    (0..m.columns_per_frame / per)
+        .map(|p| {
+            let ts: Vec<u64> = (0..per).map(|c| ts_ns(p * per + c)).collect();
+            let ranges: Vec<Vec<u32>> = (0..per)
+                .map(|c| {
+                    (0..m.pixels_per_column)
+                        .map(|u| range_mm(u, p * per + c))
+                        .collect()
+                })
+                .collect();
+            let mut out = Vec::new();
+            encode_packet(m, frame_id, p * per, &ts, &ranges, &mut out);
+            out
+        })
+        .collect()
+}

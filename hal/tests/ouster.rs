@@ -6,7 +6,6 @@
 use proptest::prelude::*;
 use ridgeline_hal::ouster::{
     FrameAssembler, Metadata, MetadataError, PacketError, Profile, XyzLut, crc64, crc64_bytewise,
-    encode_packet,
 };
 
 fn meta(name: &str) -> Metadata {
@@ -116,22 +115,7 @@ fn xyz_matches_the_documented_formula() {
 }
 
 fn frame_packets(m: &Metadata, frame_id: u16, range: impl Fn(usize, usize) -> u32) -> Vec<Vec<u8>> {
-    let per = m.columns_per_packet;
-    (0..m.columns_per_frame / per)
-        .map(|p| {
-            let ts: Vec<u64> = (0..per).map(|c| 1_000_000 * (p * per + c) as u64).collect();
-            let ranges: Vec<Vec<u32>> = (0..per)
-                .map(|c| {
-                    (0..m.pixels_per_column)
-                        .map(|u| range(u, p * per + c))
-                        .collect()
-                })
-                .collect();
-            let mut out = Vec::new();
-            encode_packet(m, frame_id, p * per, &ts, &ranges, &mut out);
-            out
-        })
-        .collect()
+    ridgeline_hal::ouster::frame_packets(m, frame_id, |v| 1_000_000 * v as u64, range)
 }
 
 #[test]
