@@ -24,21 +24,16 @@ fn vcan_up() -> bool {
 
 /// Try the kernel's own vcan (needs CAN in the kernel and root).
 fn try_host_vcan() -> bool {
-    let _ = Command::new("modprobe").arg("vcan").status();
-    let _ = Command::new("ip")
-        .args(["link", "add", "dev", IFACE, "type", "vcan"])
-        .stderr(Stdio::null())
-        .status();
-    let _ = Command::new("ip")
-        .args(["link", "set", "up", IFACE])
-        .status();
+    let quiet = |c: &mut Command| {
+        let _ = c.stdout(Stdio::null()).stderr(Stdio::null()).status();
+    };
+    quiet(Command::new("modprobe").arg("vcan"));
+    quiet(Command::new("ip").args(["link", "add", "dev", IFACE, "type", "vcan"]));
+    quiet(Command::new("ip").args(["link", "set", "up", IFACE]));
     vcan_up()
 }
 
 #[test]
-#[ignore = "needs vcan0: the kernel's own, or user-mode Linux, which crashes at init on this \
-            build machine's CPU (ptrace set fp regs failed, errno 14; UML 6.1 and 6.12 alike); \
-            run with `cargo test -p ridgeline-hal --test vcan -- --ignored` where either works"]
 fn chassis_driver_and_twin_over_vcan() {
     if std::env::var_os(INSIDE).is_some() || vcan_up() || try_host_vcan() {
         run_on_vcan();
@@ -50,19 +45,47 @@ fn chassis_driver_and_twin_over_vcan() {
 /// Boot user-mode Linux with the host's file system, load the CAN
 /// modules, bring vcan0 up and run this very test inside; its exit status
 /// and output come back through files.
+/// Where user-mode Linux is: `RIDGELINE_UML`, else what `.ci/install-uml`
+/// installs, else Debian's own package (which crashes at init on hosts
+/// with AMX CPUs; the console check below says so).
+fn find_uml() -> PathBuf {
+    let candidates: Vec<PathBuf> = std::env::var_os("RIDGELINE_UML")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain(["/opt/ridgeline-uml/usr/bin/linux.uml", "/usr/bin/linux.uml"].map(PathBuf::from))
+        .collect();
+    candidates
+        .iter()
+        .find(|p| p.exists())
+        .cloned()
+        .unwrap_or_else(|| {
+            panic!(
+                "this kernel has no CAN and user-mode Linux is not installed (looked at {candidates:?}): \
+                 run `bash .ci/install-uml` (it installs can-utils, iproute2, kmod and a user-mode \
+                 Linux that boots on this CPU; bash .ci/run does it), or set RIDGELINE_UML"
+            )
+        })
+}
+
 fn run_in_uml() {
-    let uml = Path::new("/usr/bin/linux.uml");
-    assert!(
-        uml.exists(),
-        "this kernel has no CAN and user-mode Linux is not installed: \
-         `apt-get install -y user-mode-linux kmod can-utils iproute2` (bash .ci/run does it)"
-    );
-    let modules = std::fs::read_dir("/usr/lib/uml/modules")
+    let uml = find_uml();
+    // <prefix>/usr/bin/linux.uml → <prefix>/usr/lib/uml/modules/<version>/kernel
+    let module_root = uml
+        .parent()
+        .and_then(Path::parent)
+        .map(|usr| usr.join("lib/uml/modules"))
+        .unwrap();
+    let modules = std::fs::read_dir(&module_root)
         .ok()
         .and_then(|mut d| d.next())
         .and_then(|e| e.ok())
         .map(|e| e.path().join("kernel"))
-        .expect("user-mode Linux modules under /usr/lib/uml/modules/<version>/kernel");
+        .unwrap_or_else(|| {
+            panic!(
+                "user-mode Linux's modules are missing under {}/<version>/kernel: reinstall it with `bash .ci/install-uml`",
+                module_root.display()
+            )
+        });
     let dir = tempfile::tempdir().unwrap();
     let (status, log) = (dir.path().join("status"), dir.path().join("log"));
     let exe = std::env::current_exe().unwrap();
@@ -91,7 +114,7 @@ fn run_in_uml() {
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let mut child = Command::new(uml)
+    let mut child = Command::new(&uml)
         .args([
             "mem=512M",
             "root=/dev/root",
@@ -123,8 +146,8 @@ fn run_in_uml() {
     if console.contains("ptrace set fp regs failed") {
         panic!(
             "user-mode Linux crashed at init (\"ptrace set fp regs failed\"): its kernel cannot \
-             restore this host CPU's floating-point state (seen with AMX hosts). Run the test on \
-             a kernel with CAN (`modprobe vcan`), or with a user-mode Linux that supports this CPU."
+             restore this host CPU's floating-point state (seen with AMX hosts and UML 6.1/6.12). \
+             `bash .ci/install-uml` installs one that boots here; or run on a kernel with CAN."
         );
     }
     let inner = std::fs::read_to_string(&log).unwrap_or_default();
