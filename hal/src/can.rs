@@ -309,7 +309,11 @@ pub fn parse_candump(line: &str) -> Result<(f64, String, CanFrame), CandumpError
     if data.starts_with('R') {
         return Err(err("remote frames are not supported"));
     }
-    if !id.chars().all(|c| c.is_ascii_hexdigit()) || data.len() % 2 != 0 || data.len() > 16 {
+    if !id.chars().all(|c| c.is_ascii_hexdigit())
+        || !data.chars().all(|c| c.is_ascii_hexdigit())
+        || data.len() % 2 != 0
+        || data.len() > 16
+    {
         return Err(err("the id or data is not hex of 0 to 8 bytes"));
     }
     let raw = u32::from_str_radix(id, 16).map_err(|_| err("the id is not hex"))?;

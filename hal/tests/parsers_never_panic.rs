@@ -24,6 +24,14 @@ proptest! {
         let _ = parse_candump(&line);
     }
 
+    /// Found by the `can_frame` fuzzer: a multi-byte character in the data
+    /// field made the byte slicing cut a character in two.
+    #[test]
+    fn non_ascii_data_is_refused(id in "[0-9A-F]{3}", pre in "[0-9A-F]{0,6}", c in "[^\\x00-\\x7F]", post in "[0-9A-F]{0,6}") {
+        let line = format!("(1.000000) can0 {id}#{pre}{c}{post}");
+        prop_assert!(parse_candump(&line).is_err());
+    }
+
     #[test]
     fn candump_like_lines_never_panic(t in "[0-9.()-]{0,16}", id in "[0-9A-Fa-f#R]{0,10}", data in "[0-9A-Fa-fxR#.]{0,20}", tail in "( [RTX])?") {
         let _ = parse_candump(&format!("({t}) can0 {id}#{data}{tail}"));
