@@ -341,6 +341,7 @@ pub fn inspect_lidar(
         "frames_written": n, "shape": [n, rows, cols, 3], "destaggered": destagger,
         "packets": c.packets, "refused": refused, "crc_errors": c.crc_errors,
         "dropped_packets": c.dropped_packets, "out_of_order": c.out_of_order,
+        "kernel_drops": source.kernel_drops(),
         "out": out_npy.display().to_string(),
     }}))
 }

@@ -12,6 +12,7 @@ pub mod can;
 pub mod clock;
 pub mod ins;
 pub mod ouster;
+pub mod ouster_twin;
 pub mod pcap;
 pub mod sbg;
 pub mod sbg_twin;

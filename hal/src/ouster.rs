@@ -38,6 +38,9 @@ pub struct Metadata {
     pub beam_to_lidar: [f64; 16],
     pub lidar_to_sensor: [f64; 16],
     pub udp_port_lidar: u16,
+    /// Frames per second, from `config_params.lidar_mode` ("1024x10": 10);
+    /// 10 where the metadata does not say.
+    pub frame_rate_hz: u32,
 }
 
 /// What is wrong with a metadata file.
@@ -155,7 +158,27 @@ impl Metadata {
                 expected: "[first, last] within the frame's columns",
             });
         }
+        let frame_rate_hz = match v.pointer("/config_params/lidar_mode") {
+            None => 10,
+            Some(mode) => {
+                let bad = || MetadataError::Bad {
+                    key: "config_params.lidar_mode",
+                    found: mode.to_string(),
+                    expected: "COLUMNSxRATE with the frame's columns and 5, 10 or 20 Hz, as \"1024x10\"",
+                };
+                let (w, hz) = mode
+                    .as_str()
+                    .and_then(|m| m.split_once('x'))
+                    .ok_or_else(bad)?;
+                let (w, hz) = (w.parse::<usize>(), hz.parse::<u32>());
+                match (w, hz) {
+                    (Ok(w), Ok(hz)) if w == cols && matches!(hz, 5 | 10 | 20) => hz,
+                    _ => return Err(bad()),
+                }
+            }
+        };
         Ok(Self {
+            frame_rate_hz,
             prod_line: at(&v, "sensor_info.prod_line")?
                 .as_str()
                 .unwrap_or_default()
@@ -317,6 +340,18 @@ impl XyzLut {
 
     pub fn rows(&self) -> usize {
         self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// The ray of pixel (row, col) in the sensor frame: the point of range
+    /// zero (m) and the unit direction; a range of r mm lies at
+    /// origin + (r / 1000)·direction.
+    pub fn ray(&self, row: usize, col: usize) -> ([f32; 3], [f32; 3]) {
+        let i = row * self.cols + col;
+        (self.offset[i], self.dir[i].map(|x| x * 1e3))
     }
 }
 
@@ -561,17 +596,18 @@ impl FrameAssembler {
     }
 }
 
-/// One lidar packet of `m`'s profile from per-column data, as the sensor
-/// would send it: what the Ouster twin emits, and what the tests feed.
-/// `ranges_mm[c][u]` for the packet's columns `first_column..`; column
-/// time stamps `ts_ns[c]`. The STANDARD header and the CRC-64 footer for
-/// the non-legacy profile.
+/// One lidar packet of `m`'s profile, as the sensor would send it: what
+/// the Ouster twin emits, and what the tests feed. Columns `first_column..`
+/// of the frame; column `v` stamped `ts_ns(v)`, pixel (row `u`, column `v`)
+/// at `range_mm(u, v)`. The STANDARD header and the CRC-64 footer for the
+/// non-legacy profile. `out` is resized to the packet, allocating only the
+/// first time.
 pub fn encode_packet(
     m: &Metadata,
     frame_id: u16,
     first_column: usize,
-    ts_ns: &[u64],
-    ranges_mm: &[Vec<u32>],
+    ts_ns: impl Fn(usize) -> u64,
+    range_mm: impl Fn(usize, usize) -> u32,
     out: &mut Vec<u8>,
 ) {
     let size = m.packet_size();
@@ -582,10 +618,16 @@ pub fn encode_packet(
         out[0..2].copy_from_slice(&1u16.to_le_bytes());
         out[2..4].copy_from_slice(&frame_id.to_le_bytes());
     }
+    let mask = if m.profile == Profile::Legacy {
+        0x000F_FFFF
+    } else {
+        0x0007_FFFF
+    };
     for c in 0..m.columns_per_packet {
+        let v = first_column + c;
         let base = m.columns_offset() + c * m.column_size();
-        out[base..base + 8].copy_from_slice(&ts_ns[c].to_le_bytes());
-        out[base + 8..base + 10].copy_from_slice(&((first_column + c) as u16).to_le_bytes());
+        out[base..base + 8].copy_from_slice(&ts_ns(v).to_le_bytes());
+        out[base + 8..base + 10].copy_from_slice(&(v as u16).to_le_bytes());
         let blocks = match m.profile {
             Profile::Legacy => {
                 out[base + 10..base + 12].copy_from_slice(&frame_id.to_le_bytes());
@@ -598,14 +640,9 @@ pub fn encode_packet(
                 base + 12
             }
         };
-        let mask = if m.profile == Profile::Legacy {
-            0x000F_FFFF
-        } else {
-            0x0007_FFFF
-        };
-        for (u, &r) in ranges_mm[c].iter().enumerate().take(rows) {
+        for u in 0..rows {
             let b = blocks + 12 * u;
-            out[b..b + 4].copy_from_slice(&(r & mask).to_le_bytes());
+            out[b..b + 4].copy_from_slice(&(range_mm(u, v) & mask).to_le_bytes());
             out[b + 4] = 100;
             out[b + 6..b + 8].copy_from_slice(&500u16.to_le_bytes());
             out[b + 8..b + 10].copy_from_slice(&50u16.to_le_bytes());
@@ -617,9 +654,7 @@ pub fn encode_packet(
     }
 }
 
-/// Every packet of one whole frame, column `v` stamped `ts_ns(v)` and
-/// pixel (row `u`, column `v`) at `range_mm(u, v)`: what tests, benches and
-/// the twin feed the assembler.
+/// Every packet of one whole frame (see [`encode_packet`]).
 pub fn frame_packets(
     m: &Metadata,
     frame_id: u16,
@@ -629,16 +664,8 @@ pub fn frame_packets(
     let per = m.columns_per_packet;
     (0..m.columns_per_frame / per)
         .map(|p| {
-            let ts: Vec<u64> = (0..per).map(|c| ts_ns(p * per + c)).collect();
-            let ranges: Vec<Vec<u32>> = (0..per)
-                .map(|c| {
-                    (0..m.pixels_per_column)
-                        .map(|u| range_mm(u, p * per + c))
-                        .collect()
-                })
-                .collect();
             let mut out = Vec::new();
-            encode_packet(m, frame_id, p * per, &ts, &ranges, &mut out);
+            encode_packet(m, frame_id, p * per, &ts_ns, &range_mm, &mut out);
             out
         })
         .collect()

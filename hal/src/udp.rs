@@ -1,7 +1,9 @@
 //! Datagrams with a timeout: a UDP socket bound to the lidar port with a
 //! large receive buffer ([`UdpSource`]), or a capture played back
-//! ([`CaptureSource`]). Lost datagrams show as packets missing from
-//! frames (`ouster::LidarCounters::dropped_packets`).
+//! ([`CaptureSource`]). Lost datagrams show twice: as packets missing from
+//! frames (`ouster::LidarCounters::dropped_packets`) and, for a socket, as
+//! the kernel's own count of datagrams its full buffer refused
+//! ([`DatagramSource::kernel_drops`]).
 
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
@@ -12,6 +14,12 @@ use crate::stream::{StreamError, StreamErrorKind};
 pub trait DatagramSource {
     /// The next datagram into `buf` (its length), waiting at most `timeout`.
     fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, StreamError>;
+
+    /// Datagrams lost before they reached this source (a full socket
+    /// buffer), where the source can tell.
+    fn kernel_drops(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// A UDP socket.
@@ -60,7 +68,36 @@ impl UdpSource {
     }
 }
 
+/// The `drops` column of the /proc/net/udp line whose inode is `inode`.
+fn udp_table_drops(table: &str, inode: &str) -> Option<u64> {
+    table.lines().skip(1).find_map(|line| {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        // sl local rem st tx:rx tr:when retrnsmt uid timeout inode ref pointer drops
+        (f.len() >= 13 && f[9] == inode).then(|| f[12].parse().ok())?
+    })
+}
+
 impl DatagramSource for UdpSource {
+    /// Datagrams the kernel dropped for this socket because its receive
+    /// buffer was full (the `drops` column of /proc/net/udp, found by the
+    /// socket's inode): losses before the driver ever saw them. `None`
+    /// where /proc does not say (not Linux, or no /proc).
+    fn kernel_drops(&self) -> Option<u64> {
+        use std::os::fd::AsRawFd;
+        let link = std::fs::read_link(format!("/proc/self/fd/{}", self.socket.as_raw_fd())).ok()?;
+        let inode = link
+            .to_str()?
+            .strip_prefix("socket:[")?
+            .strip_suffix(']')?
+            .to_string();
+        let table = if self.addr.is_ipv4() {
+            "/proc/net/udp"
+        } else {
+            "/proc/net/udp6"
+        };
+        udp_table_drops(&std::fs::read_to_string(table).ok()?, &inode)
+    }
+
     fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, StreamError> {
         self.socket
             .set_read_timeout(Some(timeout.max(Duration::from_micros(1))))
@@ -127,6 +164,37 @@ impl<R: std::io::Read> DatagramSource for CaptureSource<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_drops_column_is_read_by_inode() {
+        let table = "  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode ref pointer drops\n\
+          1: 0100007F:1D4E 00000000:0000 07 00000000:00000000 00:00000000 00000000     0        0 4242 2 0000000000000000 17\n\
+          2: 00000000:0044 00000000:0000 07 00000000:00000000 00:00000000 00000000     0        0 99 2 0000000000000000 0\n";
+        assert_eq!(udp_table_drops(table, "4242"), Some(17));
+        assert_eq!(udp_table_drops(table, "99"), Some(0));
+        assert_eq!(udp_table_drops(table, "7"), None);
+        assert_eq!(udp_table_drops("garbage", "7"), None);
+    }
+
+    #[test]
+    fn a_full_receive_buffer_shows_as_kernel_drops() {
+        let mut source = UdpSource::bind("127.0.0.1:0".parse().unwrap(), 4096).unwrap();
+        let dest = source.local_addr().unwrap();
+        assert_eq!(source.kernel_drops(), Some(0));
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let sent = 400;
+        for _ in 0..sent {
+            socket.send_to(&[7u8; 8000], dest).unwrap();
+        }
+        let mut buf = vec![0u8; 65536];
+        let mut received = 0u64;
+        while source.recv(&mut buf, Duration::from_millis(50)).is_ok() {
+            received += 1;
+        }
+        let drops = source.kernel_drops().unwrap();
+        assert!(drops > 0, "received {received} of {sent}");
+        assert_eq!(received + drops, sent);
+    }
 
     #[test]
     fn a_bound_socket_receives_what_is_sent_and_times_out_when_quiet() {

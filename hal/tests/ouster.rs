@@ -32,6 +32,7 @@ fn the_real_metadata_parses_with_the_documented_sizes() {
     assert_eq!(legacy.packet_size(), 24_896);
     assert_eq!(rng19.packet_size(), 24_832);
     assert_eq!(legacy.udp_port_lidar, 7502);
+    assert_eq!(legacy.frame_rate_hz, 10);
 }
 
 #[test]
@@ -56,6 +57,19 @@ fn bad_metadata_names_the_key() {
         MetadataError::Missing("lidar_intrinsics.lidar_to_sensor_transform")
     );
     assert!(matches!(Metadata::parse("{"), Err(MetadataError::Json(_))));
+    // The mode must agree with the frame's columns and be a real rate.
+    for mode in ["2048x10", "1024x7", "1024", "fast"] {
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["config_params"]["lidar_mode"] = mode.into();
+        let e = Metadata::parse(&v.to_string()).unwrap_err();
+        assert!(
+            e.to_string().contains("config_params.lidar_mode"),
+            "{mode}: {e}"
+        );
+    }
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["config_params"]["lidar_mode"] = "1024x20".into();
+    assert_eq!(Metadata::parse(&v.to_string()).unwrap().frame_rate_hz, 20);
 }
 
 #[test]

@@ -247,35 +247,21 @@ impl<'a> SimRobot<'a> {
     }
 }
 
-/// Height of the DEM at (x, y), bilinear between cell centres (clamped
-/// within half a cell of the edge), the unknown corners left out and the
-/// weights of the others renormalised; `None` off the map or where all four
-/// are unknown.
+/// Height of the DEM at (x, y), bilinear between cell centres, unknown
+/// corners left out; `None` off the map or where all four are unknown. The
+/// one implementation is the hal's, shared with the Ouster twin, so the
+/// robot drives on the surface the twin's LiDAR sees.
 pub fn bilinear(dem: &Grid<f64>, x: f64, y: f64) -> Option<f64> {
     let g = dem.geometry();
-    g.cell_of(x, y)?;
-    let res = g.resolution_m();
-    let [x0, y0] = g.origin_m();
-    let fx = ((x - x0) / res - 0.5).clamp(0.0, (g.cols() - 1) as f64);
-    let fy = ((y - y0) / res - 0.5).clamp(0.0, (g.rows() - 1) as f64);
-    let (c0, r0) = (fx.floor() as usize, fy.floor() as usize);
-    let (c1, r1) = ((c0 + 1).min(g.cols() - 1), (r0 + 1).min(g.rows() - 1));
-    let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
-    let corners = [
-        (r0, c0, (1.0 - tx) * (1.0 - ty)),
-        (r0, c1, tx * (1.0 - ty)),
-        (r1, c0, (1.0 - tx) * ty),
-        (r1, c1, tx * ty),
-    ];
-    let (mut sum, mut weight) = (0.0, 0.0);
-    for (r, c, w) in corners {
-        let z = dem.data()[r * g.cols() + c];
-        if z.is_finite() {
-            sum += w * z;
-            weight += w;
-        }
-    }
-    (weight > 1e-12).then(|| sum / weight)
+    ridgeline_hal::ouster_twin::bilinear_height(
+        dem.data(),
+        g.rows(),
+        g.cols(),
+        g.origin_m(),
+        g.resolution_m(),
+        x,
+        y,
+    )
 }
 
 /// How far (cells) a wheel over unknown ground looks for known heights.

@@ -1,0 +1,580 @@
+//! The Ouster twin: the 128 beams of an OS0-128's metadata ray-cast over a
+//! height field from a moving sensor pose, encoded as the sensor's own
+//! packets (either profile) and, for a live stream, sent over UDP at the
+//! sensor's rate. The same bytes as the device: the driver cannot tell.
+//!
+//! Each pixel's ray is the one [`XyzLut`] decodes, so a decoded return lies
+//! on the surface to the millimetre of the range field.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
+
+use crate::ouster::{Metadata, XyzLut, encode_packet};
+
+/// Cells per side of a tile of the height bound used to skip empty air.
+const TILE: usize = 8;
+
+/// What is wrong with a height field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FieldError {
+    #[error("{got} heights for {rows} × {cols} cells")]
+    Size {
+        got: usize,
+        rows: usize,
+        cols: usize,
+    },
+    #[error("the resolution is {0} m: it must be a positive finite number")]
+    Resolution(f64),
+    #[error("the origin {0:?} is not finite")]
+    Origin([f64; 2]),
+}
+
+/// A terrain as heights on a grid (row `r` at y = origin_y + (r + ½)·res,
+/// column `c` likewise in x; NaN unknown: rays pass through it), with a
+/// per-tile upper bound of the surface so that rays cross open air in
+/// strides.
+#[derive(Debug, Clone)]
+pub struct HeightField {
+    heights_m: Vec<f64>,
+    rows: usize,
+    cols: usize,
+    origin_m: [f64; 2],
+    resolution_m: f64,
+    /// Highest known height within each tile and one cell around it (what
+    /// the bilinear surface inside the tile can reach); −∞ if none.
+    tile_max: Vec<f64>,
+    tiles: [usize; 2],
+    max_m: f64,
+}
+
+impl HeightField {
+    pub fn new(
+        heights_m: Vec<f64>,
+        rows: usize,
+        cols: usize,
+        origin_m: [f64; 2],
+        resolution_m: f64,
+    ) -> Result<Self, FieldError> {
+        if heights_m.len() != rows * cols || rows == 0 || cols == 0 {
+            return Err(FieldError::Size {
+                got: heights_m.len(),
+                rows,
+                cols,
+            });
+        }
+        if !(resolution_m.is_finite() && resolution_m > 0.0) {
+            return Err(FieldError::Resolution(resolution_m));
+        }
+        if !origin_m.iter().all(|v| v.is_finite()) {
+            return Err(FieldError::Origin(origin_m));
+        }
+        let tiles = [cols.div_ceil(TILE), rows.div_ceil(TILE)];
+        let mut tile_max = vec![f64::NEG_INFINITY; tiles[0] * tiles[1]];
+        for (r, row) in heights_m.chunks(cols).enumerate() {
+            for (c, &h) in row.iter().enumerate() {
+                if !h.is_finite() {
+                    continue;
+                }
+                // The cell counts for every tile it borders.
+                let (t0, t1) = (
+                    c.saturating_sub(1) / TILE,
+                    ((c + 1) / TILE).min(tiles[0] - 1),
+                );
+                let (s0, s1) = (
+                    r.saturating_sub(1) / TILE,
+                    ((r + 1) / TILE).min(tiles[1] - 1),
+                );
+                for ty in s0..=s1 {
+                    for tx in t0..=t1 {
+                        let m = &mut tile_max[ty * tiles[0] + tx];
+                        *m = m.max(h);
+                    }
+                }
+            }
+        }
+        let max_m = tile_max.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Ok(Self {
+            heights_m,
+            rows,
+            cols,
+            origin_m,
+            resolution_m,
+            tile_max,
+            tiles,
+            max_m,
+        })
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub fn heights_m(&self) -> &[f64] {
+        &self.heights_m
+    }
+
+    /// Height at (x, y): see [`bilinear_height`].
+    pub fn height(&self, x: f64, y: f64) -> Option<f64> {
+        bilinear_height(
+            &self.heights_m,
+            self.rows,
+            self.cols,
+            self.origin_m,
+            self.resolution_m,
+            x,
+            y,
+        )
+    }
+
+    /// Where along the ray `origin + t·dir` (|dir| = 1, t in m) it first
+    /// meets the surface, for t in [t_min, t_max]; `None` if it does not.
+    /// Marches half a cell at a time (horizontally) where the surface may
+    /// be within reach, a whole tile at a time where the ray is above the
+    /// tile's highest point, then bisects the crossing to 0.1 mm.
+    pub fn cast(&self, origin: [f64; 3], dir: [f64; 3], t_min: f64, t_max: f64) -> Option<f64> {
+        let res = self.resolution_m;
+        let [x0, y0] = self.origin_m;
+        let (x1, y1) = (x0 + self.cols as f64 * res, y0 + self.rows as f64 * res);
+        // Clip to the map's footprint (slab method).
+        let (mut lo, mut hi) = (t_min, t_max);
+        for (o, d, a, b) in [(origin[0], dir[0], x0, x1), (origin[1], dir[1], y0, y1)] {
+            if d.abs() < 1e-12 {
+                if o < a || o >= b {
+                    return None;
+                }
+            } else {
+                let (ta, tb) = ((a - o) / d, (b - o) / d);
+                lo = lo.max(ta.min(tb));
+                hi = hi.min(ta.max(tb));
+            }
+        }
+        // Above everything and climbing, or descending to the top of it.
+        let z_at = |t: f64| origin[2] + t * dir[2];
+        if z_at(lo) > self.max_m {
+            if dir[2] >= 0.0 {
+                return None;
+            }
+            lo = lo.max((origin[2] - self.max_m) / -dir[2]);
+        }
+        if lo > hi {
+            return None;
+        }
+        let horizontal = dir[0].hypot(dir[1]);
+        let step = (0.5 * res / horizontal.max(1e-9)).min(0.5);
+        let gap = |t: f64| {
+            let (x, y) = (origin[0] + t * dir[0], origin[1] + t * dir[1]);
+            self.height(x, y).map(|h| z_at(t) - h)
+        };
+        let mut t = lo;
+        // The last sample above the surface, if the one after it was known.
+        let mut last: Option<f64> = None;
+        // Nudge inside tiles when striding across their edges.
+        let nudge = 1e-6 * res;
+        while t <= hi {
+            let (x, y) = (origin[0] + t * dir[0], origin[1] + t * dir[1]);
+            let tx = (((x - x0) / (TILE as f64 * res)).floor() as isize)
+                .clamp(0, self.tiles[0] as isize - 1) as usize;
+            let ty = (((y - y0) / (TILE as f64 * res)).floor() as isize)
+                .clamp(0, self.tiles[1] as isize - 1) as usize;
+            let top = self.tile_max[ty * self.tiles[0] + tx];
+            // Where the ray leaves this tile.
+            let mut exit = hi;
+            for (o, d, a, k) in [(origin[0], dir[0], x0, tx), (origin[1], dir[1], y0, ty)] {
+                if d.abs() > 1e-12 {
+                    let edge = a + (k + usize::from(d > 0.0)) as f64 * TILE as f64 * res;
+                    exit = exit.min((edge - o) / d);
+                }
+            }
+            if z_at(t).min(z_at(exit)) > top {
+                last = None;
+                t = exit.max(t) + nudge;
+                continue;
+            }
+            // Half-cell steps through this tile.
+            let end = exit.min(hi);
+            loop {
+                match gap(t) {
+                    Some(g) if g <= 0.0 => {
+                        return Some(match last {
+                            Some(ta) => bisect(&gap, ta, t),
+                            None => t,
+                        });
+                    }
+                    Some(_) => last = Some(t),
+                    None => last = None,
+                }
+                t += step;
+                if t > end {
+                    break;
+                }
+            }
+        }
+        // The end of the range itself.
+        match (last, gap(hi)) {
+            (Some(ta), Some(g)) if g <= 0.0 => Some(bisect(&gap, ta, hi)),
+            _ => None,
+        }
+    }
+}
+
+/// The crossing of `gap` between `a` (above the surface) and `b` (at or
+/// below), to 0.1 mm.
+fn bisect(gap: &impl Fn(f64) -> Option<f64>, mut a: f64, mut b: f64) -> f64 {
+    while b - a > 1e-4 {
+        let m = 0.5 * (a + b);
+        match gap(m) {
+            Some(g) if g <= 0.0 => b = m,
+            // Above, or a hole in the data between two surface points.
+            _ => a = m,
+        }
+    }
+    b
+}
+
+/// Height of a grid at (x, y), bilinear between cell centres (clamped
+/// within half a cell of the edge), the unknown (non-finite) corners left
+/// out and the weights of the others renormalised; `None` off the grid or
+/// where all four are unknown. Row-major heights, row `r` at
+/// y = origin_y + (r + ½)·res. The one surface the simulated robot drives
+/// on and the Ouster twin sees.
+pub fn bilinear_height(
+    heights_m: &[f64],
+    rows: usize,
+    cols: usize,
+    origin_m: [f64; 2],
+    resolution_m: f64,
+    x: f64,
+    y: f64,
+) -> Option<f64> {
+    let [x0, y0] = origin_m;
+    let (gx, gy) = ((x - x0) / resolution_m, (y - y0) / resolution_m);
+    if !(gx >= 0.0 && gy >= 0.0 && gx < cols as f64 && gy < rows as f64) {
+        return None;
+    }
+    let fx = (gx - 0.5).clamp(0.0, (cols - 1) as f64);
+    let fy = (gy - 0.5).clamp(0.0, (rows - 1) as f64);
+    // Non-negative: truncation is floor (and no library call).
+    let (c0, r0) = (fx as usize, fy as usize);
+    let (c1, r1) = ((c0 + 1).min(cols - 1), (r0 + 1).min(rows - 1));
+    let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
+    let corners = [
+        (r0, c0, (1.0 - tx) * (1.0 - ty)),
+        (r0, c1, tx * (1.0 - ty)),
+        (r1, c0, (1.0 - tx) * ty),
+        (r1, c1, tx * ty),
+    ];
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for (r, c, w) in corners {
+        let z = heights_m[r * cols + c];
+        if z.is_finite() {
+            sum += w * z;
+            weight += w;
+        }
+    }
+    (weight > 1e-12).then(|| sum / weight)
+}
+
+/// The sensor's pose in the world: position (m) and rotation
+/// (world ← sensor, row-major 3 × 3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorPose {
+    pub position_m: [f64; 3],
+    pub rotation: [[f64; 3]; 3],
+}
+
+impl SensorPose {
+    /// From roll, pitch, yaw (rad; R = Rz(yaw)·Ry(pitch)·Rx(roll)).
+    pub fn from_rpy(position_m: [f64; 3], [roll, pitch, yaw]: [f64; 3]) -> Self {
+        let (sr, cr) = roll.sin_cos();
+        let (sp, cp) = pitch.sin_cos();
+        let (sy, cy) = yaw.sin_cos();
+        Self {
+            position_m,
+            rotation: [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ],
+        }
+    }
+
+    /// A point of the sensor frame in the world.
+    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        let (r, t) = (&self.rotation, &self.position_m);
+        [0, 1, 2].map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + t[i])
+    }
+
+    /// A direction of the sensor frame in the world.
+    pub fn rotate(&self, d: [f64; 3]) -> [f64; 3] {
+        let r = &self.rotation;
+        [0, 1, 2].map(|i| r[i][0] * d[0] + r[i][1] * d[1] + r[i][2] * d[2])
+    }
+}
+
+/// How the twin senses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TwinConfig {
+    /// Returns nearer than this are not reported (m; the OS0's blind zone).
+    pub min_range_m: f64,
+    /// Nor farther (m).
+    pub max_range_m: f64,
+    /// Standard deviation of Gaussian range noise (m); 0 for exact ranges.
+    pub range_noise_m: f64,
+    /// Seed of the noise; each frame draws from seed and frame id.
+    pub seed: u64,
+}
+
+impl Default for TwinConfig {
+    fn default() -> Self {
+        Self {
+            min_range_m: 0.3,
+            max_range_m: 50.0,
+            range_noise_m: 0.0,
+            seed: 1,
+        }
+    }
+}
+
+/// The simulated sensor: casts frames and encodes their packets into
+/// buffers allocated once.
+#[derive(Debug)]
+pub struct OusterTwin {
+    meta: Metadata,
+    lut: XyzLut,
+    config: TwinConfig,
+    /// The last cast frame, row-major (row, column), mm; 0 = no return.
+    ranges_mm: Vec<u32>,
+    column_ts_ns: Vec<u64>,
+    packet: Vec<u8>,
+}
+
+impl OusterTwin {
+    pub fn new(meta: Metadata, config: TwinConfig) -> Self {
+        let lut = XyzLut::new(&meta);
+        let (rows, cols) = (meta.pixels_per_column, meta.columns_per_frame);
+        Self {
+            packet: Vec::with_capacity(meta.packet_size()),
+            meta,
+            lut,
+            config,
+            ranges_mm: vec![0; rows * cols],
+            column_ts_ns: vec![0; cols],
+        }
+    }
+
+    pub fn metadata(&self) -> &Metadata {
+        &self.meta
+    }
+
+    /// Time between frames (ns).
+    pub fn frame_period_ns(&self) -> u64 {
+        1_000_000_000 / self.meta.frame_rate_hz.max(1) as u64
+    }
+
+    /// The last cast frame's ranges, row-major (row, column), mm.
+    pub fn ranges_mm(&self) -> &[u32] {
+        &self.ranges_mm
+    }
+
+    /// Cast one frame that starts at `t0_ns`: column `v` is measured at
+    /// t0 + v·period/columns, from the sensor pose `pose_at` gives for that
+    /// time (so a moving sensor smears the frame as a real one does).
+    /// Columns outside the metadata's column window stay empty.
+    pub fn cast(
+        &mut self,
+        field: &HeightField,
+        t0_ns: u64,
+        frame_id: u16,
+        pose_at: &mut dyn FnMut(u64) -> SensorPose,
+    ) {
+        let (rows, cols) = (self.meta.pixels_per_column, self.meta.columns_per_frame);
+        let period = self.frame_period_ns();
+        let c = self.config;
+        let mut noise = Gaussian::new(c.seed ^ (u64::from(frame_id) << 32));
+        self.ranges_mm.fill(0);
+        let [first, last] = self.meta.column_window;
+        for v in 0..cols {
+            let t = t0_ns + period * v as u64 / cols as u64;
+            self.column_ts_ns[v] = t;
+            if v < first || v > last {
+                continue;
+            }
+            let pose = pose_at(t);
+            for u in 0..rows {
+                let (o, d) = self.lut.ray(u, v);
+                let origin = pose.apply(o.map(f64::from));
+                let dir = pose.rotate(d.map(f64::from));
+                if let Some(hit) = field.cast(origin, dir, c.min_range_m, c.max_range_m) {
+                    let r = if c.range_noise_m > 0.0 {
+                        hit + c.range_noise_m * noise.next()
+                    } else {
+                        hit
+                    };
+                    if (c.min_range_m..=c.max_range_m).contains(&r) {
+                        self.ranges_mm[u * cols + v] = (r * 1e3).round() as u32;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The last cast frame as the sensor's packets, in order, each handed
+    /// to `send`; stops at the first error.
+    pub fn packets<E>(
+        &mut self,
+        frame_id: u16,
+        mut send: impl FnMut(&[u8]) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let (per, cols) = (self.meta.columns_per_packet, self.meta.columns_per_frame);
+        for p in 0..cols / per {
+            let (ranges, ts) = (&self.ranges_mm, &self.column_ts_ns);
+            encode_packet(
+                &self.meta,
+                frame_id,
+                p * per,
+                |v| ts[v],
+                |u, v| ranges[u * cols + v],
+                &mut self.packet,
+            );
+            send(&self.packet)?;
+        }
+        Ok(())
+    }
+
+    /// Send the last cast frame over UDP at the sensor's pace: packet `p`
+    /// of `n` leaves at `start + p·period/n`. Returns the packets sent.
+    pub fn send_paced(
+        &mut self,
+        socket: &UdpSocket,
+        dest: SocketAddr,
+        frame_id: u16,
+        start: Instant,
+    ) -> std::io::Result<usize> {
+        let n = self.meta.columns_per_frame / self.meta.columns_per_packet;
+        let period = Duration::from_nanos(self.frame_period_ns());
+        let mut k = 0u32;
+        self.packets(frame_id, |bytes| {
+            let due = start + period * k / n as u32;
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            k += 1;
+            socket.send_to(bytes, dest).map(drop)
+        })?;
+        Ok(k as usize)
+    }
+}
+
+/// Standard normal draws (SplitMix64 and Box–Muller): the twin's range
+/// noise, reproducible from a seed.
+#[derive(Debug)]
+struct Gaussian {
+    state: u64,
+    spare: Option<f64>,
+}
+
+impl Gaussian {
+    fn new(seed: u64) -> Self {
+        Self {
+            state: seed,
+            spare: None,
+        }
+    }
+
+    fn uniform(&mut self) -> f64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn next(&mut self) -> f64 {
+        if let Some(s) = self.spare.take() {
+            return s;
+        }
+        let (a, b) = (self.uniform(), self.uniform());
+        let r = (-2.0 * a.ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * b).sin_cos();
+        self.spare = Some(r * s);
+        r * c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flat(h: f64) -> HeightField {
+        HeightField::new(vec![h; 100 * 100], 100, 100, [-5.0, -5.0], 0.1).unwrap()
+    }
+
+    #[test]
+    fn a_ray_meets_a_flat_ground_where_geometry_says() {
+        let f = flat(0.25);
+        let d = [0.6f64, 0.0, -0.8];
+        let t = f.cast([0.0, 0.0, 1.25], d, 0.0, 50.0).unwrap();
+        assert!((t - 1.25).abs() < 2e-4, "{t}");
+        // Upward and level rays above the ground meet nothing.
+        assert_eq!(f.cast([0.0, 0.0, 1.0], [0.0, 0.6, 0.8], 0.0, 50.0), None);
+        assert_eq!(f.cast([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 0.0, 50.0), None);
+        // Beyond the range limit: none.
+        assert_eq!(f.cast([0.0, 0.0, 1.25], d, 0.0, 1.0), None);
+    }
+
+    #[test]
+    fn a_thin_wall_is_not_skipped() {
+        // One column of cells 1 m high in a flat field: a grazing ray from
+        // afar must stop at it, not stride over it.
+        let mut h = vec![0.0; 100 * 100];
+        for r in 0..100 {
+            h[r * 100 + 70] = 1.0;
+        }
+        let f = HeightField::new(h, 100, 100, [-5.0, -5.0], 0.1).unwrap();
+        let d = [1.0f64, 0.0, -0.01];
+        let norm = (1.0 + 1e-4f64).sqrt();
+        let d = d.map(|x| x / norm);
+        let t = f.cast([-4.0, 0.0, 0.5], d, 0.0, 50.0).unwrap();
+        let x = -4.0 + t * d[0];
+        assert!((1.85..2.1).contains(&x), "hit at x = {x}");
+    }
+
+    #[test]
+    fn unknown_cells_let_rays_through_and_bad_fields_are_refused() {
+        let mut h = vec![0.0; 100 * 100];
+        for v in h.iter_mut().take(100 * 60) {
+            *v = f64::NAN;
+        }
+        let f = HeightField::new(h, 100, 100, [-5.0, -5.0], 0.1).unwrap();
+        // Straight down over unknown cells: no return; over known: one.
+        assert_eq!(f.cast([0.0, -3.0, 1.0], [0.0, 0.0, -1.0], 0.0, 5.0), None);
+        assert!(
+            f.cast([0.0, 3.0, 1.0], [0.0, 0.0, -1.0], 0.0, 5.0)
+                .is_some()
+        );
+        assert!(matches!(
+            HeightField::new(vec![0.0; 3], 2, 2, [0.0; 2], 0.1),
+            Err(FieldError::Size { .. })
+        ));
+        assert!(HeightField::new(vec![0.0; 4], 2, 2, [0.0; 2], f64::NAN).is_err());
+        assert!(HeightField::new(vec![0.0; 4], 2, 2, [f64::INFINITY, 0.0], 0.1).is_err());
+    }
+
+    #[test]
+    fn noise_has_the_asked_spread() {
+        let mut g = Gaussian::new(7);
+        let xs: Vec<f64> = (0..20_000).map(|_| g.next()).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
+    }
+}
