@@ -653,3 +653,47 @@ fn inspect_ins_decodes_a_recording_and_names_a_missing_port() {
     let err = fails(&["inspect", "ins", "--serial", "/dev/nonexistent-ins"]);
     assert!(err.contains("/dev/nonexistent-ins"), "{err}");
 }
+
+/// `inspect ins --serial` on a pseudo-terminal the SBG twin writes into at
+/// 50 Hz: the field tool reads it as it reads the INS's USB port.
+#[test]
+fn inspect_ins_reads_the_sbg_twin_through_a_serial_port() {
+    use ridgeline_hal::sbg_twin::{SbgTwin, TwinPose};
+    let pty = ridgeline_hal::stream::PtyPair::new().unwrap();
+    let mut device = pty.device.try_clone_native().unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let writer = std::thread::spawn({
+        let stop = stop.clone();
+        move || {
+            let mut twin = SbgTwin::new([47.4, 8.5, 430.0], 5);
+            let start = std::time::Instant::now();
+            // Until the tool has what it asked for (at most 10 s).
+            for k in 0..500u32 {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let t = f64::from(k) * 0.02;
+                let due = start + std::time::Duration::from_secs_f64(t);
+                std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
+                let pose = TwinPose {
+                    t_s: t,
+                    position_m: [t, 0.0, 0.0],
+                    rpy_rad: [0.0, 0.0, 0.3],
+                };
+                twin.write_pose(&pose, &mut device).unwrap();
+            }
+        }
+    });
+    let out = ok(&["inspect", "ins", "--serial", pty.path(), "--logs", "12"]);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    writer.join().unwrap();
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 13, "{out}");
+    let summary = &lines[12]["summary"];
+    assert_eq!(summary["crc_errors"], 0, "{out}");
+    assert!(lines.iter().any(|l| l["kind"] == "ekf_nav"), "{out}");
+    assert!(lines.iter().any(|l| l["kind"] == "status"), "{out}");
+}

@@ -5,6 +5,7 @@
 //! to NED heading.
 
 use std::io::Write;
+use std::time::{Duration, Instant};
 
 use crate::ins::{LocalFrame, ecef};
 use crate::sbg::{CLASS_LOG_ECOM_0, LOG_EKF_EULER, LOG_EKF_NAV, LOG_STATUS, encode_frame};
@@ -123,6 +124,36 @@ impl SbgTwin {
         }
         sink.write_all(&self.scratch)
     }
+
+    /// Write `count` poses at `rate_hz` in real time: pose `k` is
+    /// `pose_at(k / rate)` and leaves at `start + k / rate` (absolute
+    /// deadlines: no drift). The sink is flushed after each pose.
+    pub fn write_at_rate(
+        &mut self,
+        rate_hz: f64,
+        count: usize,
+        mut pose_at: impl FnMut(f64) -> TwinPose,
+        sink: &mut dyn Write,
+        start: Instant,
+    ) -> std::io::Result<()> {
+        if !(rate_hz.is_finite() && rate_hz > 0.0) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("the SBG twin's rate is {rate_hz} Hz: it must be positive"),
+            ));
+        }
+        for k in 0..count {
+            let t = k as f64 / rate_hz;
+            let due = start + Duration::from_secs_f64(t);
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            self.write_pose(&pose_at(t), sink)?;
+            sink.flush()?;
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -131,7 +162,6 @@ mod tests {
     use crate::ins::PoseSource;
     use crate::sbg::{Log, SbgReader};
     use crate::stream::MemoryStream;
-    use std::time::Duration;
 
     #[test]
     fn a_trajectory_round_trips_through_the_bytes_and_the_pose_source() {

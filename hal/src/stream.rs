@@ -1,6 +1,7 @@
 //! A byte stream read with a timeout: a serial port on the robot
-//! ([`SerialStream`], serialport 4), bytes in memory in tests
-//! ([`MemoryStream`]).
+//! ([`SerialStream`], serialport 4), a pseudo-terminal pair standing in for
+//! the cable in tests ([`PtyPair`]: the driver opens its far end by path
+//! exactly as it opens `/dev/ttyUSB0`), bytes in memory ([`MemoryStream`]).
 
 use std::io::Read;
 use std::time::Duration;
@@ -30,6 +31,46 @@ impl StreamError {
             kind,
             detail: detail.into(),
         }
+    }
+}
+
+/// A pseudo-terminal pair: the device side is written by a twin, the
+/// driver opens [`Self::path`] as a serial port. The far end is kept open
+/// for the pair's life, so the driver may open and close it freely.
+pub struct PtyPair {
+    /// The device's side.
+    pub device: serialport::TTYPort,
+    _far: serialport::TTYPort,
+    path: String,
+}
+
+impl std::fmt::Debug for PtyPair {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PtyPair({})", self.path)
+    }
+}
+
+impl PtyPair {
+    pub fn new() -> Result<Self, StreamError> {
+        let (device, far) = serialport::TTYPort::pair().map_err(|e| {
+            StreamError::new(
+                StreamErrorKind::NoDevice,
+                format!("cannot create a pseudo-terminal pair: {e} (is /dev/pts mounted?)"),
+            )
+        })?;
+        let path = serialport::SerialPort::name(&far).ok_or_else(|| {
+            StreamError::new(StreamErrorKind::NoDevice, "the pseudo-terminal has no name")
+        })?;
+        Ok(Self {
+            device,
+            _far: far,
+            path,
+        })
+    }
+
+    /// The driver's side, `/dev/pts/N`.
+    pub fn path(&self) -> &str {
+        &self.path
     }
 }
 
