@@ -1,7 +1,9 @@
 //! A simulated AgileX chassis that speaks the same CAN bytes as the real
 //! one (PROTOCOLS.md §3): standby until the host sends 0x421 = CAN mode,
-//! then it follows 0x111 motion commands through a first-order drive
-//! model, stops by itself when the last command is older than 500 ms,
+//! then it follows 0x111 motion commands through a drive model (a
+//! [`Drive`]: the first-order [`FirstOrderDrive`] here, the simulated
+//! robot on a DEM in the firmware's simulation), stops by itself when the
+//! last command is older than 500 ms,
 //! publishes 0x221 and 0x311 every 20 ms and 0x211 every 100 ms, and can
 //! be told to raise E-stop or hand control to the RC.
 
@@ -18,11 +20,49 @@ pub const MOTION_PERIOD_S: f64 = 0.02;
 /// Period of the system-state frame (s).
 pub const SYSTEM_PERIOD_S: f64 = 0.1;
 
-/// The twin's drive model.
+/// What the chassis's motors do with a target: the base's dynamics.
+pub trait Drive {
+    /// Drive toward the target speed (m/s) and turn rate (rad/s) for
+    /// `dt_s`; the speed and turn rate the wheel encoders then measure.
+    fn advance(&mut self, target: [f64; 2], dt_s: f64) -> [f64; 2];
+}
+
+/// Speed and turn rate lag the target by a first-order time constant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FirstOrderDrive {
+    /// (s)
+    pub time_constant_s: f64,
+    motion: [f64; 2],
+}
+
+impl FirstOrderDrive {
+    pub fn new(time_constant_s: f64) -> Self {
+        Self {
+            time_constant_s,
+            motion: [0.0; 2],
+        }
+    }
+}
+
+impl Default for FirstOrderDrive {
+    fn default() -> Self {
+        Self::new(0.1)
+    }
+}
+
+impl Drive for FirstOrderDrive {
+    fn advance(&mut self, target: [f64; 2], dt_s: f64) -> [f64; 2] {
+        let k = 1.0 - (-dt_s / self.time_constant_s.max(1e-6)).exp();
+        for (m, t) in self.motion.iter_mut().zip(target) {
+            *m += k * (t - *m);
+        }
+        self.motion
+    }
+}
+
+/// What the twin reports of itself.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwinParams {
-    /// First-order lag of speed and turn rate toward the command (s).
-    pub time_constant_s: f64,
     /// Distance between the left and right wheels (m), for odometry.
     pub track_m: f64,
     /// Battery voltage reported (V).
@@ -32,7 +72,6 @@ pub struct TwinParams {
 impl Default for TwinParams {
     fn default() -> Self {
         Self {
-            time_constant_s: 0.1,
             track_m: 0.58,
             battery_v: 25.6,
         }
@@ -52,8 +91,9 @@ pub struct TwinCounters {
 
 /// The simulated chassis on a CAN bus.
 #[derive(Debug)]
-pub struct ChassisTwin<B: CanBus> {
+pub struct ChassisTwin<B: CanBus, D: Drive = FirstOrderDrive> {
     bus: B,
+    drive: D,
     params: TwinParams,
     mode: ControlMode,
     e_stop: bool,
@@ -73,9 +113,17 @@ pub struct ChassisTwin<B: CanBus> {
 }
 
 impl<B: CanBus> ChassisTwin<B> {
+    /// A twin with the first-order drive.
     pub fn new(bus: B, params: TwinParams) -> Self {
+        Self::with_drive(bus, FirstOrderDrive::default(), params)
+    }
+}
+
+impl<B: CanBus, D: Drive> ChassisTwin<B, D> {
+    pub fn with_drive(bus: B, drive: D, params: TwinParams) -> Self {
         Self {
             bus,
+            drive,
             params,
             mode: ControlMode::Standby,
             e_stop: false,
@@ -106,6 +154,15 @@ impl<B: CanBus> ChassisTwin<B> {
     /// Speed and turn rate now.
     pub fn motion(&self) -> [f64; 2] {
         self.motion
+    }
+
+    /// The drive model (the simulated robot's state, say).
+    pub fn drive(&self) -> &D {
+        &self.drive
+    }
+
+    pub fn drive_mut(&mut self) -> &mut D {
+        &mut self.drive
     }
 
     pub fn mode(&self) -> ControlMode {
@@ -179,9 +236,8 @@ impl<B: CanBus> ChassisTwin<B> {
         } else {
             self.command
         };
-        let k = 1.0 - (-dt / self.params.time_constant_s).exp();
-        for (m, t) in self.motion.iter_mut().zip(target) {
-            *m += k * (t - *m);
+        if dt > 0.0 {
+            self.motion = self.drive.advance(target, dt);
         }
         let [v, w] = self.motion;
         let half = 0.5 * self.params.track_m * w;
