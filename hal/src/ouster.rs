@@ -273,7 +273,8 @@ pub fn crc64_bytewise(bytes: &[u8]) -> u64 {
 pub struct XyzLut {
     rows: usize,
     cols: usize,
-    /// Row-major by (row, column): direction (m per mm) and offset (m).
+    /// By column, then row (a column's pixels are decoded together):
+    /// direction (m per mm) and offset (m).
     dir: Vec<[f32; 3]>,
     offset: Vec<[f32; 3]>,
 }
@@ -294,10 +295,10 @@ impl XyzLut {
         };
         let mut dir = Vec::with_capacity(rows * cols);
         let mut offset = Vec::with_capacity(rows * cols);
-        for u in 0..rows {
-            let az = -std::f64::consts::TAU * m.beam_azimuth_deg[u] / 360.0;
-            let alt = std::f64::consts::TAU * m.beam_altitude_deg[u] / 360.0;
-            for v in 0..cols {
+        for v in 0..cols {
+            for u in 0..rows {
+                let az = -std::f64::consts::TAU * m.beam_azimuth_deg[u] / 360.0;
+                let alt = std::f64::consts::TAU * m.beam_altitude_deg[u] / 360.0;
                 let enc = std::f64::consts::TAU * (1.0 - v as f64 / cols as f64);
                 let d = [
                     (enc + az).cos() * alt.cos(),
@@ -333,7 +334,7 @@ impl XyzLut {
         if range_mm == 0 {
             return [f32::NAN; 3];
         }
-        let i = row * self.cols + col;
+        let i = col * self.rows + row;
         let (d, o, r) = (self.dir[i], self.offset[i], range_mm as f32);
         [r * d[0] + o[0], r * d[1] + o[1], r * d[2] + o[2]]
     }
@@ -350,7 +351,7 @@ impl XyzLut {
     /// zero (m) and the unit direction; a range of r mm lies at
     /// origin + (r / 1000)·direction.
     pub fn ray(&self, row: usize, col: usize) -> ([f32; 3], [f32; 3]) {
-        let i = row * self.cols + col;
+        let i = col * self.rows + row;
         (self.offset[i], self.dir[i].map(|x| x * 1e3))
     }
 }
