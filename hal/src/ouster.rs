@@ -474,6 +474,16 @@ impl FrameAssembler {
         self.counters
     }
 
+    /// Forget the frame in progress and the counters, keeping the buffers
+    /// (after the sensor restarted, say).
+    pub fn reset(&mut self) {
+        self.current.clear();
+        self.done.clear();
+        self.current.frame_id = 0;
+        self.started = false;
+        self.counters = LidarCounters::default();
+    }
+
     pub fn metadata(&self) -> &Metadata {
         &self.meta
     }

@@ -263,3 +263,26 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn reset_forgets_the_frame_in_progress_and_the_counters() {
+    let [m, _] = both();
+    let mut a = FrameAssembler::new(m.clone());
+    let first = frame_packets(&m, 1, |_, _| 1000);
+    for p in &first[..10] {
+        a.push(p).unwrap();
+    }
+    assert_eq!(a.counters().packets, 10);
+    a.reset();
+    assert_eq!(a.counters(), Default::default());
+    // An older frame id after the reset is a fresh start, not out of order,
+    // and its frame holds only its own packets.
+    let older = frame_packets(&m, 0, |_, _| 2000);
+    for p in &older {
+        assert!(a.push(p).unwrap().is_none());
+    }
+    let done = a.push(&first[0]).unwrap().expect("frame 0 handed over");
+    assert_eq!(done.packets, older.len());
+    assert!(done.range_mm.iter().all(|&r| r == 2000));
+    assert_eq!(a.counters().out_of_order, 0);
+}
