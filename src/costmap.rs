@@ -181,46 +181,77 @@ impl<'a> CostModel<'a> {
 
     /// The cost of every cell into `out` (same geometry); allocates nothing.
     pub fn cost_map_into(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
+        let rows = out.rows();
+        self.cost_rows_into(features, 0..rows, out);
+    }
+
+    /// The cost of the cells of `rows` into the same rows of `out` (same
+    /// geometry), the others untouched: what a map update recomputes.
+    /// Each cell's cost depends on its own features only, so rows computed
+    /// apart are bit-identical to the same rows of a whole map.
+    pub fn cost_rows_into(
+        &self,
+        features: &FeatureMaps,
+        rows: std::ops::Range<usize>,
+        out: &mut Grid<f64>,
+    ) {
         assert_eq!(
             features.slope_rad.geometry(),
             out.geometry(),
             "cost map must match the features"
         );
+        let cols = out.cols();
+        let cells = rows.start.min(out.rows()) * cols..rows.end.min(out.rows()) * cols;
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has just been checked to support AVX2.
-            unsafe { self.cost_map_avx2(features, out) };
+            unsafe { self.cost_cells_avx2(features, cells, out) };
             return;
         }
-        self.cost_map_portable(features, out);
+        self.cost_cells_portable(features, cells, out);
     }
 
     /// The same loop compiled for AVX2 (vector conversions and gathers);
     /// bit-identical results.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn cost_map_avx2(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
-        self.cost_map_portable(features, out);
+    unsafe fn cost_cells_avx2(
+        &self,
+        features: &FeatureMaps,
+        cells: std::ops::Range<usize>,
+        out: &mut Grid<f64>,
+    ) {
+        self.cost_cells_portable(features, cells, out);
     }
 
     #[inline(always)]
-    fn cost_map_portable(&self, features: &FeatureMaps, out: &mut Grid<f64>) {
+    fn cost_cells_portable(
+        &self,
+        features: &FeatureMaps,
+        cells: std::ops::Range<usize>,
+        out: &mut Grid<f64>,
+    ) {
         // Two copies of the loop: without a reward it needs no feature state.
         match self.inverse_preference {
-            None => self.fill(features, out, |_, _| 1.0),
-            Some(_) => self.fill(features, out, |g, w| self.factor_of(g, w)),
+            None => self.fill(features, cells, out, |_, _| 1.0),
+            Some(_) => self.fill(features, cells, out, |g, w| self.factor_of(g, w)),
         }
     }
 
     #[inline(always)]
-    fn fill(&self, features: &FeatureMaps, out: &mut Grid<f64>, factor: impl Fn(f64, f64) -> f64) {
-        let n = out.data().len();
+    fn fill(
+        &self,
+        features: &FeatureMaps,
+        cells: std::ops::Range<usize>,
+        out: &mut Grid<f64>,
+        factor: impl Fn(f64, f64) -> f64,
+    ) {
         let (g, w, s) = (
-            &features.slope_rad.data()[..n],
-            &features.roughness.data()[..n],
-            &features.step_m.data()[..n],
+            &features.slope_rad.data()[cells.clone()],
+            &features.roughness.data()[cells.clone()],
+            &features.step_m.data()[cells.clone()],
         );
-        for (i, c) in out.data_mut().iter_mut().enumerate() {
+        for (i, c) in out.data_mut()[cells].iter_mut().enumerate() {
             *c = self.cost_with_factor(g[i], w[i], s[i], factor(g[i], w[i]));
         }
     }
@@ -235,7 +266,8 @@ impl<'a> CostModel<'a> {
         factor: impl Fn(f64, f64) -> f64,
     ) -> Grid<f64> {
         let mut out = Grid::filled(*features.slope_rad.geometry(), 0.0);
-        self.fill(features, &mut out, factor);
+        let cells = 0..out.data().len();
+        self.fill(features, cells, &mut out, factor);
         out
     }
 

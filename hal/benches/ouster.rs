@@ -4,8 +4,9 @@
 //! well under 100 ms on one core).
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{FrameAssembler, Metadata, frame_packets};
-use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, SensorPose, TwinConfig};
+use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, TwinConfig};
 
 fn packets(m: &Metadata, frame_id: u16) -> Vec<Vec<u8>> {
     frame_packets(
@@ -69,7 +70,7 @@ fn twin(c: &mut Criterion) {
     let mut pose_at = |t: u64| {
         let s = t as f64 * 1e-9;
         let (x, y) = (-3.0 + 0.5 * s, 0.5);
-        SensorPose::from_rpy(
+        Transform::from_rpy(
             [x, y, field.height(x, y).unwrap() + 0.9],
             [0.02, -0.03, 0.4 * s],
         )

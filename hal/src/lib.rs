@@ -10,6 +10,7 @@ pub mod agilex;
 pub mod agilex_twin;
 pub mod can;
 pub mod clock;
+pub mod geometry;
 pub mod ins;
 pub mod ouster;
 pub mod ouster_twin;

@@ -9,6 +9,7 @@
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
+use crate::geometry::Transform;
 use crate::ouster::{Metadata, XyzLut, encode_packet};
 
 /// Cells per side of a tile of the height bound used to skip empty air.
@@ -278,43 +279,6 @@ pub fn bilinear_height(
     (weight > 1e-12).then(|| sum / weight)
 }
 
-/// The sensor's pose in the world: position (m) and rotation
-/// (world ← sensor, row-major 3 × 3).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SensorPose {
-    pub position_m: [f64; 3],
-    pub rotation: [[f64; 3]; 3],
-}
-
-impl SensorPose {
-    /// From roll, pitch, yaw (rad; R = Rz(yaw)·Ry(pitch)·Rx(roll)).
-    pub fn from_rpy(position_m: [f64; 3], [roll, pitch, yaw]: [f64; 3]) -> Self {
-        let (sr, cr) = roll.sin_cos();
-        let (sp, cp) = pitch.sin_cos();
-        let (sy, cy) = yaw.sin_cos();
-        Self {
-            position_m,
-            rotation: [
-                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                [-sp, cp * sr, cp * cr],
-            ],
-        }
-    }
-
-    /// A point of the sensor frame in the world.
-    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
-        let (r, t) = (&self.rotation, &self.position_m);
-        [0, 1, 2].map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + t[i])
-    }
-
-    /// A direction of the sensor frame in the world.
-    pub fn rotate(&self, d: [f64; 3]) -> [f64; 3] {
-        let r = &self.rotation;
-        [0, 1, 2].map(|i| r[i][0] * d[0] + r[i][1] * d[1] + r[i][2] * d[2])
-    }
-}
-
 /// How the twin senses.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwinConfig {
@@ -389,7 +353,7 @@ impl OusterTwin {
         field: &HeightField,
         t0_ns: u64,
         frame_id: u16,
-        pose_at: &mut dyn FnMut(u64) -> SensorPose,
+        pose_at: &mut dyn FnMut(u64) -> Transform,
     ) {
         let (rows, cols) = (self.meta.pixels_per_column, self.meta.columns_per_frame);
         let period = self.frame_period_ns();

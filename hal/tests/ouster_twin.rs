@@ -5,8 +5,9 @@
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
+use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{FrameAssembler, Metadata, Profile};
-use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, SensorPose, TwinConfig};
+use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, TwinConfig};
 use ridgeline_hal::stream::StreamErrorKind;
 use ridgeline_hal::udp::{DatagramSource, UdpSource};
 
@@ -32,8 +33,8 @@ fn hills() -> HeightField {
     HeightField::new(h, n, n, [-10.0, -10.0], res).unwrap()
 }
 
-fn sensor_at(field: &HeightField, x: f64, y: f64, rpy: [f64; 3]) -> SensorPose {
-    SensorPose::from_rpy([x, y, field.height(x, y).unwrap() + 0.9], rpy)
+fn sensor_at(field: &HeightField, x: f64, y: f64, rpy: [f64; 3]) -> Transform {
+    Transform::from_rpy([x, y, field.height(x, y).unwrap() + 0.9], rpy)
 }
 
 /// Cast one frame and decode it with the driver (the next frame's first
@@ -41,7 +42,7 @@ fn sensor_at(field: &HeightField, x: f64, y: f64, rpy: [f64; 3]) -> SensorPose {
 fn cast_and_decode(
     twin: &mut OusterTwin,
     field: &HeightField,
-    pose_at: &mut dyn FnMut(u64) -> SensorPose,
+    pose_at: &mut dyn FnMut(u64) -> Transform,
 ) -> ridgeline_hal::ouster::Frame {
     let mut assembler = FrameAssembler::new(twin.metadata().clone());
     twin.cast(field, 1_000_000_000, 5, pose_at);
@@ -146,7 +147,7 @@ fn a_turning_sensor_measures_each_column_from_its_own_pose() {
             if p[0].is_nan() {
                 continue;
             }
-            let on = |pose: &SensorPose| {
+            let on = |pose: &Transform| {
                 let w = pose.apply(p.map(f64::from));
                 field.height(w[0], w[1]).map_or(0.0, |h| (w[2] - h).abs())
             };
