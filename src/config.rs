@@ -459,6 +459,55 @@ config_section! {
     }
 }
 
+config_section! {
+    /// Elevation mapping (the cost-map updater): LiDAR frames and poses → the
+    /// robot-centred DEM, fused per cell in the manner of ANYbotics'
+    /// elevation_mapping, then features and cost over what changed.
+    pub struct MappingConfig in "mapping" {
+        /// Cells per side of the rolling map (square).
+        pub cells: usize = 200, valid if |n| (16..=4000).contains(n), "16 ≤ n ≤ 4000";
+        /// Cell side (m).
+        pub resolution_m: f64 = 0.1, valid if |v| *v >= 0.01 && *v <= 10.0, "0.01 ≤ r ≤ 10";
+        /// The map recentres on the robot (by whole cells) when the robot is this far
+        /// from its centre (m); at most a quarter of the map's side.
+        pub recenter_distance_m: f64 = 2.0, valid if positive, "> 0";
+        /// The LiDAR's position in the base frame: x forward, y left, z up (m).
+        pub sensor_position_m: [f64; 3] = [0.2, 0.0, 0.6], valid if |v| v.iter().all(|x| x.abs() <= 10.0), "each within ±10";
+        /// The LiDAR's orientation in the base frame: roll, pitch, yaw (rad).
+        pub sensor_rpy_rad: [f64; 3] = [0.0, 0.0, 0.0], valid if |v| v.iter().all(|x| x.abs() <= 7.0), "each within ±7";
+        /// Returns nearer than this are dropped (m).
+        pub min_range_m: f64 = 0.5, valid if |v| *v >= 0.0, "≥ 0";
+        /// Returns farther than this are dropped (m).
+        pub max_range_m: f64 = 30.0, valid if positive, "> 0";
+        /// The robot's own body, a box in the base frame: its lower corner (m).
+        pub body_min_m: [f64; 3] = [-0.6, -0.45, -0.2], valid if |v| v.iter().all(|x| x.abs() <= 10.0), "each within ±10";
+        /// …and its upper corner (m).
+        pub body_max_m: [f64; 3] = [0.6, 0.45, 1.0], valid if |v| v.iter().all(|x| x.abs() <= 10.0), "each within ±10";
+        /// Points higher than this above the base (world z) are dropped: overhangs and
+        /// branches the robot passes under are not ground (the paper's rule; m).
+        pub max_height_above_base_m: f64 = 1.0, valid if positive, "> 0";
+        /// Range noise σ = range_noise_m + range_noise_per_m × range, taken wholly as
+        /// height noise (m, m per m).
+        pub range_noise_m: f64 = 0.02, valid if |v| *v > 0.0, "> 0";
+        pub range_noise_per_m: f64 = 0.001, valid if |v| *v >= 0.0, "≥ 0";
+        /// Add the pose's position variance (from the INS) to each measurement's.
+        pub use_pose_variance: bool = true, valid if |_| true, "true or false";
+        /// A measurement farther from the cell's estimate than this many standard
+        /// deviations (of both together) is not fused: above, it replaces the estimate
+        /// (something new is there); below, see below_gate_variance_m2.
+        pub mahalanobis_gate: f64 = 3.0, valid if positive, "> 0";
+        /// A measurement below the gate from a later frame than the cell's last update
+        /// adds this to the cell's variance (m²), so that ground under something that
+        /// left is taken after a few frames; within one frame it is ignored.
+        pub below_gate_variance_m2: f64 = 0.0025, valid if |v| *v >= 0.0, "≥ 0";
+        /// Variance growth of every estimate per second (m²/s): the map forgets.
+        pub variance_growth_m2_s: f64 = 1e-4, valid if |v| *v >= 0.0, "≥ 0";
+        /// Poses older or newer than the nearest INS pose by more than this are not
+        /// extrapolated: such points are dropped (ms).
+        pub pose_tolerance_ms: f64 = 50.0, valid if |v| *v >= 0.0, "≥ 0";
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -477,6 +526,7 @@ pub struct Config {
     pub mpl: MplConfig,
     pub ioc: IocConfig,
     pub eval: EvalConfig,
+    pub mapping: MappingConfig,
 }
 
 impl Config {
@@ -519,7 +569,38 @@ impl Config {
         self.scenario.validate(path)?;
         self.mpl.validate(path)?;
         self.ioc.validate(path)?;
-        self.eval.validate(path)
+        self.eval.validate(path)?;
+        self.mapping.validate(path)?;
+        let m = &self.mapping;
+        let side = m.cells as f64 * m.resolution_m;
+        let out_of_range = |key: &str, value: String, expected: String| ConfigError::OutOfRange {
+            path: path.to_string(),
+            key: format!("mapping.{key}"),
+            value,
+            expected,
+        };
+        if m.recenter_distance_m > side / 4.0 {
+            return Err(out_of_range(
+                "recenter_distance_m",
+                m.recenter_distance_m.to_string(),
+                format!("at most a quarter of the map's side ({side} m / 4)"),
+            ));
+        }
+        if m.min_range_m >= m.max_range_m {
+            return Err(out_of_range(
+                "min_range_m",
+                m.min_range_m.to_string(),
+                format!("below mapping.max_range_m = {}", m.max_range_m),
+            ));
+        }
+        if (0..3).any(|k| m.body_min_m[k] >= m.body_max_m[k]) {
+            return Err(out_of_range(
+                "body_min_m",
+                format!("{:?}", m.body_min_m),
+                format!("below mapping.body_max_m = {:?} on every axis", m.body_max_m),
+            ));
+        }
+        Ok(())
     }
 
     /// The documented default configuration file.
@@ -544,6 +625,7 @@ impl Config {
         d.mpl.write_documented(&mut out);
         d.ioc.write_documented(&mut out);
         d.eval.write_documented(&mut out);
+        d.mapping.write_documented(&mut out);
         out
     }
 

@@ -14,6 +14,7 @@ pub mod eval;
 pub mod files;
 pub mod inspect;
 pub mod irl;
+pub mod mapping;
 pub mod metrics;
 pub mod plan;
 pub mod render;

@@ -206,6 +206,19 @@ impl FeatureMaps {
         }
     }
 
+    /// Rows `rows` alone (whole rows; the first on a band boundary), to
+    /// recompute after a part of the DEM changed.
+    pub fn rows_mut(&mut self, rows: std::ops::Range<usize>) -> FeatureRowsMut<'_> {
+        let cols = self.slope_rad.cols();
+        let cells = rows.start * cols..rows.end * cols;
+        FeatureRowsMut {
+            first_row: rows.start,
+            slope_rad: &mut self.slope_rad.data_mut()[cells.clone()],
+            roughness: &mut self.roughness.data_mut()[cells.clone()],
+            step_m: &mut self.step_m.data_mut()[cells],
+        }
+    }
+
     /// Rows before and from `row`, to compute apart (for example on two threads).
     pub fn split_rows_mut(&mut self, row: usize) -> (FeatureRowsMut<'_>, FeatureRowsMut<'_>) {
         let (rows, cols) = (self.slope_rad.rows(), self.slope_rad.cols());

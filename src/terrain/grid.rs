@@ -239,6 +239,22 @@ impl<T> Grid<T> {
         self.data
     }
 
+    /// The same values on a moved grid of the same size (a rolling map's
+    /// window after it moved; the caller refreshes the values). Nothing
+    /// is reallocated.
+    pub fn move_to(&mut self, geometry: GridGeometry) -> Result<(), GridError> {
+        if geometry.len() != self.data.len() {
+            return Err(GridError::WrongLength {
+                rows: geometry.rows,
+                cols: geometry.cols,
+                expected: geometry.len(),
+                actual: self.data.len(),
+            });
+        }
+        self.geometry = geometry;
+        Ok(())
+    }
+
     pub fn get(&self, cell: Cell) -> Option<&T> {
         self.geometry.index(cell).map(|i| &self.data[i])
     }

@@ -1,0 +1,8 @@
+//! Elevation mapping, the cost-map updater's library: LiDAR frames and the
+//! base's poses → a robot-centred, fused elevation map → features and the
+//! learned cost map over what changed (DESIGN.md §1).
+
+pub mod fusion;
+pub mod points;
+pub mod pose;
+pub mod updater;

@@ -1,0 +1,185 @@
+//! The cost-map updater's work per LiDAR frame: recentre the window on the
+//! robot, fuse the frame's points, then recompute features and cost over
+//! the rows that changed plus the feature window's margin, with the very
+//! functions of `ridgeline costmap` (so the result is bit-identical to a
+//! whole recomputation). Every buffer is allocated at creation.
+
+use std::ops::Range;
+
+use ridgeline_hal::geometry::Transform;
+use ridgeline_hal::ouster::Frame;
+
+use crate::config::Config;
+use crate::costmap::{CostModel, inverse_preference};
+use crate::mapping::fusion::{ElevationMap, Fused, FusionParams};
+use crate::mapping::points::{Deskew, PointStats, WorldPoint, frame_points};
+use crate::mapping::pose::PoseTrack;
+use crate::reward::Reward;
+use crate::terrain::features::{BAND_ROWS, FeatureMaps, FeatureWorkspace};
+use crate::terrain::Grid;
+
+/// What one update did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct UpdateStats {
+    pub points: PointStats,
+    /// Measurements fused, replacing, ignored and doubted (see [`Fused`]).
+    pub fused: u64,
+    pub replaced: u64,
+    pub ignored: u64,
+    pub doubted: u64,
+    /// Points outside the window.
+    pub outside: u64,
+    /// The window moved before fusing.
+    pub moved: bool,
+    /// Rows whose features and cost were recomputed.
+    pub rows: Option<Range<usize>>,
+}
+
+/// The elevation map with its features and cost map.
+pub struct MapUpdater {
+    config: Config,
+    mounting: Transform,
+    map: ElevationMap,
+    dem: Grid<f64>,
+    features: FeatureMaps,
+    cost: Grid<f64>,
+    workspace: FeatureWorkspace,
+    factors: Option<Vec<f64>>,
+    points: Vec<WorldPoint>,
+    /// How columns are posed (per column by default).
+    pub deskew: Deskew,
+}
+
+impl MapUpdater {
+    /// A map of `[mapping]`'s size centred on `centre_m`, its cost from
+    /// `reward` (geometric without one), its buffers sized for frames of
+    /// `points_per_frame` pixels.
+    pub fn new(
+        config: &Config,
+        reward: Option<&Reward>,
+        centre_m: [f64; 2],
+        points_per_frame: usize,
+    ) -> Self {
+        let m = &config.mapping;
+        let n = m.cells;
+        let half = n as f64 * m.resolution_m / 2.0;
+        // The lattice's anchor: whole cells from the world origin.
+        let snap = |v: f64| ((v - half) / m.resolution_m).floor() * m.resolution_m;
+        let map = ElevationMap::new(
+            n,
+            n,
+            m.resolution_m,
+            [snap(centre_m[0]), snap(centre_m[1])],
+            FusionParams {
+                gate: m.mahalanobis_gate,
+                below_gate_variance_m2: m.below_gate_variance_m2,
+                variance_growth_m2_s: m.variance_growth_m2_s,
+            },
+        );
+        let g = map.geometry();
+        Self {
+            config: config.clone(),
+            mounting: Transform::from_rpy(m.sensor_position_m, m.sensor_rpy_rad),
+            map,
+            dem: Grid::filled(g, f64::NAN),
+            features: FeatureMaps::unknown(g),
+            cost: Grid::filled(g, config.costmap.unknown_cost),
+            workspace: FeatureWorkspace::new(n),
+            factors: reward
+                .map(|r| inverse_preference(&r.theta, config.costmap.max_inverse_preference)),
+            points: Vec::with_capacity(points_per_frame),
+            deskew: Deskew::PerColumn,
+        }
+    }
+
+    pub fn map(&self) -> &ElevationMap {
+        &self.map
+    }
+
+    /// The fused heights as a DEM of the window (NaN unobserved).
+    pub fn dem(&self) -> &Grid<f64> {
+        &self.dem
+    }
+
+    pub fn features(&self) -> &FeatureMaps {
+        &self.features
+    }
+
+    pub fn cost(&self) -> &Grid<f64> {
+        &self.cost
+    }
+
+    /// The points of the last frame.
+    pub fn points(&self) -> &[WorldPoint] {
+        &self.points
+    }
+
+    /// Take one frame: recentre on the latest pose, fuse, recompute what
+    /// changed.
+    pub fn update(&mut self, frame: &Frame, poses: &PoseTrack) -> UpdateStats {
+        let mut stats = UpdateStats::default();
+        if let Some(p) = poses.latest() {
+            let d = self.config.mapping.recenter_distance_m;
+            stats.moved = self.map.recenter(p.position_m[0], p.position_m[1], d);
+        }
+        if stats.moved {
+            // The window's geometry moved: the linear copies follow.
+            let g = self.map.geometry();
+            for grid in [
+                &mut self.dem,
+                &mut self.features.slope_rad,
+                &mut self.features.roughness,
+                &mut self.features.step_m,
+                &mut self.cost,
+            ] {
+                grid.move_to(g).expect("the window keeps its size");
+            }
+        }
+        stats.points = frame_points(
+            frame,
+            &self.mounting,
+            poses,
+            self.deskew,
+            &self.config.mapping,
+            &mut self.points,
+        );
+        self.map.begin_frame();
+        let t_of = |frame: &Frame| frame.column_ts_ns.iter().copied().max().unwrap_or(0);
+        let t = t_of(frame);
+        for p in &self.points {
+            match self.map.fuse(p.x, p.y, p.z, p.variance_m2, t) {
+                Fused::First | Fused::Fused => stats.fused += 1,
+                Fused::Replaced => stats.replaced += 1,
+                Fused::Ignored => stats.ignored += 1,
+                Fused::Doubted => stats.doubted += 1,
+                Fused::Outside => stats.outside += 1,
+            }
+        }
+        if let Some([r0, r1, _, _]) = self.map.take_changed() {
+            stats.rows = Some(self.recompute(r0..r1 + 1));
+        }
+        stats
+    }
+
+    /// Copy DEM rows `changed` from the map, then recompute features and
+    /// cost of every row whose window reaches them; returns those rows.
+    fn recompute(&mut self, changed: Range<usize>) -> Range<usize> {
+        let rows = self.dem.rows();
+        self.map.copy_rows_into(changed.clone(), &mut self.dem);
+        // A cell's features read heights up to half a window away, and its
+        // step height one cell away.
+        let margin = self.config.features.window_cells / 2 + 1;
+        let start = changed.start.saturating_sub(margin) / BAND_ROWS * BAND_ROWS;
+        let end = (changed.end + margin).min(rows);
+        let params = self.config.feature_params();
+        self.workspace
+            .compute_rows(&self.dem, &params, self.features.rows_mut(start..end));
+        let model = CostModel::from_config(
+            &self.config,
+            self.dem.geometry().resolution_m(),
+            self.factors.as_deref(),
+        );
+        model.cost_rows_into(&self.features, start..end, &mut self.cost);
+        start..end
+    }
+}
