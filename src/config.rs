@@ -597,7 +597,10 @@ impl Config {
             return Err(out_of_range(
                 "body_min_m",
                 format!("{:?}", m.body_min_m),
-                format!("below mapping.body_max_m = {:?} on every axis", m.body_max_m),
+                format!(
+                    "below mapping.body_max_m = {:?} on every axis",
+                    m.body_max_m
+                ),
             ));
         }
         Ok(())

@@ -13,6 +13,17 @@ pub enum Profile {
     Rng19,
 }
 
+/// Metadata of a real OS0-128 in 1024 × 10 mode, as its
+/// `/api/v1/sensor/metadata` served it: what the simulations sense with.
+pub mod sample {
+    /// RNG19_RFL8_SIG16_NIR16 profile.
+    pub const OS0_128_1024X10_RNG19: &str =
+        include_str!("../tests/data/ouster/os0-128-1024x10-rng19.json");
+    /// LEGACY profile.
+    pub const OS0_128_1024X10_LEGACY: &str =
+        include_str!("../tests/data/ouster/os0-128-1024x10-legacy.json");
+}
+
 /// The packet header layout of the non-legacy profiles (absent: STANDARD).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HeaderType {
@@ -472,6 +483,24 @@ impl FrameAssembler {
 
     pub fn counters(&self) -> LidarCounters {
         self.counters
+    }
+
+    /// Hand over the frame in progress now (its missing packets counted as
+    /// dropped): at the end of a capture, or when the caller knows the
+    /// frame is whole. The next packet starts a new frame. `None` if no
+    /// packet came since the last frame.
+    pub fn finish(&mut self) -> Option<&Frame> {
+        if !self.started || self.current.packets == 0 {
+            return None;
+        }
+        let m = &self.meta;
+        let expected = m.columns_per_frame / m.columns_per_packet;
+        self.counters.dropped_packets += expected.saturating_sub(self.current.packets) as u64;
+        self.counters.frames += 1;
+        std::mem::swap(&mut self.current, &mut self.done);
+        self.current.clear();
+        self.started = false;
+        Some(&self.done)
     }
 
     /// Forget the frame in progress and the counters, keeping the buffers

@@ -286,3 +286,21 @@ fn reset_forgets_the_frame_in_progress_and_the_counters() {
     assert!(done.range_mm.iter().all(|&r| r == 2000));
     assert_eq!(a.counters().out_of_order, 0);
 }
+
+#[test]
+fn finish_hands_over_the_frame_in_progress() {
+    let [m, _] = both();
+    let mut a = FrameAssembler::new(m.clone());
+    assert!(a.finish().is_none());
+    let packets = frame_packets(&m, 3, |u, _| 1000 + u as u32);
+    for p in &packets[..packets.len() - 2] {
+        assert!(a.push(p).unwrap().is_none());
+    }
+    let f = a.finish().expect("the frame in progress");
+    assert_eq!((f.frame_id, f.packets), (3, packets.len() - 2));
+    assert_eq!(a.counters().dropped_packets, 2);
+    assert!(a.finish().is_none());
+    // The same id again is a new frame, not a continuation.
+    a.push(&packets[0]).unwrap();
+    assert_eq!(a.finish().unwrap().packets, 1);
+}

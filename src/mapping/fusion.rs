@@ -272,7 +272,8 @@ impl ElevationMap {
 
     /// Measurements taken into the cell at world (x, y).
     pub fn points_at(&self, x: f64, y: f64) -> Option<u32> {
-        self.window_cell(x, y).map(|(r, c)| self.points[self.slot(r, c)])
+        self.window_cell(x, y)
+            .map(|(r, c)| self.points[self.slot(r, c)])
     }
 
     /// Copy window rows `rows` of the heights into the same rows of `dem`
@@ -357,7 +358,8 @@ mod tests {
         let mut m = ElevationMap::new(20, 30, 0.1, [-1.0, -1.0], params());
         m.begin_frame();
         let value = |x: f64, y: f64| 10.0 * x + y;
-        let centre = |r: usize, c: usize, g: &GridGeometry| g.cell_center(crate::terrain::Cell::new(r, c));
+        let centre =
+            |r: usize, c: usize, g: &GridGeometry| g.cell_center(crate::terrain::Cell::new(r, c));
         let g0 = m.geometry();
         for r in 0..20 {
             for c in 0..30 {
@@ -377,7 +379,7 @@ mod tests {
                     match before.geometry().cell_of(x, y) {
                         Some(cell) => assert_eq!(
                             now.to_bits(),
-                            before.at(cell).to_bits(),
+                            before.get(cell).unwrap().to_bits(),
                             "cell ({r}, {c}) after a shift of ({dr}, {dc})"
                         ),
                         None => assert!(now.is_nan(), "a cell that entered holds {now}"),

@@ -5,4 +5,5 @@
 pub mod fusion;
 pub mod points;
 pub mod pose;
+pub mod sim;
 pub mod updater;

@@ -81,7 +81,11 @@ pub fn frame_points(
             stats.no_pose += column_returns;
             continue;
         };
-        let pose_var = if config.use_pose_variance { pose_var } else { 0.0 };
+        let pose_var = if config.use_pose_variance {
+            pose_var
+        } else {
+            0.0
+        };
         let base_z = base.position_m[2];
         for u in 0..rows {
             let i = u * cols + v;

@@ -31,7 +31,9 @@ pub struct PoseTrack {
 pub enum PoseError {
     #[error("a pose with a non-finite value: {0:?}")]
     NotFinite(StampedPose),
-    #[error("a pose at {got} ns, older than the last one ({last} ns): poses must come in time order")]
+    #[error(
+        "a pose at {got} ns, older than the last one ({last} ns): poses must come in time order"
+    )]
     OutOfOrder { got: u64, last: u64 },
 }
 
@@ -65,7 +67,11 @@ impl PoseTrack {
 
     /// Add the newest pose. A pose at the same time as the last replaces it.
     pub fn push(&mut self, pose: StampedPose) -> Result<(), PoseError> {
-        let finite = pose.position_m.iter().chain(&pose.rpy_rad).all(|v| v.is_finite())
+        let finite = pose
+            .position_m
+            .iter()
+            .chain(&pose.rpy_rad)
+            .all(|v| v.is_finite())
             && pose.position_std_m.is_finite();
         if !finite {
             return Err(PoseError::NotFinite(pose));

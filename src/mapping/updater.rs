@@ -16,7 +16,7 @@ use crate::mapping::points::{Deskew, PointStats, WorldPoint, frame_points};
 use crate::mapping::pose::PoseTrack;
 use crate::reward::Reward;
 use crate::terrain::features::{BAND_ROWS, FeatureMaps, FeatureWorkspace};
-use crate::terrain::Grid;
+use crate::terrain::{Grid, GridGeometry};
 
 /// What one update did.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -48,12 +48,13 @@ pub struct MapUpdater {
     points: Vec<WorldPoint>,
     /// How columns are posed (per column by default).
     pub deskew: Deskew,
+    recenter_m: Option<f64>,
 }
 
 impl MapUpdater {
-    /// A map of `[mapping]`'s size centred on `centre_m`, its cost from
-    /// `reward` (geometric without one), its buffers sized for frames of
-    /// `points_per_frame` pixels.
+    /// A rolling map of `[mapping]`'s size centred on `centre_m`, its cost
+    /// from `reward` (geometric without one), its buffers sized for frames
+    /// of `points_per_frame` pixels.
     pub fn new(
         config: &Config,
         reward: Option<&Reward>,
@@ -63,33 +64,59 @@ impl MapUpdater {
         let m = &config.mapping;
         let n = m.cells;
         let half = n as f64 * m.resolution_m / 2.0;
-        // The lattice's anchor: whole cells from the world origin.
+        // Whole cells from the world origin.
         let snap = |v: f64| ((v - half) / m.resolution_m).floor() * m.resolution_m;
+        let geometry =
+            GridGeometry::new(n, n, m.resolution_m, [snap(centre_m[0]), snap(centre_m[1])])
+                .expect("validated mapping size");
+        Self::fixed(config, reward, geometry, points_per_frame).rolling(m.recenter_distance_m)
+    }
+
+    /// A map over `geometry` that stays where it is (a recorded drive's
+    /// whole extent, or a scenario's).
+    pub fn fixed(
+        config: &Config,
+        reward: Option<&Reward>,
+        geometry: GridGeometry,
+        points_per_frame: usize,
+    ) -> Self {
+        let m = &config.mapping;
         let map = ElevationMap::new(
-            n,
-            n,
-            m.resolution_m,
-            [snap(centre_m[0]), snap(centre_m[1])],
+            geometry.rows(),
+            geometry.cols(),
+            geometry.resolution_m(),
+            geometry.origin_m(),
             FusionParams {
                 gate: m.mahalanobis_gate,
                 below_gate_variance_m2: m.below_gate_variance_m2,
                 variance_growth_m2_s: m.variance_growth_m2_s,
             },
         );
-        let g = map.geometry();
         Self {
             config: config.clone(),
             mounting: Transform::from_rpy(m.sensor_position_m, m.sensor_rpy_rad),
             map,
-            dem: Grid::filled(g, f64::NAN),
-            features: FeatureMaps::unknown(g),
-            cost: Grid::filled(g, config.costmap.unknown_cost),
-            workspace: FeatureWorkspace::new(n),
+            dem: Grid::filled(geometry, f64::NAN),
+            features: FeatureMaps::unknown(geometry),
+            cost: Grid::filled(geometry, config.costmap.unknown_cost),
+            workspace: FeatureWorkspace::new(geometry.cols()),
             factors: reward
                 .map(|r| inverse_preference(&r.theta, config.costmap.max_inverse_preference)),
             points: Vec::with_capacity(points_per_frame),
             deskew: Deskew::PerColumn,
+            recenter_m: None,
         }
+    }
+
+    /// Recentre on the robot when it is `distance_m` from the centre.
+    fn rolling(mut self, distance_m: f64) -> Self {
+        self.recenter_m = Some(distance_m);
+        self
+    }
+
+    /// The LiDAR's mounting, base ← sensor.
+    pub fn mounting(&self) -> &Transform {
+        &self.mounting
     }
 
     pub fn map(&self) -> &ElevationMap {
@@ -118,8 +145,7 @@ impl MapUpdater {
     /// changed.
     pub fn update(&mut self, frame: &Frame, poses: &PoseTrack) -> UpdateStats {
         let mut stats = UpdateStats::default();
-        if let Some(p) = poses.latest() {
-            let d = self.config.mapping.recenter_distance_m;
+        if let (Some(p), Some(d)) = (poses.latest(), self.recenter_m) {
             stats.moved = self.map.recenter(p.position_m[0], p.position_m[1], d);
         }
         if stats.moved {
