@@ -108,8 +108,8 @@ pub fn scenario(
         &format!("Scenario {name:?}, seed {seed}"),
         &s.dem,
         &lines,
-        &mark(&s.start),
-        &mark(&s.goal),
+        "demos",
+        Some((&mark(&s.start), &mark(&s.goal))),
     )?;
     files.push(png_path);
     Ok(ScenarioSummary {

@@ -5,3 +5,4 @@ pub mod dem;
 pub mod demo;
 pub mod npy;
 pub mod path;
+pub mod poses;

@@ -14,7 +14,6 @@ use crate::costmap::{CostModel, inverse_preference};
 use crate::mapping::fusion::{ElevationMap, Fused, FusionParams};
 use crate::mapping::points::{Deskew, PointStats, WorldPoint, frame_points};
 use crate::mapping::pose::PoseTrack;
-use crate::reward::Reward;
 use crate::terrain::features::{BAND_ROWS, FeatureMaps, FeatureWorkspace};
 use crate::terrain::{Grid, GridGeometry};
 
@@ -53,11 +52,12 @@ pub struct MapUpdater {
 
 impl MapUpdater {
     /// A rolling map of `[mapping]`'s size centred on `centre_m`, its cost
-    /// from `reward` (geometric without one), its buffers sized for frames
+    /// from a learned reward's θ (geometric without one; the caller checks
+    /// that the reward's feature settings are the configuration's), its buffers sized for frames
     /// of `points_per_frame` pixels.
     pub fn new(
         config: &Config,
-        reward: Option<&Reward>,
+        theta: Option<&[f64]>,
         centre_m: [f64; 2],
         points_per_frame: usize,
     ) -> Self {
@@ -69,14 +69,14 @@ impl MapUpdater {
         let geometry =
             GridGeometry::new(n, n, m.resolution_m, [snap(centre_m[0]), snap(centre_m[1])])
                 .expect("validated mapping size");
-        Self::fixed(config, reward, geometry, points_per_frame).rolling(m.recenter_distance_m)
+        Self::fixed(config, theta, geometry, points_per_frame).rolling(m.recenter_distance_m)
     }
 
     /// A map over `geometry` that stays where it is (a recorded drive's
     /// whole extent, or a scenario's).
     pub fn fixed(
         config: &Config,
-        reward: Option<&Reward>,
+        theta: Option<&[f64]>,
         geometry: GridGeometry,
         points_per_frame: usize,
     ) -> Self {
@@ -100,8 +100,7 @@ impl MapUpdater {
             features: FeatureMaps::unknown(geometry),
             cost: Grid::filled(geometry, config.costmap.unknown_cost),
             workspace: FeatureWorkspace::new(geometry.cols()),
-            factors: reward
-                .map(|r| inverse_preference(&r.theta, config.costmap.max_inverse_preference)),
+            factors: theta.map(|t| inverse_preference(t, config.costmap.max_inverse_preference)),
             points: Vec::with_capacity(points_per_frame),
             deskew: Deskew::PerColumn,
             recenter_m: None,

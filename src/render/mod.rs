@@ -168,15 +168,16 @@ pub struct RegionMark {
     pub radius_m: f64,
 }
 
-/// The scenario picture: hill-shaded DEM tinted by height, demonstrations,
-/// start and goal regions, scale bar, north arrow, legend.
+/// The scenario picture: hill-shaded DEM tinted by height, demonstrations
+/// (or any drives, `lines_label` in the legend), start and goal regions if
+/// given, scale bar, north arrow, legend. Also the picture of a built map.
 pub fn scenario_png(
     path: &Path,
     title: &str,
     dem: &Grid<f64>,
     demos: &[Vec<[f64; 2]>],
-    start: &RegionMark,
-    goal: &RegionMark,
+    lines_label: &str,
+    regions: Option<(&RegionMark, &RegionMark)>,
 ) -> Result<(), PngError> {
     let g = *dem.geometry();
     let layout = Layout::new(&g, 190);
@@ -207,9 +208,11 @@ pub fn scenario_png(
         }
     }
     let px_per_m = layout.px_per_cell / g.resolution_m();
-    for (region, colour) in [(start, START), (goal, GOAL)] {
-        let c = layout.to_px(&g, region.center_m[0], region.center_m[1]);
-        canvas.circle(c, region.radius_m * px_per_m, 3.0, colour);
+    if let Some((start, goal)) = regions {
+        for (region, colour) in [(start, START), (goal, GOAL)] {
+            let c = layout.to_px(&g, region.center_m[0], region.center_m[1]);
+            canvas.circle(c, region.radius_m * px_per_m, 3.0, colour);
+        }
     }
     layout.scale_and_north(&mut canvas, &g);
     canvas.text(layout.margin, 12, title, 2, BLACK);
@@ -223,14 +226,22 @@ pub fn scenario_png(
         2.0,
         DEMO_COLOURS[0],
     );
-    canvas.text(lx + 32, ly, &format!("demos ({})", demos.len()), 1, BLACK);
+    canvas.text(
+        lx + 32,
+        ly,
+        &format!("{lines_label} ({})", demos.len()),
+        1,
+        BLACK,
+    );
     ly += 18;
-    canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, START);
-    canvas.text(lx + 32, ly, "start region", 1, BLACK);
-    ly += 18;
-    canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, GOAL);
-    canvas.text(lx + 32, ly, "goal region", 1, BLACK);
-    ly += 18;
+    if regions.is_some() {
+        canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, START);
+        canvas.text(lx + 32, ly, "start region", 1, BLACK);
+        ly += 18;
+        canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, GOAL);
+        canvas.text(lx + 32, ly, "goal region", 1, BLACK);
+        ly += 18;
+    }
     canvas.fill_rect(lx + 6, ly, 12, 10, UNKNOWN);
     canvas.text(lx + 32, ly, "unknown", 1, BLACK);
     ly += 26;
