@@ -564,6 +564,15 @@ impl FrameAssembler {
                 }
             }
         }
+        // Every column's measurement id is checked before anything is
+        // counted, handed over or written: a bad packet changes nothing.
+        let (cols, col_size, first) = (m.columns_per_frame, m.column_size(), m.columns_offset());
+        for c in 0..m.columns_per_packet {
+            let mid = le16(first + c * col_size + 8);
+            if mid as usize >= cols {
+                return refuse(&mut self.counters, PacketError::MeasurementId(mid));
+            }
+        }
         self.counters.packets += 1;
         // A new frame id hands over the frame in progress.
         let mut finished = false;
@@ -599,12 +608,7 @@ impl FrameAssembler {
         for c in 0..m.columns_per_packet {
             let base = first + c * col_size;
             let ts = le64(base);
-            let mid = le16(base + 8);
-            if mid as usize >= cols {
-                self.counters.bad_packets += 1;
-                return Err(PacketError::MeasurementId(mid));
-            }
-            let v = mid as usize;
+            let v = le16(base + 8) as usize;
             let valid = match m.profile {
                 Profile::Legacy => le32(base + 16 + 12 * rows) & 1 != 0,
                 Profile::Rng19 => le16(base + 10) & 1 != 0,

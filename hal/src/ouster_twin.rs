@@ -31,7 +31,8 @@ pub enum FieldError {
 }
 
 /// A terrain as heights on a grid (row `r` at y = origin_y + (r + ½)·res,
-/// column `c` likewise in x; NaN unknown: rays pass through it), with a
+/// column `c` likewise in x; non-finite heights are unknown: rays pass
+/// through them), with a
 /// per-tile upper bound of the surface so that rays cross open air in
 /// strides.
 #[derive(Debug, Clone)]
@@ -45,6 +46,8 @@ pub struct HeightField {
     /// the bilinear surface inside the tile can reach); −∞ if none.
     tile_max: Vec<f64>,
     tiles: [usize; 2],
+    /// Lowest and highest known heights (∞ and −∞ when none is known).
+    min_m: f64,
     max_m: f64,
 }
 
@@ -56,7 +59,7 @@ impl HeightField {
         origin_m: [f64; 2],
         resolution_m: f64,
     ) -> Result<Self, FieldError> {
-        if heights_m.len() != rows * cols || rows == 0 || cols == 0 {
+        if rows.checked_mul(cols) != Some(heights_m.len()) || rows == 0 || cols == 0 {
             return Err(FieldError::Size {
                 got: heights_m.len(),
                 rows,
@@ -94,6 +97,11 @@ impl HeightField {
             }
         }
         let max_m = tile_max.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let min_m = heights_m
+            .iter()
+            .copied()
+            .filter(|h| h.is_finite())
+            .fold(f64::INFINITY, f64::min);
         Ok(Self {
             heights_m,
             rows,
@@ -102,6 +110,7 @@ impl HeightField {
             resolution_m,
             tile_max,
             tiles,
+            min_m,
             max_m,
         })
     }
@@ -131,12 +140,19 @@ impl HeightField {
         )
     }
 
-    /// Where along the ray `origin + t·dir` (|dir| = 1, t in m) it first
-    /// meets the surface, for t in [t_min, t_max]; `None` if it does not.
-    /// Marches half a cell at a time (horizontally) where the surface may
-    /// be within reach, a whole tile at a time where the ray is above the
-    /// tile's highest point, then bisects the crossing to 0.1 mm.
+    /// Where along the ray `origin + t·dir` (|dir| = 1, t in m) it meets
+    /// the surface, for t in [t_min, t_max]; `None` if it does not (or any
+    /// input is not finite, t_max excepted). Samples the ray half a cell
+    /// apart (horizontally) where the surface may be within reach, strides
+    /// a whole tile where the ray is above the tile's highest point, then
+    /// bisects the crossing to 0.1 mm. Sampling is approximate where a ray
+    /// grazes a feature narrower than half a cell (the apex of a one-cell
+    /// spike): it may pass it or meet it up to a step late.
     pub fn cast(&self, origin: [f64; 3], dir: [f64; 3], t_min: f64, t_max: f64) -> Option<f64> {
+        let finite = origin.iter().chain(&dir).all(|v| v.is_finite()) && t_min.is_finite();
+        if !finite || t_max.is_nan() || self.max_m < self.min_m {
+            return None;
+        }
         let res = self.resolution_m;
         let [x0, y0] = self.origin_m;
         let (x1, y1) = (x0 + self.cols as f64 * res, y0 + self.rows as f64 * res);
@@ -153,15 +169,22 @@ impl HeightField {
                 hi = hi.min(ta.max(tb));
             }
         }
-        // Above everything and climbing, or descending to the top of it.
+        // The slab between the lowest and highest point of the surface: a
+        // ray meets the surface only there.
         let z_at = |t: f64| origin[2] + t * dir[2];
-        if z_at(lo) > self.max_m {
-            if dir[2] >= 0.0 {
+        if dir[2].abs() < 1e-12 {
+            if origin[2] < self.min_m || origin[2] > self.max_m {
                 return None;
             }
-            lo = lo.max((origin[2] - self.max_m) / -dir[2]);
+        } else {
+            let (ta, tb) = (
+                (self.min_m - origin[2]) / dir[2],
+                (self.max_m - origin[2]) / dir[2],
+            );
+            lo = lo.max(ta.min(tb));
+            hi = hi.min(ta.max(tb));
         }
-        if lo > hi {
+        if lo.is_nan() || lo > hi || !hi.is_finite() {
             return None;
         }
         let horizontal = dir[0].hypot(dir[1]);
@@ -171,7 +194,7 @@ impl HeightField {
             self.height(x, y).map(|h| z_at(t) - h)
         };
         let mut t = lo;
-        // The last sample above the surface, if the one after it was known.
+        // The last sample above the surface (or over unknown ground).
         let mut last: Option<f64> = None;
         // Nudge inside tiles when striding across their edges.
         let nudge = 1e-6 * res;
@@ -205,8 +228,8 @@ impl HeightField {
                             None => t,
                         });
                     }
-                    Some(_) => last = Some(t),
-                    None => last = None,
+                    // Above, or over unknown ground (which `bisect` takes as above).
+                    _ => last = Some(t),
                 }
                 t += step;
                 if t > end {
@@ -239,7 +262,8 @@ fn bisect(gap: &impl Fn(f64) -> Option<f64>, mut a: f64, mut b: f64) -> f64 {
 /// Height of a grid at (x, y), bilinear between cell centres (clamped
 /// within half a cell of the edge), the unknown (non-finite) corners left
 /// out and the weights of the others renormalised; `None` off the grid or
-/// where all four are unknown. Row-major heights, row `r` at
+/// where all four are unknown, or when `heights_m` is not `rows × cols`.
+/// Row-major heights, row `r` at
 /// y = origin_y + (r + ½)·res. The one surface the simulated robot drives
 /// on and the Ouster twin sees.
 pub fn bilinear_height(
@@ -251,6 +275,9 @@ pub fn bilinear_height(
     x: f64,
     y: f64,
 ) -> Option<f64> {
+    if rows.checked_mul(cols) != Some(heights_m.len()) {
+        return None;
+    }
     let [x0, y0] = origin_m;
     let (gx, gy) = ((x - x0) / resolution_m, (y - y0) / resolution_m);
     if !(gx >= 0.0 && gy >= 0.0 && gx < cols as f64 && gy < rows as f64) {
@@ -317,7 +344,14 @@ pub struct OusterTwin {
 }
 
 impl OusterTwin {
-    pub fn new(meta: Metadata, config: TwinConfig) -> Self {
+    /// `config.max_range_m` is capped at what the profile's range field
+    /// holds (RNG19: 524.287 m, LEGACY: 1048.575 m).
+    pub fn new(meta: Metadata, mut config: TwinConfig) -> Self {
+        let field_max_m = match meta.profile {
+            crate::ouster::Profile::Legacy => 1_048.575,
+            crate::ouster::Profile::Rng19 => 524.287,
+        };
+        config.max_range_m = config.max_range_m.min(field_max_m);
         let lut = XyzLut::new(&meta);
         let (rows, cols) = (meta.pixels_per_column, meta.columns_per_frame);
         Self {
@@ -409,29 +443,69 @@ impl OusterTwin {
         Ok(())
     }
 
-    /// Send the last cast frame over UDP at the sensor's pace: packet `p`
-    /// of `n` leaves at `start + p·period/n`. Returns the packets sent.
-    pub fn send_paced(
+    /// Stream `frames` frames over UDP as the sensor does: frame `k` is
+    /// measured from `t0_ns + k·period` with the sensor at `sensor_at(t)`,
+    /// and its packet `p` of `n` leaves at `start + k·period + p·period/n`.
+    /// A second thread casts and encodes frame k + 1 while this one sends
+    /// frame k, so the cast's time (it must be under a period) does not
+    /// bunch the packets. Sends from `socket` to `dest`; returns what was
+    /// sent.
+    pub fn stream_udp(
         &mut self,
-        socket: &UdpSocket,
-        dest: SocketAddr,
-        frame_id: u16,
+        field: &HeightField,
+        frames: u16,
+        t0_ns: u64,
+        sensor_at: &mut (dyn FnMut(u64) -> Transform + Send),
+        (socket, dest): (&UdpSocket, SocketAddr),
         start: Instant,
-    ) -> std::io::Result<usize> {
-        let n = self.meta.columns_per_frame / self.meta.columns_per_packet;
-        let period = Duration::from_nanos(self.frame_period_ns());
-        let mut k = 0u32;
-        self.packets(frame_id, |bytes| {
-            let due = start + period * k / n as u32;
-            let now = Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
+    ) -> std::io::Result<StreamStats> {
+        let period_ns = self.frame_period_ns();
+        let period = Duration::from_nanos(period_ns);
+        let n = (self.meta.columns_per_frame / self.meta.columns_per_packet) as u32;
+        let mut stats = StreamStats::default();
+        std::thread::scope(|scope| {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Vec<u8>>>(1);
+            let twin = &mut *self;
+            scope.spawn(move || {
+                for k in 0..frames {
+                    twin.cast(field, t0_ns + u64::from(k) * period_ns, k, sensor_at);
+                    let mut packets = Vec::with_capacity(n as usize);
+                    let _ = twin.packets(k, |p| {
+                        packets.push(p.to_vec());
+                        Ok::<_, ()>(())
+                    });
+                    if tx.send(packets).is_err() {
+                        return;
+                    }
+                }
+            });
+            for k in 0..u32::from(frames) {
+                let Ok(packets) = rx.recv() else { break };
+                for (p, bytes) in packets.iter().enumerate() {
+                    let due = start + period * k + period * p as u32 / n;
+                    let now = Instant::now();
+                    if due > now {
+                        std::thread::sleep(due - now);
+                    } else if now - due > period / n {
+                        stats.late += 1;
+                    }
+                    socket.send_to(bytes, dest)?;
+                    stats.packets += 1;
+                }
+                stats.frames += 1;
             }
-            k += 1;
-            socket.send_to(bytes, dest).map(drop)
-        })?;
-        Ok(k as usize)
+            Ok(stats)
+        })
     }
+}
+
+/// What [`OusterTwin::stream_udp`] sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StreamStats {
+    pub frames: u32,
+    pub packets: u32,
+    /// Packets that left more than a packet interval after their time.
+    pub late: u32,
 }
 
 /// Standard normal draws (SplitMix64 and Box–Muller): the twin's range
@@ -528,6 +602,84 @@ mod tests {
         ));
         assert!(HeightField::new(vec![0.0; 4], 2, 2, [0.0; 2], f64::NAN).is_err());
         assert!(HeightField::new(vec![0.0; 4], 2, 2, [f64::INFINITY, 0.0], 0.1).is_err());
+    }
+
+    /// The first crossing by 0.1 mm steps from t = 0: the reference.
+    fn brute(f: &HeightField, o: [f64; 3], d: [f64; 3], max: f64) -> Option<f64> {
+        let mut t = 0.0;
+        while t <= max {
+            let p = [0, 1, 2].map(|i| o[i] + t * d[i]);
+            if f.height(p[0], p[1]).is_some_and(|h| p[2] <= h) {
+                return Some(t);
+            }
+            t += 1e-4;
+        }
+        None
+    }
+
+    fn unit(d: [f64; 3]) -> [f64; 3] {
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        d.map(|x| x / n)
+    }
+
+    #[test]
+    fn rays_from_off_the_map_and_across_holes_meet_the_ground_on_time() {
+        // Ground sloping up in x, a hole of unknown cells in the middle.
+        let mut h: Vec<f64> = (0..100 * 100)
+            .map(|i| 0.05 * (i % 100) as f64 * 0.1)
+            .collect();
+        for r in 40..60 {
+            for c in 40..60 {
+                h[r * 100 + c] = f64::NAN;
+            }
+        }
+        let f = HeightField::new(h, 100, 100, [-5.0, -5.0], 0.1).unwrap();
+        for (o, d) in [
+            // From beyond the +x edge, down and back over the map.
+            ([6.0, 0.3, 1.0], [-1.0, 0.05, -0.12]),
+            // From beyond a corner.
+            ([-6.0, -6.0, 2.0], [1.0, 1.0, -0.2]),
+            // Across the hole to the known ground behind it.
+            ([-1.5, 0.1, 0.6], [1.0, 0.0, -0.09]),
+        ] {
+            let d = unit(d);
+            let want = brute(&f, o, d, 30.0).expect("the reference meets the ground");
+            let got = f.cast(o, d, 0.0, 30.0).expect("the caster meets it too");
+            assert!((got - want).abs() < 1e-3, "{o:?} {d:?}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn odd_rays_end_at_once() {
+        let mut h = vec![0.0; 100 * 100];
+        for v in h.iter_mut().take(100 * 50) {
+            *v = f64::NAN;
+        }
+        let f = HeightField::new(h, 100, 100, [-5.0, -5.0], 0.1).unwrap();
+        let start = std::time::Instant::now();
+        let down = [0.0, 0.0, -1.0];
+        assert_eq!(f.cast([0.0, -3.0, 1.0], down, 0.0, f64::INFINITY), None);
+        assert_eq!(
+            f.cast([0.0, 3.0, 5.0], [0.0, 0.0, 1.0], 0.0, f64::INFINITY),
+            None
+        );
+        assert!(f.cast([0.0, 3.0, 1.0], down, 0.0, f64::INFINITY).is_some());
+        assert_eq!(
+            f.cast([f64::NAN, 0.0, 1.0], [1.0, 0.0, 0.0], 0.0, f64::INFINITY),
+            None
+        );
+        assert_eq!(
+            f.cast([f64::INFINITY, 0.0, 1.0], down, 0.0, f64::INFINITY),
+            None
+        );
+        assert_eq!(f.cast([0.0, 3.0, 1.0], down, f64::NAN, 5.0), None);
+        assert_eq!(f.cast([0.0, 3.0, 1.0], down, 0.0, f64::NAN), None);
+        assert!(start.elapsed() < std::time::Duration::from_millis(100));
+        assert!(HeightField::new(vec![], usize::MAX, 2, [0.0; 2], 0.1).is_err());
+        assert_eq!(
+            bilinear_height(&[0.0; 3], 2, 2, [0.0; 2], 1.0, 0.5, 0.5),
+            None
+        );
     }
 
     #[test]

@@ -304,3 +304,25 @@ fn finish_hands_over_the_frame_in_progress() {
     a.push(&packets[0]).unwrap();
     assert_eq!(a.finish().unwrap().packets, 1);
 }
+
+#[test]
+fn a_packet_with_a_bad_measurement_id_changes_nothing() {
+    let [m, _] = both();
+    let mut a = FrameAssembler::new(m.clone());
+    let first = frame_packets(&m, 1, |_, _| 1000);
+    for p in &first[..5] {
+        a.push(p).unwrap();
+    }
+    // A packet of the next frame whose sixth column claims id 5000.
+    let mut bad = frame_packets(&m, 2, |_, _| 7000)[0].clone();
+    let at = 5 * m.column_size() + 8;
+    bad[at..at + 2].copy_from_slice(&5000u16.to_le_bytes());
+    assert_eq!(a.push(&bad).unwrap_err(), PacketError::MeasurementId(5000));
+    let c = a.counters();
+    assert_eq!((c.packets, c.bad_packets, c.frames), (5, 1, 0));
+    // The frame in progress is intact and still handed over by frame 2.
+    let next = frame_packets(&m, 2, |_, _| 7000);
+    let done = a.push(&next[0]).unwrap().expect("frame 1 handed over");
+    assert_eq!(done.packets, 5);
+    assert!(done.range_mm[..16].iter().all(|&r| r == 1000));
+}

@@ -207,47 +207,54 @@ fn frames_arrive_over_udp_at_the_sensors_rate() {
             let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
             let mut twin = OusterTwin::new(m, TwinConfig::default());
             let pose = sensor_at(&field, 1.0, -1.0, [0.0, 0.0, 0.3]);
-            let start = Instant::now();
-            let period = Duration::from_nanos(twin.frame_period_ns());
-            let mut sent = 0;
-            for k in 0..frames {
-                let t0 = (period * k as u32).as_nanos() as u64;
-                twin.cast(&field, t0, k, &mut |_| pose);
-                sent += twin
-                    .send_paced(&socket, dest, k, start + period * k as u32)
-                    .unwrap();
-            }
-            (sent, start.elapsed())
+            // The first frame leaves once it is cast (well within a second).
+            let start = Instant::now() + Duration::from_millis(300);
+            let stats = twin
+                .stream_udp(&field, frames, 0, &mut |_| pose, (&socket, dest), start)
+                .unwrap();
+            (stats, start)
         }
     });
     let mut assembler = FrameAssembler::new(m);
     let mut buf = vec![0u8; 65536];
     let mut arrivals = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while arrivals.len() < frames as usize - 1 && Instant::now() < deadline {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while arrivals.len() < 64 * frames as usize && Instant::now() < deadline {
         let n = match source.recv(&mut buf, Duration::from_millis(200)) {
             Ok(n) => n,
             Err(e) if e.kind == StreamErrorKind::Timeout => continue,
             Err(e) => panic!("{e}"),
         };
+        arrivals.push(Instant::now());
         if let Some(frame) = assembler.push(&buf[..n]).unwrap() {
             assert_eq!(frame.packets, 64);
-            arrivals.push(Instant::now());
         }
     }
-    let (sent, took) = sender.join().unwrap();
-    assert_eq!(sent, 64 * frames as usize);
-    assert_eq!(arrivals.len(), frames as usize - 1, "frames completed");
+    let (stats, start) = sender.join().unwrap();
+    assert_eq!(
+        (stats.frames, stats.packets),
+        (frames as u32, 64 * frames as u32)
+    );
+    assert_eq!(arrivals.len(), 64 * frames as usize, "packets received");
     let c = assembler.counters();
-    assert_eq!((c.dropped_packets, c.bad_packets), (0, 0), "{c:?}");
-    // Paced at 10 Hz: the frames take about their periods, not a burst.
-    assert!(took > Duration::from_millis(500), "{took:?}");
-    let gaps: Vec<f64> = arrivals
+    assert_eq!(
+        (c.frames, c.dropped_packets, c.bad_packets),
+        (frames as u64 - 1, 0, 0),
+        "{c:?}"
+    );
+    // Paced: 1.5625 ms between packets, a stream of 0.6 s, not bursts.
+    let span = (*arrivals.last().unwrap() - arrivals[0]).as_secs_f64();
+    assert!((0.55..1.5).contains(&span), "{span} s for {frames} frames");
+    let mut gaps: Vec<f64> = arrivals
         .windows(2)
         .map(|w| (w[1] - w[0]).as_secs_f64())
         .collect();
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps[gaps.len() / 2];
     assert!(
-        gaps.iter().all(|g| (0.05..0.2).contains(g)),
-        "frame gaps {gaps:?}"
+        (0.001..0.003).contains(&median),
+        "median packet gap {median} s"
     );
+    assert!(arrivals[0] >= start - Duration::from_millis(1));
+    println!("{stats:?}, median packet gap {:.3} ms", median * 1e3);
 }

@@ -4,7 +4,6 @@
 //! vcan0 if it can); where it has none (as on the build machines) it
 //! boots user-mode Linux (DESIGN.md §7) and runs itself inside it.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -46,13 +45,20 @@ fn chassis_driver_and_twin_over_vcan() {
 /// modules, bring vcan0 up and run this very test inside; its exit status
 /// and output come back through files.
 /// Where user-mode Linux is: `RIDGELINE_UML`, else what `.ci/install-uml`
-/// installs, else Debian's own package (which crashes at init on hosts
+/// installs (under `RIDGELINE_UML_PREFIX`, /opt/ridgeline-uml by default),
+/// else Debian's own package (which crashes at init on hosts
 /// with AMX CPUs; the console check below says so).
 fn find_uml() -> PathBuf {
+    let prefix = std::env::var_os("RIDGELINE_UML_PREFIX")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("/opt/ridgeline-uml"));
     let candidates: Vec<PathBuf> = std::env::var_os("RIDGELINE_UML")
         .map(PathBuf::from)
         .into_iter()
-        .chain(["/opt/ridgeline-uml/usr/bin/linux.uml", "/usr/bin/linux.uml"].map(PathBuf::from))
+        .chain([
+            prefix.join("usr/bin/linux.uml"),
+            PathBuf::from("/usr/bin/linux.uml"),
+        ])
         .collect();
     candidates
         .iter()
@@ -114,6 +120,10 @@ fn run_in_uml() {
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+    // The console goes to a file: a pipe read only after the exit would
+    // block the kernel once it filled.
+    let console_path = dir.path().join("console");
+    let console_file = std::fs::File::create(&console_path).unwrap();
     let mut child = Command::new(&uml)
         .args([
             "mem=512M",
@@ -126,8 +136,8 @@ fn run_in_uml() {
             "con0=fd:0,fd:1",
         ])
         .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stdout(console_file.try_clone().unwrap())
+        .stderr(console_file)
         .spawn()
         .expect("start linux.uml");
     let started = Instant::now();
@@ -139,10 +149,8 @@ fn run_in_uml() {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut console = String::new();
-    if let Some(mut out) = child.stdout.take() {
-        let _ = out.read_to_string(&mut console);
-    }
+    let console =
+        String::from_utf8_lossy(&std::fs::read(&console_path).unwrap_or_default()).into_owned();
     if console.contains("ptrace set fp regs failed") {
         panic!(
             "user-mode Linux crashed at init (\"ptrace set fp regs failed\"): its kernel cannot \

@@ -31,5 +31,6 @@ fuzz_target!(|data: &[u8]| {
         }
     }
     let c = assembler.counters();
-    assert!(c.packets + c.bad_packets <= rest.len().div_ceil(size) as u64 + 1);
+    // Each packet is taken, refused, or out of order: never two of these.
+    assert!(c.packets + c.bad_packets + c.out_of_order <= rest.len().div_ceil(size) as u64);
 });
