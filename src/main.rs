@@ -135,6 +135,10 @@ enum Command {
     /// demonstrations on A, plan with the same Hybrid A* and drive with the same
     /// MPC on every scenario; writes table.md, results.json and figures.
     Eval(commands::EvalRequest),
+    /// Build the DEM of a drive from LiDAR frames and poses by elevation
+    /// mapping: a recording (pcap + poses CSV), or the Ouster twin over a
+    /// scenario (--sim), with its error against the truth.
+    Map(commands::MapRequest),
     /// Field tools: decode what a device sends, one JSON line per message.
     #[command(subcommand)]
     Inspect(Inspect),
@@ -475,6 +479,28 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", summary.table);
             println!("\nevaluated in {:.1} s", summary.wall_s);
             for f in &summary.files {
+                println!("  wrote {}", f.display());
+            }
+        }
+        Command::Map(request) => {
+            let s = commands::map(&request, &config)?;
+            println!(
+                "mapped {} frames: {} points fused, {} of {} cells observed ({:.1}%); update {:.2} ms median, {:.2} ms max",
+                s.frames,
+                s.points_kept,
+                s.cells_observed,
+                s.cells,
+                100.0 * s.cells_observed as f64 / s.cells.max(1) as f64,
+                s.update_ms[0],
+                s.update_ms[1]
+            );
+            if let Some((rms, cells)) = s.reconstruction {
+                println!(
+                    "against the true DEM: RMS height error {:.1} mm over the {cells} cells seen at least 5 times",
+                    rms * 1e3
+                );
+            }
+            for f in &s.files {
                 println!("  wrote {}", f.display());
             }
         }

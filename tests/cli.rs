@@ -697,3 +697,131 @@ fn inspect_ins_reads_the_sbg_twin_through_a_serial_port() {
     assert!(lines.iter().any(|l| l["kind"] == "ekf_nav"), "{out}");
     assert!(lines.iter().any(|l| l["kind"] == "status"), "{out}");
 }
+
+/// `map --sim` over a short stretch of scenario A: the files, the summary,
+/// and a DEM that `costmap` takes.
+#[test]
+fn map_sim_builds_a_dem_that_costmap_takes() {
+    let dir = tempfile::tempdir().unwrap();
+    let trajectory = dir.path().join("drive.csv");
+    std::fs::write(&trajectory, "t,x,y,yaw\n0,3,10,0\n1,4,10,0\n").unwrap();
+    let out = dir.path().join("map");
+    let text = ok(&[
+        "map",
+        "--sim",
+        "--scenario",
+        "A",
+        "--trajectory",
+        trajectory.to_str().unwrap(),
+        "--out-dir",
+        out.to_str().unwrap(),
+    ]);
+    assert!(text.contains("mapped 11 frames"), "{text}");
+    let rms: f64 = text
+        .split("RMS height error ")
+        .nth(1)
+        .and_then(|t| t.split(" mm").next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(rms < 30.0, "{text}");
+    for f in ["dem.npy", "dem.json", "variance.npy", "map.png"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    let cm = dir.path().join("cm");
+    let text = ok(&[
+        "costmap",
+        "--dem",
+        out.join("dem.npy").to_str().unwrap(),
+        "--out-dir",
+        cm.to_str().unwrap(),
+    ]);
+    assert!(text.contains("cost map of 200 × 200 cells"), "{text}");
+}
+
+/// `map --pcap --poses` on a capture of the Ouster twin's packets: the
+/// recorded path, and its errors.
+#[test]
+fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
+    use ridgeline_hal::geometry::Transform;
+    use ridgeline_hal::ouster::{Metadata, sample};
+    use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, TwinConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let meta_path = dir.path().join("meta.json");
+    std::fs::write(&meta_path, sample::OS0_128_1024X10_LEGACY).unwrap();
+    let meta = Metadata::parse(sample::OS0_128_1024X10_LEGACY).unwrap();
+    // Flat ground at 0.5 m, the robot still at (0, 0), three frames.
+    let field = HeightField::new(vec![0.5; 400 * 400], 400, 400, [-20.0, -20.0], 0.1).unwrap();
+    let mounting = Transform::from_rpy([0.2, 0.0, 0.6], [0.0; 3]);
+    let sensor = Transform::from_rpy([0.0, 0.0, 0.5], [0.0; 3]).compose(&mounting);
+    let mut twin = OusterTwin::new(meta.clone(), TwinConfig::default());
+    let mut datagrams = Vec::new();
+    for k in 0..3u16 {
+        let t0 = 1_000_000_000 + u64::from(k) * 100_000_000;
+        twin.cast(&field, t0, k, &mut |_| sensor);
+        twin.packets(k, |p| {
+            datagrams.push((t0 as f64 * 1e-9, p.to_vec()));
+            Ok::<_, ()>(())
+        })
+        .unwrap();
+    }
+    let mut capture = Vec::new();
+    ridgeline_hal::pcap::write_pcap(&datagrams, meta.udp_port_lidar, 9000, &mut capture);
+    let pcap = dir.path().join("drive.pcap");
+    std::fs::write(&pcap, capture).unwrap();
+    let poses = dir.path().join("poses.csv");
+    std::fs::write(
+        &poses,
+        "t,x,y,z,roll,pitch,yaw\n0.9,0,0,0.5,0,0,0\n1.5,0,0,0.5,0,0,0\n",
+    )
+    .unwrap();
+    let out = dir.path().join("map");
+    let args = |poses: &std::path::Path| {
+        vec![
+            "map".to_string(),
+            "--metadata".into(),
+            meta_path.display().to_string(),
+            "--pcap".into(),
+            pcap.display().to_string(),
+            "--poses".into(),
+            poses.display().to_string(),
+            "--margin-m".into(),
+            "6".into(),
+            "--out-dir".into(),
+            out.display().to_string(),
+        ]
+    };
+    let a = args(&poses);
+    let text = ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(text.contains("mapped 3 frames"), "{text}");
+    // A DEM of the 12 m × 12 m around the poses: the ground at 0.5 m.
+    let dem = std::fs::read(out.join("dem.npy")).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("dem.json")).unwrap()).unwrap();
+    assert_eq!(json["resolution"], 0.1, "{json}");
+    let header_len = u16::from_le_bytes([dem[8], dem[9]]) as usize + 10;
+    let heights: Vec<f32> = dem[header_len..]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    assert_eq!(heights.len(), 120 * 120);
+    let known: Vec<f32> = heights.iter().copied().filter(|h| h.is_finite()).collect();
+    assert!(known.len() > 5000, "{} cells known", known.len());
+    assert!(
+        known.iter().all(|h| (h - 0.5).abs() < 0.01),
+        "heights off the ground"
+    );
+    // Poses on another clock: named.
+    let late = dir.path().join("late.csv");
+    std::fs::write(&late, "t,x,y,yaw\n100,0,0,0\n101,0,0,0\n").unwrap();
+    let a = args(&late);
+    let err = fails(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(err.contains("LiDAR's clock"), "{err}");
+    // A missing capture and a bad poses file are named.
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "t,x,y,yaw\n0,0,0\n").unwrap();
+    let a = args(&bad);
+    let err = fails(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(err.contains("bad.csv") && err.contains("line 2"), "{err}");
+    let err = fails(&["map", "--pcap", "x.pcap", "--out-dir", "o"]);
+    assert!(err.contains("--poses"), "{err}");
+}
