@@ -1060,6 +1060,15 @@ pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
     })
 }
 
+/// A drive mapped: the map, how it went, the truth (simulated drives) and
+/// the drive's track.
+type MappedDrive = (
+    crate::mapping::updater::MapUpdater,
+    crate::mapping::sim::DriveReport,
+    Option<Grid<f64>>,
+    Vec<[f64; 2]>,
+);
+
 /// A recorded drive: the capture's frames with the poses, into a map
 /// covering the poses and `margin_m` around them.
 fn map_recording(
@@ -1068,12 +1077,7 @@ fn map_recording(
     poses_path: &Path,
     margin_m: f64,
     config: &Config,
-) -> Result<(
-    crate::mapping::updater::MapUpdater,
-    crate::mapping::sim::DriveReport,
-    Option<Grid<f64>>,
-    Vec<[f64; 2]>,
-)> {
+) -> Result<MappedDrive> {
     use crate::mapping::pose::PoseTrack;
     use crate::mapping::updater::MapUpdater;
     use ridgeline_hal::ouster::FrameAssembler;
