@@ -74,11 +74,7 @@ fn bench(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("mapping");
     group.throughput(Throughput::Elements(points.len() as u64));
-    let params = FusionParams {
-        gate: config.mapping.mahalanobis_gate,
-        below_gate_variance_m2: config.mapping.below_gate_variance_m2,
-        variance_growth_m2_s: config.mapping.variance_growth_m2_s,
-    };
+    let params = FusionParams::from_config(&config.mapping);
     let g = *scenario.truth.geometry();
     let mut map = ElevationMap::new(g.rows(), g.cols(), g.resolution_m(), g.origin_m(), params);
     group.bench_function("fuse_points", |b| {

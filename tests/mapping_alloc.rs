@@ -23,10 +23,15 @@ fn updates_allocate_nothing() {
     config.mapping.cells = 100;
     config.mapping.recenter_distance_m = 1.0;
     let scenario = generate(ScenarioName::A, 1, &config);
-    let demo = scenario_demonstrations(&scenario, &config, 1, 1).unwrap().remove(0);
+    let demo = scenario_demonstrations(&scenario, &config, 1, 1)
+        .unwrap()
+        .remove(0);
     let meta = Metadata::parse(sample::OS0_128_1024X10_RNG19).unwrap();
     let mut lidar = SimLidar::new(&scenario.truth, meta, TwinConfig::default()).unwrap();
-    let mounting = Transform::from_rpy(config.mapping.sensor_position_m, config.mapping.sensor_rpy_rad);
+    let mounting = Transform::from_rpy(
+        config.mapping.sensor_position_m,
+        config.mapping.sensor_rpy_rad,
+    );
     let base = |t_ns: u64| {
         let p = pose_at(&demo, t_ns as f64 * 1e-9).unwrap();
         base_on_terrain(&scenario.truth, &config, p).unwrap()
@@ -59,7 +64,9 @@ fn updates_allocate_nothing() {
         }
         tracks.push(track);
     }
-    let theta: Vec<f64> = (0..config.features.bins.pow(2)).map(|i| -(i as f64) * 0.01).collect();
+    let theta: Vec<f64> = (0..config.features.bins.pow(2))
+        .map(|i| -(i as f64) * 0.01)
+        .collect();
     let start = demo[0];
     let mut updater = MapUpdater::new(&config, Some(&theta), [start.x, start.y], 128 * 1024);
     let before = allocations();
@@ -73,5 +80,8 @@ fn updates_allocate_nothing() {
         fused += stats.fused;
     }
     assert_eq!(allocations() - before, 0, "40 updates allocated");
-    assert!(moved >= 2 && fused > 100_000, "{moved} moves, {fused} points");
+    assert!(
+        moved >= 2 && fused > 100_000,
+        "{moved} moves, {fused} points"
+    );
 }

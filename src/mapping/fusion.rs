@@ -21,6 +21,16 @@ pub struct FusionParams {
     pub variance_growth_m2_s: f64,
 }
 
+impl FusionParams {
+    pub fn from_config(m: &crate::config::MappingConfig) -> Self {
+        Self {
+            gate: m.mahalanobis_gate,
+            below_gate_variance_m2: m.below_gate_variance_m2,
+            variance_growth_m2_s: m.variance_growth_m2_s,
+        }
+    }
+}
+
 /// What one measurement did to its cell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fused {

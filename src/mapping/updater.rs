@@ -86,11 +86,7 @@ impl MapUpdater {
             geometry.cols(),
             geometry.resolution_m(),
             geometry.origin_m(),
-            FusionParams {
-                gate: m.mahalanobis_gate,
-                below_gate_variance_m2: m.below_gate_variance_m2,
-                variance_growth_m2_s: m.variance_growth_m2_s,
-            },
+            FusionParams::from_config(m),
         );
         Self {
             config: config.clone(),
