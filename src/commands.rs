@@ -902,8 +902,9 @@ pub struct MapRequest {
     pub sim: bool,
     #[arg(long, value_enum, default_value = "A")]
     pub scenario: ScenarioName,
-    /// The simulated drive: a demonstration CSV (`t,x,y,yaw`); the scenario's
-    /// first simulated demonstration when left out.
+    /// The simulated drive: a demonstration CSV (`t,x,y,yaw`) or a run from
+    /// `track` (`t,x,y,yaw,v,omega`); the scenario's first simulated
+    /// demonstration when left out.
     #[arg(long, value_name = "FILE")]
     pub trajectory: Option<PathBuf>,
     #[arg(long, default_value_t = 1)]
@@ -974,7 +975,7 @@ pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
     let (updater, report, truth, trajectory) = if request.sim {
         let scenario = generate(request.scenario, request.seed, config);
         let trajectory = match &request.trajectory {
-            Some(path) => crate::files::demo::read_demo_csv(path)?,
+            Some(path) => crate::files::demo::read_trajectory_csv(path)?,
             None => crate::sim::learn::scenario_demonstrations(&scenario, config, 1, request.seed)
                 .context("the scenario's simulated demonstration")?
                 .remove(0),

@@ -704,7 +704,12 @@ fn inspect_ins_reads_the_sbg_twin_through_a_serial_port() {
 fn map_sim_builds_a_dem_that_costmap_takes() {
     let dir = tempfile::tempdir().unwrap();
     let trajectory = dir.path().join("drive.csv");
-    std::fs::write(&trajectory, "t,x,y,yaw\n0,3,10,0\n1,4,10,0\n").unwrap();
+    // A run as `track` writes it (the speeds are not used).
+    std::fs::write(
+        &trajectory,
+        "t,x,y,yaw,v,omega\n0,3,10,0,1,0\n1,4,10,0,1,0\n",
+    )
+    .unwrap();
     let out = dir.path().join("map");
     let text = ok(&[
         "map",

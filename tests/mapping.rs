@@ -116,6 +116,7 @@ fn the_incremental_update_equals_a_whole_recomputation_to_the_bit() {
     assert_eq!(bits(&full.step_m), bits(&updater.features().step_m));
     let model = CostModel::from_config(&small, small.mapping.resolution_m, factors);
     assert_eq!(bits(&model.cost_map(&full)), bits(updater.cost()));
+    assert_eq!(small.feature_bins().state_map(&full), *updater.states());
     checked += 1;
     assert!(moved >= 1, "the map never moved");
     println!("{moved} moves, {partial} partial updates, {checked} comparisons");

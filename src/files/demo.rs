@@ -110,6 +110,37 @@ pub fn read_demo_csv_lines(path: &Path) -> Result<(Vec<DemoPose>, Vec<usize>), D
     Ok((poses, line_numbers))
 }
 
+/// A drive's trajectory: a demonstration CSV (`t,x,y,yaw`) or a run
+/// that `ridgeline track` wrote (`t,x,y,yaw,v,omega`; the speeds are not
+/// needed). Times must increase.
+pub fn read_trajectory_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
+    let header = std::fs::read_to_string(path)
+        .map_err(|cause| CsvError::Read {
+            path: path.display().to_string(),
+            cause,
+        })?
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .replace(' ', "");
+    if header != "t,x,y,yaw,v,omega" {
+        return read_demo_csv(path);
+    }
+    let mut poses: Vec<DemoPose> = Vec::new();
+    for (line, [t, x, y, yaw, _, _]) in read_table(path, ["t", "x", "y", "yaw", "v", "omega"])? {
+        if poses.last().is_some_and(|p| t <= p.t) {
+            return Err(CsvError::Line {
+                path: path.display().to_string(),
+                line,
+                what: format!("time {t} s does not increase"),
+            }
+            .into());
+        }
+        poses.push(DemoPose { t, x, y, yaw });
+    }
+    Ok(poses)
+}
+
 /// The demonstration files of a set folder, from its `meta.json`.
 pub fn demo_paths(set_dir: &Path, meta: &SetMeta) -> Vec<PathBuf> {
     meta.demos.iter().map(|d| set_dir.join(d)).collect()

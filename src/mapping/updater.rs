@@ -1,5 +1,6 @@
 //! The cost-map updater's work per LiDAR frame: recentre the window on the
-//! robot, fuse the frame's points, then recompute features and cost over
+//! robot, fuse the frame's points, then recompute features, feature states
+//! and cost over
 //! the rows that changed plus the feature window's margin, with the very
 //! functions of `ridgeline costmap` (so the result is bit-identical to a
 //! whole recomputation). Every buffer is allocated at creation.
@@ -41,6 +42,8 @@ pub struct MapUpdater {
     map: ElevationMap,
     dem: Grid<f64>,
     features: FeatureMaps,
+    /// Feature state per cell (−1 unknown).
+    states: Grid<i32>,
     cost: Grid<f64>,
     workspace: FeatureWorkspace,
     factors: Option<Vec<f64>>,
@@ -94,6 +97,7 @@ impl MapUpdater {
             map,
             dem: Grid::filled(geometry, f64::NAN),
             features: FeatureMaps::unknown(geometry),
+            states: Grid::filled(geometry, -1),
             cost: Grid::filled(geometry, config.costmap.unknown_cost),
             workspace: FeatureWorkspace::new(geometry.cols()),
             factors: theta.map(|t| inverse_preference(t, config.costmap.max_inverse_preference)),
@@ -131,6 +135,11 @@ impl MapUpdater {
         &self.cost
     }
 
+    /// The feature state of every cell (−1 unknown).
+    pub fn states(&self) -> &Grid<i32> {
+        &self.states
+    }
+
     /// The points of the last frame.
     pub fn points(&self) -> &[WorldPoint] {
         &self.points
@@ -155,6 +164,7 @@ impl MapUpdater {
             ] {
                 grid.move_to(g).expect("the window keeps its size");
             }
+            self.states.move_to(g).expect("the window keeps its size");
         }
         stats.points = frame_points(
             frame,
@@ -201,6 +211,9 @@ impl MapUpdater {
             self.factors.as_deref(),
         );
         model.cost_rows_into(&self.features, start..end, &mut self.cost);
+        model
+            .bins
+            .state_rows_into(&self.features, start..end, &mut self.states);
         start..end
     }
 }

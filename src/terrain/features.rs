@@ -920,14 +920,33 @@ impl FeatureBins {
 
     /// The feature state of every cell, −1 for unknown (the `state.npy` convention).
     pub fn state_map(&self, features: &FeatureMaps) -> Grid<i32> {
-        let data = features
-            .slope_rad
-            .data()
-            .iter()
-            .zip(features.roughness.data())
-            .map(|(&g, &w)| self.feature_state(g, w).map_or(-1, |s| s as i32))
-            .collect();
-        Grid::from_vec(*features.slope_rad.geometry(), data).expect("same geometry")
+        let mut out = Grid::filled(*features.slope_rad.geometry(), -1);
+        self.state_rows_into(features, 0..out.rows(), &mut out);
+        out
+    }
+
+    /// The feature states of rows `rows` into the same rows of `out` (same
+    /// geometry; −1 where the features are unknown); allocates nothing.
+    pub fn state_rows_into(
+        &self,
+        features: &FeatureMaps,
+        rows: std::ops::Range<usize>,
+        out: &mut Grid<i32>,
+    ) {
+        assert_eq!(
+            features.slope_rad.geometry(),
+            out.geometry(),
+            "states must match the features"
+        );
+        let cols = out.cols();
+        let cells = rows.start.min(out.rows()) * cols..rows.end.min(out.rows()) * cols;
+        let (g, w) = (
+            &features.slope_rad.data()[cells.clone()],
+            &features.roughness.data()[cells.clone()],
+        );
+        for (i, s) in out.data_mut()[cells].iter_mut().enumerate() {
+            *s = self.feature_state(g[i], w[i]).map_or(-1, |s| s as i32);
+        }
     }
 }
 
