@@ -30,7 +30,7 @@ fn bench(c: &mut Criterion) {
     let mut lidar = SimLidar::new(&scenario.truth, meta, twin).unwrap();
     // The robot a third of the way along, moving: poses every 10 ms.
     let t_mid = demo.last().unwrap().t / 3.0;
-    let mut poses = PoseTrack::new(256, 50_000_000);
+    let mut poses = PoseTrack::new(256, 50_000_000, 500_000_000);
     let base_at = |t_ns: u64| {
         let p = pose_at(&demo, t_mid + t_ns as f64 * 1e-9).unwrap();
         base_on_terrain(&scenario.truth, &config, p).unwrap()
@@ -100,7 +100,8 @@ fn bench(c: &mut Criterion) {
     });
     group.throughput(Throughput::Elements(1));
     let centre = poses.latest().unwrap().position_m;
-    let mut updater = MapUpdater::new(&config, Some(&theta), [centre[0], centre[1]], 128 * 1024);
+    let mut updater =
+        MapUpdater::new(&config, Some(&theta), [centre[0], centre[1]], 128 * 1024).unwrap();
     group.bench_function("frame_update_learned_cost", |b| {
         b.iter(|| updater.update(&frame, &poses).fused)
     });

@@ -900,17 +900,17 @@ pub struct MapRequest {
     /// Build the map from the Ouster twin's packets over a scenario instead.
     #[arg(long, required_unless_present = "pcap")]
     pub sim: bool,
-    #[arg(long, value_enum, default_value = "A")]
+    #[arg(long, value_enum, default_value = "A", conflicts_with = "pcap")]
     pub scenario: ScenarioName,
     /// The simulated drive: a demonstration CSV (`t,x,y,yaw`) or a run from
     /// `track` (`t,x,y,yaw,v,omega`); the scenario's first simulated
     /// demonstration when left out.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "pcap")]
     pub trajectory: Option<PathBuf>,
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, conflicts_with = "pcap")]
     pub seed: u64,
     /// Standard deviation of the twin's range noise (m).
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = 0.02, conflicts_with = "pcap")]
     pub range_noise_m: f64,
     /// Ground mapped around a recorded drive's poses (m).
     #[arg(long, default_value_t = 10.0)]
@@ -994,7 +994,7 @@ pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
             &mut lidar,
             &mut updater,
             100.0,
-            |_, _| {},
+            |_, _, _| {},
         )?;
         let line: Vec<[f64; 2]> = trajectory.iter().map(|p| [p.x, p.y]).collect();
         (updater, report, Some(scenario.truth), line)
@@ -1086,7 +1086,7 @@ fn map_recording(
     use ridgeline_hal::udp::{CaptureSource, DatagramSource};
 
     let poses = crate::files::poses::read_poses_csv(poses_path)?;
-    let mut track = PoseTrack::new(poses.len(), (config.mapping.pose_tolerance_ms * 1e6) as u64);
+    let mut track = PoseTrack::from_config(poses.len(), &config.mapping);
     for p in &poses {
         track
             .push(*p)
@@ -1104,7 +1104,7 @@ fn map_recording(
     let cols = ((hi[0] - origin[0]) / res).ceil().max(1.0) as usize;
     let rows = ((hi[1] - origin[1]) / res).ceil().max(1.0) as usize;
     const MAX_CELLS: usize = 25_000_000;
-    if rows * cols > MAX_CELLS {
+    if rows.checked_mul(cols).is_none_or(|n| n > MAX_CELLS) {
         bail!(
             "the drive and its {margin_m} m margin span {:.0} m × {:.0} m: {rows} × {cols} cells at {res} m, more than {MAX_CELLS}; \
              set a coarser mapping.resolution_m or a smaller --margin-m",
@@ -1162,7 +1162,14 @@ fn map_recording(
             meta.udp_port_lidar
         );
     }
-    if report.points_kept == 0 && no_pose > 0 {
+    if report.points_kept == 0 && no_pose == 0 {
+        bail!(
+            "{}: {} frames but no point to map: no returns within mapping.min_range_m..max_range_m outside the robot's body box",
+            pcap.display(),
+            report.frames
+        );
+    }
+    if report.points_kept == 0 {
         bail!(
             "{}: no frame's time is covered by the poses of {} ({no_pose} returns without a pose): \
              the poses' t must be on the LiDAR's clock (s)",

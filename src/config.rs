@@ -483,13 +483,14 @@ config_section! {
         pub body_min_m: [f64; 3] = [-0.6, -0.45, -0.2], valid if |v| v.iter().all(|x| x.abs() <= 10.0), "each within ±10";
         /// …and its upper corner (m).
         pub body_max_m: [f64; 3] = [0.6, 0.45, 1.0], valid if |v| v.iter().all(|x| x.abs() <= 10.0), "each within ±10";
-        /// Points higher than this above the base (world z) are dropped: overhangs and
-        /// branches the robot passes under are not ground (the paper's rule; m).
+        /// Points higher than this above the base (the base frame's z, which tilts with
+        /// the robot) are dropped: overhangs and branches the robot passes under are not
+        /// ground (the paper's rule; m).
         pub max_height_above_base_m: f64 = 1.0, valid if positive, "> 0";
         /// Range noise σ = range_noise_m + range_noise_per_m × range, taken wholly as
         /// height noise (m, m per m).
-        pub range_noise_m: f64 = 0.02, valid if |v| *v > 0.0, "> 0";
-        pub range_noise_per_m: f64 = 0.001, valid if |v| *v >= 0.0, "≥ 0";
+        pub range_noise_m: f64 = 0.02, valid if |v| v.is_finite() && *v > 0.0, "finite, > 0";
+        pub range_noise_per_m: f64 = 0.001, valid if |v| v.is_finite() && *v >= 0.0, "finite, ≥ 0";
         /// Add the pose's position variance (from the INS) to each measurement's.
         pub use_pose_variance: bool = true, valid if |_| true, "true or false";
         /// A measurement farther from the cell's estimate than this many standard
@@ -499,12 +500,15 @@ config_section! {
         /// A measurement below the gate from a later frame than the cell's last update
         /// adds this to the cell's variance (m²), so that ground under something that
         /// left is taken after a few frames; within one frame it is ignored.
-        pub below_gate_variance_m2: f64 = 0.0025, valid if |v| *v >= 0.0, "≥ 0";
+        pub below_gate_variance_m2: f64 = 0.0025, valid if |v| v.is_finite() && *v >= 0.0, "finite, ≥ 0";
         /// Variance growth of every estimate per second (m²/s): the map forgets.
-        pub variance_growth_m2_s: f64 = 1e-4, valid if |v| *v >= 0.0, "≥ 0";
+        pub variance_growth_m2_s: f64 = 1e-4, valid if |v| v.is_finite() && *v >= 0.0, "finite, ≥ 0";
         /// Poses older or newer than the nearest INS pose by more than this are not
         /// extrapolated: such points are dropped (ms).
-        pub pose_tolerance_ms: f64 = 50.0, valid if |v| *v >= 0.0, "≥ 0";
+        pub pose_tolerance_ms: f64 = 50.0, valid if |v| v.is_finite() && *v >= 0.0, "finite, ≥ 0";
+        /// Nor is a pose interpolated between two INS poses further apart than this (ms):
+        /// across a dropout the robot's motion is unknown.
+        pub pose_max_gap_ms: f64 = 500.0, valid if |v| v.is_finite() && *v > 0.0, "finite, > 0";
     }
 }
 

@@ -16,6 +16,15 @@ use ridgeline::terrain::{Cell, Grid, GridGeometry};
 use ridgeline_hal::ouster::{Metadata, sample};
 use ridgeline_hal::ouster_twin::TwinConfig;
 
+/// Cells whose values differ in their bits (NaN equal to NaN of the same bits).
+fn differing<T: PartialEq + Copy>(a: &Grid<T>, b: &Grid<T>, bits: impl Fn(T) -> u64) -> usize {
+    a.data()
+        .iter()
+        .zip(b.data())
+        .filter(|(x, y)| bits(**x) != bits(**y))
+        .count()
+}
+
 fn meta() -> Metadata {
     Metadata::parse(sample::OS0_128_1024X10_RNG19).unwrap()
 }
@@ -64,7 +73,7 @@ fn a_drive_over_scenario_a_reconstructs_it_within_3_cm() {
         &mut lidar,
         &mut updater,
         100.0,
-        |_, _| {},
+        |_, _, _| {},
     )
     .unwrap();
     assert!(report.frames > 50, "{} frames", report.frames);
@@ -88,10 +97,11 @@ fn the_incremental_update_equals_a_whole_recomputation_to_the_bit() {
     // A rolling map smaller than the scenario, so that it moves on the way.
     let mut small = config.clone();
     small.mapping.cells = 120;
-    let mut updater = MapUpdater::new(&small, None, [start.x, start.y], 128 * 1024);
-    let (mut moved, mut partial) = (0, 0);
-    let mut checked = 0;
-    let factors = None;
+    let mut updater = MapUpdater::new(&small, None, [start.x, start.y], 128 * 1024).unwrap();
+    let (mut moved, mut partial, mut checked) = (0, 0, 0);
+    let model = CostModel::from_config(&small, small.mapping.resolution_m, None);
+    let d = |a: &Grid<f64>, b: &Grid<f64>| differing(a, b, f64::to_bits);
+    // After every update, against a whole recomputation of its DEM.
     drive(
         &scenario.truth,
         demo,
@@ -99,27 +109,85 @@ fn the_incremental_update_equals_a_whole_recomputation_to_the_bit() {
         &mut lidar,
         &mut updater,
         100.0,
-        |k, stats| {
+        |k, stats, u| {
             moved += usize::from(stats.moved);
-            if let Some(rows) = &stats.rows {
-                partial += usize::from(rows.len() < 120);
+            if stats.rows.as_ref().is_some_and(|rows| rows.len() < 120) {
+                partial += 1;
             }
-            let _ = k;
+            let full = compute_features(u.dem(), &small.feature_params());
+            assert_eq!(
+                d(&full.slope_rad, &u.features().slope_rad),
+                0,
+                "slope, frame {k}"
+            );
+            assert_eq!(
+                d(&full.roughness, &u.features().roughness),
+                0,
+                "roughness, frame {k}"
+            );
+            assert_eq!(d(&full.step_m, &u.features().step_m), 0, "step, frame {k}");
+            assert_eq!(d(&model.cost_map(&full), u.cost()), 0, "cost, frame {k}");
+            let states = small.feature_bins().state_map(&full);
+            assert_eq!(
+                differing(&states, u.states(), |s| s as u64),
+                0,
+                "states, frame {k}"
+            );
+            checked += 1;
         },
     )
     .unwrap();
-    // Compare at the end (and the drive moved the map and made partial updates).
-    let full = compute_features(updater.dem(), &small.feature_params());
-    let bits = |g: &Grid<f64>| g.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-    assert_eq!(bits(&full.slope_rad), bits(&updater.features().slope_rad));
-    assert_eq!(bits(&full.roughness), bits(&updater.features().roughness));
-    assert_eq!(bits(&full.step_m), bits(&updater.features().step_m));
-    let model = CostModel::from_config(&small, small.mapping.resolution_m, factors);
-    assert_eq!(bits(&model.cost_map(&full)), bits(updater.cost()));
-    assert_eq!(small.feature_bins().state_map(&full), *updater.states());
-    checked += 1;
     assert!(moved >= 1, "the map never moved");
-    println!("{moved} moves, {partial} partial updates, {checked} comparisons");
+    assert!(partial >= 10, "only {partial} partial updates");
+    println!("{checked} updates checked: {moved} moves, {partial} partial");
+}
+
+/// A change in one row near a band's edge: only whole bands around it are
+/// recomputed, and they equal a whole recomputation.
+#[test]
+fn a_change_in_one_row_recomputes_bands_equal_to_a_whole_run() {
+    let config = Config::default();
+    let mut still = Still::new(&flat(), config.clone());
+    still.frame();
+    for row in [40usize, 63, 64, 95, 150] {
+        let g = *still.updater.dem().geometry();
+        let [x, y] = g.cell_center(Cell::new(row, 20));
+        // One return, 0.5 m above the ground there: in the sensor's frame
+        // (at (5.2, 10, 0.6), level) it is this point.
+        let p = [x - 5.2, y - 10.0, 0.5 - 0.6];
+        let mut frame = still
+            .lidar
+            .frame(still.t_ns, &mut |_| {
+                ridgeline_hal::geometry::Transform::from_rpy([5.2, 10.0, 0.6], [0.0; 3])
+            })
+            .clone();
+        frame.range_mm.fill(0);
+        frame.range_mm[0] = ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() * 1e3) as u32;
+        frame.xyz[0] = p.map(|v| v as f32);
+        let stats = still.updater.update(&frame, &still.poses);
+        let rows = stats.rows.clone().expect("a change");
+        assert!(
+            rows.contains(&row) && rows.len() <= 64,
+            "row {row}: recomputed {rows:?}"
+        );
+        let full = compute_features(still.updater.dem(), &config.feature_params());
+        for (name, a, b) in [
+            (
+                "slope",
+                &full.slope_rad,
+                &still.updater.features().slope_rad,
+            ),
+            (
+                "roughness",
+                &full.roughness,
+                &still.updater.features().roughness,
+            ),
+            ("step", &full.step_m, &still.updater.features().step_m),
+        ] {
+            let n = differing(a, b, f64::to_bits);
+            assert_eq!(n, 0, "{name}: {n} cells differ after a change in row {row}");
+        }
+    }
 }
 
 /// A robot standing at (5, 10) on flat ground, frames every 100 ms.
@@ -135,7 +203,7 @@ impl Still {
     fn new(world: &Grid<f64>, config: Config) -> Self {
         let lidar = SimLidar::new(world, meta(), TwinConfig::default()).unwrap();
         let updater = MapUpdater::fixed(&config, None, *world.geometry(), 128 * 1024);
-        let mut poses = PoseTrack::new(256, 50_000_000);
+        let mut poses = PoseTrack::new(256, 50_000_000, 500_000_000);
         for k in 0..200 {
             poses
                 .push(StampedPose {
@@ -299,7 +367,7 @@ fn deskewing_a_robot_turning_in_place_at_1_rad_s_removes_the_smear() {
             &mut lidar,
             &mut updater,
             100.0,
-            |_, _| {},
+            |_, _, _| {},
         )
         .unwrap();
         let mut errors: Vec<f64> = (0..g.len())

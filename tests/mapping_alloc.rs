@@ -49,7 +49,7 @@ fn updates_allocate_nothing() {
         .collect();
     let mut tracks = Vec::new();
     for k in 0..40u64 {
-        let mut track = PoseTrack::new(64, 50_000_000);
+        let mut track = PoseTrack::new(64, 50_000_000, 500_000_000);
         for j in 0..=12 {
             let t = k * 400_000_000 + j * 10_000_000;
             let (position_m, rpy_rad) = base(t);
@@ -68,7 +68,8 @@ fn updates_allocate_nothing() {
         .map(|i| -(i as f64) * 0.01)
         .collect();
     let start = demo[0];
-    let mut updater = MapUpdater::new(&config, Some(&theta), [start.x, start.y], 128 * 1024);
+    let mut updater =
+        MapUpdater::new(&config, Some(&theta), [start.x, start.y], 128 * 1024).unwrap();
     let before = allocations();
     drop(std::hint::black_box(vec![1u8; 10]));
     assert!(allocations() > before, "the counter counts");

@@ -39,8 +39,15 @@ pub fn read_poses_csv(path: &Path) -> Result<Vec<StampedPose>, CsvError> {
             line,
             what,
         };
-        if t < 0.0 {
-            return Err(bad(format!("time {t} s is negative")));
+        // u64 nanoseconds hold 584 years.
+        if !(0.0..=1.8e10).contains(&t) {
+            return Err(bad(format!("time {t} s is not between 0 and 1.8e10 s")));
+        }
+        let limit = crate::mapping::pose::MAX_POSITION_M;
+        if [x, y, z].iter().any(|v| v.abs() > limit) {
+            return Err(bad(format!(
+                "position ({x}, {y}, {z}) m is more than {limit} m from the world origin"
+            )));
         }
         let t_ns = (t * 1e9).round() as u64;
         if poses.last().is_some_and(|prev| t_ns <= prev.t_ns) {
@@ -89,6 +96,18 @@ mod tests {
         );
         let wrong = dir.path().join("wrong.csv");
         std::fs::write(&wrong, "time,x,y\n").unwrap();
+        let far = dir.path().join("far.csv");
+        std::fs::write(&far, "t,x,y,yaw\n0,0,0,0\n1,1e15,1e15,0\n").unwrap();
+        let e = read_poses_csv(&far).unwrap_err().to_string();
+        assert!(e.contains("line 3") && e.contains("world origin"), "{e}");
+        let late = dir.path().join("late.csv");
+        std::fs::write(&late, "t,x,y,yaw\n1e300,0,0,0\n").unwrap();
+        assert!(
+            read_poses_csv(&late)
+                .unwrap_err()
+                .to_string()
+                .contains("1.8e10")
+        );
         assert!(
             read_poses_csv(&wrong)
                 .unwrap_err()

@@ -224,19 +224,35 @@ impl ElevationMap {
             return false;
         }
         let res = self.resolution_m;
-        let target = [
-            ((y - self.anchor_m[1]) / res).floor() as i64 - self.rows as i64 / 2,
-            ((x - self.anchor_m[0]) / res).floor() as i64 - self.cols as i64 / 2,
-        ];
-        self.move_to(target);
-        true
+        let (gi, gj) = (
+            ((y - self.anchor_m[1]) / res).floor(),
+            ((x - self.anchor_m[0]) / res).floor(),
+        );
+        // Far beyond any drive (or not a number): stay.
+        const REACH: f64 = 1e12;
+        if !(gi.abs() < REACH && gj.abs() < REACH) {
+            return false;
+        }
+        self.move_to([
+            gi as i64 - self.rows as i64 / 2,
+            gj as i64 - self.cols as i64 / 2,
+        ])
     }
 
-    /// Put the window's first cell at global cell `first`.
-    pub fn move_to(&mut self, first: [i64; 2]) {
-        let (dr, dc) = (first[0] - self.first[0], first[1] - self.first[1]);
+    /// Put the window's first cell at global cell `first`; returns whether
+    /// it moved.
+    pub fn move_to(&mut self, first: [i64; 2]) -> bool {
+        let (Some(dr), Some(dc)) = (
+            first[0].checked_sub(self.first[0]),
+            first[1].checked_sub(self.first[1]),
+        ) else {
+            return false;
+        };
         if dr == 0 && dc == 0 {
-            return;
+            return false;
+        }
+        if first.iter().any(|v| v.unsigned_abs() > 1 << 52) {
+            return false;
         }
         let (rows, cols) = (self.rows as i64, self.cols as i64);
         // Global rows that enter the window reuse the slots of those that leave.
@@ -265,6 +281,7 @@ impl ElevationMap {
         self.first = first;
         // Everything is at a new place in the window.
         self.changed = Some([0, self.rows - 1, 0, self.cols - 1]);
+        true
     }
 
     fn clear_slot(&mut self, i: usize) {

@@ -28,7 +28,7 @@ pub struct PointStats {
     pub out_of_range: u64,
     /// Inside the robot's body box.
     pub body: u64,
-    /// Higher than `max_height_above_base_m` above the base.
+    /// Higher than `max_height_above_base_m` above the base (base frame).
     pub too_high: u64,
     /// In columns whose time has no pose.
     pub no_pose: u64,
@@ -86,7 +86,6 @@ pub fn frame_points(
         } else {
             0.0
         };
-        let base_z = base.position_m[2];
         for u in 0..rows {
             let i = u * cols + v;
             let range_mm = frame.range_mm[i];
@@ -104,11 +103,13 @@ pub fn frame_points(
                 stats.body += 1;
                 continue;
             }
-            let w = base.apply(b);
-            if w[2] - base_z > config.max_height_above_base_m {
+            // Above the base in the base's own frame: on a slope the ground
+            // ahead rises with the robot and stays ground.
+            if b[2] > config.max_height_above_base_m {
                 stats.too_high += 1;
                 continue;
             }
+            let w = base.apply(b);
             let sigma = config.range_noise_m + config.range_noise_per_m * r * 1e-3;
             out.push(WorldPoint {
                 x: w[0],

@@ -24,7 +24,12 @@ pub struct PoseTrack {
     poses: VecDeque<StampedPose>,
     capacity: usize,
     tolerance_ns: u64,
+    max_gap_ns: u64,
 }
+
+/// Positions farther than this from the world origin are refused (m): far
+/// beyond any drive, and where f64 keeps less than a micrometre.
+pub const MAX_POSITION_M: f64 = 1e7;
 
 /// Why a pose was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -35,18 +40,31 @@ pub enum PoseError {
         "a pose at {got} ns, older than the last one ({last} ns): poses must come in time order"
     )]
     OutOfOrder { got: u64, last: u64 },
+    #[error("a pose at {0:?} m, more than 1e7 m from the world origin: is the datum set?")]
+    Far([f64; 3]),
 }
 
 impl PoseTrack {
-    /// Room for `capacity` poses; a time is interpolated only between two
-    /// poses, or held from the nearest one within `tolerance_ns`.
-    pub fn new(capacity: usize, tolerance_ns: u64) -> Self {
+    /// Room for `capacity` poses; a time is interpolated between two poses
+    /// at most `max_gap_ns` apart, or held from the nearest one within
+    /// `tolerance_ns`.
+    pub fn new(capacity: usize, tolerance_ns: u64, max_gap_ns: u64) -> Self {
         let capacity = capacity.max(2);
         Self {
             poses: VecDeque::with_capacity(capacity),
             capacity,
             tolerance_ns,
+            max_gap_ns,
         }
+    }
+
+    /// Room for `capacity` poses, with `[mapping]`'s tolerance and gap.
+    pub fn from_config(capacity: usize, m: &crate::config::MappingConfig) -> Self {
+        Self::new(
+            capacity,
+            (m.pose_tolerance_ms * 1e6) as u64,
+            (m.pose_max_gap_ms * 1e6) as u64,
+        )
     }
 
     pub fn len(&self) -> usize {
@@ -76,6 +94,9 @@ impl PoseTrack {
         if !finite {
             return Err(PoseError::NotFinite(pose));
         }
+        if pose.position_m.iter().any(|v| v.abs() > MAX_POSITION_M) {
+            return Err(PoseError::Far(pose.position_m));
+        }
         if let Some(last) = self.poses.back() {
             if pose.t_ns < last.t_ns {
                 return Err(PoseError::OutOfOrder {
@@ -97,7 +118,8 @@ impl PoseTrack {
     /// The base's pose at `t_ns` (world ← base) and its position variance
     /// (m²): position linear between the poses around it, each angle along
     /// the shorter way; held from the nearest pose within the tolerance
-    /// outside them; `None` beyond.
+    /// outside them; `None` beyond, and across a gap wider than the
+    /// largest allowed.
     pub fn at(&self, t_ns: u64) -> Option<(Transform, f64)> {
         let (first, last) = (self.poses.front()?, self.poses.back()?);
         let pose = |p: &StampedPose| {
@@ -114,6 +136,9 @@ impl PoseTrack {
         }
         let after = self.poses.partition_point(|p| p.t_ns <= t_ns);
         let (a, b) = (&self.poses[after - 1], &self.poses[after]);
+        if b.t_ns - a.t_ns > self.max_gap_ns {
+            return None;
+        }
         let s = (t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64;
         let lerp = |x: f64, y: f64| x + s * (y - x);
         let angle = |x: f64, y: f64| {
@@ -143,7 +168,7 @@ mod tests {
 
     #[test]
     fn interpolates_between_and_holds_within_the_tolerance() {
-        let mut track = PoseTrack::new(4, 20_000_000);
+        let mut track = PoseTrack::new(4, 20_000_000, 150_000_000);
         track.push(pose(0, 0.0, 3.1)).unwrap();
         track.push(pose(100, 1.0, -3.1)).unwrap();
         let (mid, var) = track.at(50_000_000).unwrap();
@@ -154,8 +179,16 @@ mod tests {
         assert!((x[0] + 1.0).abs() < 1e-3, "{x:?}");
         assert!(track.at(115_000_000).is_some());
         assert!(track.at(125_000_000).is_none());
+        // Across a dropout wider than the gap: unknown.
+        track.push(pose(400, 2.0, 0.0)).unwrap();
+        assert!(track.at(300_000_000).is_none());
+        assert!(track.at(400_000_000).is_some());
+        assert!(matches!(
+            track.push(pose(500, 2e7, 0.0)),
+            Err(PoseError::Far(_))
+        ));
         // The capacity is kept: the oldest pose goes.
-        for k in 2..6 {
+        for k in 5..9 {
             track.push(pose(100 * k, k as f64, 0.0)).unwrap();
         }
         assert_eq!(track.len(), 4);
@@ -166,7 +199,7 @@ mod tests {
             Err(PoseError::OutOfOrder { .. })
         ));
         assert!(matches!(
-            track.push(pose(900, f64::NAN, 0.0)),
+            track.push(pose(1900, f64::NAN, 0.0)),
             Err(PoseError::NotFinite(_))
         ));
     }

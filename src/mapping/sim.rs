@@ -121,7 +121,8 @@ pub struct DriveReport {
 }
 
 /// Drive `trajectory` over `truth` sensing with `lidar`, INS poses at
-/// `pose_rate_hz`, every frame into `updater`; `each` sees every update.
+/// `pose_rate_hz`, every frame into `updater`; `each` sees every update
+/// and the updater after it.
 pub fn drive(
     truth: &Grid<f64>,
     trajectory: &[DemoPose],
@@ -129,7 +130,7 @@ pub fn drive(
     lidar: &mut SimLidar,
     updater: &mut MapUpdater,
     pose_rate_hz: f64,
-    mut each: impl FnMut(usize, &UpdateStats),
+    mut each: impl FnMut(usize, &UpdateStats, &MapUpdater),
 ) -> Result<DriveReport> {
     let (Some(first), Some(last)) = (trajectory.first(), trajectory.last()) else {
         bail!("the trajectory is empty");
@@ -146,7 +147,7 @@ pub fn drive(
     let mounting = *updater.mounting();
     let period = lidar.frame_period_ns();
     let pose_step_ns = (1e9 / pose_rate_hz) as u64;
-    let mut poses = PoseTrack::new(1024, (config.mapping.pose_tolerance_ms * 1e6) as u64);
+    let mut poses = PoseTrack::from_config(1024, &config.mapping);
     let mut next_pose_ns = 0u64;
     let t0 = first.t;
     let duration_ns = ((last.t - t0) * 1e9) as u64;
@@ -180,7 +181,7 @@ pub fn drive(
         let stats = updater.update(frame, &poses);
         report.update_ms.push(clock.elapsed().as_secs_f64() * 1e3);
         report.points_kept += stats.points.kept;
-        each(k, &stats);
+        each(k, &stats, updater);
         k += 1;
     }
     report.frames = k;

@@ -57,22 +57,22 @@ impl MapUpdater {
     /// A rolling map of `[mapping]`'s size centred on `centre_m`, its cost
     /// from a learned reward's θ (geometric without one; the caller checks
     /// that the reward's feature settings are the configuration's), its buffers sized for frames
-    /// of `points_per_frame` pixels.
+    /// of `points_per_frame` pixels. A centre that makes no geometry (not
+    /// finite) is refused.
     pub fn new(
         config: &Config,
         theta: Option<&[f64]>,
         centre_m: [f64; 2],
         points_per_frame: usize,
-    ) -> Self {
+    ) -> Result<Self, crate::terrain::GridError> {
         let m = &config.mapping;
         let n = m.cells;
         let half = n as f64 * m.resolution_m / 2.0;
         // Whole cells from the world origin.
         let snap = |v: f64| ((v - half) / m.resolution_m).floor() * m.resolution_m;
         let geometry =
-            GridGeometry::new(n, n, m.resolution_m, [snap(centre_m[0]), snap(centre_m[1])])
-                .expect("validated mapping size");
-        Self::fixed(config, theta, geometry, points_per_frame).rolling(m.recenter_distance_m)
+            GridGeometry::new(n, n, m.resolution_m, [snap(centre_m[0]), snap(centre_m[1])])?;
+        Ok(Self::fixed(config, theta, geometry, points_per_frame).rolling(m.recenter_distance_m))
     }
 
     /// A map over `geometry` that stays where it is (a recorded drive's
@@ -149,8 +149,17 @@ impl MapUpdater {
     /// changed.
     pub fn update(&mut self, frame: &Frame, poses: &PoseTrack) -> UpdateStats {
         let mut stats = UpdateStats::default();
-        if let (Some(p), Some(d)) = (poses.latest(), self.recenter_m) {
-            stats.moved = self.map.recenter(p.position_m[0], p.position_m[1], d);
+        // The frame's time: its last valid column's.
+        let t = frame
+            .column_ts_ns
+            .iter()
+            .zip(&frame.column_valid)
+            .filter(|(_, valid)| **valid)
+            .map(|(t, _)| *t)
+            .max();
+        let here = t.and_then(|t| poses.at(t));
+        if let (Some((base, _)), Some(d)) = (here, self.recenter_m) {
+            stats.moved = self.map.recenter(base.position_m[0], base.position_m[1], d);
         }
         if stats.moved {
             // The window's geometry moved: the linear copies follow.
@@ -175,8 +184,7 @@ impl MapUpdater {
             &mut self.points,
         );
         self.map.begin_frame();
-        let t_of = |frame: &Frame| frame.column_ts_ns.iter().copied().max().unwrap_or(0);
-        let t = t_of(frame);
+        let t = t.unwrap_or(0);
         for p in &self.points {
             match self.map.fuse(p.x, p.y, p.z, p.variance_m2, t) {
                 Fused::First | Fused::Fused => stats.fused += 1,
@@ -200,8 +208,11 @@ impl MapUpdater {
         // A cell's features read heights up to half a window away, and its
         // step height one cell away.
         let margin = self.config.features.window_cells / 2 + 1;
+        // Whole bands: a band's result depends on all the rows it reads (its
+        // reference height among them), so a band cut short, or one left out
+        // whose window reaches the change, would differ from a whole run.
         let start = changed.start.saturating_sub(margin) / BAND_ROWS * BAND_ROWS;
-        let end = (changed.end + margin).min(rows);
+        let end = ((changed.end + margin).div_ceil(BAND_ROWS) * BAND_ROWS).min(rows);
         let params = self.config.feature_params();
         self.workspace
             .compute_rows(&self.dem, &params, self.features.rows_mut(start..end));

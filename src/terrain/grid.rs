@@ -243,7 +243,7 @@ impl<T> Grid<T> {
     /// window after it moved; the caller refreshes the values). Nothing
     /// is reallocated.
     pub fn move_to(&mut self, geometry: GridGeometry) -> Result<(), GridError> {
-        if geometry.len() != self.data.len() {
+        if geometry.rows != self.geometry.rows || geometry.cols != self.geometry.cols {
             return Err(GridError::WrongLength {
                 rows: geometry.rows,
                 cols: geometry.cols,
