@@ -485,7 +485,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Map(request) => {
             let s = commands::map(&request, &config)?;
             println!(
-                "mapped {} frames: {} points fused, {} of {} cells observed ({:.1}%); update {:.2} ms median, {:.2} ms max",
+                "mapped {} frames: {} points kept, {} of {} cells observed ({:.1}%); update {:.2} ms median, {:.2} ms max",
                 s.frames,
                 s.points_kept,
                 s.cells_observed,

@@ -729,8 +729,29 @@ fn map_sim_builds_a_dem_that_costmap_takes() {
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("{text}"));
     assert!(rms < 30.0, "{text}");
-    for f in ["dem.npy", "dem.json", "variance.npy", "map.png"] {
+    for f in [
+        "dem.npy",
+        "dem.json",
+        "variance.npy",
+        "variance.json",
+        "map.png",
+    ] {
         assert!(out.join(f).exists(), "{f}");
+    }
+    // Variances: positive and small where the DEM is known, NaN where not.
+    let floats = |name: &str| -> Vec<f32> {
+        let bytes = std::fs::read(out.join(name)).unwrap();
+        let header = u16::from_le_bytes([bytes[8], bytes[9]]) as usize + 10;
+        bytes[header..]
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect()
+    };
+    let (dem, var) = (floats("dem.npy"), floats("variance.npy"));
+    assert_eq!(dem.len(), var.len());
+    for (h, v) in dem.iter().zip(&var) {
+        assert_eq!(h.is_finite(), v.is_finite(), "height {h}, variance {v}");
+        assert!(!v.is_finite() || (*v > 0.0 && *v < 0.01), "variance {v}");
     }
     let cm = dir.path().join("cm");
     let text = ok(&[
@@ -754,8 +775,19 @@ fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
     let meta_path = dir.path().join("meta.json");
     std::fs::write(&meta_path, sample::OS0_128_1024X10_LEGACY).unwrap();
     let meta = Metadata::parse(sample::OS0_128_1024X10_LEGACY).unwrap();
-    // Flat ground at 0.5 m, the robot still at (0, 0), three frames.
-    let field = HeightField::new(vec![0.5; 400 * 400], 400, 400, [-20.0, -20.0], 0.1).unwrap();
+    // Flat ground at 0.5 m with a 0.3 m block at x, y ∈ [2, 3) m; the robot
+    // still at (0, 0), three frames.
+    let ground: Vec<f64> = (0..400 * 400)
+        .map(|i| {
+            let (x, y) = ((i % 400) as f64 * 0.1 - 20.0, (i / 400) as f64 * 0.1 - 20.0);
+            if (2.0..3.0).contains(&x) && (2.0..3.0).contains(&y) {
+                0.8
+            } else {
+                0.5
+            }
+        })
+        .collect();
+    let field = HeightField::new(ground, 400, 400, [-20.0, -20.0], 0.1).unwrap();
     let mounting = Transform::from_rpy([0.2, 0.0, 0.6], [0.0; 3]);
     let sensor = Transform::from_rpy([0.0, 0.0, 0.5], [0.0; 3]).compose(&mounting);
     let mut twin = OusterTwin::new(meta.clone(), TwinConfig::default());
@@ -776,7 +808,7 @@ fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
     let poses = dir.path().join("poses.csv");
     std::fs::write(
         &poses,
-        "t,x,y,z,roll,pitch,yaw\n0.9,0,0,0.5,0,0,0\n1.5,0,0,0.5,0,0,0\n",
+        "t,x,y,z,roll,pitch,yaw\n0.9,0,0,0.5,0,0,0\n1.2,0,0,0.5,0,0,0\n1.5,0,0,0.5,0,0,0\n",
     )
     .unwrap();
     let out = dir.path().join("map");
@@ -803,18 +835,37 @@ fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("dem.json")).unwrap()).unwrap();
     assert_eq!(json["resolution"], 0.1, "{json}");
+    assert_eq!(json["origin"], serde_json::json!([-6.0, -6.0]), "{json}");
     let header_len = u16::from_le_bytes([dem[8], dem[9]]) as usize + 10;
     let heights: Vec<f32> = dem[header_len..]
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
         .collect();
     assert_eq!(heights.len(), 120 * 120);
-    let known: Vec<f32> = heights.iter().copied().filter(|h| h.is_finite()).collect();
-    assert!(known.len() > 5000, "{} cells known", known.len());
-    assert!(
-        known.iter().all(|h| (h - 0.5).abs() < 0.01),
-        "heights off the ground"
-    );
+    let known = heights.iter().filter(|h| h.is_finite()).count();
+    assert!(known > 5000, "{known} cells known");
+    // Cell (row, col) of the 12 m map from (−6, −6): the block's top where
+    // it is in the world.
+    let at =
+        |x: f64, y: f64| heights[((y + 6.0) / 0.1) as usize * 120 + ((x + 6.0) / 0.1) as usize];
+    let top = (0..10)
+        .flat_map(|r| (0..10).map(move |c| (2.05 + 0.1 * c as f64, 2.05 + 0.1 * r as f64)))
+        .filter(|&(x, y)| (at(x, y) - 0.8).abs() < 0.02)
+        .count();
+    assert!(top >= 10, "{top} cells of the block read its top");
+    // Everywhere away from the block, the ground: a map shifted from its
+    // stated origin would put the block's top there.
+    for r in 0..120 {
+        for c in 0..120 {
+            let (x, y) = (-6.0 + 0.1 * c as f64 + 0.05, -6.0 + 0.1 * r as f64 + 0.05);
+            let near = (1.7..3.3).contains(&x) && (1.7..3.3).contains(&y);
+            let h = heights[r * 120 + c];
+            assert!(
+                near || !h.is_finite() || (h - 0.5).abs() < 0.02,
+                "{h} m at ({x:.2}, {y:.2})"
+            );
+        }
+    }
     // Poses on another clock: named.
     let late = dir.path().join("late.csv");
     std::fs::write(&late, "t,x,y,yaw\n100,0,0,0\n101,0,0,0\n").unwrap();
