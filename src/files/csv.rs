@@ -20,6 +20,16 @@ pub enum CsvError {
     },
 }
 
+/// The header line of a table, spaces removed: for files that come in
+/// more than one layout.
+pub fn read_header(path: &Path) -> Result<String, CsvError> {
+    let text = std::fs::read_to_string(path).map_err(|cause| CsvError::Read {
+        path: path.display().to_string(),
+        cause,
+    })?;
+    Ok(text.lines().next().unwrap_or_default().replace(' ', ""))
+}
+
 /// Read a table whose header is exactly `columns` (spaces ignored): every
 /// row `N` finite numbers. Returns each row with its file line (1-based) so
 /// that later checks can name the line; blank lines are skipped.

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::csv::{CsvError, read_table, write_table};
+use super::csv::{CsvError, read_header, read_table, write_table};
 use crate::config::RobotConfig;
 use crate::sim::demonstrator::DemoPose;
 use crate::sim::scenario::{Region, ScenarioName};
@@ -114,15 +114,7 @@ pub fn read_demo_csv_lines(path: &Path) -> Result<(Vec<DemoPose>, Vec<usize>), D
 /// that `ridgeline track` wrote (`t,x,y,yaw,v,omega`; the speeds are not
 /// needed). Times must increase.
 pub fn read_trajectory_csv(path: &Path) -> Result<Vec<DemoPose>, DemoFileError> {
-    let header = std::fs::read_to_string(path)
-        .map_err(|cause| CsvError::Read {
-            path: path.display().to_string(),
-            cause,
-        })?
-        .lines()
-        .next()
-        .unwrap_or_default()
-        .replace(' ', "");
+    let header = read_header(path)?;
     if header != "t,x,y,yaw,v,omega" {
         return read_demo_csv(path);
     }

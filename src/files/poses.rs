@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use crate::files::csv::{CsvError, read_table};
+use crate::files::csv::{CsvError, read_header, read_table};
 use crate::mapping::pose::StampedPose;
 
 const SHORT: [&str; 4] = ["t", "x", "y", "yaw"];
@@ -15,15 +15,7 @@ const FULL: [&str; 7] = ["t", "x", "y", "z", "roll", "pitch", "yaw"];
 /// the file and line.
 pub fn read_poses_csv(path: &Path) -> Result<Vec<StampedPose>, CsvError> {
     let p = path.display().to_string();
-    let header = std::fs::read_to_string(path)
-        .map_err(|cause| CsvError::Read {
-            path: p.clone(),
-            cause,
-        })?
-        .lines()
-        .next()
-        .unwrap_or_default()
-        .replace(' ', "");
+    let header = read_header(path)?;
     let rows: Vec<(usize, [f64; 7])> = if header == FULL.join(",") {
         read_table(path, FULL)?
     } else {
