@@ -19,5 +19,6 @@ pub mod metrics;
 pub mod plan;
 pub mod render;
 pub mod reward;
+pub mod runtime;
 pub mod sim;
 pub mod terrain;

@@ -317,7 +317,7 @@ fn run(cli: Cli) -> Result<()> {
             use std::io::IsTerminal;
             let terminal = std::io::stderr().is_terminal();
             let progress = |k: usize, step: f64| {
-                if terminal && k % 10 == 0 {
+                if terminal && k.is_multiple_of(10) {
                     eprint!("\r  iteration {k}: max |Δθ| = {step:.2e}   ");
                 }
             };
@@ -384,10 +384,10 @@ fn run(cli: Cli) -> Result<()> {
                 png.as_deref(),
             )?;
             print_plans(&outcomes, json);
-            if let Some(png) = &png {
-                if !json {
-                    println!("  wrote {}", png.display());
-                }
+            if let Some(png) = &png
+                && !json
+            {
+                println!("  wrote {}", png.display());
             }
             if let Some(failed) = outcomes.iter().find_map(|o| o.result.as_ref().err()) {
                 anyhow::bail!("{failed}");

@@ -21,11 +21,11 @@ fn brute_force(dem: &Grid<f64>, cell: Cell, n: usize, d: f64) -> Option<(f64, f6
                 continue;
             }
             let nb = Cell::new(r as usize, c as usize);
-            if let Some(&z) = dem.get(nb) {
-                if !z.is_nan() {
-                    let [x, y] = g.cell_center(nb);
-                    pts.push((r, c, x, y, z));
-                }
+            if let Some(&z) = dem.get(nb)
+                && !z.is_nan()
+            {
+                let [x, y] = g.cell_center(nb);
+                pts.push((r, c, x, y, z));
             }
         }
     }

@@ -465,7 +465,7 @@ fn speckled(every: u64) -> Grid<f64> {
         x ^= x << 13;
         x ^= x >> 7;
         x ^= x << 17;
-        if x % every == 0 {
+        if x.is_multiple_of(every) {
             *v = f64::INFINITY;
         }
     }

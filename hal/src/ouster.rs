@@ -388,7 +388,8 @@ pub struct Frame {
 }
 
 impl Frame {
-    fn new(rows: usize, cols: usize) -> Self {
+    /// An empty frame of `rows × cols`, its buffers allocated once.
+    pub fn new(rows: usize, cols: usize) -> Self {
         Self {
             frame_id: 0,
             rows,

@@ -94,15 +94,15 @@ pub fn read_demo_csv_lines(path: &Path) -> Result<(Vec<DemoPose>, Vec<usize>), D
     let mut poses: Vec<DemoPose> = Vec::with_capacity(rows.len());
     let mut line_numbers = Vec::with_capacity(rows.len());
     for (line, [t, x, y, yaw]) in rows {
-        if let Some(prev) = poses.last() {
-            if t <= prev.t {
-                return Err(CsvError::Line {
-                    path: path.display().to_string(),
-                    line,
-                    what: format!("time {t} s does not increase (previous {} s)", prev.t),
-                }
-                .into());
+        if let Some(prev) = poses.last()
+            && t <= prev.t
+        {
+            return Err(CsvError::Line {
+                path: path.display().to_string(),
+                line,
+                what: format!("time {t} s does not increase (previous {} s)", prev.t),
             }
+            .into());
         }
         poses.push(DemoPose { t, x, y, yaw });
         line_numbers.push(line);

@@ -388,7 +388,7 @@ mod tests {
     #[test]
     fn reads_fortran_order_and_big_endian() {
         let mut header = "{'descr': '>f8', 'fortran_order': True, 'shape': (2, 3), }".to_string();
-        while (10 + header.len() + 1) % 64 != 0 {
+        while !(10 + header.len() + 1).is_multiple_of(64) {
             header.push(' ');
         }
         header.push('\n');

@@ -686,16 +686,18 @@ impl Planner {
                 best = (h2d, id);
             }
             let near = (n.x - goal.x).hypot(n.y - goal.y) <= self.config.shot_always_within_m;
-            if near || self.expansions == 1 || self.expansions % self.config.shot_interval == 0 {
-                if let Some((path, cost)) = self.try_shot(pose, n.dir, h2d, goal) {
-                    return Outcome::Shot {
-                        node: id,
-                        path,
-                        cost,
-                    };
-                }
+            if (near
+                || self.expansions == 1
+                || self.expansions.is_multiple_of(self.config.shot_interval))
+                && let Some((path, cost)) = self.try_shot(pose, n.dir, h2d, goal)
+            {
+                return Outcome::Shot {
+                    node: id,
+                    path,
+                    cost,
+                };
             }
-            if self.expansions % 64 == 0 && clock.now() - t0 > limit {
+            if self.expansions.is_multiple_of(64) && clock.now() - t0 > limit {
                 let partial_length_m = self.write_path(best.1, None, out);
                 return Outcome::Failed(PlanError::TimeLimit {
                     limit_ms: self.config.time_limit_ms,

@@ -100,10 +100,11 @@ fn passable_point(
             region.center_m[0] + r * a.cos(),
             region.center_m[1] + r * a.sin(),
         );
-        if let Some(c) = truth.cost_per_m.geometry().cell_of(x, y) {
-            if !body[c] && truth.cost_per_m[c].is_finite() {
-                return Ok([x, y]);
-            }
+        if let Some(c) = truth.cost_per_m.geometry().cell_of(x, y)
+            && !body[c]
+            && truth.cost_per_m[c].is_finite()
+        {
+            return Ok([x, y]);
         }
     }
     Err(DemonstratorError::NoPassableCell {

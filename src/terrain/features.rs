@@ -425,7 +425,7 @@ impl FeatureWorkspace {
         assert!(
             out.slope_rad.len() == out.roughness.len()
                 && out.slope_rad.len() == out.step_m.len()
-                && out.slope_rad.len() % cols == 0
+                && out.slope_rad.len().is_multiple_of(cols)
                 && out.first_row + out.slope_rad.len() / cols <= dem.rows(),
             "output rows must be whole rows of the DEM"
         );

@@ -292,7 +292,7 @@ mod tests {
         let g = GridGeometry::new(60, 70, 0.1, [0.0, 0.0]).unwrap();
         let rate = |c: Cell| {
             let v = ((c.row * 31 + c.col * 17) % 23) as f64 / 23.0;
-            if (c.row * 7 + c.col * 3) % 41 == 0 {
+            if (c.row * 7 + c.col * 3).is_multiple_of(41) {
                 f64::INFINITY
             } else {
                 1.0 + 10.0 * v

@@ -1,0 +1,229 @@
+//! The messages between the firmware's threads and processes (DESIGN.md
+//! §1): fixed-size, `#[repr(C)]`, no pointers, with explicit type names so
+//! that any process built from this crate version shares them. Large ones
+//! are filled in place in shared memory ([`crate::runtime::bus::publish_in_place`]),
+//! never built on the stack.
+
+use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
+
+/// Rows and columns a LiDAR frame message holds at most (an OS0-128 in 2048 × 10).
+pub const LIDAR_MAX_ROWS: usize = 128;
+pub const LIDAR_MAX_COLS: usize = 2048;
+/// Cells a cost-map message holds at most (400 × 400: a 40 m window at 0.1 m).
+pub const COSTMAP_MAX_CELLS: usize = 400 * 400;
+/// Poses a path message holds at most (400 m at 0.1 m).
+pub const PATH_MAX_POSES: usize = 4096;
+
+/// What a message field was given that does not fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum MessageError {
+    #[error(
+        "a {rows} × {cols} LiDAR frame exceeds the message's {LIDAR_MAX_ROWS} × {LIDAR_MAX_COLS}"
+    )]
+    FrameTooLarge { rows: usize, cols: usize },
+    #[error("a {rows} × {cols} cost map exceeds the message's {COSTMAP_MAX_CELLS} cells")]
+    MapTooLarge { rows: usize, cols: usize },
+    #[error("a path of {0} poses exceeds the message's {PATH_MAX_POSES}")]
+    PathTooLong(usize),
+}
+
+/// One LiDAR frame: XYZ in the sensor frame (m, NaN for no return),
+/// row-major by (row, column) over `rows × cols`, with per-column time
+/// stamps (ns, the LiDAR's clock) and validity.
+#[derive(Debug, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::LidarFrame.v1")]
+pub struct LidarFrame {
+    pub seq: u64,
+    pub frame_id: u32,
+    pub rows: u32,
+    pub cols: u32,
+    pub valid_columns: u32,
+    /// When the driver handed the frame over (ns, monotonic).
+    pub received_ns: u64,
+    pub column_ts_ns: [u64; LIDAR_MAX_COLS],
+    pub column_valid: [u8; LIDAR_MAX_COLS],
+    pub range_mm: [u32; LIDAR_MAX_ROWS * LIDAR_MAX_COLS],
+    pub xyz: [[f32; 3]; LIDAR_MAX_ROWS * LIDAR_MAX_COLS],
+}
+
+impl LidarFrame {
+    /// Copy a decoded frame in.
+    pub fn fill(
+        &mut self,
+        frame: &ridgeline_hal::ouster::Frame,
+        seq: u64,
+        received_ns: u64,
+    ) -> Result<(), MessageError> {
+        let (rows, cols) = (frame.rows, frame.cols);
+        if rows > LIDAR_MAX_ROWS || cols > LIDAR_MAX_COLS {
+            return Err(MessageError::FrameTooLarge { rows, cols });
+        }
+        self.seq = seq;
+        self.frame_id = frame.frame_id;
+        self.rows = rows as u32;
+        self.cols = cols as u32;
+        self.received_ns = received_ns;
+        self.valid_columns = frame.column_valid.iter().filter(|&&v| v).count() as u32;
+        self.column_ts_ns[..cols].copy_from_slice(&frame.column_ts_ns);
+        for (d, &v) in self.column_valid[..cols]
+            .iter_mut()
+            .zip(&frame.column_valid)
+        {
+            *d = u8::from(v);
+        }
+        self.range_mm[..rows * cols].copy_from_slice(&frame.range_mm);
+        self.xyz[..rows * cols].copy_from_slice(&frame.xyz);
+        Ok(())
+    }
+
+    /// The frame back as the mapping library takes it (into `out`, whose
+    /// buffers are reused).
+    pub fn to_frame(&self, out: &mut ridgeline_hal::ouster::Frame) {
+        let (rows, cols) = (self.rows as usize, self.cols as usize);
+        out.frame_id = self.frame_id;
+        out.rows = rows;
+        out.cols = cols;
+        out.range_mm.clear();
+        out.range_mm
+            .extend_from_slice(&self.range_mm[..rows * cols]);
+        out.xyz.clear();
+        out.xyz.extend_from_slice(&self.xyz[..rows * cols]);
+        out.column_ts_ns.clear();
+        out.column_ts_ns
+            .extend_from_slice(&self.column_ts_ns[..cols]);
+        out.column_valid.clear();
+        out.column_valid
+            .extend(self.column_valid[..cols].iter().map(|&v| v != 0));
+    }
+}
+
+/// The base's pose in the world (DESIGN.md §3).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::Pose.v1")]
+pub struct Pose {
+    pub seq: u64,
+    /// The INS's time of the solution (ns, the LiDAR's clock).
+    pub stamp_ns: u64,
+    pub position_m: [f64; 3],
+    pub rpy_rad: [f64; 3],
+    /// Variances of x, y, z (m²) and roll, pitch, yaw (rad²).
+    pub variance: [f64; 6],
+    /// 1 when the INS says position and attitude are valid.
+    pub valid: u8,
+}
+
+/// The learned cost map of the rolling window: row-major, row `r` at
+/// y = origin_y + (r + ½)·res; +∞ lethal.
+#[derive(Debug, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::CostMap.v1")]
+pub struct CostMap {
+    pub seq: u64,
+    /// The LiDAR frame it was made from (its `seq`) and when that frame
+    /// was received (ns, monotonic): the latency of the map.
+    pub frame_seq: u64,
+    pub frame_received_ns: u64,
+    pub published_ns: u64,
+    pub rows: u32,
+    pub cols: u32,
+    pub resolution_m: f64,
+    pub origin_m: [f64; 2],
+    pub cells: [f32; COSTMAP_MAX_CELLS],
+}
+
+impl CostMap {
+    /// Copy a cost grid in (f32: the planner's precision is far coarser).
+    pub fn fill(&mut self, cost: &crate::terrain::Grid<f64>) -> Result<(), MessageError> {
+        let g = cost.geometry();
+        let (rows, cols) = (g.rows(), g.cols());
+        if rows * cols > COSTMAP_MAX_CELLS {
+            return Err(MessageError::MapTooLarge { rows, cols });
+        }
+        self.rows = rows as u32;
+        self.cols = cols as u32;
+        self.resolution_m = g.resolution_m();
+        self.origin_m = g.origin_m();
+        for (d, &c) in self.cells[..rows * cols].iter_mut().zip(cost.data()) {
+            *d = c as f32;
+        }
+        Ok(())
+    }
+}
+
+/// One pose of a path.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::PathPose.v1")]
+pub struct PathPose {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+    /// +1 forward, −1 reverse.
+    pub direction: i8,
+}
+
+/// A planned path.
+#[derive(Debug, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::Path.v1")]
+pub struct Path {
+    pub plan_id: u64,
+    pub goal_seq: u64,
+    pub stamp_ns: u64,
+    pub len: u32,
+    pub poses: [PathPose; PATH_MAX_POSES],
+}
+
+impl Path {
+    pub fn fill(&mut self, poses: &[PathPose]) -> Result<(), MessageError> {
+        if poses.len() > PATH_MAX_POSES {
+            return Err(MessageError::PathTooLong(poses.len()));
+        }
+        self.len = poses.len() as u32;
+        self.poses[..poses.len()].copy_from_slice(poses);
+        Ok(())
+    }
+
+    pub fn poses(&self) -> &[PathPose] {
+        &self.poses[..(self.len as usize).min(PATH_MAX_POSES)]
+    }
+}
+
+/// Where to go (world frame).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::Goal.v1")]
+pub struct Goal {
+    pub seq: u64,
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+}
+
+/// One wheel command as written to the chassis.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::WheelCommand.v1")]
+pub struct WheelCommand {
+    pub tick: u64,
+    pub stamp_ns: u64,
+    pub v_m_s: f64,
+    pub omega_rad_s: f64,
+}
+
+/// The supervisor's state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::Status.v1")]
+pub struct Status {
+    pub stamp_ns: u64,
+    /// 0 standby, 1 autonomous, 2 teleop, 3 safe-stop, 4 fault.
+    pub mode: u8,
+    /// Why it is in safe-stop or fault: a code of the supervisor's.
+    pub reason: u32,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub battery_v: f32,
+}

@@ -1,0 +1,5 @@
+//! The firmware process's plumbing (DESIGN.md §1): its messages and the
+//! iceoryx2 services they travel on.
+
+pub mod bus;
+pub mod messages;
