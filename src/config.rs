@@ -512,6 +512,27 @@ config_section! {
     }
 }
 
+config_section! {
+    /// The supervisor of the control loop: watchdogs and the safe stop.
+    pub struct SupervisorConfig in "supervisor" {
+        /// A pose older than this stops autonomy (ms).
+        pub pose_timeout_ms: f64 = 100.0, valid if positive, "> 0";
+        /// A LiDAR frame older than this stops autonomy (ms).
+        pub lidar_timeout_ms: f64 = 300.0, valid if positive, "> 0";
+        /// A cost map older than this stops autonomy (ms).
+        pub costmap_timeout_ms: f64 = 1000.0, valid if positive, "> 0";
+        /// A path older than this stops autonomy (ms).
+        pub path_timeout_ms: f64 = 2000.0, valid if positive, "> 0";
+        /// Deceleration of the safe stop (m/s²).
+        pub stop_decel_m_s2: f64 = 1.0, valid if positive, "> 0";
+        /// Turn-rate deceleration of the safe stop (rad/s²).
+        pub stop_yaw_decel_rad_s2: f64 = 2.0, valid if positive, "> 0";
+        /// Healthy ticks in a row after a CAN write failure before the fault clears
+        /// to standby.
+        pub fault_clear_ticks: u32 = 50, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 100000";
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -531,6 +552,7 @@ pub struct Config {
     pub ioc: IocConfig,
     pub eval: EvalConfig,
     pub mapping: MappingConfig,
+    pub supervisor: SupervisorConfig,
 }
 
 impl Config {
@@ -575,6 +597,7 @@ impl Config {
         self.ioc.validate(path)?;
         self.eval.validate(path)?;
         self.mapping.validate(path)?;
+        self.supervisor.validate(path)?;
         let m = &self.mapping;
         let side = m.cells as f64 * m.resolution_m;
         let out_of_range = |key: &str, value: String, expected: String| ConfigError::OutOfRange {
@@ -633,6 +656,7 @@ impl Config {
         d.ioc.write_documented(&mut out);
         d.eval.write_documented(&mut out);
         d.mapping.write_documented(&mut out);
+        d.supervisor.write_documented(&mut out);
         out
     }
 

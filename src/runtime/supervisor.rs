@@ -1,0 +1,461 @@
+//! The supervisor: the firmware's mode and what the wheels may be told,
+//! decided once per control tick from plain inputs (no I/O, no clock of its
+//! own), so that every rule is tested here.
+//!
+//! * **standby**: zero commands. A new goal or an explicit resume, with
+//!   every watchdog healthy and the chassis free, starts autonomy.
+//! * **autonomous**: the tracker's command passes through.
+//! * **teleop**: the operator's command passes through (input from the
+//!   teleop issue).
+//! * **safe-stop**: a watchdog fired (pose, LiDAR, cost map or path too
+//!   old): decelerate to zero within the stop limits, then hold zero; when
+//!   every watchdog is healthy again, standby.
+//! * **fault**: a CAN write failed: zero commands until writes have
+//!   succeeded for `fault_clear_ticks` ticks, then standby.
+//!
+//! The chassis's E-stop or RC override puts any mode but fault in standby.
+
+use crate::config::SupervisorConfig;
+
+/// The firmware's mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    Standby,
+    Autonomous,
+    Teleop,
+    SafeStop,
+    Fault,
+}
+
+impl Mode {
+    /// The code of the status message.
+    pub fn code(self) -> u8 {
+        match self {
+            Self::Standby => 0,
+            Self::Autonomous => 1,
+            Self::Teleop => 2,
+            Self::SafeStop => 3,
+            Self::Fault => 4,
+        }
+    }
+}
+
+/// Why the supervisor left autonomy or refused it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reason {
+    StalePose,
+    StaleLidar,
+    StaleCostmap,
+    StalePath,
+    EStop,
+    RcOverride,
+    CanWrite,
+}
+
+impl Reason {
+    /// The code of the status message (0 is "none").
+    pub fn code(self) -> u32 {
+        self as u32 + 1
+    }
+}
+
+/// What the supervisor knows at a tick. Ages are since the newest
+/// message of each kind (ms); `None`: none has come yet.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Inputs {
+    pub pose_age_ms: Option<f64>,
+    pub lidar_age_ms: Option<f64>,
+    pub costmap_age_ms: Option<f64>,
+    pub path_age_ms: Option<f64>,
+    pub e_stop: bool,
+    pub rc_override: bool,
+    /// The last tick's CAN write failed.
+    pub can_write_failed: bool,
+    /// A new goal arrived this tick.
+    pub new_goal: bool,
+    /// An operator asked to resume autonomy.
+    pub resume: bool,
+    /// The operator holds teleop (the teleop issue's input, fresh).
+    pub teleop: bool,
+}
+
+/// The supervisor's decision of a tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub mode: Mode,
+    /// Why the last stop or refusal happened (kept until autonomy resumes).
+    pub reason: Option<Reason>,
+    /// (v m/s, ω rad/s) to write.
+    pub command: [f64; 2],
+}
+
+/// The supervisor's state.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    config: SupervisorConfig,
+    mode: Mode,
+    reason: Option<Reason>,
+    last_command: [f64; 2],
+    healthy_writes: u32,
+}
+
+impl Supervisor {
+    pub fn new(config: &SupervisorConfig) -> Self {
+        Self {
+            config: config.clone(),
+            mode: Mode::Standby,
+            reason: None,
+            last_command: [0.0; 2],
+            healthy_writes: 0,
+        }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The first watchdog that fires, in order pose, LiDAR, cost map, path.
+    fn stale(&self, i: &Inputs) -> Option<Reason> {
+        let c = &self.config;
+        // Never seen, NaN or too old.
+        let old = |age: Option<f64>, limit: f64| age.is_none_or(|a| a.is_nan() || a > limit);
+        if old(i.pose_age_ms, c.pose_timeout_ms) {
+            Some(Reason::StalePose)
+        } else if old(i.lidar_age_ms, c.lidar_timeout_ms) {
+            Some(Reason::StaleLidar)
+        } else if old(i.costmap_age_ms, c.costmap_timeout_ms) {
+            Some(Reason::StaleCostmap)
+        } else if old(i.path_age_ms, c.path_timeout_ms) {
+            Some(Reason::StalePath)
+        } else {
+            None
+        }
+    }
+
+    /// One tick of `dt_s`: the mode, and the command to write given what
+    /// the tracker (`tracked`) and the operator (`operator`) ask for.
+    pub fn tick(
+        &mut self,
+        inputs: &Inputs,
+        tracked: [f64; 2],
+        operator: [f64; 2],
+        dt_s: f64,
+    ) -> Decision {
+        let stale = self.stale(inputs);
+        // Faults first: a failed write is a fault whatever the mode.
+        if inputs.can_write_failed {
+            self.mode = Mode::Fault;
+            self.reason = Some(Reason::CanWrite);
+            self.healthy_writes = 0;
+        } else if self.mode == Mode::Fault {
+            self.healthy_writes += 1;
+            if self.healthy_writes >= self.config.fault_clear_ticks {
+                self.mode = Mode::Standby;
+            }
+        }
+        if self.mode != Mode::Fault {
+            let chassis = if inputs.e_stop {
+                Some(Reason::EStop)
+            } else if inputs.rc_override {
+                Some(Reason::RcOverride)
+            } else {
+                None
+            };
+            if let Some(r) = chassis {
+                self.mode = Mode::Standby;
+                self.reason = Some(r);
+            } else {
+                self.mode = match self.mode {
+                    Mode::Standby if inputs.teleop => Mode::Teleop,
+                    Mode::Standby if inputs.new_goal || inputs.resume => match stale {
+                        None => {
+                            self.reason = None;
+                            Mode::Autonomous
+                        }
+                        Some(r) => {
+                            self.reason = Some(r);
+                            Mode::Standby
+                        }
+                    },
+                    Mode::Autonomous if inputs.teleop => Mode::Teleop,
+                    Mode::Autonomous => match stale {
+                        Some(r) => {
+                            self.reason = Some(r);
+                            Mode::SafeStop
+                        }
+                        None => Mode::Autonomous,
+                    },
+                    Mode::Teleop if !inputs.teleop => Mode::SafeStop,
+                    Mode::SafeStop if stale.is_none() && self.last_command == [0.0; 2] => {
+                        Mode::Standby
+                    }
+                    m => m,
+                };
+            }
+        }
+        let command = match self.mode {
+            Mode::Autonomous => finite(tracked),
+            Mode::Teleop => finite(operator),
+            Mode::SafeStop => self.ramp_down(dt_s),
+            Mode::Standby | Mode::Fault => [0.0; 2],
+        };
+        self.last_command = command;
+        Decision {
+            mode: self.mode,
+            reason: self.reason,
+            command,
+        }
+    }
+
+    /// The last command brought toward zero by the stop limits over `dt_s`.
+    fn ramp_down(&self, dt_s: f64) -> [f64; 2] {
+        let c = &self.config;
+        let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
+        let toward_zero = |x: f64, rate: f64| {
+            let step = rate * dt;
+            if x.abs() <= step {
+                0.0
+            } else {
+                x - step * x.signum()
+            }
+        };
+        [
+            toward_zero(self.last_command[0], c.stop_decel_m_s2),
+            toward_zero(self.last_command[1], c.stop_yaw_decel_rad_s2),
+        ]
+    }
+}
+
+/// A command with anything non-finite taken as zero.
+fn finite([v, w]: [f64; 2]) -> [f64; 2] {
+    [
+        if v.is_finite() { v } else { 0.0 },
+        if w.is_finite() { w } else { 0.0 },
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn healthy() -> Inputs {
+        Inputs {
+            pose_age_ms: Some(10.0),
+            lidar_age_ms: Some(50.0),
+            costmap_age_ms: Some(80.0),
+            path_age_ms: Some(300.0),
+            ..Inputs::default()
+        }
+    }
+
+    const DT: f64 = 0.02;
+
+    #[test]
+    fn autonomy_starts_on_a_goal_only_when_healthy() {
+        let mut s = Supervisor::new(&SupervisorConfig::default());
+        let d = s.tick(&healthy(), [1.0, 0.1], [0.0; 2], DT);
+        assert_eq!((d.mode, d.command), (Mode::Standby, [0.0; 2]));
+        // A goal with no cost map yet is refused, with the reason.
+        let no_map = Inputs {
+            costmap_age_ms: None,
+            new_goal: true,
+            ..healthy()
+        };
+        let d = s.tick(&no_map, [1.0, 0.1], [0.0; 2], DT);
+        assert_eq!(
+            (d.mode, d.reason),
+            (Mode::Standby, Some(Reason::StaleCostmap))
+        );
+        let goal = Inputs {
+            new_goal: true,
+            ..healthy()
+        };
+        let d = s.tick(&goal, [1.0, 0.1], [0.0; 2], DT);
+        assert_eq!(
+            (d.mode, d.reason, d.command),
+            (Mode::Autonomous, None, [1.0, 0.1])
+        );
+        // NaN from the tracker never reaches the wheels.
+        let d = s.tick(&healthy(), [f64::NAN, 0.1], [0.0; 2], DT);
+        assert_eq!(d.command, [0.0, 0.1]);
+    }
+
+    #[test]
+    fn a_stale_watchdog_stops_within_the_limits_then_waits_for_a_resume() {
+        let config = SupervisorConfig::default();
+        let mut s = Supervisor::new(&config);
+        s.tick(
+            &Inputs {
+                new_goal: true,
+                ..healthy()
+            },
+            [1.0, 0.5],
+            [0.0; 2],
+            DT,
+        );
+        s.tick(&healthy(), [1.0, 0.5], [0.0; 2], DT);
+        for (stale, reason) in [
+            (
+                Inputs {
+                    pose_age_ms: Some(150.0),
+                    ..healthy()
+                },
+                Reason::StalePose,
+            ),
+            (
+                Inputs {
+                    lidar_age_ms: Some(301.0),
+                    ..healthy()
+                },
+                Reason::StaleLidar,
+            ),
+            (
+                Inputs {
+                    costmap_age_ms: Some(1500.0),
+                    ..healthy()
+                },
+                Reason::StaleCostmap,
+            ),
+            (
+                Inputs {
+                    path_age_ms: Some(f64::NAN),
+                    ..healthy()
+                },
+                Reason::StalePath,
+            ),
+        ] {
+            let mut s = s.clone();
+            let d = s.tick(&stale, [1.0, 0.5], [0.0; 2], DT);
+            assert_eq!((d.mode, d.reason), (Mode::SafeStop, Some(reason)));
+            // 1 m/s at 1 m/s² takes 1 s: 50 ticks, each 0.02 m/s less.
+            assert!((d.command[0] - 0.98).abs() < 1e-12 && (d.command[1] - 0.46).abs() < 1e-12);
+            let mut ticks = 1;
+            let mut last = d.command;
+            while last != [0.0; 2] {
+                let d = s.tick(&stale, [1.0, 0.5], [0.0; 2], DT);
+                assert!(last[0] - d.command[0] <= config.stop_decel_m_s2 * DT + 1e-12);
+                last = d.command;
+                ticks += 1;
+                assert!(ticks <= 51);
+            }
+            assert_eq!(ticks, 50);
+            // Healthy again: standby, not autonomy.
+            let d = s.tick(&healthy(), [1.0, 0.5], [0.0; 2], DT);
+            assert_eq!((d.mode, d.command), (Mode::Standby, [0.0; 2]));
+            let d = s.tick(&healthy(), [1.0, 0.5], [0.0; 2], DT);
+            assert_eq!(d.mode, Mode::Standby);
+            let d = s.tick(
+                &Inputs {
+                    resume: true,
+                    ..healthy()
+                },
+                [1.0, 0.5],
+                [0.0; 2],
+                DT,
+            );
+            assert_eq!(d.mode, Mode::Autonomous);
+        }
+    }
+
+    #[test]
+    fn the_chassis_and_the_bus_override_everything() {
+        let config = SupervisorConfig::default();
+        let mut s = Supervisor::new(&config);
+        s.tick(
+            &Inputs {
+                new_goal: true,
+                ..healthy()
+            },
+            [1.0, 0.0],
+            [0.0; 2],
+            DT,
+        );
+        let d = s.tick(
+            &Inputs {
+                e_stop: true,
+                ..healthy()
+            },
+            [1.0, 0.0],
+            [0.0; 2],
+            DT,
+        );
+        assert_eq!(
+            (d.mode, d.reason, d.command),
+            (Mode::Standby, Some(Reason::EStop), [0.0; 2])
+        );
+        // E-stop released: still standby until a goal or a resume.
+        let d = s.tick(&healthy(), [1.0, 0.0], [0.0; 2], DT);
+        assert_eq!(d.mode, Mode::Standby);
+        let d = s.tick(
+            &Inputs {
+                rc_override: true,
+                resume: true,
+                ..healthy()
+            },
+            [1.0, 0.0],
+            [0.0; 2],
+            DT,
+        );
+        assert_eq!(
+            (d.mode, d.reason),
+            (Mode::Standby, Some(Reason::RcOverride))
+        );
+        // A failed CAN write: fault, zero, until writes succeed long enough.
+        s.tick(
+            &Inputs {
+                resume: true,
+                ..healthy()
+            },
+            [1.0, 0.0],
+            [0.0; 2],
+            DT,
+        );
+        let d = s.tick(
+            &Inputs {
+                can_write_failed: true,
+                ..healthy()
+            },
+            [1.0, 0.0],
+            [0.0; 2],
+            DT,
+        );
+        assert_eq!(
+            (d.mode, d.reason, d.command),
+            (Mode::Fault, Some(Reason::CanWrite), [0.0; 2])
+        );
+        for _ in 1..config.fault_clear_ticks {
+            let d = s.tick(
+                &Inputs {
+                    resume: true,
+                    ..healthy()
+                },
+                [1.0, 0.0],
+                [0.0; 2],
+                DT,
+            );
+            assert_eq!(d.mode, Mode::Fault);
+        }
+        let d = s.tick(&healthy(), [1.0, 0.0], [0.0; 2], DT);
+        assert_eq!(d.mode, Mode::Standby);
+    }
+
+    #[test]
+    fn teleop_passes_the_operator_and_losing_it_stops() {
+        let mut s = Supervisor::new(&SupervisorConfig::default());
+        let d = s.tick(
+            &Inputs {
+                teleop: true,
+                ..healthy()
+            },
+            [1.0, 0.0],
+            [0.4, -0.2],
+            DT,
+        );
+        assert_eq!((d.mode, d.command), (Mode::Teleop, [0.4, -0.2]));
+        let d = s.tick(&healthy(), [1.0, 0.0], [0.4, -0.2], DT);
+        assert_eq!(d.mode, Mode::SafeStop);
+        assert!(d.command[0] < 0.4 && d.command[0] > 0.3);
+    }
+}
