@@ -2,5 +2,6 @@
 //! iceoryx2 services they travel on.
 
 pub mod bus;
+pub mod clock;
 pub mod messages;
 pub mod supervisor;
