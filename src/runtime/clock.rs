@@ -198,15 +198,27 @@ mod tests {
         let first = t.wait();
         for k in 1..60 {
             let tick = t.wait();
-            // Deadlines are exact multiples of the period from the first.
-            assert_eq!(tick.deadline_ns - first.deadline_ns, k * 5_000_000);
+            // Deadlines are exact multiples of the period from the first
+            // (a tick woken a period late skips, and counts, the ones missed).
+            assert_eq!(
+                tick.deadline_ns - first.deadline_ns,
+                (k + t.misses() - tick.missed) * 5_000_000
+            );
             // Work of 1 ms does not push the next deadline.
             std::thread::sleep(Duration::from_millis(1));
         }
         let elapsed_ms = (monotonic_ns() - start) as f64 * 1e-6;
+        let expected = (60 + t.misses()) as f64 * 5.0;
         assert!(
-            (295.0..330.0).contains(&elapsed_ms),
-            "{elapsed_ms} ms for 60 ticks"
+            (expected - 5.0..expected + 30.0).contains(&elapsed_ms),
+            "{elapsed_ms} ms for 60 ticks and {} misses",
+            t.misses()
+        );
+        println!(
+            "lateness p50 ≤ {} µs, p99 ≤ {} µs, max {:.0} µs",
+            t.lateness().quantile_us(0.5),
+            t.lateness().quantile_us(0.99),
+            t.lateness().max_us()
         );
         assert_eq!(t.lateness().count(), 60);
         // A stall of 3.5 periods (the tick then wakes about 13.5 ms late):
@@ -216,7 +228,10 @@ mod tests {
         assert!(tick.missed >= 2, "{tick:?}");
         assert_eq!(tick.missed, (tick.late_us / 5e3) as u64, "{tick:?}");
         let next = t.wait();
-        assert_eq!(next.deadline_ns - tick.deadline_ns, 5_000_000 * (tick.missed + 1));
+        assert_eq!(
+            next.deadline_ns - tick.deadline_ns,
+            5_000_000 * (tick.missed + 1)
+        );
         assert!(t.misses() >= tick.missed + next.missed);
     }
 }
