@@ -327,6 +327,94 @@ impl Run {
     }
 }
 
+/// What one control period of the tracker decided.
+#[derive(Debug, Clone, Copy)]
+pub struct TrackerStep {
+    pub mpc: MpcOutput,
+    /// Distance from the path (m) and the heading error against it (rad).
+    pub cross_track_m: f64,
+    pub heading_error_rad: f64,
+}
+
+/// The path tracker, one control period at a time: the reference time
+/// waits for a robot that lags, the MPC's reference is the next horizon of
+/// it, and the MPC solves from the robot's pose. Allocates at creation
+/// only; `track` (simulation) and the firmware's control loop both run it.
+pub struct Tracker {
+    reference: Reference,
+    mpc: Mpc,
+    refs: Vec<RefPoint>,
+    t_ref: f64,
+    u_prev: [f64; 2],
+    /// Path poses looked at behind and ahead of the reference's place.
+    window: usize,
+    dt: f64,
+    config: crate::config::TrackerConfig,
+}
+
+impl Tracker {
+    pub fn new(reference: Reference, config: &Config) -> Self {
+        let mpc = Mpc::new(&config.mpc);
+        let refs = vec![RefPoint::default(); mpc.horizon() + 1];
+        // Look 2 m back and 0.5 m ahead along the path for the robot's place.
+        let window = (2.0 / reference.spacing_m.max(1e-3)).ceil().min(1e6) as usize;
+        Self {
+            reference,
+            mpc,
+            refs,
+            t_ref: 0.0,
+            u_prev: [0.0; 2],
+            window,
+            dt: config.mpc.period_s,
+            config: config.tracker.clone(),
+        }
+    }
+
+    pub fn reference(&self) -> &Reference {
+        &self.reference
+    }
+
+    /// The command for the robot at `pose` this period.
+    pub fn step(&mut self, pose: Pose) -> TrackerStep {
+        let r = &self.reference;
+        let around = r.index_at(self.t_ref);
+        let (cross, index, path_yaw) =
+            r.nearest(pose.x, pose.y, around, self.window, self.window / 4);
+        // The reference waits for a robot that lags, in time and in space
+        // (a reference at rest, turning on the spot, is not run away from).
+        let here = r.at(self.t_ref);
+        if (here.x - pose.x).hypot(here.y - pose.y) > self.config.goal_tolerance_m {
+            self.t_ref = self.t_ref.min(r.time[index] + self.config.max_lag_s);
+        }
+        for (k, p) in self.refs.iter_mut().enumerate() {
+            *p = r.at(self.t_ref + k as f64 * self.dt);
+        }
+        let mpc = self.mpc.solve(pose, self.u_prev, &self.refs);
+        TrackerStep {
+            mpc,
+            cross_track_m: cross,
+            heading_error_rad: wrap_angle(pose.yaw - path_yaw),
+        }
+    }
+
+    /// At the goal: the reference has ended and the robot is there, facing
+    /// its way, (nearly) stopped at speed `v`.
+    pub fn reached(&self, pose: Pose, v: f64) -> bool {
+        let goal = self.reference.goal();
+        let c = &self.config;
+        self.t_ref >= self.reference.duration_s()
+            && (pose.x - goal.x).hypot(pose.y - goal.y) <= c.goal_tolerance_m
+            && wrap_angle(pose.yaw - goal.yaw).abs() <= c.goal_heading_tolerance_rad
+            && v.abs() < c.goal_speed_m_s
+    }
+
+    /// The period is over: `command` was written.
+    pub fn advance(&mut self, command: [f64; 2]) {
+        self.u_prev = command;
+        self.t_ref += self.dt;
+    }
+}
+
 /// Drive `path` on `dem` with the MPC: the robot starts at rest on the first
 /// pose and the run ends at the goal (within `tracker.goal_tolerance_m`,
 /// stopped), at a failure of the simulated robot, or at the timeout.
@@ -353,33 +441,16 @@ pub fn track(
     }
     let start = Pose::new(path[0].x, path[0].y, path[0].yaw);
     let mut robot = SimRobot::new(dem, config, start, seed).map_err(TrackError::Start)?;
-    let mut mpc = Mpc::new(&config.mpc);
     let dt = config.mpc.period_s;
-    let tc = &config.tracker;
-    let limit_s = reference.duration_s() + tc.timeout_margin_s;
-    let mut refs = vec![RefPoint::default(); mpc.horizon() + 1];
+    let limit_s = reference.duration_s() + config.tracker.timeout_margin_s;
     let mut samples = Vec::with_capacity(((limit_s / dt) as usize).min(1 << 20) + 2);
     let goal = reference.goal();
-    let (mut t_ref, mut u_prev) = (0.0, [0.0, 0.0]);
-    // Look 2 m back and 0.5 m ahead along the path for the robot's place.
-    let window = (2.0 / reference.spacing_m.max(1e-3)).ceil().min(1e6) as usize;
+    let mut tracker = Tracker::new(reference, config);
     let (mut failure, mut reached) = (None, false);
     loop {
         let s = *robot.state();
-        let around = reference.index_at(t_ref);
-        let (cross, index, path_yaw) =
-            reference.nearest(s.pose.x, s.pose.y, around, window, window / 4);
-        // The reference waits for a robot that lags, in time and in space
-        // (a reference at rest, turning on the spot, is not run away from).
-        let here = reference.at(t_ref);
-        if (here.x - s.pose.x).hypot(here.y - s.pose.y) > tc.goal_tolerance_m {
-            t_ref = t_ref.min(reference.time[index] + tc.max_lag_s);
-        }
-        for (k, r) in refs.iter_mut().enumerate() {
-            *r = reference.at(t_ref + k as f64 * dt);
-        }
         let t0 = clock.now();
-        let out = mpc.solve(s.pose, u_prev, &refs);
+        let step = tracker.step(s.pose);
         let solve_us = (clock.now().saturating_sub(t0)).as_secs_f64() * 1e6;
         let goal_distance = (s.pose.x - goal.x).hypot(s.pose.y - goal.y);
         samples.push(RunSample {
@@ -387,37 +458,31 @@ pub fn track(
             pose: s.pose,
             v: s.v,
             omega: s.omega,
-            command: out.command,
+            command: step.mpc.command,
             roll_rad: s.roll_rad,
             pitch_rad: s.pitch_rad,
-            cross_track_m: cross,
-            heading_error_rad: wrap_angle(s.pose.yaw - path_yaw),
+            cross_track_m: step.cross_track_m,
+            heading_error_rad: step.heading_error_rad,
             solve_us,
-            mpc: out,
+            mpc: step.mpc,
         });
-        let heading_off = wrap_angle(s.pose.yaw - goal.yaw).abs();
-        if t_ref >= reference.duration_s()
-            && goal_distance <= tc.goal_tolerance_m
-            && heading_off <= tc.goal_heading_tolerance_rad
-            && s.v.abs() < tc.goal_speed_m_s
-        {
+        if tracker.reached(s.pose, s.v) {
             reached = true;
             break;
         }
         if s.t > limit_s {
             failure = Some(RunFailure::Timeout {
                 limit_s,
-                reference_s: reference.duration_s(),
+                reference_s: tracker.reference().duration_s(),
                 distance_m: goal_distance,
             });
             break;
         }
-        if let Err(f) = robot.step(out.command, dt) {
+        if let Err(f) = robot.step(step.mpc.command, dt) {
             failure = Some(f.into());
             break;
         }
-        u_prev = out.command;
-        t_ref += dt;
+        tracker.advance(step.mpc.command);
     }
     let end = robot.state().pose;
     Ok(Run {
