@@ -103,16 +103,21 @@ pub enum CanErrorKind {
     Other,
 }
 
-/// A CAN error: its kind and what the implementation knows of it.
+/// A CAN error: its kind and what the implementation knows of it. The
+/// commonest, a receive timeout, carries a static text, so that polling an
+/// idle bus allocates nothing.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("CAN {kind:?}: {detail}")]
 pub struct CanError {
     pub kind: CanErrorKind,
-    pub detail: String,
+    pub detail: std::borrow::Cow<'static, str>,
 }
 
+/// The detail of a receive that timed out.
+pub const NO_FRAME_IN_TIME: &str = "no frame within the timeout";
+
 impl CanError {
-    pub fn new(kind: CanErrorKind, detail: impl Into<String>) -> Self {
+    pub fn new(kind: CanErrorKind, detail: impl Into<std::borrow::Cow<'static, str>>) -> Self {
         Self {
             kind,
             detail: detail.into(),
@@ -243,10 +248,7 @@ impl CanBus for MemoryBus {
             }
             let now = Instant::now();
             if now >= deadline {
-                return Err(CanError::new(
-                    CanErrorKind::Timeout,
-                    format!("no frame within {} ms", timeout.as_millis()),
-                ));
+                return Err(CanError::new(CanErrorKind::Timeout, NO_FRAME_IN_TIME));
             }
             hub = ready
                 .wait_timeout(hub, deadline - now)

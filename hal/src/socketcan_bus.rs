@@ -87,7 +87,12 @@ impl CanBus for SocketCanBus {
         let f = self
             .socket
             .read_frame_timeout(timeout)
-            .map_err(|e| CanError::new(io_kind(&e), format!("{}: reading: {e}", self.iface)))?;
+            .map_err(|e| match io_kind(&e) {
+                CanErrorKind::Timeout => {
+                    CanError::new(CanErrorKind::Timeout, crate::can::NO_FRAME_IN_TIME)
+                }
+                kind => CanError::new(kind, format!("{}: reading: {e}", self.iface)),
+            })?;
         match f {
             socketcan::CanFrame::Data(d) => {
                 let converted = if d.is_extended() {

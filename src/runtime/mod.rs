@@ -3,5 +3,6 @@
 
 pub mod bus;
 pub mod clock;
+pub mod control;
 pub mod messages;
 pub mod supervisor;

@@ -1,0 +1,120 @@
+//! One tick of the control loop (DESIGN.md §1): read the chassis's
+//! frames, let the supervisor decide from the watchdogs and the chassis's
+//! state, run the tracker, write one 0x111 motion command. The thread that
+//! runs it at a fixed rate belongs to the runtime; this is the work of a
+//! tick, allocating nothing after creation.
+
+use std::time::{Duration, Instant};
+
+use ridgeline_hal::agilex::{Chassis, ControlMode};
+use ridgeline_hal::can::{CanBus, CanError};
+
+use crate::config::Config;
+use crate::control::tracker::Tracker;
+use crate::plan::Pose;
+use crate::runtime::clock::Histogram;
+use crate::runtime::supervisor::{Decision, Inputs, Mode, Supervisor};
+
+/// The control loop's state between ticks.
+pub struct ControlLoop<B: CanBus> {
+    supervisor: Supervisor,
+    tracker: Option<Tracker>,
+    chassis: Chassis<B>,
+    /// The last write's failure, for the supervisor's next tick.
+    last_write: Option<CanError>,
+    period_s: f64,
+    ticks: u64,
+    tick_us: Histogram,
+}
+
+impl<B: CanBus> ControlLoop<B> {
+    /// The loop over `chassis`, which is asked into CAN command mode.
+    pub fn new(config: &Config, mut chassis: Chassis<B>) -> Result<Self, CanError> {
+        chassis.enable_can_mode()?;
+        Ok(Self {
+            supervisor: Supervisor::new(&config.supervisor),
+            tracker: None,
+            chassis,
+            last_write: None,
+            period_s: config.mpc.period_s,
+            ticks: 0,
+            tick_us: Histogram::default(),
+        })
+    }
+
+    /// Follow a new path (its tracker built off the loop: it allocates).
+    pub fn set_tracker(&mut self, tracker: Tracker) {
+        self.tracker = Some(tracker);
+    }
+
+    pub fn chassis(&self) -> &Chassis<B> {
+        &self.chassis
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.supervisor.mode()
+    }
+
+    /// The tracker's goal is reached by the robot at `pose`, speed `v`.
+    pub fn reached(&self, pose: Pose, v: f64) -> bool {
+        self.tracker.as_ref().is_some_and(|t| t.reached(pose, v))
+    }
+
+    /// The last CAN write's failure, if it failed.
+    pub fn last_write_error(&self) -> Option<&CanError> {
+        self.last_write.as_ref()
+    }
+
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    /// Duration of the ticks so far (µs).
+    pub fn tick_durations(&self) -> &Histogram {
+        &self.tick_us
+    }
+
+    /// One tick at `now_s` (the chassis driver's clock) for the robot at
+    /// `pose`: `inputs` carries the watchdogs' ages and the operator's
+    /// requests; the chassis's E-stop, RC override and the last write's
+    /// failure are filled in here. `operator` is the teleop command.
+    pub fn tick(
+        &mut self,
+        now_s: f64,
+        inputs: &Inputs,
+        pose: Pose,
+        operator: [f64; 2],
+    ) -> Decision {
+        let started = Instant::now();
+        // Take whatever the chassis sent since the last tick; a read error
+        // shows in the state's age (the supervisor's business is writes).
+        let _ = self.chassis.poll(Duration::ZERO, now_s);
+        let state = self.chassis.state();
+        let mut inputs = *inputs;
+        inputs.e_stop = state.e_stop();
+        inputs.rc_override = state.system.is_some_and(|s| s.mode == ControlMode::Rc);
+        inputs.can_write_failed = self.last_write.is_some();
+        // The tracker runs when autonomy runs or may start this tick; its
+        // reference time only moves on the ticks it ran.
+        let may_drive =
+            self.supervisor.mode() == Mode::Autonomous || inputs.new_goal || inputs.resume;
+        let tracked = match &mut self.tracker {
+            Some(t) if may_drive => Some(t.step(pose).mpc.command),
+            _ => None,
+        };
+        let decision = self.supervisor.tick(
+            &inputs,
+            tracked.unwrap_or([0.0; 2]),
+            operator,
+            self.period_s,
+        );
+        let [v, w] = decision.command;
+        self.last_write = self.chassis.command(v, w).err();
+        if let (Some(t), Some(_)) = (&mut self.tracker, tracked) {
+            t.advance(decision.command);
+        }
+        self.ticks += 1;
+        self.tick_us.record(started.elapsed().as_secs_f64() * 1e6);
+        decision
+    }
+}
