@@ -29,10 +29,16 @@ fn healthy() -> Inputs {
     }
 }
 
-#[test]
-fn the_loop_drives_the_twin_to_the_goal_allocating_nothing() {
-    let config = Config::default();
-    let dem = Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.0);
+/// A straight 8 m path from (3, 10) on flat ground, the simulated robot at
+/// its start behind the chassis twin, and the loop on the other end of the
+/// in-memory bus, following the path.
+fn setup<'a>(
+    config: &Config,
+    dem: &'a Grid<f64>,
+) -> (
+    ChassisTwin<MemoryBus, RobotDrive<'a>>,
+    ControlLoop<MemoryBus>,
+) {
     let start = Pose::new(3.0, 10.0, 0.0);
     let path: Vec<PathPose> = (0..=80)
         .map(|k| PathPose {
@@ -42,16 +48,28 @@ fn the_loop_drives_the_twin_to_the_goal_allocating_nothing() {
             dir: 1,
         })
         .collect();
-    let robot = SimRobot::new(&dem, &config, start, 5).unwrap();
+    let robot = SimRobot::new(dem, config, start, 5).unwrap();
     let bus = MemoryBus::new();
     let params = TwinParams {
         track_m: config.sim_robot.track_m,
         ..TwinParams::default()
     };
-    let mut twin = ChassisTwin::with_drive(bus.endpoint(), RobotDrive::new(robot), params);
-    let mut control = ControlLoop::new(&config, Chassis::new(bus, [1.5, 2.0])).unwrap();
-    let reference = Reference::new(&path, |_, _| 0.0, &config).unwrap();
-    control.set_tracker(Tracker::new(reference, &config));
+    let twin = ChassisTwin::with_drive(bus.endpoint(), RobotDrive::new(robot), params);
+    let mut control = ControlLoop::new(config, Chassis::new(bus, [1.5, 2.0])).unwrap();
+    let reference = Reference::new(&path, |_, _| 0.0, config).unwrap();
+    control.set_tracker(Tracker::new(reference, config));
+    (twin, control)
+}
+
+fn flat() -> Grid<f64> {
+    Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.0)
+}
+
+#[test]
+fn the_loop_drives_the_twin_to_the_goal_allocating_nothing() {
+    let config = Config::default();
+    let dem = flat();
+    let (mut twin, mut control) = setup(&config, &dem);
     let dt = config.mpc.period_s;
     let mut t = 0.0;
     let mut reached_at = None;
@@ -101,28 +119,8 @@ fn the_loop_drives_the_twin_to_the_goal_allocating_nothing() {
 #[test]
 fn an_e_stop_on_the_bus_puts_the_loop_in_standby() {
     let config = Config::default();
-    let dem = Grid::filled(GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap(), 0.0);
-    let start = Pose::new(3.0, 10.0, 0.0);
-    let path: Vec<PathPose> = (0..=80)
-        .map(|k| PathPose {
-            x: 3.0 + 0.1 * k as f64,
-            y: 10.0,
-            yaw: 0.0,
-            dir: 1,
-        })
-        .collect();
-    let robot = SimRobot::new(&dem, &config, start, 5).unwrap();
-    let bus = MemoryBus::new();
-    let mut twin = ChassisTwin::with_drive(
-        bus.endpoint(),
-        RobotDrive::new(robot),
-        TwinParams::default(),
-    );
-    let mut control = ControlLoop::new(&config, Chassis::new(bus, [1.5, 2.0])).unwrap();
-    control.set_tracker(Tracker::new(
-        Reference::new(&path, |_, _| 0.0, &config).unwrap(),
-        &config,
-    ));
+    let dem = flat();
+    let (mut twin, mut control) = setup(&config, &dem);
     let dt = config.mpc.period_s;
     let mut t = 0.0;
     let mut run = |ticks: usize,

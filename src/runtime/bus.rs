@@ -114,20 +114,29 @@ fn service_name(topic: &str) -> Result<ServiceName> {
         .map_err(|e| anyhow!("{name:?} is not a service name: {e:?}"))
 }
 
-/// A publisher of `T` on `topic`: latest wins (a slow reader never blocks
-/// the writer), two samples buffered per subscriber, no history.
-pub fn publisher<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
+type PubSub<S, T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
+
+/// The publish-subscribe service of `T` on `topic`: latest wins (a slow
+/// reader never blocks the writer), two samples buffered per subscriber,
+/// no history.
+fn service<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
     node: &Node<S>,
     topic: &str,
-) -> Result<Publisher<S, T, ()>> {
-    let service = node
-        .service_builder(&service_name(topic)?)
+) -> Result<PubSub<S, T>> {
+    node.service_builder(&service_name(topic)?)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(2)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(|e| anyhow!("cannot open or create the service ridgeline/{topic}: {e:?}"))?;
-    service
+        .map_err(|e| anyhow!("cannot open or create the service ridgeline/{topic}: {e:?}"))
+}
+
+/// A publisher of `T` on `topic`.
+pub fn publisher<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
+    node: &Node<S>,
+    topic: &str,
+) -> Result<Publisher<S, T, ()>> {
+    service::<S, T>(node, topic)?
         .publisher_builder()
         .max_loaned_samples(1)
         .create()
@@ -139,14 +148,7 @@ pub fn subscriber<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
     node: &Node<S>,
     topic: &str,
 ) -> Result<Subscriber<S, T, ()>> {
-    let service = node
-        .service_builder(&service_name(topic)?)
-        .publish_subscribe::<T>()
-        .subscriber_max_buffer_size(2)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| anyhow!("cannot open or create the service ridgeline/{topic}: {e:?}"))?;
-    service
+    service::<S, T>(node, topic)?
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow!("cannot subscribe to ridgeline/{topic}: {e:?}"))
