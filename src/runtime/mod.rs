@@ -5,4 +5,5 @@ pub mod bus;
 pub mod clock;
 pub mod control;
 pub mod messages;
+pub mod service;
 pub mod supervisor;
