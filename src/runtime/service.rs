@@ -1,9 +1,34 @@
-//! The firmware as a systemd service: READY=1 once started, STATUS= with
-//! the mode, and WATCHDOG=1 only while the control loop is ticking (a
-//! loop that stalled lets systemd's watchdog restart the service). Outside
-//! systemd (no NOTIFY_SOCKET) every call is a no-op.
+//! The firmware as a systemd service: logs to the journal, READY=1 once
+//! started, STATUS= with the mode, and WATCHDOG=1 only while the control
+//! loop is ticking (a loop that stalled lets systemd's watchdog restart the
+//! service). Outside systemd (no NOTIFY_SOCKET) the notifications are
+//! no-ops and logs go to stderr.
 
 use std::time::Duration;
+
+/// Log to the journal when the process's stderr is connected to it
+/// (started by systemd), to stderr otherwise, at `RUST_LOG` or info.
+/// Returns which.
+pub fn init_logging() -> &'static str {
+    if systemd_journal_logger::connected_to_journal() {
+        let installed = systemd_journal_logger::JournalLog::new().and_then(|j| {
+            j.with_extra_fields(vec![("VERSION", env!("CARGO_PKG_VERSION"))])
+                .install()
+                .map_err(std::io::Error::other)
+        });
+        if installed.is_ok() {
+            log::set_max_level(
+                std::env::var("RUST_LOG")
+                    .ok()
+                    .and_then(|l| l.parse().ok())
+                    .unwrap_or(log::LevelFilter::Info),
+            );
+            return "journal";
+        }
+    }
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    "stderr"
+}
 
 use crate::runtime::supervisor::Mode;
 
