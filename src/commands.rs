@@ -198,18 +198,7 @@ pub fn cost_inputs(
     config: &Config,
 ) -> Result<CostInputs> {
     let dem = load_dem(dem_path, overrides)?;
-    let reward = reward_path.map(Reward::load).transpose()?;
-    if let Some(r) = &reward {
-        let differences = feature_setting_differences(r, config);
-        if !differences.is_empty() {
-            bail!(
-                "{}: the reward was learned with other feature settings than the configuration's: {}; \
-                 set these in the configuration (the states would mean something else otherwise) or retrain",
-                reward_path.map_or_else(String::new, |p| p.display().to_string()),
-                differences.join(", ")
-            );
-        }
-    }
+    let reward = reward_path.map(|p| load_reward(p, config)).transpose()?;
     let (params, bins) = (config.feature_params(), config.feature_bins());
     let t0 = Instant::now();
     let features = compute_features(&dem, &params);
@@ -241,6 +230,22 @@ pub fn cost_inputs(
         learned: reward.is_some(),
         features_ms,
     })
+}
+
+/// A learned reward, checked against the configuration's feature settings
+/// (its states would mean something else under others).
+pub fn load_reward(path: &Path, config: &Config) -> Result<Reward> {
+    let reward = Reward::load(path)?;
+    let differences = feature_setting_differences(&reward, config);
+    if !differences.is_empty() {
+        bail!(
+            "{}: the reward was learned with other feature settings than the configuration's: {}; \
+             set these in the configuration (the states would mean something else otherwise) or retrain",
+            path.display(),
+            differences.join(", ")
+        );
+    }
+    Ok(reward)
 }
 
 /// `ridgeline costmap`: features, feature states and cost map of a DEM into `out_dir`.

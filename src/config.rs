@@ -533,6 +533,65 @@ config_section! {
     }
 }
 
+config_section! {
+    /// The planner thread of the firmware: when to plan again, and goals beyond
+    /// the rolling map.
+    pub struct ReplanConfig in "replan" {
+        /// Plan again when the robot is farther than this from its path (m).
+        pub stray_m: f64 = 0.5, valid if |v| v.is_finite() && *v > 0.0, "finite, > 0";
+        /// Plan again when the rest of the path costs this many times what it cost
+        /// when planned, on a newer cost map (or crosses a lethal cell).
+        pub costlier_ratio: f64 = 1.3, valid if |v| v.is_finite() && *v > 1.0, "finite, > 1";
+        /// Hysteresis: a new route replaces the current one only if it costs at most
+        /// this fraction of the current route's rest, both on the same map (a lethal
+        /// current route is always replaced).
+        pub adopt_fraction: f64 = 0.85, valid if |v| *v > 0.0 && *v <= 1.0, "0 < f ≤ 1";
+        /// At least this long between two plans for the same goal (s).
+        pub min_interval_s: f64 = 1.0, valid if |v| v.is_finite() && *v >= 0.0, "finite, ≥ 0";
+        /// A goal beyond the rolling map is approached through an intermediate goal
+        /// this far inside the map's edge, on the line toward the goal (m).
+        pub edge_margin_m: f64 = 1.5, valid if |v| v.is_finite() && *v >= 0.0, "finite, ≥ 0";
+        /// …planned again toward the goal when the robot is this close to the
+        /// intermediate goal (m).
+        pub intermediate_replan_m: f64 = 3.0, valid if |v| v.is_finite() && *v > 0.0, "finite, > 0";
+    }
+}
+
+config_section! {
+    /// The firmware process on the robot (`ridgeline run --config`): its devices,
+    /// its bus, and the control thread's real-time settings.
+    pub struct RuntimeConfig in "runtime" {
+        /// The Ouster's sensor metadata (JSON from its HTTP API, `/api/v1/sensor/metadata`).
+        pub lidar_metadata: String = "/etc/ridgeline/lidar-metadata.json".into(), valid if |s| !s.is_empty(), "a path";
+        /// Address the LiDAR's UDP packets arrive on (the sensor's udp_dest and udp_port_lidar).
+        pub lidar_udp: String = "0.0.0.0:7502".into(), valid if |s| s.parse::<std::net::SocketAddr>().is_ok(), "an address:port";
+        /// Receive buffer asked of the kernel for the LiDAR socket (bytes).
+        pub lidar_socket_buffer_bytes: usize = 8 << 20, valid if |n| (1 << 16..=1 << 30).contains(n), "64 KiB to 1 GiB";
+        /// The INS's serial port and baud rate.
+        pub ins_port: String = "/dev/ttyUSB0".into(), valid if |s| !s.is_empty(), "a path";
+        pub ins_baud: u32 = 115_200, valid if |n| (9600..=4_000_000).contains(n), "9600 to 4000000";
+        /// The ENU frame's datum: latitude, longitude (deg), ellipsoidal height (m);
+        /// empty: the INS's first valid fix.
+        pub ins_datum: Vec<f64> = Vec::new(), valid if |v| v.is_empty() || (v.len() == 3 && v.iter().all(|x| x.is_finite()) && v[0].abs() <= 90.0 && v[1].abs() <= 180.0), "empty or [lat°, lon°, h m]";
+        /// The chassis's CAN interface (500 kbit/s, set up by systemd-networkd).
+        pub can_interface: String = "can0".into(), valid if |s| !s.is_empty() && s.len() < 16, "an interface name";
+        /// The learned reward (from `ridgeline train`); empty: the geometric cost.
+        pub reward: String = String::new(), valid if |_| true, "a path or empty";
+        /// Prefix of the bus's shared-memory objects, and where iceoryx2 keeps its
+        /// records (empty: its default; the unit sets its RuntimeDirectory).
+        pub bus_prefix: String = "ridgeline_".into(), valid if |s| !s.is_empty() && s.len() <= 32 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_'), "1 to 32 of [A-Za-z0-9_]";
+        pub bus_root: String = String::new(), valid if |_| true, "a directory or empty";
+        /// SCHED_FIFO priority of the control thread, 1 to 99; 0: the normal scheduler.
+        pub rt_priority: u32 = 0, valid if |n| *n <= 99, "0 to 99";
+        /// Lock the process's memory (mlockall) so that no page fault stalls the loop.
+        pub lock_memory: bool = false, valid if |_| true, "true or false";
+        /// Pin the control thread to this CPU; -1: not pinned.
+        pub control_cpu: i32 = -1, valid if |n| *n >= -1 && *n < 1024, "-1 to 1023";
+        /// Give up on a run whose goal is not reached in this long (s; `run --sim`).
+        pub sim_timeout_s: f64 = 180.0, valid if |v| v.is_finite() && *v > 0.0, "finite, > 0";
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -553,6 +612,8 @@ pub struct Config {
     pub eval: EvalConfig,
     pub mapping: MappingConfig,
     pub supervisor: SupervisorConfig,
+    pub replan: ReplanConfig,
+    pub runtime: RuntimeConfig,
 }
 
 impl Config {
@@ -598,6 +659,8 @@ impl Config {
         self.eval.validate(path)?;
         self.mapping.validate(path)?;
         self.supervisor.validate(path)?;
+        self.replan.validate(path)?;
+        self.runtime.validate(path)?;
         let m = &self.mapping;
         let side = m.cells as f64 * m.resolution_m;
         let out_of_range = |key: &str, value: String, expected: String| ConfigError::OutOfRange {
@@ -657,6 +720,8 @@ impl Config {
         d.eval.write_documented(&mut out);
         d.mapping.write_documented(&mut out);
         d.supervisor.write_documented(&mut out);
+        d.replan.write_documented(&mut out);
+        d.runtime.write_documented(&mut out);
         out
     }
 

@@ -142,6 +142,24 @@ enum Command {
     /// Field tools: decode what a device sends, one JSON line per message.
     #[command(subcommand)]
     Inspect(Inspect),
+    /// The firmware. On the robot: `ridgeline run --config FILE` (its devices
+    /// per the [runtime] section). `--sim`: the same process on the simulated
+    /// hardware of a scenario, to its goal; exits 0 when the goal is reached.
+    Run(RunArgs),
+    /// Send the running firmware a goal (world frame); autonomy starts on it.
+    Goal {
+        /// X,Y,YAW: metres, metres, radians.
+        #[arg(value_parser = parse_goal, allow_hyphen_values = true)]
+        goal: [f64; 3],
+    },
+    /// The running firmware's state: mode, rates, sensor ages, loop figures, faults.
+    Status {
+        /// One JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Stop the robot: a safe stop, then standby (a new goal or resume restarts it).
+    Stop,
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -152,6 +170,61 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         check: Option<PathBuf>,
     },
+}
+
+/// `ridgeline run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The simulated hardware instead of the robot's devices.
+    #[arg(long)]
+    sim: bool,
+    /// Scenario of the simulation.
+    #[arg(long, value_enum, default_value = "A", requires = "sim")]
+    scenario: ScenarioName,
+    /// Seed of the scenario, the robot's noise and the sensors' noise.
+    #[arg(long, default_value_t = 1, requires = "sim")]
+    seed: u64,
+    /// Learned reward; default: one trained on scenario A's simulated demonstrations.
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    reward: Option<PathBuf>,
+    /// Plan on the geometric cost (γ + ω) instead of a learned one.
+    #[arg(long, conflicts_with = "reward", requires = "sim")]
+    geometric: bool,
+    /// X,Y,YAW of the goal (m, m, rad); default: the scenario's goal region.
+    #[arg(long, value_parser = parse_goal, allow_hyphen_values = true, requires = "sim")]
+    goal: Option<[f64; 3]>,
+    /// Step every stage in a fixed order on a simulated clock: runs repeat exactly.
+    #[arg(long, requires = "sim")]
+    lockstep: bool,
+    /// Put the chassis twin and the firmware on this CAN interface (vcan0, say).
+    #[arg(long, value_name = "IFACE", requires = "sim")]
+    can: Option<String>,
+    /// Write the run's summary (JSON).
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    summary: Option<PathBuf>,
+    /// Draw the final cost map, the routes and the driven trajectory.
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    png: Option<PathBuf>,
+    /// Log every wheel command (CSV: tick, t, v, ω, mode).
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    commands: Option<PathBuf>,
+    /// Give up after this many seconds (default: [runtime] sim_timeout_s).
+    #[arg(long, requires = "sim")]
+    timeout: Option<f64>,
+}
+
+fn parse_goal(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let values: Vec<f64> = parts
+        .iter()
+        .filter_map(|s| s.parse::<f64>().ok().filter(|v| v.is_finite()))
+        .collect();
+    match values.as_slice() {
+        [x, y, yaw] if parts.len() == 3 => Ok([*x, *y, *yaw]),
+        _ => Err(format!(
+            "{text:?} is not X,Y,YAW: three finite numbers (m, m, rad), e.g. 15,12,0.8"
+        )),
+    }
 }
 
 fn parse_origin(text: &str) -> Result<[f64; 2], String> {
@@ -505,6 +578,10 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Inspect(what) => inspect(what)?,
+        Command::Run(args) => run_command(args, cli.config.as_deref(), &config)?,
+        Command::Goal { goal } => ridgeline::runtime::ops::goal(&config, goal)?,
+        Command::Status { json } => ridgeline::runtime::ops::status(&config, json)?,
+        Command::Stop => ridgeline::runtime::ops::stop(&config)?,
         Command::Config {
             print_default,
             check,
@@ -522,6 +599,95 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         },
+    }
+    Ok(())
+}
+
+fn run_command(
+    args: RunArgs,
+    config_path: Option<&std::path::Path>,
+    config: &Config,
+) -> Result<()> {
+    use ridgeline::runtime::run;
+    if !args.sim {
+        if config_path.is_none() {
+            anyhow::bail!(
+                "`ridgeline run` drives the robot with the devices of a configuration: \
+                 give --config FILE (see systemd/ridgeline.toml), or --sim for the simulation"
+            );
+        }
+        return run::run_robot(config);
+    }
+    let theta = if args.geometric {
+        None
+    } else if let Some(path) = &args.reward {
+        Some(commands::load_reward(path, config)?.theta)
+    } else {
+        eprintln!(
+            "training a reward on scenario A's {} simulated demonstrations (--reward FILE to use your own)…",
+            config.eval.demos
+        );
+        Some(run::default_reward(config, args.seed)?)
+    };
+    let options = run::SimOptions {
+        scenario: args.scenario,
+        seed: args.seed,
+        theta,
+        goal: args.goal,
+        lockstep: args.lockstep,
+        can: args.can,
+        domain: run::domain(&config.runtime),
+        progress: true,
+        fault: None,
+        timeout_s: args.timeout.unwrap_or(config.runtime.sim_timeout_s),
+    };
+    eprintln!(
+        "scenario {:?}: {} firmware on the simulated Ouster (UDP), SBG (serial) and chassis (CAN){}",
+        args.scenario,
+        if args.lockstep {
+            "lock-step"
+        } else {
+            "real-time"
+        },
+        options
+            .can
+            .as_ref()
+            .map_or(String::new(), |i| format!(" on {i}"))
+    );
+    let outcome = run::run_sim(&options, config)?;
+    let files = run::write_outputs(
+        &outcome,
+        config,
+        args.summary.as_deref(),
+        args.png.as_deref(),
+        args.commands.as_deref(),
+    )?;
+    let s = &outcome.summary;
+    println!(
+        "{}: {} in {:.1} s, {:.1} m driven (CSR {}), {} plans; control tick p99 {:.0} µs, wake-up late p99 {:.0} µs, {} deadline misses; cost map {:.1} ms p99 after its frame",
+        if s.reached {
+            "reached the goal"
+        } else {
+            "did not reach the goal"
+        },
+        s.end,
+        s.time_s,
+        s.tl_m,
+        s.csr.map_or_else(|| "-".to_string(), |c| format!("{c:.3}")),
+        s.plans,
+        s.tick_us.p99,
+        s.wake_late_us.p99,
+        s.deadline_misses,
+        s.costmap_latency_ms.p99,
+    );
+    for f in files {
+        println!("  wrote {}", f.display());
+    }
+    if let Some([x, y]) = s.entered_lethal {
+        anyhow::bail!("the robot entered ground-truth lethal ground at ({x:.2}, {y:.2}) m");
+    }
+    if !s.reached {
+        anyhow::bail!("the goal was not reached: {}", s.end);
     }
     Ok(())
 }

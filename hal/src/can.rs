@@ -186,6 +186,27 @@ impl MemoryBus {
     /// Make the next sends (of any endpoint) fail with these kinds, one
     /// each: how tests meet ENOBUFS and bus-off.
     pub fn inject_send_faults(&self, kinds: &[CanErrorKind]) {
+        self.fault_injector().inject_send_faults(kinds);
+    }
+
+    /// A handle on this bus that only injects faults: it is no endpoint,
+    /// so no frames queue up for it.
+    pub fn fault_injector(&self) -> FaultInjector {
+        FaultInjector {
+            hub: Arc::clone(&self.hub),
+        }
+    }
+}
+
+/// Injects send faults into a [`MemoryBus`].
+#[derive(Debug, Clone)]
+pub struct FaultInjector {
+    hub: Arc<(Mutex<Hub>, Condvar)>,
+}
+
+impl FaultInjector {
+    /// See [`MemoryBus::inject_send_faults`].
+    pub fn inject_send_faults(&self, kinds: &[CanErrorKind]) {
         let mut hub = self.hub.0.lock().unwrap_or_else(|p| p.into_inner());
         hub.faults.extend(kinds.iter().copied());
     }

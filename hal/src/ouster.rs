@@ -518,6 +518,14 @@ impl FrameAssembler {
         &self.meta
     }
 
+    /// Every packet of the frame in progress has come: the caller may
+    /// [`finish`](Self::finish) it now rather than wait for the next
+    /// frame's first packet (a frame period of latency saved).
+    pub fn frame_complete(&self) -> bool {
+        let m = &self.meta;
+        self.started && self.current.packets >= m.columns_per_frame / m.columns_per_packet
+    }
+
     /// Take one packet. Returns the previous frame when this packet starts
     /// a new one (a packet of a newer frame id).
     pub fn push(&mut self, packet: &[u8]) -> Result<Option<&Frame>, PacketError> {

@@ -341,6 +341,8 @@ pub struct OusterTwin {
     ranges_mm: Vec<u32>,
     column_ts_ns: Vec<u64>,
     packet: Vec<u8>,
+    /// The range noise of the frame being cast.
+    noise: Gaussian,
 }
 
 impl OusterTwin {
@@ -358,9 +360,10 @@ impl OusterTwin {
             packet: Vec::with_capacity(meta.packet_size()),
             meta,
             lut,
-            config,
             ranges_mm: vec![0; rows * cols],
             column_ts_ns: vec![0; cols],
+            noise: Gaussian::new(config.seed),
+            config,
         }
     }
 
@@ -389,13 +392,33 @@ impl OusterTwin {
         frame_id: u16,
         pose_at: &mut dyn FnMut(u64) -> Transform,
     ) {
+        self.begin_frame(frame_id);
+        let cols = self.meta.columns_per_frame;
+        self.cast_columns(field, t0_ns, 0..cols, pose_at);
+    }
+
+    /// Start casting frame `frame_id` piece by piece
+    /// ([`cast_columns`](Self::cast_columns)), as a sensor measures it:
+    /// the same ranges as [`cast`](Self::cast) when every column is cast in
+    /// order.
+    pub fn begin_frame(&mut self, frame_id: u16) {
+        self.noise = Gaussian::new(self.config.seed ^ (u64::from(frame_id) << 32));
+        self.ranges_mm.fill(0);
+    }
+
+    /// Cast columns `columns` of the frame begun, which starts at `t0_ns`.
+    pub fn cast_columns(
+        &mut self,
+        field: &HeightField,
+        t0_ns: u64,
+        columns: std::ops::Range<usize>,
+        pose_at: &mut dyn FnMut(u64) -> Transform,
+    ) {
         let (rows, cols) = (self.meta.pixels_per_column, self.meta.columns_per_frame);
         let period = self.frame_period_ns();
         let c = self.config;
-        let mut noise = Gaussian::new(c.seed ^ (u64::from(frame_id) << 32));
-        self.ranges_mm.fill(0);
         let [first, last] = self.meta.column_window;
-        for v in 0..cols {
+        for v in columns.start..columns.end.min(cols) {
             let t = t0_ns + period * v as u64 / cols as u64;
             self.column_ts_ns[v] = t;
             if v < first || v > last {
@@ -408,7 +431,7 @@ impl OusterTwin {
                 let dir = pose.rotate(d.map(f64::from));
                 if let Some(hit) = field.cast(origin, dir, c.min_range_m, c.max_range_m) {
                     let r = if c.range_noise_m > 0.0 {
-                        hit + c.range_noise_m * noise.next()
+                        hit + c.range_noise_m * self.noise.next()
                     } else {
                         hit
                     };
@@ -418,6 +441,21 @@ impl OusterTwin {
                 }
             }
         }
+    }
+
+    /// Packet `index` of the frame cast (its columns cast already).
+    pub fn packet(&mut self, frame_id: u16, index: usize) -> &[u8] {
+        let (per, cols) = (self.meta.columns_per_packet, self.meta.columns_per_frame);
+        let (ranges, ts) = (&self.ranges_mm, &self.column_ts_ns);
+        encode_packet(
+            &self.meta,
+            frame_id,
+            (index * per).min(cols.saturating_sub(per)),
+            |v| ts[v],
+            |u, v| ranges[u * cols + v],
+            &mut self.packet,
+        );
+        &self.packet
     }
 
     /// The last cast frame as the sensor's packets, in order, each handed
@@ -456,43 +494,62 @@ impl OusterTwin {
         frames: u16,
         t0_ns: u64,
         sensor_at: &mut (dyn FnMut(u64) -> Transform + Send),
-        (socket, dest): (&UdpSocket, SocketAddr),
+        to: (&UdpSocket, SocketAddr),
         start: Instant,
     ) -> std::io::Result<StreamStats> {
+        let count = u64::from(frames);
+        self.stream_udp_while(field, t0_ns, sensor_at, to, start, &|k| k < count)
+    }
+
+    /// [`stream_udp`](Self::stream_udp) for as long as `go_on(k)` says
+    /// frame `k` is wanted (frame ids wrap at 16 bits, as the sensor's do).
+    pub fn stream_udp_while(
+        &mut self,
+        field: &HeightField,
+        t0_ns: u64,
+        sensor_at: &mut (dyn FnMut(u64) -> Transform + Send),
+        (socket, dest): (&UdpSocket, SocketAddr),
+        start: Instant,
+        go_on: &(dyn Fn(u64) -> bool + Sync),
+    ) -> std::io::Result<StreamStats> {
         let period_ns = self.frame_period_ns();
-        let period = Duration::from_nanos(period_ns);
-        let n = (self.meta.columns_per_frame / self.meta.columns_per_packet) as u32;
+        let n = (self.meta.columns_per_frame / self.meta.columns_per_packet) as u64;
         let mut stats = StreamStats::default();
         std::thread::scope(|scope| {
             let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Vec<u8>>>(1);
             let twin = &mut *self;
             scope.spawn(move || {
-                for k in 0..frames {
-                    twin.cast(field, t0_ns + u64::from(k) * period_ns, k, sensor_at);
+                let mut k = 0u64;
+                while go_on(k) {
+                    let id = k as u16;
+                    twin.cast(field, t0_ns + k * period_ns, id, sensor_at);
                     let mut packets = Vec::with_capacity(n as usize);
-                    let _ = twin.packets(k, |p| {
+                    let _ = twin.packets(id, |p| {
                         packets.push(p.to_vec());
                         Ok::<_, ()>(())
                     });
                     if tx.send(packets).is_err() {
                         return;
                     }
+                    k += 1;
                 }
             });
-            for k in 0..u32::from(frames) {
-                let Ok(packets) = rx.recv() else { break };
+            let mut k = 0u64;
+            while let Ok(packets) = rx.recv() {
                 for (p, bytes) in packets.iter().enumerate() {
-                    let due = start + period * k + period * p as u32 / n;
+                    let due = start
+                        + Duration::from_nanos(k * period_ns + period_ns * p as u64 / n.max(1));
                     let now = Instant::now();
                     if due > now {
                         std::thread::sleep(due - now);
-                    } else if now - due > period / n {
+                    } else if now - due > Duration::from_nanos(period_ns / n.max(1)) {
                         stats.late += 1;
                     }
                     socket.send_to(bytes, dest)?;
                     stats.packets += 1;
                 }
                 stats.frames += 1;
+                k += 1;
             }
             Ok(stats)
         })

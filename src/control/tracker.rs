@@ -30,6 +30,8 @@ pub struct Reference {
     speed: Vec<f64>,
     /// Time of each pose from the start (s).
     time: Vec<f64>,
+    /// Distance from the pose before (m).
+    ds: Vec<f64>,
     /// Mean distance between consecutive poses (m).
     spacing_m: f64,
 }
@@ -44,6 +46,34 @@ impl Reference {
         cost_at: impl Fn(f64, f64) -> f64,
         config: &Config,
     ) -> Result<Self, TrackError> {
+        let mut r = Self::with_capacity(path.len());
+        r.rebuild(path, |i| cost_at(path[i].x, path[i].y), 0.0, config)?;
+        Ok(r)
+    }
+
+    /// An empty reference with room for paths of `poses` poses: rebuilt in
+    /// place, it allocates nothing for paths that fit (the control loop's).
+    pub fn with_capacity(poses: usize) -> Self {
+        Self {
+            poses: Vec::with_capacity(poses),
+            speed: Vec::with_capacity(poses),
+            time: Vec::with_capacity(poses),
+            ds: Vec::with_capacity(poses),
+            spacing_m: 0.0,
+        }
+    }
+
+    /// The profile of [`new`](Self::new) for `path`, the cost of pose `i`
+    /// being `cost_of(i)`, in this reference's buffers, starting at
+    /// `initial_speed_m_s` (a path taken over while moving) rather than at
+    /// rest. On an error the reference is unchanged.
+    pub fn rebuild(
+        &mut self,
+        path: &[PathPose],
+        cost_of: impl Fn(usize) -> f64,
+        initial_speed_m_s: f64,
+        config: &Config,
+    ) -> Result<(), TrackError> {
         if path.len() < 2 {
             return Err(TrackError::TooShort(path.len()));
         }
@@ -60,24 +90,30 @@ impl Reference {
         }
         let t = &config.tracker;
         let n = path.len();
-        let ds: Vec<f64> = (0..n)
-            .map(|i| {
-                if i == 0 {
-                    0.0
-                } else {
-                    (path[i].x - path[i - 1].x).hypot(path[i].y - path[i - 1].y)
-                }
-            })
-            .collect();
-        let mut speed: Vec<f64> = path
-            .iter()
-            .map(|p| {
-                let c = cost_at(p.x, p.y);
-                let c = if c.is_finite() { c.max(0.0) } else { 0.0 };
-                t.cruise_speed_m_s / (1.0 + t.cost_slowdown * c)
-            })
-            .collect();
-        speed[0] = 0.0;
+        self.poses.clear();
+        self.poses.extend_from_slice(path);
+        let ds = &mut self.ds;
+        ds.clear();
+        ds.extend((0..n).map(|i| {
+            if i == 0 {
+                0.0
+            } else {
+                (path[i].x - path[i - 1].x).hypot(path[i].y - path[i - 1].y)
+            }
+        }));
+        let speed = &mut self.speed;
+        speed.clear();
+        speed.extend((0..n).map(|i| {
+            let c = cost_of(i);
+            let c = if c.is_finite() { c.max(0.0) } else { 0.0 };
+            t.cruise_speed_m_s / (1.0 + t.cost_slowdown * c)
+        }));
+        let v0 = if initial_speed_m_s.is_finite() {
+            initial_speed_m_s.abs()
+        } else {
+            0.0
+        };
+        speed[0] = speed[0].min(v0);
         speed[n - 1] = 0.0;
         let turn_in_place =
             |i: usize| ds[i] == 0.0 && wrap_angle(path[i].yaw - path[i - 1].yaw) != 0.0;
@@ -98,7 +134,9 @@ impl Reference {
         for i in (0..n - 1).rev() {
             speed[i] = speed[i].min((speed[i + 1].powi(2) + 2.0 * a * ds[i + 1]).sqrt());
         }
-        let mut time = vec![0.0; n];
+        let time = &mut self.time;
+        time.clear();
+        time.resize(n, 0.0);
         for i in 1..n {
             let mean = 0.5 * (speed[i - 1] + speed[i]);
             time[i] = time[i - 1]
@@ -110,13 +148,8 @@ impl Reference {
                     ds[i] / mean.max(1e-3)
                 };
         }
-        let spacing_m = ds.iter().sum::<f64>() / (n - 1) as f64;
-        Ok(Self {
-            poses: path.to_vec(),
-            speed,
-            time,
-            spacing_m,
-        })
+        self.spacing_m = ds.iter().sum::<f64>() / (n - 1) as f64;
+        Ok(())
     }
 
     /// Duration of the reference (s).
@@ -357,7 +390,7 @@ impl Tracker {
         let mpc = Mpc::new(&config.mpc);
         let refs = vec![RefPoint::default(); mpc.horizon() + 1];
         // Look 2 m back and 0.5 m ahead along the path for the robot's place.
-        let window = (2.0 / reference.spacing_m.max(1e-3)).ceil().min(1e6) as usize;
+        let window = Self::window_for(&reference);
         Self {
             reference,
             mpc,
@@ -372,6 +405,28 @@ impl Tracker {
 
     pub fn reference(&self) -> &Reference {
         &self.reference
+    }
+
+    /// Follow `path` from now on, taken over at the robot's speed
+    /// `speed_m_s` (a replan while moving). Allocates nothing for a path
+    /// within the capacity the tracker's reference was made with; on an
+    /// error the tracker keeps its path.
+    pub fn set_path(
+        &mut self,
+        path: &[PathPose],
+        cost_of: impl Fn(usize) -> f64,
+        speed_m_s: f64,
+        config: &Config,
+    ) -> Result<(), TrackError> {
+        self.reference.rebuild(path, cost_of, speed_m_s, config)?;
+        self.window = Self::window_for(&self.reference);
+        self.t_ref = 0.0;
+        Ok(())
+    }
+
+    /// Path poses within 2 m of the reference's place.
+    fn window_for(reference: &Reference) -> usize {
+        (2.0 / reference.spacing_m.max(1e-3)).ceil().min(1e6) as usize
     }
 
     /// The command for the robot at `pose` this period.

@@ -43,6 +43,13 @@ impl LethalField {
         }
     }
 
+    /// The same field over a map moved to `geometry` (same shape): its
+    /// distances are stale until the next [`update`](Self::update).
+    pub(crate) fn move_to(&mut self, geometry: GridGeometry) {
+        debug_assert_eq!(geometry.len(), self.geometry.len());
+        self.geometry = geometry;
+    }
+
     /// Recompute from a cost map (+∞ = lethal); allocates nothing. Two
     /// raster passes of the 1/√2 chamfer give the exact octile distance;
     /// each row takes the row before it in one vectorisable sweep, then

@@ -377,6 +377,35 @@ impl Planner {
         &self.geometry
     }
 
+    /// Plan on maps of `geometry` from now on: the rolling map moved. It
+    /// must have the shape and cell size the planner was made for (its
+    /// memory is sized by them); the next query loads its map afresh.
+    pub fn move_to(&mut self, geometry: GridGeometry) -> Result<(), PlanError> {
+        let g = &self.geometry;
+        if geometry.rows() != g.rows()
+            || geometry.cols() != g.cols()
+            || geometry.resolution_m() != g.resolution_m()
+        {
+            return Err(PlanError::GeometryMismatch {
+                rows: g.rows(),
+                cols: g.cols(),
+                got_rows: geometry.rows(),
+                got_cols: geometry.cols(),
+            });
+        }
+        if geometry == self.geometry {
+            return Ok(());
+        }
+        self.geometry = geometry;
+        for grid in [&mut self.cost, &mut self.h2d, &mut self.h2d_rate] {
+            grid.move_to(geometry).expect("same shape");
+        }
+        self.field.move_to(geometry);
+        self.map_loaded = false;
+        self.h2d_goal = None;
+        Ok(())
+    }
+
     /// Plan from `start` to `goal` on `cost` (+∞ lethal). The path's poses,
     /// about `planner.path_step_m` apart, go into `out` (cleared first). On a
     /// time or node limit the best partial path is in `out` and the error

@@ -371,7 +371,8 @@ pub fn plan_png(
         canvas.line(c, tip, 3.0, colour);
     }
     let lx = layout.legend_origin().0;
-    for mark in paths {
+    // Marks without a label are drawn but not listed (a route's replans).
+    for mark in paths.iter().filter(|m| !m.label.is_empty()) {
         canvas.line(
             [lx as f64, ly as f64 + 4.0],
             [lx as f64 + 20.0, ly as f64 + 4.0],

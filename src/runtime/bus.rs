@@ -21,6 +21,14 @@ pub mod topic {
     pub const GOAL: &str = "goal";
     pub const COMMAND: &str = "chassis/command";
     pub const STATUS: &str = "status";
+    pub const REQUEST: &str = "operator/request";
+
+    /// Samples a subscriber of `topic` keeps (latest wins beyond): poses
+    /// come at 100 Hz to an updater busy for milliseconds per frame, so it
+    /// keeps half a second of them; everything else, the newest two.
+    pub fn buffer(topic: &str) -> usize {
+        if topic == POSE { 64 } else { 2 }
+    }
 }
 
 /// Which domain the services live in.
@@ -117,15 +125,15 @@ fn service_name(topic: &str) -> Result<ServiceName> {
 type PubSub<S, T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
 
 /// The publish-subscribe service of `T` on `topic`: latest wins (a slow
-/// reader never blocks the writer), two samples buffered per subscriber,
-/// no history.
+/// reader never blocks the writer), [`topic::buffer`] samples buffered per
+/// subscriber, no history.
 fn service<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
     node: &Node<S>,
     topic: &str,
 ) -> Result<PubSub<S, T>> {
     node.service_builder(&service_name(topic)?)
         .publish_subscribe::<T>()
-        .subscriber_max_buffer_size(2)
+        .subscriber_max_buffer_size(topic::buffer(topic))
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open or create the service ridgeline/{topic}: {e:?}"))

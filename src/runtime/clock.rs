@@ -74,7 +74,7 @@ pub fn monotonic_ns() -> u64 {
 }
 
 /// Sleep until `deadline_ns` on CLOCK_MONOTONIC (through signals).
-fn sleep_until_ns(deadline_ns: u64) {
+pub fn sleep_until_ns(deadline_ns: u64) {
     let ts = libc::timespec {
         tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
         tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
@@ -100,6 +100,63 @@ fn sleep_until_ns(deadline_ns: u64) {
 pub fn set_timer_slack_1ns() -> bool {
     // SAFETY: PR_SET_TIMERSLACK takes one unsigned long and touches nothing else.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
+/// Make the calling thread a real-time one as `[runtime]` asks: its CPU
+/// (`control_cpu`), SCHED_FIFO at `rt_priority`, the process's memory
+/// locked (`lock_memory`); timer slack 1 ns always. Returns what was set;
+/// an error names the setting and the limit that refused it.
+pub fn make_realtime(c: &crate::config::RuntimeConfig) -> anyhow::Result<Vec<String>> {
+    use anyhow::bail;
+    let mut done = Vec::new();
+    if set_timer_slack_1ns() {
+        done.push("timer slack 1 ns".to_string());
+    }
+    if c.control_cpu >= 0 {
+        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes
+        // within it for a CPU below CPU_SETSIZE (validated < 1024).
+        let r = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(c.control_cpu as usize, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if r != 0 {
+            bail!(
+                "runtime.control_cpu = {}: cannot pin the control thread there: {} (does the machine have that CPU?)",
+                c.control_cpu,
+                std::io::Error::last_os_error()
+            );
+        }
+        done.push(format!("pinned to CPU {}", c.control_cpu));
+    }
+    if c.rt_priority > 0 {
+        let param = libc::sched_param {
+            sched_priority: c.rt_priority as i32,
+        };
+        // SAFETY: plain system call on the calling thread.
+        let r =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        if r != 0 {
+            bail!(
+                "runtime.rt_priority = {}: SCHED_FIFO refused: {} (the service needs LimitRTPRIO={} or CAP_SYS_NICE)",
+                c.rt_priority,
+                std::io::Error::from_raw_os_error(r),
+                c.rt_priority
+            );
+        }
+        done.push(format!("SCHED_FIFO priority {}", c.rt_priority));
+    }
+    if c.lock_memory {
+        // SAFETY: plain system call.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            bail!(
+                "runtime.lock_memory = true: mlockall refused: {} (the service needs LimitMEMLOCK=infinity or CAP_IPC_LOCK)",
+                std::io::Error::last_os_error()
+            );
+        }
+        done.push("memory locked".to_string());
+    }
+    Ok(done)
 }
 
 /// One tick's timing.

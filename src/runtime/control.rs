@@ -10,15 +10,19 @@ use ridgeline_hal::agilex::{Chassis, ControlMode};
 use ridgeline_hal::can::{CanBus, CanError};
 
 use crate::config::Config;
-use crate::control::tracker::Tracker;
-use crate::plan::Pose;
+use crate::control::tracker::{Reference, TrackError, Tracker};
+use crate::plan::{PathPose, Pose};
 use crate::runtime::clock::Histogram;
+use crate::runtime::messages::PATH_MAX_POSES;
 use crate::runtime::supervisor::{Decision, Inputs, Mode, Supervisor};
 
 /// The control loop's state between ticks.
 pub struct ControlLoop<B: CanBus> {
     supervisor: Supervisor,
     tracker: Option<Tracker>,
+    /// The tracker's buffers, kept while no path is followed.
+    idle: Option<Tracker>,
+    config: Config,
     chassis: Chassis<B>,
     /// The last write's failure, for the supervisor's next tick.
     last_write: Option<CanError>,
@@ -31,9 +35,12 @@ impl<B: CanBus> ControlLoop<B> {
     /// The loop over `chassis`, which is asked into CAN command mode.
     pub fn new(config: &Config, mut chassis: Chassis<B>) -> Result<Self, CanError> {
         chassis.enable_can_mode()?;
+        let empty = Reference::with_capacity(PATH_MAX_POSES);
         Ok(Self {
             supervisor: Supervisor::new(&config.supervisor),
             tracker: None,
+            idle: Some(Tracker::new(empty, config)),
+            config: config.clone(),
             chassis,
             last_write: None,
             period_s: config.mpc.period_s,
@@ -45,6 +52,42 @@ impl<B: CanBus> ControlLoop<B> {
     /// Follow a new path (its tracker built off the loop: it allocates).
     pub fn set_tracker(&mut self, tracker: Tracker) {
         self.tracker = Some(tracker);
+    }
+
+    /// Follow `path` from now on, pose `i` costing `cost_of(i)`, taken
+    /// over at the robot's speed `speed_m_s`. In the tracker's buffers
+    /// made at creation: nothing is allocated for paths of up to
+    /// [`PATH_MAX_POSES`] poses. On an error the path followed is kept.
+    pub fn follow(
+        &mut self,
+        path: &[PathPose],
+        cost_of: impl Fn(usize) -> f64,
+        speed_m_s: f64,
+    ) -> Result<(), TrackError> {
+        let from_idle = self.tracker.is_none();
+        let mut tracker = self
+            .tracker
+            .take()
+            .or_else(|| self.idle.take())
+            .expect("a tracker is kept");
+        let result = tracker.set_path(path, cost_of, speed_m_s, &self.config);
+        if result.is_err() && from_idle {
+            self.idle = Some(tracker);
+        } else {
+            self.tracker = Some(tracker);
+        }
+        result
+    }
+
+    /// Follow no path (the planner has none): the tracker is kept idle.
+    pub fn stop_following(&mut self) {
+        if let Some(t) = self.tracker.take() {
+            self.idle = Some(t);
+        }
+    }
+
+    pub fn following(&self) -> bool {
+        self.tracker.is_some()
     }
 
     pub fn chassis(&self) -> &Chassis<B> {

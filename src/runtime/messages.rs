@@ -160,6 +160,9 @@ pub struct PathPose {
     pub x: f64,
     pub y: f64,
     pub yaw: f64,
+    /// The cost map's cell cost under the pose when it was planned (the
+    /// tracker's speed profile slows on costly ground).
+    pub cost: f32,
     /// +1 forward, −1 reverse.
     pub direction: i8,
 }
@@ -170,8 +173,12 @@ pub struct PathPose {
 #[type_name("ridgeline::Path.v1")]
 pub struct Path {
     pub plan_id: u64,
+    /// The goal it leads to (its `seq`).
     pub goal_seq: u64,
     pub stamp_ns: u64,
+    /// 1 when it ends at the goal itself, 0 when at an intermediate goal
+    /// on the rolling map's edge toward it.
+    pub reaches_goal: u8,
     pub len: u32,
     pub poses: [PathPose; PATH_MAX_POSES],
 }
@@ -213,17 +220,82 @@ pub struct WheelCommand {
     pub omega_rad_s: f64,
 }
 
-/// The supervisor's state.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+/// The firmware's state, published by the control loop every tick.
+/// Ages are ms since the newest message of each kind, NaN for none yet.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
 #[repr(C)]
 #[type_name("ridgeline::Status.v1")]
 pub struct Status {
     pub stamp_ns: u64,
     /// 0 standby, 1 autonomous, 2 teleop, 3 safe-stop, 4 fault.
     pub mode: u8,
-    /// Why it is in safe-stop or fault: a code of the supervisor's.
+    /// Why it is in safe-stop or fault: [`crate::runtime::supervisor::Reason::code`], 0 none.
     pub reason: u32,
     pub ticks: u64,
     pub deadline_misses: u64,
     pub battery_v: f32,
+    pub pose_age_ms: f32,
+    pub lidar_age_ms: f32,
+    pub costmap_age_ms: f32,
+    pub path_age_ms: f32,
+    /// Messages so far: LiDAR frames, poses, cost maps, plans.
+    pub lidar_frames: u64,
+    pub poses: u64,
+    pub costmaps: u64,
+    pub plans: u64,
+    /// The control loop's figures so far (µs): tick p99 and max, wake-up lateness p99 and max.
+    pub tick_us_p99: f32,
+    pub tick_us_max: f32,
+    pub wake_late_us_p99: f32,
+    pub wake_late_us_max: f32,
+    pub can_write_errors: u64,
+    /// The robot's pose (x, y m, yaw rad) and the command written (m/s, rad/s).
+    pub pose: [f64; 3],
+    pub command: [f64; 2],
+    /// The goal followed (its seq, 0 none) and the last goal reached.
+    pub goal_seq: u64,
+    pub reached_goal_seq: u64,
+    /// Why the last plan failed: a short text, NUL-padded (empty: none).
+    pub plan_error: [u8; 96],
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        // SAFETY: every field is an integer, a float or an array of them,
+        // for which all-zero bytes are a valid value.
+        unsafe { std::mem::zeroed() }
+    }
+}
+
+impl Status {
+    /// The plan error as text.
+    pub fn plan_error(&self) -> &str {
+        let n = self.plan_error.iter().position(|&b| b == 0).unwrap_or(96);
+        std::str::from_utf8(&self.plan_error[..n]).unwrap_or("?")
+    }
+}
+
+/// An operator's request to the firmware.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::Request.v1")]
+pub struct Request {
+    pub seq: u64,
+    /// [`REQUEST_STOP`] or [`REQUEST_RESUME`].
+    pub kind: u8,
+}
+
+/// Stop: a safe stop, then standby.
+pub const REQUEST_STOP: u8 = 1;
+/// Resume autonomy toward the last goal.
+pub const REQUEST_RESUME: u8 = 2;
+
+/// `text` into a fixed NUL-padded field, cut at a character boundary.
+pub fn put_text(field: &mut [u8], text: &str) {
+    field.fill(0);
+    let mut n = text.len().min(field.len());
+    while !text.is_char_boundary(n) {
+        n -= 1;
+    }
+    field[..n].copy_from_slice(&text.as_bytes()[..n]);
 }

@@ -42,13 +42,7 @@ pub fn notify_ready(status: &str) -> std::io::Result<()> {
 
 /// The mode, as `systemctl status` shows it.
 pub fn notify_mode(mode: Mode, reason: Option<&str>) -> std::io::Result<()> {
-    let name = match mode {
-        Mode::Standby => "standby",
-        Mode::Autonomous => "autonomous",
-        Mode::Teleop => "teleop",
-        Mode::SafeStop => "safe-stop",
-        Mode::Fault => "fault",
-    };
+    let name = mode.name();
     let text = match reason {
         Some(r) => format!("{name} ({r})"),
         None => name.to_string(),

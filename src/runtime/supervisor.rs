@@ -10,6 +10,8 @@
 //! * **safe-stop**: a watchdog fired (pose, LiDAR, cost map or path too
 //!   old): decelerate to zero within the stop limits, then hold zero; when
 //!   every watchdog is healthy again, standby.
+//! * **arrived** at the goal, autonomy ends in standby; an operator's
+//!   **stop** is a safe stop (reason `operator_stop`).
 //! * **fault**: a CAN write failed: zero commands until writes have
 //!   succeeded for `fault_clear_ticks` ticks, then standby.
 //!
@@ -29,6 +31,30 @@ pub enum Mode {
 }
 
 impl Mode {
+    pub const ALL: [Mode; 5] = [
+        Self::Standby,
+        Self::Autonomous,
+        Self::Teleop,
+        Self::SafeStop,
+        Self::Fault,
+    ];
+
+    /// The mode of a status message's code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.code() == code)
+    }
+
+    /// As operators read it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Standby => "standby",
+            Self::Autonomous => "autonomous",
+            Self::Teleop => "teleop",
+            Self::SafeStop => "safe-stop",
+            Self::Fault => "fault",
+        }
+    }
+
     /// The code of the status message.
     pub fn code(self) -> u8 {
         match self {
@@ -52,12 +78,44 @@ pub enum Reason {
     EStop,
     RcOverride,
     CanWrite,
+    /// An operator asked the robot to stop (`ridgeline stop`).
+    OperatorStop,
 }
 
 impl Reason {
+    pub const ALL: [Reason; 8] = [
+        Self::StalePose,
+        Self::StaleLidar,
+        Self::StaleCostmap,
+        Self::StalePath,
+        Self::EStop,
+        Self::RcOverride,
+        Self::CanWrite,
+        Self::OperatorStop,
+    ];
+
     /// The code of the status message (0 is "none").
     pub fn code(self) -> u32 {
         self as u32 + 1
+    }
+
+    /// The reason of a status message's code (0 and unknown codes: none).
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.code() == code)
+    }
+
+    /// As logs and `ridgeline status` say it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::StalePose => "stale_pose",
+            Self::StaleLidar => "stale_lidar",
+            Self::StaleCostmap => "stale_costmap",
+            Self::StalePath => "stale_path",
+            Self::EStop => "e_stop",
+            Self::RcOverride => "rc_override",
+            Self::CanWrite => "can_write",
+            Self::OperatorStop => "operator_stop",
+        }
     }
 }
 
@@ -79,6 +137,10 @@ pub struct Inputs {
     pub resume: bool,
     /// The operator holds teleop (the teleop issue's input, fresh).
     pub teleop: bool,
+    /// The robot is at the goal of the path it follows: autonomy ends.
+    pub arrived: bool,
+    /// An operator asked the robot to stop: a safe stop, then standby.
+    pub stop: bool,
 }
 
 /// The supervisor's decision of a tick.
@@ -169,17 +231,24 @@ impl Supervisor {
             } else {
                 self.mode = match self.mode {
                     Mode::Standby if inputs.teleop => Mode::Teleop,
-                    Mode::Standby if inputs.new_goal || inputs.resume => match stale {
-                        None => {
-                            self.reason = None;
-                            Mode::Autonomous
+                    Mode::Standby if !inputs.stop && (inputs.new_goal || inputs.resume) => {
+                        match stale {
+                            None => {
+                                self.reason = None;
+                                Mode::Autonomous
+                            }
+                            Some(r) => {
+                                self.reason = Some(r);
+                                Mode::Standby
+                            }
                         }
-                        Some(r) => {
-                            self.reason = Some(r);
-                            Mode::Standby
-                        }
-                    },
+                    }
+                    Mode::Autonomous | Mode::Teleop if inputs.stop => {
+                        self.reason = Some(Reason::OperatorStop);
+                        Mode::SafeStop
+                    }
                     Mode::Autonomous if inputs.teleop => Mode::Teleop,
+                    Mode::Autonomous if inputs.arrived => Mode::Standby,
                     Mode::Autonomous => match stale {
                         Some(r) => {
                             self.reason = Some(r);
@@ -457,5 +526,69 @@ mod tests {
         let d = s.tick(&healthy(), [1.0, 0.0], [0.4, -0.2], DT);
         assert_eq!(d.mode, Mode::SafeStop);
         assert!(d.command[0] < 0.4 && d.command[0] > 0.3);
+    }
+
+    #[test]
+    fn codes_and_names_round_trip() {
+        for m in Mode::ALL {
+            assert_eq!(Mode::from_code(m.code()), Some(m));
+        }
+        for r in Reason::ALL {
+            assert_eq!(Reason::from_code(r.code()), Some(r));
+            let json = serde_json::to_string(&r).unwrap();
+            assert_eq!(json, format!("\"{}\"", r.name()));
+        }
+        assert_eq!(Reason::from_code(0), None);
+    }
+
+    #[test]
+    fn arriving_ends_autonomy_and_an_operator_stop_is_a_safe_stop() {
+        let c = SupervisorConfig::default();
+        let mut sup = Supervisor::new(&c);
+        let ok = Inputs {
+            pose_age_ms: Some(1.0),
+            lidar_age_ms: Some(1.0),
+            costmap_age_ms: Some(1.0),
+            path_age_ms: Some(1.0),
+            ..Inputs::default()
+        };
+        let go = Inputs {
+            new_goal: true,
+            ..ok
+        };
+        assert_eq!(
+            sup.tick(&go, [1.0, 0.0], [0.0; 2], 0.02).mode,
+            Mode::Autonomous
+        );
+        let arrived = Inputs {
+            arrived: true,
+            ..ok
+        };
+        let d = sup.tick(&arrived, [1.0, 0.0], [0.0; 2], 0.02);
+        assert_eq!(
+            (d.mode, d.reason, d.command),
+            (Mode::Standby, None, [0.0; 2])
+        );
+        assert_eq!(
+            sup.tick(&go, [1.0, 0.0], [0.0; 2], 0.02).mode,
+            Mode::Autonomous
+        );
+        let stop = Inputs { stop: true, ..ok };
+        let d = sup.tick(&stop, [1.0, 0.0], [0.0; 2], 0.02);
+        assert_eq!(
+            (d.mode, d.reason),
+            (Mode::SafeStop, Some(Reason::OperatorStop))
+        );
+        assert!(d.command[0] < 1.0 && d.command[0] > 0.9, "{d:?}");
+        // A goal in the same tick as a stop does not restart autonomy.
+        let both = Inputs {
+            stop: true,
+            new_goal: true,
+            ..ok
+        };
+        for _ in 0..100 {
+            sup.tick(&both, [1.0, 0.0], [0.0; 2], 0.02);
+        }
+        assert_eq!(sup.mode(), Mode::Standby);
     }
 }

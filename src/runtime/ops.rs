@@ -1,0 +1,252 @@
+//! The operator's small processes over the firmware's services:
+//! `ridgeline goal`, `ridgeline status`, `ridgeline stop`. Each opens a
+//! node in the bus domain of `[runtime]`, says what it has to say, and
+//! waits for the firmware's status to show it was heard.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow, bail};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber, topic};
+use crate::runtime::messages::{Goal, REQUEST_STOP, Request, Status};
+use crate::runtime::pipeline::Ipc;
+use crate::runtime::run::{domain, latest_status};
+use crate::runtime::supervisor::{Mode, Reason};
+
+/// How long an operator's command waits for the firmware's status.
+const ANSWER_WITHIN: Duration = Duration::from_secs(3);
+
+fn no_answer(domain: &Domain) -> anyhow::Error {
+    anyhow!(
+        "no firmware answered on the bus {:?} within {} s: is `ridgeline run` running, \
+         with the same [runtime] bus_prefix and bus_root?",
+        domain.prefix,
+        ANSWER_WITHIN.as_secs()
+    )
+}
+
+/// Wait for a status that `done` accepts.
+fn wait_for(
+    sub: &iceoryx2::port::subscriber::Subscriber<Ipc, Status, ()>,
+    domain: &Domain,
+    mut done: impl FnMut(&Status) -> bool,
+) -> Result<Status> {
+    let deadline = Instant::now() + ANSWER_WITHIN;
+    while Instant::now() < deadline {
+        if let Some(s) = latest_status(sub)?
+            && done(&s)
+        {
+            return Ok(s);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Err(no_answer(domain))
+}
+
+/// A sequence number no other operator process picks (the wall clock's ns).
+fn unique_seq() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_nanos() as u64)
+        .max(2)
+}
+
+/// `ridgeline goal X,Y,YAW`.
+pub fn goal(config: &Config, g: [f64; 3]) -> Result<()> {
+    let domain = domain(&config.runtime);
+    let (node, _) = bus::node::<Ipc>("goal", &domain)?;
+    let status = subscriber::<_, Status>(&node, topic::STATUS)?;
+    wait_for(&status, &domain, |_| true)?;
+    let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
+    let seq = unique_seq();
+    // Sent until the firmware follows it (a planner busy planning reads
+    // it late; the publisher must live until then).
+    let deadline = Instant::now() + ANSWER_WITHIN * 5;
+    loop {
+        publish_in_place(&goals, |m: &mut Goal| {
+            *m = Goal {
+                seq,
+                x: g[0],
+                y: g[1],
+                yaw: g[2],
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        std::thread::sleep(Duration::from_millis(200));
+        if let Some(s) = latest_status(&status)?
+            && s.goal_seq == seq
+        {
+            println!(
+                "goal ({}, {}, {}) taken: {}",
+                g[0],
+                g[1],
+                g[2],
+                Mode::from_code(s.mode).map_or("?", Mode::name)
+            );
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "the firmware runs but has not followed the goal within {} s: {}",
+                (ANSWER_WITHIN * 5).as_secs(),
+                latest_status(&status)?
+                    .map(|s| s.plan_error().to_string())
+                    .filter(|e| !e.is_empty())
+                    .unwrap_or_else(|| "no plan yet (is there a cost map and a pose?)".into())
+            );
+        }
+    }
+}
+
+/// `ridgeline stop`.
+pub fn stop(config: &Config) -> Result<()> {
+    let domain = domain(&config.runtime);
+    let (node, _) = bus::node::<Ipc>("stop", &domain)?;
+    let status = subscriber::<_, Status>(&node, topic::STATUS)?;
+    wait_for(&status, &domain, |_| true)?;
+    let requests = publisher::<_, Request>(&node, topic::REQUEST)?;
+    publish_in_place(&requests, |m: &mut Request| {
+        *m = Request {
+            seq: unique_seq(),
+            kind: REQUEST_STOP,
+        };
+        Ok::<_, std::convert::Infallible>(())
+    })?;
+    let s = wait_for(&status, &domain, |s| {
+        matches!(
+            Mode::from_code(s.mode),
+            Some(Mode::SafeStop | Mode::Standby | Mode::Fault)
+        )
+    })?;
+    println!(
+        "stopping: {}",
+        Mode::from_code(s.mode).map_or("?", Mode::name)
+    );
+    Ok(())
+}
+
+/// What `ridgeline status --json` prints.
+#[derive(Debug, Serialize)]
+pub struct StatusReport {
+    pub mode: &'static str,
+    pub reason: Option<&'static str>,
+    pub pose: [f64; 3],
+    pub command: [f64; 2],
+    pub battery_v: Option<f32>,
+    /// Ages (ms) of the newest pose, LiDAR frame, cost map and path.
+    pub pose_age_ms: Option<f32>,
+    pub lidar_age_ms: Option<f32>,
+    pub costmap_age_ms: Option<f32>,
+    pub path_age_ms: Option<f32>,
+    /// Rates over the last second (Hz).
+    pub lidar_hz: f64,
+    pub pose_hz: f64,
+    pub costmap_hz: f64,
+    pub control_hz: f64,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub tick_us_p99: f32,
+    pub tick_us_max: f32,
+    pub wake_late_us_p99: f32,
+    pub wake_late_us_max: f32,
+    pub can_write_errors: u64,
+    pub plans: u64,
+    pub plan_error: Option<String>,
+    pub goal_seq: u64,
+    pub reached_goal_seq: u64,
+}
+
+fn finite(v: f32) -> Option<f32> {
+    v.is_finite().then_some(v)
+}
+
+/// `ridgeline status [--json]`: two statuses a second apart, for rates.
+pub fn status(config: &Config, json: bool) -> Result<()> {
+    let domain = domain(&config.runtime);
+    let (node, _) = bus::node::<Ipc>("status", &domain)?;
+    let sub = subscriber::<_, Status>(&node, topic::STATUS)?;
+    let first = wait_for(&sub, &domain, |_| true)?;
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_secs(1));
+    let last = wait_for(&sub, &domain, |_| true)?;
+    let dt = t0.elapsed().as_secs_f64().max(1e-3);
+    let rate = |a: u64, b: u64| b.saturating_sub(a) as f64 / dt;
+    let report = StatusReport {
+        mode: Mode::from_code(last.mode).map_or("unknown", Mode::name),
+        reason: Reason::from_code(last.reason).map(Reason::name),
+        pose: last.pose,
+        command: last.command,
+        battery_v: finite(last.battery_v),
+        pose_age_ms: finite(last.pose_age_ms),
+        lidar_age_ms: finite(last.lidar_age_ms),
+        costmap_age_ms: finite(last.costmap_age_ms),
+        path_age_ms: finite(last.path_age_ms),
+        lidar_hz: rate(first.lidar_frames, last.lidar_frames),
+        pose_hz: rate(first.poses, last.poses),
+        costmap_hz: rate(first.costmaps, last.costmaps),
+        control_hz: rate(first.ticks, last.ticks),
+        ticks: last.ticks,
+        deadline_misses: last.deadline_misses,
+        tick_us_p99: last.tick_us_p99,
+        tick_us_max: last.tick_us_max,
+        wake_late_us_p99: last.wake_late_us_p99,
+        wake_late_us_max: last.wake_late_us_max,
+        can_write_errors: last.can_write_errors,
+        plans: last.plans,
+        plan_error: Some(last.plan_error().to_string()).filter(|e| !e.is_empty()),
+        goal_seq: last.goal_seq,
+        reached_goal_seq: last.reached_goal_seq,
+    };
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    let r = &report;
+    let age = |a: Option<f32>| a.map_or_else(|| "never".to_string(), |v| format!("{v:.0} ms"));
+    println!(
+        "mode      {}{}",
+        r.mode,
+        r.reason.map_or(String::new(), |x| format!(" ({x})"))
+    );
+    println!(
+        "pose      ({:.2}, {:.2}) m, yaw {:.2} rad; command {:.2} m/s, {:.2} rad/s; battery {}",
+        r.pose[0],
+        r.pose[1],
+        r.pose[2],
+        r.command[0],
+        r.command[1],
+        r.battery_v
+            .map_or_else(|| "-".to_string(), |v| format!("{v:.1} V"))
+    );
+    println!(
+        "rates     LiDAR {:.1} Hz, INS {:.0} Hz, cost map {:.1} Hz, control {:.0} Hz",
+        r.lidar_hz, r.pose_hz, r.costmap_hz, r.control_hz
+    );
+    println!(
+        "ages      pose {}, LiDAR {}, cost map {}, path {}",
+        age(r.pose_age_ms),
+        age(r.lidar_age_ms),
+        age(r.costmap_age_ms),
+        age(r.path_age_ms)
+    );
+    println!(
+        "loop      {} ticks, {} deadline misses; tick p99 {:.0} µs (max {:.0}), wake-up late p99 {:.0} µs (max {:.0})",
+        r.ticks,
+        r.deadline_misses,
+        r.tick_us_p99,
+        r.tick_us_max,
+        r.wake_late_us_p99,
+        r.wake_late_us_max
+    );
+    println!(
+        "faults    {} CAN write errors; plans {}{}",
+        r.can_write_errors,
+        r.plans,
+        r.plan_error
+            .as_deref()
+            .map_or(String::new(), |e| format!("; last plan failed: {e}"))
+    );
+    Ok(())
+}

@@ -1,0 +1,1190 @@
+//! The work of the firmware's threads (DESIGN.md §1) as stages: the LiDAR
+//! and INS drivers, the cost-map updater, the planner and the control
+//! loop. Each stage owns its iceoryx2 node and ports and does one round of
+//! work per call, on the time a [`Now`] gives. The threaded runtime calls
+//! each from its own thread; the lock-step simulation calls them in a fixed
+//! order on a simulated clock — the same code either way.
+//!
+//! Time: every stamp on the bus is the firmware's clock (ns). The LiDAR's
+//! column times are re-based onto it by the offset between the frame's
+//! arrival and its last column (the least seen, so a late packet does not
+//! move it; it may creep up 1 ms per frame for drift); INS poses are
+//! stamped on arrival (the SBG's output latency, about a millisecond, is
+//! ignored).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use ridgeline_hal::Clock;
+use ridgeline_hal::can::CanBus;
+use ridgeline_hal::ins::PoseSource;
+use ridgeline_hal::ouster::{Frame, FrameAssembler, Metadata};
+use ridgeline_hal::sbg::SbgReader;
+use ridgeline_hal::stream::{ByteStream, StreamErrorKind};
+use ridgeline_hal::udp::DatagramSource;
+
+use crate::config::Config;
+use crate::mapping::pose::{PoseTrack, StampedPose};
+use crate::mapping::updater::MapUpdater;
+use crate::plan::cost::CostWeights;
+use crate::plan::hybrid_astar::{PlanError, Planner};
+use crate::plan::{self, Pose};
+use crate::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber, topic};
+use crate::runtime::clock::Histogram;
+use crate::runtime::control::ControlLoop;
+use crate::runtime::messages::{
+    self, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME, REQUEST_STOP, Request,
+    Status, WheelCommand,
+};
+use crate::runtime::supervisor::{Decision, Inputs, Mode};
+use crate::terrain::{Grid, GridGeometry};
+
+/// The bus between processes.
+pub type Ipc = ipc::Service;
+
+/// The firmware's clock (ns).
+pub trait Now {
+    fn now_ns(&self) -> u64;
+}
+
+/// CLOCK_MONOTONIC: the robot's.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Monotonic;
+
+impl Now for Monotonic {
+    fn now_ns(&self) -> u64 {
+        crate::runtime::clock::monotonic_ns()
+    }
+}
+
+/// A clock that moves only when told (the lock-step simulation's).
+#[derive(Debug, Clone, Default)]
+pub struct SimClock(Arc<AtomicU64>);
+
+impl SimClock {
+    pub fn set(&self, ns: u64) {
+        self.0.store(ns, Ordering::Relaxed);
+    }
+}
+
+impl Now for SimClock {
+    fn now_ns(&self) -> u64 {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// When each stage last did its work and how often, shared by the threads
+/// of one process (the control loop's watchdogs and the status read it).
+/// Times are the firmware clock's (ns), 0: never.
+#[derive(Debug)]
+pub struct Health {
+    pub lidar_ns: AtomicU64,
+    pub lidar_frames: AtomicU64,
+    pub poses: AtomicU64,
+    pub costmap_ns: AtomicU64,
+    pub costmaps: AtomicU64,
+    pub plans: AtomicU64,
+    /// The planner's last failure, NUL-padded (empty: its last plan worked).
+    pub plan_error: std::sync::Mutex<[u8; 96]>,
+}
+
+impl Default for Health {
+    fn default() -> Self {
+        Self {
+            lidar_ns: AtomicU64::new(0),
+            lidar_frames: AtomicU64::new(0),
+            poses: AtomicU64::new(0),
+            costmap_ns: AtomicU64::new(0),
+            costmaps: AtomicU64::new(0),
+            plans: AtomicU64::new(0),
+            plan_error: std::sync::Mutex::new([0; 96]),
+        }
+    }
+}
+
+impl Health {
+    fn mark(stamp: &AtomicU64, count: &AtomicU64, now_ns: u64) {
+        stamp.store(now_ns.max(1), Ordering::Relaxed);
+        count.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Age (ms) of a stamp at `now_ns`, `None` if it never happened.
+    pub fn age_ms(stamp_ns: u64, now_ns: u64) -> Option<f64> {
+        (stamp_ns != 0).then(|| now_ns.saturating_sub(stamp_ns) as f64 * 1e-6)
+    }
+}
+
+fn timed_out(kind: StreamErrorKind) -> bool {
+    kind == StreamErrorKind::Timeout
+}
+
+// ---------------------------------------------------------------------------
+// LiDAR driver
+
+/// The LiDAR driver's thread: datagrams → frames → the bus.
+pub struct LidarDriver<D: DatagramSource> {
+    publisher: Publisher<Ipc, LidarFrame, ()>,
+    _node: Node<Ipc>,
+    source: D,
+    assembler: FrameAssembler,
+    packet: Vec<u8>,
+    seq: u64,
+    /// Firmware clock − LiDAR clock (ns).
+    offset_ns: Option<i128>,
+    health: Arc<Health>,
+}
+
+impl<D: DatagramSource> LidarDriver<D> {
+    pub fn new(domain: &Domain, meta: Metadata, source: D, health: Arc<Health>) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("lidar", domain)?;
+        Ok(Self {
+            publisher: publisher(&node, topic::LIDAR)?,
+            _node: node,
+            source,
+            packet: vec![0; meta.packet_size().max(1) + 64],
+            assembler: FrameAssembler::new(meta),
+            seq: 0,
+            offset_ns: None,
+            health,
+        })
+    }
+
+    pub fn counters(&self) -> ridgeline_hal::ouster::LidarCounters {
+        self.assembler.counters()
+    }
+
+    pub fn kernel_drops(&self) -> Option<u64> {
+        self.source.kernel_drops()
+    }
+
+    /// Take the datagrams that come within `wait` (and then those already
+    /// there), publishing each frame as soon as its last packet is in.
+    /// Returns the frames published. A bad packet is counted and skipped;
+    /// a source that closed is an error.
+    pub fn poll(&mut self, clock: &dyn Now, wait: Duration) -> Result<usize> {
+        let mut frames = 0;
+        let mut timeout = wait;
+        loop {
+            let n = match self.source.recv(&mut self.packet, timeout) {
+                Ok(n) => n,
+                Err(e) if timed_out(e.kind) => return Ok(frames),
+                Err(e) => bail!("the LiDAR's datagrams stopped: {e}"),
+            };
+            timeout = Duration::ZERO;
+            // A packet of the next frame hands over one that missed packets.
+            if let Ok(Some(frame)) = self.assembler.push(&self.packet[..n]) {
+                self.seq += 1;
+                publish_frame(&self.publisher, frame, self.seq, &mut self.offset_ns, clock)?;
+                Health::mark(
+                    &self.health.lidar_ns,
+                    &self.health.lidar_frames,
+                    clock.now_ns(),
+                );
+                frames += 1;
+            }
+            if self.assembler.frame_complete()
+                && let Some(frame) = self.assembler.finish()
+            {
+                self.seq += 1;
+                publish_frame(&self.publisher, frame, self.seq, &mut self.offset_ns, clock)?;
+                Health::mark(
+                    &self.health.lidar_ns,
+                    &self.health.lidar_frames,
+                    clock.now_ns(),
+                );
+                frames += 1;
+            }
+        }
+    }
+}
+
+/// One frame onto the bus, its column times re-based onto the firmware's
+/// clock.
+fn publish_frame(
+    publisher: &Publisher<Ipc, LidarFrame, ()>,
+    frame: &Frame,
+    seq: u64,
+    offset_ns: &mut Option<i128>,
+    clock: &dyn Now,
+) -> Result<()> {
+    let now = clock.now_ns();
+    if let Some(last) = frame
+        .column_valid
+        .iter()
+        .rposition(|&v| v)
+        .map(|c| frame.column_ts_ns[c])
+    {
+        let measured = now as i128 - last as i128;
+        *offset_ns = Some(match *offset_ns {
+            // Least seen, allowed to creep up by 1 ms a frame (drift); a
+            // jump of a second is a restarted sensor or clock.
+            Some(o) if (measured - o).abs() < 1_000_000_000 => measured.min(o + 1_000_000),
+            _ => measured,
+        });
+    }
+    let offset = offset_ns.unwrap_or(0);
+    publish_in_place(publisher, |m: &mut LidarFrame| {
+        m.fill(frame, seq, now)?;
+        for t in &mut m.column_ts_ns[..frame.cols] {
+            *t = (*t as i128 + offset).clamp(0, u64::MAX as i128) as u64;
+        }
+        Ok::<_, messages::MessageError>(())
+    })?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------
+// INS driver
+
+/// The INS driver's thread: sbgECom bytes → poses → the bus.
+pub struct InsDriver<S: ByteStream> {
+    publisher: Publisher<Ipc, messages::Pose, ()>,
+    _node: Node<Ipc>,
+    reader: SbgReader<S>,
+    source: PoseSource,
+    seq: u64,
+    health: Arc<Health>,
+}
+
+impl<S: ByteStream> InsDriver<S> {
+    /// The driver on `stream`; the ENU frame about `datum` (lat°, lon°,
+    /// h m) or the first valid fix.
+    pub fn new(
+        domain: &Domain,
+        stream: S,
+        datum: Option<[f64; 3]>,
+        health: Arc<Health>,
+    ) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("ins", domain)?;
+        Ok(Self {
+            publisher: publisher(&node, topic::POSE)?,
+            _node: node,
+            reader: SbgReader::new(stream),
+            source: PoseSource::new(datum),
+            seq: 0,
+            health,
+        })
+    }
+
+    pub fn counters(&self) -> ridgeline_hal::sbg::StreamCounters {
+        self.reader.counters()
+    }
+
+    /// Read the logs that come within `wait` (then those already there);
+    /// each completed pose goes on the bus, valid or not (the INS's status
+    /// says). Returns the poses published.
+    pub fn poll(&mut self, clock: &dyn Now, wait: Duration) -> Result<usize> {
+        let mut poses = 0;
+        let mut timeout = wait;
+        loop {
+            let log = match self.reader.next_log(timeout) {
+                Ok(log) => log,
+                Err(e) if timed_out(e.kind) => return Ok(poses),
+                Err(e) => bail!("the INS's serial stream stopped: {e}"),
+            };
+            timeout = Duration::ZERO;
+            let Some(p) = self.source.take(&log) else {
+                continue;
+            };
+            self.seq += 1;
+            let now = clock.now_ns();
+            let seq = self.seq;
+            publish_in_place(&self.publisher, |m: &mut messages::Pose| {
+                let [sx, sy, sz] = p.position_std_m;
+                *m = messages::Pose {
+                    seq,
+                    stamp_ns: now,
+                    position_m: p.position_m,
+                    rpy_rad: p.rpy_rad,
+                    variance: [sx * sx, sy * sy, sz * sz, 0.0, 0.0, p.yaw_std_rad.powi(2)],
+                    valid: u8::from(p.valid),
+                };
+                Ok::<_, std::convert::Infallible>(())
+            })?;
+            self.health.poses.fetch_add(1, Ordering::Relaxed);
+            poses += 1;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Cost-map updater
+
+/// The cost-map updater's thread: each LiDAR frame with the poses around
+/// it through the elevation mapping (the mapping issue's library) into the
+/// learned cost map, published. Its memory is allocated at creation and at
+/// the first pose (the map is centred there).
+pub struct CostmapUpdater {
+    frames: Subscriber<Ipc, LidarFrame, ()>,
+    poses: Subscriber<Ipc, messages::Pose, ()>,
+    publisher: Publisher<Ipc, CostMap, ()>,
+    _node: Node<Ipc>,
+    config: Config,
+    theta: Option<Vec<f64>>,
+    track: PoseTrack,
+    updater: Option<MapUpdater>,
+    frame: Frame,
+    seq: u64,
+    /// LiDAR frame received → cost map published (µs, the firmware's clock).
+    latency: Histogram,
+    /// Frame taken → cost map published (µs, wall clock): the updater's own work.
+    work: Histogram,
+    health: Arc<Health>,
+    /// Frames that came before any pose (not mapped).
+    pub frames_without_pose: u64,
+}
+
+impl CostmapUpdater {
+    pub fn new(
+        domain: &Domain,
+        config: &Config,
+        theta: Option<Vec<f64>>,
+        meta: &Metadata,
+        health: Arc<Health>,
+    ) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("costmap", domain)?;
+        Ok(Self {
+            frames: subscriber(&node, topic::LIDAR)?,
+            poses: subscriber(&node, topic::POSE)?,
+            publisher: publisher(&node, topic::COSTMAP)?,
+            _node: node,
+            config: config.clone(),
+            theta,
+            track: PoseTrack::from_config(1024, &config.mapping),
+            updater: None,
+            frame: Frame::new(meta.pixels_per_column, meta.columns_per_frame),
+            seq: 0,
+            latency: Histogram::default(),
+            work: Histogram::default(),
+            health,
+            frames_without_pose: 0,
+        })
+    }
+
+    /// The rolling map (after the first pose).
+    pub fn updater(&self) -> Option<&MapUpdater> {
+        self.updater.as_ref()
+    }
+
+    /// LiDAR frame received → cost map published (µs).
+    pub fn latency(&self) -> &Histogram {
+        &self.latency
+    }
+
+    /// Frame taken off the bus → cost map published (µs of wall time).
+    pub fn work(&self) -> &Histogram {
+        &self.work
+    }
+
+    /// Take the poses that came, then the newest frame if one came (older
+    /// ones are skipped: latest wins), and publish its cost map. Returns
+    /// whether a map was published.
+    pub fn poll(&mut self, clock: &dyn Now) -> Result<bool> {
+        while let Some(p) = self
+            .poses
+            .receive()
+            .map_err(|e| anyhow!("cannot receive poses: {e:?}"))?
+        {
+            if p.valid == 1 {
+                // An out-of-order or non-finite pose is refused by the track.
+                let _ = self.track.push(StampedPose {
+                    t_ns: p.stamp_ns,
+                    position_m: p.position_m,
+                    rpy_rad: p.rpy_rad,
+                    position_std_m: p.variance[0].max(p.variance[1]).sqrt(),
+                });
+            }
+        }
+        let mut newest = None;
+        while let Some(s) = self
+            .frames
+            .receive()
+            .map_err(|e| anyhow!("cannot receive LiDAR frames: {e:?}"))?
+        {
+            newest = Some(s);
+        }
+        let Some(sample) = newest else {
+            return Ok(false);
+        };
+        let taken = std::time::Instant::now();
+        if self.updater.is_none() {
+            let Some(p) = self.track.latest() else {
+                self.frames_without_pose += 1;
+                return Ok(false);
+            };
+            let centre = [p.position_m[0], p.position_m[1]];
+            let points = self.frame.rows * self.frame.cols;
+            self.updater = Some(
+                MapUpdater::new(&self.config, self.theta.as_deref(), centre, points)
+                    .context("cannot make the rolling map")?,
+            );
+        }
+        let updater = self.updater.as_mut().expect("made above");
+        let (frame_seq, received_ns) = (sample.seq, sample.received_ns);
+        sample.to_frame(&mut self.frame);
+        drop(sample);
+        updater.update(&self.frame, &self.track);
+        self.seq += 1;
+        let seq = self.seq;
+        let now = clock.now_ns();
+        publish_in_place(&self.publisher, |m: &mut CostMap| {
+            m.seq = seq;
+            m.frame_seq = frame_seq;
+            m.frame_received_ns = received_ns;
+            m.published_ns = now;
+            m.fill(updater.cost())
+        })?;
+        self.latency
+            .record(now.saturating_sub(received_ns) as f64 * 1e-3);
+        self.work.record(taken.elapsed().as_secs_f64() * 1e6);
+        Health::mark(&self.health.costmap_ns, &self.health.costmaps, now);
+        Ok(true)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Planner
+
+/// Why the planner planned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trigger {
+    /// A new goal.
+    Goal,
+    /// The path crosses a lethal cell of a newer map.
+    Lethal,
+    /// The rest of the path costs `replan.costlier_ratio` times more.
+    Costlier,
+    /// The robot is `replan.stray_m` off its path.
+    Strayed,
+    /// Near the intermediate goal on the map's edge: on toward the goal.
+    Onward,
+    /// The last plan for this goal failed: try again.
+    Retry,
+}
+
+/// One plan the planner made.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PlanEvent {
+    pub at_ns: u64,
+    pub trigger: Trigger,
+    pub plan_ms: f64,
+    /// The new route was taken (false: the hysteresis kept the current one,
+    /// or the plan failed).
+    pub adopted: bool,
+    pub error: Option<String>,
+    /// Where it planned to: the goal, or the intermediate goal.
+    pub target: [f64; 3],
+    pub reaches_goal: bool,
+}
+
+/// The route followed.
+struct Route {
+    plan_id: u64,
+    goal_seq: u64,
+    reaches_goal: bool,
+    /// Cut short before ground that turned lethal, no way around found yet.
+    truncated: bool,
+    poses: Vec<plan::PathPose>,
+    /// Cost from each pose to the end on the map it was planned on.
+    rest_cost: Vec<f64>,
+    planned_ns: u64,
+}
+
+/// The planner's thread: plans on a new goal, on a cost map that makes the
+/// route lethal or much costlier, when the robot strays from it, and
+/// onward from an intermediate goal; with hysteresis (a new route must be
+/// clearly cheaper than the current one on the same map) and at most one
+/// plan per `replan.min_interval_s` unless the route turned lethal. A goal
+/// beyond the rolling map is approached through an intermediate goal
+/// `replan.edge_margin_m` inside the map's edge on the line toward it.
+/// Every cost map re-publishes the route (with a new stamp: the control
+/// loop's path watchdog); a lethal route that cannot be replaced is
+/// withdrawn (an empty path).
+pub struct PlannerStage {
+    costmaps: Subscriber<Ipc, CostMap, ()>,
+    poses: Subscriber<Ipc, messages::Pose, ()>,
+    goals: Subscriber<Ipc, Goal, ()>,
+    publisher: Publisher<Ipc, Path, ()>,
+    _node: Node<Ipc>,
+    config: Config,
+    weights: CostWeights,
+    planner: Option<Planner>,
+    cost: Option<Grid<f64>>,
+    pose: Option<Pose>,
+    goal: Option<Goal>,
+    /// A new goal not planned for yet (it came before a map or a pose).
+    goal_pending: bool,
+    route: Option<Route>,
+    candidate: Vec<plan::PathPose>,
+    plan_id: u64,
+    last_plan_ns: Option<u64>,
+    /// The search's clock (its time limit): the monotonic clock on the
+    /// robot, a frozen one in lock-step (then only the node limit ends a
+    /// search, and runs repeat exactly).
+    search_clock: Box<dyn Clock + Send>,
+    plan_us: Histogram,
+    health: Arc<Health>,
+    /// Every plan made.
+    pub events: Vec<PlanEvent>,
+    /// Every route adopted (for the run's picture).
+    pub routes: Vec<Vec<plan::PathPose>>,
+}
+
+impl PlannerStage {
+    pub fn new(
+        domain: &Domain,
+        config: &Config,
+        search_clock: Box<dyn Clock + Send>,
+        health: Arc<Health>,
+    ) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("planner", domain)?;
+        Ok(Self {
+            costmaps: subscriber(&node, topic::COSTMAP)?,
+            poses: subscriber(&node, topic::POSE)?,
+            goals: subscriber(&node, topic::GOAL)?,
+            publisher: publisher(&node, topic::PATH)?,
+            _node: node,
+            config: config.clone(),
+            weights: CostWeights::from_config(&config.planner),
+            planner: None,
+            cost: None,
+            pose: None,
+            goal: None,
+            goal_pending: false,
+            route: None,
+            candidate: Vec::with_capacity(PATH_MAX_POSES),
+            plan_id: 0,
+            last_plan_ns: None,
+            search_clock,
+            plan_us: Histogram::default(),
+            health,
+            events: Vec::new(),
+            routes: Vec::new(),
+        })
+    }
+
+    /// Planning times (µs).
+    pub fn plan_times(&self) -> &Histogram {
+        &self.plan_us
+    }
+
+    /// The last cost map received.
+    pub fn cost(&self) -> Option<&Grid<f64>> {
+        self.cost.as_ref()
+    }
+
+    /// Take goals, poses and the newest cost map; plan if a trigger fired;
+    /// publish the route. Returns the plan made, if one was.
+    pub fn poll(&mut self, clock: &dyn Now) -> Result<Option<PlanEvent>> {
+        while let Some(g) = self
+            .goals
+            .receive()
+            .map_err(|e| anyhow!("cannot receive goals: {e:?}"))?
+        {
+            if [g.x, g.y, g.yaw].iter().all(|v| v.is_finite())
+                && self.goal.is_none_or(|old| old.seq != g.seq)
+            {
+                self.goal = Some(*g);
+                self.goal_pending = true;
+            } else if ![g.x, g.y, g.yaw].iter().all(|v| v.is_finite()) {
+                log::warn!(
+                    "goal {} refused: ({}, {}, {}) is not finite",
+                    g.seq,
+                    g.x,
+                    g.y,
+                    g.yaw
+                );
+            }
+        }
+        while let Some(p) = self
+            .poses
+            .receive()
+            .map_err(|e| anyhow!("cannot receive poses: {e:?}"))?
+        {
+            if p.valid == 1 {
+                self.pose = Some(Pose::new(p.position_m[0], p.position_m[1], p.rpy_rad[2]));
+            }
+        }
+        let mut newest = None;
+        while let Some(s) = self
+            .costmaps
+            .receive()
+            .map_err(|e| anyhow!("cannot receive cost maps: {e:?}"))?
+        {
+            newest = Some(s);
+        }
+        let map_came = newest.is_some();
+        if let Some(m) = newest {
+            self.take_map(&m)?;
+        }
+        let (Some(goal), Some(pose), Some(_)) = (self.goal, self.pose, self.cost.as_ref()) else {
+            return Ok(None);
+        };
+        let now = clock.now_ns();
+        let trigger = if std::mem::take(&mut self.goal_pending) {
+            Some(Trigger::Goal)
+        } else {
+            self.trigger(pose, map_came, now)
+        };
+        let mut event = None;
+        if let Some(trigger) = trigger {
+            event = Some(self.plan(trigger, pose, goal, now)?);
+        }
+        if map_came || event.as_ref().is_some_and(|e| e.adopted) {
+            self.publish(now)?;
+        }
+        Ok(event)
+    }
+
+    fn take_map(&mut self, m: &CostMap) -> Result<()> {
+        let (rows, cols) = (m.rows as usize, m.cols as usize);
+        if rows * cols > messages::COSTMAP_MAX_CELLS {
+            bail!("a cost map of {rows} × {cols} cells is larger than its message");
+        }
+        let geometry = GridGeometry::new(rows, cols, m.resolution_m, m.origin_m)
+            .map_err(|e| anyhow!("the cost map's geometry: {e}"))?;
+        let same_shape = self.cost.as_ref().is_some_and(|c| {
+            let g = c.geometry();
+            g.rows() == rows && g.cols() == cols && g.resolution_m() == m.resolution_m
+        });
+        if !same_shape {
+            self.cost = Some(Grid::filled(geometry, 0.0));
+            self.planner =
+                Some(Planner::new(geometry, &self.config).context("cannot make the planner")?);
+        }
+        let cost = self.cost.as_mut().expect("made above");
+        cost.move_to(geometry).expect("same shape");
+        for (d, &c) in cost.data_mut().iter_mut().zip(&m.cells[..rows * cols]) {
+            *d = f64::from(c);
+        }
+        self.planner
+            .as_mut()
+            .expect("made with the map")
+            .move_to(geometry)?;
+        Ok(())
+    }
+
+    /// The rest of the route from the pose nearest the robot: its index and
+    /// the robot's distance from it.
+    fn nearest(route: &Route, pose: Pose) -> (usize, f64) {
+        route
+            .poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i, (p.x - pose.x).hypot(p.y - pose.y)))
+            .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
+    }
+
+    /// Cost from pose `from` to the end of `poses` on `cost` (+∞: it
+    /// crosses a lethal cell; off the map counts as c_max).
+    fn rest_cost(&self, poses: &[plan::PathPose], from: usize) -> f64 {
+        let cost = self.cost.as_ref().expect("a map");
+        let c_max = self.config.costmap.c_max;
+        let mut total = 0.0;
+        for w in poses[from.min(poses.len())..].windows(2) {
+            let c = cost.at_world(w[1].x, w[1].y).copied().unwrap_or(c_max);
+            if c.is_infinite() {
+                return f64::INFINITY;
+            }
+            total += self
+                .weights
+                .step_cost((w[1].x - w[0].x).hypot(w[1].y - w[0].y), c);
+        }
+        total
+    }
+
+    fn trigger(&self, pose: Pose, map_came: bool, now: u64) -> Option<Trigger> {
+        let r = &self.config.replan;
+        let rested = self
+            .last_plan_ns
+            .is_none_or(|t| now.saturating_sub(t) as f64 * 1e-9 >= r.min_interval_s);
+        let Some(route) = self.route.as_ref().filter(|r| !r.truncated) else {
+            return rested.then_some(Trigger::Retry);
+        };
+        let (i, off) = Self::nearest(route, pose);
+        if map_came {
+            let rest = self.rest_cost(&route.poses, i);
+            if rest.is_infinite() {
+                return Some(Trigger::Lethal);
+            }
+            if rested && rest > r.costlier_ratio * route.rest_cost[i].max(1e-9) {
+                return Some(Trigger::Costlier);
+            }
+        }
+        if !rested {
+            return None;
+        }
+        if off > r.stray_m {
+            return Some(Trigger::Strayed);
+        }
+        let end = route.poses[route.poses.len() - 1];
+        if !route.reaches_goal && (end.x - pose.x).hypot(end.y - pose.y) < r.intermediate_replan_m {
+            return Some(Trigger::Onward);
+        }
+        None
+    }
+
+    /// Where to plan to: the goal if the robot can stand there on the map,
+    /// else the farthest pose on the line toward it, `edge_margin_m`
+    /// inside the map's edge, where it can; `None` if there is none.
+    fn target(&mut self, pose: Pose, goal: Goal) -> Option<(Pose, bool)> {
+        let planner = self.planner.as_mut()?;
+        let g = *planner.geometry();
+        let goal_pose = Pose::new(goal.x, goal.y, goal.yaw);
+        let margin = self.config.replan.edge_margin_m;
+        let [x0, y0] = g.origin_m();
+        let [w, h] = g.size_m();
+        let inside = |x: f64, y: f64| {
+            x >= x0 + margin && x <= x0 + w - margin && y >= y0 + margin && y <= y0 + h - margin
+        };
+        if inside(goal.x, goal.y) && planner.pose_error("goal", goal_pose).is_none() {
+            return Some((goal_pose, true));
+        }
+        // Along the line from the robot toward the goal, from the edge back.
+        let (dx, dy) = (goal.x - pose.x, goal.y - pose.y);
+        let length = dx.hypot(dy);
+        if length < 1e-6 {
+            return None;
+        }
+        let yaw = dy.atan2(dx);
+        let step = g.resolution_m();
+        let mut s = length;
+        // The line's last point inside the margin.
+        while s > 0.0 && !inside(pose.x + dx * s / length, pose.y + dy * s / length) {
+            s -= step;
+        }
+        while s > 1.0 {
+            let p = Pose::new(pose.x + dx * s / length, pose.y + dy * s / length, yaw);
+            if planner.pose_error("intermediate goal", p).is_none() {
+                return Some((p, false));
+            }
+            s -= step;
+        }
+        None
+    }
+
+    fn plan(&mut self, trigger: Trigger, pose: Pose, goal: Goal, now: u64) -> Result<PlanEvent> {
+        self.last_plan_ns = Some(now);
+        let started = std::time::Instant::now();
+        let target = self.target(pose, goal);
+        let mut event = PlanEvent {
+            at_ns: now,
+            trigger,
+            plan_ms: 0.0,
+            adopted: false,
+            error: None,
+            target: target.map_or([goal.x, goal.y, goal.yaw], |(p, _)| [p.x, p.y, p.yaw]),
+            reaches_goal: target.is_some_and(|t| t.1),
+        };
+        let result = match target {
+            None => Err(anyhow!(
+                "no pose toward the goal ({:.1}, {:.1}) on the map where the robot can stand",
+                goal.x,
+                goal.y
+            )),
+            Some((to, _)) => {
+                let planner = self.planner.as_mut().expect("a map");
+                let cost = self.cost.as_ref().expect("a map");
+                planner
+                    .plan(cost, pose, to, &*self.search_clock, &mut self.candidate)
+                    .map_err(|e: PlanError| anyhow!("{e}"))
+            }
+        };
+        let elapsed_us = started.elapsed().as_secs_f64() * 1e6;
+        self.plan_us.record(elapsed_us);
+        event.plan_ms = elapsed_us * 1e-3;
+        self.health.plans.fetch_add(1, Ordering::Relaxed);
+        let mut error_text = [0u8; 96];
+        match result {
+            Ok(report) => {
+                let keep_current = trigger == Trigger::Costlier
+                    && self.route.as_ref().is_some_and(|r| {
+                        let (i, _) = Self::nearest(r, pose);
+                        let rest = self.rest_cost(&r.poses, i);
+                        report.cost > self.config.replan.adopt_fraction * rest
+                    });
+                if keep_current {
+                    // The new route is not clearly better: keep the current
+                    // one, its cost on this map the new baseline.
+                    let r = self.route.as_ref().expect("checked");
+                    let rest: Vec<f64> = (0..r.poses.len())
+                        .map(|i| self.rest_cost(&r.poses, i))
+                        .collect();
+                    self.route.as_mut().expect("checked").rest_cost = rest;
+                } else {
+                    self.adopt(goal.seq, event.reaches_goal, now);
+                    event.adopted = true;
+                }
+            }
+            Err(e) => {
+                let text = e.to_string();
+                messages::put_text(&mut error_text, &text);
+                event.error = Some(text);
+                // A lethal route is cut short before the lethal ground (the
+                // robot stops there while the planner tries again), or
+                // withdrawn if too little is left; a new goal's failure
+                // withdraws the old goal's route.
+                if trigger == Trigger::Goal {
+                    self.route = None;
+                    self.plan_id += 1;
+                    event.adopted = true;
+                } else if trigger == Trigger::Lethal {
+                    self.cut_short(pose);
+                    event.adopted = true;
+                }
+            }
+        }
+        if let Ok(mut slot) = self.health.plan_error.lock() {
+            *slot = error_text;
+        }
+        self.events.push(event.clone());
+        Ok(event)
+    }
+
+    /// Cut the route short half a robot length and 0.5 m before its first
+    /// lethal pose ahead of the robot; withdraw it if nothing is left.
+    fn cut_short(&mut self, pose: Pose) {
+        self.plan_id += 1;
+        let Some(mut route) = self.route.take() else {
+            return;
+        };
+        let (from, _) = Self::nearest(&route, pose);
+        let cost = self.cost.as_ref().expect("a map");
+        let lethal = route.poses[from..]
+            .iter()
+            .position(|p| cost.at_world(p.x, p.y).is_none_or(|c| c.is_infinite()));
+        let Some(lethal) = lethal.map(|i| from + i) else {
+            self.route = Some(route);
+            return;
+        };
+        let back_m = 0.5 * self.config.robot.length_m + 0.5;
+        let mut end = lethal;
+        let mut gone = 0.0;
+        while end > from && gone < back_m {
+            let (a, b) = (route.poses[end - 1], route.poses[end]);
+            gone += (b.x - a.x).hypot(b.y - a.y);
+            end -= 1;
+        }
+        if end < from + 2 {
+            return; // withdrawn: the robot is already at the lethal ground
+        }
+        route.poses.truncate(end + 1);
+        route.rest_cost.truncate(end + 1);
+        route.plan_id = self.plan_id;
+        route.reaches_goal = false;
+        route.truncated = true;
+        self.routes.push(route.poses.clone());
+        self.route = Some(route);
+    }
+
+    fn adopt(&mut self, goal_seq: u64, reaches_goal: bool, now: u64) {
+        self.plan_id += 1;
+        let poses = self.candidate.clone();
+        let rest_cost = (0..poses.len())
+            .map(|i| self.rest_cost(&poses, i))
+            .collect();
+        self.routes.push(poses.clone());
+        self.route = Some(Route {
+            plan_id: self.plan_id,
+            goal_seq,
+            reaches_goal,
+            truncated: false,
+            poses,
+            rest_cost,
+            planned_ns: now,
+        });
+    }
+
+    fn publish(&self, now: u64) -> Result<()> {
+        let cost = self.cost.as_ref();
+        let c_max = self.config.costmap.c_max;
+        let (plan_id, route) = match &self.route {
+            Some(r) => (r.plan_id, Some(r)),
+            None => (self.plan_id, None),
+        };
+        publish_in_place(&self.publisher, |m: &mut Path| {
+            m.plan_id = plan_id;
+            m.stamp_ns = now;
+            m.goal_seq = self.goal.map_or(0, |g| g.seq);
+            m.len = 0;
+            let Some(r) = route else {
+                return Ok(());
+            };
+            if r.poses.len() > PATH_MAX_POSES {
+                return Err(messages::MessageError::PathTooLong(r.poses.len()));
+            }
+            m.goal_seq = r.goal_seq;
+            m.reaches_goal = u8::from(r.reaches_goal);
+            for (d, p) in m.poses.iter_mut().zip(&r.poses) {
+                let c = cost
+                    .and_then(|c| c.at_world(p.x, p.y).copied())
+                    .unwrap_or(c_max);
+                *d = messages::PathPose {
+                    x: p.x,
+                    y: p.y,
+                    yaw: p.yaw,
+                    cost: c as f32,
+                    direction: p.dir,
+                };
+            }
+            m.len = r.poses.len() as u32;
+            let _ = r.planned_ns;
+            Ok(())
+        })?;
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Control
+
+/// What one control tick did.
+#[derive(Debug, Clone, Copy)]
+pub struct TickReport {
+    pub decision: Decision,
+    pub pose: Pose,
+    /// The goal of the path followed was reached this tick.
+    pub arrived: bool,
+}
+
+/// The control loop's thread: each tick the newest pose and path from the
+/// bus, the watchdogs' ages, the supervisor, the MPC, one 0x111 frame; the
+/// command and the status published. Nothing is allocated after creation.
+pub struct ControlStage<B: CanBus> {
+    poses: Subscriber<Ipc, messages::Pose, ()>,
+    paths: Subscriber<Ipc, Path, ()>,
+    requests: Subscriber<Ipc, Request, ()>,
+    status: Publisher<Ipc, Status, ()>,
+    commands: Publisher<Ipc, WheelCommand, ()>,
+    _node: Node<Ipc>,
+    control: ControlLoop<B>,
+    health: Arc<Health>,
+    path: Vec<plan::PathPose>,
+    path_cost: Vec<f64>,
+    pose: Option<(u64, Pose)>,
+    path_stamp_ns: Option<u64>,
+    plan_id: u64,
+    /// The goal of the path followed; the goal autonomy last started for;
+    /// the last goal reached.
+    goal_seq: u64,
+    started_goal_seq: u64,
+    reached_goal_seq: u64,
+    reaches_goal: bool,
+    wake_late: Histogram,
+    deadline_misses: u64,
+    can_write_errors: u64,
+}
+
+impl<B: CanBus> ControlStage<B> {
+    pub fn new(domain: &Domain, control: ControlLoop<B>, health: Arc<Health>) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("control", domain)?;
+        Ok(Self {
+            poses: subscriber(&node, topic::POSE)?,
+            paths: subscriber(&node, topic::PATH)?,
+            requests: subscriber(&node, topic::REQUEST)?,
+            status: publisher(&node, topic::STATUS)?,
+            commands: publisher(&node, topic::COMMAND)?,
+            _node: node,
+            control,
+            health,
+            path: Vec::with_capacity(PATH_MAX_POSES),
+            path_cost: Vec::with_capacity(PATH_MAX_POSES),
+            pose: None,
+            path_stamp_ns: None,
+            plan_id: 0,
+            goal_seq: 0,
+            started_goal_seq: 0,
+            reached_goal_seq: 0,
+            reaches_goal: false,
+            wake_late: Histogram::default(),
+            deadline_misses: 0,
+            can_write_errors: 0,
+        })
+    }
+
+    pub fn control(&self) -> &ControlLoop<B> {
+        &self.control
+    }
+
+    /// The wake-up of this tick was `late_us` after its deadline, with
+    /// `missed` deadlines skipped before it (the ticker's figures).
+    pub fn record_wake(&mut self, late_us: f64, missed: u64) {
+        self.wake_late.record(late_us);
+        self.deadline_misses += missed;
+    }
+
+    pub fn wake_lateness(&self) -> &Histogram {
+        &self.wake_late
+    }
+
+    pub fn deadline_misses(&self) -> u64 {
+        self.deadline_misses
+    }
+
+    /// The last goal reached (its seq; 0 none).
+    pub fn reached_goal(&self) -> u64 {
+        self.reached_goal_seq
+    }
+
+    /// One tick at the clock's now.
+    pub fn tick(&mut self, clock: &dyn Now) -> Result<TickReport> {
+        let now = clock.now_ns();
+        while let Some(p) = self
+            .poses
+            .receive()
+            .map_err(|e| anyhow!("cannot receive poses: {e:?}"))?
+        {
+            if p.valid == 1 {
+                self.pose = Some((
+                    p.stamp_ns,
+                    Pose::new(p.position_m[0], p.position_m[1], p.rpy_rad[2]),
+                ));
+            }
+        }
+        let (mut stop, mut resume) = (false, false);
+        while let Some(r) = self
+            .requests
+            .receive()
+            .map_err(|e| anyhow!("cannot receive requests: {e:?}"))?
+        {
+            stop |= r.kind == REQUEST_STOP;
+            resume |= r.kind == REQUEST_RESUME;
+        }
+        let speed = self
+            .control
+            .chassis()
+            .state()
+            .motion
+            .map_or(0.0, |m| m.v_m_s);
+        let mut new_goal = false;
+        let mut newest = None;
+        while let Some(s) = self
+            .paths
+            .receive()
+            .map_err(|e| anyhow!("cannot receive paths: {e:?}"))?
+        {
+            newest = Some(s);
+        }
+        if let Some(p) = newest {
+            if p.plan_id != self.plan_id {
+                self.plan_id = p.plan_id;
+                self.path.clear();
+                self.path_cost.clear();
+                for q in p.poses() {
+                    self.path.push(plan::PathPose {
+                        x: q.x,
+                        y: q.y,
+                        yaw: q.yaw,
+                        dir: q.direction,
+                    });
+                    self.path_cost.push(f64::from(q.cost));
+                }
+                let costs = &self.path_cost;
+                if self.path.len() >= 2
+                    && self.control.follow(&self.path, |i| costs[i], speed).is_ok()
+                {
+                    self.goal_seq = p.goal_seq;
+                    self.reaches_goal = p.reaches_goal == 1;
+                    new_goal = self.goal_seq != self.started_goal_seq;
+                } else {
+                    self.control.stop_following();
+                }
+            }
+            self.path_stamp_ns = (self.control.following()).then_some(p.stamp_ns);
+        }
+        let pose = self.pose.map_or(Pose::new(0.0, 0.0, 0.0), |p| p.1);
+        let arrived = self.reaches_goal && self.control.reached(pose, speed);
+        let h = &self.health;
+        let inputs = Inputs {
+            pose_age_ms: self.pose.and_then(|p| Health::age_ms(p.0, now)),
+            lidar_age_ms: Health::age_ms(h.lidar_ns.load(Ordering::Relaxed), now),
+            costmap_age_ms: Health::age_ms(h.costmap_ns.load(Ordering::Relaxed), now),
+            path_age_ms: self
+                .path_stamp_ns
+                .and_then(|t| Health::age_ms(t.max(1), now)),
+            new_goal,
+            resume,
+            stop,
+            arrived,
+            ..Inputs::default()
+        };
+        let decision = self
+            .control
+            .tick(now as f64 * 1e-9, &inputs, pose, [0.0; 2]);
+        if decision.mode == Mode::Autonomous {
+            self.started_goal_seq = self.goal_seq;
+        }
+        if arrived && decision.mode == Mode::Standby {
+            self.reached_goal_seq = self.goal_seq;
+            self.control.stop_following();
+        }
+        if self.control.last_write_error().is_some() {
+            self.can_write_errors += 1;
+        }
+        self.publish(now, &inputs, &decision, pose)?;
+        Ok(TickReport {
+            decision,
+            pose,
+            arrived,
+        })
+    }
+
+    fn publish(&self, now: u64, inputs: &Inputs, d: &Decision, pose: Pose) -> Result<()> {
+        let tick = self.control.ticks();
+        publish_in_place(&self.commands, |m: &mut WheelCommand| {
+            *m = WheelCommand {
+                tick,
+                stamp_ns: now,
+                v_m_s: d.command[0],
+                omega_rad_s: d.command[1],
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        let h = &self.health;
+        let t = self.control.tick_durations();
+        let age = |a: Option<f64>| a.map_or(f32::NAN, |v| v as f32);
+        let battery = self
+            .control
+            .chassis()
+            .state()
+            .system
+            .map_or(f32::NAN, |s| s.battery_v as f32);
+        publish_in_place(&self.status, |m: &mut Status| {
+            m.stamp_ns = now;
+            m.mode = d.mode.code();
+            m.reason = d.reason.map_or(0, |r| r.code());
+            m.ticks = tick;
+            m.deadline_misses = self.deadline_misses;
+            m.battery_v = battery;
+            m.pose_age_ms = age(inputs.pose_age_ms);
+            m.lidar_age_ms = age(inputs.lidar_age_ms);
+            m.costmap_age_ms = age(inputs.costmap_age_ms);
+            m.path_age_ms = age(inputs.path_age_ms);
+            m.lidar_frames = h.lidar_frames.load(Ordering::Relaxed);
+            m.poses = h.poses.load(Ordering::Relaxed);
+            m.costmaps = h.costmaps.load(Ordering::Relaxed);
+            m.plans = h.plans.load(Ordering::Relaxed);
+            m.tick_us_p99 = t.quantile_us(0.99) as f32;
+            m.tick_us_max = t.max_us() as f32;
+            m.wake_late_us_p99 = self.wake_late.quantile_us(0.99) as f32;
+            m.wake_late_us_max = self.wake_late.max_us() as f32;
+            m.can_write_errors = self.can_write_errors;
+            m.pose = [pose.x, pose.y, pose.yaw];
+            m.command = d.command;
+            m.goal_seq = self.goal_seq;
+            m.reached_goal_seq = self.reached_goal_seq;
+            if let Ok(e) = h.plan_error.try_lock() {
+                m.plan_error = *e;
+            }
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,985 @@
+//! `ridgeline run`: the firmware's stages wired into one process. On the
+//! robot ([`run_robot`]) and in the real-time simulation each stage has a
+//! thread and the control loop ticks on absolute deadlines; in lock-step
+//! ([`run_sim`] with `lockstep`) one thread runs the same stages in a fixed
+//! order per tick on a simulated clock — sensors, updater, planner,
+//! control — so runs repeat exactly.
+
+use std::fmt::Write as _;
+use std::path::{Path as FsPath, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::prelude::ZeroCopySend;
+use ridgeline_hal::agilex::Chassis;
+use ridgeline_hal::can::{CanBus, CanErrorKind, FaultInjector, MemoryBus};
+use ridgeline_hal::ouster::{Metadata, sample};
+use ridgeline_hal::{ManualClock, MonotonicClock};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::plan::Pose;
+use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
+use crate::runtime::clock::{Histogram, Ticker};
+use crate::runtime::control::ControlLoop;
+use crate::runtime::messages::{Goal, Status};
+use crate::runtime::pipeline::{
+    ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
+    PlannerStage, SimClock, TickReport,
+};
+use crate::runtime::service;
+use crate::runtime::supervisor::{Mode, Reason};
+use crate::runtime::world::{BaseSample, LockstepWorld, RealtimeWorld, SIM_DATUM};
+use crate::sim::scenario::{Scenario, ScenarioName, generate};
+use crate::terrain::Grid;
+
+/// A fault a test puts into the simulated hardware at a time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fault {
+    /// The INS stops sending.
+    InsSilent,
+    /// The LiDAR stops sending.
+    LidarSilent,
+    /// The chassis raises its E-stop.
+    EStop,
+    /// Every CAN write fails (a bus-off).
+    CanWrites,
+}
+
+/// What `run --sim` is asked.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    pub scenario: ScenarioName,
+    pub seed: u64,
+    /// θ of the cost (None: the geometric cost).
+    pub theta: Option<Vec<f64>>,
+    /// Where to go (default: the scenario's goal region's centre).
+    pub goal: Option<[f64; 3]>,
+    pub lockstep: bool,
+    /// Put the chassis twin and the firmware on this CAN interface.
+    pub can: Option<String>,
+    pub domain: Domain,
+    /// Print progress once a second (simulated in lock-step).
+    pub progress: bool,
+    /// A fault injected at a time (s).
+    pub fault: Option<(f64, Fault)>,
+    /// Give up after this long (s).
+    pub timeout_s: f64,
+}
+
+/// p50, p99 and max of a histogram.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Spread {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    fn of(h: &Histogram, scale: f64) -> Self {
+        Self {
+            p50: h.quantile_us(0.5) * scale,
+            p99: h.quantile_us(0.99) * scale,
+            max: h.max_us() * scale,
+        }
+    }
+}
+
+/// A change of the supervisor's mode during a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeChange {
+    pub t_s: f64,
+    pub mode: Mode,
+    pub reason: Option<Reason>,
+}
+
+/// `run.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub scenario: ScenarioName,
+    pub seed: u64,
+    pub lockstep: bool,
+    pub reached: bool,
+    /// How the run ended: "reached", or what stopped it.
+    pub end: String,
+    pub time_s: f64,
+    /// Trajectory length driven (m) and its cost of slope and roughness
+    /// per metre on the true surface.
+    pub tl_m: f64,
+    pub csr: Option<f64>,
+    /// Where the robot entered ground-truth lethal ground, if it did.
+    pub entered_lethal: Option<[f64; 2]>,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub wake_late_us: Spread,
+    pub tick_us: Spread,
+    /// LiDAR frame received → cost map published (ms). In lock-step the
+    /// simulated clock stands still within a tick: there it is the
+    /// updater's own work, frame taken → map published, in wall time.
+    pub costmap_latency_ms: Spread,
+    pub lidar_frames: u64,
+    pub costmaps: u64,
+    pub plans: usize,
+    pub plan_ms: Spread,
+    /// Every safe stop and fault, and every refusal, with its reason.
+    pub faults: Vec<ModeChange>,
+    /// Every change of mode.
+    pub modes: Vec<ModeChange>,
+    pub plan_events: Vec<PlanEvent>,
+}
+
+/// What a run leaves besides its summary.
+pub struct RunOutcome {
+    pub summary: RunSummary,
+    /// Every wheel command: `tick,t_s,v_m_s,omega_rad_s,mode`.
+    pub commands_csv: String,
+    pub driven: Vec<BaseSample>,
+    pub routes: Vec<Vec<crate::plan::PathPose>>,
+    /// The last rolling cost map.
+    pub cost: Option<Grid<f64>>,
+    pub start: [f64; 3],
+    pub goal: [f64; 3],
+}
+
+/// The scenario's start (the start region's centre, facing the goal) and
+/// goal (the goal region's centre, facing on), or the one asked.
+pub fn start_and_goal(s: &Scenario, goal: Option<[f64; 3]>) -> (Pose, [f64; 3]) {
+    let [sx, sy] = s.start.center_m;
+    let [gx, gy] = s.goal.center_m;
+    let yaw = (gy - sy).atan2(gx - sx);
+    (Pose::new(sx, sy, yaw), goal.unwrap_or([gx, gy, yaw]))
+}
+
+/// What the control loop saw tick by tick.
+#[derive(Default)]
+struct Recorder {
+    commands: String,
+    changes: Vec<ModeChange>,
+    last: Option<(Mode, Option<Reason>)>,
+}
+
+impl Recorder {
+    fn faults(&self) -> Vec<ModeChange> {
+        self.changes
+            .iter()
+            .filter(|c| c.reason.is_some() || matches!(c.mode, Mode::SafeStop | Mode::Fault))
+            .cloned()
+            .collect()
+    }
+
+    fn record(&mut self, tick: u64, t_s: f64, r: &TickReport) {
+        let d = &r.decision;
+        let _ = writeln!(
+            self.commands,
+            "{tick},{t_s},{},{},{:?}",
+            d.command[0], d.command[1], d.mode
+        );
+        if self.last != Some((d.mode, d.reason)) {
+            self.last = Some((d.mode, d.reason));
+            self.changes.push(ModeChange {
+                t_s,
+                mode: d.mode,
+                reason: d.reason,
+            });
+        }
+    }
+}
+
+fn publish_goal(
+    publisher: &iceoryx2::port::publisher::Publisher<Ipc, Goal, ()>,
+    seq: u64,
+    g: [f64; 3],
+) -> Result<()> {
+    publish_in_place(publisher, |m: &mut Goal| {
+        *m = Goal {
+            seq,
+            x: g[0],
+            y: g[1],
+            yaw: g[2],
+        };
+        Ok::<_, std::convert::Infallible>(())
+    })?;
+    Ok(())
+}
+
+/// The simulated OS0-128's metadata: the real sensor's (RNG19) in its
+/// 512 × 10 mode, half the columns of 1024 × 10 (their pixel shifts
+/// halved), so that the twin's ray casting and the firmware fit on two
+/// cores together. The robot's own mode comes from its sensor's metadata.
+pub fn sim_metadata() -> Result<Metadata> {
+    let mut v: serde_json::Value =
+        serde_json::from_str(sample::OS0_128_1024X10_RNG19).context("the built-in metadata")?;
+    let format = &mut v["lidar_data_format"];
+    format["columns_per_frame"] = 512.into();
+    format["column_window"] = serde_json::json!([0, 511]);
+    if let Some(shifts) = format["pixel_shift_by_row"].as_array_mut() {
+        for s in shifts {
+            *s = (s.as_f64().unwrap_or(0.0) / 2.0).round().into();
+        }
+    }
+    v["config_params"]["lidar_mode"] = "512x10".into();
+    Metadata::parse(&v.to_string()).context("the simulated OS0-128's metadata")
+}
+
+/// How the driven trajectory went on the true surface.
+fn judge(
+    scenario: &Scenario,
+    config: &Config,
+    driven: &[BaseSample],
+) -> (f64, Option<f64>, Option<[f64; 2]>) {
+    let truth = crate::sim::risk::ground_truth(&scenario.truth, config);
+    let points: Vec<[f64; 2]> = driven
+        .iter()
+        .map(|b| [b.position_m[0], b.position_m[1]])
+        .collect();
+    let tl = crate::metrics::trajectory_length(points.iter().copied());
+    let csr = crate::metrics::csr(
+        points.iter().copied(),
+        &truth.features.slope_rad,
+        &truth.features.roughness,
+    )
+    .ok()
+    .flatten();
+    let lethal = points.iter().copied().find(|p| {
+        truth
+            .hazard
+            .at_world(p[0], p[1])
+            .is_some_and(Option::is_some)
+    });
+    (tl, csr, lethal)
+}
+
+/// `ridgeline run --sim`: the firmware on the simulated hardware of a
+/// scenario, to its goal.
+pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
+    let scenario = generate(options.scenario, options.seed, config);
+    if options.lockstep {
+        if options.can.is_some() {
+            bail!("--can drives a real CAN interface in real time: it does not go with --lockstep");
+        }
+        run_lockstep(&scenario, options, config)
+    } else {
+        run_realtime(&scenario, options, config)
+    }
+}
+
+fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
+    let meta = sim_metadata()?;
+    let (start, goal) = start_and_goal(scenario, o.goal);
+    let (mut world, links) =
+        LockstepWorld::new(&scenario.truth, config, meta.clone(), start, o.seed)?;
+    let health = Arc::new(Health::default());
+    let domain = &o.domain;
+    let mut lidar = LidarDriver::new(domain, meta.clone(), links.lidar, health.clone())?;
+    let mut ins = InsDriver::new(domain, links.ins, Some(SIM_DATUM), health.clone())?;
+    let mut updater = CostmapUpdater::new(domain, config, o.theta.clone(), &meta, health.clone())?;
+    let mut planner = PlannerStage::new(
+        domain,
+        config,
+        Box::new(ManualClock::new(Duration::ZERO)),
+        health.clone(),
+    )?;
+    let can = links.can.fault_injector();
+    let chassis = Chassis::new(
+        links.can,
+        [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
+    );
+    let control_loop =
+        ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
+    let mut control = ControlStage::new(domain, control_loop, health.clone())?;
+    let (goal_node, _) = bus::node::<Ipc>("run-sim", domain)?;
+    let goals = publisher::<_, Goal>(&goal_node, topic::GOAL)?;
+    publish_goal(&goals, 1, goal)?;
+
+    let clock = SimClock::default();
+    let dt_ns = (config.mpc.period_s * 1e9).round() as u64;
+    let max_ticks = (o.timeout_s / config.mpc.period_s).ceil() as u64;
+    let mut rec = Recorder::default();
+    let mut end = format!("not reached within {} s", o.timeout_s);
+    let mut reached = false;
+    let mut t_s = 0.0;
+    for k in 0..max_ticks {
+        let now = k * dt_ns;
+        t_s = now as f64 * 1e-9;
+        clock.set(now);
+        if let Some((at, fault)) = o.fault
+            && t_s >= at
+        {
+            inject(&world.faults, &can, fault);
+        }
+        world.step(now)?;
+        lidar.poll(&clock, Duration::ZERO)?;
+        ins.poll(&clock, Duration::ZERO)?;
+        updater.poll(&clock)?;
+        planner.poll(&clock)?;
+        let report = control.tick(&clock)?;
+        control.record_wake(0.0, 0);
+        rec.record(k, t_s, &report);
+        if o.progress && k % 50 == 0 {
+            progress(t_s, &report, world.robot().state().v);
+        }
+        if control.reached_goal() == 1 {
+            reached = true;
+            end = "reached".into();
+            break;
+        }
+        if let Some(f) = world.failure() {
+            end = format!("the robot stopped: {f}");
+            break;
+        }
+    }
+    let (tl, csr, lethal) = judge(scenario, config, &world.driven);
+    let h = &health;
+    let summary = RunSummary {
+        scenario: o.scenario,
+        seed: o.seed,
+        lockstep: true,
+        reached,
+        end,
+        time_s: t_s,
+        tl_m: tl,
+        csr,
+        entered_lethal: lethal,
+        ticks: control.control().ticks(),
+        deadline_misses: control.deadline_misses(),
+        wake_late_us: Spread::of(control.wake_lateness(), 1.0),
+        tick_us: Spread::of(control.control().tick_durations(), 1.0),
+        costmap_latency_ms: Spread::of(updater.work(), 1e-3),
+        lidar_frames: h.lidar_frames.load(Ordering::Relaxed),
+        costmaps: h.costmaps.load(Ordering::Relaxed),
+        plans: planner.events.len(),
+        plan_ms: Spread::of(planner.plan_times(), 1e-3),
+        faults: rec.faults(),
+        modes: rec.changes.clone(),
+        plan_events: planner.events.clone(),
+    };
+    Ok(RunOutcome {
+        summary,
+        commands_csv: rec.commands,
+        driven: world.driven.clone(),
+        routes: planner.routes.clone(),
+        cost: updater.updater().map(|u| u.cost().clone()),
+        start: [start.x, start.y, start.yaw],
+        goal,
+    })
+}
+
+fn inject(faults: &crate::runtime::world::Faults, can: &FaultInjector, fault: Fault) {
+    match fault {
+        Fault::InsSilent => faults.ins_silent.store(true, Ordering::Relaxed),
+        Fault::LidarSilent => faults.lidar_silent.store(true, Ordering::Relaxed),
+        Fault::EStop => faults.e_stop.store(true, Ordering::Relaxed),
+        Fault::CanWrites => can.inject_send_faults(&[CanErrorKind::BusOff; 64]),
+    }
+}
+
+fn progress(t_s: f64, r: &TickReport, v: f64) {
+    let reason = r
+        .decision
+        .reason
+        .map_or(String::new(), |r| format!(" ({r:?})"));
+    eprintln!(
+        "t = {t_s:6.1} s  {:?}{reason}  at ({:5.2}, {:5.2}) m, {:4.2} m/s",
+        r.decision.mode, r.pose.x, r.pose.y, v
+    );
+}
+
+/// The stages' errors, first one kept: a thread that fails stops the run.
+#[derive(Default)]
+struct FirstError(Mutex<Option<String>>);
+
+impl FirstError {
+    fn set(&self, what: &str, e: &anyhow::Error) {
+        if let Ok(mut slot) = self.0.lock()
+            && slot.is_none()
+        {
+            *slot = Some(format!("{what}: {e:#}"));
+        }
+    }
+
+    fn get(&self) -> Option<String> {
+        self.0.lock().ok().and_then(|s| s.clone())
+    }
+}
+
+/// What the threads of the firmware give back at the end.
+#[derive(Default)]
+struct ThreadResults {
+    recorder: Option<Recorder>,
+    ticks: u64,
+    misses: u64,
+    wake: Histogram,
+    tick: Histogram,
+    latency: Histogram,
+    plan: Histogram,
+    events: Vec<PlanEvent>,
+    routes: Vec<Vec<crate::plan::PathPose>>,
+    cost: Option<Grid<f64>>,
+}
+
+/// The firmware's threads on the devices (or the simulation's links)
+/// until `stop`. The control thread records into `results`.
+#[allow(clippy::too_many_arguments)]
+fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
+    scope: &'scope std::thread::Scope<'scope, 'env>,
+    config: &'env Config,
+    domain: &'env Domain,
+    theta: Option<Vec<f64>>,
+    meta: Metadata,
+    lidar_addr: std::net::SocketAddr,
+    ins_port: String,
+    datum: Option<[f64; 3]>,
+    chassis_bus: B,
+    health: &'env Arc<Health>,
+    stop: &'env AtomicBool,
+    errors: &'env FirstError,
+    results: &'env Mutex<ThreadResults>,
+    started: &'env std::sync::Barrier,
+) -> Result<()> {
+    let spawn = |name: &str| std::thread::Builder::new().name(name.to_string());
+    let fail = move |what: &str, e: anyhow::Error| {
+        log::error!("{what}: {e:#}");
+        errors.set(what, &e);
+        stop.store(true, Ordering::Relaxed);
+    };
+    let wait = Duration::from_millis(20);
+    {
+        let (meta, health) = (meta.clone(), health.clone());
+        spawn("lidar").spawn_scoped(scope, move || {
+            let made = ridgeline_hal::udp::UdpSource::bind(
+                lidar_addr,
+                config.runtime.lidar_socket_buffer_bytes,
+            )
+            .map_err(|e| anyhow!("the LiDAR's UDP port {lidar_addr}: {e}"))
+            .and_then(|s| LidarDriver::new(domain, meta, s, health));
+            started.wait();
+            let mut driver = match made {
+                Ok(d) => d,
+                Err(e) => return fail("LiDAR driver", e),
+            };
+            while !stop.load(Ordering::Relaxed) {
+                if let Err(e) = driver.poll(&Monotonic, wait) {
+                    return fail("LiDAR driver", e);
+                }
+            }
+        })?;
+    }
+    {
+        let health = health.clone();
+        spawn("ins").spawn_scoped(scope, move || {
+            let made =
+                ridgeline_hal::stream::SerialStream::open(&ins_port, config.runtime.ins_baud)
+                    .map_err(|e| anyhow!("the INS's serial port {ins_port}: {e}"))
+                    .and_then(|s| InsDriver::new(domain, s, datum, health));
+            started.wait();
+            let mut driver = match made {
+                Ok(d) => d,
+                Err(e) => return fail("INS driver", e),
+            };
+            while !stop.load(Ordering::Relaxed) {
+                if let Err(e) = driver.poll(&Monotonic, wait) {
+                    return fail("INS driver", e);
+                }
+            }
+        })?;
+    }
+    {
+        let (meta, health) = (meta.clone(), health.clone());
+        spawn("costmap").spawn_scoped(scope, move || {
+            let made = CostmapUpdater::new(domain, config, theta, &meta, health);
+            started.wait();
+            let mut updater = match made {
+                Ok(d) => d,
+                Err(e) => return fail("cost-map updater", e),
+            };
+            while !stop.load(Ordering::Relaxed) {
+                match updater.poll(&Monotonic) {
+                    Ok(true) => {}
+                    Ok(false) => std::thread::sleep(Duration::from_millis(1)),
+                    Err(e) => return fail("cost-map updater", e),
+                }
+            }
+            if let Ok(mut r) = results.lock() {
+                r.latency = updater.latency().clone();
+                r.cost = updater.updater().map(|u| u.cost().clone());
+            }
+        })?;
+    }
+    {
+        let health = health.clone();
+        spawn("planner").spawn_scoped(scope, move || {
+            let made = PlannerStage::new(domain, config, Box::new(MonotonicClock::new()), health);
+            started.wait();
+            let mut planner = match made {
+                Ok(d) => d,
+                Err(e) => return fail("planner", e),
+            };
+            while !stop.load(Ordering::Relaxed) {
+                match planner.poll(&Monotonic) {
+                    Ok(Some(e)) => log::info!(
+                        "plan ({:?}): {} in {:.0} ms{}",
+                        e.trigger,
+                        if e.adopted {
+                            "adopted"
+                        } else {
+                            "kept the route"
+                        },
+                        e.plan_ms,
+                        e.error
+                            .as_deref()
+                            .map_or(String::new(), |e| format!(": {e}"))
+                    ),
+                    Ok(None) => std::thread::sleep(Duration::from_millis(5)),
+                    Err(e) => return fail("planner", e),
+                }
+            }
+            if let Ok(mut r) = results.lock() {
+                r.plan = planner.plan_times().clone();
+                r.events = planner.events.clone();
+                r.routes = planner.routes.clone();
+            }
+        })?;
+    }
+    {
+        let health = health.clone();
+        spawn("control").spawn_scoped(scope, move || {
+            let made = (|| {
+                let rt = crate::runtime::clock::make_realtime(&config.runtime)?;
+                log::info!("control thread: {}", rt.join(", "));
+                let chassis = Chassis::new(
+                    chassis_bus,
+                    [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
+                );
+                let control_loop =
+                    ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
+                ControlStage::new(domain, control_loop, health)
+            })();
+            started.wait();
+            let mut control = match made {
+                Ok(d) => d,
+                Err(e) => return fail("control loop", e),
+            };
+            let mut recorder = Recorder::default();
+            let mut ticker = Ticker::new(Duration::from_secs_f64(config.mpc.period_s));
+            let epoch = Monotonic.now_ns();
+            while !stop.load(Ordering::Relaxed) {
+                let tick = ticker.wait();
+                control.record_wake(tick.late_us, tick.missed);
+                match control.tick(&Monotonic) {
+                    Ok(report) => {
+                        let t = Monotonic.now_ns().saturating_sub(epoch) as f64 * 1e-9;
+                        recorder.record(tick.index, t, &report);
+                    }
+                    Err(e) => return fail("control loop", e),
+                }
+            }
+            if let Ok(mut r) = results.lock() {
+                r.ticks = control.control().ticks();
+                r.misses = control.deadline_misses();
+                r.wake = control.wake_lateness().clone();
+                r.tick = control.control().tick_durations().clone();
+                r.recorder = Some(recorder);
+            }
+        })?;
+    }
+    Ok(())
+}
+
+/// The newest status on the bus, waiting at most `wait`.
+pub fn latest_status<T: ZeroCopySend + std::fmt::Debug + Copy>(
+    sub: &iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
+) -> Result<Option<T>> {
+    let mut newest = None;
+    while let Some(s) = sub
+        .receive()
+        .map_err(|e| anyhow!("cannot receive the status: {e:?}"))?
+    {
+        newest = Some(*s);
+    }
+    Ok(newest)
+}
+
+fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
+    let meta = sim_metadata()?;
+    let (start, goal) = start_and_goal(scenario, o.goal);
+    // A free loopback port for the LiDAR: found by binding, then released
+    // for the driver.
+    let probe = std::net::UdpSocket::bind("127.0.0.1:0").context("a loopback UDP port")?;
+    let world = RealtimeWorld::new(&probe)?;
+    drop(probe);
+    let health = Arc::new(Health::default());
+    let stop = AtomicBool::new(false);
+    let errors = FirstError::default();
+    let results = Mutex::new(ThreadResults::default());
+    let started = std::sync::Barrier::new(6);
+    let domain = &o.domain;
+    let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
+    let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
+    let status_sub = bus::subscriber::<_, Status>(&node, topic::STATUS)?;
+    let t0 = Instant::now();
+    let mut reached = false;
+    let mut end = format!("not reached within {} s", o.timeout_s);
+    // Two endpoints only: an endpoint nobody reads fills up.
+    let firmware_can = MemoryBus::new();
+    let injector = firmware_can.fault_injector();
+    let twin_can = firmware_can.endpoint();
+    let mut memory_bus = Some((firmware_can, twin_can));
+    let result: Result<()> = std::thread::scope(|s| {
+        match &o.can {
+            None => {
+                let (can, twin_can) = memory_bus.take().expect("once");
+                world.spawn(
+                    s,
+                    &scenario.truth,
+                    config,
+                    meta.clone(),
+                    start,
+                    o.seed,
+                    twin_can,
+                )?;
+                spawn_firmware(
+                    s,
+                    config,
+                    domain,
+                    o.theta.clone(),
+                    meta.clone(),
+                    world.lidar_addr,
+                    world.ins_path.clone(),
+                    Some(SIM_DATUM),
+                    can,
+                    &health,
+                    &stop,
+                    &errors,
+                    &results,
+                    &started,
+                )?;
+            }
+            Some(iface) => {
+                let twin_bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
+                    .map_err(|e| anyhow!("{iface} for the chassis twin: {e}"))?;
+                let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
+                    .map_err(|e| anyhow!("{iface} for the firmware: {e}"))?;
+                world.spawn(
+                    s,
+                    &scenario.truth,
+                    config,
+                    meta.clone(),
+                    start,
+                    o.seed,
+                    twin_bus,
+                )?;
+                spawn_firmware(
+                    s,
+                    config,
+                    domain,
+                    o.theta.clone(),
+                    meta.clone(),
+                    world.lidar_addr,
+                    world.ins_path.clone(),
+                    Some(SIM_DATUM),
+                    bus,
+                    &health,
+                    &stop,
+                    &errors,
+                    &results,
+                    &started,
+                )?;
+            }
+        }
+        started.wait();
+        publish_goal(&goals, 1, goal)?;
+        let mut fault_done = false;
+        let mut last_print = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(20));
+            let t = t0.elapsed().as_secs_f64();
+            if let Some((at, fault)) = o.fault
+                && !fault_done
+                && t >= at
+            {
+                inject(&world.faults, &injector, fault);
+                fault_done = true;
+            }
+            if let Some(st) = latest_status(&status_sub)? {
+                if o.progress && last_print.elapsed() >= Duration::from_secs(1) {
+                    last_print = Instant::now();
+                    eprintln!(
+                        "t = {t:6.1} s  {}  at ({:5.2}, {:5.2}) m, {:4.2} m/s, plans {}",
+                        Mode::from_code(st.mode).map_or("?", Mode::name),
+                        st.pose[0],
+                        st.pose[1],
+                        st.command[0],
+                        st.plans
+                    );
+                }
+                if st.reached_goal_seq == 1 {
+                    reached = true;
+                    end = "reached".into();
+                    break;
+                }
+            }
+            if let Some(f) = *world.failure.lock().expect("not poisoned") {
+                end = format!("the robot stopped: {f}");
+                break;
+            }
+            if t > o.timeout_s {
+                break;
+            }
+        }
+        stop.store(true, Ordering::Relaxed);
+        world.stop.store(true, Ordering::Relaxed);
+        Ok(())
+    });
+    result?;
+    if let Some(e) = errors.get()
+        && !reached
+    {
+        end = e;
+    }
+    let time_s = t0.elapsed().as_secs_f64();
+    let driven = world.driven.lock().expect("not poisoned").clone();
+    let r = results.into_inner().expect("not poisoned");
+    let (tl, csr, lethal) = judge(scenario, config, &driven);
+    let recorder = r.recorder.unwrap_or_default();
+    let summary = RunSummary {
+        scenario: o.scenario,
+        seed: o.seed,
+        lockstep: false,
+        reached,
+        end,
+        time_s,
+        tl_m: tl,
+        csr,
+        entered_lethal: lethal,
+        ticks: r.ticks,
+        deadline_misses: r.misses,
+        wake_late_us: Spread::of(&r.wake, 1.0),
+        tick_us: Spread::of(&r.tick, 1.0),
+        costmap_latency_ms: Spread::of(&r.latency, 1e-3),
+        lidar_frames: health.lidar_frames.load(Ordering::Relaxed),
+        costmaps: health.costmaps.load(Ordering::Relaxed),
+        plans: r.events.len(),
+        plan_ms: Spread::of(&r.plan, 1e-3),
+        faults: recorder.faults(),
+        modes: recorder.changes.clone(),
+        plan_events: r.events,
+    };
+    Ok(RunOutcome {
+        summary,
+        commands_csv: recorder.commands,
+        driven,
+        routes: r.routes,
+        cost: r.cost,
+        start: [start.x, start.y, start.yaw],
+        goal,
+    })
+}
+
+/// `ridgeline run --config FILE`: the firmware on the robot's devices
+/// until SIGTERM (systemd's stop) or a thread fails.
+pub fn run_robot(config: &Config) -> Result<()> {
+    let rc = &config.runtime;
+    let meta_text = std::fs::read_to_string(&rc.lidar_metadata).with_context(|| {
+        format!(
+            "runtime.lidar_metadata = {:?}: cannot read the LiDAR's metadata (save it with \
+             `curl http://<sensor>/api/v1/sensor/metadata > FILE`)",
+            rc.lidar_metadata
+        )
+    })?;
+    let meta = Metadata::parse(&meta_text)
+        .map_err(|e| anyhow!("runtime.lidar_metadata = {:?}: {e}", rc.lidar_metadata))?;
+    let lidar_addr: std::net::SocketAddr = rc.lidar_udp.parse().expect("validated");
+    let datum =
+        (rc.ins_datum.len() == 3).then(|| [rc.ins_datum[0], rc.ins_datum[1], rc.ins_datum[2]]);
+    let theta = if rc.reward.is_empty() {
+        log::warn!(
+            "runtime.reward is empty: planning on the geometric cost (train a reward with `ridgeline train`)"
+        );
+        None
+    } else {
+        Some(crate::commands::load_reward(FsPath::new(&rc.reward), config)?.theta)
+    };
+    let domain = Domain {
+        prefix: rc.bus_prefix.clone(),
+        root_path: (!rc.bus_root.is_empty()).then(|| PathBuf::from(&rc.bus_root)),
+    };
+    let bus_can = ridgeline_hal::socketcan_bus::SocketCanBus::open(&rc.can_interface).map_err(|e| {
+        anyhow!(
+            "runtime.can_interface = {:?}: {e} (is the interface up at 500 kbit/s? see systemd/README.md)",
+            rc.can_interface
+        )
+    })?;
+    let health = Arc::new(Health::default());
+    let stop = AtomicBool::new(false);
+    let errors = FirstError::default();
+    let results = Mutex::new(ThreadResults::default());
+    let started = std::sync::Barrier::new(6);
+    let term = Arc::new(AtomicBool::new(false));
+    for signal in [libc::SIGTERM, libc::SIGINT] {
+        signal_hook_flag(signal, &term)?;
+    }
+    let (node, dead) = bus::node::<Ipc>("supervisor", &domain)?;
+    if dead > 0 {
+        log::info!("removed what {dead} dead nodes of an earlier run left on the bus");
+    }
+    let status_sub = bus::subscriber::<_, Status>(&node, topic::STATUS)?;
+    std::thread::scope(|s| -> Result<()> {
+        spawn_firmware(
+            s,
+            config,
+            &domain,
+            theta,
+            meta,
+            lidar_addr,
+            rc.ins_port.clone(),
+            datum,
+            bus_can,
+            &health,
+            &stop,
+            &errors,
+            &results,
+            &started,
+        )?;
+        started.wait();
+        service::notify_ready("running: standby, waiting for a goal")?;
+        let mut watchdog = service::Watchdog::from_env();
+        let mut last_mode = None;
+        while !stop.load(Ordering::Relaxed) && !term.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(50));
+            if let Some(st) = latest_status(&status_sub)? {
+                let _ = watchdog.pet(st.ticks);
+                if last_mode != Some((st.mode, st.reason))
+                    && let Some(mode) = Mode::from_code(st.mode)
+                {
+                    last_mode = Some((st.mode, st.reason));
+                    let reason = Reason::from_code(st.reason).map(Reason::name);
+                    log::info!(
+                        "mode {}{}",
+                        mode.name(),
+                        reason.map_or(String::new(), |r| format!(" ({r})"))
+                    );
+                    let _ = service::notify_mode(mode, reason);
+                }
+            }
+        }
+        stop.store(true, Ordering::Relaxed);
+        Ok(())
+    })?;
+    if let Some(e) = errors.get() {
+        bail!("{e}");
+    }
+    log::info!("stopped");
+    Ok(())
+}
+
+/// Set `flag` when `signal` comes.
+fn signal_hook_flag(signal: libc::c_int, flag: &Arc<AtomicBool>) -> Result<()> {
+    signal_hook::flag::register(signal, flag.clone())
+        .map(drop)
+        .with_context(|| format!("cannot handle signal {signal}"))
+}
+
+/// The bus domain of `[runtime]`.
+pub fn domain(rc: &crate::config::RuntimeConfig) -> Domain {
+    Domain {
+        prefix: rc.bus_prefix.clone(),
+        root_path: (!rc.bus_root.is_empty()).then(|| PathBuf::from(&rc.bus_root)),
+    }
+}
+
+/// θ learned from scenario A's simulated demonstrations (`eval.demos` of
+/// them), as the evaluation learns it: the built-in simulation's reward.
+pub fn default_reward(config: &Config, seed: u64) -> Result<Vec<f64>> {
+    let a = generate(ScenarioName::A, seed, config);
+    let (theta, _) = crate::sim::learn::learn_reward(&a, config, config.eval.demos, seed)
+        .map_err(|e| anyhow!("cannot make scenario A's demonstrations: {e}"))?;
+    Ok(theta)
+}
+
+/// Write the summary (JSON), the picture and the command log asked for;
+/// returns the files written.
+pub fn write_outputs(
+    outcome: &RunOutcome,
+    config: &Config,
+    summary: Option<&FsPath>,
+    png: Option<&FsPath>,
+    commands: Option<&FsPath>,
+) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    let create_parent = |p: &FsPath| -> Result<()> {
+        if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+        }
+        Ok(())
+    };
+    if let Some(p) = summary {
+        create_parent(p)?;
+        let text = serde_json::to_string_pretty(&outcome.summary).context("the run summary")?;
+        std::fs::write(p, text + "\n").with_context(|| format!("cannot write {}", p.display()))?;
+        files.push(p.to_path_buf());
+    }
+    if let Some(p) = commands {
+        create_parent(p)?;
+        let text = format!("tick,t_s,v_m_s,omega_rad_s,mode\n{}", outcome.commands_csv);
+        std::fs::write(p, text).with_context(|| format!("cannot write {}", p.display()))?;
+        files.push(p.to_path_buf());
+    }
+    if let Some(p) = png {
+        let Some(cost) = &outcome.cost else {
+            bail!("no cost map was made: nothing to draw in {}", p.display());
+        };
+        create_parent(p)?;
+        let unknown = cost.map(|c| c.is_finite() && *c == config.costmap.unknown_cost);
+        let routes: Vec<Vec<([f64; 2], i8)>> = outcome
+            .routes
+            .iter()
+            .map(|r| crate::plan::trace(r))
+            .collect();
+        let driven: Vec<([f64; 2], i8)> = outcome
+            .driven
+            .iter()
+            .map(|b| ([b.position_m[0], b.position_m[1]], 1))
+            .collect();
+        let colours = crate::render::PATH_COLOURS;
+        let mut marks: Vec<crate::render::PathMark<'_>> = routes
+            .iter()
+            .enumerate()
+            .map(|(k, r)| crate::render::PathMark {
+                label: if k == 0 { "planned routes" } else { "" },
+                points: r,
+                colour: colours[1],
+            })
+            .collect();
+        marks.push(crate::render::PathMark {
+            label: "driven",
+            points: &driven,
+            colour: colours[0],
+        });
+        let s = &outcome.summary;
+        let title = format!(
+            "run --sim, scenario {:?}: {}",
+            s.scenario,
+            if s.reached {
+                "reached the goal"
+            } else {
+                s.end.as_str()
+            }
+        );
+        crate::render::plan_png(
+            p,
+            &title,
+            cost,
+            &unknown,
+            config.costmap.c_max,
+            &marks,
+            outcome.start,
+            outcome.goal,
+        )
+        .with_context(|| format!("cannot draw {}", p.display()))?;
+        files.push(p.to_path_buf());
+    }
+    Ok(files)
+}
