@@ -151,15 +151,25 @@ enum Command {
         /// X,Y,YAW: metres, metres, radians.
         #[arg(value_parser = parse_goal, allow_hyphen_values = true)]
         goal: [f64; 3],
+        /// The real-time simulation's firmware (`run --sim`), not the robot's.
+        #[arg(long)]
+        sim: bool,
     },
     /// The running firmware's state: mode, rates, sensor ages, loop figures, faults.
     Status {
         /// One JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// The real-time simulation's firmware (`run --sim`), not the robot's.
+        #[arg(long)]
+        sim: bool,
     },
     /// Stop the robot: a safe stop, then standby (a new goal or resume restarts it).
-    Stop,
+    Stop {
+        /// The real-time simulation's firmware (`run --sim`), not the robot's.
+        #[arg(long)]
+        sim: bool,
+    },
     /// Show or check the configuration.
     #[command(group(clap::ArgGroup::new("what").required(true).args(["print_default", "check"])))]
     Config {
@@ -579,9 +589,9 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Inspect(what) => inspect(what)?,
         Command::Run(args) => run_command(args, cli.config.as_deref(), &config)?,
-        Command::Goal { goal } => ridgeline::runtime::ops::goal(&config, goal)?,
-        Command::Status { json } => ridgeline::runtime::ops::status(&config, json)?,
-        Command::Stop => ridgeline::runtime::ops::stop(&config)?,
+        Command::Goal { goal, sim } => ridgeline::runtime::ops::goal(&config, sim, goal)?,
+        Command::Status { json, sim } => ridgeline::runtime::ops::status(&config, sim, json)?,
+        Command::Stop { sim } => ridgeline::runtime::ops::stop(&config, sim)?,
         Command::Config {
             print_default,
             check,
@@ -636,7 +646,11 @@ fn run_command(
         goal: args.goal,
         lockstep: args.lockstep,
         can: args.can,
-        domain: run::domain(&config.runtime),
+        domain: if args.lockstep {
+            ridgeline::runtime::bus::Domain::private("ls")
+        } else {
+            run::domain(&config.runtime, true)
+        },
         progress: true,
         fault: None,
         timeout_s: args.timeout.unwrap_or(config.runtime.sim_timeout_s),

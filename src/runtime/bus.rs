@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
-use iceoryx2::node::Node;
+use iceoryx2::node::{Node, NodeView};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -64,6 +64,49 @@ impl Domain {
             prefix: unique,
             root_path: Some(dir.to_path_buf()),
         }
+    }
+
+    /// A domain of this process alone (the lock-step simulation's): a
+    /// prefix of its pid and the clock, under iceoryx2's default root.
+    pub fn private(tag: &str) -> Self {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        Self {
+            prefix: format!("rl{tag}{}x{nanos}_", std::process::id()),
+            root_path: None,
+        }
+    }
+
+    /// Remove what the domain leaves in /dev/shm once its nodes are gone
+    /// (iceoryx2 keeps a small management segment per domain).
+    pub fn remove_leftovers(&self) {
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
+    /// The domain's live nodes named `name` (another firmware's, say).
+    pub fn live_nodes(&self, name: &str) -> Result<usize> {
+        let config = self.config()?;
+        let mut n = 0;
+        Node::<iceoryx2::prelude::ipc::Service>::list(&config, |state| {
+            if let NodeState::Alive(view) = state
+                && view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str() == name)
+            {
+                n += 1;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| anyhow!("cannot list the nodes of bus {:?}: {e:?}", self.prefix))?;
+        Ok(n)
     }
 
     /// The iceoryx2 configuration of this domain.

@@ -21,7 +21,7 @@ const ANSWER_WITHIN: Duration = Duration::from_secs(3);
 fn no_answer(domain: &Domain) -> anyhow::Error {
     anyhow!(
         "no firmware answered on the bus {:?} within {} s: is `ridgeline run` running, \
-         with the same [runtime] bus_prefix and bus_root?",
+         with the same [runtime] bus_prefix and bus_root (and --sim for `run --sim`)?",
         domain.prefix,
         ANSWER_WITHIN.as_secs()
     )
@@ -54,8 +54,8 @@ fn unique_seq() -> u64 {
 }
 
 /// `ridgeline goal X,Y,YAW`.
-pub fn goal(config: &Config, g: [f64; 3]) -> Result<()> {
-    let domain = domain(&config.runtime);
+pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<()> {
+    let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("goal", &domain)?;
     let status = subscriber::<_, Status>(&node, topic::STATUS)?;
     wait_for(&status, &domain, |_| true)?;
@@ -101,8 +101,8 @@ pub fn goal(config: &Config, g: [f64; 3]) -> Result<()> {
 }
 
 /// `ridgeline stop`.
-pub fn stop(config: &Config) -> Result<()> {
-    let domain = domain(&config.runtime);
+pub fn stop(config: &Config, sim: bool) -> Result<()> {
+    let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("stop", &domain)?;
     let status = subscriber::<_, Status>(&node, topic::STATUS)?;
     wait_for(&status, &domain, |_| true)?;
@@ -163,8 +163,8 @@ fn finite(v: f32) -> Option<f32> {
 }
 
 /// `ridgeline status [--json]`: two statuses a second apart, for rates.
-pub fn status(config: &Config, json: bool) -> Result<()> {
-    let domain = domain(&config.runtime);
+pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
+    let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("status", &domain)?;
     let sub = subscriber::<_, Status>(&node, topic::STATUS)?;
     let first = wait_for(&sub, &domain, |_| true)?;

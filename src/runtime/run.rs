@@ -260,77 +260,154 @@ pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
         if options.can.is_some() {
             bail!("--can drives a real CAN interface in real time: it does not go with --lockstep");
         }
-        run_lockstep(&scenario, options, config)
+        let outcome = run_lockstep(&scenario, options, config);
+        options.domain.remove_leftovers();
+        outcome
     } else {
         run_realtime(&scenario, options, config)
     }
 }
 
-fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
-    let meta = sim_metadata()?;
-    let (start, goal) = start_and_goal(scenario, o.goal);
-    let (mut world, links) =
-        LockstepWorld::new(&scenario.truth, config, meta.clone(), start, o.seed)?;
-    let health = Arc::new(Health::default());
-    let domain = &o.domain;
-    let mut lidar = LidarDriver::new(domain, meta.clone(), links.lidar, health.clone())?;
-    let mut ins = InsDriver::new(domain, links.ins, Some(SIM_DATUM), health.clone())?;
-    let mut updater = CostmapUpdater::new(domain, config, o.theta.clone(), &meta, health.clone())?;
-    let mut planner = PlannerStage::new(
-        domain,
-        config,
-        Box::new(ManualClock::new(Duration::ZERO)),
-        health.clone(),
-    )?;
-    let can = links.can.fault_injector();
-    let chassis = Chassis::new(
-        links.can,
-        [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
-    );
-    let control_loop =
-        ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
-    let mut control = ControlStage::new(domain, control_loop, health.clone())?;
-    let (goal_node, _) = bus::node::<Ipc>("run-sim", domain)?;
-    let goals = publisher::<_, Goal>(&goal_node, topic::GOAL)?;
-    publish_goal(&goals, 1, goal)?;
+/// The firmware's stages and the simulated hardware, stepped in one
+/// thread on a simulated clock: each tick the hardware moves, then the
+/// LiDAR driver, the INS driver, the updater, the planner and the control
+/// loop run, in that order.
+pub struct Lockstep<'a> {
+    pub world: LockstepWorld<'a>,
+    pub lidar: LidarDriver<crate::runtime::world::PacketQueue>,
+    pub ins: InsDriver<crate::runtime::world::ByteQueue>,
+    pub updater: CostmapUpdater,
+    pub planner: PlannerStage,
+    pub control: ControlStage<MemoryBus>,
+    pub clock: SimClock,
+    pub health: Arc<Health>,
+    can: FaultInjector,
+    goals: iceoryx2::port::publisher::Publisher<Ipc, Goal, ()>,
+    _node: iceoryx2::node::Node<Ipc>,
+    dt_ns: u64,
+    ticks: u64,
+}
 
-    let clock = SimClock::default();
-    let dt_ns = (config.mpc.period_s * 1e9).round() as u64;
+impl<'a> Lockstep<'a> {
+    /// The robot at `start` on `scenario`'s true surface, the firmware in
+    /// `o.domain` with the cost of `o.theta`.
+    pub fn new(
+        scenario: &'a Scenario,
+        o: &SimOptions,
+        config: &Config,
+        start: Pose,
+    ) -> Result<Self> {
+        let meta = sim_metadata()?;
+        let (world, links) =
+            LockstepWorld::new(&scenario.truth, config, meta.clone(), start, o.seed)?;
+        let health = Arc::new(Health::default());
+        let domain = &o.domain;
+        let lidar = LidarDriver::new(domain, meta.clone(), links.lidar, health.clone())?;
+        let ins = InsDriver::new(domain, links.ins, Some(SIM_DATUM), health.clone())?;
+        let updater = CostmapUpdater::new(domain, config, o.theta.clone(), &meta, health.clone())?;
+        let planner = PlannerStage::new(
+            domain,
+            config,
+            Box::new(ManualClock::new(Duration::ZERO)),
+            health.clone(),
+        )?;
+        let can = links.can.fault_injector();
+        let chassis = Chassis::new(
+            links.can,
+            [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
+        );
+        let control_loop =
+            ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
+        let control = ControlStage::new(domain, control_loop, health.clone())?;
+        let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
+        let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
+        Ok(Self {
+            world,
+            lidar,
+            ins,
+            updater,
+            planner,
+            control,
+            clock: SimClock::default(),
+            health,
+            can,
+            goals,
+            _node: node,
+            dt_ns: (config.mpc.period_s * 1e9).round() as u64,
+            ticks: 0,
+        })
+    }
+
+    /// Send the firmware a goal.
+    pub fn goal(&self, seq: u64, goal: [f64; 3]) -> Result<()> {
+        publish_goal(&self.goals, seq, goal)
+    }
+
+    /// Put a fault into the hardware (it persists).
+    pub fn inject(&self, fault: Fault) {
+        inject(&self.world.faults, &self.can, fault);
+    }
+
+    /// The simulated time of the next tick (s).
+    pub fn t_s(&self) -> f64 {
+        (self.ticks * self.dt_ns) as f64 * 1e-9
+    }
+
+    /// One tick, in the fixed order.
+    pub fn step(&mut self) -> Result<TickReport> {
+        let now = self.ticks * self.dt_ns;
+        self.ticks += 1;
+        self.clock.set(now);
+        self.world.step(now)?;
+        self.lidar.poll(&self.clock, Duration::ZERO)?;
+        self.ins.poll(&self.clock, Duration::ZERO)?;
+        self.updater.poll(&self.clock)?;
+        self.planner.poll(&self.clock)?;
+        let report = self.control.tick(&self.clock)?;
+        self.control.record_wake(0.0, 0);
+        Ok(report)
+    }
+}
+
+fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
+    let (start, goal) = start_and_goal(scenario, o.goal);
+    let mut sim = Lockstep::new(scenario, o, config, start)?;
+    sim.goal(1, goal)?;
     let max_ticks = (o.timeout_s / config.mpc.period_s).ceil() as u64;
     let mut rec = Recorder::default();
     let mut end = format!("not reached within {} s", o.timeout_s);
     let mut reached = false;
     let mut t_s = 0.0;
     for k in 0..max_ticks {
-        let now = k * dt_ns;
-        t_s = now as f64 * 1e-9;
-        clock.set(now);
+        t_s = sim.t_s();
         if let Some((at, fault)) = o.fault
             && t_s >= at
         {
-            inject(&world.faults, &can, fault);
+            sim.inject(fault);
         }
-        world.step(now)?;
-        lidar.poll(&clock, Duration::ZERO)?;
-        ins.poll(&clock, Duration::ZERO)?;
-        updater.poll(&clock)?;
-        planner.poll(&clock)?;
-        let report = control.tick(&clock)?;
-        control.record_wake(0.0, 0);
+        let report = sim.step()?;
         rec.record(k, t_s, &report);
         if o.progress && k % 50 == 0 {
-            progress(t_s, &report, world.robot().state().v);
+            progress(t_s, &report, sim.world.robot().state().v);
         }
-        if control.reached_goal() == 1 {
+        if sim.control.reached_goal() == 1 {
             reached = true;
             end = "reached".into();
             break;
         }
-        if let Some(f) = world.failure() {
+        if let Some(f) = sim.world.failure() {
             end = format!("the robot stopped: {f}");
             break;
         }
     }
+    let Lockstep {
+        world,
+        updater,
+        planner,
+        control,
+        health,
+        ..
+    } = sim;
     let (tl, csr, lethal) = judge(scenario, config, &world.driven);
     let h = &health;
     let summary = RunSummary {
@@ -367,12 +444,16 @@ fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     })
 }
 
+/// Put `fault` into the hardware. The sensors' and the E-stop's persist;
+/// a CAN fault fails the bus's next eight sends (the twin's frames and the
+/// firmware's command of a tick), so a bus that stays off is one injected
+/// every tick.
 fn inject(faults: &crate::runtime::world::Faults, can: &FaultInjector, fault: Fault) {
     match fault {
         Fault::InsSilent => faults.ins_silent.store(true, Ordering::Relaxed),
         Fault::LidarSilent => faults.lidar_silent.store(true, Ordering::Relaxed),
         Fault::EStop => faults.e_stop.store(true, Ordering::Relaxed),
-        Fault::CanWrites => can.inject_send_faults(&[CanErrorKind::BusOff; 64]),
+        Fault::CanWrites => can.inject_send_faults(&[CanErrorKind::BusOff; 8]),
     }
 }
 
@@ -616,6 +697,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     let results = Mutex::new(ThreadResults::default());
     let started = std::sync::Barrier::new(6);
     let domain = &o.domain;
+    ensure_alone(domain)?;
     let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
     let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
     let status_sub = bus::subscriber::<_, Status>(&node, topic::STATUS)?;
@@ -691,17 +773,14 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
         }
         started.wait();
         publish_goal(&goals, 1, goal)?;
-        let mut fault_done = false;
         let mut last_print = Instant::now();
         while !stop.load(Ordering::Relaxed) {
             std::thread::sleep(Duration::from_millis(20));
             let t = t0.elapsed().as_secs_f64();
             if let Some((at, fault)) = o.fault
-                && !fault_done
                 && t >= at
             {
                 inject(&world.faults, &injector, fault);
-                fault_done = true;
             }
             if let Some(st) = latest_status(&status_sub)? {
                 if o.progress && last_print.elapsed() >= Duration::from_secs(1) {
@@ -802,10 +881,8 @@ pub fn run_robot(config: &Config) -> Result<()> {
     } else {
         Some(crate::commands::load_reward(FsPath::new(&rc.reward), config)?.theta)
     };
-    let domain = Domain {
-        prefix: rc.bus_prefix.clone(),
-        root_path: (!rc.bus_root.is_empty()).then(|| PathBuf::from(&rc.bus_root)),
-    };
+    let domain = domain(rc, false);
+    ensure_alone(&domain)?;
     let bus_can = ridgeline_hal::socketcan_bus::SocketCanBus::open(&rc.can_interface).map_err(|e| {
         anyhow!(
             "runtime.can_interface = {:?}: {e} (is the interface up at 500 kbit/s? see systemd/README.md)",
@@ -882,12 +959,33 @@ fn signal_hook_flag(signal: libc::c_int, flag: &Arc<AtomicBool>) -> Result<()> {
         .with_context(|| format!("cannot handle signal {signal}"))
 }
 
-/// The bus domain of `[runtime]`.
-pub fn domain(rc: &crate::config::RuntimeConfig) -> Domain {
+/// The bus domain of `[runtime]`: the robot's, or (`sim`) the real-time
+/// simulation's beside it (`<bus_prefix>sim_`), so that a simulation on
+/// the robot's computer never talks to the robot's firmware.
+pub fn domain(rc: &crate::config::RuntimeConfig, sim: bool) -> Domain {
     Domain {
-        prefix: rc.bus_prefix.clone(),
+        prefix: if sim {
+            format!("{}sim_", rc.bus_prefix)
+        } else {
+            rc.bus_prefix.clone()
+        },
         root_path: (!rc.bus_root.is_empty()).then(|| PathBuf::from(&rc.bus_root)),
     }
+}
+
+/// Refuse a second firmware on one bus: their messages would mix.
+fn ensure_alone(domain: &Domain) -> Result<()> {
+    let others = domain.live_nodes("control")?;
+    if others > 0 {
+        bail!(
+            "another firmware is running on the bus {:?} ({others} control loop{}): stop it first \
+             (`systemctl stop ridgeline`, or end the other `ridgeline run`), or give this one another \
+             [runtime] bus_prefix",
+            domain.prefix,
+            if others == 1 { "" } else { "s" }
+        );
+    }
+    Ok(())
 }
 
 /// θ learned from scenario A's simulated demonstrations (`eval.demos` of

@@ -299,9 +299,11 @@ impl<'a> LockstepWorld<'a> {
     pub fn step(&mut self, now_ns: u64) -> Result<()> {
         let f = &self.faults;
         self.chassis.set_e_stop(f.e_stop.load(Ordering::Relaxed));
-        self.chassis
-            .step(now_ns as f64 * 1e-9, Duration::ZERO)
-            .map_err(|e| anyhow!("the chassis twin: {e}"))?;
+        // A bus fault (bus-off) fails the twin's frames too: the chassis
+        // carries on, as the real one does, and says so.
+        if let Err(e) = self.chassis.step(now_ns as f64 * 1e-9, Duration::ZERO) {
+            log::debug!("the chassis twin: {e}");
+        }
         let base = BaseSample::of(self.chassis.drive().robot(), now_ns);
         self.trace.push(base);
         self.driven.push(base);
