@@ -49,7 +49,10 @@ fn reaches(scenario: ScenarioName, tag: &str) {
     // It drove there: the last base pose is within the tracker's tolerance.
     let last = out.driven.last().unwrap();
     let d = (last.position_m[0] - out.goal[0]).hypot(last.position_m[1] - out.goal[1]);
-    assert!(d <= config.tracker.goal_tolerance_m + 0.05, "{d} m from the goal");
+    assert!(
+        d <= config.tracker.goal_tolerance_m + 0.05,
+        "{d} m from the goal"
+    );
     // One command per tick, and the cost maps at the LiDAR's 10 Hz.
     assert_eq!(out.commands_csv.lines().count() as u64, s.ticks);
     let expected_maps = s.time_s * 10.0;
@@ -137,8 +140,15 @@ fn a_silent_ins_brings_the_commands_to_zero_within_the_timeout_and_the_decelerat
     let dt = config.mpc.period_s;
     // The watchdog fires within the pose timeout (and a tick) of the last pose…
     let stop = &out.summary.faults[0];
-    assert_eq!((stop.mode, stop.reason), (Mode::SafeStop, Some(Reason::StalePose)));
-    assert!(stop.t_s <= at + sup.pose_timeout_ms * 1e-3 + 2.0 * dt, "{}", stop.t_s);
+    assert_eq!(
+        (stop.mode, stop.reason),
+        (Mode::SafeStop, Some(Reason::StalePose))
+    );
+    assert!(
+        stop.t_s <= at + sup.pose_timeout_ms * 1e-3 + 2.0 * dt,
+        "{}",
+        stop.t_s
+    );
     // …and the commands ramp to zero within the deceleration time of the
     // speed and turn rate the safe stop began from, never accelerating.
     let (v0, w0) = command_before(&c, stop.t_s);
@@ -153,10 +163,18 @@ fn a_silent_ins_brings_the_commands_to_zero_within_the_timeout_and_the_decelerat
         last_moving <= allowed,
         "still commanding motion at {last_moving} s (allowed until {allowed} s)"
     );
-    let ramp: Vec<f64> = c.iter().filter(|x| x.0 >= stop.t_s).map(|x| x.1.abs()).collect();
+    let ramp: Vec<f64> = c
+        .iter()
+        .filter(|x| x.0 >= stop.t_s)
+        .map(|x| x.1.abs())
+        .collect();
     assert!(ramp.windows(2).all(|w| w[1] <= w[0] + 1e-12));
     // And zero commands keep coming: the chassis is held.
-    assert!(c.iter().filter(|x| x.0 > allowed).all(|x| x.1 == 0.0 && x.2 == 0.0));
+    assert!(
+        c.iter()
+            .filter(|x| x.0 > allowed)
+            .all(|x| x.1 == 0.0 && x.2 == 0.0)
+    );
     assert!(c.last().unwrap().0 > allowed + 1.0);
 }
 

@@ -736,6 +736,8 @@ impl PlannerStage {
     /// inside the map's edge, where it can; `None` if there is none.
     fn target(&mut self, pose: Pose, goal: Goal) -> Option<(Pose, bool)> {
         let planner = self.planner.as_mut()?;
+        // Judge the poses on the map about to be planned on.
+        planner.set_map(self.cost.as_ref()?).ok()?;
         let g = *planner.geometry();
         let goal_pose = Pose::new(goal.x, goal.y, goal.yaw);
         let margin = self.config.replan.edge_margin_m;

@@ -774,6 +774,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
         started.wait();
         publish_goal(&goals, 1, goal)?;
         let mut last_print = Instant::now();
+        let mut last_mode = None;
         while !stop.load(Ordering::Relaxed) {
             std::thread::sleep(Duration::from_millis(20));
             let t = t0.elapsed().as_secs_f64();
@@ -783,6 +784,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                 inject(&world.faults, &injector, fault);
             }
             if let Some(st) = latest_status(&status_sub)? {
+                log_mode_change(&st, &mut last_mode);
                 if o.progress && last_print.elapsed() >= Duration::from_secs(1) {
                     last_print = Instant::now();
                     eprintln!(
@@ -928,18 +930,7 @@ pub fn run_robot(config: &Config) -> Result<()> {
             std::thread::sleep(Duration::from_millis(50));
             if let Some(st) = latest_status(&status_sub)? {
                 let _ = watchdog.pet(st.ticks);
-                if last_mode != Some((st.mode, st.reason))
-                    && let Some(mode) = Mode::from_code(st.mode)
-                {
-                    last_mode = Some((st.mode, st.reason));
-                    let reason = Reason::from_code(st.reason).map(Reason::name);
-                    log::info!(
-                        "mode {}{}",
-                        mode.name(),
-                        reason.map_or(String::new(), |r| format!(" ({r})"))
-                    );
-                    let _ = service::notify_mode(mode, reason);
-                }
+                log_mode_change(&st, &mut last_mode);
             }
         }
         stop.store(true, Ordering::Relaxed);
@@ -950,6 +941,22 @@ pub fn run_robot(config: &Config) -> Result<()> {
     }
     log::info!("stopped");
     Ok(())
+}
+
+/// Log a change of the status's mode and tell systemd.
+fn log_mode_change(st: &Status, last: &mut Option<(u8, u32)>) {
+    if *last != Some((st.mode, st.reason))
+        && let Some(mode) = Mode::from_code(st.mode)
+    {
+        *last = Some((st.mode, st.reason));
+        let reason = Reason::from_code(st.reason).map(Reason::name);
+        log::info!(
+            "mode {}{}",
+            mode.name(),
+            reason.map_or(String::new(), |r| format!(" ({r})"))
+        );
+        let _ = service::notify_mode(mode, reason);
+    }
 }
 
 /// Set `flag` when `signal` comes.
