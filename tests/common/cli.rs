@@ -31,6 +31,7 @@ pub fn fails(args: &[&str]) -> String {
 }
 
 /// `ridgeline scenario --name NAME --demos 1` into `dir/NAME`; returns that folder.
+#[allow(dead_code)] // not every test file makes sets
 pub fn scenario_set(dir: &Path, name: &str) -> PathBuf {
     let set = dir.join(name);
     ok(&[
