@@ -527,6 +527,10 @@ config_section! {
         pub stop_decel_m_s2: f64 = 1.0, valid if positive, "> 0";
         /// Turn-rate deceleration of the safe stop (rad/s²).
         pub stop_yaw_decel_rad_s2: f64 = 2.0, valid if positive, "> 0";
+        /// A new goal starts autonomy if the watchdogs allow it within this long of
+        /// its first path (s); refused for longer, it needs a resume (a goal never
+        /// starts the robot by itself much later).
+        pub goal_offer_s: f64 = 2.0, valid if |v| v.is_finite() && *v >= 0.0 && *v <= 60.0, "0 ≤ t ≤ 60";
         /// Healthy ticks in a row after a CAN write failure before the fault clears
         /// to standby.
         pub fault_clear_ticks: u32 = 50, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 100000";
@@ -579,7 +583,7 @@ config_section! {
         pub reward: String = String::new(), valid if |_| true, "a path or empty";
         /// Prefix of the bus's shared-memory objects, and where iceoryx2 keeps its
         /// records (empty: its default; the unit sets its RuntimeDirectory).
-        pub bus_prefix: String = "ridgeline_".into(), valid if |s| !s.is_empty() && s.len() <= 32 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_'), "1 to 32 of [A-Za-z0-9_]";
+        pub bus_prefix: String = "ridgeline_".into(), valid if |s| !s.is_empty() && s.len() <= 32 && !s.starts_with("rl") && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_'), "1 to 32 of [A-Za-z0-9_], not starting with rl (the simulations' own)";
         pub bus_root: String = String::new(), valid if |_| true, "a directory or empty";
         /// SCHED_FIFO priority of the control thread, 1 to 99; 0: the normal scheduler.
         pub rt_priority: u32 = 0, valid if |n| *n <= 99, "0 to 99";

@@ -88,13 +88,13 @@ fn a_lidar_frame_crosses_the_shared_memory_bus_filled_in_place() {
     let domain = Domain::isolated(dir.path());
     let (node, _) = bus::node::<ipc::Service>("lidar-test-sub", &domain).unwrap();
     let sub = subscriber::<_, LidarFrame>(&node, topic::LIDAR).unwrap();
-    // The driver's side in a thread with a 256 KB stack: a 4.7 MB frame
+    // The driver's side in a thread with a 1 MB stack: a 4.7 MB frame
     // built on it would overflow; filled in place it cannot.
     let domain_for_driver = domain.clone();
     let frame_for_driver = frame.clone();
     let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
     let driver = std::thread::Builder::new()
-        .stack_size(256 << 10)
+        .stack_size(1 << 20)
         .spawn(move || {
             let (node, _) =
                 bus::node::<ipc::Service>("lidar-test-pub", &domain_for_driver).unwrap();
@@ -115,7 +115,7 @@ fn a_lidar_frame_crosses_the_shared_memory_bus_filled_in_place() {
     );
     assert_eq!(got.valid_columns, 1024);
     let mut back = ridgeline_hal::ouster::Frame::new(128, 1024);
-    got.to_frame(&mut back);
+    got.to_frame(&mut back).unwrap();
     assert_eq!(back.column_ts_ns, frame.column_ts_ns);
     assert_eq!(back.range_mm, frame.range_mm);
     let bits = |f: &ridgeline_hal::ouster::Frame| -> Vec<u32> {

@@ -107,7 +107,7 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     let log = std::fs::read_to_string(&commands).unwrap();
     assert!(log.starts_with("tick,t_s,v_m_s,omega_rad_s,mode\n"));
     assert_eq!(log.lines().count() as f64 - 1.0, ticks);
-    remove_shm(&format!("trt{}_", std::process::id()));
+    remove_shm(&format!("rlsim_trt{}_", std::process::id()));
 }
 
 /// `ridgeline run --sim` in the background, its stderr read line by line.
@@ -216,7 +216,7 @@ fn status_stop_and_goal_talk_to_the_firmware_and_a_killed_one_restarts_clean() {
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(err.contains("another firmware is running"), "{err}");
     drop(second);
-    remove_shm(&format!("tops{}_", std::process::id()));
+    remove_shm(&format!("rlsim_tops{}_", std::process::id()));
 }
 
 #[test]
@@ -240,5 +240,5 @@ fn the_operator_commands_say_when_no_firmware_runs() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("is not X,Y,YAW"));
     let out = ridgeline(&["run"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("give --config FILE"));
-    remove_shm(&format!("tnone{}_", std::process::id()));
+    remove_shm(&format!("rlsim_tnone{}_", std::process::id()));
 }

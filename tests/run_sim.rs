@@ -234,3 +234,28 @@ fn an_e_stop_on_the_bus_is_standby() {
             .all(|x| x.1 == 0.0 && x.2 == 0.0)
     );
 }
+
+#[test]
+fn a_goal_beyond_the_rolling_map_is_approached_by_intermediate_goals_on_its_edge() {
+    let config = Config::default();
+    let mut o = options(ScenarioName::A, "far");
+    // Far beyond anything: the planner must neither hang nor refuse.
+    o.goal = Some([1e12, 10.0, 0.0]);
+    o.timeout_s = 3.0;
+    let out = run_sim(&o, &config).unwrap();
+    let first = &out.summary.plan_events[0];
+    assert!(first.error.is_none(), "{first:?}");
+    assert!(!first.reaches_goal);
+    // On the line toward the goal, inside the rolling map's margin.
+    let half = config.mapping.cells as f64 * config.mapping.resolution_m / 2.0;
+    let [x, y, yaw] = first.target;
+    assert!(x > out.start[0] + 1.0 && x < out.start[0] + half, "{x}");
+    assert!(
+        (y - out.start[1]).abs() < 0.5 && yaw.abs() < 0.1,
+        "{y} {yaw}"
+    );
+    assert!(!out.summary.reached);
+    // And the robot set off toward it.
+    let last = out.driven.last().unwrap();
+    assert!(last.position_m[0] > out.start[0] + 0.5);
+}

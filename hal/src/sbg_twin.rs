@@ -78,7 +78,8 @@ impl SbgTwin {
     /// The frames of one pose (EKF_EULER then EKF_NAV, and STATUS when
     /// due), into `sink`.
     pub fn write_pose(&mut self, pose: &TwinPose, sink: &mut dyn Write) -> std::io::Result<()> {
-        let t_us = (pose.t_s * 1e6) as u32;
+        // The INS's µs counter wraps at 2³² (71.6 min), as the device's does.
+        let t_us = ((pose.t_s * 1e6) as u64 & u64::from(u32::MAX)) as u32;
         let [roll, pitch, yaw] = pose.rpy_rad;
         // World yaw (CCW from east) to heading (CW from north): the map
         // π/2 − angle is its own inverse. Pitch flips with the y axis.

@@ -408,20 +408,39 @@ impl Tracker {
     }
 
     /// Follow `path` from now on, taken over at the robot's speed
-    /// `speed_m_s` (a replan while moving). Allocates nothing for a path
-    /// within the capacity the tracker's reference was made with; on an
-    /// error the tracker keeps its path.
+    /// `speed_m_s` (a replan while moving) by the robot at `pose`: the
+    /// reference starts at the path's pose nearest the robot (the robot
+    /// moved on while the plan was made), never behind it. Allocates
+    /// nothing for a path within the capacity the tracker's reference was
+    /// made with; on an error the tracker keeps its path.
     pub fn set_path(
         &mut self,
         path: &[PathPose],
         cost_of: impl Fn(usize) -> f64,
         speed_m_s: f64,
+        pose: Pose,
         config: &Config,
     ) -> Result<(), TrackError> {
+        let nearest = path
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i, (p.x - pose.x).hypot(p.y - pose.y)))
+            .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
+            .0;
         self.reference.rebuild(path, cost_of, speed_m_s, config)?;
         self.window = Self::window_for(&self.reference);
-        self.t_ref = 0.0;
+        self.t_ref = self.reference.time[nearest];
+        self.mpc.reset();
         Ok(())
+    }
+
+    /// The period is over without the tracker: `command` was written (a
+    /// stop, say); the next solve starts from it.
+    pub fn hold(&mut self, command: [f64; 2]) {
+        if self.u_prev != command {
+            self.u_prev = command;
+            self.mpc.reset();
+        }
     }
 
     /// Path poses within 2 m of the reference's place.

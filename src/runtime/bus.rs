@@ -29,6 +29,13 @@ pub mod topic {
     pub fn buffer(topic: &str) -> usize {
         if topic == POSE { 64 } else { 2 }
     }
+
+    /// Subscribers a service of `topic` admits: its shared memory holds
+    /// (subscribers × (buffer + 2) + 1) samples, and a LiDAR frame is
+    /// 4.7 MB, so its topic admits the updater and one inspecting tool.
+    pub fn subscribers(topic: &str) -> usize {
+        if topic == LIDAR { 2 } else { 8 }
+    }
 }
 
 /// Which domain the services live in.
@@ -177,6 +184,7 @@ fn service<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
     node.service_builder(&service_name(topic)?)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(topic::buffer(topic))
+        .max_subscribers(topic::subscribers(topic))
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open or create the service ridgeline/{topic}: {e:?}"))

@@ -63,6 +63,7 @@ impl<B: CanBus> ControlLoop<B> {
         path: &[PathPose],
         cost_of: impl Fn(usize) -> f64,
         speed_m_s: f64,
+        pose: Pose,
     ) -> Result<(), TrackError> {
         let from_idle = self.tracker.is_none();
         let mut tracker = self
@@ -70,7 +71,7 @@ impl<B: CanBus> ControlLoop<B> {
             .take()
             .or_else(|| self.idle.take())
             .expect("a tracker is kept");
-        let result = tracker.set_path(path, cost_of, speed_m_s, &self.config);
+        let result = tracker.set_path(path, cost_of, speed_m_s, pose, &self.config);
         if result.is_err() && from_idle {
             self.idle = Some(tracker);
         } else {
@@ -88,6 +89,10 @@ impl<B: CanBus> ControlLoop<B> {
 
     pub fn following(&self) -> bool {
         self.tracker.is_some()
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
     }
 
     pub fn chassis(&self) -> &Chassis<B> {
@@ -153,8 +158,15 @@ impl<B: CanBus> ControlLoop<B> {
         );
         let [v, w] = decision.command;
         self.last_write = self.chassis.command(v, w).err();
-        if let (Some(t), Some(_)) = (&mut self.tracker, tracked) {
-            t.advance(decision.command);
+        match (&mut self.tracker, tracked) {
+            (Some(t), Some(_)) => t.advance(decision.command),
+            // Whatever was written is where the next solve starts from.
+            (Some(t), None) => t.hold(decision.command),
+            (None, _) => {
+                if let Some(t) = &mut self.idle {
+                    t.hold(decision.command);
+                }
+            }
         }
         self.ticks += 1;
         self.tick_us.record(started.elapsed().as_secs_f64() * 1e6);

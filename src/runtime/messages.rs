@@ -78,9 +78,13 @@ impl LidarFrame {
     }
 
     /// The frame back as the mapping library takes it (into `out`, whose
-    /// buffers are reused).
-    pub fn to_frame(&self, out: &mut ridgeline_hal::ouster::Frame) {
+    /// buffers are reused). A message whose size exceeds its arrays is
+    /// refused.
+    pub fn to_frame(&self, out: &mut ridgeline_hal::ouster::Frame) -> Result<(), MessageError> {
         let (rows, cols) = (self.rows as usize, self.cols as usize);
+        if rows > LIDAR_MAX_ROWS || cols > LIDAR_MAX_COLS {
+            return Err(MessageError::FrameTooLarge { rows, cols });
+        }
         out.frame_id = self.frame_id;
         out.rows = rows;
         out.cols = cols;
@@ -95,6 +99,7 @@ impl LidarFrame {
         out.column_valid.clear();
         out.column_valid
             .extend(self.column_valid[..cols].iter().map(|&v| v != 0));
+        Ok(())
     }
 }
 

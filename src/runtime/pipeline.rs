@@ -120,6 +120,23 @@ impl Health {
     }
 }
 
+/// How far the LiDAR's and the INS's clock offsets may creep up per
+/// message (ns): the least offset seen is the transport's least delay, and
+/// real clocks drift by ~10 µs a frame.
+const OFFSET_CREEP_NS: i128 = 20_000;
+
+/// The least-delay offset between a device's clock and the firmware's,
+/// creeping up by [`OFFSET_CREEP_NS`] per message; restarted on a jump of
+/// a second (a restarted sensor or clock).
+fn track_offset(offset: &mut Option<i128>, measured: i128) -> i128 {
+    let o = match *offset {
+        Some(o) if (measured - o).abs() < 1_000_000_000 => measured.min(o + OFFSET_CREEP_NS),
+        _ => measured,
+    };
+    *offset = Some(o);
+    o
+}
+
 fn timed_out(kind: StreamErrorKind) -> bool {
     kind == StreamErrorKind::Timeout
 }
@@ -220,13 +237,7 @@ fn publish_frame(
         .rposition(|&v| v)
         .map(|c| frame.column_ts_ns[c])
     {
-        let measured = now as i128 - last as i128;
-        *offset_ns = Some(match *offset_ns {
-            // Least seen, allowed to creep up by 1 ms a frame (drift); a
-            // jump of a second is a restarted sensor or clock.
-            Some(o) if (measured - o).abs() < 1_000_000_000 => measured.min(o + 1_000_000),
-            _ => measured,
-        });
+        track_offset(offset_ns, now as i128 - last as i128);
     }
     let offset = offset_ns.unwrap_or(0);
     publish_in_place(publisher, |m: &mut LidarFrame| {
@@ -249,6 +260,12 @@ pub struct InsDriver<S: ByteStream> {
     reader: SbgReader<S>,
     source: PoseSource,
     seq: u64,
+    /// The INS's clock unwrapped (its µs counter wraps at 2³²) and its
+    /// offset to the firmware's: poses are stamped by the INS's time, so a
+    /// burst read late keeps its spacing.
+    last_time_us: Option<u32>,
+    ins_time_us: u64,
+    offset_ns: Option<i128>,
     health: Arc<Health>,
 }
 
@@ -268,6 +285,9 @@ impl<S: ByteStream> InsDriver<S> {
             reader: SbgReader::new(stream),
             source: PoseSource::new(datum),
             seq: 0,
+            last_time_us: None,
+            ins_time_us: 0,
+            offset_ns: None,
             health,
         })
     }
@@ -293,8 +313,15 @@ impl<S: ByteStream> InsDriver<S> {
                 continue;
             };
             self.seq += 1;
-            let now = clock.now_ns();
             let seq = self.seq;
+            let step = self
+                .last_time_us
+                .map_or(0, |last| p.time_us.wrapping_sub(last));
+            self.last_time_us = Some(p.time_us);
+            self.ins_time_us += u64::from(step);
+            let ins_ns = self.ins_time_us as i128 * 1000;
+            let offset = track_offset(&mut self.offset_ns, clock.now_ns() as i128 - ins_ns);
+            let now = (ins_ns + offset).clamp(0, u64::MAX as i128) as u64;
             publish_in_place(&self.publisher, |m: &mut messages::Pose| {
                 let [sx, sy, sz] = p.position_std_m;
                 *m = messages::Pose {
@@ -348,6 +375,14 @@ impl CostmapUpdater {
         meta: &Metadata,
         health: Arc<Health>,
     ) -> Result<Self> {
+        let n = config.mapping.cells;
+        if n * n > messages::COSTMAP_MAX_CELLS {
+            bail!(
+                "mapping.cells = {n}: a {n} × {n} map does not fit the cost-map message's {} cells; \
+                 at most 400 (a coarser mapping.resolution_m covers more ground)",
+                messages::COSTMAP_MAX_CELLS
+            );
+        }
         let (node, _) = bus::node::<Ipc>("costmap", domain)?;
         Ok(Self {
             frames: subscriber(&node, topic::LIDAR)?,
@@ -427,7 +462,10 @@ impl CostmapUpdater {
         }
         let updater = self.updater.as_mut().expect("made above");
         let (frame_seq, received_ns) = (sample.seq, sample.received_ns);
-        sample.to_frame(&mut self.frame);
+        if let Err(e) = sample.to_frame(&mut self.frame) {
+            log::warn!("LiDAR frame {frame_seq} skipped: {e}");
+            return Ok(false);
+        }
         drop(sample);
         updater.update(&self.frame, &self.track);
         self.seq += 1;
@@ -531,6 +569,9 @@ pub struct PlannerStage {
     search_clock: Box<dyn Clock + Send>,
     plan_us: Histogram,
     health: Arc<Health>,
+    /// Keep every plan and route (a simulation's record; off on the robot,
+    /// where they would grow without bound).
+    pub record: bool,
     /// Every plan made.
     pub events: Vec<PlanEvent>,
     /// Every route adopted (for the run's picture).
@@ -565,6 +606,7 @@ impl PlannerStage {
             search_clock,
             plan_us: Histogram::default(),
             health,
+            record: false,
             events: Vec::new(),
             routes: Vec::new(),
         })
@@ -620,9 +662,16 @@ impl PlannerStage {
         {
             newest = Some(s);
         }
-        let map_came = newest.is_some();
+        let mut map_came = false;
         if let Some(m) = newest {
-            self.take_map(&m)?;
+            // A map that does not fit is skipped (and said), not fatal.
+            match self.take_map(&m) {
+                Ok(()) => map_came = true,
+                Err(e) => log::warn!("cost map {} skipped: {e:#}", m.seq),
+            }
+        }
+        if map_came && let (Some(p), Some(c)) = (self.planner.as_mut(), self.cost.as_ref()) {
+            p.set_map(c)?;
         }
         let (Some(goal), Some(pose), Some(_)) = (self.goal, self.pose, self.cost.as_ref()) else {
             return Ok(None);
@@ -682,8 +731,11 @@ impl PlannerStage {
             .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
     }
 
-    /// Cost from pose `from` to the end of `poses` on `cost` (+∞: it
-    /// crosses a lethal cell; off the map counts as c_max).
+    /// Cost from pose `from` to the end of `poses` on the map (+∞: its
+    /// centre line crosses a lethal cell; off the map counts as c_max).
+    /// The footprint is not checked here: a check by the footprint's
+    /// inscribed circle fired on the planner's own fresh routes in
+    /// scenario B and made it replan back and forth.
     fn rest_cost(&self, poses: &[plan::PathPose], from: usize) -> f64 {
         let cost = self.cost.as_ref().expect("a map");
         let c_max = self.config.costmap.c_max;
@@ -700,12 +752,21 @@ impl PlannerStage {
         total
     }
 
+    /// [`rest_cost`](Self::rest_cost) from every pose, in one pass.
+    fn rest_costs(&self, poses: &[plan::PathPose]) -> Vec<f64> {
+        let mut rest = vec![0.0; poses.len()];
+        for i in (0..poses.len().saturating_sub(1)).rev() {
+            rest[i] = rest[i + 1] + self.rest_cost(&poses[i..i + 2], 0);
+        }
+        rest
+    }
+
     fn trigger(&self, pose: Pose, map_came: bool, now: u64) -> Option<Trigger> {
         let r = &self.config.replan;
         let rested = self
             .last_plan_ns
             .is_none_or(|t| now.saturating_sub(t) as f64 * 1e-9 >= r.min_interval_s);
-        let Some(route) = self.route.as_ref().filter(|r| !r.truncated) else {
+        let Some(route) = self.route.as_ref() else {
             return rested.then_some(Trigger::Retry);
         };
         let (i, off) = Self::nearest(route, pose);
@@ -713,6 +774,9 @@ impl PlannerStage {
             let rest = self.rest_cost(&route.poses, i);
             if rest.is_infinite() {
                 return Some(Trigger::Lethal);
+            }
+            if route.truncated {
+                return rested.then_some(Trigger::Retry);
             }
             if rested && rest > r.costlier_ratio * route.rest_cost[i].max(1e-9) {
                 return Some(Trigger::Costlier);
@@ -731,45 +795,68 @@ impl PlannerStage {
         None
     }
 
-    /// Where to plan to: the goal if the robot can stand there on the map,
-    /// else the farthest pose on the line toward it, `edge_margin_m`
-    /// inside the map's edge, where it can; `None` if there is none.
-    fn target(&mut self, pose: Pose, goal: Goal) -> Option<(Pose, bool)> {
-        let planner = self.planner.as_mut()?;
+    /// Where to plan to: the goal if it is on the map (`edge_margin_m`
+    /// inside its edge) — refused if the robot cannot stand there — else
+    /// the farthest pose on the line toward it inside the margin where the
+    /// robot can stand (an intermediate goal).
+    fn target(&mut self, pose: Pose, goal: Goal) -> Result<(Pose, bool), String> {
+        let (Some(planner), Some(cost)) = (self.planner.as_mut(), self.cost.as_ref()) else {
+            return Err("no cost map yet".into());
+        };
         // Judge the poses on the map about to be planned on.
-        planner.set_map(self.cost.as_ref()?).ok()?;
+        planner.set_map(cost).map_err(|e| e.to_string())?;
         let g = *planner.geometry();
         let goal_pose = Pose::new(goal.x, goal.y, goal.yaw);
         let margin = self.config.replan.edge_margin_m;
         let [x0, y0] = g.origin_m();
         let [w, h] = g.size_m();
-        let inside = |x: f64, y: f64| {
-            x >= x0 + margin && x <= x0 + w - margin && y >= y0 + margin && y <= y0 + h - margin
-        };
-        if inside(goal.x, goal.y) && planner.pose_error("goal", goal_pose).is_none() {
-            return Some((goal_pose, true));
+        let (lo, hi) = (
+            [x0 + margin, y0 + margin],
+            [x0 + w - margin, y0 + h - margin],
+        );
+        if lo[0] >= hi[0] || lo[1] >= hi[1] {
+            return Err(format!(
+                "replan.edge_margin_m = {margin} leaves nothing of a {w} m × {h} m map"
+            ));
         }
-        // Along the line from the robot toward the goal, from the edge back.
+        let inside = |x: f64, y: f64| x >= lo[0] && x <= hi[0] && y >= lo[1] && y <= hi[1];
+        if inside(goal.x, goal.y) {
+            return match planner.pose_error("goal", goal_pose) {
+                None => Ok((goal_pose, true)),
+                Some(e) => Err(e.to_string()),
+            };
+        }
+        // The line from the robot toward the goal, clipped to the margin's
+        // rectangle (Liang–Barsky): s in [0, 1] along it.
         let (dx, dy) = (goal.x - pose.x, goal.y - pose.y);
+        let mut s_max = 1.0f64;
+        for (p, d, l, h) in [(pose.x, dx, lo[0], hi[0]), (pose.y, dy, lo[1], hi[1])] {
+            if d > 0.0 {
+                s_max = s_max.min((h - p) / d);
+            } else if d < 0.0 {
+                s_max = s_max.min((l - p) / d);
+            }
+        }
         let length = dx.hypot(dy);
-        if length < 1e-6 {
-            return None;
+        if !(s_max > 0.0 && length.is_finite()) {
+            return Err("the robot is outside its own map's margin".into());
         }
         let yaw = dy.atan2(dx);
-        let step = g.resolution_m();
-        let mut s = length;
-        // The line's last point inside the margin.
-        while s > 0.0 && !inside(pose.x + dx * s / length, pose.y + dy * s / length) {
-            s -= step;
-        }
-        while s > 1.0 {
-            let p = Pose::new(pose.x + dx * s / length, pose.y + dy * s / length, yaw);
+        // From there back toward the robot, one cell at a time (at most the
+        // map's diagonal), the farthest pose the robot can stand at.
+        let step = g.resolution_m() / length;
+        let mut s = s_max;
+        while s * length > 1.0 {
+            let p = Pose::new(pose.x + dx * s, pose.y + dy * s, yaw);
             if planner.pose_error("intermediate goal", p).is_none() {
-                return Some((p, false));
+                return Ok((p, false));
             }
             s -= step;
         }
-        None
+        Err(format!(
+            "no pose toward the goal ({:.1}, {:.1}) on the map where the robot can stand",
+            goal.x, goal.y
+        ))
     }
 
     fn plan(&mut self, trigger: Trigger, pose: Pose, goal: Goal, now: u64) -> Result<PlanEvent> {
@@ -782,16 +869,14 @@ impl PlannerStage {
             plan_ms: 0.0,
             adopted: false,
             error: None,
-            target: target.map_or([goal.x, goal.y, goal.yaw], |(p, _)| [p.x, p.y, p.yaw]),
-            reaches_goal: target.is_some_and(|t| t.1),
+            target: target
+                .as_ref()
+                .map_or([goal.x, goal.y, goal.yaw], |(p, _)| [p.x, p.y, p.yaw]),
+            reaches_goal: target.as_ref().is_ok_and(|t| t.1),
         };
         let result = match target {
-            None => Err(anyhow!(
-                "no pose toward the goal ({:.1}, {:.1}) on the map where the robot can stand",
-                goal.x,
-                goal.y
-            )),
-            Some((to, _)) => {
+            Err(e) => Err(anyhow!("{e}")),
+            Ok((to, _)) => {
                 let planner = self.planner.as_mut().expect("a map");
                 let cost = self.cost.as_ref().expect("a map");
                 planner
@@ -799,26 +884,35 @@ impl PlannerStage {
                     .map_err(|e: PlanError| anyhow!("{e}"))
             }
         };
+        let result = result.and_then(|r| {
+            if self.candidate.len() > PATH_MAX_POSES {
+                Err(anyhow!(
+                    "the path has {} poses, more than a path message holds ({PATH_MAX_POSES})",
+                    self.candidate.len()
+                ))
+            } else {
+                Ok(r)
+            }
+        });
         let elapsed_us = started.elapsed().as_secs_f64() * 1e6;
         self.plan_us.record(elapsed_us);
         event.plan_ms = elapsed_us * 1e-3;
         self.health.plans.fetch_add(1, Ordering::Relaxed);
         let mut error_text = [0u8; 96];
         match result {
-            Ok(report) => {
+            Ok(_) => {
                 let keep_current = trigger == Trigger::Costlier
                     && self.route.as_ref().is_some_and(|r| {
                         let (i, _) = Self::nearest(r, pose);
                         let rest = self.rest_cost(&r.poses, i);
-                        report.cost > self.config.replan.adopt_fraction * rest
+                        let candidate = self.rest_cost(&self.candidate, 0);
+                        candidate > self.config.replan.adopt_fraction * rest
                     });
                 if keep_current {
                     // The new route is not clearly better: keep the current
                     // one, its cost on this map the new baseline.
                     let r = self.route.as_ref().expect("checked");
-                    let rest: Vec<f64> = (0..r.poses.len())
-                        .map(|i| self.rest_cost(&r.poses, i))
-                        .collect();
+                    let rest = self.rest_costs(&r.poses);
                     self.route.as_mut().expect("checked").rest_cost = rest;
                 } else {
                     self.adopt(goal.seq, event.reaches_goal, now);
@@ -846,7 +940,9 @@ impl PlannerStage {
         if let Ok(mut slot) = self.health.plan_error.lock() {
             *slot = error_text;
         }
-        self.events.push(event.clone());
+        if self.record {
+            self.events.push(event.clone());
+        }
         Ok(event)
     }
 
@@ -877,22 +973,27 @@ impl PlannerStage {
         if end < from + 2 {
             return; // withdrawn: the robot is already at the lethal ground
         }
+        // From the robot's place on: the tracker must not go back for the rest.
         route.poses.truncate(end + 1);
         route.rest_cost.truncate(end + 1);
+        route.poses.drain(..from);
+        route.rest_cost.drain(..from);
         route.plan_id = self.plan_id;
         route.reaches_goal = false;
         route.truncated = true;
-        self.routes.push(route.poses.clone());
+        if self.record {
+            self.routes.push(route.poses.clone());
+        }
         self.route = Some(route);
     }
 
     fn adopt(&mut self, goal_seq: u64, reaches_goal: bool, now: u64) {
         self.plan_id += 1;
         let poses = self.candidate.clone();
-        let rest_cost = (0..poses.len())
-            .map(|i| self.rest_cost(&poses, i))
-            .collect();
-        self.routes.push(poses.clone());
+        let rest_cost = self.rest_costs(&poses);
+        if self.record {
+            self.routes.push(poses.clone());
+        }
         self.route = Some(Route {
             plan_id: self.plan_id,
             goal_seq,
@@ -982,11 +1083,24 @@ pub struct ControlStage<B: CanBus> {
     wake_late: Histogram,
     deadline_misses: u64,
     can_write_errors: u64,
+    /// The process is stopping: every tick is a stop request.
+    winding_down: bool,
+    /// Until when the new goal is offered (ns), and how long an offer lasts.
+    offer_until_ns: Option<u64>,
+    offer_ns: u64,
 }
 
 impl<B: CanBus> ControlStage<B> {
+    /// From now on every tick asks for a stop (the process ends): tick on
+    /// until [`TickReport`]'s command is zero, so that the wheels are told
+    /// to stop rather than left with the last command.
+    pub fn wind_down(&mut self) {
+        self.winding_down = true;
+    }
+
     pub fn new(domain: &Domain, control: ControlLoop<B>, health: Arc<Health>) -> Result<Self> {
         let (node, _) = bus::node::<Ipc>("control", domain)?;
+        let offer_ns = (control.config().supervisor.goal_offer_s * 1e9) as u64;
         Ok(Self {
             poses: subscriber(&node, topic::POSE)?,
             paths: subscriber(&node, topic::PATH)?,
@@ -1008,6 +1122,9 @@ impl<B: CanBus> ControlStage<B> {
             wake_late: Histogram::default(),
             deadline_misses: 0,
             can_write_errors: 0,
+            winding_down: false,
+            offer_until_ns: None,
+            offer_ns,
         })
     }
 
@@ -1050,7 +1167,7 @@ impl<B: CanBus> ControlStage<B> {
                 ));
             }
         }
-        let (mut stop, mut resume) = (false, false);
+        let (mut stop, mut resume) = (self.winding_down, false);
         while let Some(r) = self
             .requests
             .receive()
@@ -1089,18 +1206,33 @@ impl<B: CanBus> ControlStage<B> {
                     self.path_cost.push(f64::from(q.cost));
                 }
                 let costs = &self.path_cost;
+                let at = self.pose.map_or(Pose::new(0.0, 0.0, 0.0), |p| p.1);
                 if self.path.len() >= 2
-                    && self.control.follow(&self.path, |i| costs[i], speed).is_ok()
+                    && self
+                        .control
+                        .follow(&self.path, |i| costs[i], speed, at)
+                        .is_ok()
                 {
                     self.goal_seq = p.goal_seq;
                     self.reaches_goal = p.reaches_goal == 1;
-                    new_goal = self.goal_seq != self.started_goal_seq;
+                    // A new goal is offered to the supervisor for
+                    // `supervisor.goal_offer_s`: refused for longer (a
+                    // stale sensor, say) it needs a resume, and never
+                    // starts the robot by itself on a later replan.
+                    if self.goal_seq != self.started_goal_seq {
+                        self.started_goal_seq = self.goal_seq;
+                        self.offer_until_ns = Some(now + self.offer_ns);
+                    }
                 } else {
                     self.control.stop_following();
                 }
             }
             self.path_stamp_ns = (self.control.following()).then_some(p.stamp_ns);
         }
+        if stop {
+            self.offer_until_ns = None;
+        }
+        new_goal |= self.offer_until_ns.is_some_and(|t| now <= t);
         let pose = self.pose.map_or(Pose::new(0.0, 0.0, 0.0), |p| p.1);
         let arrived = self.reaches_goal && self.control.reached(pose, speed);
         let h = &self.health;
@@ -1121,7 +1253,7 @@ impl<B: CanBus> ControlStage<B> {
             .control
             .tick(now as f64 * 1e-9, &inputs, pose, [0.0; 2]);
         if decision.mode == Mode::Autonomous {
-            self.started_goal_seq = self.goal_seq;
+            self.offer_until_ns = None;
         }
         if arrived && decision.mode == Mode::Standby {
             self.reached_goal_seq = self.goal_seq;

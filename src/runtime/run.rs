@@ -7,7 +7,7 @@
 
 use std::fmt::Write as _;
 use std::path::{Path as FsPath, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -305,12 +305,13 @@ impl<'a> Lockstep<'a> {
         let lidar = LidarDriver::new(domain, meta.clone(), links.lidar, health.clone())?;
         let ins = InsDriver::new(domain, links.ins, Some(SIM_DATUM), health.clone())?;
         let updater = CostmapUpdater::new(domain, config, o.theta.clone(), &meta, health.clone())?;
-        let planner = PlannerStage::new(
+        let mut planner = PlannerStage::new(
             domain,
             config,
             Box::new(ManualClock::new(Duration::ZERO)),
             health.clone(),
         )?;
+        planner.record = true;
         let can = links.can.fault_injector();
         let chassis = Chassis::new(
             links.can,
@@ -501,133 +502,195 @@ struct ThreadResults {
     cost: Option<Grid<f64>>,
 }
 
+/// Sets its flags when dropped: a scope left early (an error, a panic)
+/// stops every thread in it rather than waiting on them for ever.
+struct StopOnDrop<'a>(Vec<&'a AtomicBool>);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        for f in &self.0 {
+            f.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+/// The firmware's threads.
+const FIRMWARE_THREADS: usize = 5;
+
+/// Wait until the firmware's threads are made (each counts itself in
+/// `ready`), or one failed (`stop`), for at most 10 s.
+fn wait_ready(ready: &AtomicUsize, stop: &AtomicBool, errors: &FirstError) -> Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while ready.load(Ordering::Relaxed) < FIRMWARE_THREADS {
+        if stop.load(Ordering::Relaxed) {
+            bail!(
+                "the firmware did not start: {}",
+                errors.get().unwrap_or_else(|| "stopped".into())
+            );
+        }
+        if Instant::now() > deadline {
+            bail!("the firmware's threads did not start within 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+/// What the firmware's threads share.
+struct Shared<'env> {
+    config: &'env Config,
+    domain: &'env Domain,
+    health: &'env Arc<Health>,
+    stop: &'env AtomicBool,
+    errors: &'env FirstError,
+    results: &'env Mutex<ThreadResults>,
+    ready: &'env AtomicUsize,
+    /// Keep the simulation's records (commands, plans); off on the robot.
+    record: bool,
+}
+
+impl Shared<'_> {
+    /// A thread failed: say so, keep the first error, stop the others.
+    fn fail(&self, what: &str, e: anyhow::Error) {
+        log::error!("{what}: {e:#}");
+        self.errors.set(what, &e);
+        self.stop.store(true, Ordering::Relaxed);
+    }
+
+    /// Run a thread's body; a panic in it is a failure like an error.
+    fn guard(&self, what: &str, body: impl FnOnce() -> Result<()>) {
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => self.fail(what, e),
+            Err(panic) => {
+                let text = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into());
+                self.fail(what, anyhow!("panicked: {text}"));
+            }
+        }
+    }
+
+    fn running(&self) -> bool {
+        !self.stop.load(Ordering::Relaxed)
+    }
+
+    fn made(&self) {
+        self.ready.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 /// The firmware's threads on the devices (or the simulation's links)
-/// until `stop`. The control thread records into `results`.
+/// until `stop`. The threads record into `results`.
 #[allow(clippy::too_many_arguments)]
 fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
     scope: &'scope std::thread::Scope<'scope, 'env>,
-    config: &'env Config,
-    domain: &'env Domain,
+    shared: &'env Shared<'env>,
     theta: Option<Vec<f64>>,
     meta: Metadata,
     lidar_addr: std::net::SocketAddr,
     ins_port: String,
     datum: Option<[f64; 3]>,
     chassis_bus: B,
-    health: &'env Arc<Health>,
-    stop: &'env AtomicBool,
-    errors: &'env FirstError,
-    results: &'env Mutex<ThreadResults>,
-    started: &'env std::sync::Barrier,
 ) -> Result<()> {
     let spawn = |name: &str| std::thread::Builder::new().name(name.to_string());
-    let fail = move |what: &str, e: anyhow::Error| {
-        log::error!("{what}: {e:#}");
-        errors.set(what, &e);
-        stop.store(true, Ordering::Relaxed);
-    };
+    let sh = shared;
+    let (config, domain) = (sh.config, sh.domain);
     let wait = Duration::from_millis(20);
     {
-        let (meta, health) = (meta.clone(), health.clone());
+        let (meta, health) = (meta.clone(), sh.health.clone());
         spawn("lidar").spawn_scoped(scope, move || {
-            let made = ridgeline_hal::udp::UdpSource::bind(
-                lidar_addr,
-                config.runtime.lidar_socket_buffer_bytes,
-            )
-            .map_err(|e| anyhow!("the LiDAR's UDP port {lidar_addr}: {e}"))
-            .and_then(|s| LidarDriver::new(domain, meta, s, health));
-            started.wait();
-            let mut driver = match made {
-                Ok(d) => d,
-                Err(e) => return fail("LiDAR driver", e),
-            };
-            while !stop.load(Ordering::Relaxed) {
-                if let Err(e) = driver.poll(&Monotonic, wait) {
-                    return fail("LiDAR driver", e);
+            sh.guard("LiDAR driver", || {
+                let source = ridgeline_hal::udp::UdpSource::bind(
+                    lidar_addr,
+                    config.runtime.lidar_socket_buffer_bytes,
+                )
+                .map_err(|e| anyhow!("the LiDAR's UDP port {lidar_addr}: {e}"))?;
+                let mut driver = LidarDriver::new(domain, meta, source, health)?;
+                sh.made();
+                while sh.running() {
+                    driver.poll(&Monotonic, wait)?;
                 }
-            }
+                Ok(())
+            });
         })?;
     }
     {
-        let health = health.clone();
+        let health = sh.health.clone();
         spawn("ins").spawn_scoped(scope, move || {
-            let made =
-                ridgeline_hal::stream::SerialStream::open(&ins_port, config.runtime.ins_baud)
-                    .map_err(|e| anyhow!("the INS's serial port {ins_port}: {e}"))
-                    .and_then(|s| InsDriver::new(domain, s, datum, health));
-            started.wait();
-            let mut driver = match made {
-                Ok(d) => d,
-                Err(e) => return fail("INS driver", e),
-            };
-            while !stop.load(Ordering::Relaxed) {
-                if let Err(e) = driver.poll(&Monotonic, wait) {
-                    return fail("INS driver", e);
+            sh.guard("INS driver", || {
+                let stream =
+                    ridgeline_hal::stream::SerialStream::open(&ins_port, config.runtime.ins_baud)
+                        .map_err(|e| anyhow!("the INS's serial port {ins_port}: {e}"))?;
+                let mut driver = InsDriver::new(domain, stream, datum, health)?;
+                sh.made();
+                while sh.running() {
+                    driver.poll(&Monotonic, wait)?;
                 }
-            }
+                Ok(())
+            });
         })?;
     }
     {
-        let (meta, health) = (meta.clone(), health.clone());
+        let (meta, health) = (meta.clone(), sh.health.clone());
         spawn("costmap").spawn_scoped(scope, move || {
-            let made = CostmapUpdater::new(domain, config, theta, &meta, health);
-            started.wait();
-            let mut updater = match made {
-                Ok(d) => d,
-                Err(e) => return fail("cost-map updater", e),
-            };
-            while !stop.load(Ordering::Relaxed) {
-                match updater.poll(&Monotonic) {
-                    Ok(true) => {}
-                    Ok(false) => std::thread::sleep(Duration::from_millis(1)),
-                    Err(e) => return fail("cost-map updater", e),
+            sh.guard("cost-map updater", || {
+                let mut updater = CostmapUpdater::new(domain, config, theta, &meta, health)?;
+                sh.made();
+                while sh.running() {
+                    if !updater.poll(&Monotonic)? {
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
                 }
-            }
-            if let Ok(mut r) = results.lock() {
-                r.latency = updater.latency().clone();
-                r.cost = updater.updater().map(|u| u.cost().clone());
-            }
+                if let Ok(mut r) = sh.results.lock() {
+                    r.latency = updater.latency().clone();
+                    r.cost = updater.updater().map(|u| u.cost().clone());
+                }
+                Ok(())
+            });
         })?;
     }
     {
-        let health = health.clone();
+        let health = sh.health.clone();
         spawn("planner").spawn_scoped(scope, move || {
-            let made = PlannerStage::new(domain, config, Box::new(MonotonicClock::new()), health);
-            started.wait();
-            let mut planner = match made {
-                Ok(d) => d,
-                Err(e) => return fail("planner", e),
-            };
-            while !stop.load(Ordering::Relaxed) {
-                match planner.poll(&Monotonic) {
-                    Ok(Some(e)) => log::info!(
-                        "plan ({:?}): {} in {:.0} ms{}",
-                        e.trigger,
-                        if e.adopted {
-                            "adopted"
-                        } else {
-                            "kept the route"
-                        },
-                        e.plan_ms,
-                        e.error
-                            .as_deref()
-                            .map_or(String::new(), |e| format!(": {e}"))
-                    ),
-                    Ok(None) => std::thread::sleep(Duration::from_millis(5)),
-                    Err(e) => return fail("planner", e),
+            sh.guard("planner", || {
+                let mut planner =
+                    PlannerStage::new(domain, config, Box::new(MonotonicClock::new()), health)?;
+                planner.record = sh.record;
+                sh.made();
+                while sh.running() {
+                    match planner.poll(&Monotonic)? {
+                        Some(e) => log::info!(
+                            "plan ({:?}): {} in {:.0} ms{}",
+                            e.trigger,
+                            if e.adopted {
+                                "adopted"
+                            } else {
+                                "kept the route"
+                            },
+                            e.plan_ms,
+                            e.error
+                                .as_deref()
+                                .map_or(String::new(), |e| format!(": {e}"))
+                        ),
+                        None => std::thread::sleep(Duration::from_millis(5)),
+                    }
                 }
-            }
-            if let Ok(mut r) = results.lock() {
-                r.plan = planner.plan_times().clone();
-                r.events = planner.events.clone();
-                r.routes = planner.routes.clone();
-            }
+                if let Ok(mut r) = sh.results.lock() {
+                    r.plan = planner.plan_times().clone();
+                    r.events = std::mem::take(&mut planner.events);
+                    r.routes = std::mem::take(&mut planner.routes);
+                }
+                Ok(())
+            });
         })?;
     }
     {
-        let health = health.clone();
+        let health = sh.health.clone();
         spawn("control").spawn_scoped(scope, move || {
-            let made = (|| {
+            sh.guard("control loop", || {
                 let rt = crate::runtime::clock::make_realtime(&config.runtime)?;
                 log::info!("control thread: {}", rt.join(", "));
                 let chassis = Chassis::new(
@@ -636,34 +699,52 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 );
                 let control_loop =
                     ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
-                ControlStage::new(domain, control_loop, health)
-            })();
-            started.wait();
-            let mut control = match made {
-                Ok(d) => d,
-                Err(e) => return fail("control loop", e),
-            };
-            let mut recorder = Recorder::default();
-            let mut ticker = Ticker::new(Duration::from_secs_f64(config.mpc.period_s));
-            let epoch = Monotonic.now_ns();
-            while !stop.load(Ordering::Relaxed) {
-                let tick = ticker.wait();
-                control.record_wake(tick.late_us, tick.missed);
-                match control.tick(&Monotonic) {
-                    Ok(report) => {
+                let mut control = ControlStage::new(domain, control_loop, health)?;
+                sh.made();
+                let mut recorder = sh.record.then(Recorder::default);
+                let mut ticker = Ticker::new(Duration::from_secs_f64(config.mpc.period_s));
+                let epoch = Monotonic.now_ns();
+                let mut tick_once = |control: &mut ControlStage<B>| -> Result<TickReport> {
+                    let tick = ticker.wait();
+                    control.record_wake(tick.late_us, tick.missed);
+                    let report = control.tick(&Monotonic)?;
+                    if let Some(r) = &mut recorder {
                         let t = Monotonic.now_ns().saturating_sub(epoch) as f64 * 1e-9;
-                        recorder.record(tick.index, t, &report);
+                        r.record(tick.index, t, &report);
                     }
-                    Err(e) => return fail("control loop", e),
+                    Ok(report)
+                };
+                let mut result = Ok(());
+                while sh.running() {
+                    if let Err(e) = tick_once(&mut control) {
+                        result = Err(e);
+                        break;
+                    }
                 }
-            }
-            if let Ok(mut r) = results.lock() {
-                r.ticks = control.control().ticks();
-                r.misses = control.deadline_misses();
-                r.wake = control.wake_lateness().clone();
-                r.tick = control.control().tick_durations().clone();
-                r.recorder = Some(recorder);
-            }
+                // Stopping (SIGTERM, or a thread failed): a safe stop to
+                // zero before the loop ends, not the last command left to
+                // the chassis's timeout; at most 5 s.
+                control.wind_down();
+                let limit = (5.0 / config.mpc.period_s) as usize;
+                for _ in 0..limit {
+                    match tick_once(&mut control) {
+                        Ok(r) if r.decision.command == [0.0; 2] => break,
+                        Ok(_) => {}
+                        Err(e) => {
+                            log::error!("control loop while stopping: {e:#}");
+                            break;
+                        }
+                    }
+                }
+                if let Ok(mut r) = sh.results.lock() {
+                    r.ticks = control.control().ticks();
+                    r.misses = control.deadline_misses();
+                    r.wake = control.wake_lateness().clone();
+                    r.tick = control.control().tick_durations().clone();
+                    r.recorder = recorder;
+                }
+                result
+            });
         })?;
     }
     Ok(())
@@ -695,9 +776,19 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     let stop = AtomicBool::new(false);
     let errors = FirstError::default();
     let results = Mutex::new(ThreadResults::default());
-    let started = std::sync::Barrier::new(6);
+    let ready = AtomicUsize::new(0);
     let domain = &o.domain;
     ensure_alone(domain)?;
+    let shared = Shared {
+        config,
+        domain,
+        health: &health,
+        stop: &stop,
+        errors: &errors,
+        results: &results,
+        ready: &ready,
+        record: true,
+    };
     let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
     let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
     let status_sub = bus::subscriber::<_, Status>(&node, topic::STATUS)?;
@@ -710,6 +801,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     let twin_can = firmware_can.endpoint();
     let mut memory_bus = Some((firmware_can, twin_can));
     let result: Result<()> = std::thread::scope(|s| {
+        let _stop_all = StopOnDrop(vec![&stop, &world.stop]);
         match &o.can {
             None => {
                 let (can, twin_can) = memory_bus.take().expect("once");
@@ -724,19 +816,13 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                 )?;
                 spawn_firmware(
                     s,
-                    config,
-                    domain,
+                    &shared,
                     o.theta.clone(),
                     meta.clone(),
                     world.lidar_addr,
                     world.ins_path.clone(),
                     Some(SIM_DATUM),
                     can,
-                    &health,
-                    &stop,
-                    &errors,
-                    &results,
-                    &started,
                 )?;
             }
             Some(iface) => {
@@ -755,23 +841,17 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                 )?;
                 spawn_firmware(
                     s,
-                    config,
-                    domain,
+                    &shared,
                     o.theta.clone(),
                     meta.clone(),
                     world.lidar_addr,
                     world.ins_path.clone(),
                     Some(SIM_DATUM),
                     bus,
-                    &health,
-                    &stop,
-                    &errors,
-                    &results,
-                    &started,
                 )?;
             }
         }
-        started.wait();
+        wait_ready(&ready, &stop, &errors)?;
         publish_goal(&goals, 1, goal)?;
         let mut last_print = Instant::now();
         let mut last_mode = None;
@@ -895,7 +975,7 @@ pub fn run_robot(config: &Config) -> Result<()> {
     let stop = AtomicBool::new(false);
     let errors = FirstError::default();
     let results = Mutex::new(ThreadResults::default());
-    let started = std::sync::Barrier::new(6);
+    let ready = AtomicUsize::new(0);
     let term = Arc::new(AtomicBool::new(false));
     for signal in [libc::SIGTERM, libc::SIGINT] {
         signal_hook_flag(signal, &term)?;
@@ -905,24 +985,29 @@ pub fn run_robot(config: &Config) -> Result<()> {
         log::info!("removed what {dead} dead nodes of an earlier run left on the bus");
     }
     let status_sub = bus::subscriber::<_, Status>(&node, topic::STATUS)?;
+    let shared = Shared {
+        config,
+        domain: &domain,
+        health: &health,
+        stop: &stop,
+        errors: &errors,
+        results: &results,
+        ready: &ready,
+        record: false,
+    };
     std::thread::scope(|s| -> Result<()> {
+        let _stop_all = StopOnDrop(vec![&stop]);
         spawn_firmware(
             s,
-            config,
-            &domain,
+            &shared,
             theta,
             meta,
             lidar_addr,
             rc.ins_port.clone(),
             datum,
             bus_can,
-            &health,
-            &stop,
-            &errors,
-            &results,
-            &started,
         )?;
-        started.wait();
+        wait_ready(&ready, &stop, &errors)?;
         service::notify_ready("running: standby, waiting for a goal")?;
         let mut watchdog = service::Watchdog::from_env();
         let mut last_mode = None;
@@ -967,12 +1052,14 @@ fn signal_hook_flag(signal: libc::c_int, flag: &Arc<AtomicBool>) -> Result<()> {
 }
 
 /// The bus domain of `[runtime]`: the robot's, or (`sim`) the real-time
-/// simulation's beside it (`<bus_prefix>sim_`), so that a simulation on
+/// simulation's beside it (`rlsim_<bus_prefix>`), so that a simulation on
 /// the robot's computer never talks to the robot's firmware.
 pub fn domain(rc: &crate::config::RuntimeConfig, sim: bool) -> Domain {
     Domain {
+        // Not an extension of the robot's prefix: iceoryx2 finds a domain's
+        // entries by prefix, and the robot's must not see the simulation's.
         prefix: if sim {
-            format!("{}sim_", rc.bus_prefix)
+            format!("rlsim_{}", rc.bus_prefix)
         } else {
             rc.bus_prefix.clone()
         },
