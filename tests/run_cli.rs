@@ -13,6 +13,14 @@ use std::time::{Duration, Instant};
 mod cli;
 use cli::{ok, ridgeline};
 
+/// The real-time firmwares of these tests run one at a time: two at once
+/// on two cores would starve each other's sensors (a stale pose is a safe
+/// stop, as it must be).
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// A configuration of a bus of this test's own.
 fn isolated_config(dir: &Path, tag: &str) -> std::path::PathBuf {
     let root = dir.join("iceoryx2");
@@ -42,6 +50,7 @@ fn remove_shm(prefix_start: &str) {
 
 #[test]
 fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
+    let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let config = isolated_config(dir.path(), "rt");
     let (summary, png, commands) = (
@@ -171,6 +180,7 @@ impl Drop for Firmware {
 
 #[test]
 fn status_stop_and_goal_talk_to_the_firmware_and_a_killed_one_restarts_clean() {
+    let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let config = isolated_config(dir.path(), "ops");
     let c = config.to_str().unwrap();

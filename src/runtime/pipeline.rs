@@ -92,6 +92,8 @@ pub struct Health {
     pub plans: AtomicU64,
     /// The planner's last failure, NUL-padded (empty: its last plan worked).
     pub plan_error: std::sync::Mutex<[u8; 96]>,
+    /// The control loop's newest status, for the status thread to publish.
+    pub status: std::sync::Mutex<Status>,
 }
 
 impl Default for Health {
@@ -104,6 +106,7 @@ impl Default for Health {
             costmaps: AtomicU64::new(0),
             plans: AtomicU64::new(0),
             plan_error: std::sync::Mutex::new([0; 96]),
+            status: std::sync::Mutex::new(Status::default()),
         }
     }
 }
@@ -1059,13 +1062,12 @@ pub struct TickReport {
 
 /// The control loop's thread: each tick the newest pose and path from the
 /// bus, the watchdogs' ages, the supervisor, the MPC, one 0x111 frame; the
-/// command and the status published. Nothing is allocated after creation.
+/// status (with the command) left for the [`StatusPublisher`]. Nothing is
+/// allocated after creation.
 pub struct ControlStage<B: CanBus> {
     poses: Subscriber<Ipc, messages::Pose, ()>,
     paths: Subscriber<Ipc, Path, ()>,
     requests: Subscriber<Ipc, Request, ()>,
-    status: Publisher<Ipc, Status, ()>,
-    commands: Publisher<Ipc, WheelCommand, ()>,
     _node: Node<Ipc>,
     control: ControlLoop<B>,
     health: Arc<Health>,
@@ -1105,8 +1107,6 @@ impl<B: CanBus> ControlStage<B> {
             poses: subscriber(&node, topic::POSE)?,
             paths: subscriber(&node, topic::PATH)?,
             requests: subscriber(&node, topic::REQUEST)?,
-            status: publisher(&node, topic::STATUS)?,
-            commands: publisher(&node, topic::COMMAND)?,
             _node: node,
             control,
             health,
@@ -1270,17 +1270,11 @@ impl<B: CanBus> ControlStage<B> {
         })
     }
 
+    /// The tick's status into the shared slot the status thread publishes
+    /// from (iceoryx2 0.10 allocates a small shared state per loaned
+    /// sample, so the control loop does not publish itself).
     fn publish(&self, now: u64, inputs: &Inputs, d: &Decision, pose: Pose) -> Result<()> {
         let tick = self.control.ticks();
-        publish_in_place(&self.commands, |m: &mut WheelCommand| {
-            *m = WheelCommand {
-                tick,
-                stamp_ns: now,
-                v_m_s: d.command[0],
-                omega_rad_s: d.command[1],
-            };
-            Ok::<_, std::convert::Infallible>(())
-        })?;
         let h = &self.health;
         let t = self.control.tick_durations();
         let age = |a: Option<f64>| a.map_or(f32::NAN, |v| v as f32);
@@ -1290,35 +1284,88 @@ impl<B: CanBus> ControlStage<B> {
             .state()
             .system
             .map_or(f32::NAN, |s| s.battery_v as f32);
-        publish_in_place(&self.status, |m: &mut Status| {
-            m.stamp_ns = now;
-            m.mode = d.mode.code();
-            m.reason = d.reason.map_or(0, |r| r.code());
-            m.ticks = tick;
-            m.deadline_misses = self.deadline_misses;
-            m.battery_v = battery;
-            m.pose_age_ms = age(inputs.pose_age_ms);
-            m.lidar_age_ms = age(inputs.lidar_age_ms);
-            m.costmap_age_ms = age(inputs.costmap_age_ms);
-            m.path_age_ms = age(inputs.path_age_ms);
-            m.lidar_frames = h.lidar_frames.load(Ordering::Relaxed);
-            m.poses = h.poses.load(Ordering::Relaxed);
-            m.costmaps = h.costmaps.load(Ordering::Relaxed);
-            m.plans = h.plans.load(Ordering::Relaxed);
-            m.tick_us_p99 = t.quantile_us(0.99) as f32;
-            m.tick_us_max = t.max_us() as f32;
-            m.wake_late_us_p99 = self.wake_late.quantile_us(0.99) as f32;
-            m.wake_late_us_max = self.wake_late.max_us() as f32;
-            m.can_write_errors = self.can_write_errors;
-            m.pose = [pose.x, pose.y, pose.yaw];
-            m.command = d.command;
-            m.goal_seq = self.goal_seq;
-            m.reached_goal_seq = self.reached_goal_seq;
-            if let Ok(e) = h.plan_error.try_lock() {
-                m.plan_error = *e;
-            }
+        // Contended by the status thread's copy at worst: this tick's
+        // status is then skipped, never waited for.
+        let Ok(mut m) = h.status.try_lock() else {
+            return Ok(());
+        };
+        m.stamp_ns = now;
+        m.mode = d.mode.code();
+        m.reason = d.reason.map_or(0, |r| r.code());
+        m.ticks = tick;
+        m.deadline_misses = self.deadline_misses;
+        m.battery_v = battery;
+        m.pose_age_ms = age(inputs.pose_age_ms);
+        m.lidar_age_ms = age(inputs.lidar_age_ms);
+        m.costmap_age_ms = age(inputs.costmap_age_ms);
+        m.path_age_ms = age(inputs.path_age_ms);
+        m.lidar_frames = h.lidar_frames.load(Ordering::Relaxed);
+        m.poses = h.poses.load(Ordering::Relaxed);
+        m.costmaps = h.costmaps.load(Ordering::Relaxed);
+        m.plans = h.plans.load(Ordering::Relaxed);
+        m.tick_us_p99 = t.quantile_us(0.99) as f32;
+        m.tick_us_max = t.max_us() as f32;
+        m.wake_late_us_p99 = self.wake_late.quantile_us(0.99) as f32;
+        m.wake_late_us_max = self.wake_late.max_us() as f32;
+        m.can_write_errors = self.can_write_errors;
+        m.pose = [pose.x, pose.y, pose.yaw];
+        m.command = d.command;
+        m.goal_seq = self.goal_seq;
+        m.reached_goal_seq = self.reached_goal_seq;
+        if let Ok(e) = h.plan_error.try_lock() {
+            m.plan_error = *e;
+        }
+        Ok(())
+    }
+}
+
+/// The status thread: the control loop's newest status and command onto
+/// the bus (for `ridgeline status`, the supervisor thread and loggers).
+pub struct StatusPublisher {
+    status: Publisher<Ipc, Status, ()>,
+    commands: Publisher<Ipc, WheelCommand, ()>,
+    _node: Node<Ipc>,
+    health: Arc<Health>,
+    last_tick: Option<u64>,
+}
+
+impl StatusPublisher {
+    pub fn new(domain: &Domain, health: Arc<Health>) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("status", domain)?;
+        Ok(Self {
+            status: publisher(&node, topic::STATUS)?,
+            commands: publisher(&node, topic::COMMAND)?,
+            _node: node,
+            health,
+            last_tick: None,
+        })
+    }
+
+    /// Publish the status if the control loop ticked since the last call.
+    /// Returns whether it did.
+    pub fn poll(&mut self) -> Result<bool> {
+        let status = *self
+            .health
+            .status
+            .lock()
+            .map_err(|_| anyhow!("the control loop panicked holding its status"))?;
+        if self.last_tick == Some(status.ticks) || status.stamp_ns == 0 {
+            return Ok(false);
+        }
+        self.last_tick = Some(status.ticks);
+        publish_in_place(&self.commands, |m: &mut WheelCommand| {
+            *m = WheelCommand {
+                tick: status.ticks,
+                stamp_ns: status.stamp_ns,
+                v_m_s: status.command[0],
+                omega_rad_s: status.command[1],
+            };
             Ok::<_, std::convert::Infallible>(())
         })?;
-        Ok(())
+        publish_in_place(&self.status, |m: &mut Status| {
+            *m = status;
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        Ok(true)
     }
 }

@@ -27,7 +27,7 @@ use crate::runtime::control::ControlLoop;
 use crate::runtime::messages::{Goal, Status};
 use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
-    PlannerStage, SimClock, TickReport,
+    PlannerStage, SimClock, StatusPublisher, TickReport,
 };
 use crate::runtime::service;
 use crate::runtime::supervisor::{Mode, Reason};
@@ -279,6 +279,7 @@ pub struct Lockstep<'a> {
     pub updater: CostmapUpdater,
     pub planner: PlannerStage,
     pub control: ControlStage<MemoryBus>,
+    pub status: StatusPublisher,
     pub clock: SimClock,
     pub health: Arc<Health>,
     can: FaultInjector,
@@ -320,6 +321,7 @@ impl<'a> Lockstep<'a> {
         let control_loop =
             ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
         let control = ControlStage::new(domain, control_loop, health.clone())?;
+        let status = StatusPublisher::new(domain, health.clone())?;
         let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
         let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
         Ok(Self {
@@ -329,6 +331,7 @@ impl<'a> Lockstep<'a> {
             updater,
             planner,
             control,
+            status,
             clock: SimClock::default(),
             health,
             can,
@@ -366,6 +369,7 @@ impl<'a> Lockstep<'a> {
         self.planner.poll(&self.clock)?;
         let report = self.control.tick(&self.clock)?;
         self.control.record_wake(0.0, 0);
+        self.status.poll()?;
         Ok(report)
     }
 }
@@ -515,7 +519,7 @@ impl Drop for StopOnDrop<'_> {
 }
 
 /// The firmware's threads.
-const FIRMWARE_THREADS: usize = 5;
+const FIRMWARE_THREADS: usize = 6;
 
 /// Wait until the firmware's threads are made (each counts itself in
 /// `ready`), or one failed (`stop`), for at most 10 s.
@@ -545,6 +549,8 @@ struct Shared<'env> {
     errors: &'env FirstError,
     results: &'env Mutex<ThreadResults>,
     ready: &'env AtomicUsize,
+    /// The control loop has ended (the status thread may too).
+    control_done: AtomicBool,
     /// Keep the simulation's records (commands, plans); off on the robot.
     record: bool,
 }
@@ -689,6 +695,22 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
     }
     {
         let health = sh.health.clone();
+        spawn("status").spawn_scoped(scope, move || {
+            sh.guard("status", || {
+                let mut status = StatusPublisher::new(domain, health)?;
+                sh.made();
+                // Until the control loop has wound down: its last statuses too.
+                while sh.running() || !sh.control_done.load(Ordering::Relaxed) {
+                    if !status.poll()? {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
+                Ok(())
+            });
+        })?;
+    }
+    {
+        let health = sh.health.clone();
         spawn("control").spawn_scoped(scope, move || {
             sh.guard("control loop", || {
                 let rt = crate::runtime::clock::make_realtime(&config.runtime)?;
@@ -736,6 +758,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                         }
                     }
                 }
+                sh.control_done.store(true, Ordering::Relaxed);
                 if let Ok(mut r) = sh.results.lock() {
                     r.ticks = control.control().ticks();
                     r.misses = control.deadline_misses();
@@ -745,6 +768,8 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 }
                 result
             });
+            // However the loop ended (an error before it ran, too).
+            sh.control_done.store(true, Ordering::Relaxed);
         })?;
     }
     Ok(())
@@ -787,6 +812,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
         errors: &errors,
         results: &results,
         ready: &ready,
+        control_done: AtomicBool::new(false),
         record: true,
     };
     let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
@@ -993,6 +1019,7 @@ pub fn run_robot(config: &Config) -> Result<()> {
         errors: &errors,
         results: &results,
         ready: &ready,
+        control_done: AtomicBool::new(false),
         record: false,
     };
     std::thread::scope(|s| -> Result<()> {

@@ -1,0 +1,85 @@
+//! The house rule, through the firmware's own stages: after start-up the
+//! control tick (bus in, supervisor, MPC, CAN out, status into its slot)
+//! allocates nothing, and the cost-map update (frame off the bus, mapping,
+//! cost map onto the bus) nothing but the one small shared state iceoryx2
+//! 0.10 allocates per loaned sample — 1,200 control ticks and their 240
+//! cost maps of a lock-step drive, a counting allocator around each call.
+
+use std::time::Duration;
+
+use ridgeline::config::Config;
+use ridgeline::runtime::bus::Domain;
+use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
+use ridgeline::sim::scenario::{ScenarioName, generate};
+
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::allocations;
+
+#[test]
+fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
+    let config = Config::default();
+    let scenario = generate(ScenarioName::A, 1, &config);
+    let options = SimOptions {
+        scenario: ScenarioName::A,
+        seed: 1,
+        theta: None,
+        goal: None,
+        lockstep: true,
+        can: None,
+        domain: Domain::private("alloc"),
+        progress: false,
+        fault: None,
+        timeout_s: 60.0,
+    };
+    let (start, goal) = start_and_goal(&scenario, None);
+    let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();
+    sim.goal(1, goal).unwrap();
+    let dt_ns = (config.mpc.period_s * 1e9).round() as u64;
+    let (mut control_allocs, mut update_allocs) = (0usize, 0usize);
+    let (mut ticks, mut maps) = (0u32, 0u32);
+    for k in 0..1300u64 {
+        let now = k * dt_ns;
+        sim.clock.set(now);
+        sim.world.step(now).unwrap();
+        sim.lidar.poll(&sim.clock, Duration::ZERO).unwrap();
+        sim.ins.poll(&sim.clock, Duration::ZERO).unwrap();
+        let before = allocations();
+        let published = sim.updater.poll(&sim.clock).unwrap();
+        // The first 100 ticks are start-up: the map is made at the first
+        // pose, the first route adopted.
+        if k >= 100 && published {
+            update_allocs += allocations() - before;
+            maps += 1;
+        }
+        sim.planner.poll(&sim.clock).unwrap();
+        let before = allocations();
+        let report = sim.control.tick(&sim.clock).unwrap();
+        if k >= 100 {
+            control_allocs += allocations() - before;
+            ticks += 1;
+        }
+        if k == 200 {
+            assert_eq!(
+                report.decision.mode,
+                ridgeline::runtime::supervisor::Mode::Autonomous,
+                "driving while measured"
+            );
+        }
+    }
+    println!("{ticks} control ticks, {maps} cost maps measured");
+    assert!(ticks >= 1000 && maps >= 200, "{ticks} ticks, {maps} maps");
+    assert!(
+        sim.planner.plan_times().count() >= 2,
+        "replans happened meanwhile"
+    );
+    assert_eq!(control_allocs, 0, "allocations in {ticks} control ticks");
+    // iceoryx2 0.10 allocates one small shared state per loaned sample
+    // (ChunkMutSharedState, an Arc): the cost map's loan is the update's
+    // only allocation.
+    assert_eq!(
+        update_allocs, maps as usize,
+        "allocations in {maps} cost-map updates beyond the bus's one per map"
+    );
+    options.domain.remove_leftovers();
+}
