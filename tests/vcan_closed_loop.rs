@@ -1,0 +1,117 @@
+//! The closed loop on a real CAN bus: `ridgeline run --sim --can vcan0`
+//! (the firmware's CAN driver and the chassis twin each on its own socket
+//! of the kernel's vcan0) drives scenario C to its goal while `candump`,
+//! a separate process, records the bus; the 0x111 motion commands come at
+//! 50 Hz ± 10 %. Where the kernel has no CAN (these machines) the test
+//! boots user-mode Linux and runs itself inside (DESIGN.md §7).
+
+use std::process::Command;
+use std::time::Duration;
+
+use ridgeline_hal::can::parse_candump;
+
+#[path = "../hal/tests/common/uml.rs"]
+mod uml;
+
+const IFACE: &str = "vcan0";
+const TEST: &str = "the_firmware_reaches_the_goal_over_vcan_at_50_hz";
+const INSIDE: &str = "RIDGELINE_IN_UML";
+
+/// Ignored by default: inside user-mode Linux (a uniprocessor guest whose
+/// system calls go through ptrace) the real-time simulation does not keep
+/// up — measured: control tick p99 50 ms, 260 deadline misses in 90 s, the
+/// robot safe-stopped after 0.4 m. On a kernel with CAN (the robot's NUC, a
+/// CI runner with vcan) run it with `cargo test --test vcan_closed_loop --
+/// --ignored`.
+#[test]
+#[ignore = "needs a kernel with CAN: user-mode Linux is too slow for the real-time loop"]
+fn the_firmware_reaches_the_goal_over_vcan_at_50_hz() {
+    if std::env::var_os(INSIDE).is_some() || uml::can_up(IFACE) || uml::try_host_vcan(IFACE) {
+        closed_loop();
+    } else {
+        uml::run_in_uml(TEST, INSIDE, IFACE, true, Duration::from_secs(240));
+    }
+}
+
+fn closed_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("ridgeline.toml");
+    let root = dir.path().join("iceoryx2");
+    std::fs::create_dir_all(&root).unwrap();
+    std::fs::write(
+        &config,
+        format!(
+            "[runtime]\nbus_prefix = \"tvcan{}_\"\nbus_root = \"{}/\"\n",
+            std::process::id(),
+            root.display()
+        ),
+    )
+    .unwrap();
+    let dump_path = dir.path().join("candump.log");
+    let mut dump = Command::new("candump")
+        .args(["-L", IFACE])
+        .stdout(std::fs::File::create(&dump_path).unwrap())
+        .spawn()
+        .expect("candump (can-utils) is installed");
+    std::thread::sleep(Duration::from_millis(200));
+    let summary = dir.path().join("run.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args([
+            "--config",
+            config.to_str().unwrap(),
+            "run",
+            "--sim",
+            "--geometric",
+            "--scenario",
+            "C",
+            "--can",
+            IFACE,
+            "--timeout",
+            "90",
+            "--summary",
+            summary.to_str().unwrap(),
+        ])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let _ = dump.kill();
+    let _ = dump.wait();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("{stdout}");
+    assert!(
+        out.status.success(),
+        "run --sim --can {IFACE}: {stderr}\n{stdout}"
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert_eq!(s["reached"], true);
+    // The bus as candump saw it: the firmware's 0x111 commands.
+    let text = std::fs::read_to_string(&dump_path).unwrap();
+    let times: Vec<f64> = text
+        .lines()
+        .filter_map(|l| parse_candump(l).ok())
+        .filter(|(_, _, f)| f.id() == 0x111)
+        .map(|(t, _, _)| t)
+        .collect();
+    assert!(
+        times.len() > 500,
+        "{} motion commands recorded",
+        times.len()
+    );
+    let span = times[times.len() - 1] - times[0];
+    let rate = (times.len() - 1) as f64 / span;
+    let mut gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps[gaps.len() / 2];
+    println!(
+        "{} commands over {span:.1} s: {rate:.2} Hz, median gap {:.2} ms, p99 gap {:.2} ms",
+        times.len(),
+        median * 1e3,
+        gaps[gaps.len() * 99 / 100] * 1e3
+    );
+    assert!((rate - 50.0).abs() <= 5.0, "{rate} Hz");
+    assert!((median - 0.02).abs() <= 0.002, "median gap {median} s");
+    // The twin's state frames came too: the chassis was in the loop.
+    assert!(text.lines().any(|l| l.contains(" 221#")));
+}
