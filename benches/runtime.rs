@@ -141,6 +141,7 @@ fn control_tick(c: &mut Criterion) {
         progress: false,
         fault: None,
         timeout_s: 600.0,
+        resume: false,
     };
     let (start, goal) = start_and_goal(&scenario, None);
     let dt_ns = (config.mpc.period_s * 1e9).round() as u64;

@@ -221,6 +221,10 @@ struct RunArgs {
     /// Give up after this many seconds (default: [runtime] sim_timeout_s).
     #[arg(long, requires = "sim")]
     timeout: Option<f64>,
+    /// Stay in standby after a watchdog's safe stop (real time), instead of
+    /// resuming once healthy as the simulation's operator does.
+    #[arg(long, requires = "sim")]
+    no_resume: bool,
 }
 
 fn parse_goal(text: &str) -> Result<[f64; 3], String> {
@@ -654,6 +658,7 @@ fn run_command(
         progress: true,
         fault: None,
         timeout_s: args.timeout.unwrap_or(config.runtime.sim_timeout_s),
+        resume: !args.no_resume,
     };
     eprintln!(
         "scenario {:?}: {} firmware on the simulated Ouster (UDP), SBG (serial) and chassis (CAN){}",

@@ -32,6 +32,7 @@ fn options(scenario: ScenarioName, tag: &str) -> SimOptions {
         progress: false,
         fault: None,
         timeout_s: 90.0,
+        resume: false,
     }
 }
 

@@ -31,6 +31,7 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
         progress: false,
         fault: None,
         timeout_s: 60.0,
+        resume: false,
     };
     let (start, goal) = start_and_goal(&scenario, None);
     let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();

@@ -24,7 +24,7 @@ use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use crate::runtime::clock::{Histogram, Ticker};
 use crate::runtime::control::ControlLoop;
-use crate::runtime::messages::{Goal, Status};
+use crate::runtime::messages::{Goal, REQUEST_RESUME, Request, Status};
 use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
     PlannerStage, SimClock, StatusPublisher, TickReport,
@@ -68,6 +68,9 @@ pub struct SimOptions {
     pub fault: Option<(f64, Fault)>,
     /// Give up after this long (s).
     pub timeout_s: f64,
+    /// Real time: resume after a watchdog's safe stop once healthy (the
+    /// simulation's operator).
+    pub resume: bool,
 }
 
 /// p50, p99 and max of a histogram.
@@ -817,8 +820,10 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     };
     let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
     let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
+    let requests = publisher::<_, Request>(&node, topic::REQUEST)?;
     let status_sub = bus::subscriber::<_, Status>(&node, topic::STATUS)?;
     let t0 = Instant::now();
+    let mut last_resume: Option<Instant> = None;
     let mut reached = false;
     let mut end = format!("not reached within {} s", o.timeout_s);
     // Two endpoints only: an endpoint nobody reads fills up.
@@ -891,6 +896,37 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             }
             if let Some(st) = latest_status(&status_sub)? {
                 log_mode_change(&st, &mut last_mode);
+                // The simulation's operator: a watchdog's stop (this VM
+                // stalls threads for 100 ms at times) is resumed once the
+                // firmware is healthy again, as an operator would; run.json
+                // lists every stop.
+                let stale = Reason::from_code(st.reason).is_some_and(|r| {
+                    matches!(
+                        r,
+                        Reason::StalePose
+                            | Reason::StaleLidar
+                            | Reason::StaleCostmap
+                            | Reason::StalePath
+                    )
+                });
+                if o.resume
+                    && stale
+                    && Mode::from_code(st.mode) == Some(Mode::Standby)
+                    && last_resume.is_none_or(|t| t.elapsed() > Duration::from_secs(1))
+                {
+                    log::warn!(
+                        "resuming after a safe stop ({}), as the simulation's operator",
+                        Reason::from_code(st.reason).map_or("?", Reason::name)
+                    );
+                    last_resume = Some(Instant::now());
+                    publish_in_place(&requests, |m: &mut Request| {
+                        *m = Request {
+                            seq: st.ticks,
+                            kind: REQUEST_RESUME,
+                        };
+                        Ok::<_, std::convert::Infallible>(())
+                    })?;
+                }
                 if o.progress && last_print.elapsed() >= Duration::from_secs(1) {
                     last_print = Instant::now();
                     eprintln!(

@@ -453,7 +453,11 @@ impl RealtimeWorld {
                     if self.faults.ins_silent.load(Ordering::Relaxed) {
                         continue;
                     }
-                    let Some(b) = self.trace.lock().ok().and_then(|t| t.latest().copied()) else {
+                    // The pose now, on the INS's own clock, as the device
+                    // reports it (the chassis's last sample, moved on by its
+                    // speed to the time of writing).
+                    let t_ns = now();
+                    let Some(b) = self.trace.lock().ok().and_then(|t| t.at(t_ns)) else {
                         continue;
                     };
                     let pose = TwinPose {
