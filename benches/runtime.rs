@@ -131,17 +131,9 @@ fn control_tick(c: &mut Criterion) {
     let config = Config::default();
     let scenario = generate(ScenarioName::A, 1, &config);
     let options = SimOptions {
-        scenario: ScenarioName::A,
-        seed: 1,
         theta: None,
-        goal: None,
-        lockstep: true,
-        can: None,
-        domain: Domain::private("benchctl"),
-        progress: false,
-        fault: None,
         timeout_s: 600.0,
-        resume: false,
+        ..SimOptions::lockstep(ScenarioName::A, Domain::private("benchctl"))
     };
     let (start, goal) = start_and_goal(&scenario, None);
     let dt_ns = (config.mpc.period_s * 1e9).round() as u64;

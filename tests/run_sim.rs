@@ -22,17 +22,9 @@ fn theta() -> Vec<f64> {
 
 fn options(scenario: ScenarioName, tag: &str) -> SimOptions {
     SimOptions {
-        scenario,
-        seed: 1,
         theta: Some(theta()),
-        goal: None,
-        lockstep: true,
-        can: None,
-        domain: Domain::private(tag),
-        progress: false,
-        fault: None,
         timeout_s: 90.0,
-        resume: false,
+        ..SimOptions::lockstep(scenario, Domain::private(tag))
     }
 }
 

@@ -21,17 +21,9 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
     let config = Config::default();
     let scenario = generate(ScenarioName::A, 1, &config);
     let options = SimOptions {
-        scenario: ScenarioName::A,
-        seed: 1,
         theta: None,
-        goal: None,
-        lockstep: true,
-        can: None,
-        domain: Domain::private("alloc"),
-        progress: false,
-        fault: None,
         timeout_s: 60.0,
-        resume: false,
+        ..SimOptions::lockstep(ScenarioName::A, Domain::private("alloc"))
     };
     let (start, goal) = start_and_goal(&scenario, None);
     let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();

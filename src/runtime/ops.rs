@@ -65,15 +65,7 @@ pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<()> {
     // it late; the publisher must live until then).
     let deadline = Instant::now() + ANSWER_WITHIN * 5;
     loop {
-        publish_in_place(&goals, |m: &mut Goal| {
-            *m = Goal {
-                seq,
-                x: g[0],
-                y: g[1],
-                yaw: g[2],
-            };
-            Ok::<_, std::convert::Infallible>(())
-        })?;
+        crate::runtime::run::publish_goal(&goals, seq, g)?;
         std::thread::sleep(Duration::from_millis(200));
         if let Some(s) = latest_status(&status)?
             && s.goal_seq == seq

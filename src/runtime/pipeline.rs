@@ -198,29 +198,44 @@ impl<D: DatagramSource> LidarDriver<D> {
             };
             timeout = Duration::ZERO;
             // A packet of the next frame hands over one that missed packets.
+            let mut out = Emitter {
+                publisher: &self.publisher,
+                seq: &mut self.seq,
+                offset_ns: &mut self.offset_ns,
+                health: &self.health,
+                clock,
+            };
             if let Ok(Some(frame)) = self.assembler.push(&self.packet[..n]) {
-                self.seq += 1;
-                publish_frame(&self.publisher, frame, self.seq, &mut self.offset_ns, clock)?;
-                Health::mark(
-                    &self.health.lidar_ns,
-                    &self.health.lidar_frames,
-                    clock.now_ns(),
-                );
+                out.emit(frame)?;
                 frames += 1;
             }
             if self.assembler.frame_complete()
                 && let Some(frame) = self.assembler.finish()
             {
-                self.seq += 1;
-                publish_frame(&self.publisher, frame, self.seq, &mut self.offset_ns, clock)?;
-                Health::mark(
-                    &self.health.lidar_ns,
-                    &self.health.lidar_frames,
-                    clock.now_ns(),
-                );
+                out.emit(frame)?;
                 frames += 1;
             }
         }
+    }
+}
+
+/// Where the LiDAR driver's frames go: numbered, onto the bus, marked in
+/// the health record.
+struct Emitter<'a> {
+    publisher: &'a Publisher<Ipc, LidarFrame, ()>,
+    seq: &'a mut u64,
+    offset_ns: &'a mut Option<i128>,
+    health: &'a Health,
+    clock: &'a dyn Now,
+}
+
+impl Emitter<'_> {
+    fn emit(&mut self, frame: &Frame) -> Result<()> {
+        *self.seq += 1;
+        publish_frame(self.publisher, frame, *self.seq, self.offset_ns, self.clock)?;
+        let h = self.health;
+        Health::mark(&h.lidar_ns, &h.lidar_frames, self.clock.now_ns());
+        Ok(())
     }
 }
 

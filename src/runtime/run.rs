@@ -73,6 +73,26 @@ pub struct SimOptions {
     pub resume: bool,
 }
 
+impl SimOptions {
+    /// Lock-step on `scenario` with seed 1, the geometric cost, the
+    /// scenario's goal, in `domain`, quiet, 90 s at most.
+    pub fn lockstep(scenario: ScenarioName, domain: Domain) -> Self {
+        Self {
+            scenario,
+            seed: 1,
+            theta: None,
+            goal: None,
+            lockstep: true,
+            can: None,
+            domain,
+            progress: false,
+            fault: None,
+            timeout_s: 90.0,
+            resume: false,
+        }
+    }
+}
+
 /// p50, p99 and max of a histogram.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Spread {
@@ -191,7 +211,8 @@ impl Recorder {
     }
 }
 
-fn publish_goal(
+/// Publish `g` as goal `seq`.
+pub fn publish_goal(
     publisher: &iceoryx2::port::publisher::Publisher<Ipc, Goal, ()>,
     seq: u64,
     g: [f64; 3],
@@ -833,53 +854,53 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     let mut memory_bus = Some((firmware_can, twin_can));
     let result: Result<()> = std::thread::scope(|s| {
         let _stop_all = StopOnDrop(vec![&stop, &world.stop]);
+        // The simulated hardware and the firmware, the chassis twin and the
+        // firmware's CAN driver each on an end of one bus.
+        fn spawn_both<'scope, 'env, B: CanBus + Send + 'env>(
+            s: &'scope std::thread::Scope<'scope, 'env>,
+            world: &'env RealtimeWorld,
+            shared: &'env Shared<'env>,
+            scenario: &'env Scenario,
+            o: &SimOptions,
+            (meta, start): (Metadata, Pose),
+            (twin_bus, firmware_bus): (B, B),
+        ) -> Result<()> {
+            let config = shared.config;
+            world.spawn(
+                s,
+                &scenario.truth,
+                config,
+                meta.clone(),
+                start,
+                o.seed,
+                twin_bus,
+            )?;
+            let (addr, pty) = (world.lidar_addr, world.ins_path.clone());
+            let theta = o.theta.clone();
+            spawn_firmware(
+                s,
+                shared,
+                theta,
+                meta,
+                addr,
+                pty,
+                Some(SIM_DATUM),
+                firmware_bus,
+            )
+        }
+        let hw = (meta.clone(), start);
         match &o.can {
             None => {
                 let (can, twin_can) = memory_bus.take().expect("once");
-                world.spawn(
-                    s,
-                    &scenario.truth,
-                    config,
-                    meta.clone(),
-                    start,
-                    o.seed,
-                    twin_can,
-                )?;
-                spawn_firmware(
-                    s,
-                    &shared,
-                    o.theta.clone(),
-                    meta.clone(),
-                    world.lidar_addr,
-                    world.ins_path.clone(),
-                    Some(SIM_DATUM),
-                    can,
-                )?;
+                spawn_both(s, &world, &shared, scenario, o, hw, (twin_can, can))?;
             }
             Some(iface) => {
-                let twin_bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
-                    .map_err(|e| anyhow!("{iface} for the chassis twin: {e}"))?;
-                let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
-                    .map_err(|e| anyhow!("{iface} for the firmware: {e}"))?;
-                world.spawn(
-                    s,
-                    &scenario.truth,
-                    config,
-                    meta.clone(),
-                    start,
-                    o.seed,
-                    twin_bus,
-                )?;
-                spawn_firmware(
-                    s,
-                    &shared,
-                    o.theta.clone(),
-                    meta.clone(),
-                    world.lidar_addr,
-                    world.ins_path.clone(),
-                    Some(SIM_DATUM),
-                    bus,
-                )?;
+                let open = |who: &str| {
+                    ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
+                        .map_err(|e| anyhow!("{iface} for the {who}: {e}"))
+                };
+                let buses = (open("chassis twin")?, open("firmware")?);
+                spawn_both(s, &world, &shared, scenario, o, hw, buses)?;
             }
         }
         wait_ready(&ready, &stop, &errors)?;
