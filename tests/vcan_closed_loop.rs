@@ -1,9 +1,14 @@
-//! The closed loop on a real CAN bus: `ridgeline run --sim --can vcan0`
-//! (the firmware's CAN driver and the chassis twin each on its own socket
-//! of the kernel's vcan0) drives scenario C to its goal while `candump`,
-//! a separate process, records the bus; the 0x111 motion commands come at
+//! The closed loop on a real CAN bus: `ridgeline run --sim --lockstep
+//! --can vcan0` — the firmware's stages in their fixed order, paced to the
+//! wall clock, its CAN driver and the chassis twin each on its own socket
+//! of the kernel's vcan0 — drives scenario C to its goal while `candump`, a
+//! separate process, records the bus; the 0x111 motion commands come at
 //! 50 Hz ± 10 %. Where the kernel has no CAN (these machines) the test
-//! boots user-mode Linux and runs itself inside (DESIGN.md §7).
+//! boots user-mode Linux and runs itself inside (DESIGN.md §7). Lock-step
+//! rather than threads: user-mode Linux has one CPU and its system calls
+//! go through ptrace, and the threaded simulation (a thread per twin and
+//! per stage) does not keep its deadlines there (measured: tick p99 50 ms,
+//! 260 deadline misses, a safe stop after 0.4 m).
 
 use std::process::Command;
 use std::time::Duration;
@@ -17,14 +22,7 @@ const IFACE: &str = "vcan0";
 const TEST: &str = "the_firmware_reaches_the_goal_over_vcan_at_50_hz";
 const INSIDE: &str = "RIDGELINE_IN_UML";
 
-/// Ignored by default: inside user-mode Linux (a uniprocessor guest whose
-/// system calls go through ptrace) the real-time simulation does not keep
-/// up — measured: control tick p99 50 ms, 260 deadline misses in 90 s, the
-/// robot safe-stopped after 0.4 m. On a kernel with CAN (the robot's NUC, a
-/// CI runner with vcan) run it with `cargo test --test vcan_closed_loop --
-/// --ignored`.
 #[test]
-#[ignore = "needs a kernel with CAN: user-mode Linux is too slow for the real-time loop"]
 fn the_firmware_reaches_the_goal_over_vcan_at_50_hz() {
     if std::env::var_os(INSIDE).is_some() || uml::can_up(IFACE) || uml::try_host_vcan(IFACE) {
         closed_loop();
@@ -61,6 +59,7 @@ fn closed_loop() {
             config.to_str().unwrap(),
             "run",
             "--sim",
+            "--lockstep",
             "--geometric",
             "--scenario",
             "C",

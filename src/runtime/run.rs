@@ -281,9 +281,6 @@ fn judge(
 pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
     let scenario = generate(options.scenario, options.seed, config);
     if options.lockstep {
-        if options.can.is_some() {
-            bail!("--can drives a real CAN interface in real time: it does not go with --lockstep");
-        }
         let outcome = run_lockstep(&scenario, options, config);
         options.domain.remove_leftovers();
         outcome
@@ -296,17 +293,18 @@ pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
 /// thread on a simulated clock: each tick the hardware moves, then the
 /// LiDAR driver, the INS driver, the updater, the planner and the control
 /// loop run, in that order.
-pub struct Lockstep<'a> {
-    pub world: LockstepWorld<'a>,
+pub struct Lockstep<'a, B: CanBus = MemoryBus> {
+    pub world: LockstepWorld<'a, B>,
     pub lidar: LidarDriver<crate::runtime::world::PacketQueue>,
     pub ins: InsDriver<crate::runtime::world::ByteQueue>,
     pub updater: CostmapUpdater,
     pub planner: PlannerStage,
-    pub control: ControlStage<MemoryBus>,
+    pub control: ControlStage<B>,
     pub status: StatusPublisher,
     pub clock: SimClock,
     pub health: Arc<Health>,
-    can: FaultInjector,
+    /// An in-memory bus's fault injector (a real interface has none).
+    can: Option<FaultInjector>,
     goals: iceoryx2::port::publisher::Publisher<Ipc, Goal, ()>,
     _node: iceoryx2::node::Node<Ipc>,
     dt_ns: u64,
@@ -315,7 +313,7 @@ pub struct Lockstep<'a> {
 
 impl<'a> Lockstep<'a> {
     /// The robot at `start` on `scenario`'s true surface, the firmware in
-    /// `o.domain` with the cost of `o.theta`.
+    /// `o.domain` with the cost of `o.theta`, on an in-memory CAN bus.
     pub fn new(
         scenario: &'a Scenario,
         o: &SimOptions,
@@ -325,6 +323,42 @@ impl<'a> Lockstep<'a> {
         let meta = sim_metadata()?;
         let (world, links) =
             LockstepWorld::new(&scenario.truth, config, meta.clone(), start, o.seed)?;
+        let can = Some(links.can.fault_injector());
+        Self::assemble(world, links, can, meta, o, config)
+    }
+}
+
+impl<'a> Lockstep<'a, ridgeline_hal::socketcan_bus::SocketCanBus> {
+    /// [`new`](Lockstep::new) with the chassis twin and the firmware each
+    /// on a socket of the CAN interface `iface` (vcan0, say).
+    pub fn on_can(
+        scenario: &'a Scenario,
+        o: &SimOptions,
+        config: &Config,
+        start: Pose,
+        iface: &str,
+    ) -> Result<Self> {
+        let open = |who: &str| {
+            ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
+                .map_err(|e| anyhow!("{iface} for the {who}: {e}"))
+        };
+        let buses = (open("chassis twin")?, open("firmware")?);
+        let meta = sim_metadata()?;
+        let (world, links) =
+            LockstepWorld::on_bus(&scenario.truth, config, meta.clone(), start, o.seed, buses)?;
+        Self::assemble(world, links, None, meta, o, config)
+    }
+}
+
+impl<'a, B: CanBus> Lockstep<'a, B> {
+    fn assemble(
+        world: LockstepWorld<'a, B>,
+        links: crate::runtime::world::LockstepLinks<B>,
+        can: Option<FaultInjector>,
+        meta: Metadata,
+        o: &SimOptions,
+        config: &Config,
+    ) -> Result<Self> {
         let health = Arc::new(Health::default());
         let domain = &o.domain;
         let lidar = LidarDriver::new(domain, meta.clone(), links.lidar, health.clone())?;
@@ -337,7 +371,6 @@ impl<'a> Lockstep<'a> {
             health.clone(),
         )?;
         planner.record = true;
-        let can = links.can.fault_injector();
         let chassis = Chassis::new(
             links.can,
             [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
@@ -371,9 +404,10 @@ impl<'a> Lockstep<'a> {
         publish_goal(&self.goals, seq, goal)
     }
 
-    /// Put a fault into the hardware (it persists).
+    /// Put a fault into the hardware (it persists; CAN faults only on an
+    /// in-memory bus).
     pub fn inject(&self, fault: Fault) {
-        inject(&self.world.faults, &self.can, fault);
+        inject(&self.world.faults, self.can.as_ref(), fault);
     }
 
     /// The simulated time of the next tick (s).
@@ -400,8 +434,36 @@ impl<'a> Lockstep<'a> {
 
 fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
     let (start, goal) = start_and_goal(scenario, o.goal);
-    let mut sim = Lockstep::new(scenario, o, config, start)?;
+    match &o.can {
+        None => {
+            let sim = Lockstep::new(scenario, o, config, start)?;
+            drive_lockstep(sim, scenario, o, config, (start, goal), false)
+        }
+        // On a real interface the ticks are paced to the wall clock: the
+        // bus and whoever listens on it see the loop's 50 Hz.
+        Some(iface) => {
+            let sim = Lockstep::on_can(scenario, o, config, start, iface)?;
+            drive_lockstep(sim, scenario, o, config, (start, goal), true)
+        }
+    }
+}
+
+/// Drive a lock-step simulation to its goal; `paced`: each tick waits for
+/// its time on the wall clock.
+fn drive_lockstep<B: CanBus>(
+    mut sim: Lockstep<'_, B>,
+    scenario: &Scenario,
+    o: &SimOptions,
+    config: &Config,
+    (start, goal): (Pose, [f64; 3]),
+    paced: bool,
+) -> Result<RunOutcome> {
     sim.goal(1, goal)?;
+    // Paced: tick k at epoch + k·period on the wall clock; a tick held up
+    // (a sweep's mapping) is caught up at once, so that simulated and wall
+    // time agree and the bus sees the loop's rate on average.
+    let epoch_ns = crate::runtime::clock::monotonic_ns();
+    let period_ns = (config.mpc.period_s * 1e9).round() as u64;
     let max_ticks = (o.timeout_s / config.mpc.period_s).ceil() as u64;
     let mut rec = Recorder::default();
     let mut end = format!("not reached within {} s", o.timeout_s);
@@ -413,6 +475,14 @@ fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             && t_s >= at
         {
             sim.inject(fault);
+        }
+        if paced {
+            let deadline = epoch_ns + k * period_ns;
+            crate::runtime::clock::sleep_until_ns(deadline);
+            let late_ns = crate::runtime::clock::monotonic_ns().saturating_sub(deadline);
+            // A tick a whole period late is a missed deadline (caught up).
+            sim.control
+                .record_wake(late_ns as f64 * 1e-3, u64::from(late_ns >= period_ns));
         }
         let report = sim.step()?;
         rec.record(k, t_s, &report);
@@ -477,12 +547,15 @@ fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
 /// a CAN fault fails the bus's next eight sends (the twin's frames and the
 /// firmware's command of a tick), so a bus that stays off is one injected
 /// every tick.
-fn inject(faults: &crate::runtime::world::Faults, can: &FaultInjector, fault: Fault) {
+fn inject(faults: &crate::runtime::world::Faults, can: Option<&FaultInjector>, fault: Fault) {
     match fault {
         Fault::InsSilent => faults.ins_silent.store(true, Ordering::Relaxed),
         Fault::LidarSilent => faults.lidar_silent.store(true, Ordering::Relaxed),
         Fault::EStop => faults.e_stop.store(true, Ordering::Relaxed),
-        Fault::CanWrites => can.inject_send_faults(&[CanErrorKind::BusOff; 8]),
+        Fault::CanWrites => match can {
+            Some(c) => c.inject_send_faults(&[CanErrorKind::BusOff; 8]),
+            None => log::warn!("CAN faults are injected on the in-memory bus only"),
+        },
     }
 }
 
@@ -913,7 +986,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             if let Some((at, fault)) = o.fault
                 && t >= at
             {
-                inject(&world.faults, &injector, fault);
+                inject(&world.faults, Some(&injector), fault);
             }
             if let Some(st) = latest_status(&status_sub)? {
                 log_mode_change(&st, &mut last_mode);

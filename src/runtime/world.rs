@@ -205,8 +205,8 @@ pub struct Faults {
 }
 
 /// The simulated hardware on the simulated clock.
-pub struct LockstepWorld<'a> {
-    chassis: ChassisTwin<MemoryBus, RobotDrive<'a>>,
+pub struct LockstepWorld<'a, B: CanBus = MemoryBus> {
+    chassis: ChassisTwin<B, RobotDrive<'a>>,
     sbg: SbgTwin,
     ins_out: ByteQueue,
     lidar: OusterTwin,
@@ -215,6 +215,8 @@ pub struct LockstepWorld<'a> {
     mounting: Transform,
     trace: Trace,
     next_sweep_ns: u64,
+    /// The next packet of the sweep to cast and send.
+    next_packet: u64,
     frame_id: u16,
     /// Every base sample, one per step (the driven trajectory).
     pub driven: Vec<BaseSample>,
@@ -222,14 +224,15 @@ pub struct LockstepWorld<'a> {
 }
 
 /// The firmware's ends of the lock-step world's links.
-pub struct LockstepLinks {
-    pub can: MemoryBus,
+pub struct LockstepLinks<B = MemoryBus> {
+    pub can: B,
     pub lidar: PacketQueue,
     pub ins: ByteQueue,
 }
 
 impl<'a> LockstepWorld<'a> {
-    /// The robot at `start` on `truth`, its noise from `seed`.
+    /// The robot at `start` on `truth`, its noise from `seed`, the chassis
+    /// on an in-memory CAN bus.
     pub fn new(
         truth: &'a Grid<f64>,
         config: &Config,
@@ -237,14 +240,27 @@ impl<'a> LockstepWorld<'a> {
         start: Pose,
         seed: u64,
     ) -> Result<(Self, LockstepLinks)> {
+        let bus = MemoryBus::new();
+        let twin_end = bus.endpoint();
+        Self::on_bus(truth, config, meta, start, seed, (twin_end, bus))
+    }
+}
+
+impl<'a, B: CanBus> LockstepWorld<'a, B> {
+    /// [`new`](LockstepWorld::new) with the chassis twin on the first bus
+    /// and the firmware's end the second (two sockets of a real interface).
+    pub fn on_bus(
+        truth: &'a Grid<f64>,
+        config: &Config,
+        meta: Metadata,
+        start: Pose,
+        seed: u64,
+        (twin_bus, bus): (B, B),
+    ) -> Result<(Self, LockstepLinks<B>)> {
         let robot = SimRobot::new(truth, config, start, seed)
             .map_err(|e| anyhow!("the simulated robot cannot start at {start:?}: {e}"))?;
-        let bus = MemoryBus::new();
-        let chassis = ChassisTwin::with_drive(
-            bus.endpoint(),
-            RobotDrive::new(robot),
-            chassis_params(config),
-        );
+        let chassis =
+            ChassisTwin::with_drive(twin_bus, RobotDrive::new(robot), chassis_params(config));
         let (lidar, ins) = (PacketQueue::default(), ByteQueue::default());
         let twin = OusterTwin::new(
             meta,
@@ -265,6 +281,7 @@ impl<'a> LockstepWorld<'a> {
             mounting: Transform::from_rpy(m.sensor_position_m, m.sensor_rpy_rad),
             trace: Trace::default(),
             next_sweep_ns: 0,
+            next_packet: 0,
             frame_id: 0,
             driven: Vec::new(),
             faults: Arc::default(),
@@ -289,7 +306,7 @@ impl<'a> LockstepWorld<'a> {
         self.chassis.drive().failure()
     }
 
-    pub fn chassis(&self) -> &ChassisTwin<MemoryBus, RobotDrive<'a>> {
+    pub fn chassis(&self) -> &ChassisTwin<B, RobotDrive<'a>> {
         &self.chassis
     }
 
@@ -317,28 +334,42 @@ impl<'a> LockstepWorld<'a> {
                 .write_pose(&pose, &mut self.ins_out)
                 .context("the INS twin")?;
         }
+        // As the sensor measures: each packet's columns are cast, and the
+        // packet sent, at the step that reaches its last column's time
+        // (the work spread over the sweep, as the real sensor's is).
         let period = self.lidar.frame_period_ns();
-        while self.next_sweep_ns + period <= now_ns {
-            let t0 = self.next_sweep_ns;
-            self.next_sweep_ns += period;
-            if f.lidar_silent.load(Ordering::Relaxed) {
-                continue;
+        let meta = self.lidar.metadata();
+        let (cols, per) = (meta.columns_per_frame, meta.columns_per_packet.max(1));
+        let n = (cols / per) as u64;
+        loop {
+            let p = self.next_packet;
+            let last_column = (p + 1) * per as u64 - 1;
+            let due = self.next_sweep_ns + period * last_column / cols as u64;
+            if due > now_ns {
+                break;
             }
-            self.frame_id = self.frame_id.wrapping_add(1);
-            let (trace, mounting) = (&self.trace, self.mounting);
-            self.lidar.cast(&self.field, t0, self.frame_id, &mut |t| {
-                trace
-                    .at(t)
-                    .map_or(Transform::IDENTITY, |b| b.transform())
-                    .compose(&mounting)
-            });
-            let packets = &self.packets;
-            self.lidar
-                .packets(self.frame_id, |p| {
-                    packets.push(p);
-                    Ok::<_, ()>(())
-                })
-                .map_err(|()| anyhow!("the LiDAR twin could not encode a packet"))?;
+            if p == 0 {
+                self.frame_id = self.frame_id.wrapping_add(1);
+                self.lidar.begin_frame(self.frame_id);
+            }
+            if !f.lidar_silent.load(Ordering::Relaxed) {
+                let (trace, mounting) = (&self.trace, self.mounting);
+                let columns = p as usize * per..(p as usize + 1) * per;
+                self.lidar
+                    .cast_columns(&self.field, self.next_sweep_ns, columns, &mut |t| {
+                        trace
+                            .at(t)
+                            .map_or(Transform::IDENTITY, |b| b.transform())
+                            .compose(&mounting)
+                    });
+                self.packets
+                    .push(self.lidar.packet(self.frame_id, p as usize));
+            }
+            self.next_packet += 1;
+            if self.next_packet == n {
+                self.next_packet = 0;
+                self.next_sweep_ns += period;
+            }
         }
         Ok(())
     }
