@@ -545,13 +545,7 @@ mod tests {
     fn arriving_ends_autonomy_and_an_operator_stop_is_a_safe_stop() {
         let c = SupervisorConfig::default();
         let mut sup = Supervisor::new(&c);
-        let ok = Inputs {
-            pose_age_ms: Some(1.0),
-            lidar_age_ms: Some(1.0),
-            costmap_age_ms: Some(1.0),
-            path_age_ms: Some(1.0),
-            ..Inputs::default()
-        };
+        let ok = healthy();
         let go = Inputs {
             new_goal: true,
             ..ok
