@@ -178,6 +178,36 @@ fn the_same_seed_gives_the_same_run_and_another_seed_another() {
 }
 
 #[test]
+fn a_reverse_of_one_pose_between_two_cusps_is_no_stall() {
+    // 3 m on, 0.05 m back (one pose between two cusps), 3 m on: the
+    // planner makes such wiggles. Its reference once took 20 s for the
+    // 5 cm (the two rests' mean speed of zero), and the robot stood.
+    let config = Config::default();
+    let mut path = path_of(Pose::new(4.0, 4.0, 0.0), &[Piece::arc(0.0, 3.0)]);
+    let cusp = *path.last().unwrap();
+    path.push(PathPose {
+        x: cusp.x - 0.05,
+        dir: -1,
+        ..cusp
+    });
+    let back = *path.last().unwrap();
+    let rest = path_of(Pose::new(back.x, back.y, 0.0), &[Piece::arc(0.0, 3.0)]);
+    path.extend_from_slice(&rest[1..]);
+    let reference =
+        ridgeline::control::tracker::Reference::new(&path, |_, _| 0.0, &config).unwrap();
+    // Two 3 m legs from rest to rest at 0.5 m/s² and 1 m/s take 4.5 s
+    // each (about 5 on 0.1 m poses), the wiggle a second at most.
+    assert!(
+        reference.duration_s() < 12.0,
+        "the reference takes {:.1} s",
+        reference.duration_s()
+    );
+    let run = drive(&flat(), &path, &config);
+    assert!(run.reached, "{:?}", run.failure);
+    assert!(run.time_s() < 15.0, "{:.1} s", run.time_s());
+}
+
+#[test]
 fn turns_in_place_are_timed_stopped_at_and_tracked() {
     let config = Config::default();
     // A turn on the spot alone: reached only once the heading is there.

@@ -138,7 +138,10 @@ impl Reference {
         time.clear();
         time.resize(n, 0.0);
         for i in 1..n {
-            let mean = 0.5 * (speed[i - 1] + speed[i]);
+            // A segment between two rests (a reverse of one pose between
+            // two cusps) is crossed by speeding up and braking at `a`: a
+            // mean speed of √(a·ds)/2, not the ends' mean of zero.
+            let mean = (0.5 * (speed[i - 1] + speed[i])).max(0.5 * (a * ds[i]).sqrt());
             time[i] = time[i - 1]
                 + if turn_in_place(i) {
                     wrap_angle(path[i].yaw - path[i - 1].yaw).abs() / t.turn_in_place_rate_rad_s
