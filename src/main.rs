@@ -146,6 +146,23 @@ enum Command {
     /// per the [runtime] section). `--sim`: the same process on the simulated
     /// hardware of a scenario, to its goal; exits 0 when the goal is reached.
     Run(RunArgs),
+    /// The simulated chassis as a process of its own on a CAN interface: it
+    /// takes the firmware's 0x111 commands, drives the simulated robot over
+    /// the scenario's true surface in real time, answers with the chassis's
+    /// frames, and publishes the robot's true base for
+    /// `run --sim --lockstep --can IFACE --chassis-process`. Runs until
+    /// SIGTERM or Ctrl-C.
+    ChassisTwin {
+        /// The CAN interface (vcan0, say).
+        #[arg(long, value_name = "IFACE")]
+        can: String,
+        /// The scenario whose surface the robot drives on.
+        #[arg(long, value_enum, default_value = "A")]
+        scenario: ScenarioName,
+        /// Seed of the scenario and the robot's noise (as the firmware's run).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Send the running firmware a goal (world frame); autonomy starts on it.
     Goal {
         /// X,Y,YAW: metres, metres, radians.
@@ -209,6 +226,11 @@ struct RunArgs {
     /// Put the chassis twin and the firmware on this CAN interface (vcan0, say).
     #[arg(long, value_name = "IFACE", requires = "sim")]
     can: Option<String>,
+    /// With --lockstep --can: the chassis twin is the separate process
+    /// `ridgeline chassis-twin --can IFACE` (same scenario, seed and
+    /// --config), started first; the ticks keep to the wall clock.
+    #[arg(long, requires_all = ["lockstep", "can"])]
+    chassis_process: bool,
     /// Write the run's summary (JSON).
     #[arg(long, value_name = "FILE", requires = "sim")]
     summary: Option<PathBuf>,
@@ -593,6 +615,20 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Inspect(what) => inspect(what)?,
         Command::Run(args) => run_command(args, cli.config.as_deref(), &config)?,
+        Command::ChassisTwin {
+            can,
+            scenario,
+            seed,
+        } => {
+            let s = ridgeline::runtime::run::chassis_twin(&config, &can, scenario, seed)?;
+            println!(
+                "chassis twin on {can} ended: {} motion commands taken, {:.1} m driven{}",
+                s.commands,
+                s.driven_m,
+                s.failure
+                    .map_or(String::new(), |f| format!("; the robot stopped: {f}"))
+            );
+        }
         Command::Goal { goal, sim } => ridgeline::runtime::ops::goal(&config, sim, goal)?,
         Command::Status { json, sim } => ridgeline::runtime::ops::status(&config, sim, json)?,
         Command::Stop { sim } => ridgeline::runtime::ops::stop(&config, sim)?,
@@ -650,6 +686,7 @@ fn run_command(
         goal: args.goal,
         lockstep: args.lockstep,
         can: args.can,
+        chassis_process: args.chassis_process,
         domain: if args.lockstep {
             ridgeline::runtime::bus::Domain::private("ls")
         } else {

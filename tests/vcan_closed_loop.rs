@@ -1,14 +1,17 @@
 //! The closed loop on a real CAN bus: `ridgeline run --sim --lockstep
 //! --can vcan0` — the firmware's stages in their fixed order, paced to the
-//! wall clock, its CAN driver and the chassis twin each on its own socket
-//! of the kernel's vcan0 — drives scenario C to its goal while `candump`, a
-//! separate process, records the bus; the 0x111 motion commands come at
-//! 50 Hz ± 10 %. Where the kernel has no CAN (these machines) the test
-//! boots user-mode Linux and runs itself inside (DESIGN.md §7). Lock-step
-//! rather than threads: user-mode Linux has one CPU and its system calls
-//! go through ptrace, and the threaded simulation (a thread per twin and
-//! per stage) does not keep its deadlines there (measured: tick p99 50 ms,
-//! 260 deadline misses, a safe stop after 0.4 m).
+//! wall clock — drives scenario C to its goal while `candump`, a separate
+//! process, records the bus; the 0x111 motion commands come at 50 Hz ±
+//! 10 %. Twice: with the chassis twin a separate process
+//! (`ridgeline chassis-twin --can vcan0`, the robot's true base published
+//! to the firmware's simulated INS and LiDAR over iceoryx2), and with it on
+//! a socket of its own in the firmware's process. Where the kernel has no
+//! CAN (these machines) the test boots user-mode Linux and runs itself
+//! inside (DESIGN.md §7). Lock-step rather than threads: user-mode Linux
+//! has one CPU and its system calls go through ptrace, and the threaded
+//! simulation (a thread per twin and per stage) does not keep its
+//! deadlines there (measured: tick p99 50 ms, 260 deadline misses, a safe
+//! stop after 0.4 m).
 
 use std::process::Command;
 use std::time::Duration;
@@ -27,11 +30,26 @@ fn the_firmware_reaches_the_goal_over_vcan_at_50_hz() {
     if std::env::var_os(INSIDE).is_some() || uml::can_up(IFACE) || uml::try_host_vcan(IFACE) {
         closed_loop();
     } else {
-        uml::run_in_uml(TEST, INSIDE, IFACE, true, Duration::from_secs(240));
+        uml::run_in_uml(TEST, INSIDE, IFACE, true, Duration::from_secs(420));
     }
 }
 
 fn closed_loop() {
+    closed_loop_with(true);
+    closed_loop_with(false);
+}
+
+/// The closed loop on scenario C; `separate`: the chassis twin a process
+/// of its own.
+fn closed_loop_with(separate: bool) {
+    println!(
+        "the chassis twin {}",
+        if separate {
+            "as a separate process"
+        } else {
+            "in the firmware's process"
+        }
+    );
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("ridgeline.toml");
     let root = dir.path().join("iceoryx2");
@@ -52,29 +70,51 @@ fn closed_loop() {
         .spawn()
         .expect("candump (can-utils) is installed");
     std::thread::sleep(Duration::from_millis(200));
+    let ridgeline = env!("CARGO_BIN_EXE_ridgeline");
+    let twin_out = dir.path().join("chassis-twin.out");
+    let twin = separate.then(|| {
+        Command::new(ridgeline)
+            .args(["--config", config.to_str().unwrap()])
+            .args(["chassis-twin", "--can", IFACE, "--scenario", "C"])
+            .env("RUST_LOG", "warn")
+            .stdout(std::fs::File::create(&twin_out).unwrap())
+            .spawn()
+            .unwrap()
+    });
     let summary = dir.path().join("run.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+    let out = Command::new(ridgeline)
+        .args(["--config", config.to_str().unwrap(), "run", "--sim"])
         .args([
-            "--config",
-            config.to_str().unwrap(),
-            "run",
-            "--sim",
             "--lockstep",
             "--geometric",
             "--scenario",
             "C",
             "--can",
             IFACE,
-            "--timeout",
-            "90",
-            "--summary",
-            summary.to_str().unwrap(),
         ])
+        .args(separate.then_some("--chassis-process"))
+        .args(["--timeout", "90", "--summary", summary.to_str().unwrap()])
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
     let _ = dump.kill();
     let _ = dump.wait();
+    if let Some(mut twin) = twin {
+        // SIGTERM ends the twin, which says what it did.
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(twin.id() as i32, libc::SIGTERM) };
+        let status = twin.wait().unwrap();
+        let said = std::fs::read_to_string(&twin_out).unwrap();
+        println!("{said}");
+        assert!(status.success(), "chassis-twin: {status}: {said}");
+        let taken: u64 = said
+            .split(": ")
+            .nth(1)
+            .and_then(|rest| rest.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("chassis-twin said {said:?}"));
+        assert!(taken > 500, "the twin process took {taken} commands");
+    }
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     println!("{stdout}");
@@ -84,6 +124,7 @@ fn closed_loop() {
     );
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    println!("modes: {}", s["modes"]);
     assert_eq!(s["reached"], true);
     // The bus as candump saw it: the firmware's 0x111 commands.
     let text = std::fs::read_to_string(&dump_path).unwrap();

@@ -88,6 +88,10 @@ impl CanBus for SocketCanBus {
             .socket
             .read_frame_timeout(timeout)
             .map_err(|e| match io_kind(&e) {
+                // A wait a signal interrupted (EINTR) received nothing either.
+                _ if e.kind() == std::io::ErrorKind::Interrupted => {
+                    CanError::new(CanErrorKind::Timeout, crate::can::NO_FRAME_IN_TIME)
+                }
                 CanErrorKind::Timeout => {
                     CanError::new(CanErrorKind::Timeout, crate::can::NO_FRAME_IN_TIME)
                 }

@@ -22,12 +22,19 @@ pub mod topic {
     pub const COMMAND: &str = "chassis/command";
     pub const STATUS: &str = "status";
     pub const REQUEST: &str = "operator/request";
+    /// The simulated robot's true base (the chassis twin process's).
+    pub const SIM_BASE: &str = "sim/base";
 
     /// Samples a subscriber of `topic` keeps (latest wins beyond): poses
     /// come at 100 Hz to an updater busy for milliseconds per frame, so it
-    /// keeps half a second of them; everything else, the newest two.
+    /// keeps half a second of them, and the simulation's base (up to
+    /// 200 Hz) is kept whole likewise; everything else, the newest two.
     pub fn buffer(topic: &str) -> usize {
-        if topic == POSE { 64 } else { 2 }
+        if topic == POSE || topic == SIM_BASE {
+            64
+        } else {
+            2
+        }
     }
 
     /// Subscribers a service of `topic` admits: its shared memory holds

@@ -264,21 +264,61 @@ pub struct Status {
     pub plan_error: [u8; 96],
 }
 
-impl Default for Status {
-    fn default() -> Self {
-        // SAFETY: every field is an integer, a float or an array of them,
-        // for which all-zero bytes are a valid value.
-        unsafe { std::mem::zeroed() }
-    }
-}
-
 impl Status {
     /// The plan error as text.
     pub fn plan_error(&self) -> &str {
-        let n = self.plan_error.iter().position(|&b| b == 0).unwrap_or(96);
-        std::str::from_utf8(&self.plan_error[..n]).unwrap_or("?")
+        text_of(&self.plan_error)
     }
 }
+
+/// The simulated robot's base as the chassis twin process
+/// (`ridgeline chassis-twin`) drives it: the truth the simulation's INS and
+/// LiDAR twins in the firmware's process report. Only the simulation
+/// publishes it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::SimBase.v1")]
+pub struct SimBase {
+    pub seq: u64,
+    /// When the base was here (ns, monotonic: one clock for every process
+    /// of the machine).
+    pub stamp_ns: u64,
+    pub position_m: [f64; 3],
+    pub rpy_rad: [f64; 3],
+    pub v_m_s: f64,
+    pub omega_rad_s: f64,
+    /// The scenario simulated (its letter) and its seed.
+    pub scenario: u8,
+    pub seed: u64,
+    /// Motion commands (0x111) taken so far.
+    pub commands: u64,
+    /// Why the simulated robot stopped (tip-over, strike…): a short text,
+    /// NUL-padded (empty: it has not).
+    pub failure: [u8; 160],
+}
+
+impl SimBase {
+    /// The failure as text (empty: none).
+    pub fn failure(&self) -> &str {
+        text_of(&self.failure)
+    }
+}
+
+/// `Default` as all-zero bytes, for messages too large for derived
+/// `Default` (arrays beyond 32).
+macro_rules! zeroed_default {
+    ($($t:ty),*) => {$(
+        impl Default for $t {
+            fn default() -> Self {
+                // SAFETY: every field is an integer, a float or an array
+                // of them, for which all-zero bytes are a valid value.
+                unsafe { std::mem::zeroed() }
+            }
+        }
+    )*};
+}
+
+zeroed_default!(Status, SimBase);
 
 /// An operator's request to the firmware.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
@@ -294,6 +334,12 @@ pub struct Request {
 pub const REQUEST_STOP: u8 = 1;
 /// Resume autonomy toward the last goal.
 pub const REQUEST_RESUME: u8 = 2;
+
+/// The text of a fixed NUL-padded field ("?" if it is not UTF-8).
+fn text_of(field: &[u8]) -> &str {
+    let n = field.iter().position(|&b| b == 0).unwrap_or(field.len());
+    std::str::from_utf8(&field[..n]).unwrap_or("?")
+}
 
 /// `text` into a fixed NUL-padded field, cut at a character boundary.
 pub fn put_text(field: &mut [u8], text: &str) {

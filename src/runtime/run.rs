@@ -31,7 +31,10 @@ use crate::runtime::pipeline::{
 };
 use crate::runtime::service;
 use crate::runtime::supervisor::{Mode, Reason};
-use crate::runtime::world::{BaseSample, LockstepWorld, RealtimeWorld, SIM_DATUM};
+use crate::runtime::world::{
+    BaseSample, ChassisProcess, ChassisTwinProcess, ChassisTwinSummary, LockstepWorld,
+    RealtimeWorld, SIM_DATUM,
+};
 use crate::sim::scenario::{Scenario, ScenarioName, generate};
 use crate::terrain::Grid;
 
@@ -61,6 +64,10 @@ pub struct SimOptions {
     pub lockstep: bool,
     /// Put the chassis twin and the firmware on this CAN interface.
     pub can: Option<String>,
+    /// Lock-step on `can`: the chassis twin is a process of its own
+    /// (`ridgeline chassis-twin`), heard on the bus of `[runtime]`'s
+    /// simulation domain; the steps keep to the wall clock.
+    pub chassis_process: bool,
     pub domain: Domain,
     /// Print progress once a second (simulated in lock-step).
     pub progress: bool,
@@ -84,6 +91,7 @@ impl SimOptions {
             goal: None,
             lockstep: true,
             can: None,
+            chassis_process: false,
             domain,
             progress: false,
             fault: None,
@@ -351,6 +359,39 @@ impl<'a> Lockstep<'a, ridgeline_hal::socketcan_bus::SocketCanBus> {
 }
 
 impl<'a, B: CanBus> Lockstep<'a, B> {
+    /// The firmware's stages on `bus`, the robot moved by the chassis twin
+    /// process heard on `chassis_domain` (it must simulate `o`'s scenario
+    /// and seed; waits up to 30 s for it).
+    pub fn with_chassis_process(
+        scenario: &'a Scenario,
+        o: &SimOptions,
+        config: &Config,
+        bus: B,
+        chassis_domain: &Domain,
+    ) -> Result<Self> {
+        let meta = sim_metadata()?;
+        log::info!(
+            "waiting for the chassis twin process on the bus {:?}",
+            chassis_domain.prefix
+        );
+        let chassis = ChassisProcess::connect(
+            chassis_domain,
+            (o.scenario, o.seed),
+            Duration::from_secs(30),
+        )?;
+        let (world, links) = LockstepWorld::with_chassis_process(
+            &scenario.truth,
+            config,
+            meta.clone(),
+            o.seed,
+            chassis,
+            bus,
+        )?;
+        Self::assemble(world, links, None, meta, o, config)
+    }
+}
+
+impl<'a, B: CanBus> Lockstep<'a, B> {
     fn assemble(
         world: LockstepWorld<'a, B>,
         links: crate::runtime::world::LockstepLinks<B>,
@@ -439,6 +480,15 @@ fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             let sim = Lockstep::new(scenario, o, config, start)?;
             drive_lockstep(sim, scenario, o, config, (start, goal), false)
         }
+        // The chassis twin is a process of its own: it drives the robot
+        // in real time, so the ticks keep to the wall clock.
+        Some(iface) if o.chassis_process => {
+            let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
+                .map_err(|e| anyhow!("{iface} for the firmware: {e}"))?;
+            let chassis_domain = domain(&config.runtime, true);
+            let sim = Lockstep::with_chassis_process(scenario, o, config, bus, &chassis_domain)?;
+            drive_lockstep(sim, scenario, o, config, (start, goal), true)
+        }
         // On a real interface the ticks are paced to the wall clock: the
         // bus and whoever listens on it see the loop's 50 Hz.
         Some(iface) => {
@@ -463,6 +513,7 @@ fn drive_lockstep<B: CanBus>(
     // (a sweep's mapping) is caught up at once, so that simulated and wall
     // time agree and the bus sees the loop's rate on average.
     let epoch_ns = crate::runtime::clock::monotonic_ns();
+    sim.world.start_clock(epoch_ns);
     let period_ns = (config.mpc.period_s * 1e9).round() as u64;
     let max_ticks = (o.timeout_s / config.mpc.period_s).ceil() as u64;
     let mut rec = Recorder::default();
@@ -487,7 +538,7 @@ fn drive_lockstep<B: CanBus>(
         let report = sim.step()?;
         rec.record(k, t_s, &report);
         if o.progress && k % 50 == 0 {
-            progress(t_s, &report, sim.world.robot().state().v);
+            progress(t_s, &report, sim.world.base().map_or(0.0, |b| b.v));
         }
         if sim.control.reached_goal() == 1 {
             reached = true;
@@ -1199,6 +1250,39 @@ fn log_mode_change(st: &Status, last: &mut Option<(u8, u32)>) {
         );
         let _ = service::notify_mode(mode, reason);
     }
+}
+
+/// `ridgeline chassis-twin --can IFACE`: the simulated chassis of
+/// `scenario` as a process of its own on a CAN interface, until SIGTERM or
+/// SIGINT. It publishes the robot's base in `[runtime]`'s simulation
+/// domain, where `run --sim --lockstep --can IFACE --chassis-process`
+/// hears it.
+pub fn chassis_twin(
+    config: &Config,
+    iface: &str,
+    scenario: ScenarioName,
+    seed: u64,
+) -> Result<ChassisTwinSummary> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [libc::SIGTERM, libc::SIGINT] {
+        signal_hook_flag(signal, &stop)?;
+    }
+    let s = generate(scenario, seed, config);
+    let (start, _) = start_and_goal(&s, None);
+    let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
+        .map_err(|e| anyhow!("{iface} for the chassis twin: {e}"))?;
+    let domain = domain(&config.runtime, true);
+    let mut twin =
+        ChassisTwinProcess::new(&s.truth, config, (scenario, seed), start, bus, &domain)?;
+    log::info!(
+        "chassis twin on {iface}: scenario {scenario:?} (seed {seed}), the robot at ({:.2}, {:.2}, {:.2}); \
+         its base on the bus {:?}; SIGTERM or Ctrl-C ends it",
+        start.x,
+        start.y,
+        start.yaw,
+        domain.prefix
+    );
+    twin.serve(&stop)
 }
 
 /// Set `flag` when `signal` comes.

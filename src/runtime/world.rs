@@ -7,7 +7,10 @@
 //! Two forms: [`LockstepWorld`] steps on the simulated clock in the
 //! caller's thread, its bytes in in-memory queues; [`RealtimeWorld`] runs
 //! the twins in threads of their own in real time, over a pseudo-terminal
-//! and loopback UDP.
+//! and loopback UDP. On a real CAN interface the chassis twin may also be
+//! a process of its own ([`ChassisTwinProcess`], `ridgeline chassis-twin`):
+//! it publishes the robot's true base over the bus, and the lock-step
+//! world's sensors report what it publishes ([`ChassisProcess`]).
 
 use std::collections::VecDeque;
 use std::io::Write;
@@ -16,7 +19,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use ridgeline_hal::agilex_twin::{ChassisTwin, TwinParams};
 use ridgeline_hal::can::{CanBus, MemoryBus};
 use ridgeline_hal::geometry::Transform;
@@ -29,8 +35,13 @@ use ridgeline_hal::udp::DatagramSource;
 use crate::config::Config;
 use crate::mapping::sim::height_field;
 use crate::plan::Pose;
+use crate::runtime::bus::{self, Domain, publish_in_place, topic};
+use crate::runtime::clock::monotonic_ns;
+use crate::runtime::messages::{SimBase, put_text};
+use crate::runtime::pipeline::Ipc;
 use crate::sim::chassis::RobotDrive;
 use crate::sim::robot::{Failure, SimRobot};
+use crate::sim::scenario::ScenarioName;
 use crate::terrain::Grid;
 
 /// Where the simulated INS's world frame is (a field near Munich).
@@ -61,6 +72,25 @@ impl BaseSample {
     fn transform(&self) -> Transform {
         Transform::from_rpy(self.position_m, self.rpy_rad)
     }
+
+    /// The base a chassis twin process published, `epoch_ns` (monotonic)
+    /// its time 0; `None` if any of it is not finite.
+    fn from_message(m: &SimBase, epoch_ns: u64) -> Option<Self> {
+        let s = Self {
+            t_ns: m.stamp_ns.saturating_sub(epoch_ns),
+            position_m: m.position_m,
+            rpy_rad: m.rpy_rad,
+            v: m.v_m_s,
+            omega: m.omega_rad_s,
+        };
+        let finite = s
+            .position_m
+            .iter()
+            .chain(&s.rpy_rad)
+            .chain([&s.v, &s.omega])
+            .all(|x| x.is_finite());
+        finite.then_some(s)
+    }
 }
 
 /// The robot's recent base poses (a few seconds), for the twins.
@@ -72,7 +102,11 @@ pub struct Trace {
 impl Trace {
     const KEEP: usize = 2048;
 
+    /// Add the newest sample (one older than the newest is dropped).
     pub fn push(&mut self, s: BaseSample) {
+        if self.latest().is_some_and(|l| s.t_ns < l.t_ns) {
+            return;
+        }
         if self.samples.len() == Self::KEEP {
             self.samples.pop_front();
         }
@@ -200,13 +234,21 @@ pub struct Faults {
     pub ins_silent: AtomicBool,
     /// The LiDAR stops sending.
     pub lidar_silent: AtomicBool,
-    /// The chassis reports its E-stop.
+    /// The chassis reports its E-stop (a chassis twin of this process).
     pub e_stop: AtomicBool,
+}
+
+/// What moves the lock-step world's robot.
+enum Body<'a, B: CanBus> {
+    /// The chassis twin in this process, on the simulated clock.
+    Here(Box<ChassisTwin<B, RobotDrive<'a>>>),
+    /// The chassis twin process, in real time.
+    Process(ChassisProcess),
 }
 
 /// The simulated hardware on the simulated clock.
 pub struct LockstepWorld<'a, B: CanBus = MemoryBus> {
-    chassis: ChassisTwin<B, RobotDrive<'a>>,
+    body: Body<'a, B>,
     sbg: SbgTwin,
     ins_out: ByteQueue,
     lidar: OusterTwin,
@@ -261,6 +303,39 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
             .map_err(|e| anyhow!("the simulated robot cannot start at {start:?}: {e}"))?;
         let chassis =
             ChassisTwin::with_drive(twin_bus, RobotDrive::new(robot), chassis_params(config));
+        Self::assemble(
+            truth,
+            config,
+            meta,
+            seed,
+            Body::Here(Box::new(chassis)),
+            bus,
+        )
+    }
+
+    /// The lock-step world whose robot the chassis twin process `chassis`
+    /// moves (in real time: the caller paces the steps to the wall clock
+    /// from the time it gives [`start_clock`](Self::start_clock)), the
+    /// firmware's end on `bus`.
+    pub fn with_chassis_process(
+        truth: &'a Grid<f64>,
+        config: &Config,
+        meta: Metadata,
+        seed: u64,
+        chassis: ChassisProcess,
+        bus: B,
+    ) -> Result<(Self, LockstepLinks<B>)> {
+        Self::assemble(truth, config, meta, seed, Body::Process(chassis), bus)
+    }
+
+    fn assemble(
+        truth: &'a Grid<f64>,
+        config: &Config,
+        meta: Metadata,
+        seed: u64,
+        body: Body<'a, B>,
+        bus: B,
+    ) -> Result<(Self, LockstepLinks<B>)> {
         let (lidar, ins) = (PacketQueue::default(), ByteQueue::default());
         let twin = OusterTwin::new(
             meta,
@@ -271,8 +346,12 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
             },
         );
         let m = &config.mapping;
+        let first = match &body {
+            Body::Here(c) => BaseSample::of(c.drive().robot(), 0),
+            Body::Process(p) => p.first,
+        };
         let mut world = Self {
-            chassis,
+            body,
             sbg: SbgTwin::new(SIM_DATUM, 10),
             ins_out: ins.clone(),
             lidar: twin,
@@ -286,7 +365,6 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
             driven: Vec::new(),
             faults: Arc::default(),
         };
-        let first = BaseSample::of(world.chassis.drive().robot(), 0);
         world.trace.push(first);
         Ok((
             world,
@@ -298,31 +376,58 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
         ))
     }
 
-    pub fn robot(&self) -> &SimRobot<'a> {
-        self.chassis.drive().robot()
+    /// The robot's base at the last step.
+    pub fn base(&self) -> Option<&BaseSample> {
+        self.driven.last()
     }
 
-    pub fn failure(&self) -> Option<Failure> {
-        self.chassis.drive().failure()
+    /// Why the simulated robot stopped (tip-over, strike…), if it did.
+    pub fn failure(&self) -> Option<String> {
+        match &self.body {
+            Body::Here(c) => c.drive().failure().map(|f| f.to_string()),
+            Body::Process(p) => p.failure.clone(),
+        }
     }
 
-    pub fn chassis(&self) -> &ChassisTwin<B, RobotDrive<'a>> {
-        &self.chassis
+    /// Put the simulated clock's time 0 at `epoch_ns` on the monotonic
+    /// clock, where the caller's steps start to keep to the wall clock
+    /// (only a chassis twin process, which moves the robot in real time,
+    /// needs it: its bases are re-stamped onto the simulated clock).
+    pub fn start_clock(&mut self, epoch_ns: u64) {
+        if let Body::Process(p) = &mut self.body {
+            p.epoch_ns = epoch_ns;
+        }
+    }
+
+    /// Whether the robot moves in real time (a chassis twin process): the
+    /// steps must then keep to the wall clock.
+    pub fn real_time(&self) -> bool {
+        matches!(self.body, Body::Process(_))
     }
 
     /// Advance to `now_ns`: the chassis takes the commands written since
-    /// the last step and moves the robot; the INS reports the pose; a
-    /// LiDAR sweep that ended is cast and its packets sent.
+    /// the last step and moves the robot (or the chassis twin process's
+    /// base is heard); the INS reports the pose; a LiDAR sweep that ended
+    /// is cast and its packets sent.
     pub fn step(&mut self, now_ns: u64) -> Result<()> {
         let f = &self.faults;
-        self.chassis.set_e_stop(f.e_stop.load(Ordering::Relaxed));
-        // A bus fault (bus-off) fails the twin's frames too: the chassis
-        // carries on, as the real one does, and says so.
-        if let Err(e) = self.chassis.step(now_ns as f64 * 1e-9, Duration::ZERO) {
-            log::debug!("the chassis twin: {e}");
-        }
-        let base = BaseSample::of(self.chassis.drive().robot(), now_ns);
-        self.trace.push(base);
+        let base = match &mut self.body {
+            Body::Here(chassis) => {
+                chassis.set_e_stop(f.e_stop.load(Ordering::Relaxed));
+                // A bus fault (bus-off) fails the twin's frames too: the
+                // chassis carries on, as the real one does, and says so.
+                if let Err(e) = chassis.step(now_ns as f64 * 1e-9, Duration::ZERO) {
+                    log::debug!("the chassis twin: {e}");
+                }
+                let base = BaseSample::of(chassis.drive().robot(), now_ns);
+                self.trace.push(base);
+                base
+            }
+            Body::Process(p) => {
+                p.hear(&mut self.trace)?;
+                self.trace.at(now_ns).unwrap_or(p.first)
+            }
+        };
         self.driven.push(base);
         if !f.ins_silent.load(Ordering::Relaxed) {
             let pose = TwinPose {
@@ -556,6 +661,229 @@ impl RealtimeWorld {
                     k += 1;
                 }
             })?;
+        Ok(())
+    }
+}
+
+/// The letter of a scenario, as [`SimBase::scenario`] carries it.
+fn scenario_letter(s: ScenarioName) -> u8 {
+    match s {
+        ScenarioName::A => b'A',
+        ScenarioName::B => b'B',
+        ScenarioName::C => b'C',
+    }
+}
+
+/// The node name of the chassis twin process (one per bus domain).
+const CHASSIS_NODE: &str = "sim-chassis";
+
+/// `ridgeline chassis-twin`: the chassis twin as a process of its own on a
+/// CAN interface. It takes the firmware's commands, drives the simulated
+/// robot over a scenario's true surface in real time, answers with the
+/// chassis's frames, and publishes the robot's base on
+/// `ridgeline/sim/base` for the firmware's simulated INS and LiDAR.
+pub struct ChassisTwinProcess<'a, B: CanBus> {
+    chassis: ChassisTwin<B, RobotDrive<'a>>,
+    publisher: Publisher<Ipc, SimBase, ()>,
+    _node: Node<Ipc>,
+    scenario: u8,
+    seed: u64,
+    seq: u64,
+}
+
+/// What a chassis twin process did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChassisTwinSummary {
+    /// Motion commands taken.
+    pub commands: u64,
+    /// Distance driven (m).
+    pub driven_m: f64,
+    /// Why the robot stopped, if it did.
+    pub failure: Option<String>,
+}
+
+impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
+    /// The robot of `scenario` (seed `seed`) at `start` on `truth`, its
+    /// chassis on `bus`, publishing in `domain` (a second one there is
+    /// refused: two robots' bases would mix).
+    pub fn new(
+        truth: &'a Grid<f64>,
+        config: &Config,
+        (scenario, seed): (ScenarioName, u64),
+        start: Pose,
+        bus: B,
+        domain: &Domain,
+    ) -> Result<Self> {
+        let others = domain.live_nodes(CHASSIS_NODE)?;
+        if others > 0 {
+            bail!(
+                "a chassis twin is already running on the bus {:?}: end it first, or give this one \
+                 another [runtime] bus_prefix",
+                domain.prefix
+            );
+        }
+        let robot = SimRobot::new(truth, config, start, seed)
+            .map_err(|e| anyhow!("the simulated robot cannot start at {start:?}: {e}"))?;
+        let chassis = ChassisTwin::with_drive(bus, RobotDrive::new(robot), chassis_params(config));
+        let (node, _) = bus::node::<Ipc>(CHASSIS_NODE, domain)?;
+        let publisher = bus::publisher::<_, SimBase>(&node, topic::SIM_BASE)?;
+        Ok(Self {
+            chassis,
+            publisher,
+            _node: node,
+            scenario: scenario_letter(scenario),
+            seed,
+            seq: 0,
+        })
+    }
+
+    /// One round at `now_ns` (monotonic): take the frames that came
+    /// (waiting at most `wait` for the first), move the robot, answer,
+    /// and publish the base.
+    pub fn step(&mut self, now_ns: u64, wait: Duration) -> Result<()> {
+        // A bus fault fails the twin's frames: it carries on, as the real
+        // chassis does, and says so.
+        if let Err(e) = self.chassis.step(now_ns as f64 * 1e-9, wait) {
+            log::warn!("the chassis twin: {e}");
+        }
+        let base = BaseSample::of(self.chassis.drive().robot(), monotonic_ns());
+        self.seq += 1;
+        let (seq, scenario, seed) = (self.seq, self.scenario, self.seed);
+        let commands = self.chassis.counters().commands;
+        let failure = self.chassis.drive().failure().map(|f| f.to_string());
+        publish_in_place(&self.publisher, |m: &mut SimBase| {
+            *m = SimBase {
+                seq,
+                stamp_ns: base.t_ns,
+                position_m: base.position_m,
+                rpy_rad: base.rpy_rad,
+                v_m_s: base.v,
+                omega_rad_s: base.omega,
+                scenario,
+                seed,
+                commands,
+                ..SimBase::default()
+            };
+            put_text(&mut m.failure, failure.as_deref().unwrap_or(""));
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        Ok(())
+    }
+
+    /// Run until `stop` is set: a round every 5 ms at least, and at once
+    /// when a frame comes.
+    pub fn serve(&mut self, stop: &AtomicBool) -> Result<ChassisTwinSummary> {
+        let mut driven_m = 0.0;
+        let mut last = self.chassis.drive().robot().state().pose;
+        while !stop.load(Ordering::Relaxed) {
+            self.step(monotonic_ns(), Duration::from_millis(5))?;
+            let pose = self.chassis.drive().robot().state().pose;
+            driven_m += (pose.x - last.x).hypot(pose.y - last.y);
+            last = pose;
+        }
+        Ok(ChassisTwinSummary {
+            commands: self.chassis.counters().commands,
+            driven_m,
+            failure: self.chassis.drive().failure().map(|f| f.to_string()),
+        })
+    }
+}
+
+/// The chassis twin process as the lock-step world hears it: the bases it
+/// publishes, re-stamped onto the simulated clock, whose time 0 is
+/// `epoch_ns` on the monotonic clock.
+pub struct ChassisProcess {
+    subscriber: Subscriber<Ipc, SimBase, ()>,
+    _node: Node<Ipc>,
+    epoch_ns: u64,
+    first: BaseSample,
+    /// The newest base's time (ns, monotonic).
+    last_heard_ns: u64,
+    failure: Option<String>,
+}
+
+impl ChassisProcess {
+    /// Silence after which the chassis twin process counts as gone (it
+    /// publishes every 5 ms).
+    pub const SILENCE_NS: u64 = 500_000_000;
+
+    /// Wait up to `wait` to hear the chassis twin process of `domain`, and
+    /// check that it simulates `scenario` with `seed` (the world's truth).
+    pub fn connect(
+        domain: &Domain,
+        (scenario, seed): (ScenarioName, u64),
+        wait: Duration,
+    ) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("sim-chassis-link", domain)?;
+        let subscriber = bus::subscriber::<_, SimBase>(&node, topic::SIM_BASE)?;
+        let until = Instant::now() + wait;
+        let heard = loop {
+            let sample = subscriber
+                .receive()
+                .map_err(|e| anyhow!("cannot receive the chassis twin's base: {e:?}"))?;
+            if let Some(m) = sample {
+                break *m.payload();
+            }
+            if Instant::now() >= until {
+                bail!(
+                    "no chassis twin process was heard on the bus {:?} within {:.0} s: start \
+                     `ridgeline chassis-twin --can IFACE --scenario {scenario:?} --seed {seed}` \
+                     (with the same --config) first",
+                    domain.prefix,
+                    wait.as_secs_f64()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        if heard.scenario != scenario_letter(scenario) || heard.seed != seed {
+            bail!(
+                "the chassis twin process simulates scenario {} with seed {}, this run scenario \
+                 {scenario:?} with seed {seed}: restart it with --scenario {scenario:?} --seed {seed}",
+                char::from(heard.scenario),
+                heard.seed
+            );
+        }
+        let now = monotonic_ns();
+        let first = BaseSample::from_message(&heard, now).with_context(|| {
+            format!("the chassis twin process published a base that is not finite: {heard:?}")
+        })?;
+        Ok(Self {
+            subscriber,
+            _node: node,
+            epoch_ns: now,
+            first,
+            last_heard_ns: heard.stamp_ns,
+            failure: None,
+        })
+    }
+
+    /// Every base published since the last call, into `trace`.
+    fn hear(&mut self, trace: &mut Trace) -> Result<()> {
+        while let Some(m) = self
+            .subscriber
+            .receive()
+            .map_err(|e| anyhow!("cannot receive the chassis twin's base: {e:?}"))?
+        {
+            self.last_heard_ns = self.last_heard_ns.max(m.stamp_ns);
+            let Some(base) = BaseSample::from_message(&m, self.epoch_ns) else {
+                bail!(
+                    "the chassis twin process published a base that is not finite: {:?}",
+                    *m.payload()
+                );
+            };
+            trace.push(base);
+            if !m.failure().is_empty() {
+                self.failure = Some(m.failure().to_string());
+            }
+        }
+        let silent = monotonic_ns().saturating_sub(self.last_heard_ns);
+        if silent > Self::SILENCE_NS {
+            bail!(
+                "the chassis twin process has not been heard for {:.1} s: it ended or stalled \
+                 (the robot's truth is gone; restart both)",
+                silent as f64 * 1e-9
+            );
+        }
         Ok(())
     }
 }

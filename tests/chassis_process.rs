@@ -1,0 +1,165 @@
+//! The chassis twin as a process of its own (`ridgeline chassis-twin`),
+//! here on an in-memory CAN bus in a thread: the lock-step world hears the
+//! robot's base it publishes, its INS and LiDAR report that robot, and the
+//! firmware's commands move it. A twin of another scenario, none at all,
+//! one falling silent and a second one on the bus are each refused with
+//! what to do. (The two processes on a real vcan0 are
+//! `tests/vcan_closed_loop.rs`.)
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ridgeline::config::Config;
+use ridgeline::runtime::bus::Domain;
+use ridgeline::runtime::clock::monotonic_ns;
+use ridgeline::runtime::run::{sim_metadata, start_and_goal};
+use ridgeline::runtime::world::{ChassisProcess, ChassisTwinProcess, LockstepWorld};
+use ridgeline::sim::scenario::{Scenario, ScenarioName, generate};
+use ridgeline_hal::agilex::Chassis;
+use ridgeline_hal::can::MemoryBus;
+use ridgeline_hal::stream::ByteStream;
+use ridgeline_hal::udp::DatagramSource;
+
+fn scenario(name: ScenarioName) -> Scenario {
+    generate(name, 1, &Config::default())
+}
+
+/// Run a chassis twin of `s` on `bus` in `domain` while `body` runs.
+fn with_twin<R>(
+    s: &Scenario,
+    name: ScenarioName,
+    domain: &Domain,
+    bus: MemoryBus,
+    body: impl FnOnce(&AtomicBool) -> R,
+) -> R {
+    let config = Config::default();
+    let (start, _) = start_and_goal(s, None);
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let twin = scope.spawn(|| {
+            let mut twin =
+                ChassisTwinProcess::new(&s.truth, &config, (name, 1), start, bus, domain).unwrap();
+            twin.serve(&stop).unwrap()
+        });
+        let out = body(&stop);
+        stop.store(true, Ordering::Relaxed);
+        twin.join().unwrap();
+        out
+    })
+}
+
+#[test]
+fn the_lockstep_world_reports_the_robot_the_chassis_process_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let domain = Domain::isolated(dir.path());
+    let s = scenario(ScenarioName::C);
+    let config = Config::default();
+    let (start, _) = start_and_goal(&s, None);
+    let bus = MemoryBus::new();
+    let twin_bus = bus.endpoint();
+    with_twin(&s, ScenarioName::C, &domain, twin_bus, |stop| {
+        let heard = ChassisProcess::connect(&domain, (ScenarioName::C, 1), Duration::from_secs(10))
+            .unwrap();
+        let (mut world, mut links) = LockstepWorld::with_chassis_process(
+            &s.truth,
+            &config,
+            sim_metadata().unwrap(),
+            1,
+            heard,
+            bus,
+        )
+        .unwrap();
+        assert!(world.real_time());
+        let epoch = monotonic_ns();
+        world.start_clock(epoch);
+        let mut firmware = Chassis::new(links.can, [1.0, 1.0]);
+        firmware.enable_can_mode().unwrap();
+        // 1.5 s at 50 Hz, 0.5 m/s straight on.
+        let began = Instant::now();
+        while began.elapsed() < Duration::from_millis(1500) {
+            firmware.command(0.5, 0.0).unwrap();
+            firmware.poll(Duration::ZERO, 0.0).unwrap();
+            world.step(monotonic_ns() - epoch).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let base = *world.base().unwrap();
+        let moved = (base.position_m[0] - start.x, base.position_m[1] - start.y);
+        let along = moved.0 * start.yaw.cos() + moved.1 * start.yaw.sin();
+        assert!(
+            (0.3..0.8).contains(&along),
+            "moved {along} m along the heading in 1.5 s at 0.5 m/s"
+        );
+        assert!(world.failure().is_none());
+        assert!(
+            firmware.counters().frames > 0,
+            "the twin answers on the bus"
+        );
+        // The simulated INS reported it, and the LiDAR swept.
+        let mut bytes = [0u8; 4096];
+        assert!(links.ins.read(&mut bytes, Duration::ZERO).unwrap() > 0);
+        let mut packet = vec![0u8; 65536];
+        assert!(links.lidar.recv(&mut packet, Duration::ZERO).unwrap() > 0);
+        // The twin ends: the world says so rather than dead-reckon on.
+        stop.store(true, Ordering::Relaxed);
+        std::thread::sleep(Duration::from_nanos(
+            ChassisProcess::SILENCE_NS + 200_000_000,
+        ));
+        let e = world.step(monotonic_ns() - epoch).unwrap_err().to_string();
+        assert!(e.contains("has not been heard"), "{e}");
+    });
+}
+
+#[test]
+fn a_chassis_twin_of_another_scenario_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let domain = Domain::isolated(dir.path());
+    let a = scenario(ScenarioName::A);
+    let e = with_twin(&a, ScenarioName::A, &domain, MemoryBus::new(), |_| {
+        ChassisProcess::connect(&domain, (ScenarioName::C, 1), Duration::from_secs(10))
+            .err()
+            .expect("refused")
+            .to_string()
+    });
+    assert!(
+        e.contains("scenario A") && e.contains("--scenario C"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_second_chassis_twin_on_one_bus_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let domain = Domain::isolated(dir.path());
+    let c = scenario(ScenarioName::C);
+    let (start, _) = start_and_goal(&c, None);
+    let e = with_twin(&c, ScenarioName::C, &domain, MemoryBus::new(), |_| {
+        // The first is up once it is heard.
+        ChassisProcess::connect(&domain, (ScenarioName::C, 1), Duration::from_secs(10)).unwrap();
+        ChassisTwinProcess::new(
+            &c.truth,
+            &Config::default(),
+            (ScenarioName::C, 1),
+            start,
+            MemoryBus::new(),
+            &domain,
+        )
+        .err()
+        .expect("refused")
+        .to_string()
+    });
+    assert!(e.contains("already running"), "{e}");
+}
+
+#[test]
+fn without_a_chassis_twin_the_run_says_how_to_start_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let domain = Domain::isolated(dir.path());
+    let e = ChassisProcess::connect(&domain, (ScenarioName::B, 3), Duration::from_millis(300))
+        .err()
+        .expect("nobody publishes")
+        .to_string();
+    assert!(
+        e.contains("ridgeline chassis-twin --can IFACE --scenario B --seed 3"),
+        "{e}"
+    );
+}
