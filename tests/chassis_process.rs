@@ -41,11 +41,21 @@ fn with_twin<R>(
                 ChassisTwinProcess::new(&s.truth, &config, (name, 1), start, bus, domain).unwrap();
             twin.serve(&stop).unwrap()
         });
+        // The twin ends however `body` does (a failed assertion too).
+        let _ends = StopOnDrop(&stop);
         let out = body(&stop);
         stop.store(true, Ordering::Relaxed);
         twin.join().unwrap();
         out
     })
+}
+
+struct StopOnDrop<'a>(&'a AtomicBool);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
 }
 
 #[test]
@@ -99,6 +109,12 @@ fn the_lockstep_world_reports_the_robot_the_chassis_process_moves() {
         assert!(links.ins.read(&mut bytes, Duration::ZERO).unwrap() > 0);
         let mut packet = vec![0u8; 65536];
         assert!(links.lidar.recv(&mut packet, Duration::ZERO).unwrap() > 0);
+        // A run may not take over a twin that has driven.
+        let e = ChassisProcess::connect(&domain, (ScenarioName::C, 1), Duration::from_secs(10))
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(e.contains("driven already"), "{e}");
         // The twin ends: the world says so rather than dead-reckon on.
         stop.store(true, Ordering::Relaxed);
         std::thread::sleep(Duration::from_nanos(

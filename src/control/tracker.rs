@@ -103,11 +103,13 @@ impl Reference {
         }));
         let speed = &mut self.speed;
         speed.clear();
-        speed.extend((0..n).map(|i| {
+        // The cruise speed slowed by the cost under pose i.
+        let limit = |i: usize| {
             let c = cost_of(i);
             let c = if c.is_finite() { c.max(0.0) } else { 0.0 };
             t.cruise_speed_m_s / (1.0 + t.cost_slowdown * c)
-        }));
+        };
+        speed.extend((0..n).map(&limit));
         let v0 = if initial_speed_m_s.is_finite() {
             initial_speed_m_s.abs()
         } else {
@@ -138,15 +140,18 @@ impl Reference {
         time.clear();
         time.resize(n, 0.0);
         for i in 1..n {
-            // A segment between two rests (a reverse of one pose between
-            // two cusps) is crossed by speeding up and braking at `a`: a
-            // mean speed of √(a·ds)/2, not the ends' mean of zero.
-            let mean = (0.5 * (speed[i - 1] + speed[i])).max(0.5 * (a * ds[i]).sqrt());
+            let mean = 0.5 * (speed[i - 1] + speed[i]);
             time[i] = time[i - 1]
                 + if turn_in_place(i) {
                     wrap_angle(path[i].yaw - path[i - 1].yaw).abs() / t.turn_in_place_rate_rad_s
                 } else if ds[i] == 0.0 {
                     0.0
+                } else if speed[i - 1] == 0.0 && speed[i] == 0.0 {
+                    // Between two rests (a reverse of one pose between two
+                    // cusps): speed up and brake at `a`, peaking at the
+                    // pose's own limit at most, not at the ends' mean of 0.
+                    let peak = (a * ds[i]).sqrt().min(limit(i)).max(1e-3);
+                    ds[i] / peak + peak / a
                 } else {
                     ds[i] / mean.max(1e-3)
                 };

@@ -27,8 +27,9 @@ pub mod topic {
 
     /// Samples a subscriber of `topic` keeps (latest wins beyond): poses
     /// come at 100 Hz to an updater busy for milliseconds per frame, so it
-    /// keeps half a second of them, and the simulation's base (up to
-    /// 200 Hz) is kept whole likewise; everything else, the newest two.
+    /// keeps half a second of them, and as many of the simulation's base
+    /// (up to 200 Hz: a third of a second); everything else, the newest
+    /// two.
     pub fn buffer(topic: &str) -> usize {
         if topic == POSE || topic == SIM_BASE {
             64

@@ -32,8 +32,8 @@ use crate::runtime::pipeline::{
 use crate::runtime::service;
 use crate::runtime::supervisor::{Mode, Reason};
 use crate::runtime::world::{
-    BaseSample, ChassisProcess, ChassisTwinProcess, ChassisTwinSummary, LockstepWorld,
-    RealtimeWorld, SIM_DATUM,
+    BaseSample, CHASSIS_NODE, ChassisProcess, ChassisTwinProcess, ChassisTwinSummary,
+    LockstepWorld, RealtimeWorld, SIM_DATUM,
 };
 use crate::sim::scenario::{Scenario, ScenarioName, generate};
 use crate::terrain::Grid;
@@ -346,6 +346,14 @@ impl<'a> Lockstep<'a, ridgeline_hal::socketcan_bus::SocketCanBus> {
         start: Pose,
         iface: &str,
     ) -> Result<Self> {
+        // A chassis twin process on the bus would be a second chassis.
+        let twins = domain(&config.runtime, true).live_nodes(CHASSIS_NODE)?;
+        if twins > 0 {
+            bail!(
+                "a chassis twin process (`ridgeline chassis-twin`) is running: add --chassis-process \
+                 to drive it, or end it; two chassis twins would both answer on {iface}"
+            );
+        }
         let open = |who: &str| {
             ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
                 .map_err(|e| anyhow!("{iface} for the {who}: {e}"))
@@ -448,6 +456,9 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
     /// Put a fault into the hardware (it persists; CAN faults only on an
     /// in-memory bus).
     pub fn inject(&self, fault: Fault) {
+        if fault == Fault::EStop && self.world.real_time() {
+            log::warn!("the E-stop is injected into a chassis twin of this process only");
+        }
         inject(&self.world.faults, self.can.as_ref(), fault);
     }
 

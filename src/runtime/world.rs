@@ -24,7 +24,7 @@ use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use ridgeline_hal::agilex_twin::{ChassisTwin, TwinParams};
-use ridgeline_hal::can::{CanBus, MemoryBus};
+use ridgeline_hal::can::{CanBus, CanErrorKind, MemoryBus};
 use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::Metadata;
 use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, TwinConfig};
@@ -238,10 +238,12 @@ pub struct Faults {
     pub e_stop: AtomicBool,
 }
 
-/// What moves the lock-step world's robot.
+/// What moves the lock-step world's robot (one per world: its size does
+/// not matter).
+#[allow(clippy::large_enum_variant)]
 enum Body<'a, B: CanBus> {
     /// The chassis twin in this process, on the simulated clock.
-    Here(Box<ChassisTwin<B, RobotDrive<'a>>>),
+    Here(ChassisTwin<B, RobotDrive<'a>>),
     /// The chassis twin process, in real time.
     Process(ChassisProcess),
 }
@@ -303,14 +305,7 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
             .map_err(|e| anyhow!("the simulated robot cannot start at {start:?}: {e}"))?;
         let chassis =
             ChassisTwin::with_drive(twin_bus, RobotDrive::new(robot), chassis_params(config));
-        Self::assemble(
-            truth,
-            config,
-            meta,
-            seed,
-            Body::Here(Box::new(chassis)),
-            bus,
-        )
+        Self::assemble(truth, config, meta, seed, Body::Here(chassis), bus)
     }
 
     /// The lock-step world whose robot the chassis twin process `chassis`
@@ -556,13 +551,7 @@ impl RealtimeWorld {
         std::thread::Builder::new()
             .name("sim-chassis".into())
             .spawn_scoped(scope, move || {
-                while !self.stop.load(Ordering::Relaxed) {
-                    chassis.set_e_stop(self.faults.e_stop.load(Ordering::Relaxed));
-                    let t = now();
-                    if let Err(e) = chassis.step(t as f64 * 1e-9, Duration::from_millis(5)) {
-                        log::warn!("the chassis twin: {e}");
-                    }
-                    let base = BaseSample::of(chassis.drive().robot(), now());
+                let report = |base: BaseSample, chassis: &RealtimeChassis<'_, B>| {
                     if let Ok(mut tr) = self.trace.lock() {
                         tr.push(base);
                     }
@@ -574,6 +563,11 @@ impl RealtimeWorld {
                     {
                         *slot = Some(f);
                     }
+                    Ok(())
+                };
+                let e_stop = &self.faults.e_stop;
+                if let Err(e) = chassis_in_real_time(&mut chassis, &self.stop, e_stop, report) {
+                    log::error!("the chassis twin stopped: {e:#}");
                 }
             })?;
         std::thread::Builder::new()
@@ -665,6 +659,49 @@ impl RealtimeWorld {
     }
 }
 
+/// The chassis twin driving the simulated robot.
+type RealtimeChassis<'a, B> = ChassisTwin<B, RobotDrive<'a>>;
+
+/// One round of the chassis twin in real time: at least every 5 ms, and at
+/// once when a frame comes.
+const CHASSIS_ROUND: Duration = Duration::from_millis(5);
+
+/// The chassis twin in real time until `stop` (the real-time simulation's
+/// thread and the chassis twin process): each round takes the frames that
+/// came, moves the robot to the round's time, answers, and gives `report`
+/// the base stamped with that time. A failing bus is said once a second
+/// (the chassis carries on, as the real one does); an interface that is
+/// gone ends it.
+fn chassis_in_real_time<B: CanBus>(
+    chassis: &mut RealtimeChassis<'_, B>,
+    stop: &AtomicBool,
+    e_stop: &AtomicBool,
+    mut report: impl FnMut(BaseSample, &RealtimeChassis<'_, B>) -> Result<()>,
+) -> Result<()> {
+    let (mut failing, mut said_ns) = (0u64, 0u64);
+    while !stop.load(Ordering::Relaxed) {
+        chassis.set_e_stop(e_stop.load(Ordering::Relaxed));
+        let now = monotonic_ns();
+        match chassis.step(now as f64 * 1e-9, CHASSIS_ROUND) {
+            Ok(()) => failing = 0,
+            Err(e) if e.kind() == CanErrorKind::NoDevice => {
+                bail!("the chassis twin's CAN interface is gone: {e}")
+            }
+            Err(e) => {
+                failing += 1;
+                if now.saturating_sub(said_ns) >= 1_000_000_000 {
+                    log::warn!("the chassis twin: {e} ({failing} rounds in a row)");
+                    said_ns = now;
+                }
+                // No spinning on a bus that fails at once.
+                std::thread::sleep(CHASSIS_ROUND);
+            }
+        }
+        report(BaseSample::of(chassis.drive().robot(), now), chassis)?;
+    }
+    Ok(())
+}
+
 /// The letter of a scenario, as [`SimBase::scenario`] carries it.
 fn scenario_letter(s: ScenarioName) -> u8 {
     match s {
@@ -675,7 +712,7 @@ fn scenario_letter(s: ScenarioName) -> u8 {
 }
 
 /// The node name of the chassis twin process (one per bus domain).
-const CHASSIS_NODE: &str = "sim-chassis";
+pub const CHASSIS_NODE: &str = "sim-chassis";
 
 /// `ridgeline chassis-twin`: the chassis twin as a process of its own on a
 /// CAN interface. It takes the firmware's commands, drives the simulated
@@ -737,50 +774,39 @@ impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
         })
     }
 
-    /// One round at `now_ns` (monotonic): take the frames that came
-    /// (waiting at most `wait` for the first), move the robot, answer,
-    /// and publish the base.
-    pub fn step(&mut self, now_ns: u64, wait: Duration) -> Result<()> {
-        // A bus fault fails the twin's frames: it carries on, as the real
-        // chassis does, and says so.
-        if let Err(e) = self.chassis.step(now_ns as f64 * 1e-9, wait) {
-            log::warn!("the chassis twin: {e}");
-        }
-        let base = BaseSample::of(self.chassis.drive().robot(), monotonic_ns());
-        self.seq += 1;
-        let (seq, scenario, seed) = (self.seq, self.scenario, self.seed);
-        let commands = self.chassis.counters().commands;
-        let failure = self.chassis.drive().failure().map(|f| f.to_string());
-        publish_in_place(&self.publisher, |m: &mut SimBase| {
-            *m = SimBase {
-                seq,
-                stamp_ns: base.t_ns,
-                position_m: base.position_m,
-                rpy_rad: base.rpy_rad,
-                v_m_s: base.v,
-                omega_rad_s: base.omega,
-                scenario,
-                seed,
-                commands,
-                ..SimBase::default()
-            };
-            put_text(&mut m.failure, failure.as_deref().unwrap_or(""));
-            Ok::<_, std::convert::Infallible>(())
-        })?;
-        Ok(())
-    }
-
-    /// Run until `stop` is set: a round every 5 ms at least, and at once
-    /// when a frame comes.
+    /// Run until `stop` is set (rounds as [`chassis_in_real_time`]'s),
+    /// publishing the base of every round.
     pub fn serve(&mut self, stop: &AtomicBool) -> Result<ChassisTwinSummary> {
         let mut driven_m = 0.0;
         let mut last = self.chassis.drive().robot().state().pose;
-        while !stop.load(Ordering::Relaxed) {
-            self.step(monotonic_ns(), Duration::from_millis(5))?;
-            let pose = self.chassis.drive().robot().state().pose;
+        let (publisher, seq) = (&self.publisher, &mut self.seq);
+        let (scenario, seed) = (self.scenario, self.seed);
+        let no_e_stop = AtomicBool::new(false);
+        chassis_in_real_time(&mut self.chassis, stop, &no_e_stop, |base, chassis| {
+            let pose = chassis.drive().robot().state().pose;
             driven_m += (pose.x - last.x).hypot(pose.y - last.y);
             last = pose;
-        }
+            *seq += 1;
+            let commands = chassis.counters().commands;
+            let failure = chassis.drive().failure().map(|f| f.to_string());
+            publish_in_place(publisher, |m: &mut SimBase| {
+                *m = SimBase {
+                    seq: *seq,
+                    stamp_ns: base.t_ns,
+                    position_m: base.position_m,
+                    rpy_rad: base.rpy_rad,
+                    v_m_s: base.v,
+                    omega_rad_s: base.omega,
+                    scenario,
+                    seed,
+                    commands,
+                    ..SimBase::default()
+                };
+                put_text(&mut m.failure, failure.as_deref().unwrap_or(""));
+                Ok::<_, std::convert::Infallible>(())
+            })
+            .map(drop)
+        })?;
         Ok(ChassisTwinSummary {
             commands: self.chassis.counters().commands,
             driven_m,
@@ -799,13 +825,16 @@ pub struct ChassisProcess {
     first: BaseSample,
     /// The newest base's time (ns, monotonic).
     last_heard_ns: u64,
+    /// The newest base heard.
+    heard: SimBase,
     failure: Option<String>,
 }
 
 impl ChassisProcess {
     /// Silence after which the chassis twin process counts as gone (it
-    /// publishes every 5 ms).
-    pub const SILENCE_NS: u64 = 500_000_000;
+    /// publishes every 5 ms; user-mode Linux's one CPU holds a process
+    /// back for up to half a second).
+    pub const SILENCE_NS: u64 = 1_500_000_000;
 
     /// Wait up to `wait` to hear the chassis twin process of `domain`, and
     /// check that it simulates `scenario` with `seed` (the world's truth).
@@ -835,6 +864,18 @@ impl ChassisProcess {
             }
             std::thread::sleep(Duration::from_millis(10));
         };
+        if heard.commands > 0 || !heard.failure().is_empty() {
+            bail!(
+                "the chassis twin process has driven already ({} commands taken{}): restart it, \
+                 so that the robot starts where scenario {scenario:?} starts",
+                heard.commands,
+                if heard.failure().is_empty() {
+                    String::new()
+                } else {
+                    format!("; the robot stopped: {}", heard.failure())
+                }
+            );
+        }
         if heard.scenario != scenario_letter(scenario) || heard.seed != seed {
             bail!(
                 "the chassis twin process simulates scenario {} with seed {}, this run scenario \
@@ -853,6 +894,7 @@ impl ChassisProcess {
             epoch_ns: now,
             first,
             last_heard_ns: heard.stamp_ns,
+            heard,
             failure: None,
         })
     }
@@ -864,6 +906,16 @@ impl ChassisProcess {
             .receive()
             .map_err(|e| anyhow!("cannot receive the chassis twin's base: {e:?}"))?
         {
+            let (new, old) = (*m.payload(), self.heard);
+            if new.seq <= old.seq || (new.scenario, new.seed) != (old.scenario, old.seed) {
+                bail!(
+                    "the chassis twin process restarted mid-run (its base {} after {}): the \
+                     robot's truth jumped; restart both",
+                    new.seq,
+                    old.seq
+                );
+            }
+            self.heard = new;
             self.last_heard_ns = self.last_heard_ns.max(m.stamp_ns);
             let Some(base) = BaseSample::from_message(&m, self.epoch_ns) else {
                 bail!(
