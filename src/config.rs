@@ -534,6 +534,16 @@ config_section! {
         /// Healthy ticks in a row after a CAN write failure before the fault clears
         /// to standby.
         pub fault_clear_ticks: u32 = 50, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 100000";
+        /// Teleop input older than this, or its dead-man released, is a safe stop (ms).
+        pub teleop_timeout_ms: f64 = 200.0, valid if positive, "> 0";
+        /// Teleop speed limit (m/s).
+        pub teleop_v_max_m_s: f64 = 1.0, valid if |v| v.is_finite() && *v > 0.0 && *v <= 3.0, "0 < v ≤ 3";
+        /// Teleop turn-rate limit (rad/s).
+        pub teleop_omega_max_rad_s: f64 = 1.0, valid if |v| v.is_finite() && *v > 0.0 && *v <= 5.0, "0 < ω ≤ 5";
+        /// Teleop acceleration limit (m/s²).
+        pub teleop_accel_m_s2: f64 = 0.5, valid if |v| v.is_finite() && *v > 0.0 && *v <= 10.0, "0 < a ≤ 10";
+        /// Teleop turn-rate acceleration limit (rad/s²).
+        pub teleop_yaw_accel_rad_s2: f64 = 1.5, valid if |v| v.is_finite() && *v > 0.0 && *v <= 20.0, "0 < α ≤ 20";
     }
 }
 

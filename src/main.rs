@@ -163,6 +163,17 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Drive the robot by hand: a terminal UI publishing teleop commands at
+    /// 50 Hz (↑/w ↓/s speed, ←/a →/d turn, space stop, q quit) and showing
+    /// the firmware's mode, commanded and measured speed, battery and faults.
+    Teleop {
+        /// The keyboard (the default; its UI holds the dead-man while it runs).
+        #[arg(long)]
+        keyboard: bool,
+        /// The real-time simulation's firmware (`run --sim`), not the robot's.
+        #[arg(long)]
+        sim: bool,
+    },
     /// Send the running firmware a goal (world frame); autonomy starts on it.
     Goal {
         /// X,Y,YAW: metres, metres, radians.
@@ -243,6 +254,10 @@ struct RunArgs {
     /// Give up after this many seconds (default: [runtime] sim_timeout_s).
     #[arg(long, requires = "sim")]
     timeout: Option<f64>,
+    /// No goal: drive by hand with `ridgeline teleop --keyboard --sim` (real
+    /// time) until Ctrl-C; exits 0.
+    #[arg(long, requires = "sim", conflicts_with_all = ["lockstep", "goal"])]
+    by_hand: bool,
     /// Stay in standby after a watchdog's safe stop (real time), instead of
     /// resuming once healthy as the simulation's operator does.
     #[arg(long, requires = "sim")]
@@ -629,6 +644,7 @@ fn run(cli: Cli) -> Result<()> {
                     .map_or(String::new(), |f| format!("; the robot stopped: {f}"))
             );
         }
+        Command::Teleop { keyboard: _, sim } => ridgeline::runtime::teleop::keyboard(&config, sim)?,
         Command::Goal { goal, sim } => ridgeline::runtime::ops::goal(&config, sim, goal)?,
         Command::Status { json, sim } => ridgeline::runtime::ops::status(&config, sim, json)?,
         Command::Stop { sim } => ridgeline::runtime::ops::stop(&config, sim)?,
@@ -694,8 +710,13 @@ fn run_command(
         },
         progress: true,
         fault: None,
-        timeout_s: args.timeout.unwrap_or(config.runtime.sim_timeout_s),
+        timeout_s: args.timeout.unwrap_or(if args.by_hand {
+            f64::INFINITY
+        } else {
+            config.runtime.sim_timeout_s
+        }),
         resume: !args.no_resume,
+        by_hand: args.by_hand,
     };
     eprintln!(
         "scenario {:?}: {} firmware on the simulated Ouster (UDP), SBG (serial) and chassis (CAN){}",
@@ -710,6 +731,7 @@ fn run_command(
             .as_ref()
             .map_or(String::new(), |i| format!(" on {i}"))
     );
+    let args_by_hand = options.by_hand;
     let outcome = run::run_sim(&options, config)?;
     let files = run::write_outputs(
         &outcome,
@@ -723,6 +745,8 @@ fn run_command(
         "{}: {} in {:.1} s, {:.1} m driven (CSR {}), {} plans; control tick p99 {:.0} µs, wake-up late p99 {:.0} µs, {} deadline misses; cost map {:.1} ms p99 after its frame",
         if s.reached {
             "reached the goal"
+        } else if args_by_hand {
+            "drove by hand"
         } else {
             "did not reach the goal"
         },
@@ -742,7 +766,7 @@ fn run_command(
     if let Some([x, y]) = s.entered_lethal {
         anyhow::bail!("the robot entered ground-truth lethal ground at ({x:.2}, {y:.2}) m");
     }
-    if !s.reached {
+    if !s.reached && !args_by_hand {
         anyhow::bail!("the goal was not reached: {}", s.end);
     }
     Ok(())

@@ -21,23 +21,6 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// A configuration of a bus of this test's own.
-fn isolated_config(dir: &Path, tag: &str) -> std::path::PathBuf {
-    let root = dir.join("iceoryx2");
-    std::fs::create_dir_all(&root).unwrap();
-    let path = dir.join("ridgeline.toml");
-    std::fs::write(
-        &path,
-        format!(
-            "[runtime]\nbus_prefix = \"t{tag}{}_\"\nbus_root = \"{}/\"\n",
-            std::process::id(),
-            root.display()
-        ),
-    )
-    .unwrap();
-    path
-}
-
 fn remove_shm(prefix_start: &str) {
     if let Ok(entries) = std::fs::read_dir("/dev/shm") {
         for e in entries.flatten() {
@@ -52,7 +35,7 @@ fn remove_shm(prefix_start: &str) {
 fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
-    let config = isolated_config(dir.path(), "rt");
+    let config = cli::isolated_config(dir.path(), "rt");
     let (summary, png, commands) = (
         dir.path().join("run.json"),
         dir.path().join("run.png"),
@@ -182,7 +165,7 @@ impl Drop for Firmware {
 fn status_stop_and_goal_talk_to_the_firmware_and_a_killed_one_restarts_clean() {
     let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
-    let config = isolated_config(dir.path(), "ops");
+    let config = cli::isolated_config(dir.path(), "ops");
     let c = config.to_str().unwrap();
     let first = Firmware::start(&config);
     first.wait_for("autonomous", Duration::from_secs(30));
@@ -232,7 +215,7 @@ fn status_stop_and_goal_talk_to_the_firmware_and_a_killed_one_restarts_clean() {
 #[test]
 fn the_operator_commands_say_when_no_firmware_runs() {
     let dir = tempfile::tempdir().unwrap();
-    let config = isolated_config(dir.path(), "none");
+    let config = cli::isolated_config(dir.path(), "none");
     let c = config.to_str().unwrap();
     for args in [
         vec!["status", "--sim"],

@@ -21,6 +21,9 @@ use ridgeline_hal::can::parse_candump;
 #[path = "../hal/tests/common/uml.rs"]
 mod uml;
 
+#[path = "common/cli.rs"]
+mod cli;
+
 const IFACE: &str = "vcan0";
 const TEST: &str = "the_firmware_reaches_the_goal_over_vcan_at_50_hz";
 const INSIDE: &str = "RIDGELINE_IN_UML";
@@ -51,18 +54,7 @@ fn closed_loop_with(separate: bool) {
         }
     );
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("ridgeline.toml");
-    let root = dir.path().join("iceoryx2");
-    std::fs::create_dir_all(&root).unwrap();
-    std::fs::write(
-        &config,
-        format!(
-            "[runtime]\nbus_prefix = \"tvcan{}_\"\nbus_root = \"{}/\"\n",
-            std::process::id(),
-            root.display()
-        ),
-    )
-    .unwrap();
+    let config = cli::isolated_config(dir.path(), "vcan");
     let dump_path = dir.path().join("candump.log");
     let mut dump = Command::new("candump")
         .args(["-L", IFACE])

@@ -22,6 +22,7 @@ pub mod topic {
     pub const COMMAND: &str = "chassis/command";
     pub const STATUS: &str = "status";
     pub const REQUEST: &str = "operator/request";
+    pub const TELEOP: &str = "operator/teleop";
     /// The simulated robot's true base (the chassis twin process's).
     pub const SIM_BASE: &str = "sim/base";
 

@@ -229,7 +229,7 @@ pub struct WheelCommand {
 /// Ages are ms since the newest message of each kind, NaN for none yet.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
 #[repr(C)]
-#[type_name("ridgeline::Status.v1")]
+#[type_name("ridgeline::Status.v2")]
 pub struct Status {
     pub stamp_ns: u64,
     /// 0 standby, 1 autonomous, 2 teleop, 3 safe-stop, 4 fault.
@@ -254,9 +254,11 @@ pub struct Status {
     pub wake_late_us_p99: f32,
     pub wake_late_us_max: f32,
     pub can_write_errors: u64,
-    /// The robot's pose (x, y m, yaw rad) and the command written (m/s, rad/s).
+    /// The robot's pose (x, y m, yaw rad), the command written and the
+    /// chassis's measured motion (m/s, rad/s; NaN before its first 0x221).
     pub pose: [f64; 3],
     pub command: [f64; 2],
+    pub measured: [f64; 2],
     /// The goal followed (its seq, 0 none) and the last goal reached.
     pub goal_seq: u64,
     pub reached_goal_seq: u64,
@@ -319,6 +321,21 @@ macro_rules! zeroed_default {
 }
 
 zeroed_default!(Status, SimBase);
+
+/// The operator's teleop command (`ridgeline teleop`, 50 Hz). The
+/// firmware drives by it while it comes fresh with its dead-man held.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::Teleop.v1")]
+pub struct Teleop {
+    pub seq: u64,
+    /// When it was sent (ns, monotonic).
+    pub stamp_ns: u64,
+    pub v_m_s: f64,
+    pub omega_rad_s: f64,
+    /// 1: the dead-man is held (the keyboard's UI holds it while it runs).
+    pub deadman: u8,
+}
 
 /// An operator's request to the firmware.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]

@@ -10,4 +10,5 @@ pub mod pipeline;
 pub mod run;
 pub mod service;
 pub mod supervisor;
+pub mod teleop;
 pub mod world;

@@ -126,6 +126,8 @@ pub struct StatusReport {
     pub reason: Option<&'static str>,
     pub pose: [f64; 3],
     pub command: [f64; 2],
+    /// The chassis's measured speed and turn rate (none before its first 0x221).
+    pub measured: Option<[f64; 2]>,
     pub battery_v: Option<f32>,
     /// Ages (ms) of the newest pose, LiDAR frame, cost map and path.
     pub pose_age_ms: Option<f32>,
@@ -170,6 +172,11 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         reason: Reason::from_code(last.reason).map(Reason::name),
         pose: last.pose,
         command: last.command,
+        measured: last
+            .measured
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some(last.measured),
         battery_v: finite(last.battery_v),
         pose_age_ms: finite(last.pose_age_ms),
         lidar_age_ms: finite(last.lidar_age_ms),

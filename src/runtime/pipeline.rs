@@ -40,7 +40,7 @@ use crate::runtime::clock::Histogram;
 use crate::runtime::control::ControlLoop;
 use crate::runtime::messages::{
     self, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME, REQUEST_STOP, Request,
-    Status, WheelCommand,
+    Status, Teleop, WheelCommand,
 };
 use crate::runtime::supervisor::{Decision, Inputs, Mode};
 use crate::terrain::{Grid, GridGeometry};
@@ -1083,6 +1083,10 @@ pub struct ControlStage<B: CanBus> {
     poses: Subscriber<Ipc, messages::Pose, ()>,
     paths: Subscriber<Ipc, Path, ()>,
     requests: Subscriber<Ipc, Request, ()>,
+    teleops: Subscriber<Ipc, Teleop, ()>,
+    /// The newest teleop command, with when it came (ns, this clock).
+    teleop: Option<(u64, Teleop)>,
+    teleop_timeout_ns: u64,
     _node: Node<Ipc>,
     control: ControlLoop<B>,
     health: Arc<Health>,
@@ -1122,6 +1126,9 @@ impl<B: CanBus> ControlStage<B> {
             poses: subscriber(&node, topic::POSE)?,
             paths: subscriber(&node, topic::PATH)?,
             requests: subscriber(&node, topic::REQUEST)?,
+            teleops: subscriber(&node, topic::TELEOP)?,
+            teleop: None,
+            teleop_timeout_ns: (control.config().supervisor.teleop_timeout_ms * 1e6) as u64,
             _node: node,
             control,
             health,
@@ -1191,6 +1198,20 @@ impl<B: CanBus> ControlStage<B> {
             stop |= r.kind == REQUEST_STOP;
             resume |= r.kind == REQUEST_RESUME;
         }
+        while let Some(t) = self
+            .teleops
+            .receive()
+            .map_err(|e| anyhow!("cannot receive teleop commands: {e:?}"))?
+        {
+            self.teleop = Some((now, *t));
+        }
+        // Fresh, finite, the dead-man held: the operator drives.
+        let operator = self.teleop.filter(|(at, t)| {
+            now.saturating_sub(*at) <= self.teleop_timeout_ns
+                && t.deadman == 1
+                && t.v_m_s.is_finite()
+                && t.omega_rad_s.is_finite()
+        });
         let speed = self
             .control
             .chassis()
@@ -1262,11 +1283,11 @@ impl<B: CanBus> ControlStage<B> {
             resume,
             stop,
             arrived,
+            teleop: operator.is_some(),
             ..Inputs::default()
         };
-        let decision = self
-            .control
-            .tick(now as f64 * 1e-9, &inputs, pose, [0.0; 2]);
+        let command = operator.map_or([0.0; 2], |(_, t)| [t.v_m_s, t.omega_rad_s]);
+        let decision = self.control.tick(now as f64 * 1e-9, &inputs, pose, command);
         if decision.mode == Mode::Autonomous {
             self.offer_until_ns = None;
         }
@@ -1325,6 +1346,12 @@ impl<B: CanBus> ControlStage<B> {
         m.can_write_errors = self.can_write_errors;
         m.pose = [pose.x, pose.y, pose.yaw];
         m.command = d.command;
+        m.measured = self
+            .control
+            .chassis()
+            .state()
+            .motion
+            .map_or([f64::NAN; 2], |m| [m.v_m_s, m.omega_rad_s]);
         m.goal_seq = self.goal_seq;
         m.reached_goal_seq = self.reached_goal_seq;
         if let Ok(e) = h.plan_error.try_lock() {

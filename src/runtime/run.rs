@@ -78,6 +78,9 @@ pub struct SimOptions {
     /// Real time: resume after a watchdog's safe stop once healthy (the
     /// simulation's operator).
     pub resume: bool,
+    /// Real time: no goal; the operator drives (`ridgeline teleop`) until
+    /// SIGINT or SIGTERM (or the timeout) ends the run.
+    pub by_hand: bool,
 }
 
 impl SimOptions {
@@ -97,6 +100,7 @@ impl SimOptions {
             fault: None,
             timeout_s: 90.0,
             resume: false,
+            by_hand: false,
         }
     }
 }
@@ -1039,7 +1043,17 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             }
         }
         wait_ready(&ready, &stop, &errors)?;
-        publish_goal(&goals, 1, goal)?;
+        let ended = Arc::new(AtomicBool::new(false));
+        if o.by_hand {
+            for signal in [libc::SIGTERM, libc::SIGINT] {
+                signal_hook_flag(signal, &ended)?;
+            }
+            eprintln!(
+                "driving by hand: `ridgeline teleop --keyboard --sim` in another terminal; Ctrl-C ends the run"
+            );
+        } else {
+            publish_goal(&goals, 1, goal)?;
+        }
         let mut last_print = Instant::now();
         let mut last_mode = None;
         while !stop.load(Ordering::Relaxed) {
@@ -1066,6 +1080,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                     )
                 });
                 if o.resume
+                    && !o.by_hand
                     && stale
                     && Mode::from_code(st.mode) == Some(Mode::Standby)
                     && last_resume.is_none_or(|t| t.elapsed() > Duration::from_secs(1))
@@ -1102,6 +1117,10 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             }
             if let Some(f) = *world.failure.lock().expect("not poisoned") {
                 end = format!("the robot stopped: {f}");
+                break;
+            }
+            if ended.load(Ordering::Relaxed) {
+                end = "ended by the operator".into();
                 break;
             }
             if t > o.timeout_s {

@@ -5,11 +5,17 @@
 //! * **standby**: zero commands. A new goal or an explicit resume, with
 //!   every watchdog healthy and the chassis free, starts autonomy.
 //! * **autonomous**: the tracker's command passes through.
-//! * **teleop**: the operator's command passes through (input from the
-//!   teleop issue).
+//! * **teleop**: the operator's command (`ridgeline teleop`) passes
+//!   through, within the teleop speed and acceleration limits. From
+//!   standby it starts only from a zero command (after a stop, the
+//!   operator brings the command back to zero to take over); input older
+//!   than `teleop_timeout_ms` or a released dead-man is a safe stop
+//!   (reason `teleop_lost`), and the sensor watchdogs (pose, LiDAR, cost
+//!   map) hold as in autonomy.
 //! * **safe-stop**: a watchdog fired (pose, LiDAR, cost map or path too
 //!   old): decelerate to zero within the stop limits, then hold zero; when
-//!   every watchdog is healthy again, standby.
+//!   the sensors are healthy again, standby (the path matters only to
+//!   start autonomy).
 //! * **arrived** at the goal, autonomy ends in standby; an operator's
 //!   **stop** is a safe stop (reason `operator_stop`).
 //! * **fault**: a CAN write failed: zero commands until writes have
@@ -80,10 +86,12 @@ pub enum Reason {
     CanWrite,
     /// An operator asked the robot to stop (`ridgeline stop`).
     OperatorStop,
+    /// Teleop input went silent or its dead-man was released.
+    TeleopLost,
 }
 
 impl Reason {
-    pub const ALL: [Reason; 8] = [
+    pub const ALL: [Reason; 9] = [
         Self::StalePose,
         Self::StaleLidar,
         Self::StaleCostmap,
@@ -92,6 +100,7 @@ impl Reason {
         Self::RcOverride,
         Self::CanWrite,
         Self::OperatorStop,
+        Self::TeleopLost,
     ];
 
     /// The code of the status message (0 is "none").
@@ -115,6 +124,7 @@ impl Reason {
             Self::RcOverride => "rc_override",
             Self::CanWrite => "can_write",
             Self::OperatorStop => "operator_stop",
+            Self::TeleopLost => "teleop_lost",
         }
     }
 }
@@ -135,7 +145,8 @@ pub struct Inputs {
     pub new_goal: bool,
     /// An operator asked to resume autonomy.
     pub resume: bool,
-    /// The operator holds teleop (the teleop issue's input, fresh).
+    /// The operator holds teleop: input fresh (within
+    /// `teleop_timeout_ms`) with its dead-man held.
     pub teleop: bool,
     /// The robot is at the goal of the path it follows: autonomy ends.
     pub arrived: bool,
@@ -178,22 +189,25 @@ impl Supervisor {
         self.mode
     }
 
-    /// The first watchdog that fires, in order pose, LiDAR, cost map, path.
-    fn stale(&self, i: &Inputs) -> Option<Reason> {
+    /// The first sensor watchdog that fires, in order pose, LiDAR, cost map.
+    fn stale_sensors(&self, i: &Inputs) -> Option<Reason> {
         let c = &self.config;
-        // Never seen, NaN or too old.
-        let old = |age: Option<f64>, limit: f64| age.is_none_or(|a| a.is_nan() || a > limit);
-        if old(i.pose_age_ms, c.pose_timeout_ms) {
+        if too_old(i.pose_age_ms, c.pose_timeout_ms) {
             Some(Reason::StalePose)
-        } else if old(i.lidar_age_ms, c.lidar_timeout_ms) {
+        } else if too_old(i.lidar_age_ms, c.lidar_timeout_ms) {
             Some(Reason::StaleLidar)
-        } else if old(i.costmap_age_ms, c.costmap_timeout_ms) {
+        } else if too_old(i.costmap_age_ms, c.costmap_timeout_ms) {
             Some(Reason::StaleCostmap)
-        } else if old(i.path_age_ms, c.path_timeout_ms) {
-            Some(Reason::StalePath)
         } else {
             None
         }
+    }
+
+    /// The first watchdog of autonomy that fires: the sensors', then the path's.
+    fn stale(&self, i: &Inputs) -> Option<Reason> {
+        self.stale_sensors(i).or_else(|| {
+            too_old(i.path_age_ms, self.config.path_timeout_ms).then_some(Reason::StalePath)
+        })
     }
 
     /// One tick of `dt_s`: the mode, and the command to write given what
@@ -206,6 +220,7 @@ impl Supervisor {
         dt_s: f64,
     ) -> Decision {
         let stale = self.stale(inputs);
+        let stale_sensors = self.stale_sensors(inputs);
         // Faults first: a failed write is a fault whatever the mode.
         if inputs.can_write_failed {
             self.mode = Mode::Fault;
@@ -230,7 +245,20 @@ impl Supervisor {
                 self.reason = Some(r);
             } else {
                 self.mode = match self.mode {
-                    Mode::Standby if inputs.teleop => Mode::Teleop,
+                    // Taken over from rest only: an operator's command left
+                    // at speed (a stop came meanwhile) never restarts the robot.
+                    Mode::Standby if inputs.teleop && !inputs.stop && at_rest(operator) => {
+                        match stale_sensors {
+                            None => {
+                                self.reason = None;
+                                Mode::Teleop
+                            }
+                            Some(r) => {
+                                self.reason = Some(r);
+                                Mode::Standby
+                            }
+                        }
+                    }
                     Mode::Standby if !inputs.stop && (inputs.new_goal || inputs.resume) => {
                         match stale {
                             None => {
@@ -256,8 +284,18 @@ impl Supervisor {
                         }
                         None => Mode::Autonomous,
                     },
-                    Mode::Teleop if !inputs.teleop => Mode::SafeStop,
-                    Mode::SafeStop if stale.is_none() && self.last_command == [0.0; 2] => {
+                    Mode::Teleop if !inputs.teleop => {
+                        self.reason = Some(Reason::TeleopLost);
+                        Mode::SafeStop
+                    }
+                    Mode::Teleop => match stale_sensors {
+                        Some(r) => {
+                            self.reason = Some(r);
+                            Mode::SafeStop
+                        }
+                        None => Mode::Teleop,
+                    },
+                    Mode::SafeStop if stale_sensors.is_none() && self.last_command == [0.0; 2] => {
                         Mode::Standby
                     }
                     m => m,
@@ -266,7 +304,7 @@ impl Supervisor {
         }
         let command = match self.mode {
             Mode::Autonomous => finite(tracked),
-            Mode::Teleop => finite(operator),
+            Mode::Teleop => self.teleop_limits(finite(operator), dt_s),
             Mode::SafeStop => self.ramp_down(dt_s),
             Mode::Standby | Mode::Fault => [0.0; 2],
         };
@@ -276,6 +314,31 @@ impl Supervisor {
             reason: self.reason,
             command,
         }
+    }
+
+    /// The operator's command within the teleop speed limits, reached from
+    /// the last command at most at the teleop accelerations over `dt_s`.
+    fn teleop_limits(&self, [v, w]: [f64; 2], dt_s: f64) -> [f64; 2] {
+        let c = &self.config;
+        let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
+        let toward = |from: f64, to: f64, max: f64, rate: f64| {
+            let to = to.clamp(-max, max);
+            from + (to - from).clamp(-rate * dt, rate * dt)
+        };
+        [
+            toward(
+                self.last_command[0],
+                v,
+                c.teleop_v_max_m_s,
+                c.teleop_accel_m_s2,
+            ),
+            toward(
+                self.last_command[1],
+                w,
+                c.teleop_omega_max_rad_s,
+                c.teleop_yaw_accel_rad_s2,
+            ),
+        ]
     }
 
     /// The last command brought toward zero by the stop limits over `dt_s`.
@@ -295,6 +358,16 @@ impl Supervisor {
             toward_zero(self.last_command[1], c.stop_yaw_decel_rad_s2),
         ]
     }
+}
+
+/// A teleop command of (nearly) zero: where teleop may start from.
+fn at_rest([v, w]: [f64; 2]) -> bool {
+    v.abs() < 1e-3 && w.abs() < 1e-3
+}
+
+/// Never seen, NaN or older than `limit_ms`.
+fn too_old(age_ms: Option<f64>, limit_ms: f64) -> bool {
+    age_ms.is_none_or(|a| a.is_nan() || a > limit_ms)
 }
 
 /// A command with anything non-finite taken as zero.
@@ -511,21 +584,88 @@ mod tests {
     }
 
     #[test]
-    fn teleop_passes_the_operator_and_losing_it_stops() {
-        let mut s = Supervisor::new(&SupervisorConfig::default());
-        let d = s.tick(
-            &Inputs {
-                teleop: true,
-                ..healthy()
-            },
-            [1.0, 0.0],
-            [0.4, -0.2],
-            DT,
+    fn teleop_passes_the_operator_within_its_limits_and_losing_it_stops() {
+        let c = SupervisorConfig::default();
+        let mut s = Supervisor::new(&c);
+        let teleop = Inputs {
+            teleop: true,
+            path_age_ms: None, // teleop needs no path
+            ..healthy()
+        };
+        // Not taken over at speed; from a zero command, then toward
+        // 0.4 m/s, −0.2 rad/s at the teleop accelerations.
+        let d = s.tick(&teleop, [1.0, 0.0], [0.4, -0.2], DT);
+        assert_eq!((d.mode, d.command), (Mode::Standby, [0.0; 2]));
+        let d = s.tick(&teleop, [1.0, 0.0], [0.0; 2], DT);
+        assert_eq!(d.mode, Mode::Teleop);
+        let mut d = s.tick(&teleop, [1.0, 0.0], [0.4, -0.2], DT);
+        assert_eq!(d.mode, Mode::Teleop);
+        assert!(
+            (d.command[0] - c.teleop_accel_m_s2 * DT).abs() < 1e-12,
+            "{d:?}"
         );
+        for _ in 0..200 {
+            d = s.tick(&teleop, [1.0, 0.0], [0.4, -0.2], DT);
+        }
         assert_eq!((d.mode, d.command), (Mode::Teleop, [0.4, -0.2]));
-        let d = s.tick(&healthy(), [1.0, 0.0], [0.4, -0.2], DT);
-        assert_eq!(d.mode, Mode::SafeStop);
-        assert!(d.command[0] < 0.4 && d.command[0] > 0.3);
+        // Beyond the teleop speed limits: clamped.
+        for _ in 0..400 {
+            d = s.tick(&teleop, [0.0; 2], [50.0, -50.0], DT);
+        }
+        assert_eq!(d.command, [c.teleop_v_max_m_s, -c.teleop_omega_max_rad_s]);
+        // The input lost (silent or dead-man released): a safe stop, the
+        // reason said, down to zero at the stop deceleration, then standby
+        // though no path ever came.
+        let lost = Inputs {
+            teleop: false,
+            ..teleop
+        };
+        let d = s.tick(&lost, [1.0, 0.0], [0.4, -0.2], DT);
+        assert_eq!(
+            (d.mode, d.reason),
+            (Mode::SafeStop, Some(Reason::TeleopLost))
+        );
+        let v0 = c.teleop_v_max_m_s;
+        assert!((d.command[0] - (v0 - c.stop_decel_m_s2 * DT)).abs() < 1e-12);
+        let ticks = (0..500)
+            .position(|_| s.tick(&lost, [0.0; 2], [0.0; 2], DT).mode == Mode::Standby)
+            .expect("standby after the stop");
+        assert!(
+            ticks as f64 * DT <= v0 / c.stop_decel_m_s2 + 0.1,
+            "{ticks} ticks"
+        );
+        // The input back, still at speed: standby until it is zero.
+        let d = s.tick(&teleop, [0.0; 2], [0.4, 0.0], DT);
+        assert_eq!((d.mode, d.command), (Mode::Standby, [0.0; 2]));
+    }
+
+    #[test]
+    fn teleop_keeps_the_sensor_watchdogs() {
+        let mut s = Supervisor::new(&SupervisorConfig::default());
+        let blind = Inputs {
+            teleop: true,
+            lidar_age_ms: None,
+            ..healthy()
+        };
+        let d = s.tick(&blind, [0.0; 2], [0.0; 2], DT);
+        assert_eq!(
+            (d.mode, d.reason),
+            (Mode::Standby, Some(Reason::StaleLidar))
+        );
+        let teleop = Inputs {
+            teleop: true,
+            ..healthy()
+        };
+        s.tick(&teleop, [0.0; 2], [0.0; 2], DT);
+        let stale_pose = Inputs {
+            pose_age_ms: Some(150.0),
+            ..teleop
+        };
+        let d = s.tick(&stale_pose, [0.0; 2], [0.4, 0.0], DT);
+        assert_eq!(
+            (d.mode, d.reason),
+            (Mode::SafeStop, Some(Reason::StalePose))
+        );
     }
 
     #[test]

@@ -45,3 +45,22 @@ pub fn scenario_set(dir: &Path, name: &str) -> PathBuf {
     ]);
     set
 }
+
+/// A configuration of a bus of this test's own: prefix `t<tag><pid>_`,
+/// root under `dir`.
+#[allow(dead_code)] // not every test file runs a firmware
+pub fn isolated_config(dir: &Path, tag: &str) -> PathBuf {
+    let root = dir.join("iceoryx2");
+    std::fs::create_dir_all(&root).unwrap();
+    let path = dir.join("ridgeline.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[runtime]\nbus_prefix = \"t{tag}{}_\"\nbus_root = \"{}/\"\n",
+            std::process::id(),
+            root.display()
+        ),
+    )
+    .unwrap();
+    path
+}
