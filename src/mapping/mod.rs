@@ -2,6 +2,7 @@
 //! base's poses → a robot-centred, fused elevation map → features and the
 //! learned cost map over what changed (DESIGN.md §1).
 
+pub mod drive;
 pub mod fusion;
 pub mod points;
 pub mod pose;
