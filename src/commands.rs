@@ -89,6 +89,8 @@ pub fn scenario(
         robot: config.robot.clone(),
         start_region: s.start,
         goal_region: s.goal,
+        incomplete: Vec::new(),
+        datum: None,
     };
     let meta_path = out_dir.join("meta.json");
     meta.save(&meta_path)?;
@@ -572,6 +574,21 @@ pub fn train(
             set_dir.display()
         )
     })?;
+    if meta.demos.is_empty() {
+        bail!(
+            "{} has no complete demonstration yet ({} incomplete): finish a recording first",
+            set_dir.display(),
+            meta.incomplete.len()
+        );
+    }
+    if !meta.incomplete.is_empty() {
+        log::warn!(
+            "{}: {} incomplete recording(s) left out: {}",
+            set_dir.display(),
+            meta.incomplete.len(),
+            meta.incomplete.join(", ")
+        );
+    }
     let dem_path = set_dir.join(&meta.dem);
     let dem = load_dem(&dem_path, GeometryOverride::default())?;
     // The digest covers every file the problem depends on, each as name, length, bytes.

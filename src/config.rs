@@ -606,6 +606,20 @@ config_section! {
     }
 }
 
+config_section! {
+    /// Demonstrations recorded while driving by hand (`r` in `ridgeline teleop`).
+    pub struct RecordingConfig in "recording" {
+        /// Where the demonstration sets are: one folder per set.
+        pub folder: String = "/var/lib/ridgeline/demos".into(), valid if |s| !s.is_empty(), "a path";
+        /// The set recordings go into when teleop names none.
+        pub set: String = "demos".into(), valid if |s| crate::files::recording::check_set_name(s).is_ok(), "letters, digits, - and _";
+        /// Poses closer together than this are not written (s; 0.1 or less: at least 10 Hz).
+        pub min_interval_s: f64 = 0.05, valid if |v| v.is_finite() && *v >= 0.0 && *v <= 0.1, "0 to 0.1";
+        /// Side of the square around the robot a recording's map may cover (m).
+        pub extent_m: f64 = 200.0, valid if |v| v.is_finite() && *v >= 20.0 && *v <= 1000.0, "20 to 1000";
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -628,6 +642,7 @@ pub struct Config {
     pub supervisor: SupervisorConfig,
     pub replan: ReplanConfig,
     pub runtime: RuntimeConfig,
+    pub recording: RecordingConfig,
 }
 
 impl Config {
@@ -675,6 +690,7 @@ impl Config {
         self.supervisor.validate(path)?;
         self.replan.validate(path)?;
         self.runtime.validate(path)?;
+        self.recording.validate(path)?;
         let m = &self.mapping;
         let side = m.cells as f64 * m.resolution_m;
         let out_of_range = |key: &str, value: String, expected: String| ConfigError::OutOfRange {
@@ -736,6 +752,7 @@ impl Config {
         d.supervisor.write_documented(&mut out);
         d.replan.write_documented(&mut out);
         d.runtime.write_documented(&mut out);
+        d.recording.write_documented(&mut out);
         out
     }
 

@@ -170,6 +170,9 @@ enum Command {
         /// The keyboard (the default; its UI holds the dead-man while it runs).
         #[arg(long)]
         keyboard: bool,
+        /// The demonstration set `r` records into (default: [recording] set).
+        #[arg(long, value_name = "NAME", default_value = "")]
+        set: String,
         /// The real-time simulation's firmware (`run --sim`), not the robot's.
         #[arg(long)]
         sim: bool,
@@ -254,6 +257,9 @@ struct RunArgs {
     /// Give up after this many seconds (default: [runtime] sim_timeout_s).
     #[arg(long, requires = "sim")]
     timeout: Option<f64>,
+    /// Demonstration sets go here (overrides [recording] folder).
+    #[arg(long, value_name = "DIR", requires = "sim")]
+    demos: Option<PathBuf>,
     /// No goal: drive by hand with `ridgeline teleop --keyboard --sim` (real
     /// time) until Ctrl-C; exits 0.
     #[arg(long, requires = "sim", conflicts_with_all = ["lockstep", "goal"])]
@@ -644,7 +650,11 @@ fn run(cli: Cli) -> Result<()> {
                     .map_or(String::new(), |f| format!("; the robot stopped: {f}"))
             );
         }
-        Command::Teleop { keyboard: _, sim } => ridgeline::runtime::teleop::keyboard(&config, sim)?,
+        Command::Teleop {
+            keyboard: _,
+            sim,
+            set,
+        } => ridgeline::runtime::teleop::keyboard(&config, sim, &set)?,
         Command::Goal { goal, sim } => ridgeline::runtime::ops::goal(&config, sim, goal)?,
         Command::Status { json, sim } => ridgeline::runtime::ops::status(&config, sim, json)?,
         Command::Stop { sim } => ridgeline::runtime::ops::stop(&config, sim)?,
@@ -675,6 +685,11 @@ fn run_command(
     config: &Config,
 ) -> Result<()> {
     use ridgeline::runtime::run;
+    let mut config = config.clone();
+    if let Some(dir) = &args.demos {
+        config.recording.folder = dir.display().to_string();
+    }
+    let config = &config;
     if !args.sim {
         if config_path.is_none() {
             anyhow::bail!(

@@ -2,11 +2,12 @@
 //! operator's commands drive the simulated robot within the teleop limits;
 //! a released dead-man stops it within 100 ms plus the deceleration, and
 //! silent input within the teleop timeout plus 100 ms plus the
-//! deceleration; each stop says `teleop_lost`.
+//! deceleration; each stop says `teleop_lost`. Three drives recorded by
+//! hand make a demonstration set that `train` learns a reward from.
 
 use ridgeline::config::Config;
 use ridgeline::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
-use ridgeline::runtime::messages::Teleop;
+use ridgeline::runtime::messages::{RecordRequest, Teleop};
 use ridgeline::runtime::pipeline::{Ipc, TickReport};
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
 use ridgeline::runtime::supervisor::{Mode, Reason};
@@ -156,4 +157,83 @@ fn ticks_to_zero<F: FnMut(f64, f64, u8)>(
         }
     }
     panic!("the robot did not stop: began {began:?}");
+}
+
+#[test]
+fn three_recorded_drives_make_a_set_that_trains_a_reward() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = Config::default();
+    config.recording.folder = dir.path().display().to_string();
+    let scenario = generate(ScenarioName::A, 1, &config);
+    let domain = Domain::private("record");
+    let options = SimOptions {
+        theta: None,
+        ..SimOptions::lockstep(ScenarioName::A, domain.clone())
+    };
+    let (start, _) = start_and_goal(&scenario, None);
+    let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();
+    let (node, _) = bus::node::<Ipc>("test-record", &domain).unwrap();
+    let operator = publisher::<_, Teleop>(&node, topic::TELEOP).unwrap();
+    let records = publisher::<_, RecordRequest>(&node, topic::RECORD).unwrap();
+    let mut seq = 0;
+    let mut teleop = |v: f64, w: f64| {
+        seq += 1;
+        publish_in_place(&operator, |t: &mut Teleop| {
+            *t = Teleop {
+                seq,
+                stamp_ns: 0,
+                v_m_s: v,
+                omega_rad_s: w,
+                deadman: 1,
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })
+        .unwrap();
+    };
+    let record = |seq: u64, start: bool| {
+        publish_in_place(&records, |r: &mut RecordRequest| {
+            *r = RecordRequest {
+                seq,
+                start: u8::from(start),
+                ..RecordRequest::default()
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })
+        .unwrap();
+    };
+    for _ in 0..75 {
+        sim.step().unwrap();
+    }
+    for (i, turn) in [0.15, 0.0, -0.15].into_iter().enumerate() {
+        teleop(0.0, 0.0);
+        sim.step().unwrap();
+        record(2 * i as u64 + 1, true);
+        for _ in 0..200 {
+            teleop(0.5, turn);
+            sim.step().unwrap();
+        }
+        assert!(sim.recorder.recording(), "recording {i}");
+        record(2 * i as u64 + 2, false);
+        sim.step().unwrap();
+        assert!(!sim.recorder.recording());
+    }
+    let set = dir.path().join(&config.recording.set);
+    let meta = ridgeline::files::demo::SetMeta::load(&set.join("meta.json")).unwrap();
+    assert_eq!(meta.demos.len(), 3, "{meta:?}");
+    assert!(meta.incomplete.is_empty());
+    for d in &meta.demos {
+        let poses = ridgeline::files::demo::read_demo_csv(&set.join(d)).unwrap();
+        // 4 s, at least 10 Hz (the simulated INS reports each 20 ms tick;
+        // recording.min_interval_s 0.05 keeps every third).
+        let rate = (poses.len() - 1) as f64 / (poses[poses.len() - 1].t - poses[0].t);
+        assert!(rate >= 10.0, "{d}: {} poses, {rate:.1} Hz", poses.len());
+    }
+    let out = dir.path().join("reward.json");
+    let summary = ridgeline::commands::train(&set, &config, &out, None, None, |_, _| {}).unwrap();
+    println!(
+        "trained on {} recorded demonstrations: {} iterations, {:?}",
+        summary.demos_used, summary.training.iterations, summary.training.stop
+    );
+    assert_eq!(summary.demos_used, 3);
+    assert!(out.exists());
 }

@@ -40,6 +40,14 @@ pub struct SetMeta {
     pub robot: RobotConfig,
     pub start_region: Region,
     pub goal_region: Region,
+    /// Recordings begun and not finished (a crash, a power loss): their
+    /// poses stay in `<name>.part`, never read as demonstrations.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub incomplete: Vec<String>,
+    /// Where the world frame is (WGS84 latitude, longitude °, altitude m)
+    /// for a recorded set: every recording into it shares that frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub datum: Option<[f64; 3]>,
 }
 
 impl SetMeta {
@@ -55,9 +63,11 @@ impl SetMeta {
         })
     }
 
+    /// Write it so that a crash leaves the old meta or the new, never half
+    /// of one ([`super::write_atomically`]).
     pub fn save(&self, path: &Path) -> Result<(), DemoFileError> {
         let text = serde_json::to_string_pretty(self).expect("meta serialises") + "\n";
-        std::fs::write(path, text).map_err(|cause| DemoFileError::Write {
+        super::write_atomically(path, text.as_bytes()).map_err(|cause| DemoFileError::Write {
             path: path.display().to_string(),
             cause,
         })

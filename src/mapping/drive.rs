@@ -22,7 +22,11 @@ pub enum DriveDemError {
     )]
     OffLattice { x: f64, y: f64, res: f64 },
     #[error("the union of the two DEMs would be {rows} × {cols} cells, more than {max}")]
-    TooLarge { rows: usize, cols: usize, max: usize },
+    TooLarge {
+        rows: usize,
+        cols: usize,
+        max: usize,
+    },
 }
 
 /// Cells a merged DEM may have (a 400 m square at 0.1 m).
@@ -87,7 +91,9 @@ impl DriveDem {
             *self.grid.get_mut(c).expect("inside") = h;
             self.seen = Some(match self.seen {
                 None => [c.row, c.row, c.col, c.col],
-                Some([r0, r1, c0, c1]) => [r0.min(c.row), r1.max(c.row), c0.min(c.col), c1.max(c.col)],
+                Some([r0, r1, c0, c1]) => {
+                    [r0.min(c.row), r1.max(c.row), c0.min(c.col), c1.max(c.col)]
+                }
             });
         }
     }
@@ -205,13 +211,23 @@ mod tests {
         let m = merge(&a, &b).unwrap();
         assert_eq!((m.rows(), m.cols()), (15, 15));
         assert_eq!(*m.at_world(0.05, 0.05).unwrap(), 1.0);
-        assert_eq!(*m.at_world(0.55, 0.55).unwrap(), 1.0, "a under b's unknown cell");
+        assert_eq!(
+            *m.at_world(0.55, 0.55).unwrap(),
+            1.0,
+            "a under b's unknown cell"
+        );
         assert_eq!(*m.at_world(0.65, 0.55).unwrap(), 2.0);
         assert!(m.at_world(1.4, 0.05).unwrap().is_nan(), "neither saw it");
         // Another resolution or an origin off the lattice is refused.
         let coarse = Grid::filled(GridGeometry::new(5, 5, 0.2, [0.0, 0.0]).unwrap(), 0.0);
-        assert!(matches!(merge(&a, &coarse), Err(DriveDemError::Resolution { .. })));
+        assert!(matches!(
+            merge(&a, &coarse),
+            Err(DriveDemError::Resolution { .. })
+        ));
         let off = rolling([0.03, 0.0], 5, 0.0);
-        assert!(matches!(merge(&off, &a), Err(DriveDemError::OffLattice { .. })));
+        assert!(matches!(
+            merge(&off, &a),
+            Err(DriveDemError::OffLattice { .. })
+        ));
     }
 }

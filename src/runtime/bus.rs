@@ -23,6 +23,7 @@ pub mod topic {
     pub const STATUS: &str = "status";
     pub const REQUEST: &str = "operator/request";
     pub const TELEOP: &str = "operator/teleop";
+    pub const RECORD: &str = "operator/record";
     /// The simulated robot's true base (the chassis twin process's).
     pub const SIM_BASE: &str = "sim/base";
 

@@ -264,12 +264,24 @@ pub struct Status {
     pub reached_goal_seq: u64,
     /// Why the last plan failed: a short text, NUL-padded (empty: none).
     pub plan_error: [u8; 96],
+    /// 1 while a demonstration is recorded; poses written in it; complete
+    /// demonstrations in the set.
+    pub recording: u8,
+    pub recorded_poses: u64,
+    pub demos: u64,
+    /// Why the last recording request failed, NUL-padded (empty: none).
+    pub record_error: [u8; 96],
 }
 
 impl Status {
     /// The plan error as text.
     pub fn plan_error(&self) -> &str {
         text_of(&self.plan_error)
+    }
+
+    /// The recording error as text.
+    pub fn record_error(&self) -> &str {
+        text_of(&self.record_error)
     }
 }
 
@@ -320,7 +332,7 @@ macro_rules! zeroed_default {
     )*};
 }
 
-zeroed_default!(Status, SimBase);
+zeroed_default!(Status, SimBase, RecordRequest);
 
 /// The operator's teleop command (`ridgeline teleop`, 50 Hz). The
 /// firmware drives by it while it comes fresh with its dead-man held.
@@ -335,6 +347,24 @@ pub struct Teleop {
     pub omega_rad_s: f64,
     /// 1: the dead-man is held (the keyboard's UI holds it while it runs).
     pub deadman: u8,
+}
+
+/// Start or stop recording a demonstration (`r` in `ridgeline teleop`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::RecordRequest.v1")]
+pub struct RecordRequest {
+    pub seq: u64,
+    /// 1 start, 0 stop.
+    pub start: u8,
+    /// The set to record into, NUL-padded (empty: `recording.set`).
+    pub set: [u8; 64],
+}
+
+impl RecordRequest {
+    pub fn set(&self) -> &str {
+        text_of(&self.set)
+    }
 }
 
 /// An operator's request to the firmware.

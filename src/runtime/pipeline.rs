@@ -30,6 +30,8 @@ use ridgeline_hal::stream::{ByteStream, StreamErrorKind};
 use ridgeline_hal::udp::DatagramSource;
 
 use crate::config::Config;
+use crate::files::recording::Recording;
+use crate::mapping::drive::DriveDem;
 use crate::mapping::pose::{PoseTrack, StampedPose};
 use crate::mapping::updater::MapUpdater;
 use crate::plan::cost::CostWeights;
@@ -39,8 +41,8 @@ use crate::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber,
 use crate::runtime::clock::Histogram;
 use crate::runtime::control::ControlLoop;
 use crate::runtime::messages::{
-    self, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME, REQUEST_STOP, Request,
-    Status, Teleop, WheelCommand,
+    self, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME, REQUEST_STOP,
+    RecordRequest, Request, Status, Teleop, WheelCommand,
 };
 use crate::runtime::supervisor::{Decision, Inputs, Mode};
 use crate::terrain::{Grid, GridGeometry};
@@ -94,6 +96,15 @@ pub struct Health {
     pub plan_error: std::sync::Mutex<[u8; 96]>,
     /// The control loop's newest status, for the status thread to publish.
     pub status: std::sync::Mutex<Status>,
+    /// The recorder's state for the status: recording, poses written,
+    /// complete demonstrations in the set, its last error (NUL-padded).
+    pub recording: std::sync::atomic::AtomicBool,
+    pub recorded_poses: AtomicU64,
+    pub demos: AtomicU64,
+    pub record_error: std::sync::Mutex<[u8; 96]>,
+    /// The map of the drive recorded, which the cost-map updater fills
+    /// with every map it makes (`None`: no recording).
+    pub drive: std::sync::Mutex<Option<DriveDem>>,
 }
 
 impl Default for Health {
@@ -107,6 +118,11 @@ impl Default for Health {
             plans: AtomicU64::new(0),
             plan_error: std::sync::Mutex::new([0; 96]),
             status: std::sync::Mutex::new(Status::default()),
+            recording: Default::default(),
+            recorded_poses: AtomicU64::new(0),
+            demos: AtomicU64::new(0),
+            record_error: std::sync::Mutex::new([0; 96]),
+            drive: std::sync::Mutex::new(None),
         }
     }
 }
@@ -486,6 +502,12 @@ impl CostmapUpdater {
         }
         drop(sample);
         updater.update(&self.frame, &self.track);
+        // A recording keeps what the map saw (never waited for).
+        if let Ok(mut drive) = self.health.drive.try_lock()
+            && let Some(d) = drive.as_mut()
+        {
+            d.absorb(updater.dem());
+        }
         self.seq += 1;
         let seq = self.seq;
         let now = clock.now_ns();
@@ -1357,6 +1379,176 @@ impl<B: CanBus> ControlStage<B> {
         if let Ok(e) = h.plan_error.try_lock() {
             m.plan_error = *e;
         }
+        m.recording = u8::from(h.recording.load(Ordering::Relaxed));
+        m.recorded_poses = h.recorded_poses.load(Ordering::Relaxed);
+        m.demos = h.demos.load(Ordering::Relaxed);
+        if let Ok(e) = h.record_error.try_lock() {
+            m.record_error = *e;
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Recorder
+
+/// The recorder thread: demonstrations driven by hand, into a set
+/// ([`crate::files::recording`]). A start request opens the set's next
+/// `demo-NNN.csv` for the INS poses and a map of the drive the cost-map
+/// updater fills ([`Health::drive`]); a stop request commits both. A
+/// request it cannot follow says why in the status (`record_error`).
+pub struct RecorderStage {
+    poses: Subscriber<Ipc, messages::Pose, ()>,
+    requests: Subscriber<Ipc, RecordRequest, ()>,
+    _node: Node<Ipc>,
+    config: Config,
+    datum: Option<[f64; 3]>,
+    health: Arc<Health>,
+    active: Option<Recording>,
+    pose: Option<[f64; 2]>,
+}
+
+impl RecorderStage {
+    /// Recordings in the world frame of `datum` (a recording needs one
+    /// fixed: refused without).
+    pub fn new(
+        domain: &Domain,
+        config: &Config,
+        datum: Option<[f64; 3]>,
+        health: Arc<Health>,
+    ) -> Result<Self> {
+        let (node, _) = bus::node::<Ipc>("recorder", domain)?;
+        let r = &config.recording;
+        let meta = std::path::Path::new(&r.folder)
+            .join(&r.set)
+            .join("meta.json");
+        if let Ok(m) = crate::files::demo::SetMeta::load(&meta) {
+            health.demos.store(m.demos.len() as u64, Ordering::Relaxed);
+        }
+        Ok(Self {
+            poses: subscriber(&node, topic::POSE)?,
+            requests: subscriber(&node, topic::RECORD)?,
+            _node: node,
+            config: config.clone(),
+            datum,
+            health,
+            active: None,
+            pose: None,
+        })
+    }
+
+    pub fn recording(&self) -> bool {
+        self.active.is_some()
+    }
+
+    /// Take the requests and poses that came. Returns whether any came.
+    pub fn poll(&mut self) -> Result<bool> {
+        let mut any = false;
+        while let Some(r) = self
+            .requests
+            .receive()
+            .map_err(|e| anyhow!("cannot receive recording requests: {e:?}"))?
+        {
+            any = true;
+            let result = match (r.start == 1, self.active.is_some()) {
+                (true, false) => self.start(r.set()),
+                (false, true) => self.stop(),
+                // Already so: nothing to do.
+                _ => Ok(()),
+            };
+            self.said(result.err());
+        }
+        while let Some(p) = self
+            .poses
+            .receive()
+            .map_err(|e| anyhow!("cannot receive poses: {e:?}"))?
+        {
+            any = true;
+            if p.valid != 1 {
+                continue;
+            }
+            let [x, y, _] = p.position_m;
+            self.pose = Some([x, y]);
+            if let Some(rec) = self.active.as_mut() {
+                let written = rec.pose(p.stamp_ns, x, y, p.rpy_rad[2]);
+                self.health
+                    .recorded_poses
+                    .store(rec.poses() as u64, Ordering::Relaxed);
+                if let Err(e) = written {
+                    // The disk failed: what was written is kept (incomplete).
+                    self.active = None;
+                    self.health.recording.store(false, Ordering::Relaxed);
+                    self.said(Some(anyhow!("the recording stopped: {e}")));
+                }
+            }
+        }
+        Ok(any)
+    }
+
+    fn said(&self, error: Option<anyhow::Error>) {
+        let text = error.map(|e| format!("{e:#}")).unwrap_or_default();
+        if !text.is_empty() {
+            log::warn!("recording: {text}");
+        }
+        if let Ok(mut field) = self.health.record_error.lock() {
+            messages::put_text(&mut field[..], &text);
+        }
+    }
+
+    fn start(&mut self, set: &str) -> Result<()> {
+        let r = &self.config.recording;
+        let set = if set.is_empty() { r.set.as_str() } else { set };
+        crate::files::recording::check_set_name(set)?;
+        let Some(datum) = self.datum else {
+            bail!(
+                "recordings need a fixed world frame: set [runtime] ins_datum (the INS's first fix                  differs from drive to drive)"
+            );
+        };
+        let Some(at) = self.pose else {
+            bail!("no pose from the INS yet: a recording starts where the robot is");
+        };
+        let dir = std::path::Path::new(&r.folder).join(set);
+        let rec = Recording::begin(&dir, Some(datum), &self.config.robot, r.min_interval_s)?;
+        let drive = DriveDem::around(at, r.extent_m, self.config.mapping.resolution_m)?;
+        log::info!(
+            "recording {} into {} (its map allocated: {} cells)",
+            rec.name(),
+            dir.display(),
+            (r.extent_m / self.config.mapping.resolution_m)
+                .ceil()
+                .powi(2)
+        );
+        *self.health.drive.lock().map_err(|_| anyhow!("poisoned"))? = Some(drive);
+        let meta = dir.join("meta.json");
+        if let Ok(m) = crate::files::demo::SetMeta::load(&meta) {
+            self.health
+                .demos
+                .store(m.demos.len() as u64, Ordering::Relaxed);
+        }
+        self.active = Some(rec);
+        self.health.recorded_poses.store(0, Ordering::Relaxed);
+        self.health.recording.store(true, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Finish the recording under way, if any (also when the firmware
+    /// stops: a stop is no crash).
+    pub fn stop(&mut self) -> Result<()> {
+        let Some(rec) = self.active.take() else {
+            return Ok(());
+        };
+        self.health.recording.store(false, Ordering::Relaxed);
+        let drive = self
+            .health
+            .drive
+            .lock()
+            .map_err(|_| anyhow!("poisoned"))?
+            .take();
+        let snapshot = drive.as_ref().and_then(DriveDem::snapshot);
+        let name = rec.name().to_string();
+        let demos = rec.finish(snapshot.as_ref())?;
+        log::info!("recorded {name}: {demos} demonstrations in the set");
+        self.health.demos.store(demos as u64, Ordering::Relaxed);
         Ok(())
     }
 }

@@ -27,7 +27,7 @@ use crate::runtime::control::ControlLoop;
 use crate::runtime::messages::{Goal, REQUEST_RESUME, Request, Status};
 use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
-    PlannerStage, SimClock, StatusPublisher, TickReport,
+    PlannerStage, RecorderStage, SimClock, StatusPublisher, TickReport,
 };
 use crate::runtime::service;
 use crate::runtime::supervisor::{Mode, Reason};
@@ -313,6 +313,7 @@ pub struct Lockstep<'a, B: CanBus = MemoryBus> {
     pub planner: PlannerStage,
     pub control: ControlStage<B>,
     pub status: StatusPublisher,
+    pub recorder: RecorderStage,
     pub clock: SimClock,
     pub health: Arc<Health>,
     /// An in-memory bus's fault injector (a real interface has none).
@@ -432,6 +433,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
             ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
         let control = ControlStage::new(domain, control_loop, health.clone())?;
         let status = StatusPublisher::new(domain, health.clone())?;
+        let recorder = RecorderStage::new(domain, config, Some(SIM_DATUM), health.clone())?;
         let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
         let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
         Ok(Self {
@@ -442,6 +444,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
             planner,
             control,
             status,
+            recorder,
             clock: SimClock::default(),
             health,
             can,
@@ -483,6 +486,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
         self.planner.poll(&self.clock)?;
         let report = self.control.tick(&self.clock)?;
         self.control.record_wake(0.0, 0);
+        self.recorder.poll()?;
         self.status.poll()?;
         Ok(report)
     }
@@ -682,7 +686,7 @@ impl Drop for StopOnDrop<'_> {
 }
 
 /// The firmware's threads.
-const FIRMWARE_THREADS: usize = 6;
+const FIRMWARE_THREADS: usize = 7;
 
 /// Wait until the firmware's threads are made (each counts itself in
 /// `ready`), or one failed (`stop`), for at most 10 s.
@@ -853,6 +857,22 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                     r.routes = std::mem::take(&mut planner.routes);
                 }
                 Ok(())
+            });
+        })?;
+    }
+    {
+        let health = sh.health.clone();
+        spawn("recorder").spawn_scoped(scope, move || {
+            sh.guard("recorder", || {
+                let mut recorder = RecorderStage::new(domain, config, datum, health)?;
+                sh.made();
+                while sh.running() {
+                    if !recorder.poll()? {
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                }
+                // The firmware stops: a recording under way is finished.
+                recorder.stop()
             });
         })?;
     }

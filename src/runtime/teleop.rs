@@ -4,7 +4,8 @@
 //! ([`Keyboard`]); the terminal and the bus are the loop around it.
 //!
 //! Keys: ↑/w faster, ↓/s slower (or backward), ←/a turn left, →/d turn
-//! right, each a step; space stops; q quits. The dead-man is held while
+//! right, each a step; space stops; r starts or stops recording a
+//! demonstration; q quits. The dead-man is held while
 //! the UI runs: if the process ends or hangs, the commands stop coming and
 //! the firmware's supervisor stops the robot after
 //! `supervisor.teleop_timeout_ms`.
@@ -18,7 +19,7 @@ use crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifier
 use crate::config::Config;
 use crate::runtime::bus::{self, publish_in_place, publisher, subscriber, topic};
 use crate::runtime::clock::monotonic_ns;
-use crate::runtime::messages::{Status, Teleop};
+use crate::runtime::messages::{RecordRequest, Status, Teleop, put_text};
 use crate::runtime::pipeline::Ipc;
 use crate::runtime::run::{domain, latest_status};
 use crate::runtime::supervisor::{Mode, Reason};
@@ -32,6 +33,8 @@ pub const OMEGA_STEP_RAD_S: f64 = 0.1;
 pub enum KeyAction {
     /// The command changed (or stayed at a limit).
     Command,
+    /// Start or stop recording.
+    Record,
     Quit,
     /// A key with no meaning here.
     Ignored,
@@ -73,6 +76,7 @@ impl Keyboard {
                 self.omega_rad_s = step(self.omega_rad_s, -OMEGA_STEP_RAD_S, wm)
             }
             KeyCode::Char(' ') => (self.v_m_s, self.omega_rad_s) = (0.0, 0.0),
+            KeyCode::Char('r') => return KeyAction::Record,
             KeyCode::Char('q') | KeyCode::Esc => return KeyAction::Quit,
             KeyCode::Char('c') if modifiers.contains(KeyModifiers::CONTROL) => {
                 return KeyAction::Quit;
@@ -87,7 +91,7 @@ impl Keyboard {
 /// status (`None`: none heard yet).
 pub fn screen(k: &Keyboard, status: Option<&Status>, sent: u64) -> Vec<String> {
     let mut lines = vec![
-        "ridgeline teleop — ↑/w ↓/s speed, ←/a →/d turn, space stop, q quit".to_string(),
+        "ridgeline teleop — ↑/w ↓/s speed, ←/a →/d turn, space stop, r record, q quit".to_string(),
         format!(
             "command   {:+.2} m/s  {:+.2} rad/s   ({sent} sent)",
             k.v_m_s, k.omega_rad_s
@@ -117,6 +121,20 @@ pub fn screen(k: &Keyboard, status: Option<&Status>, sent: u64) -> Vec<String> {
                 "faults    {} CAN write errors; pose age {:.0} ms, LiDAR age {:.0} ms",
                 s.can_write_errors, s.pose_age_ms, s.lidar_age_ms
             ));
+            lines.push(format!(
+                "recording {}; {} demonstrations in the set{}",
+                if s.recording == 1 {
+                    format!("ON, {} poses", s.recorded_poses)
+                } else {
+                    "off".to_string()
+                },
+                s.demos,
+                if s.record_error().is_empty() {
+                    String::new()
+                } else {
+                    format!("; {}", s.record_error())
+                }
+            ));
         }
     }
     lines
@@ -133,11 +151,18 @@ impl Drop for RawMode {
     }
 }
 
-/// `ridgeline teleop --keyboard [--sim]`: until q.
-pub fn keyboard(config: &Config, sim: bool) -> Result<()> {
+/// `ridgeline teleop --keyboard [--sim] [--set NAME]`: until q; `r`
+/// records into `set` (empty: `recording.set`).
+pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
+    crate::files::recording::check_set_name(if set.is_empty() {
+        &config.recording.set
+    } else {
+        set
+    })?;
     let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("teleop", &domain)?;
     let commands = publisher::<_, Teleop>(&node, topic::TELEOP)?;
+    let records = publisher::<_, RecordRequest>(&node, topic::RECORD)?;
     let statuses = subscriber::<_, Status>(&node, topic::STATUS)?;
     let c = &config.supervisor;
     let mut k = Keyboard::new([c.teleop_v_max_m_s, c.teleop_omega_max_rad_s]);
@@ -172,8 +197,26 @@ pub fn keyboard(config: &Config, sim: bool) -> Result<()> {
                 kind: KeyEventKind::Press | KeyEventKind::Repeat,
                 ..
             }) = event::read().context("reading the terminal")?
-                && k.key(code, modifiers) == KeyAction::Quit
             {
+                match k.key(code, modifiers) {
+                    KeyAction::Quit => {}
+                    KeyAction::Record => {
+                        // The opposite of what the firmware says it does.
+                        let start = status.as_ref().is_none_or(|s: &Status| s.recording == 0);
+                        seq += 1;
+                        publish_in_place(&records, |r: &mut RecordRequest| {
+                            *r = RecordRequest {
+                                seq,
+                                start: u8::from(start),
+                                ..RecordRequest::default()
+                            };
+                            put_text(&mut r.set, set);
+                            Ok::<_, std::convert::Infallible>(())
+                        })?;
+                        continue;
+                    }
+                    _ => continue,
+                }
                 // The dead-man released, said a few times: the robot stops
                 // at once rather than after the timeout.
                 k = Keyboard::new(k.limits);
