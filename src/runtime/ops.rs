@@ -150,6 +150,12 @@ pub struct StatusReport {
     pub plan_error: Option<String>,
     pub goal_seq: u64,
     pub reached_goal_seq: u64,
+    /// A demonstration is being recorded (its poses so far); complete
+    /// demonstrations in the set; why the last recording request failed.
+    pub recording: bool,
+    pub recorded_poses: u64,
+    pub demos: u64,
+    pub record_error: Option<String>,
 }
 
 fn finite(v: f32) -> Option<f32> {
@@ -197,6 +203,10 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         plan_error: Some(last.plan_error().to_string()).filter(|e| !e.is_empty()),
         goal_seq: last.goal_seq,
         reached_goal_seq: last.reached_goal_seq,
+        recording: last.recording == 1,
+        recorded_poses: last.recorded_poses,
+        demos: last.demos,
+        record_error: Some(last.record_error().to_string()).filter(|e| !e.is_empty()),
     };
     if json {
         println!("{}", serde_json::to_string(&report)?);
@@ -246,6 +256,18 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         r.plan_error
             .as_deref()
             .map_or(String::new(), |e| format!("; last plan failed: {e}"))
+    );
+    println!(
+        "recording {}; {} demonstrations in the set{}",
+        if r.recording {
+            format!("on, {} poses", r.recorded_poses)
+        } else {
+            "off".into()
+        },
+        r.demos,
+        r.record_error
+            .as_deref()
+            .map_or(String::new(), |e| format!("; {e}"))
     );
     Ok(())
 }
