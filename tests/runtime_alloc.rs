@@ -1,13 +1,14 @@
 //! The house rule, through the firmware's own stages: after start-up the
 //! control tick (bus in, supervisor, MPC, CAN out, status into its slot)
 //! allocates nothing, and the cost-map update (frame off the bus, mapping,
-//! cost map onto the bus) nothing but the one small shared state iceoryx2
+//! a recording's drive DEM, cost map onto the bus) nothing but the one small shared state iceoryx2
 //! 0.10 allocates per loaned sample — 1,200 control ticks and their 240
 //! cost maps of a lock-step drive, a counting allocator around each call.
 
 use std::time::Duration;
 
 use ridgeline::config::Config;
+use ridgeline::mapping::drive::DriveDem;
 use ridgeline::runtime::bus::Domain;
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
 use ridgeline::sim::scenario::{ScenarioName, generate};
@@ -37,6 +38,12 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
         sim.world.step(now).unwrap();
         sim.lidar.poll(&sim.clock, Duration::ZERO).unwrap();
         sim.ins.poll(&sim.clock, Duration::ZERO).unwrap();
+        if k == 99 {
+            // A recording starts: from now on each update also keeps what
+            // its map saw in the drive's DEM (allocated here, at the start).
+            let drive = DriveDem::around([start.x, start.y], 200.0, config.mapping.resolution_m);
+            *sim.health.drive.lock().unwrap() = Some(drive.unwrap());
+        }
         let before = allocations();
         let published = sim.updater.poll(&sim.clock).unwrap();
         // The first 100 ticks are start-up: the map is made at the first
@@ -74,5 +81,9 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
         update_allocs, maps as usize,
         "allocations in {maps} cost-map updates beyond the bus's one per map"
     );
+    let kept = sim.health.drive.lock().unwrap().take().unwrap();
+    let dem = kept.snapshot().expect("the recording kept the maps");
+    let known = dem.data().iter().filter(|h| h.is_finite()).count();
+    assert!(known > 20_000, "{known} cells kept");
     options.domain.remove_leftovers();
 }

@@ -13,6 +13,56 @@ use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
 use ridgeline::runtime::supervisor::{Mode, Reason};
 use ridgeline::sim::scenario::{ScenarioName, generate};
 
+/// What `ridgeline teleop` sends, from the test.
+struct Operator {
+    teleop: iceoryx2::port::publisher::Publisher<Ipc, Teleop, ()>,
+    records: iceoryx2::port::publisher::Publisher<Ipc, RecordRequest, ()>,
+    _node: iceoryx2::node::Node<Ipc>,
+    seq: u64,
+}
+
+impl Operator {
+    fn new(domain: &Domain) -> Self {
+        let (node, _) = bus::node::<Ipc>("test-operator", domain).unwrap();
+        Self {
+            teleop: publisher(&node, topic::TELEOP).unwrap(),
+            records: publisher(&node, topic::RECORD).unwrap(),
+            _node: node,
+            seq: 0,
+        }
+    }
+
+    fn send(&mut self, v: f64, w: f64, deadman: u8) {
+        self.seq += 1;
+        let seq = self.seq;
+        publish_in_place(&self.teleop, |t: &mut Teleop| {
+            *t = Teleop {
+                seq,
+                stamp_ns: 0,
+                v_m_s: v,
+                omega_rad_s: w,
+                deadman,
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })
+        .unwrap();
+    }
+
+    fn record(&mut self, start: bool) {
+        self.seq += 1;
+        let seq = self.seq;
+        publish_in_place(&self.records, |r: &mut RecordRequest| {
+            *r = RecordRequest {
+                seq,
+                start: u8::from(start),
+                ..RecordRequest::default()
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })
+        .unwrap();
+    }
+}
+
 #[test]
 fn teleop_drives_and_a_released_dead_man_or_silence_stops_the_robot() {
     let config = Config::default();
@@ -25,23 +75,8 @@ fn teleop_drives_and_a_released_dead_man_or_silence_stops_the_robot() {
     };
     let (start, _) = start_and_goal(&scenario, None);
     let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();
-    let (node, _) = bus::node::<Ipc>("test-teleop", &domain).unwrap();
-    let operator = publisher::<_, Teleop>(&node, topic::TELEOP).unwrap();
-    let mut seq = 0;
-    let mut send = |v: f64, w: f64, deadman: u8| {
-        seq += 1;
-        publish_in_place(&operator, |t: &mut Teleop| {
-            *t = Teleop {
-                seq,
-                stamp_ns: 0,
-                v_m_s: v,
-                omega_rad_s: w,
-                deadman,
-            };
-            Ok::<_, std::convert::Infallible>(())
-        })
-        .unwrap();
-    };
+    let mut operator = Operator::new(&domain);
+    let mut send = |v: f64, w: f64, deadman: u8| operator.send(v, w, deadman);
     let dt = config.mpc.period_s;
     // The sensors come up.
     for _ in 0..75 {
@@ -172,48 +207,20 @@ fn three_recorded_drives_make_a_set_that_trains_a_reward() {
     };
     let (start, _) = start_and_goal(&scenario, None);
     let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();
-    let (node, _) = bus::node::<Ipc>("test-record", &domain).unwrap();
-    let operator = publisher::<_, Teleop>(&node, topic::TELEOP).unwrap();
-    let records = publisher::<_, RecordRequest>(&node, topic::RECORD).unwrap();
-    let mut seq = 0;
-    let mut teleop = |v: f64, w: f64| {
-        seq += 1;
-        publish_in_place(&operator, |t: &mut Teleop| {
-            *t = Teleop {
-                seq,
-                stamp_ns: 0,
-                v_m_s: v,
-                omega_rad_s: w,
-                deadman: 1,
-            };
-            Ok::<_, std::convert::Infallible>(())
-        })
-        .unwrap();
-    };
-    let record = |seq: u64, start: bool| {
-        publish_in_place(&records, |r: &mut RecordRequest| {
-            *r = RecordRequest {
-                seq,
-                start: u8::from(start),
-                ..RecordRequest::default()
-            };
-            Ok::<_, std::convert::Infallible>(())
-        })
-        .unwrap();
-    };
+    let mut operator = Operator::new(&domain);
     for _ in 0..75 {
         sim.step().unwrap();
     }
     for (i, turn) in [0.15, 0.0, -0.15].into_iter().enumerate() {
-        teleop(0.0, 0.0);
+        operator.send(0.0, 0.0, 1);
         sim.step().unwrap();
-        record(2 * i as u64 + 1, true);
+        operator.record(true);
         for _ in 0..200 {
-            teleop(0.5, turn);
+            operator.send(0.5, turn, 1);
             sim.step().unwrap();
         }
         assert!(sim.recorder.recording(), "recording {i}");
-        record(2 * i as u64 + 2, false);
+        operator.record(false);
         sim.step().unwrap();
         assert!(!sim.recorder.recording());
     }
