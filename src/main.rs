@@ -168,8 +168,12 @@ enum Command {
     /// the firmware's mode, commanded and measured speed, battery and faults.
     Teleop {
         /// The keyboard (the default; its UI holds the dead-man while it runs).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "gamepad")]
         keyboard: bool,
+        /// A gamepad: left shoulder the dead-man, left stick speed, right stick
+        /// turn; Start records, Select quits (built with `--features gamepad`).
+        #[arg(long)]
+        gamepad: bool,
         /// The demonstration set `r` records into (default: [recording] set).
         #[arg(long, value_name = "NAME", default_value = "")]
         set: String,
@@ -652,9 +656,16 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Teleop {
             keyboard: _,
+            gamepad,
             sim,
             set,
-        } => ridgeline::runtime::teleop::keyboard(&config, sim, &set)?,
+        } => {
+            if gamepad {
+                ridgeline::runtime::teleop::gamepad(&config, sim, &set)?
+            } else {
+                ridgeline::runtime::teleop::keyboard(&config, sim, &set)?
+            }
+        }
         Command::Goal { goal, sim } => ridgeline::runtime::ops::goal(&config, sim, goal)?,
         Command::Status { json, sim } => ridgeline::runtime::ops::status(&config, sim, json)?,
         Command::Stop { sim } => ridgeline::runtime::ops::stop(&config, sim)?,

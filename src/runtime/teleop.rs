@@ -1,6 +1,6 @@
-//! `ridgeline teleop --keyboard`: drive the robot by hand. A separate
-//! process that publishes [`Teleop`] commands at 50 Hz and shows the
-//! firmware's status. The keys' meaning is a plain state machine
+//! `ridgeline teleop --keyboard | --gamepad`: drive the robot by hand. A
+//! separate process that publishes [`Teleop`] commands at 50 Hz and shows
+//! the firmware's status. The keys' meaning is a plain state machine
 //! ([`Keyboard`]); the terminal and the bus are the loop around it.
 //!
 //! Keys: ↑/w faster, ↓/s slower (or backward), ←/a turn left, →/d turn
@@ -151,19 +151,90 @@ impl Drop for RawMode {
     }
 }
 
+/// The teleop process's end of the bus: commands and recording requests
+/// out, the firmware's status in.
+struct Link {
+    commands: iceoryx2::port::publisher::Publisher<Ipc, Teleop, ()>,
+    records: iceoryx2::port::publisher::Publisher<Ipc, RecordRequest, ()>,
+    statuses: iceoryx2::port::subscriber::Subscriber<Ipc, Status, ()>,
+    _node: iceoryx2::node::Node<Ipc>,
+    seq: u64,
+    /// The set `r` records into (empty: the firmware's `recording.set`).
+    set: String,
+    /// The firmware's newest status.
+    status: Option<Status>,
+}
+
+impl Link {
+    fn new(config: &Config, sim: bool, set: &str) -> Result<Self> {
+        crate::files::recording::check_set_name(if set.is_empty() {
+            &config.recording.set
+        } else {
+            set
+        })?;
+        let domain = domain(&config.runtime, sim);
+        let (node, _) = bus::node::<Ipc>("teleop", &domain)?;
+        Ok(Self {
+            commands: publisher(&node, topic::TELEOP)?,
+            records: publisher(&node, topic::RECORD)?,
+            statuses: subscriber(&node, topic::STATUS)?,
+            _node: node,
+            seq: 0,
+            set: set.to_string(),
+            status: None,
+        })
+    }
+
+    fn send(&mut self, [v, w]: [f64; 2], deadman: bool) -> Result<()> {
+        self.seq += 1;
+        let seq = self.seq;
+        publish_in_place(&self.commands, |t: &mut Teleop| {
+            *t = Teleop {
+                seq,
+                stamp_ns: monotonic_ns(),
+                v_m_s: v,
+                omega_rad_s: w,
+                deadman: u8::from(deadman),
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        if let Some(s) = latest_status(&self.statuses)? {
+            self.status = Some(s);
+        }
+        Ok(())
+    }
+
+    /// The dead-man released, said a few times: the robot stops at once
+    /// rather than after the timeout.
+    fn release(&mut self) -> Result<()> {
+        for _ in 0..3 {
+            self.send([0.0; 2], false)?;
+        }
+        Ok(())
+    }
+
+    /// Start a recording, or stop the one the firmware says it makes.
+    fn toggle_recording(&mut self) -> Result<()> {
+        let start = self.status.as_ref().is_none_or(|s| s.recording == 0);
+        self.seq += 1;
+        let (seq, set) = (self.seq, &self.set);
+        publish_in_place(&self.records, |r: &mut RecordRequest| {
+            *r = RecordRequest {
+                seq,
+                start: u8::from(start),
+                ..RecordRequest::default()
+            };
+            put_text(&mut r.set, set);
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        Ok(())
+    }
+}
+
 /// `ridgeline teleop --keyboard [--sim] [--set NAME]`: until q; `r`
 /// records into `set` (empty: `recording.set`).
 pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
-    crate::files::recording::check_set_name(if set.is_empty() {
-        &config.recording.set
-    } else {
-        set
-    })?;
-    let domain = domain(&config.runtime, sim);
-    let (node, _) = bus::node::<Ipc>("teleop", &domain)?;
-    let commands = publisher::<_, Teleop>(&node, topic::TELEOP)?;
-    let records = publisher::<_, RecordRequest>(&node, topic::RECORD)?;
-    let statuses = subscriber::<_, Status>(&node, topic::STATUS)?;
+    let mut link = Link::new(config, sim, set)?;
     let c = &config.supervisor;
     let mut k = Keyboard::new([c.teleop_v_max_m_s, c.teleop_omega_max_rad_s]);
     crossterm::terminal::enable_raw_mode().context(
@@ -171,20 +242,8 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
     )?;
     let _restore = RawMode;
     let period = Duration::from_millis(20);
-    let (mut seq, mut status, mut drawn) = (0u64, None, Instant::now() - Duration::from_secs(1));
+    let mut drawn = Instant::now() - Duration::from_secs(1);
     let mut next = Instant::now();
-    let send = |seq: u64, k: &Keyboard, deadman: u8| {
-        publish_in_place(&commands, |t: &mut Teleop| {
-            *t = Teleop {
-                seq,
-                stamp_ns: monotonic_ns(),
-                v_m_s: k.v_m_s,
-                omega_rad_s: k.omega_rad_s,
-                deadman,
-            };
-            Ok::<_, std::convert::Infallible>(())
-        })
-    };
     loop {
         // Keys until the next send.
         while let Some(wait) = next.checked_duration_since(Instant::now()) {
@@ -199,40 +258,14 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
             }) = event::read().context("reading the terminal")?
             {
                 match k.key(code, modifiers) {
-                    KeyAction::Quit => {}
-                    KeyAction::Record => {
-                        // The opposite of what the firmware says it does.
-                        let start = status.as_ref().is_none_or(|s: &Status| s.recording == 0);
-                        seq += 1;
-                        publish_in_place(&records, |r: &mut RecordRequest| {
-                            *r = RecordRequest {
-                                seq,
-                                start: u8::from(start),
-                                ..RecordRequest::default()
-                            };
-                            put_text(&mut r.set, set);
-                            Ok::<_, std::convert::Infallible>(())
-                        })?;
-                        continue;
-                    }
-                    _ => continue,
+                    KeyAction::Quit => return link.release(),
+                    KeyAction::Record => link.toggle_recording()?,
+                    KeyAction::Command | KeyAction::Ignored => {}
                 }
-                // The dead-man released, said a few times: the robot stops
-                // at once rather than after the timeout.
-                k = Keyboard::new(k.limits);
-                for _ in 0..3 {
-                    seq += 1;
-                    send(seq, &k, 0)?;
-                }
-                return Ok(());
             }
         }
         next += period;
-        seq += 1;
-        send(seq, &k, 1)?;
-        if let Some(s) = latest_status(&statuses)? {
-            status = Some(s);
-        }
+        link.send([k.v_m_s, k.omega_rad_s], true)?;
         if drawn.elapsed() >= Duration::from_millis(100) {
             drawn = Instant::now();
             let mut out = std::io::stdout();
@@ -241,7 +274,10 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
                 crossterm::cursor::MoveTo(0, 0),
                 crossterm::terminal::Clear(crossterm::terminal::ClearType::All)
             )?;
-            for (row, line) in screen(&k, status.as_ref(), seq).iter().enumerate() {
+            for (row, line) in screen(&k, link.status.as_ref(), link.seq)
+                .iter()
+                .enumerate()
+            {
                 crossterm::queue!(
                     out,
                     crossterm::cursor::MoveTo(0, row as u16),
@@ -251,6 +287,126 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
             out.flush()?;
         }
     }
+}
+
+/// A gamepad as the teleop process reads it: the left stick's y (up +1),
+/// the right stick's x (right +1), the dead-man (left shoulder) held.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pad {
+    pub left_y: f32,
+    pub right_x: f32,
+    pub deadman: bool,
+}
+
+/// Stick travel ignored around the centre.
+pub const DEAD_ZONE: f32 = 0.1;
+
+/// The command of a pad: speed from the left stick, turn rate from the
+/// right (right turns clockwise, ω < 0), each linear from the dead zone's
+/// edge to full travel at `limits` (m/s, rad/s); zero and released
+/// without the dead-man.
+pub fn pad_command(p: Pad, limits: [f64; 2]) -> ([f64; 2], bool) {
+    if !p.deadman {
+        return ([0.0; 2], false);
+    }
+    let shape = |a: f32| -> f64 {
+        let a = if a.is_finite() {
+            a.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        if a.abs() < DEAD_ZONE {
+            0.0
+        } else {
+            f64::from((a - DEAD_ZONE * a.signum()) / (1.0 - DEAD_ZONE))
+        }
+    };
+    (
+        [shape(p.left_y) * limits[0], -shape(p.right_x) * limits[1]],
+        true,
+    )
+}
+
+/// `ridgeline teleop --gamepad [--sim] [--set NAME]`: hold the left
+/// shoulder (the dead-man) and steer with the sticks; Start records,
+/// Select quits; until then or Ctrl-C.
+#[cfg(feature = "gamepad")]
+pub fn gamepad(config: &Config, sim: bool, set: &str) -> Result<()> {
+    use gilrs::{Axis, Button, EventType, Gilrs};
+    let mut gilrs = Gilrs::new().map_err(|e| anyhow::anyhow!("cannot read gamepads: {e}"))?;
+    let began = Instant::now();
+    let id = loop {
+        while gilrs.next_event().is_some() {}
+        if let Some((id, _)) = gilrs.gamepads().next() {
+            break id;
+        }
+        if began.elapsed() > Duration::from_secs(5) {
+            anyhow::bail!(
+                "no gamepad found within 5 s: plug one in (it shows as /dev/input/by-id/*-event-joystick) \
+                 and let this user read /dev/input/event* (group input)"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut link = Link::new(config, sim, set)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [libc::SIGTERM, libc::SIGINT] {
+        signal_hook::flag::register(signal, stop.clone()).context("cannot handle signals")?;
+    }
+    println!(
+        "gamepad {}: hold the left shoulder (dead-man) and steer with the sticks; Start records, Select quits",
+        gilrs.gamepad(id).name()
+    );
+    let c = &config.supervisor;
+    let limits = [c.teleop_v_max_m_s, c.teleop_omega_max_rad_s];
+    let period = Duration::from_millis(20);
+    let (mut next, mut said) = (Instant::now(), Instant::now());
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        while let Some(e) = gilrs.next_event() {
+            match e.event {
+                EventType::ButtonPressed(Button::Start, _) if e.id == id => {
+                    link.toggle_recording()?
+                }
+                EventType::ButtonPressed(Button::Select, _) if e.id == id => {
+                    return link.release();
+                }
+                EventType::Disconnected if e.id == id => println!("the gamepad is gone: stopping"),
+                _ => {}
+            }
+        }
+        let pad = gilrs.connected_gamepad(id).map_or(Pad::default(), |g| Pad {
+            left_y: g.value(Axis::LeftStickY),
+            right_x: g.value(Axis::RightStickX),
+            deadman: g.is_pressed(Button::LeftTrigger),
+        });
+        let (command, held) = pad_command(pad, limits);
+        link.send(command, held)?;
+        if said.elapsed() >= Duration::from_secs(1) {
+            said = Instant::now();
+            let k = Keyboard {
+                v_m_s: command[0],
+                omega_rad_s: command[1],
+                limits,
+            };
+            println!(
+                "{}",
+                screen(&k, link.status.as_ref(), link.seq)[1..].join(" | ")
+            );
+        }
+        next += period;
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+    link.release()
+}
+
+/// Without the `gamepad` feature (it needs libudev to build).
+#[cfg(not(feature = "gamepad"))]
+pub fn gamepad(_config: &Config, _sim: bool, _set: &str) -> Result<()> {
+    anyhow::bail!(
+        "this ridgeline was built without gamepad support: build it with \
+         `cargo build --release --features gamepad` (needs libudev: apt install libudev-dev pkg-config), \
+         or drive with --keyboard"
+    )
 }
 
 #[cfg(test)]
@@ -285,6 +441,26 @@ mod tests {
             k.key(KeyCode::Char('c'), KeyModifiers::CONTROL),
             KeyAction::Quit
         );
+    }
+
+    #[test]
+    fn the_sticks_give_speed_and_turn_rate_only_with_the_dead_man() {
+        let limits = [1.0, 0.5];
+        let held = |left_y, right_x| Pad {
+            left_y,
+            right_x,
+            deadman: true,
+        };
+        assert_eq!(pad_command(held(0.05, -0.08), limits), ([0.0, 0.0], true));
+        assert_eq!(pad_command(held(1.0, 1.0), limits), ([1.0, -0.5], true));
+        let ([v, w], _) = pad_command(held(-0.55, -0.55), limits);
+        assert!((v + 0.5).abs() < 1e-6 && (w - 0.25).abs() < 1e-6, "{v} {w}");
+        assert_eq!(pad_command(held(7.0, f32::NAN), limits), ([1.0, 0.0], true));
+        let released = Pad {
+            deadman: false,
+            ..held(1.0, 1.0)
+        };
+        assert_eq!(pad_command(released, limits), ([0.0, 0.0], false));
     }
 
     #[test]
