@@ -535,7 +535,7 @@ config_section! {
         /// to standby.
         pub fault_clear_ticks: u32 = 50, valid if |n| (1..=100_000).contains(n), "1 ≤ n ≤ 100000";
         /// Teleop input older than this, or its dead-man released, is a safe stop (ms).
-        pub teleop_timeout_ms: f64 = 200.0, valid if positive, "> 0";
+        pub teleop_timeout_ms: f64 = 200.0, valid if |v| v.is_finite() && *v > 0.0 && *v <= 1000.0, "0 < t ≤ 1000";
         /// Teleop speed limit (m/s).
         pub teleop_v_max_m_s: f64 = 1.0, valid if |v| v.is_finite() && *v > 0.0 && *v <= 3.0, "0 < v ≤ 3";
         /// Teleop turn-rate limit (rad/s).
@@ -699,6 +699,21 @@ impl Config {
             value,
             expected,
         };
+        let r = &self.recording;
+        let cells = (r.extent_m / m.resolution_m).ceil();
+        if cells * cells > crate::mapping::drive::MAX_CELLS as f64 {
+            return Err(ConfigError::OutOfRange {
+                path: path.to_string(),
+                key: "recording.extent_m".into(),
+                value: r.extent_m.to_string(),
+                expected: format!(
+                    "at most {} m at mapping.resolution_m = {} (a recording's map of at most {} cells)",
+                    (crate::mapping::drive::MAX_CELLS as f64).sqrt() * m.resolution_m,
+                    m.resolution_m,
+                    crate::mapping::drive::MAX_CELLS
+                ),
+            });
+        }
         if m.recenter_distance_m > side / 4.0 {
             return Err(out_of_range(
                 "recenter_distance_m",

@@ -1,8 +1,10 @@
 //! Driving by hand, as an operator does: `ridgeline run --sim --by-hand`
 //! (real time), and `ridgeline teleop --keyboard --sim` in tmux with keys
-//! sent by `tmux send-keys`. Five ↑ presses drive the robot at 0.5 m/s;
-//! `q` releases the dead-man and the robot stops (`teleop_lost`); Ctrl-C
-//! (SIGINT) ends the run with exit 0 and its run.json.
+//! sent by `tmux send-keys` (`h` every 300 ms is the hand on the
+//! dead-man). Five ↑ presses drive the robot at 0.5 m/s; `r` records;
+//! the hand off the keys releases the dead-man and the robot stops
+//! (`teleop_lost`); Ctrl-C (SIGINT) ends the run with exit 0 and its
+//! run.json; a firmware killed mid-recording leaves the set readable.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -114,12 +116,39 @@ fn teleop(config: &Path, tmux: &Tmux) {
         "-s",
         "op",
         "-x",
-        "120",
+        "140",
         "-y",
         "20",
         &ui,
     ]);
-    wait_status(config, Duration::from_secs(10), |s| s["mode"] == "teleop");
+}
+
+/// The operator's hand on the dead-man: `h` (which changes nothing) sent
+/// every 300 ms until dropped, as a held key repeats.
+struct Hold(std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl Hold {
+    fn new(tmux: &Tmux) -> Self {
+        let on = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let (flag, socket) = (on.clone(), tmux.0.clone());
+        std::thread::spawn(move || {
+            while flag.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = Command::new("tmux")
+                    .args(["-L", &socket, "send-keys", "-t", "op", "h"])
+                    .stderr(Stdio::null())
+                    .status();
+                std::thread::sleep(Duration::from_millis(300));
+            }
+        });
+        Self(on)
+    }
+}
+
+impl Drop for Hold {
+    fn drop(&mut self) {
+        self.0.store(false, std::sync::atomic::Ordering::Relaxed);
+        std::thread::sleep(Duration::from_millis(400));
+    }
 }
 
 fn keys(tmux: &Tmux, keys: &[&str]) {
@@ -144,6 +173,12 @@ fn the_keyboard_drives_records_and_stops_the_simulated_robot() {
     let tmux = Tmux(format!("ridgeline-test-{}", std::process::id()));
     let run = firmware(&config, &demos, &summary);
     teleop(&config, &tmux);
+    // Nothing moves until the dead-man is held.
+    std::thread::sleep(Duration::from_secs(1));
+    let s = status(&config);
+    assert_eq!(s["mode"], "standby", "{s}");
+    let hold = Hold::new(&tmux);
+    wait_status(&config, Duration::from_secs(10), |s| s["mode"] == "teleop");
     // Five ↑: 0.5 m/s straight on, for three seconds.
     keys(&tmux, &["Up", "Up", "Up", "Up", "Up"]);
     let s = wait_status(&config, Duration::from_secs(10), |s| {
@@ -164,6 +199,7 @@ fn the_keyboard_drives_records_and_stops_the_simulated_robot() {
     assert!((1.0..2.5).contains(&metres), "{metres} m in 3 s at 0.5 m/s");
     let screen = tmux.run(&["capture-pane", "-p", "-t", "op"]);
     assert!(screen.contains("command   +0.50 m/s"), "{screen}");
+    assert!(screen.contains("dead-man held"), "{screen}");
     assert!(screen.contains("mode      teleop"), "{screen}");
     // Three recordings on a circle (0.3 m/s, 0.5 rad/s: 0.6 m across),
     // away from the hill where the simulated robot would tip over.
@@ -183,7 +219,20 @@ fn the_keyboard_drives_records_and_stops_the_simulated_robot() {
     }
     let screen = tmux.run(&["capture-pane", "-p", "-t", "op"]);
     assert!(screen.contains("3 demonstrations in the set"), "{screen}");
-    // q: the dead-man released, the robot stops.
+    // The hand off the keys: the dead-man released within a second, the
+    // robot stopped, the command back to zero.
+    drop(hold);
+    let stopped = wait_status(&config, Duration::from_secs(5), |s| {
+        s["mode"] == "standby" && s["command"][0] == 0.0
+    });
+    assert_eq!(stopped["reason"], "teleop_lost", "{stopped}");
+    let screen = tmux.run(&["capture-pane", "-p", "-t", "op"]);
+    assert!(screen.contains("dead-man released"), "{screen}");
+    assert!(screen.contains("command   +0.00 m/s"), "{screen}");
+    // Held again, then q: the dead-man released at once.
+    let hold = Hold::new(&tmux);
+    wait_status(&config, Duration::from_secs(10), |s| s["mode"] == "teleop");
+    drop(hold);
     keys(&tmux, &["q"]);
     let stopped = wait_status(&config, Duration::from_secs(3), |s| {
         s["mode"] == "standby" && s["command"][0] == 0.0
@@ -207,6 +256,8 @@ fn the_keyboard_drives_records_and_stops_the_simulated_robot() {
     // (q ended the UI, and with it the tmux session.)
     let mut run = firmware(&config, &demos, &summary);
     teleop(&config, &tmux);
+    let _hold = Hold::new(&tmux);
+    wait_status(&config, Duration::from_secs(10), |s| s["mode"] == "teleop");
     keys(
         &tmux,
         &[

@@ -3,15 +3,18 @@
 //!
 //! 1. **begin**: `meta.json` (written atomically) lists the recording as
 //!    incomplete before any pose is written; the poses go to
-//!    `demo-NNN.csv.part`, flushed every second.
-//! 2. **finish**: the `.part` file is fsynced and renamed `demo-NNN.csv`;
+//!    `demo-NNN.csv.part`, flushed every second (fsynced at the end).
+//! 2. **finish**: the `.part` file is fsynced and linked as `demo-NNN.csv`
+//!    (never over another file), the `.part` removed;
 //!    the set's DEM and this drive's are merged into a new `dem-NNN.npy`
 //!    (fsynced); then `meta.json` is replaced atomically, listing the
 //!    recording complete and naming the new DEM — the one step that
 //!    commits. The old DEM is removed after.
 //!
 //! Killed anywhere, the set reads as before or as after, and an
-//! interrupted recording stays listed in `incomplete` with its poses.
+//! interrupted recording stays listed in `incomplete` with its poses (in
+//! `.part`, or in `demo-NNN.csv` if it was killed after the link; `train`
+//! reads only what the meta lists complete).
 
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -135,7 +138,8 @@ fn next_index(dir: &Path, meta: &SetMeta) -> usize {
         .chain(files)
         .filter_map(|n| index(&n))
         .max()
-        .map_or(0, |i| i + 1)
+        .map_or(Some(0), |i| i.checked_add(1))
+        .unwrap_or(usize::MAX)
 }
 
 /// A disc around `points` (their mean, reaching the farthest plus 0.5 m).
@@ -184,6 +188,12 @@ impl Recording {
     ) -> Result<Self, RecordError> {
         let mut meta = open_set(dir, datum, robot)?;
         let index = next_index(dir, &meta);
+        if index > 999_999 {
+            return Err(RecordError::BadSet(
+                dir.display().to_string(),
+                "its demonstrations are numbered beyond 999999".into(),
+            ));
+        }
         let name = demo_file_name(index);
         meta.incomplete.push(name.clone());
         meta.save(&dir.join("meta.json"))?;
@@ -274,8 +284,10 @@ impl Recording {
             (Some(d), None) => d.clone(),
             (Some(d), Some(p)) => merge(&load_dem(p, GeometryOverride::default())?, d)?,
         };
+        // Never over a file of that name: a link fails if one is there.
         let csv = self.dir.join(&self.name);
-        std::fs::rename(&self.part, &csv).map_err(io(&csv))?;
+        std::fs::hard_link(&self.part, &csv).map_err(io(&csv))?;
+        std::fs::remove_file(&self.part).map_err(io(&self.part))?;
         let dem_name = format!("dem-{:03}.npy", self.index);
         let dem_path = self.dir.join(&dem_name);
         save_grid_npy(&dem_path, &merged, true)?;
@@ -299,7 +311,16 @@ impl Recording {
         meta.start_region = region_of(&starts);
         meta.goal_region = region_of(&goals);
         meta.save(&meta_path)?;
-        if let Some(p) = old_dem {
+        // Only a DEM this writer named (dem-NNN.npy in the set) is removed.
+        let ours = |name: &str| {
+            name.strip_prefix("dem-")
+                .and_then(|n| n.strip_suffix(".npy"))
+                .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+        };
+        if let Some(p) = old_dem
+            && p.file_name().is_some_and(|n| ours(&n.to_string_lossy()))
+            && p.parent() == Some(self.dir.as_path())
+        {
             let _ = std::fs::remove_file(sidecar_path(&p));
             let _ = std::fs::remove_file(p);
         }

@@ -270,7 +270,7 @@ pub struct Status {
     pub recorded_poses: u64,
     pub demos: u64,
     /// Why the last recording request failed, NUL-padded (empty: none).
-    pub record_error: [u8; 96],
+    pub record_error: [u8; 192],
 }
 
 impl Status {

@@ -44,7 +44,7 @@ use crate::runtime::messages::{
     self, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME, REQUEST_STOP,
     RecordRequest, Request, Status, Teleop, WheelCommand,
 };
-use crate::runtime::supervisor::{Decision, Inputs, Mode};
+use crate::runtime::supervisor::{Decision, Inputs, Mode, Reason};
 use crate::terrain::{Grid, GridGeometry};
 
 /// The bus between processes.
@@ -101,7 +101,7 @@ pub struct Health {
     pub recording: std::sync::atomic::AtomicBool,
     pub recorded_poses: AtomicU64,
     pub demos: AtomicU64,
-    pub record_error: std::sync::Mutex<[u8; 96]>,
+    pub record_error: std::sync::Mutex<[u8; 192]>,
     /// The map of the drive recorded, which the cost-map updater fills
     /// with every map it makes (`None`: no recording).
     pub drive: std::sync::Mutex<Option<DriveDem>>,
@@ -121,7 +121,7 @@ impl Default for Health {
             recording: Default::default(),
             recorded_poses: AtomicU64::new(0),
             demos: AtomicU64::new(0),
-            record_error: std::sync::Mutex::new([0; 96]),
+            record_error: std::sync::Mutex::new([0; 192]),
             drive: std::sync::Mutex::new(None),
         }
     }
@@ -1310,7 +1310,12 @@ impl<B: CanBus> ControlStage<B> {
         };
         let command = operator.map_or([0.0; 2], |(_, t)| [t.v_m_s, t.omega_rad_s]);
         let decision = self.control.tick(now as f64 * 1e-9, &inputs, pose, command);
-        if decision.mode == Mode::Autonomous {
+        // A goal offered is taken, or given up to the operator's hand: it
+        // never starts autonomy after teleop ends.
+        if decision.mode == Mode::Autonomous
+            || decision.mode == Mode::Teleop
+            || decision.reason == Some(Reason::TeleopLost)
+        {
             self.offer_until_ns = None;
         }
         if arrived && decision.mode == Mode::Standby {
@@ -1478,6 +1483,9 @@ impl RecorderStage {
                     // The disk failed: what was written is kept (incomplete).
                     self.active = None;
                     self.health.recording.store(false, Ordering::Relaxed);
+                    if let Ok(mut d) = self.health.drive.lock() {
+                        *d = None;
+                    }
                     self.said(Some(anyhow!("the recording stopped: {e}")));
                 }
             }
@@ -1501,15 +1509,17 @@ impl RecorderStage {
         crate::files::recording::check_set_name(set)?;
         let Some(datum) = self.datum else {
             bail!(
-                "recordings need a fixed world frame: set [runtime] ins_datum (the INS's first fix                  differs from drive to drive)"
+                "recordings need a fixed world frame: set [runtime] ins_datum (the INS's first fix \
+                 differs from drive to drive)"
             );
         };
         let Some(at) = self.pose else {
             bail!("no pose from the INS yet: a recording starts where the robot is");
         };
         let dir = std::path::Path::new(&r.folder).join(set);
-        let rec = Recording::begin(&dir, Some(datum), &self.config.robot, r.min_interval_s)?;
+        // The map first: a recording is begun only once it has one.
         let drive = DriveDem::around(at, r.extent_m, self.config.mapping.resolution_m)?;
+        let rec = Recording::begin(&dir, Some(datum), &self.config.robot, r.min_interval_s)?;
         log::info!(
             "recording {} into {} (its map allocated: {} cells)",
             rec.name(),
@@ -1518,7 +1528,12 @@ impl RecorderStage {
                 .ceil()
                 .powi(2)
         );
-        *self.health.drive.lock().map_err(|_| anyhow!("poisoned"))? = Some(drive);
+        *self
+            .health
+            .drive
+            .lock()
+            .map_err(|_| anyhow!("the drive DEM's lock is poisoned (the updater panicked)"))? =
+            Some(drive);
         let meta = dir.join("meta.json");
         if let Ok(m) = crate::files::demo::SetMeta::load(&meta) {
             self.health
@@ -1542,7 +1557,7 @@ impl RecorderStage {
             .health
             .drive
             .lock()
-            .map_err(|_| anyhow!("poisoned"))?
+            .map_err(|_| anyhow!("the drive DEM's lock is poisoned (the updater panicked)"))?
             .take();
         let snapshot = drive.as_ref().and_then(DriveDem::snapshot);
         let name = rec.name().to_string();

@@ -871,8 +871,12 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                         std::thread::sleep(Duration::from_millis(5));
                     }
                 }
-                // The firmware stops: a recording under way is finished.
-                recorder.stop()
+                // The firmware stops: a recording under way is finished
+                // (one that cannot be is said, and stays incomplete).
+                if let Err(e) = recorder.stop() {
+                    log::warn!("the recording under way could not be finished: {e:#}");
+                }
+                Ok(())
             });
         })?;
     }

@@ -275,7 +275,9 @@ impl Supervisor {
                         self.reason = Some(Reason::OperatorStop);
                         Mode::SafeStop
                     }
-                    Mode::Autonomous if inputs.teleop => Mode::Teleop,
+                    // The operator takes over from autonomy too only
+                    // from a zero command (a keyboard left at speed).
+                    Mode::Autonomous if inputs.teleop && at_rest(operator) => Mode::Teleop,
                     Mode::Autonomous if inputs.arrived => Mode::Standby,
                     Mode::Autonomous => match stale {
                         Some(r) => {
@@ -321,8 +323,15 @@ impl Supervisor {
     fn teleop_limits(&self, [v, w]: [f64; 2], dt_s: f64) -> [f64; 2] {
         let c = &self.config;
         let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
-        let toward = |from: f64, to: f64, max: f64, rate: f64| {
+        // Above the teleop limit (taken over from faster autonomy) it slows
+        // at the stop deceleration, not at the gentler teleop rate.
+        let toward = |from: f64, to: f64, max: f64, rate: f64, stop: f64| {
             let to = to.clamp(-max, max);
+            let rate = if from.abs() > max {
+                rate.max(stop)
+            } else {
+                rate
+            };
             from + (to - from).clamp(-rate * dt, rate * dt)
         };
         [
@@ -331,12 +340,14 @@ impl Supervisor {
                 v,
                 c.teleop_v_max_m_s,
                 c.teleop_accel_m_s2,
+                c.stop_decel_m_s2,
             ),
             toward(
                 self.last_command[1],
                 w,
                 c.teleop_omega_max_rad_s,
                 c.teleop_yaw_accel_rad_s2,
+                c.stop_yaw_decel_rad_s2,
             ),
         ]
     }
@@ -637,6 +648,36 @@ mod tests {
         // The input back, still at speed: standby until it is zero.
         let d = s.tick(&teleop, [0.0; 2], [0.4, 0.0], DT);
         assert_eq!((d.mode, d.command), (Mode::Standby, [0.0; 2]));
+    }
+
+    #[test]
+    fn teleop_takes_over_from_autonomy_only_from_a_zero_command_and_slows_at_the_stop_rate() {
+        let c = SupervisorConfig::default();
+        let mut s = Supervisor::new(&c);
+        let goal = Inputs {
+            new_goal: true,
+            ..healthy()
+        };
+        let mut d = s.tick(&goal, [0.0; 2], [0.0; 2], DT);
+        assert_eq!(d.mode, Mode::Autonomous);
+        for _ in 0..100 {
+            d = s.tick(&healthy(), [2.0, 0.0], [0.0; 2], DT);
+        }
+        assert_eq!(d.command[0], 2.0);
+        // A keyboard left at speed does not take over.
+        let teleop = Inputs {
+            teleop: true,
+            ..healthy()
+        };
+        let d = s.tick(&teleop, [2.0, 0.0], [0.5, 0.0], DT);
+        assert_eq!(d.mode, Mode::Autonomous);
+        // From zero it does, and 2 m/s comes down at the stop deceleration.
+        let d = s.tick(&teleop, [2.0, 0.0], [0.0, 0.0], DT);
+        assert_eq!(d.mode, Mode::Teleop);
+        assert!(
+            (d.command[0] - (2.0 - c.stop_decel_m_s2 * DT)).abs() < 1e-12,
+            "{d:?}"
+        );
     }
 
     #[test]

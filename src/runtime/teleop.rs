@@ -5,10 +5,12 @@
 //!
 //! Keys: ↑/w faster, ↓/s slower (or backward), ←/a turn left, →/d turn
 //! right, each a step; space stops; r starts or stops recording a
-//! demonstration; q quits. The dead-man is held while
-//! the UI runs: if the process ends or hangs, the commands stop coming and
-//! the firmware's supervisor stops the robot after
-//! `supervisor.teleop_timeout_ms`.
+//! demonstration; q quits. The dead-man is held while keys come: a key
+//! within [`KEYBOARD_DEADMAN_S`] (hold `h`, which changes nothing, or any
+//! key, which repeats while held). Released, the UI sends the dead-man
+//! released and its command falls to zero; if the process ends or hangs,
+//! the commands stop coming. Either way the firmware's supervisor stops
+//! the robot.
 
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -47,20 +49,41 @@ pub struct Keyboard {
     pub v_m_s: f64,
     pub omega_rad_s: f64,
     limits: [f64; 2],
+    /// When the last key came (s, the caller's clock).
+    last_key_s: Option<f64>,
 }
 
+/// The keyboard's dead-man: held while a key came within this long (a
+/// held key repeats; `h` changes nothing else).
+pub const KEYBOARD_DEADMAN_S: f64 = 1.0;
+
 impl Keyboard {
-    /// At rest, within `[v_max m/s, ω_max rad/s]`.
+    /// At rest, within `[v_max m/s, ω_max rad/s]`, the dead-man released.
     pub fn new(limits: [f64; 2]) -> Self {
         Self {
             v_m_s: 0.0,
             omega_rad_s: 0.0,
             limits,
+            last_key_s: None,
         }
     }
 
-    /// Take one key press.
-    pub fn key(&mut self, code: KeyCode, modifiers: KeyModifiers) -> KeyAction {
+    /// Whether the dead-man is held at `now_s`: a key within
+    /// [`KEYBOARD_DEADMAN_S`]. Released, the command falls to zero (the
+    /// operator steps it up again).
+    pub fn held(&mut self, now_s: f64) -> bool {
+        let held = self
+            .last_key_s
+            .is_some_and(|t| now_s - t <= KEYBOARD_DEADMAN_S);
+        if !held {
+            (self.v_m_s, self.omega_rad_s) = (0.0, 0.0);
+        }
+        held
+    }
+
+    /// Take one key press (or repeat) at `now_s`.
+    pub fn key(&mut self, code: KeyCode, modifiers: KeyModifiers, now_s: f64) -> KeyAction {
+        self.last_key_s = Some(now_s);
         let [vm, wm] = self.limits;
         let step = |x: f64, d: f64, max: f64| {
             // Whole steps, so that repeated presses come back to exactly 0.
@@ -76,6 +99,7 @@ impl Keyboard {
                 self.omega_rad_s = step(self.omega_rad_s, -OMEGA_STEP_RAD_S, wm)
             }
             KeyCode::Char(' ') => (self.v_m_s, self.omega_rad_s) = (0.0, 0.0),
+            KeyCode::Char('h') | KeyCode::Enter => {}
             KeyCode::Char('r') => return KeyAction::Record,
             KeyCode::Char('q') | KeyCode::Esc => return KeyAction::Quit,
             KeyCode::Char('c') if modifiers.contains(KeyModifiers::CONTROL) => {
@@ -89,12 +113,14 @@ impl Keyboard {
 
 /// The screen's lines for the keyboard's command and the firmware's
 /// status (`None`: none heard yet).
-pub fn screen(k: &Keyboard, status: Option<&Status>, sent: u64) -> Vec<String> {
+pub fn screen(k: &Keyboard, held: bool, status: Option<&Status>, sent: u64) -> Vec<String> {
     let mut lines = vec![
-        "ridgeline teleop — ↑/w ↓/s speed, ←/a →/d turn, space stop, r record, q quit".to_string(),
+        "ridgeline teleop — hold h (or keys) to drive; ↑/w ↓/s speed, ←/a →/d turn, space stop, r record, q quit".to_string(),
         format!(
-            "command   {:+.2} m/s  {:+.2} rad/s   ({sent} sent)",
-            k.v_m_s, k.omega_rad_s
+            "command   {:+.2} m/s  {:+.2} rad/s   ({sent} sent); dead-man {}",
+            k.v_m_s,
+            k.omega_rad_s,
+            if held { "held" } else { "released" }
         ),
     ];
     match status {
@@ -244,6 +270,7 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
     let period = Duration::from_millis(20);
     let mut drawn = Instant::now() - Duration::from_secs(1);
     let mut next = Instant::now();
+    let t0 = Instant::now();
     loop {
         // Keys until the next send.
         while let Some(wait) = next.checked_duration_since(Instant::now()) {
@@ -257,7 +284,7 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
                 ..
             }) = event::read().context("reading the terminal")?
             {
-                match k.key(code, modifiers) {
+                match k.key(code, modifiers, t0.elapsed().as_secs_f64()) {
                     KeyAction::Quit => return link.release(),
                     KeyAction::Record => link.toggle_recording()?,
                     KeyAction::Command | KeyAction::Ignored => {}
@@ -265,7 +292,8 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
             }
         }
         next += period;
-        link.send([k.v_m_s, k.omega_rad_s], true)?;
+        let held = k.held(t0.elapsed().as_secs_f64());
+        link.send([k.v_m_s, k.omega_rad_s], held)?;
         if drawn.elapsed() >= Duration::from_millis(100) {
             drawn = Instant::now();
             let mut out = std::io::stdout();
@@ -274,7 +302,7 @@ pub fn keyboard(config: &Config, sim: bool, set: &str) -> Result<()> {
                 crossterm::cursor::MoveTo(0, 0),
                 crossterm::terminal::Clear(crossterm::terminal::ClearType::All)
             )?;
-            for (row, line) in screen(&k, link.status.as_ref(), link.seq)
+            for (row, line) in screen(&k, held, link.status.as_ref(), link.seq)
                 .iter()
                 .enumerate()
             {
@@ -386,11 +414,11 @@ pub fn gamepad(config: &Config, sim: bool, set: &str) -> Result<()> {
             let k = Keyboard {
                 v_m_s: command[0],
                 omega_rad_s: command[1],
-                limits,
+                ..Keyboard::new(limits)
             };
             println!(
                 "{}",
-                screen(&k, link.status.as_ref(), link.seq)[1..].join(" | ")
+                screen(&k, held, link.status.as_ref(), link.seq)[1..].join(" | ")
             );
         }
         next += period;
@@ -417,30 +445,51 @@ mod tests {
     fn keys_step_the_command_within_the_limits_and_space_stops() {
         let mut k = Keyboard::new([0.3, 0.2]);
         let none = KeyModifiers::NONE;
+        let mut t = 0.0;
+        let mut key = |k: &mut Keyboard, c: KeyCode, m: KeyModifiers| {
+            t += 0.1;
+            k.key(c, m, t)
+        };
         for _ in 0..5 {
-            assert_eq!(k.key(KeyCode::Up, none), KeyAction::Command);
+            assert_eq!(key(&mut k, KeyCode::Up, none), KeyAction::Command);
         }
         assert_eq!(k.v_m_s, 0.3, "held at the limit");
-        k.key(KeyCode::Char('s'), none);
-        k.key(KeyCode::Down, none);
-        k.key(KeyCode::Down, none);
+        key(&mut k, KeyCode::Char('s'), none);
+        key(&mut k, KeyCode::Down, none);
+        key(&mut k, KeyCode::Down, none);
         assert_eq!(k.v_m_s, 0.0, "whole steps come back to exactly 0");
-        k.key(KeyCode::Down, none);
+        key(&mut k, KeyCode::Down, none);
         assert!((k.v_m_s + 0.1).abs() < 1e-12, "backward");
-        k.key(KeyCode::Left, none);
-        k.key(KeyCode::Char('a'), none);
-        k.key(KeyCode::Char('a'), none);
+        key(&mut k, KeyCode::Left, none);
+        key(&mut k, KeyCode::Char('a'), none);
+        key(&mut k, KeyCode::Char('a'), none);
         assert_eq!(k.omega_rad_s, 0.2);
-        k.key(KeyCode::Right, none);
+        key(&mut k, KeyCode::Right, none);
         assert!((k.omega_rad_s - 0.1).abs() < 1e-12);
-        assert_eq!(k.key(KeyCode::Char(' '), none), KeyAction::Command);
+        assert_eq!(key(&mut k, KeyCode::Char(' '), none), KeyAction::Command);
         assert_eq!((k.v_m_s, k.omega_rad_s), (0.0, 0.0));
-        assert_eq!(k.key(KeyCode::Char('x'), none), KeyAction::Ignored);
-        assert_eq!(k.key(KeyCode::Char('q'), none), KeyAction::Quit);
+        assert_eq!(key(&mut k, KeyCode::Char('x'), none), KeyAction::Ignored);
+        assert_eq!(key(&mut k, KeyCode::Char('q'), none), KeyAction::Quit);
         assert_eq!(
-            k.key(KeyCode::Char('c'), KeyModifiers::CONTROL),
+            key(&mut k, KeyCode::Char('c'), KeyModifiers::CONTROL),
             KeyAction::Quit
         );
+    }
+
+    #[test]
+    fn the_keyboard_dead_man_is_held_while_keys_come_and_released_it_zeroes() {
+        let mut k = Keyboard::new([1.0, 1.0]);
+        assert!(!k.held(0.0), "released until a key comes");
+        k.key(KeyCode::Up, KeyModifiers::NONE, 1.0);
+        k.key(KeyCode::Up, KeyModifiers::NONE, 1.5);
+        assert!(k.held(2.0));
+        assert!((k.v_m_s - 0.2).abs() < 1e-12);
+        // `h` holds it without changing the command.
+        k.key(KeyCode::Char('h'), KeyModifiers::NONE, 2.4);
+        assert!(k.held(3.3) && (k.v_m_s - 0.2).abs() < 1e-12);
+        // No key for longer than the dead-man's time: released, at rest.
+        assert!(!k.held(3.5));
+        assert_eq!((k.v_m_s, k.omega_rad_s), (0.0, 0.0));
     }
 
     #[test]
@@ -466,14 +515,14 @@ mod tests {
     #[test]
     fn the_screen_says_whether_the_firmware_is_heard() {
         let k = Keyboard::new([1.0, 1.0]);
-        let lines = screen(&k, None, 0);
+        let lines = screen(&k, false, None, 0);
         assert!(lines.iter().any(|l| l.contains("not heard yet")));
         let s = Status {
             mode: Mode::Teleop.code(),
             measured: [0.25, 0.0],
             ..Status::default()
         };
-        let lines = screen(&k, Some(&s), 7);
+        let lines = screen(&k, true, Some(&s), 7);
         assert!(
             lines.iter().any(|l| l.contains("mode      teleop")),
             "{lines:?}"
