@@ -55,6 +55,16 @@ fn closed_loop_with(separate: bool) {
     );
     let dir = tempfile::tempdir().unwrap();
     let config = cli::isolated_config(dir.path(), "vcan");
+    if separate {
+        // The twin process drives the robot in real time, and inside
+        // user-mode Linux's one CPU the firmware's ticks fall behind the
+        // wall clock at times (wake-up lateness p99 0.2–1.4 s measured):
+        // it then steers on poses that old. At half the cruise speed that
+        // costs half the distance (at 1 m/s one such run struck a curb).
+        let mut toml = std::fs::read_to_string(&config).unwrap();
+        toml.push_str("[tracker]\ncruise_speed_m_s = 0.5\n");
+        std::fs::write(&config, toml).unwrap();
+    }
     let dump_path = dir.path().join("candump.log");
     let mut dump = Command::new("candump")
         .args(["-L", IFACE])
@@ -85,7 +95,7 @@ fn closed_loop_with(separate: bool) {
             IFACE,
         ])
         .args(separate.then_some("--chassis-process"))
-        .args(["--timeout", "90", "--summary", summary.to_str().unwrap()])
+        .args(["--timeout", "120", "--summary", summary.to_str().unwrap()])
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
