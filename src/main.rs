@@ -647,9 +647,10 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = ridgeline::runtime::run::chassis_twin(&config, &can, scenario, seed)?;
             println!(
-                "chassis twin on {can} ended: {} motion commands taken, {:.1} m driven{}",
+                "chassis twin on {can} ended: {} motion commands taken, {:.1} m driven, {} command timeouts{}",
                 s.commands,
                 s.driven_m,
+                s.timeouts,
                 s.failure
                     .map_or(String::new(), |f| format!("; the robot stopped: {f}"))
             );

@@ -14,7 +14,6 @@ use ridgeline_hal::can::parse_candump;
 use ridgeline_hal::socketcan_bus::SocketCanBus;
 
 const IFACE: &str = "vcan0";
-const TEST: &str = "chassis_driver_and_twin_over_vcan";
 const INSIDE: &str = "RIDGELINE_IN_UML";
 
 #[path = "common/uml.rs"]
@@ -25,7 +24,13 @@ fn chassis_driver_and_twin_over_vcan() {
     if std::env::var_os(INSIDE).is_some() || uml::can_up(IFACE) || uml::try_host_vcan(IFACE) {
         run_on_vcan();
     } else {
-        uml::run_in_uml(TEST, INSIDE, IFACE, false, Duration::from_secs(120));
+        uml::run_in_uml(
+            &uml::test_name(module_path!(), "chassis_driver_and_twin_over_vcan"),
+            INSIDE,
+            IFACE,
+            false,
+            Duration::from_secs(120),
+        );
     }
 }
 

@@ -60,6 +60,15 @@ impl Histogram {
         }
         self.max_us
     }
+
+    /// The bound `quantile_us` reports for a true quantile of `us`: the
+    /// upper bound of the bucket `us` falls in (infinite past the last).
+    pub fn bucket_bound_us(us: f64) -> f64 {
+        BOUNDS_US
+            .get(BOUNDS_US.partition_point(|&b| b < us))
+            .copied()
+            .unwrap_or(f64::INFINITY)
+    }
 }
 
 /// Now on CLOCK_MONOTONIC (ns).

@@ -735,6 +735,8 @@ pub struct ChassisTwinSummary {
     pub commands: u64,
     /// Distance driven (m).
     pub driven_m: f64,
+    /// Times the protocol's 500 ms command timeout stopped the chassis.
+    pub timeouts: u64,
     /// Why the robot stopped, if it did.
     pub failure: Option<String>,
 }
@@ -810,6 +812,7 @@ impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
         Ok(ChassisTwinSummary {
             commands: self.chassis.counters().commands,
             driven_m,
+            timeouts: self.chassis.counters().timeouts,
             failure: self.chassis.drive().failure().map(|f| f.to_string()),
         })
     }

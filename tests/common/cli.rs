@@ -64,3 +64,11 @@ pub fn isolated_config(dir: &Path, tag: &str) -> PathBuf {
     .unwrap();
     path
 }
+
+/// The real-time firmwares of the tests run one at a time: two at once
+/// on two cores would starve each other's sensors (a stale pose is a safe
+/// stop, as it must be).
+pub fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}

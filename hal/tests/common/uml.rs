@@ -6,6 +6,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// The name libtest knows a test by inside its binary, for `--exact`:
+/// `module` is the test's `module_path!()` (the binary's crate first).
+pub fn test_name(module: &str, function: &str) -> String {
+    match module.split_once("::") {
+        Some((_, inner)) => format!("{inner}::{function}"),
+        None => function.to_string(),
+    }
+}
+
 /// Whether `iface` is a CAN interface this process can open.
 pub fn can_up(iface: &str) -> bool {
     ridgeline_hal::socketcan_bus::SocketCanBus::open(iface).is_ok()
@@ -163,4 +172,26 @@ pub fn run_in_uml(test: &str, inside: &str, iface: &str, devices: bool, limit: D
             .join("\n")
     );
     println!("inside user-mode Linux:\n{inner}");
+    assert_ran_one(&inner, test);
+}
+
+/// The inner run's own summary says exactly one test ran and passed: a
+/// renamed test, or one filtered out, runs zero tests and exits 0.
+pub fn assert_ran_one(output: &str, test: &str) {
+    let summary = output
+        .lines()
+        .find(|l| l.starts_with("test result: "))
+        .unwrap_or_else(|| {
+            panic!("the run inside user-mode Linux printed no test result:\n{output}")
+        });
+    assert!(
+        summary.starts_with("test result: ok. 1 passed; 0 failed;"),
+        "inside user-mode Linux, `--exact {test}` did not run exactly one passing test: {summary}"
+    );
+    assert!(
+        output
+            .lines()
+            .any(|l| l.starts_with(&format!("test {test} ... "))),
+        "inside user-mode Linux, {test} is not among the tests that ran:\n{output}"
+    );
 }

@@ -2,12 +2,12 @@
 //! accounted for, the table's numbers recomputed from the trial records,
 //! a user DEM evaluated, the same seed giving the same trials.
 
+use crate::common::cli;
+
 use std::path::Path;
 
 use serde_json::Value;
 
-#[path = "common/cli.rs"]
-mod cli;
 use cli::{ok, ridgeline, scenario_set};
 
 const METHODS: [&str; 3] = ["ours", "MPL", "IOC"];

@@ -2,14 +2,14 @@
 //! §3: node pool, queue and bin table are allocated when it is made). Counted
 //! by a global allocator, per thread, so other tests do not interfere.
 
+use crate::counting_alloc;
+
 use ridgeline::config::Config;
 use ridgeline::plan::Pose;
 use ridgeline::plan::hybrid_astar::Planner;
 use ridgeline::terrain::{Grid, GridGeometry};
 use ridgeline_hal::MonotonicClock;
 
-#[path = "common/counting_alloc.rs"]
-mod counting_alloc;
 use counting_alloc::allocations;
 
 #[test]

@@ -5,6 +5,8 @@
 //! 0.10 allocates per loaned sample — 1,200 control ticks and their 240
 //! cost maps of a lock-step drive, a counting allocator around each call.
 
+use crate::counting_alloc;
+
 use std::time::Duration;
 
 use ridgeline::config::Config;
@@ -13,8 +15,6 @@ use ridgeline::runtime::bus::Domain;
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
 use ridgeline::sim::scenario::{ScenarioName, generate};
 
-#[path = "common/counting_alloc.rs"]
-mod counting_alloc;
 use counting_alloc::allocations;
 
 #[test]

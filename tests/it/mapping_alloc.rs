@@ -2,6 +2,8 @@
 //! frames of a drive that moves the rolling map, with a learned cost,
 //! through `MapUpdater::update`. Counted by a global allocator, per thread.
 
+use crate::counting_alloc;
+
 use ridgeline::config::Config;
 use ridgeline::mapping::pose::{PoseTrack, StampedPose};
 use ridgeline::mapping::sim::{SimLidar, base_on_terrain, pose_at};
@@ -12,8 +14,6 @@ use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{Frame, Metadata, sample};
 use ridgeline_hal::ouster_twin::TwinConfig;
 
-#[path = "common/counting_alloc.rs"]
-mod counting_alloc;
 use counting_alloc::allocations;
 
 #[test]

@@ -1,12 +1,12 @@
 //! An MPC solve allocates nothing (issue 5 §2): every buffer is made by
 //! `Mpc::new`. Counted by a global allocator, per thread.
 
+use crate::counting_alloc;
+
 use ridgeline::config::MpcConfig;
 use ridgeline::control::mpc::{Mpc, RefPoint};
 use ridgeline::plan::Pose;
 
-#[path = "common/counting_alloc.rs"]
-mod counting_alloc;
 use counting_alloc::allocations;
 
 #[test]

@@ -3,6 +3,8 @@
 //! one 0x111 per tick, stops on an E-stop, and allocates nothing in 1,500
 //! ticks (a counting allocator, per thread).
 
+use crate::counting_alloc;
+
 use ridgeline::config::Config;
 use ridgeline::control::tracker::{Reference, Tracker};
 use ridgeline::plan::{PathPose, Pose};
@@ -15,8 +17,6 @@ use ridgeline_hal::agilex::Chassis;
 use ridgeline_hal::agilex_twin::{ChassisTwin, TwinParams};
 use ridgeline_hal::can::MemoryBus;
 
-#[path = "common/counting_alloc.rs"]
-mod counting_alloc;
 use counting_alloc::allocations;
 
 fn healthy() -> Inputs {

@@ -1,6 +1,8 @@
 //! The `ridgeline` binary end to end: scenario → costmap, the files it
 //! writes, and the errors a person sees for bad input.
 
+use crate::common::cli;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -8,8 +10,6 @@ use ridgeline::files::dem::{GeometryOverride, load_dem};
 use ridgeline::files::demo::{SetMeta, read_demo_csv};
 use ridgeline::files::npy::{NpyData, read_npy};
 
-#[path = "common/cli.rs"]
-mod cli;
 use cli::{fails, ok, ridgeline, scenario_set};
 
 fn png_size(path: &Path) -> (u32, u32) {

@@ -600,7 +600,7 @@ proptest! {
 /// or missing curve family would make some shortest length differ.
 #[test]
 fn lengths_agree_with_an_independent_implementation() {
-    let text = include_str!("data/reeds_shepp_ompl.txt");
+    let text = include_str!("../data/reeds_shepp_ompl.txt");
     let mut checked = 0;
     for line in text
         .lines()

@@ -6,12 +6,11 @@
 //! (`teleop_lost`); Ctrl-C (SIGINT) ends the run with exit 0 and its
 //! run.json; a firmware killed mid-recording leaves the set readable.
 
+use crate::common::cli;
+
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-#[path = "common/cli.rs"]
-mod cli;
 
 /// A tmux server of this test's own (its socket name), killed at the end.
 struct Tmux(String);
@@ -159,6 +158,7 @@ fn keys(tmux: &Tmux, keys: &[&str]) {
 
 #[test]
 fn the_keyboard_drives_records_and_stops_the_simulated_robot() {
+    let _one = crate::common::cli::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let config = cli::isolated_config(dir.path(), "tele");
     // This VM holds threads back for 50–150 ms at times, and a 100 ms pose

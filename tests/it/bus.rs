@@ -152,11 +152,12 @@ fn a_crashed_instance_is_cleaned_by_the_next() {
     let dir = tempfile::tempdir().unwrap();
     let domain = Domain::isolated(dir.path());
     let status = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
+        .arg("--exact")
+        .arg(crate::common::uml::test_name(
+            module_path!(),
             "a_crashed_instance_is_cleaned_by_the_next",
-            "--nocapture",
-        ])
+        ))
+        .arg("--nocapture")
         .env(CHILD, format!("{}|{}", domain.prefix, dir.path().display()))
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())

@@ -4,22 +4,16 @@
 //! same services; a firmware killed with SIGKILL and started again starts
 //! clean.
 
+use crate::common::cli;
+use crate::common::cli::one_at_a_time;
+use crate::common::cyclictest;
+
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-#[path = "common/cli.rs"]
-mod cli;
 use cli::{ok, ridgeline};
-
-/// The real-time firmwares of these tests run one at a time: two at once
-/// on two cores would starve each other's sensors (a stale pose is a safe
-/// stop, as it must be).
-fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 fn remove_shm(prefix_start: &str) {
     if let Ok(entries) = std::fs::read_dir("/dev/shm") {
@@ -41,6 +35,19 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         dir.path().join("run.png"),
         dir.path().join("commands.csv"),
     );
+    // The machine's own floor, measured in the same run: a thread that
+    // only sleeps on absolute 20 ms deadlines, as the control loop does,
+    // at the control thread's priority (SCHED_FIFO where permitted, as on
+    // the robot).
+    let priority = cyclictest::test_priority();
+    let mut toml = std::fs::read_to_string(&config).unwrap();
+    // (isolated_config ends in its [runtime] table.)
+    toml.push_str(&format!(
+        "rt_priority = {priority}\nlock_memory = {}\n",
+        priority > 0
+    ));
+    std::fs::write(&config, toml).unwrap();
+    let floor = cyclictest::Cyclictest::start(20_000, priority);
     let out = ridgeline(&[
         "--config",
         config.to_str().unwrap(),
@@ -89,16 +96,70 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         (ticks / time - 50.0).abs() < 5.0,
         "{ticks} ticks in {time} s"
     );
+    let floor = floor.finish();
     let p99 = s["wake_late_us"]["p99"].as_f64().unwrap();
     println!(
-        "wake-up lateness p99 {p99} µs, tick p99 {} µs, cost map p99 {} ms",
-        s["tick_us"]["p99"], s["costmap_latency_ms"]["p99"]
+        "priority {priority}: wake-up lateness p99 {p99} µs (cyclictest in the same run: p50 {} µs, p99 {} µs, max {} µs \
+         over {} wake-ups), tick p99 {} µs, cost map p99 {} ms",
+        floor.p50_us,
+        floor.p99_us,
+        floor.max_us,
+        floor.samples,
+        s["tick_us"]["p99"],
+        s["costmap_latency_ms"]["p99"]
     );
     let png_bytes = std::fs::read(&png).unwrap();
     assert_eq!(&png_bytes[..8], b"\x89PNG\r\n\x1a\n");
     let log = std::fs::read_to_string(&commands).unwrap();
     assert!(log.starts_with("tick,t_s,v_m_s,omega_rad_s,mode\n"));
     assert_eq!(log.lines().count() as f64 - 1.0, ticks);
+    let times: Vec<f64> = log
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    let mut gaps: Vec<f64> = times.windows(2).map(|w| (w[1] - w[0]) * 1e3).collect();
+    gaps.sort_by(f64::total_cmp);
+    let gap = |q: f64| gaps[((gaps.len() - 1) as f64 * q) as usize];
+    println!(
+        "command gaps: p10 {:.2} ms, median {:.2} ms, p90 {:.2} ms, p99 {:.2} ms",
+        gap(0.1),
+        gap(0.5),
+        gap(0.9),
+        gap(0.99)
+    );
+    // The timing, judged natively against the floor measured beside it:
+    // at SCHED_FIFO with its memory locked, as on the robot, the control
+    // thread wakes, at p99, within four times the lateness of a thread
+    // that does nothing else (250 µs at least; measured here: 50–100 µs
+    // against cyclictest's 28–73 µs; unlocked, page faults made it 2–5
+    // ms). At the normal priority it shares the cores with the firmware's
+    // other threads: twice the floor, 1 ms at least. Its histogram reports
+    // the bound of the bucket the p99 falls in, so the allowance is
+    // rounded up alike.
+    let allowed_us = if priority > 0 {
+        4.0 * floor.p99_us.max(250.0)
+    } else {
+        2.0 * floor.p99_us.max(1000.0)
+    };
+    assert!(
+        p99 <= ridgeline::runtime::clock::Histogram::bucket_bound_us(allowed_us),
+        "the control loop's wake-up lateness p99 {p99} µs against cyclictest's {} µs in the same run",
+        floor.p99_us
+    );
+    // A gap is 20 ms plus this wake-up's lateness minus the last one's.
+    assert!(
+        (gap(0.99) - 20.0).abs() <= 2.0 * allowed_us * 1e-3
+            && (20.0 - gap(0.01)) <= 2.0 * allowed_us * 1e-3,
+        "command gaps p1 {} ms, p99 {} ms against cyclictest's p99 {} µs",
+        gap(0.01),
+        gap(0.99),
+        floor.p99_us
+    );
+    assert!(
+        (ticks / time - 50.0).abs() < 1.0,
+        "{ticks} ticks in {time} s natively"
+    );
     remove_shm(&format!("rlsim_trt{}_", std::process::id()));
 }
 
