@@ -588,8 +588,8 @@ fn own_proc_file(path: &str) -> bool {
     first == "self" || first == "thread-self" || first.bytes().all(|b| b.is_ascii_digit())
 }
 
-/// Fails, listing them, if the traced run did anything the unit would refuse.
-fn assert_the_unit_allows(trace: &Trace) {
+/// Everything the traced run did that the unit would refuse, with why.
+fn refused_by_the_unit(trace: &Trace) -> Vec<String> {
     let k = unit();
     let s = |key| values(&k, "Service", key);
     let yes = |key| s(key).last().is_some_and(|v| matches!(*v, "yes" | "true"));
@@ -653,11 +653,57 @@ fn assert_the_unit_allows(trace: &Trace) {
             }
         }
     }
+    refused
+}
+
+/// Fails, listing them, if the traced run did anything the unit would refuse.
+fn assert_the_unit_allows(trace: &Trace) {
+    let refused = refused_by_the_unit(trace);
     assert!(
         refused.is_empty(),
         "the unit would refuse what the firmware does:\n{}",
         refused.join("\n")
     );
+}
+
+#[test]
+fn the_checks_catch_what_the_unit_refuses() {
+    let trace = Trace::parse(
+        "100 openat(AT_FDCWD, \"/proc/meminfo\", O_RDONLY|O_CLOEXEC) = 3\n\
+         100 openat(AT_FDCWD, \"/proc/self/status\", O_RDONLY|O_CLOEXEC) = 3\n\
+         100 openat(AT_FDCWD, \"/dev/tty\", O_RDWR) = 4\n\
+         100 openat(AT_FDCWD, \"/dev/null\", O_RDWR) = 4\n\
+         100 mmap(NULL, 4096, PROT_READ|PROT_WRITE|PROT_EXEC, MAP_PRIVATE|MAP_ANONYMOUS, -1, 0) = 0x7f00\n\
+         100 clone3({flags=CLONE_VM|CLONE_NEWNS, exit_signal=SIGCHLD}, 88) = 101\n\
+         100 socket(AF_PACKET, SOCK_RAW, 768) = 5\n\
+         100 fchmod(6, 04755) = 0\n\
+         100 personality(PER_LINUX32) = 0\n\
+         100 mount(\"none\", \"/mnt\", \"tmpfs\", 0, NULL) = -1 EPERM (Operation not permitted)\n\
+         101 socket(AF_CAN, SOCK_RAW, CAN_RAW <unfinished ...>\n\
+         100 read(3, \"\", 16) = 0\n\
+         101 <... socket resumed>) = 7\n\
+         101 sendto(7, \"!\\2\\0\\0\", 16, 0, NULL, 0) = 16\n\
+         101 +++ exited with 0 +++\n",
+    );
+    assert_eq!(trace.can_io, 1);
+    assert!(trace.succeeded.contains("fchmod") && !trace.succeeded.contains("mount"));
+    let refused = refused_by_the_unit(&trace);
+    for why in [
+        "/proc/meminfo, not its own (ProcSubset=pid)",
+        "the device /dev/tty",
+        "(MemoryDenyWriteExecute=)",
+        "(RestrictNamespaces=)",
+        "a socket of AF_PACKET",
+        "(RestrictSUIDSGID=)",
+        "(LockPersonality=)",
+        "mount (SystemCallFilter=)",
+    ] {
+        assert!(
+            refused.iter().any(|r| r.contains(why)),
+            "{why} not among {refused:#?}"
+        );
+    }
+    assert_eq!(refused.len(), 8, "{refused:#?}");
 }
 
 /// Whether strace can trace here: Err with the reason where it cannot
