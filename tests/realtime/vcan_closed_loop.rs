@@ -26,22 +26,18 @@ use std::time::Duration;
 use ridgeline_hal::can::parse_candump;
 
 const IFACE: &str = "vcan0";
-const INSIDE: &str = "RIDGELINE_IN_UML";
 
 #[test]
 fn the_firmware_reaches_the_goal_over_vcan() {
     let _one = crate::common::cli::one_at_a_time();
-    if std::env::var_os(INSIDE).is_some() || uml::can_up(IFACE) || uml::try_host_vcan(IFACE) {
-        closed_loop();
-    } else {
-        uml::run_in_uml(
-            &uml::test_name(module_path!(), "the_firmware_reaches_the_goal_over_vcan"),
-            INSIDE,
-            IFACE,
-            true,
-            Duration::from_secs(420),
-        );
-    }
+    uml::on_vcan(
+        module_path!(),
+        "the_firmware_reaches_the_goal_over_vcan",
+        IFACE,
+        true,
+        Duration::from_secs(420),
+        closed_loop,
+    );
 }
 
 fn closed_loop() {

@@ -6,6 +6,28 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// Set in the environment of a test run inside user-mode Linux.
+const INSIDE: &str = "RIDGELINE_IN_UML";
+
+/// Run the test `function` (of the module `module`, its `module_path!()`)
+/// where `iface` is a CAN interface: `body` here, if this kernel has one
+/// (or can make a vcan), else the same test inside user-mode Linux, whose
+/// `body` then runs there (`devices`, `limit`: as `run_in_uml`).
+pub fn on_vcan(
+    module: &str,
+    function: &str,
+    iface: &str,
+    devices: bool,
+    limit: Duration,
+    body: impl FnOnce(),
+) {
+    if std::env::var_os(INSIDE).is_some() || can_up(iface) || try_host_vcan(iface) {
+        body();
+    } else {
+        run_in_uml(&test_name(module, function), iface, devices, limit);
+    }
+}
+
 /// The name libtest knows a test by inside its binary, for `--exact`:
 /// `module` is the test's `module_path!()` (the binary's crate first).
 pub fn test_name(module: &str, function: &str) -> String {
@@ -62,10 +84,10 @@ pub fn find_uml() -> PathBuf {
 
 /// Boot user-mode Linux with the host's file system, load the CAN
 /// modules, bring `iface` up as a vcan, and run the test `test` of this
-/// very test binary inside with `inside` set in its environment (and a
+/// very test binary inside with `INSIDE` set in its environment (and a
 /// loopback, devpts and a tmpfs on /dev/shm when `devices`); its
 /// exit status and output come back through files, within `limit`.
-pub fn run_in_uml(test: &str, inside: &str, iface: &str, devices: bool, limit: Duration) {
+pub fn run_in_uml(test: &str, iface: &str, devices: bool, limit: Duration) {
     let uml = find_uml();
     // <prefix>/usr/bin/linux.uml → <prefix>/usr/lib/uml/modules/<version>/kernel
     let module_root = uml
@@ -101,7 +123,7 @@ pub fn run_in_uml(test: &str, inside: &str, iface: &str, devices: bool, limit: D
              {dev}\
              ip link add dev {iface} type vcan && ip link set up {iface}\n\
              cd {cwd}\n\
-             {inside}=1 {exe} --exact {test} --nocapture --test-threads 1 > {log} 2>&1\n\
+             {INSIDE}=1 {exe} --exact {test} --nocapture --test-threads 1 > {log} 2>&1\n\
              echo $? > {status}\n\
              halt -f\n",
             cwd = cwd.display(),
