@@ -6,6 +6,7 @@
 //! * `h2d/*`: the 2-D heuristic's Dijkstra on a 200 × 200 map (target ≤ 2 ms);
 //! * `map_update/*`: loading a changed cost map (distance field, h_2d rates);
 //! * `reeds_shepp/shortest`: one shortest-curve query;
+//! * `reeds_shepp/shortest_length`: its length only (the heuristic's call);
 //! * `plan/*`: one whole query, cycling through the 30 pairs; after the
 //!   criterion groups, the median and p95 per plan (target: median ≤ 5 ms,
 //!   p95 ≤ 20 ms) and expansions per millisecond are printed per scenario.
@@ -105,6 +106,13 @@ fn plan(c: &mut Criterion) {
             i = (i + 1) % queries.len();
             let (a, g) = queries[i];
             reeds_shepp::shortest(black_box(a), black_box(g), 1.0)
+        })
+    });
+    group.bench_function("shortest_length", |b| {
+        b.iter(|| {
+            i = (i + 1) % queries.len();
+            let (a, g) = queries[i];
+            reeds_shepp::shortest_length(black_box(a), black_box(g), 1.0)
         })
     });
     group.finish();

@@ -4,5 +4,6 @@
 
 pub mod cli;
 pub mod cyclictest;
+pub mod mpc_reference;
 #[path = "../../hal/tests/common/uml.rs"]
 pub mod uml;

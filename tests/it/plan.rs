@@ -486,7 +486,15 @@ fn tight_turns_small_margins_and_turns_in_place_sweep_clear_of_lethal_cells() {
         rng ^= rng << 17;
         (rng >> 11) as f64 / (1u64 << 53) as f64
     };
-    for (radius, margin, in_place) in [(0.05, 0.0, false), (0.3, 0.0, false), (0.05, 0.0, true)] {
+    // (radius, margin, turns in place, searches today's planner gives up
+    // on of these 60 fixed queries though no proof puts the goal out of
+    // reach: issue 22 brings them to 0, and with turns in place fewer, not
+    // more).
+    for (radius, margin, in_place, known_gaps) in [
+        (0.05, 0.0, false, 2),
+        (0.3, 0.0, false, 4),
+        (0.05, 0.0, true, 7),
+    ] {
         let mut config = Config::default();
         config.planner.min_turning_radius_m = radius;
         config.planner.footprint_margin_m = margin;
@@ -494,8 +502,13 @@ fn tight_turns_small_margins_and_turns_in_place_sweep_clear_of_lethal_cells() {
         let mut planner = Planner::new(geometry(), &config).unwrap();
         planner.set_map(&cost).unwrap();
         let mut path = Vec::new();
-        let mut planned = 0;
-        while planned < 60 {
+        let (mut planned, mut failed) = (0, Vec::new());
+        // The queries are random but fixed; 60 accepted start-goal pairs
+        // come within this many draws.
+        for _ in 0..1000 {
+            if planned + failed.len() == 60 {
+                break;
+            }
             let start = Pose::new(
                 2.0 + 16.0 * uniform(),
                 2.0 + 16.0 * uniform(),
@@ -511,11 +524,35 @@ fn tight_turns_small_margins_and_turns_in_place_sweep_clear_of_lethal_cells() {
             {
                 continue;
             }
-            if planner.plan(&cost, start, goal, &clock, &mut path).is_ok() {
-                check_path(&path, start, goal, &cost, &config);
-                planned += 1;
+            match planner.plan(&cost, start, goal, &clock, &mut path) {
+                Ok(_) => {
+                    check_path(&path, start, goal, &cost, &config);
+                    planned += 1;
+                }
+                Err(e) => failed.push(format!("{start:?} -> {goal:?}: {e}")),
             }
         }
+        assert_eq!(
+            planned + failed.len(),
+            60,
+            "too few queries the pose check accepts"
+        );
+        // A failure is allowed where the planner proves the goal out of
+        // reach even for a point: no lethal-free route on the grid. A
+        // search that gives up otherwise is bounded by today's count (the
+        // queries are fixed): more is a regression.
+        let (proved, other): (Vec<&String>, Vec<&String>) = failed
+            .iter()
+            .partition(|f| f.contains("no lethal-free route on the grid"));
+        eprintln!(
+            "radius {radius}, in place {in_place}: {planned} planned, {} proved out of reach, {} not found",
+            proved.len(),
+            other.len()
+        );
+        assert!(
+            other.len() <= known_gaps,
+            "radius {radius}, in place {in_place}: {other:#?}"
+        );
     }
 }
 

@@ -531,38 +531,6 @@ fn coverage_of_the_48_words() {
     assert!(winners.keys().all(|w| expected.contains(w)), "{winners:?}");
 }
 
-/// Not a timed test: prints the time per call. Run with
-/// `cargo test --release --test reeds_shepp -- --ignored --nocapture timing`.
-#[test]
-#[ignore]
-fn timing() {
-    use std::hint::black_box;
-    use std::time::Instant;
-    let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_0008);
-    let queries: Vec<_> = (0..10_000).map(|_| random_query(&mut rng, 10.0)).collect();
-    let rounds = 50;
-    let calls = (rounds * queries.len()) as f64;
-    let t = Instant::now();
-    let mut total = 0.0;
-    for _ in 0..rounds {
-        for &(a, b, r) in &queries {
-            total += rs::shortest(black_box(a), black_box(b), black_box(r))
-                .map_or(0.0, |p| p.length_m());
-        }
-    }
-    let shortest_us = t.elapsed().as_secs_f64() / calls * 1e6;
-    let t = Instant::now();
-    for _ in 0..rounds {
-        for &(a, b, r) in &queries {
-            total -= rs::shortest_length(black_box(a), black_box(b), black_box(r)).unwrap_or(0.0);
-        }
-    }
-    let length_us = t.elapsed().as_secs_f64() / calls * 1e6;
-    println!(
-        "shortest: {shortest_us:.3} µs/call, shortest_length: {length_us:.3} µs/call (check {total:e})"
-    );
-}
-
 proptest! {
     #[test]
     fn prop_shortest_reaches_the_goal(
