@@ -67,8 +67,20 @@ impl Canvas {
         self.fill_rect(x + w - 1, y, 1, h, colour);
     }
 
-    /// A line of the given width in pixels (a disc stamped along it).
+    /// A line of the given width in pixels (a disc stamped along it). Only
+    /// the part near the canvas is drawn, so the work is bounded by the
+    /// canvas's size whatever the end points.
     pub fn line(&mut self, from: [f64; 2], to: [f64; 2], width: f64, colour: Rgb) {
+        let pad = width + 1.0;
+        let bounds = [
+            -pad,
+            -pad,
+            self.width as f64 + pad,
+            self.height as f64 + pad,
+        ];
+        let Some((from, to)) = clip(from, to, bounds) else {
+            return;
+        };
         let len = (to[0] - from[0]).hypot(to[1] - from[1]);
         let steps = (len * 2.0).ceil().max(1.0) as usize;
         for i in 0..=steps {
@@ -119,6 +131,11 @@ impl Canvas {
         }
     }
 
+    /// Width (px) of `text` in the 8 × 8 font at `scale`, as [`Canvas::text`] draws it.
+    pub fn text_width(text: &str, scale: i64) -> i64 {
+        8 * scale * text.chars().count() as i64
+    }
+
     /// Text in the 8 × 8 font, each font pixel `scale` × `scale`; top-left at (x, y).
     /// Returns the width drawn.
     pub fn text(&mut self, x: i64, y: i64, text: &str, scale: i64, colour: Rgb) -> i64 {
@@ -165,6 +182,41 @@ impl Canvas {
             .map_err(|e| err(e.to_string()))?;
         writer.finish().map_err(|e| err(e.to_string()))
     }
+}
+
+/// The part of the segment `a`–`b` inside `[x0, y0, x1, y1]` (Liang–Barsky);
+/// `None` if none is, or an end point is not finite.
+fn clip(a: [f64; 2], b: [f64; 2], [x0, y0, x1, y1]: [f64; 4]) -> Option<([f64; 2], [f64; 2])> {
+    if !a.iter().chain(&b).all(|v| v.is_finite()) {
+        return None;
+    }
+    let d = [b[0] - a[0], b[1] - a[1]];
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q) in [
+        (-d[0], a[0] - x0),
+        (d[0], x1 - a[0]),
+        (-d[1], a[1] - y0),
+        (d[1], y1 - a[1]),
+    ] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return None;
+            }
+        } else {
+            let r = q / p;
+            if p < 0.0 {
+                t0 = t0.max(r);
+            } else {
+                t1 = t1.min(r);
+            }
+        }
+    }
+    (t0 <= t1).then(|| {
+        (
+            [a[0] + t0 * d[0], a[1] + t0 * d[1]],
+            [a[0] + t1 * d[0], a[1] + t1 * d[1]],
+        )
+    })
 }
 
 /// Linear interpolation through colour stops at even spacing over [0, 1].

@@ -40,42 +40,78 @@ struct Layout {
     margin: i64,
     map_w: i64,
     map_h: i64,
-    legend_w: i64,
+    /// The area drawn: the map's own, or wider where a point to show lies
+    /// beyond it (on the same lattice).
+    view: GridGeometry,
+    /// The canvas's width: the map and legend column, or wider where a
+    /// title or a legend label needs it.
+    width: i64,
 }
 
 impl Layout {
-    fn new(geometry: &GridGeometry, legend_w: i64) -> Self {
-        let longest = geometry.rows().max(geometry.cols()) as f64;
+    fn new(view: &GridGeometry, legend_w: i64) -> Self {
+        let longest = view.rows().max(view.cols()) as f64;
         let px_per_cell = (600.0 / longest).clamp(1.0, 8.0);
+        let margin = 40;
+        let map_w = (view.cols() as f64 * px_per_cell).round() as i64;
         Self {
             px_per_cell,
-            margin: 40,
-            map_w: (geometry.cols() as f64 * px_per_cell).round() as i64,
-            map_h: (geometry.rows() as f64 * px_per_cell).round() as i64,
-            legend_w,
+            margin,
+            map_w,
+            map_h: (view.rows() as f64 * px_per_cell).round() as i64,
+            view: *view,
+            width: 2 * margin + map_w + legend_w,
         }
+    }
+
+    /// Widen the canvas so that the title (at the top left, scale 2) and
+    /// every legend label (at the legend's label column, scale 1) fit.
+    fn fit_text<'a>(&mut self, title: &str, labels: impl IntoIterator<Item = &'a str>) {
+        let title_end = self.margin + Canvas::text_width(title, TITLE_SCALE) + self.margin;
+        let label_end = labels
+            .into_iter()
+            .map(|l| self.legend_origin().0 + LABEL_DX + Canvas::text_width(l, 1) + 8)
+            .max()
+            .unwrap_or(0);
+        self.width = self.width.max(title_end).max(label_end);
     }
 
     fn canvas(&self) -> Canvas {
         Canvas::new(
-            (2 * self.margin + self.map_w + self.legend_w) as usize,
+            self.width as usize,
             (2 * self.margin + self.map_h.max(420) + 30) as usize,
             WHITE,
         )
     }
 
+    /// The title, top left; returns its text box `[x, y, w, h]`.
+    fn title(&self, canvas: &mut Canvas, title: &str) -> [i64; 4] {
+        let w = canvas.text(self.margin, 12, title, TITLE_SCALE, BLACK);
+        [self.margin, 12, w, 8 * TITLE_SCALE]
+    }
+
     /// Pixel of a world point; north up.
-    fn to_px(&self, g: &GridGeometry, x: f64, y: f64) -> [f64; 2] {
-        let [x0, y0] = g.origin_m();
-        let s = self.px_per_cell / g.resolution_m();
+    fn to_px(&self, x: f64, y: f64) -> [f64; 2] {
+        let [x0, y0] = self.view.origin_m();
+        let s = self.px_per_cell / self.view.resolution_m();
         [
             self.margin as f64 + (x - x0) * s,
             self.margin as f64 + self.map_h as f64 - (y - y0) * s,
         ]
     }
 
-    /// Paint every cell with `colour(cell)`.
-    fn paint_cells(&self, canvas: &mut Canvas, g: &GridGeometry, colour: impl Fn(Cell) -> Rgb) {
+    /// The pixel of a world point, moved onto the drawn area's edge if it
+    /// lies beyond (a goal far off the map is shown where it lies ahead).
+    fn to_px_inside(&self, x: f64, y: f64) -> [f64; 2] {
+        let [px, py] = self.to_px(x, y);
+        let (m, w, h) = (self.margin as f64, self.map_w as f64, self.map_h as f64);
+        let clamp = |v: f64, lo: f64, hi: f64| if v.is_nan() { lo } else { v.clamp(lo, hi) };
+        [clamp(px, m, m + w), clamp(py, m, m + h)]
+    }
+
+    /// Paint every cell of the view with `colour(cell)`.
+    fn paint_cells(&self, canvas: &mut Canvas, colour: impl Fn(Cell) -> Rgb) {
+        let g = &self.view;
         for py in 0..self.map_h {
             for px in 0..self.map_w {
                 let col = ((px as f64 + 0.5) / self.px_per_cell) as usize;
@@ -98,7 +134,8 @@ impl Layout {
     }
 
     /// Scale bar below the map and a north arrow at the top of the legend column.
-    fn scale_and_north(&self, canvas: &mut Canvas, g: &GridGeometry) {
+    fn scale_and_north(&self, canvas: &mut Canvas) {
+        let g = &self.view;
         let width_m = g.size_m()[0];
         let bar_m = [0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0]
             .into_iter()
@@ -110,12 +147,7 @@ impl Layout {
         canvas.fill_rect(x, y, bar_px, 5, BLACK);
         canvas.fill_rect(x, y - 4, 2, 13, BLACK);
         canvas.fill_rect(x + bar_px - 2, y - 4, 2, 13, BLACK);
-        let label = if bar_m >= 1.0 {
-            format!("{bar_m:.0} m")
-        } else {
-            format!("{bar_m} m")
-        };
-        canvas.text(x + bar_px + 8, y - 2, &label, 1, BLACK);
+        canvas.text(x + bar_px + 8, y - 2, &scale_label(bar_m), 1, BLACK);
         // North arrow, outside the map so it never hides a cell.
         let (lx, ly) = self.legend_origin();
         let (nx, ny) = (lx as f64 + 10.0, ly as f64 - 44.0);
@@ -128,6 +160,20 @@ impl Layout {
     /// Top-left of the legend column, right of the map, below the north arrow.
     fn legend_origin(&self) -> (i64, i64) {
         (2 * self.margin + self.map_w - 16, self.margin + 48)
+    }
+}
+
+/// Scale of the titles' font (8 × 8 pixels per character at scale 1).
+const TITLE_SCALE: i64 = 2;
+/// Legend labels start this far right of the legend column.
+const LABEL_DX: i64 = 30;
+
+/// The scale bar's label.
+fn scale_label(bar_m: f64) -> String {
+    if bar_m >= 1.0 {
+        format!("{bar_m:.0} m")
+    } else {
+        format!("{bar_m} m")
     }
 }
 
@@ -179,8 +225,78 @@ pub fn scenario_png(
     lines_label: &str,
     regions: Option<(&RegionMark, &RegionMark)>,
 ) -> Result<(), PngError> {
+    scenario_picture(title, dem, demos, lines_label, regions)
+        .canvas
+        .write_png(path)
+}
+
+/// A drawn picture and where its parts went (the tests look at them).
+#[cfg_attr(not(test), allow(dead_code))]
+struct Picture {
+    canvas: Canvas,
+    layout: Layout,
+    /// The title's text box, `[x, y, w, h]`.
+    title_box: [i64; 4],
+    /// Each legend label's text box.
+    label_boxes: Vec<[i64; 4]>,
+    /// Each listed path's legend swatch, `[x, y, w, h]`.
+    swatches: Vec<[i64; 4]>,
+}
+
+impl Picture {
+    /// A picture with no path swatches (yet).
+    fn new(
+        canvas: Canvas,
+        layout: Layout,
+        title_box: [i64; 4],
+        label_boxes: Vec<[i64; 4]>,
+    ) -> Self {
+        Self {
+            canvas,
+            layout,
+            title_box,
+            label_boxes,
+            swatches: Vec::new(),
+        }
+    }
+}
+
+/// Legend rows: a swatch left, its label at `LABEL_DX`.
+struct Legend<'a> {
+    canvas: &'a mut Canvas,
+    x: i64,
+    y: i64,
+    label_boxes: Vec<[i64; 4]>,
+}
+
+impl Legend<'_> {
+    fn label(&mut self, dy: i64, text: &str) {
+        let (x, y) = (self.x + LABEL_DX, self.y + dy);
+        let w = self.canvas.text(x, y, text, 1, BLACK);
+        self.label_boxes.push([x, y, w, 8]);
+    }
+}
+
+fn scenario_picture(
+    title: &str,
+    dem: &Grid<f64>,
+    demos: &[Vec<[f64; 2]>],
+    lines_label: &str,
+    regions: Option<(&RegionMark, &RegionMark)>,
+) -> Picture {
     let g = *dem.geometry();
-    let layout = Layout::new(&g, 190);
+    let lines_text = format!("{lines_label} ({})", demos.len());
+    let mut layout = Layout::new(&g, 190);
+    layout.fit_text(
+        title,
+        [
+            lines_text.as_str(),
+            "start region",
+            "goal region",
+            "unknown",
+            "elevation (m)",
+        ],
+    );
     let mut canvas = layout.canvas();
     let shadeg = hillshade(dem);
     let known = dem.data().iter().filter(|v| !v.is_nan());
@@ -188,7 +304,7 @@ pub fn scenario_png(
         (l.min(v), h.max(v))
     });
     let span = if hi > lo { hi - lo } else { 1.0 };
-    layout.paint_cells(&mut canvas, &g, |c| {
+    layout.paint_cells(&mut canvas, |c| {
         let z = dem[c];
         if z.is_nan() {
             UNKNOWN
@@ -200,8 +316,8 @@ pub fn scenario_png(
         let colour = DEMO_COLOURS[i % DEMO_COLOURS.len()];
         for w in demo.windows(2) {
             canvas.line(
-                layout.to_px(&g, w[0][0], w[0][1]),
-                layout.to_px(&g, w[1][0], w[1][1]),
+                layout.to_px(w[0][0], w[0][1]),
+                layout.to_px(w[1][0], w[1][1]),
                 2.0,
                 colour,
             );
@@ -210,45 +326,48 @@ pub fn scenario_png(
     let px_per_m = layout.px_per_cell / g.resolution_m();
     if let Some((start, goal)) = regions {
         for (region, colour) in [(start, START), (goal, GOAL)] {
-            let c = layout.to_px(&g, region.center_m[0], region.center_m[1]);
+            let c = layout.to_px(region.center_m[0], region.center_m[1]);
             canvas.circle(c, region.radius_m * px_per_m, 3.0, colour);
         }
     }
-    layout.scale_and_north(&mut canvas, &g);
-    canvas.text(layout.margin, 12, title, 2, BLACK);
+    layout.scale_and_north(&mut canvas);
+    let title_box = layout.title(&mut canvas, title);
 
-    let (lx, mut ly) = layout.legend_origin();
+    let (lx, ly) = layout.legend_origin();
     canvas.text(lx, ly, "Legend", 1, BLACK);
-    ly += 18;
-    canvas.line(
-        [lx as f64, ly as f64 + 4.0],
-        [lx as f64 + 24.0, ly as f64 + 4.0],
+    let mut legend = Legend {
+        canvas: &mut canvas,
+        x: lx,
+        y: ly + 18,
+        label_boxes: Vec::new(),
+    };
+    let y = legend.y as f64;
+    legend.canvas.line(
+        [lx as f64, y + 4.0],
+        [lx as f64 + 24.0, y + 4.0],
         2.0,
         DEMO_COLOURS[0],
     );
-    canvas.text(
-        lx + 32,
-        ly,
-        &format!("{lines_label} ({})", demos.len()),
-        1,
-        BLACK,
-    );
-    ly += 18;
+    legend.label(0, &lines_text);
+    legend.y += 18;
     if regions.is_some() {
-        canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, START);
-        canvas.text(lx + 32, ly, "start region", 1, BLACK);
-        ly += 18;
-        canvas.circle([lx as f64 + 12.0, ly as f64 + 4.0], 6.0, 3.0, GOAL);
-        canvas.text(lx + 32, ly, "goal region", 1, BLACK);
-        ly += 18;
+        for (label, colour) in [("start region", START), ("goal region", GOAL)] {
+            let y = legend.y as f64;
+            legend
+                .canvas
+                .circle([lx as f64 + 12.0, y + 4.0], 6.0, 3.0, colour);
+            legend.label(0, label);
+            legend.y += 18;
+        }
     }
-    canvas.fill_rect(lx + 6, ly, 12, 10, UNKNOWN);
-    canvas.text(lx + 32, ly, "unknown", 1, BLACK);
-    ly += 26;
+    legend.canvas.fill_rect(lx + 6, legend.y, 12, 10, UNKNOWN);
+    legend.label(0, "unknown");
+    legend.y += 26;
+    let label_boxes = std::mem::take(&mut legend.label_boxes);
+    let ly = legend.y;
     canvas.text(lx, ly, "elevation (m)", 1, BLACK);
-    ly += 14;
-    colour_bar(&mut canvas, lx, ly, &TERRAIN, lo, hi, "");
-    canvas.write_png(path)
+    colour_bar(&mut canvas, lx, ly + 14, &TERRAIN, lo, hi, "");
+    Picture::new(canvas, layout, title_box, label_boxes)
 }
 
 /// A vertical colour bar with ticks at the bottom, middle and top.
@@ -263,7 +382,7 @@ fn colour_bar(canvas: &mut Canvas, x: i64, y: i64, stops: &[Rgb], lo: f64, hi: f
         let ty = y + k * (h - 1) / 2;
         canvas.fill_rect(x + 20, ty, 5, 1, BLACK);
         canvas.text(
-            x + 30,
+            x + LABEL_DX,
             ty - 3,
             &format!("{:.2}{suffix}", lo + t * (hi - lo)),
             1,
@@ -281,21 +400,45 @@ pub fn costmap_png(
     unknown: &Grid<bool>,
     c_max: f64,
 ) -> Result<(), PngError> {
-    let (canvas, ..) = costmap_canvas(title, cost, unknown, c_max);
-    canvas.write_png(path)
+    costmap_picture(title, cost, unknown, c_max, &[], cost.geometry())
+        .0
+        .canvas
+        .write_png(path)
 }
 
-/// The cost-map picture as a canvas, its layout and the legend's next free row.
-fn costmap_canvas(
+/// Colour of the ground drawn beyond the map (where a point to show lies).
+const OUTSIDE: Rgb = [225, 225, 225];
+
+/// The cost-map picture over `view` (the map's geometry, or a wider area on
+/// its lattice: cells beyond the map are drawn as outside it), with room in
+/// the legend for `labels`; also returns the legend's next free row.
+fn costmap_picture(
     title: &str,
     cost: &Grid<f64>,
     unknown: &Grid<bool>,
     c_max: f64,
-) -> (Canvas, Layout, i64) {
+    labels: &[&str],
+    view: &GridGeometry,
+) -> (Picture, i64) {
     let g = *cost.geometry();
-    let layout = Layout::new(&g, 170);
+    let mut layout = Layout::new(view, 170);
+    let outside = view != &g;
+    let fixed = ["lethal", "unknown", "outside the map", "10.00"];
+    layout.fit_text(title, labels.iter().copied().chain(fixed));
     let mut canvas = layout.canvas();
-    layout.paint_cells(&mut canvas, &g, |c| {
+    // The view's lattice is the map's, shifted by whole cells.
+    let res = g.resolution_m();
+    let shift = |a: f64, b: f64| ((a - b) / res).round() as isize;
+    let (dc, dr) = (
+        shift(g.origin_m()[0], view.origin_m()[0]),
+        shift(g.origin_m()[1], view.origin_m()[1]),
+    );
+    layout.paint_cells(&mut canvas, |c| {
+        let (row, col) = (c.row as isize - dr, c.col as isize - dc);
+        if row < 0 || col < 0 || row >= g.rows() as isize || col >= g.cols() as isize {
+            return OUTSIDE;
+        }
+        let c = Cell::new(row as usize, col as usize);
         let v = cost[c];
         if unknown[c] {
             UNKNOWN
@@ -305,19 +448,44 @@ fn costmap_canvas(
             ramp(&COST, v / c_max)
         }
     });
-    layout.scale_and_north(&mut canvas, &g);
-    canvas.text(layout.margin, 12, title, 2, BLACK);
+    if outside {
+        // The map's own edge inside the wider view.
+        let [x0, y1] = layout.to_px(g.origin_m()[0], g.origin_m()[1] + g.size_m()[1]);
+        let s = layout.px_per_cell;
+        canvas.stroke_rect(
+            x0.round() as i64 - 1,
+            y1.round() as i64 - 1,
+            (g.cols() as f64 * s).round() as i64 + 2,
+            (g.rows() as f64 * s).round() as i64 + 2,
+            BLACK,
+        );
+    }
+    layout.scale_and_north(&mut canvas);
+    let title_box = layout.title(&mut canvas, title);
     let (lx, mut ly) = layout.legend_origin();
     canvas.text(lx, ly, "cost", 1, BLACK);
     ly += 14;
     colour_bar(&mut canvas, lx, ly, &COST, 0.0, c_max, "");
     ly += 180;
-    canvas.fill_rect(lx, ly, 20, 12, LETHAL);
-    canvas.text(lx + 30, ly + 2, "lethal", 1, BLACK);
-    ly += 20;
-    canvas.fill_rect(lx, ly, 20, 12, UNKNOWN);
-    canvas.text(lx + 30, ly + 2, "unknown", 1, BLACK);
-    (canvas, layout, ly + 26)
+    let mut legend = Legend {
+        canvas: &mut canvas,
+        x: lx,
+        y: ly,
+        label_boxes: Vec::new(),
+    };
+    let mut swatch = |colour: Rgb, label: &str| {
+        legend.canvas.fill_rect(lx, legend.y, 20, 12, colour);
+        legend.label(2, label);
+        legend.y += 20;
+    };
+    swatch(LETHAL, "lethal");
+    swatch(UNKNOWN, "unknown");
+    if outside {
+        swatch(OUTSIDE, "outside the map");
+    }
+    let next = legend.y + 6;
+    let label_boxes = std::mem::take(&mut legend.label_boxes);
+    (Picture::new(canvas, layout, title_box, label_boxes), next)
 }
 
 /// A path drawn on the plan picture: (x, y, driving direction) points.
@@ -330,9 +498,58 @@ pub struct PathMark<'a> {
 /// Colours of the paths of the plan picture, in order.
 pub const PATH_COLOURS: [Rgb; 2] = [[255, 255, 255], [255, 60, 200]];
 
+/// Width (px) of the lines of each listed path: the first listed widest, so
+/// that a later path drawn over an earlier one (the driven over the
+/// planned) leaves the earlier one showing on both sides.
+fn path_widths(paths: &[PathMark<'_>]) -> Vec<f64> {
+    let listed = paths.iter().filter(|m| !m.label.is_empty()).count().max(1);
+    let mut layer = 0usize;
+    paths
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            // An unlisted mark (a route's replans) is drawn as the listed one before it.
+            if k > 0 && !m.label.is_empty() {
+                layer = (layer + 1).min(listed - 1);
+            }
+            2.5 + 2.0 * (listed - 1 - layer) as f64
+        })
+        .collect()
+}
+
+/// The area the plan picture shows: the map, widened on its lattice to hold
+/// every finite point of `points` with a margin, but by at most the map's
+/// own longest side on each side (a goal far beyond is shown at the edge).
+fn plan_view(g: &GridGeometry, points: impl Iterator<Item = [f64; 2]>) -> GridGeometry {
+    let res = g.resolution_m();
+    let [x0, y0] = g.origin_m();
+    let [w, h] = g.size_m();
+    let pad = 0.05 * w.max(h) + 2.0 * res;
+    let (mut lo, mut hi) = ([x0, y0], [x0 + w, y0 + h]);
+    for p in points.filter(|p| p[0].is_finite() && p[1].is_finite()) {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k] - pad);
+            hi[k] = hi[k].max(p[k] + pad);
+        }
+    }
+    let cap = g.rows().max(g.cols()) as f64;
+    let cells = |d: f64| (d / res).ceil().clamp(0.0, cap) as usize;
+    let (west, south) = (cells(x0 - lo[0]), cells(y0 - lo[1]));
+    let (east, north) = (cells(hi[0] - x0 - w), cells(hi[1] - y0 - h));
+    GridGeometry::new(
+        g.rows() + south + north,
+        g.cols() + west + east,
+        res,
+        [x0 - west as f64 * res, y0 - south as f64 * res],
+    )
+    .unwrap_or(*g)
+}
+
 #[allow(clippy::too_many_arguments)]
 /// The plan picture: the cost map, the paths (reverse driving dashed), the
-/// start (green) and goal (orange) poses with their headings, legend.
+/// start (green) and goal (orange) poses with their headings, legend. Where
+/// a path, the start or the goal lies beyond the map, the picture shows the
+/// ground around the map too, as outside it.
 pub fn plan_png(
     path: &Path,
     title: &str,
@@ -343,9 +560,35 @@ pub fn plan_png(
     start: [f64; 3],
     goal: [f64; 3],
 ) -> Result<(), PngError> {
+    plan_picture(title, (cost, unknown, c_max), paths, [start, goal])
+        .canvas
+        .write_png(path)
+}
+
+/// [`plan_png`]'s picture: `map` is the cost, the unknown cells and C_max,
+/// `poses` the start and the goal.
+fn plan_picture(
+    title: &str,
+    (cost, unknown, c_max): (&Grid<f64>, &Grid<bool>, f64),
+    paths: &[PathMark<'_>],
+    [start, goal]: [[f64; 3]; 2],
+) -> Picture {
     let g = *cost.geometry();
-    let (mut canvas, layout, mut ly) = costmap_canvas(title, cost, unknown, c_max);
-    for mark in paths {
+    let points = paths
+        .iter()
+        .flat_map(|m| m.points.iter().map(|p| p.0))
+        .chain([[start[0], start[1]], [goal[0], goal[1]]]);
+    let view = plan_view(&g, points);
+    let listed: Vec<&str> = paths
+        .iter()
+        .map(|m| m.label)
+        .filter(|l| !l.is_empty())
+        .chain(["start", "goal"])
+        .collect();
+    let (mut picture, mut ly) = costmap_picture(title, cost, unknown, c_max, &listed, &view);
+    let (canvas, layout) = (&mut picture.canvas, &picture.layout);
+    let widths = path_widths(paths);
+    for (mark, &width) in paths.iter().zip(&widths) {
         for (k, w) in mark.points.windows(2).enumerate() {
             // Reverse driving: every other piece left out, a dashed line.
             if w[1].1 < 0 && k % 2 == 1 {
@@ -353,48 +596,66 @@ pub fn plan_png(
             }
             let (a, b) = (w[0].0, w[1].0);
             canvas.line(
-                layout.to_px(&g, a[0], a[1]),
-                layout.to_px(&g, b[0], b[1]),
-                2.5,
+                layout.to_px(a[0], a[1]),
+                layout.to_px(b[0], b[1]),
+                width,
                 mark.colour,
             );
         }
     }
     let px_per_m = layout.px_per_cell / g.resolution_m();
     for (pose, colour) in [(start, START), (goal, GOAL)] {
-        let c = layout.to_px(&g, pose[0], pose[1]);
+        let c = layout.to_px_inside(pose[0], pose[1]);
         canvas.disc(c, 6.0, colour);
+        let yaw = if pose[2].is_finite() { pose[2] } else { 0.0 };
         let tip = [
-            c[0] + 0.8 * px_per_m * pose[2].cos(),
-            c[1] - 0.8 * px_per_m * pose[2].sin(),
+            c[0] + 0.8 * px_per_m * yaw.cos(),
+            c[1] - 0.8 * px_per_m * yaw.sin(),
         ];
         canvas.line(c, tip, 3.0, colour);
     }
     let lx = layout.legend_origin().0;
+    let mut legend = Legend {
+        canvas,
+        x: lx,
+        y: ly,
+        label_boxes: std::mem::take(&mut picture.label_boxes),
+    };
     // Marks without a label are drawn but not listed (a route's replans).
-    for mark in paths.iter().filter(|m| !m.label.is_empty()) {
-        canvas.line(
-            [lx as f64, ly as f64 + 4.0],
-            [lx as f64 + 20.0, ly as f64 + 4.0],
-            2.5,
+    for (mark, &width) in paths.iter().zip(&widths) {
+        if mark.label.is_empty() {
+            continue;
+        }
+        // The line on a black band wider than itself: visible whatever its
+        // colour (a white path on the white legend, say).
+        let y = legend.y as f64 + 4.5;
+        let line = width.min(4.5);
+        legend.canvas.line(
+            [lx as f64 + 3.0, y],
+            [lx as f64 + 19.0, y],
+            line + 3.0,
             BLACK,
         );
-        canvas.line(
-            [lx as f64 + 1.0, ly as f64 + 4.0],
-            [lx as f64 + 19.0, ly as f64 + 4.0],
-            1.5,
+        legend.canvas.line(
+            [lx as f64 + 3.0, y],
+            [lx as f64 + 19.0, y],
+            line,
             mark.colour,
         );
-        canvas.text(lx + 30, ly, mark.label, 1, BLACK);
-        ly += 18;
+        picture.swatches.push([lx, legend.y, 22, 10]);
+        legend.label(0, mark.label);
+        legend.y += 18;
     }
     for (label, colour) in [("start", START), ("goal", GOAL)] {
-        canvas.disc([lx as f64 + 10.0, ly as f64 + 4.0], 5.0, colour);
-        canvas.text(lx + 30, ly, label, 1, BLACK);
-        ly += 18;
+        let y = legend.y as f64;
+        legend.canvas.disc([lx as f64 + 10.0, y + 4.0], 5.0, colour);
+        legend.label(0, label);
+        legend.y += 18;
     }
-    canvas.text(lx, ly, "dashed: reverse", 1, BLACK);
-    canvas.write_png(path)
+    ly = legend.y;
+    picture.label_boxes = legend.label_boxes;
+    picture.canvas.text(lx, ly, "dashed: reverse", 1, BLACK);
+    picture
 }
 
 /// One line of a plot.
@@ -600,12 +861,177 @@ mod tests {
         let info = reader.next_frame(&mut buf).unwrap();
         let layout = Layout::new(&g, 170);
         let at = |x: f64, y: f64| {
-            let [px, py] = layout.to_px(&g, x, y);
+            let [px, py] = layout.to_px(x, y);
             let i = (py as usize * info.width as usize + px as usize) * 3;
             [buf[i], buf[i + 1], buf[i + 2]]
         };
         assert_eq!(at(2.5, 3.5), LETHAL, "north row at the top");
         assert_eq!(at(0.5, 0.5), UNKNOWN, "south-west cell at the bottom left");
         assert_eq!(at(2.5, 1.5), ramp(&COST, 0.5));
+    }
+
+    /// A flat 20 m map at 0.1 m, cost 0.2 everywhere.
+    fn flat_map() -> (Grid<f64>, Grid<bool>) {
+        let g = GridGeometry::new(200, 200, 0.1, [0.0, 0.0]).unwrap();
+        (Grid::filled(g, 0.2), Grid::filled(g, false))
+    }
+
+    /// A straight west-to-east line at y = 10 m.
+    fn line(y: f64) -> Vec<([f64; 2], i8)> {
+        (0..=150).map(|i| ([2.5 + 0.1 * i as f64, y], 1)).collect()
+    }
+
+    /// The marks of the tracking picture: the plan, then the drive over it.
+    fn planned_then_driven<'a>(
+        planned: &'a [([f64; 2], i8)],
+        driven: &'a [([f64; 2], i8)],
+    ) -> [PathMark<'a>; 2] {
+        let mark = |label, points, colour| PathMark {
+            label,
+            points,
+            colour,
+        };
+        let [white, magenta] = PATH_COLOURS;
+        [
+            mark("planned", planned, white),
+            mark("driven", driven, magenta),
+        ]
+    }
+
+    #[test]
+    fn every_listed_path_has_a_swatch_that_stands_out_from_the_legend() {
+        let (cost, unknown) = flat_map();
+        let (planned, driven) = (line(10.0), line(12.0));
+        let marks = planned_then_driven(&planned, &driven);
+        let start = [2.5, 10.0, 0.0];
+        let p = plan_picture("t", (&cost, &unknown, 10.0), &marks, [start, start]);
+        assert_eq!(p.swatches.len(), 2);
+        for (&[x, y, w, h], mark) in p.swatches.iter().zip(&marks) {
+            let pixels = |col: i64| (y..y + h).map(move |row| (col, row));
+            let c = &p.canvas;
+            let px = |(col, row): (i64, i64)| c.pixel(col as usize, row as usize);
+            assert!(
+                (x..x + w).flat_map(pixels).any(|q| px(q) == mark.colour),
+                "{}: its colour is in its swatch",
+                mark.label
+            );
+            // The white line on the white legend was invisible: here every
+            // column of the swatch shows something other than the background.
+            for col in x + 3..x + w - 3 {
+                assert!(
+                    pixels(col).any(|q| px(q) != WHITE),
+                    "{}: column {col} of its swatch is all background",
+                    mark.label
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_path_drawn_over_another_leaves_the_first_visible() {
+        // The driven trajectory follows the plan within millimetres: drawn
+        // over it, it hid the plan entirely.
+        let (cost, unknown) = flat_map();
+        let (planned, driven) = (line(10.0), line(10.004));
+        let marks = planned_then_driven(&planned, &driven);
+        let start = [2.5, 10.0, 0.0];
+        let goal = [17.5, 10.0, 0.0];
+        let p = plan_picture("t", (&cost, &unknown, 10.0), &marks, [start, goal]);
+        // Along the line, away from the start and goal discs, above and
+        // below the driven line, the planned colour shows.
+        let [_, y] = p.layout.to_px(10.0, 10.0);
+        for x in [5.0, 8.0, 11.0, 14.0] {
+            let [px, _] = p.layout.to_px(x, 10.0);
+            let column: Vec<Rgb> = (y as i64 - 6..y as i64 + 6)
+                .map(|row| p.canvas.pixel(px as usize, row as usize))
+                .collect();
+            let first = column.iter().position(|&c| c == PATH_COLOURS[0]);
+            let last = column.iter().rposition(|&c| c == PATH_COLOURS[0]);
+            let driven = column.iter().position(|&c| c == PATH_COLOURS[1]);
+            assert!(
+                matches!((first, driven, last), (Some(a), Some(d), Some(b)) if a < d && d < b),
+                "at x = {x} m: the plan shows on both sides of the driven line: {column:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_start_and_goal_and_paths_beyond_the_map_are_in_the_picture() {
+        // run --sim draws its final cost map, which has rolled on with the
+        // robot: the start it lists lay 5 m west of it, outside the image.
+        let g = GridGeometry::new(200, 200, 0.1, [7.0, 0.0]).unwrap();
+        let (cost, unknown) = (Grid::filled(g, 0.2), Grid::filled(g, false));
+        let driven: Vec<([f64; 2], i8)> = (0..=150)
+            .map(|i| ([2.5 + 0.1 * i as f64, 10.0], 1))
+            .collect();
+        let marks = [PathMark {
+            label: "driven",
+            points: &driven,
+            colour: PATH_COLOURS[0],
+        }];
+        let (start, goal) = ([2.5, 10.0, 0.0], [17.5, 10.0, 0.0]);
+        let p = plan_picture("t", (&cost, &unknown, 10.0), &marks, [start, goal]);
+        let (w, h) = (p.canvas.width() as f64, p.canvas.height() as f64);
+        for (what, [x, y]) in [("start", [2.5, 10.0]), ("goal", [17.5, 10.0])] {
+            let [px, py] = p.layout.to_px(x, y);
+            assert!(
+                (0.0..w).contains(&px) && (0.0..h).contains(&py),
+                "{what} at ({px}, {py}) is outside the {w} × {h} image"
+            );
+        }
+        let [px, py] = p.layout.to_px(2.5, 10.0);
+        assert_eq!(p.canvas.pixel(px as usize, py as usize), START);
+        // A goal a million km away is drawn at the picture's edge, and the
+        // picture stays bounded.
+        let far = [1e9, 10.0, 0.0];
+        let p = plan_picture("t", (&cost, &unknown, 10.0), &marks, [start, far]);
+        assert!(p.canvas.width() < 2000, "{}", p.canvas.width());
+        let [px, py] = p.layout.to_px_inside(1e9, 10.0);
+        assert_eq!(p.canvas.pixel(px as usize - 1, py as usize), GOAL);
+    }
+
+    #[test]
+    fn titles_and_legend_labels_fit_on_small_maps() {
+        let g = GridGeometry::new(4, 4, 1.0, [0.0, 0.0]).unwrap();
+        let (cost, unknown) = (Grid::filled(g, 0.5), Grid::filled(g, false));
+        let points = [([0.5, 0.5], 1), ([3.5, 3.5], 1)];
+        let marks = [PathMark {
+            label: "IOC (planned, not driven)",
+            points: &points,
+            colour: PATH_COLOURS[1],
+        }];
+        let (a, b) = ([0.5, 0.5, 0.0], [3.5, 3.5, 0.0]);
+        let title = "Plan on the learned risk cost";
+        let plan = plan_picture(title, (&cost, &unknown, 1.0), &marks, [a, b]);
+        let (costmap, _) = costmap_picture(title, &cost, &unknown, 1.0, &[], &g);
+        let region = RegionMark {
+            center_m: [1.0, 1.0],
+            radius_m: 0.5,
+        };
+        let dem = Grid::filled(g, 1.0);
+        let drives = vec![vec![[0.5, 0.5], [3.5, 3.5]]];
+        let scenario = scenario_picture(title, &dem, &drives, "drives", Some((&region, &region)));
+        for (what, p) in [
+            ("plan", plan),
+            ("cost map", costmap),
+            ("scenario", scenario),
+        ] {
+            let width = p.canvas.width() as i64;
+            let [x, _, w, _] = p.title_box;
+            assert_eq!(w, Canvas::text_width(title, TITLE_SCALE));
+            assert!(
+                x + w <= width,
+                "{what}: the title ends at {} of {width}",
+                x + w
+            );
+            assert!(!p.label_boxes.is_empty());
+            for [x, _, w, _] in &p.label_boxes {
+                assert!(
+                    x + w <= width,
+                    "{what}: a label ends at {} of {width}",
+                    x + w
+                );
+            }
+        }
     }
 }
