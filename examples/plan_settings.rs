@@ -1,5 +1,5 @@
-//! The planner's heuristic settings compared (the README's "Why these
-//! defaults"): for each of the paper's `cost` Reeds-Shepp heuristic and the
+//! The planner's heuristic settings compared (docs/performance.md, "Why these
+//! planner defaults"): for each of the paper's `cost` Reeds-Shepp heuristic and the
 //! admissible `length` one, at ε = 1 and the default ε, the median number of
 //! expansions and the total eq. 17 cost of the paths of 10 start/goal pairs
 //! on the learned (reward from A) and geometric cost maps of A, B and C.

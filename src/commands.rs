@@ -335,7 +335,7 @@ pub struct PlanOutcome {
     pub result: Result<PlanReport, PlanError>,
     /// TL of the written path (m), 0 if none.
     pub length_m: f64,
-    /// CSR of the written path (DESIGN.md §4), if it has a length.
+    /// CSR of the written path (docs/method.md, metrics), if it has a length.
     pub csr: Option<f64>,
     /// The path file, if a path (complete or partial) was written.
     pub file: Option<PathBuf>,

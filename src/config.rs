@@ -160,7 +160,7 @@ config_section! {
         pub c_max: f64 = 10.0, valid if positive, "> 0";
         /// R_max: the cost factor R⁻¹ of the least preferred feature state, the most
         /// preferred having 1 (eq. 15; see costmap::inverse_preference). inf: exp(max θ − θ).
-        /// 10 gave the plans closest to the demonstrations on scenario A, seed 2 (see README).
+        /// 10 gave the plans closest to the demonstrations on scenario A, seed 2 (see docs/method.md, cost map).
         pub max_inverse_preference: f64 = 10.0, valid if |v| *v >= 1.0, "≥ 1 (inf allowed)";
         /// Cost of cells whose features are unknown (NaN); inf makes them lethal.
         pub unknown_cost: f64 = 1.0, valid if |v| *v >= 0.0, "≥ 0 (inf allowed)";
@@ -199,7 +199,7 @@ config_section! {
         /// Reeds-Shepp heuristic h_rs of eq. 18: "length" (w1 · the shortest curve's
         /// length: admissible) or "cost" (eq. 17 summed along that curve, lethal cells at
         /// C_max: the paper's form, which on the test scenarios expands 4–120× more nodes
-        /// and finds 15–28% costlier paths; see the README).
+        /// and finds 15–28% costlier paths; see docs/performance.md).
         pub rs_heuristic: RsHeuristic = RsHeuristic::Length, valid if |_| true, "\"cost\" or \"length\"";
         /// ε of weighted A*: the search orders nodes by g + ε·h. 1 is plain A* (the
         /// paper's); 1.3 expands 5–50× fewer nodes on the test scenarios' noisy cost maps

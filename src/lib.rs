@@ -2,7 +2,7 @@
 //!
 //! LiDAR points → elevation map → per-cell slope and roughness → feature
 //! states → reward learned from demonstrations (MCE IRL) → risk cost map →
-//! Hybrid A* → MPC → wheel commands. See DESIGN.md for the method's equations;
+//! Hybrid A* → MPC → wheel commands. See docs/method.md for the method's equations;
 //! every equation lives in one function whose doc comment cites it.
 
 pub mod baselines;

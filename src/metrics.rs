@@ -1,4 +1,4 @@
-//! How good a trajectory is (paper §4.3, §5.2; DESIGN.md §4 "Metrics").
+//! How good a trajectory is (paper §4.3, §5.2; docs/method.md, metrics).
 
 use crate::irl::trajectory::{TrajectoryError, cells_crossed};
 use crate::terrain::{Cell, Grid, GridGeometry};

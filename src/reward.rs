@@ -1,4 +1,4 @@
-//! The learned reward θ over feature states and its file, `reward.json` (DESIGN.md §5).
+//! The learned reward θ over feature states and its file, `reward.json` (docs/file-formats.md).
 //!
 //! The file carries everything needed to turn a DEM into the same feature
 //! states the reward was learned on (k, feature scales, window N, wheel

@@ -257,7 +257,7 @@ fn a_box_put_down_after_the_robot_looked_appears_within_two_frames() {
     still.frame();
     still.frame();
     // Seen from one place, the top shows in the rings the beams draw on
-    // it; the ground the box now hides is not seen again (see README).
+    // it; the ground the box now hides is not seen again (see docs/method.md, elevation mapping).
     let box_cells: Vec<usize> = (95..105)
         .flat_map(|r| (75..85).map(move |c| r * 200 + c))
         .collect();

@@ -7,7 +7,7 @@
 //! to the firmware's simulated INS and LiDAR over iceoryx2), and with it on
 //! a socket of its own in the firmware's process. Where the kernel has no
 //! CAN (these machines) the test boots user-mode Linux and runs itself
-//! inside (DESIGN.md §7). Lock-step rather than threads: user-mode Linux
+//! inside (docs/testing.md, CAN in user-mode Linux). Lock-step rather than threads: user-mode Linux
 //! has one CPU and its system calls go through ptrace, and the threaded
 //! simulation (a thread per twin and per stage) does not keep its
 //! deadlines there (measured: tick p99 50 ms, 260 deadline misses, a safe

@@ -1,5 +1,5 @@
 //! The AgileX chassis CAN protocol V2 (Scout 2.0 / Scout Mini / Bunker;
-//! PROTOCOLS.md §3): 500 kbit/s, standard ids, DLC 8, every multi-byte
+//! docs/hardware.md, AgileX): 500 kbit/s, standard ids, DLC 8, every multi-byte
 //! field big-endian. Encoding of the host's commands and decoding of the
 //! chassis's feedback, as plain functions over [`CanFrame`]s; the
 //! [`Chassis`] driver keeps the latest state over any [`CanBus`].
@@ -116,7 +116,7 @@ pub struct SystemState {
     pub mode: ControlMode,
     pub battery_v: f64,
     /// Bytes 4 and 5 as sent: the error bits' meaning differs between
-    /// models and firmware (PROTOCOLS.md §3.2), so both are kept raw.
+    /// models and firmware (docs/hardware.md, AgileX frames), so both are kept raw.
     pub error_bytes: [u8; 2],
     pub count: u8,
 }
@@ -226,7 +226,7 @@ fn be32(d: &[u8], at: usize) -> i32 {
     i32::from_be_bytes([d[at], d[at + 1], d[at + 2], d[at + 3]])
 }
 
-/// Decode one frame of the chassis (PROTOCOLS.md §3.2 for every layout).
+/// Decode one frame of the chassis (docs/hardware.md, AgileX frames, for every layout).
 pub fn decode(frame: &CanFrame) -> Result<Feedback, DecodeError> {
     let id = frame.id();
     if frame.is_extended() {

@@ -1,5 +1,5 @@
 //! A simulated AgileX chassis that speaks the same CAN bytes as the real
-//! one (PROTOCOLS.md §3): standby until the host sends 0x421 = CAN mode,
+//! one (docs/hardware.md, AgileX): standby until the host sends 0x421 = CAN mode,
 //! then it follows 0x111 motion commands through a drive model (a
 //! [`Drive`]: the first-order [`FirstOrderDrive`] here, the simulated
 //! robot on a DEM in the firmware's simulation), stops by itself when the

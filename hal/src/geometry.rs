@@ -1,5 +1,5 @@
 //! Rigid transforms of 3-D points: a sensor's pose in the world, a
-//! sensor's mounting on the base (DESIGN.md §3 frames).
+//! sensor's mounting on the base (docs/file-formats.md, conventions).
 
 /// A rotation (row-major 3 × 3) and a translation (m): `apply` maps points
 /// of the frame it describes into its parent frame (world ← sensor, say).

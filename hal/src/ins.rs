@@ -1,7 +1,7 @@
 //! The INS as a pose source: EKF_NAV positions (WGS84 latitude,
 //! longitude, height) into a local east-north-up frame about a datum, and
 //! EKF_EULER attitude from the INS's NED convention into the world frame
-//! of DESIGN.md §3 (x east, y north, z up, yaw counter-clockwise from
+//! of docs/file-formats.md, conventions (x east, y north, z up, yaw counter-clockwise from
 //! east; body x forward, y left, z up).
 
 use crate::sbg::{EkfEuler, EkfNav, Log};

@@ -4,7 +4,7 @@
 //! runtime never open a device themselves; every trait comes with a real
 //! implementation and a test one. So far: the clock, the CAN bus (an
 //! in-memory bus and SocketCAN) and the AgileX chassis protocol and
-//! driver; the LiDAR and INS drivers (DESIGN.md §6) follow.
+//! driver; the LiDAR and INS drivers (docs/hardware.md) follow.
 
 pub mod agilex;
 pub mod agilex_twin;

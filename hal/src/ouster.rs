@@ -1,4 +1,4 @@
-//! The Ouster OS0-128 lidar (PROTOCOLS.md §1): sensor metadata as served
+//! The Ouster OS0-128 lidar (docs/hardware.md, Ouster): sensor metadata as served
 //! by `/api/v1/sensor/metadata`, lidar packets of the LEGACY and
 //! RNG19_RFL8_SIG16_NIR16 profiles, frame assembly by frame id, and XYZ
 //! by the documented formula through a table built once.
@@ -278,8 +278,8 @@ pub fn crc64_bytewise(bytes: &[u8]) -> u64 {
     !crc
 }
 
-/// Per-pixel unit vectors and offsets of the XYZ formula (PROTOCOLS.md
-/// §1.5), built once: xyz = range_mm·dir + offset, in the sensor frame (m).
+/// Per-pixel unit vectors and offsets of the XYZ formula (docs/hardware.md,
+/// Ouster XYZ), built once: xyz = range_mm·dir + offset, in the sensor frame (m).
 #[derive(Debug, Clone)]
 pub struct XyzLut {
     rows: usize,

@@ -1,4 +1,4 @@
-//! The SBG sbgECom binary protocol (Ellipse-N INS; PROTOCOLS.md §2):
+//! The SBG sbgECom binary protocol (Ellipse-N INS; docs/hardware.md, SBG):
 //! frame sync and resync on garbage, CRC-16 (KERMIT) and ETX checks,
 //! length limits, and the output logs the firmware uses. Fields are only
 //! ever appended by newer firmware, so every log is read up to its known
@@ -360,7 +360,7 @@ impl Le<'_> {
     }
 }
 
-/// Decode a frame's payload to the log it carries (PROTOCOLS.md §2.3).
+/// Decode a frame's payload to the log it carries (docs/hardware.md, SBG logs).
 pub fn decode_log(frame: &FrameRef<'_>) -> Result<Log, LogError> {
     let (class, msg) = (frame.class, frame.msg);
     let need = match (class, msg) {
@@ -508,7 +508,7 @@ mod tests {
             .collect()
     }
 
-    /// EKF_EULER as the official C library writes it (PROTOCOLS.md §2.5).
+    /// EKF_EULER as the official C library writes it (docs/hardware.md, SBG test vector).
     const EULER: &str = "ff5a0600280015cd5b07cdcccc3dcdcc4cbe000040400ad7233c0ad7a33c8fc2f53c34000000cdcc4c3dcdcc8c3f503433";
 
     #[test]

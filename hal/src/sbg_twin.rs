@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use crate::ins::{LocalFrame, ecef};
 use crate::sbg::{CLASS_LOG_ECOM_0, LOG_EKF_EULER, LOG_EKF_NAV, LOG_STATUS, encode_frame};
 
-/// One pose of the twin's trajectory (world frame of DESIGN.md §3).
+/// One pose of the twin's trajectory (world frame of docs/file-formats.md, conventions).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwinPose {
     pub t_s: f64,

@@ -86,7 +86,7 @@ fn crc64_is_xz() {
     }
 }
 
-/// PROTOCOLS.md §1.5, written out in f64 without the table.
+/// docs/hardware.md, Ouster XYZ, written out in f64 without the table.
 fn reference_xyz(m: &Metadata, u: usize, v: usize, r: f64) -> [f64; 3] {
     use std::f64::consts::TAU;
     let b = &m.beam_to_lidar;

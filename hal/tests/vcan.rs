@@ -2,7 +2,7 @@
 //! an independent party: `candump -L` records the bus, `cansend` injects
 //! an E-stop. Where the kernel has CAN the test runs directly (setting up
 //! vcan0 if it can); where it has none (as on the build machines) it
-//! boots user-mode Linux (DESIGN.md §7) and runs itself inside it.
+//! boots user-mode Linux (docs/testing.md, CAN in user-mode Linux) and runs itself inside it.
 
 use std::path::PathBuf;
 use std::process::Command;

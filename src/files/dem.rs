@@ -1,4 +1,4 @@
-//! Loading and saving digital elevation models (DESIGN.md §5).
+//! Loading and saving digital elevation models (docs/file-formats.md).
 //!
 //! * `.npy` (2-D float32/float64, NaN = unknown) with its geometry in a `.json`
 //!   sidecar of the same stem: `{"resolution": 0.1, "origin": [x0, y0]}`.

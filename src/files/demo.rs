@@ -1,4 +1,4 @@
-//! Demonstration sets (DESIGN.md §5): a folder with the DEM (`dem.npy` +
+//! Demonstration sets (docs/file-formats.md): a folder with the DEM (`dem.npy` +
 //! `dem.json`), `meta.json`, and one CSV per demonstration with header
 //! `t,x,y,yaw` (s, m, m, rad; world frame).
 

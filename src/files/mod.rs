@@ -1,4 +1,4 @@
-//! File formats a person hands to Ridgeline or gets back from it (DESIGN.md §5).
+//! File formats a person hands to Ridgeline or gets back from it (docs/file-formats.md).
 
 pub mod csv;
 pub mod dem;

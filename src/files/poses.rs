@@ -1,6 +1,6 @@
 //! A drive's poses as CSV, for `ridgeline map`: `t,x,y,yaw`, or
 //! `t,x,y,z,roll,pitch,yaw` from an INS (s on the LiDAR's clock, m, rad;
-//! world frame of DESIGN.md §3). With four columns the base is taken as
+//! world frame of docs/file-formats.md, conventions). With four columns the base is taken as
 //! level at z = 0, right for flat ground only.
 
 use std::path::Path;

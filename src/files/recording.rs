@@ -1,4 +1,4 @@
-//! Recording a demonstration into a set (DESIGN.md §5) so that a crash or
+//! Recording a demonstration into a set (docs/file-formats.md) so that a crash or
 //! a power loss never leaves a file `train` would read as valid:
 //!
 //! 1. **begin**: `meta.json` (written atomically) lists the recording as

@@ -1,4 +1,4 @@
-//! Maximum causal entropy IRL over the feature-state MDP (DESIGN.md §4, eq. 11–14).
+//! Maximum causal entropy IRL over the feature-state MDP (docs/method.md, eq. 11–14).
 //!
 //! The reward of a state is R_θ(s) = θ·φ(s) = θ_s (eq. 1, 10); the unknown
 //! state has no feature and reward 0. Each iteration runs soft value

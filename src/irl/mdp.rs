@@ -1,4 +1,4 @@
-//! The feature-state MDP of the method (DESIGN.md §4).
+//! The feature-state MDP of the method (docs/method.md).
 //!
 //! States are the k² feature states plus one state, number k², for cells
 //! whose features are unknown; that state has no feature and a fixed reward

@@ -1,5 +1,5 @@
 //! Learning the reward from demonstrations: maximum causal entropy inverse
-//! reinforcement learning over the k² feature states (DESIGN.md §4, eq. 11–14).
+//! reinforcement learning over the k² feature states (docs/method.md, eq. 11–14).
 //!
 //! * [`trajectory`]: a demonstration's poses → the grid cells it crosses →
 //!   its (feature state, action) pairs.

@@ -133,7 +133,7 @@ impl ElevationMap {
     }
 
     /// Fuse one height measurement `z` (m) of variance `variance_m2` at
-    /// world (x, y), taken at `t_ns` (DESIGN.md's elevation mapping, the
+    /// world (x, y), taken at `t_ns` (docs/method.md, elevation mapping, the
     /// rule of ANYbotics' elevation_mapping):
     /// * an empty cell takes the measurement;
     /// * within the Mahalanobis gate, |z − h| ≤ gate·√(σ²_h + σ²_z), the

@@ -1,6 +1,6 @@
 //! Elevation mapping, the cost-map updater's library: LiDAR frames and the
 //! base's poses → a robot-centred, fused elevation map → features and the
-//! learned cost map over what changed (DESIGN.md §1).
+//! learned cost map over what changed (docs/method.md, elevation mapping).
 
 pub mod drive;
 pub mod fusion;

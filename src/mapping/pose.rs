@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 
 use ridgeline_hal::geometry::Transform;
 
-/// A pose of the base in the world (DESIGN.md §3), stamped.
+/// A pose of the base in the world (docs/file-formats.md, conventions), stamped.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StampedPose {
     /// Time (ns), on the LiDAR's clock.

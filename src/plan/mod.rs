@@ -7,7 +7,7 @@ pub mod hybrid_astar;
 pub mod motion;
 pub mod reeds_shepp;
 
-/// A planar pose in the world frame (DESIGN.md §3): metres, yaw in radians
+/// A planar pose in the world frame (docs/file-formats.md, conventions): metres, yaw in radians
 /// counter-clockwise from +x.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Pose {

@@ -1,4 +1,4 @@
-//! One tick of the control loop (DESIGN.md §1): read the chassis's
+//! One tick of the control loop (docs/runtime.md): read the chassis's
 //! frames, let the supervisor decide from the watchdogs and the chassis's
 //! state, run the tracker, write one 0x111 motion command. The thread that
 //! runs it at a fixed rate belongs to the runtime; this is the work of a

@@ -1,5 +1,5 @@
-//! The messages between the firmware's threads and processes (DESIGN.md
-//! §1): fixed-size, `#[repr(C)]`, no pointers, with explicit type names so
+//! The messages between the firmware's threads and processes (docs/runtime.md,
+//! threads and stages): fixed-size, `#[repr(C)]`, no pointers, with explicit type names so
 //! that any process built from this crate version shares them. Large ones
 //! are filled in place in shared memory ([`crate::runtime::bus::publish_in_place`]),
 //! never built on the stack.
@@ -103,7 +103,7 @@ impl LidarFrame {
     }
 }
 
-/// The base's pose in the world (DESIGN.md §3).
+/// The base's pose in the world (docs/file-formats.md, conventions).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
 #[repr(C)]
 #[type_name("ridgeline::Pose.v1")]

@@ -1,4 +1,4 @@
-//! The firmware process's plumbing (DESIGN.md §1): its messages and the
+//! The firmware process's plumbing (docs/runtime.md): its messages and the
 //! iceoryx2 services they travel on.
 
 pub mod bus;

@@ -1,4 +1,4 @@
-//! The work of the firmware's threads (DESIGN.md §1) as stages: the LiDAR
+//! The work of the firmware's threads (docs/runtime.md) as stages: the LiDAR
 //! and INS drivers, the cost-map updater, the planner and the control
 //! loop. Each stage owns its iceoryx2 node and ports and does one round of
 //! work per call, on the time a [`Now`] gives. The threaded runtime calls

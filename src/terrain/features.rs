@@ -1,7 +1,7 @@
 //! Per-cell terrain features: slope γ (eq. 3) and roughness ω (eq. 4) from a
 //! least-squares plane over the N × N window around each cell, plus the step
 //! height used by the geometric lethal rule, and the binning of features into
-//! the k² feature states of the method (DESIGN.md §4).
+//! the k² feature states of the method (docs/method.md).
 //!
 //! All cells are computed in O(cells), independent of N: the window sums the
 //! plane fit needs (Σ1, Σu, Σv, Σu², Σv², Σuv, Σz, Σuz, Σvz, Σz², with u, v the
@@ -881,7 +881,7 @@ pub fn compute_features(dem: &Grid<f64>, params: &FeatureParams) -> FeatureMaps 
     out
 }
 
-/// Binning of the two features into k intervals each (DESIGN.md §4).
+/// Binning of the two features into k intervals each (docs/method.md, feature states).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FeatureBins {
     /// Number of intervals per feature, k.

@@ -1,6 +1,6 @@
 //! The one grid type of Ridgeline: elevation, features and costs all live on it.
 //!
-//! Conventions (DESIGN.md §3): `rows × cols` cells of side `resolution` metres;
+//! Conventions (docs/file-formats.md): `rows × cols` cells of side `resolution` metres;
 //! `origin` is the world (x, y) of the outer corner of cell (0, 0); cell
 //! (row, col) spans x ∈ [x0 + col·res, x0 + (col+1)·res) and
 //! y ∈ [y0 + row·res, y0 + (row+1)·res). Row index grows with y; storage is

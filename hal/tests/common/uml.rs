@@ -1,5 +1,5 @@
 //! Running a test inside user-mode Linux where the kernel has no CAN
-//! (DESIGN.md §7), for the tests that need a real vcan0: the hal's driver
+//! (docs/testing.md, CAN in user-mode Linux), for the tests that need a real vcan0: the hal's driver
 //! test and the firmware's closed loop (`#[path]`-included by each).
 
 use std::path::{Path, PathBuf};
