@@ -518,15 +518,17 @@ fn path_widths(paths: &[PathMark<'_>]) -> Vec<f64> {
 }
 
 /// The area the plan picture shows: the map, widened on its lattice to hold
-/// every finite point of `points` with a margin, but by at most the map's
-/// own longest side on each side (a goal far beyond is shown at the edge).
+/// with a margin every finite point of `points` that lies beyond it, but by
+/// at most the map's own longest side on each side (a goal far beyond is
+/// shown at the edge).
 fn plan_view(g: &GridGeometry, points: impl Iterator<Item = [f64; 2]>) -> GridGeometry {
     let res = g.resolution_m();
     let [x0, y0] = g.origin_m();
     let [w, h] = g.size_m();
     let pad = 0.05 * w.max(h) + 2.0 * res;
     let (mut lo, mut hi) = ([x0, y0], [x0 + w, y0 + h]);
-    for p in points.filter(|p| p[0].is_finite() && p[1].is_finite()) {
+    let beyond = |p: &[f64; 2]| g.cell_of(p[0], p[1]).is_none();
+    for p in points.filter(|p| p[0].is_finite() && p[1].is_finite() && beyond(p)) {
         for k in 0..2 {
             lo[k] = lo[k].min(p[k] - pad);
             hi[k] = hi[k].max(p[k] + pad);
@@ -981,6 +983,16 @@ mod tests {
         }
         let [px, py] = p.layout.to_px(2.5, 10.0);
         assert_eq!(p.canvas.pixel(px as usize, py as usize), START);
+        // Points on the map, however near its edge, add no ground beyond it.
+        let (cost, unknown) = flat_map();
+        let edge = [([0.05, 0.05], 1), ([19.95, 19.95], 1)];
+        let marks = [PathMark {
+            label: "driven",
+            points: &edge,
+            colour: PATH_COLOURS[0],
+        }];
+        let on = plan_picture("t", (&cost, &unknown, 10.0), &marks, [start, goal]);
+        assert_eq!(on.layout.view, *cost.geometry());
         // A goal a million km away is drawn at the picture's edge, and the
         // picture stays bounded.
         let far = [1e9, 10.0, 0.0];
