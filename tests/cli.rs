@@ -881,3 +881,120 @@ fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
     let err = fails(&["map", "--pcap", "x.pcap", "--out-dir", "o"]);
     assert!(err.contains("--poses"), "{err}");
 }
+
+/// Every file of the repository (what a clone has: not `target/`, not git's
+/// own), as (path relative to the root, bytes).
+fn repository_files() -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = Vec::new();
+    let mut folders = vec![root.to_path_buf()];
+    while let Some(folder) = folders.pop() {
+        for entry in std::fs::read_dir(&folder).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            if name == "target" || name == ".git" || (folder == root && name == "out") {
+                continue;
+            }
+            if path.is_dir() {
+                folders.push(path);
+            } else if path.is_file() {
+                let bytes = std::fs::read(&path).unwrap();
+                files.push((path.strip_prefix(root).unwrap().to_path_buf(), bytes));
+            }
+        }
+    }
+    files
+}
+
+/// The docs live in the repository: nothing cites notes a clone does not
+/// have, README stays short, and every page its map lists exists, as does
+/// every page one of them links to.
+#[test]
+fn the_docs_are_in_the_repository_and_cite_nothing_outside_it() {
+    // Spelt in pieces so that this file does not name them itself.
+    let outside: Vec<String> = ["DESIGN", "PROTOCOLS", "RUNTIME-NOTES"]
+        .iter()
+        .map(|n| format!("{n}.md"))
+        .chain([format!("..{}shared", '/')])
+        .collect();
+    let files = repository_files();
+    assert!(files.iter().any(|(p, _)| p == Path::new("README.md")));
+    for (path, bytes) in &files {
+        for name in &outside {
+            assert!(
+                !bytes.windows(name.len()).any(|w| w == name.as_bytes()),
+                "{} cites {name}, which a clone of the repository does not have: \
+                 cite the docs/ page that holds the fact",
+                path.display()
+            );
+        }
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let lines = readme.lines().count();
+    assert!(
+        lines < 250,
+        "README.md has {lines} lines: move the detail into docs/"
+    );
+    // Links to Markdown pages, `](docs/x.md)` or `](x.md#part)`, resolved
+    // against the linking file's folder.
+    let links = |text: &str| -> Vec<String> {
+        text.split("](")
+            .skip(1)
+            .filter_map(|rest| rest.split([')', '#']).next())
+            .filter(|target| target.ends_with(".md") && !target.contains("://"))
+            .map(str::to_string)
+            .collect()
+    };
+    let map = links(&readme);
+    let listed: Vec<&String> = map.iter().filter(|l| l.starts_with("docs/")).collect();
+    assert!(listed.len() >= 8, "README's map lists {listed:?}");
+    for (path, bytes) in files
+        .iter()
+        .filter(|(p, _)| p == Path::new("README.md") || p.parent() == Some(Path::new("docs")))
+    {
+        let text = String::from_utf8_lossy(bytes);
+        let folder = root.join(path).parent().unwrap().to_path_buf();
+        for target in links(&text) {
+            assert!(
+                folder.join(&target).is_file(),
+                "{} links to {target}, which does not exist",
+                path.display()
+            );
+        }
+    }
+}
+
+/// docs/configuration.md lists every key `config --print-default` prints,
+/// under its section.
+#[test]
+fn configuration_page_lists_every_key() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let page = std::fs::read_to_string(root.join("docs/configuration.md")).unwrap();
+    let default = ok(&["config", "--print-default"]);
+    let mut section = String::new();
+    let mut keys = 0;
+    for line in default.lines() {
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = name.to_string();
+            let heading = format!("## [{section}]");
+            assert!(
+                page.contains(&heading),
+                "docs/configuration.md: no {heading}"
+            );
+        } else if let Some((key, _)) = line.split_once(" = ")
+            && !line.starts_with('#')
+        {
+            let after = &page[page.find(&format!("## [{section}]")).unwrap()..];
+            let part = after[3..]
+                .find("\n## ")
+                .map_or(after, |end| &after[..end + 3]);
+            assert!(
+                part.contains(&format!("| `{key}` |")),
+                "docs/configuration.md: [{section}] {key} is not listed"
+            );
+            keys += 1;
+        }
+    }
+    assert!(keys > 100, "{keys} keys read from the default file");
+}
