@@ -998,3 +998,35 @@ fn configuration_page_lists_every_key() {
     }
     assert!(keys > 100, "{keys} keys read from the default file");
 }
+
+/// docs/method.md's table names, for every equation, the file and function
+/// that implement it: each such function is in that file.
+#[test]
+fn method_page_names_functions_that_exist() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let page = std::fs::read_to_string(root.join("docs/method.md")).unwrap();
+    let mut checked = 0;
+    for row in page
+        .lines()
+        .filter(|l| l.starts_with("| ") && l.contains("`src/"))
+    {
+        // `src/a.rs`: `f`, `T::g` …; `src/b.rs`: `h` — names after a file are its own.
+        for part in row.split("`src/").skip(1) {
+            let (file, rest) = part.split_once('`').unwrap();
+            let source = std::fs::read_to_string(root.join("src").join(file))
+                .unwrap_or_else(|e| panic!("docs/method.md names src/{file}: {e}"));
+            let names = rest.split('`').skip(1).step_by(2);
+            for name in names.filter(|n| n.chars().all(|c| c.is_alphanumeric() || "_:".contains(c)))
+            {
+                let function = name.rsplit("::").next().unwrap();
+                assert!(
+                    source.contains(&format!("fn {function}("))
+                        || source.contains(&format!("fn {function}<")),
+                    "docs/method.md: src/{file} has no fn {function} ({name})"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 25, "{checked} functions checked");
+}
