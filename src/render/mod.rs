@@ -783,6 +783,17 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
     canvas.text(x0 + 8, y0 + top - 14, panel.y_label, 1, BLACK);
     if panel.series.len() > 1 {
         let (lx, mut ly) = (x0 + w - right - 110, y0 + top + 10);
+        // On a white box of its own: a line passing under the legend made
+        // its labels unreadable.
+        let label_w = panel
+            .series
+            .iter()
+            .map(|s| Canvas::text_width(s.label, 1))
+            .max();
+        let box_w = 28 + label_w.unwrap_or(0) + 12;
+        let box_h = 16 * panel.series.len() as i64 + 6;
+        canvas.fill_rect(lx - 6, ly - 6, box_w, box_h, WHITE);
+        canvas.stroke_rect(lx - 6, ly - 6, box_w, box_h, BLACK);
         for s in &panel.series {
             canvas.line(
                 [lx as f64, ly as f64 + 4.0],
@@ -870,6 +881,43 @@ mod tests {
         assert_eq!(at(2.5, 3.5), LETHAL, "north row at the top");
         assert_eq!(at(0.5, 0.5), UNKNOWN, "south-west cell at the bottom left");
         assert_eq!(at(2.5, 1.5), ramp(&COST, 0.5));
+    }
+
+    #[test]
+    fn a_plot_legend_stays_readable_over_its_lines() {
+        // A line straight through the legend's corner of the panel (MPL's
+        // flat MHD in fig6.png ran through the labels).
+        let (w, h) = (720, 460);
+        let flat = |label, colour, y: f64| Series {
+            label,
+            colour,
+            points: (0..=10).map(|i| [i as f64, y]).collect(),
+        };
+        let panel = Panel {
+            title: "t",
+            x_label: "x",
+            y_label: "y",
+            series: vec![
+                flat("ours", METHOD_COLOURS[0], 0.0),
+                flat("MPL", METHOD_COLOURS[1], 0.9878),
+                flat("IOC", METHOD_COLOURS[2], 0.5),
+            ],
+            threshold: None,
+            integer_y: false,
+        };
+        let mut canvas = Canvas::new(w as usize, h as usize, WHITE);
+        draw_panel(&mut canvas, 0, 0, w, h, &panel);
+        // The labels' text boxes hold only text and background.
+        let (lx, ly) = (w - 20 - 110 + 28, 50 + 10);
+        for row in ly..ly + 16 * 3 {
+            for col in lx..lx + 8 * 4 {
+                let c = canvas.pixel(col as usize, row as usize);
+                assert!(
+                    c == WHITE || c == BLACK,
+                    "{c:?} at ({col}, {row}) in the legend"
+                );
+            }
+        }
     }
 
     /// A flat 20 m map at 0.1 m, cost 0.2 everywhere.
