@@ -1,11 +1,13 @@
 //! Writes the fuzzers' seed corpora under corpus/<target>/: real packets of
 //! both profiles, the test metadata files, an INS stream from the SBG twin,
-//! chassis frames and candump lines, all made by the hal's own encoders.
+//! chassis frames and candump lines, captures of lidar packets in both
+//! formats, all made by the hal's own encoders.
 use std::path::Path;
 
 use ridgeline_hal::agilex::{ControlMode, control_mode_frame, motion_command_frame};
 use ridgeline_hal::can::{CanFrame, format_candump};
 use ridgeline_hal::ouster::frame_packets;
+use ridgeline_hal::pcap::{write_pcap, write_pcapng};
 use ridgeline_hal::sbg_twin::{SbgTwin, TwinPose};
 
 #[path = "fuzz_targets/common.rs"]
@@ -85,6 +87,21 @@ fn main() {
     }
     write("can_frame", "frames", &bin);
     write("can_frame", "candump", text.as_bytes());
+    // Two packets of a frame, fragmented at a 1500-byte MTU, and a small
+    // datagram; the selector byte 0: the file as it is.
+    let meta = &common::metadata()[1];
+    let mut datagrams: Vec<(f64, Vec<u8>)> = frame_packets(meta, 3, |_| 0, |_, _| 5000)
+        .into_iter()
+        .take(2)
+        .map(|p| (1.0, p))
+        .collect();
+    datagrams.push((1.5, vec![1, 2, 3]));
+    type Encode = fn(&[(f64, Vec<u8>)], u16, usize, &mut Vec<u8>);
+    for (name, encode) in [("pcap", write_pcap as Encode), ("pcapng", write_pcapng)] {
+        let mut seed = vec![0u8];
+        encode(&datagrams, meta.udp_port_lidar, 1500, &mut seed);
+        write("pcap_capture", name, &seed);
+    }
     println!(
         "wrote the seed corpora under {}/corpus",
         env!("CARGO_MANIFEST_DIR")

@@ -458,6 +458,29 @@ impl OusterTwin {
         &self.packet
     }
 
+    /// Frames `0..frames` cast one after another, the sensor's frame period
+    /// apart from `t0_ns`, as the datagrams a capture of them holds: each
+    /// packet with its frame's start time (s). What tests record into a
+    /// pcap or pcapng file.
+    pub fn record(
+        &mut self,
+        field: &HeightField,
+        t0_ns: u64,
+        frames: u16,
+        pose_at: &mut dyn FnMut(u64) -> Transform,
+    ) -> Vec<(f64, Vec<u8>)> {
+        let mut datagrams = Vec::new();
+        for k in 0..frames {
+            let t_ns = t0_ns + u64::from(k) * self.frame_period_ns();
+            self.cast(field, t_ns, k, pose_at);
+            let _ = self.packets(k, |p| {
+                datagrams.push((t_ns as f64 * 1e-9, p.to_vec()));
+                Ok::<_, std::convert::Infallible>(())
+            });
+        }
+        datagrams
+    }
+
     /// The last cast frame as the sensor's packets, in order, each handed
     /// to `send`; stops at the first error.
     pub fn packets<E>(

@@ -258,3 +258,55 @@ fn frames_arrive_over_udp_at_the_sensors_rate() {
     assert!(arrivals[0] >= start - Duration::from_millis(1));
     println!("{stats:?}, median packet gap {:.3} ms", median * 1e3);
 }
+
+/// The twin's packets of three frames recorded as pcap and as pcapng (what
+/// tcpdump and Wireshark write by default), fragmented at a 1500-byte MTU
+/// like a sensor's: both read back to the same two complete frames; a cut
+/// pcapng is an error after the packets before the cut, never a panic.
+#[test]
+fn a_pcapng_recording_of_the_twin_reads_to_the_same_frames_as_a_pcap() {
+    use ridgeline_hal::pcap::{PcapError, PcapReader, write_pcap, write_pcapng};
+    let field = hills();
+    let m = meta("rng19");
+    let mut twin = OusterTwin::new(m.clone(), TwinConfig::default());
+    let pose = sensor_at(&field, 1.0, -2.0, [0.0, 0.05, 0.3]);
+    let datagrams = twin.record(&field, 1_700_000_000_000_000_000, 3, &mut |_| pose);
+    let frames_of = |capture: &[u8]| {
+        let mut reader = PcapReader::new("drive", capture, m.udp_port_lidar).unwrap();
+        let mut assembler = FrameAssembler::new(m.clone());
+        let (mut buf, mut frames, mut times) = (Vec::new(), Vec::new(), Vec::new());
+        let end = loop {
+            match reader.next_datagram(&mut buf) {
+                Ok(Some(t)) => times.push(t),
+                Ok(None) => break Ok(reader.counters()),
+                Err(e) => break Err(e),
+            }
+            if let Some(f) = assembler.push(&buf).unwrap() {
+                frames.push(f.clone());
+            }
+        };
+        (frames, times, end)
+    };
+    let (mut pcap, mut pcapng) = (Vec::new(), Vec::new());
+    write_pcap(&datagrams, m.udp_port_lidar, 1500, &mut pcap);
+    write_pcapng(&datagrams, m.udp_port_lidar, 1500, &mut pcapng);
+    let (a, times_a, end_a) = frames_of(&pcap);
+    let (b, times_b, end_b) = frames_of(&pcapng);
+    assert_eq!(end_a.unwrap(), end_b.unwrap());
+    assert_eq!(a.len(), 2);
+    assert_eq!(b.len(), 2);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.frame_id, x.packets), (y.frame_id, y.packets));
+        assert_eq!(x.range_mm, y.range_mm);
+        assert_eq!(x.column_ts_ns, y.column_ts_ns);
+        assert!(x.range_mm.iter().filter(|&&r| r > 0).count() > x.range_mm.len() / 3);
+    }
+    assert_eq!(times_a.len(), 3 * 64);
+    for (ta, tb) in times_a.iter().zip(&times_b) {
+        assert!((ta - tb).abs() < 1e-6, "{ta} {tb}");
+    }
+    // Cut in the middle of the second frame's packets.
+    let (cut, _, end) = frames_of(&pcapng[..pcapng.len() / 2]);
+    assert_eq!(cut.len(), 1);
+    assert!(matches!(end, Err(PcapError::Truncated(..))), "{end:?}");
+}
