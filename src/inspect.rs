@@ -1,7 +1,7 @@
 //! `ridgeline inspect`: field tools that decode what a device sends, one
 //! JSON line per message, with the same drivers the firmware uses.
 
-use std::io::{BufRead, Write};
+use std::io::{BufRead, Read, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -32,7 +32,14 @@ fn switch_name(s: Switch) -> Value {
 
 /// One chassis frame as a JSON object: time, id, raw bytes, and what it says.
 pub fn chassis_json(t_s: f64, frame: &CanFrame) -> Value {
-    let raw: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
+    let raw = frame
+        .data()
+        .iter()
+        .fold(String::with_capacity(16), |mut s, b| {
+            use std::fmt::Write as _;
+            let _ = write!(s, "{b:02X}");
+            s
+        });
     let mut v = json!({"t": t_s, "id": format!("{:03X}", frame.id()), "data": raw});
     let decoded = match decode(frame) {
         Ok(Feedback::System(s)) => json!({
@@ -115,28 +122,99 @@ impl CanSummary {
     }
 }
 
+/// The longest `candump -L` line read: a CAN FD frame's is under 200
+/// bytes. A longer line is a bad line, skipped without being held.
+const MAX_CANDUMP_LINE: usize = 4096;
+
+/// The next line of `input` (without its newline) into `line`: `None` at
+/// the end, `Some(false)` for a line longer than [`MAX_CANDUMP_LINE`]
+/// (skipped to its end, `line` holding only its start).
+fn next_line(input: &mut impl BufRead, line: &mut Vec<u8>) -> std::io::Result<Option<bool>> {
+    line.clear();
+    let n = input
+        .by_ref()
+        .take(MAX_CANDUMP_LINE as u64 + 1)
+        .read_until(b'\n', line)?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if line.last() == Some(&b'\n') {
+        line.pop();
+        return Ok(Some(true));
+    }
+    if line.len() <= MAX_CANDUMP_LINE {
+        return Ok(Some(true)); // the last line, without a newline
+    }
+    // Too long: skip to the end of the line without keeping it.
+    loop {
+        let buf = input.fill_buf()?;
+        if buf.is_empty() {
+            return Ok(Some(false));
+        }
+        match buf.iter().position(|&b| b == b'\n') {
+            Some(at) => {
+                input.consume(at + 1);
+                return Ok(Some(false));
+            }
+            None => {
+                let all = buf.len();
+                input.consume(all);
+            }
+        }
+    }
+}
+
 /// Decode a `candump -L` log: one JSON line per frame into `out`; lines
-/// that are not frames are skipped with a warning naming the line number.
+/// that are not frames (not text, too long, not candump's format) are
+/// skipped and counted, with a warning naming the line number. Memory is
+/// bounded whatever the log holds: one line at a time.
 pub fn inspect_candump(log: &Path, frames: Option<u64>, out: &mut dyn Write) -> Result<CanSummary> {
     let file =
         std::fs::File::open(log).with_context(|| format!("{}: cannot open", log.display()))?;
+    let mut input = std::io::BufReader::with_capacity(1 << 16, file);
     let mut summary = CanSummary::default();
-    for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line =
-            line.with_context(|| format!("{}: cannot read line {}", log.display(), n + 1))?;
-        if line.trim().is_empty() {
+    let mut line = Vec::with_capacity(256);
+    let mut n = 0u64;
+    let bad = |n: u64, why: &dyn std::fmt::Display, summary: &mut CanSummary| {
+        log::warn!("{}:{n}: skipped: {why}", log.display());
+        summary.bad_lines += 1;
+    };
+    while let Some(fits) = next_line(&mut input, &mut line)
+        .with_context(|| format!("{}: cannot read line {}", log.display(), n + 1))?
+    {
+        n += 1;
+        if !fits {
+            bad(
+                n,
+                &format!("longer than {MAX_CANDUMP_LINE} bytes"),
+                &mut summary,
+            );
             continue;
         }
-        match parse_candump(&line) {
+        let text = match std::str::from_utf8(&line) {
+            Ok(text) => text,
+            Err(e) => {
+                bad(
+                    n,
+                    &format!(
+                        "not text: a byte that is not UTF-8 at column {}",
+                        e.valid_up_to() + 1
+                    ),
+                    &mut summary,
+                );
+                continue;
+            }
+        };
+        if text.trim().is_empty() {
+            continue;
+        }
+        match parse_candump(text) {
             Ok((t, _, frame)) => {
                 let v = chassis_json(t, &frame);
                 summary.count(&v);
                 writeln!(out, "{v}")?;
             }
-            Err(e) => {
-                log::warn!("{}:{}: skipped: {e}", log.display(), n + 1);
-                summary.bad_lines += 1;
-            }
+            Err(e) => bad(n, &e, &mut summary),
         }
         if frames.is_some_and(|f| summary.frames >= f) {
             break;
@@ -145,19 +223,36 @@ pub fn inspect_candump(log: &Path, frames: Option<u64>, out: &mut dyn Write) -> 
     Ok(summary)
 }
 
+/// The longest `--seconds` of the field tools: a year.
+pub const MAX_SECONDS: f64 = 365.0 * 86_400.0;
+
+/// A `--seconds` value: a number of seconds, more than 0 and at most
+/// [`MAX_SECONDS`] (NaN, infinities, zero and negatives refused).
+pub fn parse_seconds(text: &str) -> std::result::Result<Duration, String> {
+    let s: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{text}' is not a number of seconds"))?;
+    if !(s > 0.0 && s <= MAX_SECONDS) {
+        return Err(format!(
+            "{text} s: the time must be more than 0 and at most {MAX_SECONDS} s (a year)"
+        ));
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
 /// Decode a live bus: one JSON line per frame until `frames` frames or
 /// `seconds` have passed (whichever first; neither: until interrupted).
 pub fn inspect_bus(
     bus: &mut dyn CanBus,
     frames: Option<u64>,
-    seconds: Option<f64>,
+    seconds: Option<Duration>,
     out: &mut dyn Write,
 ) -> Result<CanSummary> {
     let t0 = Instant::now();
     let mut summary = CanSummary::default();
     loop {
-        if frames.is_some_and(|f| summary.frames >= f)
-            || seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s)
+        if frames.is_some_and(|f| summary.frames >= f) || seconds.is_some_and(|s| t0.elapsed() >= s)
         {
             return Ok(summary);
         }
@@ -227,24 +322,26 @@ pub fn log_json(log: &Log) -> Value {
     }
 }
 
-/// Decode an sbgECom byte stream (a file or a serial port): one JSON line
-/// per log into `out` until the stream ends, `seconds` pass or `logs`
-/// logs were printed; then the summary (frames, CRC errors, resyncs, …).
+/// Decode an sbgECom byte stream (a file, a FIFO or a serial port): one
+/// JSON line per log into `out` until the stream ends, `seconds` pass
+/// (however the bytes come: none, or noise without a log) or `logs` logs
+/// were printed; then the summary (frames, CRC errors, resyncs, …).
 pub fn inspect_ins(
     stream: impl ByteStream,
     logs: Option<u64>,
-    seconds: Option<f64>,
+    seconds: Option<Duration>,
     out: &mut dyn Write,
 ) -> Result<Value> {
-    let t0 = Instant::now();
+    let end = seconds.map(|s| Instant::now() + s);
     let mut reader = SbgReader::new(stream);
     let mut n = 0u64;
     loop {
-        if logs.is_some_and(|l| n >= l) || seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s)
-        {
+        let now = Instant::now();
+        if logs.is_some_and(|l| n >= l) || end.is_some_and(|e| now >= e) {
             break;
         }
-        match reader.next_log(Duration::from_millis(200)) {
+        let slice = now + Duration::from_millis(200);
+        match reader.next_log_until(end.map_or(slice, |e| e.min(slice))) {
             Ok(log) => {
                 writeln!(out, "{}", log_json(&log))?;
                 n += 1;
@@ -267,10 +364,13 @@ pub fn inspect_ins(
 /// XYZ (sensor frame, m, NaN for no return; destaggered if asked) into
 /// `out_npy` as float32 of shape (frames, rows, columns, 3). A frame is
 /// complete when the next one begins, so a capture's last frame is not.
+/// Frames are written as they come, one held at a time, so any count
+/// fits in memory; a count past what the input holds means "until it
+/// ends". `out_npy` is replaced only when the frames are all written.
 pub fn inspect_lidar(
     meta: ridgeline_hal::ouster::Metadata,
     source: &mut dyn ridgeline_hal::udp::DatagramSource,
-    frames: usize,
+    frames: u64,
     destagger: bool,
     out_npy: &Path,
     out: &mut dyn Write,
@@ -280,10 +380,11 @@ pub fn inspect_lidar(
     let shift = meta.pixel_shift_by_row.clone();
     let mut assembler = FrameAssembler::new(meta);
     let mut buf = vec![0u8; 65_536];
-    let mut xyz: Vec<f32> = Vec::with_capacity(frames * rows * cols * 3);
-    let (mut n, mut refused) = (0usize, 0u64);
+    let mut xyz = crate::files::npy::NpyF32Stream::create(out_npy, &[rows, cols, 3])?;
+    let mut refused = 0u64;
     let mut staggered = Vec::new();
-    while n < frames {
+    let mut ranges = Vec::with_capacity(rows * cols);
+    while xyz.items() < frames {
         let len = match source.recv(&mut buf, Duration::from_secs(1)) {
             Ok(len) => len,
             Err(e) if e.kind == StreamErrorKind::Timeout => continue,
@@ -301,7 +402,8 @@ pub fn inspect_lidar(
                 continue;
             }
         };
-        let mut ranges: Vec<u32> = frame.range_mm.iter().copied().filter(|&r| r > 0).collect();
+        ranges.clear();
+        ranges.extend(frame.range_mm.iter().copied().filter(|&r| r > 0));
         ranges.sort_unstable();
         let pick = |q: f64| {
             ranges
@@ -325,17 +427,14 @@ pub fn inspect_lidar(
         } else {
             &frame.xyz
         };
-        xyz.extend(points.iter().flatten());
-        n += 1;
+        xyz.push(points.as_flattened())?;
     }
-    if n == 0 {
+    if xyz.items() == 0 {
         anyhow::bail!(
             "no complete lidar frame in the input ({refused} packets refused): is the metadata that of this recording (profile, columns per frame), and does the input hold at least two frames?"
         );
     }
-    let bytes = crate::files::npy::encode_npy_f32(&[n, rows, cols, 3], &xyz);
-    std::fs::write(out_npy, bytes)
-        .with_context(|| format!("{}: cannot write", out_npy.display()))?;
+    let n = xyz.finish()?;
     let c = assembler.counters();
     Ok(json!({"summary": {
         "frames_written": n, "shape": [n, rows, cols, 3], "destaggered": destagger,
@@ -344,25 +443,6 @@ pub fn inspect_lidar(
         "kernel_drops": source.kernel_drops(),
         "out": out_npy.display().to_string(),
     }}))
-}
-
-/// A file read as a byte stream (a recording of the serial line).
-pub struct FileStream(pub std::fs::File);
-
-impl ByteStream for FileStream {
-    fn read(
-        &mut self,
-        buf: &mut [u8],
-        _timeout: Duration,
-    ) -> std::result::Result<usize, ridgeline_hal::stream::StreamError> {
-        use ridgeline_hal::stream::StreamError;
-        use std::io::Read;
-        match self.0.read(buf) {
-            Ok(0) => Err(StreamError::new(StreamErrorKind::Closed, "end of file")),
-            Ok(n) => Ok(n),
-            Err(e) => Err(StreamError::new(StreamErrorKind::Other, e.to_string())),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -436,6 +516,72 @@ mod tests {
         assert_eq!(lines[0]["status"]["heading_valid"], true);
         assert_eq!(summary["summary"]["crc_errors"], 1);
         assert_eq!(summary["summary"]["frames"], 2);
+    }
+
+    /// A stream that never stops and never holds a log (noise, or the
+    /// wrong baud rate): `seconds` still ends the reading.
+    #[test]
+    fn seconds_end_a_stream_of_endless_noise() {
+        struct Noise;
+        impl ByteStream for Noise {
+            fn read(
+                &mut self,
+                buf: &mut [u8],
+                _timeout: Duration,
+            ) -> std::result::Result<usize, ridgeline_hal::stream::StreamError> {
+                buf.fill(0x33);
+                Ok(buf.len())
+            }
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let summary = inspect_ins(
+                Noise,
+                None,
+                Some(Duration::from_millis(300)),
+                &mut Vec::new(),
+            );
+            let _ = tx.send((t0.elapsed(), summary.map_err(|e| e.to_string())));
+        });
+        let (took, summary) = rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("inspect_ins ends after its seconds");
+        assert!(took >= Duration::from_millis(300), "{took:?}");
+        let summary = summary.unwrap();
+        assert_eq!(summary["summary"]["logs"], 0);
+        assert!(
+            summary["summary"]["skipped_bytes"].as_u64().unwrap() > 1000,
+            "{summary}"
+        );
+    }
+
+    #[test]
+    fn seconds_are_a_positive_finite_time_of_at_most_a_year() {
+        assert_eq!(parse_seconds("0.25"), Ok(Duration::from_millis(250)));
+        assert_eq!(
+            parse_seconds("31536000"),
+            Ok(Duration::from_secs(31_536_000))
+        );
+        for bad in [
+            "nan", "NaN", "inf", "-inf", "-1", "0", "-0", "31536001", "1e300", "abc", "",
+        ] {
+            assert!(parse_seconds(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn candump_lines_that_are_not_text_or_too_long_are_bad_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("bus.log");
+        let mut bytes = b"(1.000000) can0 421#01\n(1.1) can0 \xC3\x28#00\n".to_vec();
+        bytes.extend(std::iter::repeat_n(b'(', 3 * MAX_CANDUMP_LINE));
+        bytes.extend_from_slice(b"\n(1.200000) can0 421#01");
+        std::fs::write(&log, bytes).unwrap();
+        let mut out = Vec::new();
+        let s = inspect_candump(&log, None, &mut out).unwrap();
+        assert_eq!((s.frames, s.bad_lines), (2, 2));
+        assert_eq!(String::from_utf8(out).unwrap().lines().count(), 2);
     }
 
     #[test]

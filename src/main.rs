@@ -811,27 +811,27 @@ enum Inspect {
         #[arg(long, value_name = "IF")]
         iface: Option<String>,
         /// Stop after this many frames.
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
         frames: Option<u64>,
         /// Stop after this many seconds (live interface only).
-        #[arg(long)]
-        seconds: Option<f64>,
+        #[arg(long, value_parser = ridgeline::inspect::parse_seconds, allow_negative_numbers = true)]
+        seconds: Option<std::time::Duration>,
     },
-    /// Lidar frames (Ouster), from a pcap capture or live UDP, to XYZ in an .npy.
+    /// Lidar frames (Ouster), from a capture (pcap or pcapng) or live UDP, to XYZ in an .npy.
     #[command(group(clap::ArgGroup::new("source").required(true).args(["pcap", "udp"])))]
     Lidar {
         /// The sensor's metadata JSON (GET http://SENSOR/api/v1/sensor/metadata).
         #[arg(long, value_name = "FILE")]
         metadata: PathBuf,
-        /// A pcap capture (UDP to the metadata's lidar port).
+        /// A capture, pcap or pcapng (UDP to the metadata's lidar port).
         #[arg(long, value_name = "FILE")]
         pcap: Option<PathBuf>,
         /// Listen on this address, say 0.0.0.0:7502.
         #[arg(long, value_name = "ADDR:PORT")]
         udp: Option<std::net::SocketAddr>,
-        /// Complete frames to write.
-        #[arg(long, default_value_t = 1)]
-        frames: usize,
+        /// Complete frames to write (more than the input holds: until it ends).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
+        frames: u64,
         /// Shift each row by its pixel_shift_by_row (an image-like frame).
         #[arg(long)]
         destagger: bool,
@@ -849,14 +849,16 @@ enum Inspect {
         #[arg(long, value_name = "DEV")]
         serial: Option<String>,
         /// Baud rate of the serial port (the Ellipse's default).
-        #[arg(long, default_value_t = 115_200)]
+        #[arg(long, default_value_t = 115_200, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(
+            i64::from(*ridgeline_hal::stream::BAUD_RATES.start())..=i64::from(*ridgeline_hal::stream::BAUD_RATES.end())
+        ))]
         baud: u32,
         /// Stop after this many logs.
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
         logs: Option<u64>,
         /// Stop after this many seconds.
-        #[arg(long)]
-        seconds: Option<f64>,
+        #[arg(long, value_parser = ridgeline::inspect::parse_seconds, allow_negative_numbers = true)]
+        seconds: Option<std::time::Duration>,
     },
 }
 
@@ -869,7 +871,13 @@ fn inspect(what: Inspect) -> Result<()> {
             seconds,
         } => {
             let stdout = std::io::stdout();
-            let mut out = stdout.lock();
+            // A log is read as fast as it can be written: buffered (a
+            // live bus is printed line by line, as it comes).
+            let mut out: Box<dyn std::io::Write> = if candump.is_some() {
+                Box::new(std::io::BufWriter::with_capacity(1 << 16, stdout.lock()))
+            } else {
+                Box::new(stdout.lock())
+            };
             let summary = match (candump, iface) {
                 (Some(log), _) => ridgeline::inspect::inspect_candump(&log, frames, &mut out)?,
                 (None, Some(iface)) => {
@@ -888,6 +896,7 @@ fn inspect(what: Inspect) -> Result<()> {
             });
             use std::io::Write;
             writeln!(out, "{line}")?;
+            out.flush()?;
             Ok(())
         }
         Inspect::Lidar {
@@ -953,14 +962,8 @@ fn inspect(what: Inspect) -> Result<()> {
             let mut out = stdout.lock();
             let summary = match (file, serial) {
                 (Some(path), _) => {
-                    let f = std::fs::File::open(&path)
-                        .with_context(|| format!("{}: cannot open", path.display()))?;
-                    ridgeline::inspect::inspect_ins(
-                        ridgeline::inspect::FileStream(f),
-                        logs,
-                        seconds,
-                        &mut out,
-                    )?
+                    let file = ridgeline_hal::stream::FileStream::open(&path)?;
+                    ridgeline::inspect::inspect_ins(file, logs, seconds, &mut out)?
                 }
                 (None, Some(dev)) => {
                     let port = ridgeline_hal::stream::SerialStream::open(&dev, baud)?;

@@ -305,19 +305,19 @@ pub fn parse_candump(line: &str) -> Result<(f64, String, CanFrame), CandumpError
         why,
     };
     let mut parts = line.split_whitespace();
-    let stamp = parts.next().ok_or(err("empty line"))?;
+    let stamp = parts.next().ok_or_else(|| err("empty line"))?;
     let stamp = stamp
         .strip_prefix('(')
         .and_then(|s| s.strip_suffix(')'))
-        .ok_or(err("the time stamp is not in parentheses"))?;
+        .ok_or_else(|| err("the time stamp is not in parentheses"))?;
     let t: f64 = stamp
         .parse()
         .map_err(|_| err("the time stamp is not a number"))?;
     if !t.is_finite() {
         return Err(err("the time stamp is not finite"));
     }
-    let iface = parts.next().ok_or(err("no interface"))?.to_string();
-    let frame = parts.next().ok_or(err("no frame"))?;
+    let iface = parts.next().ok_or_else(|| err("no interface"))?.to_string();
+    let frame = parts.next().ok_or_else(|| err("no frame"))?;
     match parts.next() {
         None | Some("R") | Some("T") => {}
         Some(_) => return Err(err("unexpected text after the frame")),
@@ -325,7 +325,9 @@ pub fn parse_candump(line: &str) -> Result<(f64, String, CanFrame), CandumpError
     if parts.next().is_some() {
         return Err(err("unexpected text after the frame"));
     }
-    let (id, data) = frame.split_once('#').ok_or(err("no # in the frame"))?;
+    let (id, data) = frame
+        .split_once('#')
+        .ok_or_else(|| err("no # in the frame"))?;
     if data.starts_with('#') {
         return Err(err("CAN FD frames are not supported"));
     }
@@ -351,9 +353,7 @@ pub fn parse_candump(line: &str) -> Result<(f64, String, CanFrame), CandumpError
         8 => CanFrame::new_extended(raw, &bytes[..n]),
         _ => None,
     }
-    .ok_or(err(
-        "the id is neither 3 hex digits (standard) nor 8 (extended) in range",
-    ))?;
+    .ok_or_else(|| err("the id is neither 3 hex digits (standard) nor 8 (extended) in range"))?;
     Ok((t, iface, frame))
 }
 

@@ -475,25 +475,62 @@ impl<S: crate::stream::ByteStream> SbgReader<S> {
         &mut self,
         timeout: std::time::Duration,
     ) -> Result<Log, crate::stream::StreamError> {
+        self.next_log_reading(|| Some(timeout))
+    }
+
+    /// The next log if it comes by `deadline`, else an error of kind
+    /// `Timeout`, however the bytes come: none at all, or a stream that
+    /// never stops but never holds a log (noise, the wrong baud rate).
+    pub fn next_log_until(
+        &mut self,
+        deadline: std::time::Instant,
+    ) -> Result<Log, crate::stream::StreamError> {
+        self.next_log_reading(|| {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            (!left.is_zero()).then_some(left)
+        })
+    }
+
+    /// The next log, each read waiting what `wait` says; `wait` saying
+    /// `None` is a timeout.
+    fn next_log_reading(
+        &mut self,
+        mut wait: impl FnMut() -> Option<std::time::Duration>,
+    ) -> Result<Log, crate::stream::StreamError> {
         loop {
-            // Bytes read but not yet taken by the parser go in first.
-            let (from, to) = self.pending;
-            if from < to {
-                let n = self.parser.push(&self.scratch[from..to]);
-                self.pending = (from + n, to);
+            if let Some(log) = self.take_buffered() {
+                return Ok(log);
             }
-            while let Some(f) = self.parser.next_frame() {
-                match decode_log(&f) {
-                    Ok(log) => return Ok(log),
-                    Err(LogError::Unsupported { .. }) => self.unsupported += 1,
-                    Err(LogError::Short { .. }) => self.short += 1,
-                }
-            }
+            let Some(timeout) = wait() else {
+                return Err(crate::stream::StreamError::new(
+                    crate::stream::StreamErrorKind::Timeout,
+                    "no log by the deadline",
+                ));
+            };
             if self.pending.0 >= self.pending.1 {
                 let n = self.stream.read(&mut self.scratch, timeout)?;
                 self.pending = (0, n);
             }
         }
+    }
+
+    /// A log from the bytes already read, if they hold one; what they
+    /// hold that is not a log is counted.
+    fn take_buffered(&mut self) -> Option<Log> {
+        // Bytes read but not yet taken by the parser go in first.
+        let (from, to) = self.pending;
+        if from < to {
+            let n = self.parser.push(&self.scratch[from..to]);
+            self.pending = (from + n, to);
+        }
+        while let Some(f) = self.parser.next_frame() {
+            match decode_log(&f) {
+                Ok(log) => return Some(log),
+                Err(LogError::Unsupported { .. }) => self.unsupported += 1,
+                Err(LogError::Short { .. }) => self.short += 1,
+            }
+        }
+        None
     }
 }
 

@@ -280,6 +280,17 @@ fn parse_shape(text: &str) -> Option<Vec<usize>> {
 /// The magic, version and header of a version 1.0 `.npy` file of this
 /// dtype and shape, in a buffer with room for `data_bytes` more.
 fn npy_header(descr: &str, shape: &[usize], data_bytes: usize) -> Vec<u8> {
+    npy_header_of_length(descr, shape, 0, data_bytes)
+}
+
+/// [`npy_header`] padded to at least `min_len` bytes (a multiple of 64):
+/// the room a header rewritten with a larger shape later needs.
+fn npy_header_of_length(
+    descr: &str,
+    shape: &[usize],
+    min_len: usize,
+    data_bytes: usize,
+) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let shape = if dims.len() == 1 {
         format!("({},)", dims[0])
@@ -289,7 +300,8 @@ fn npy_header(descr: &str, shape: &[usize], data_bytes: usize) -> Vec<u8> {
     let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
     // Pad so that the data starts on a 64-byte boundary; the header ends in '\n'.
     let unpadded = MAGIC.len() + 2 + 2 + header.len() + 1;
-    header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
+    let total = unpadded.next_multiple_of(64).max(min_len);
+    header.push_str(&" ".repeat(total - unpadded));
     header.push('\n');
     let mut out = Vec::with_capacity(10 + header.len() + data_bytes);
     out.extend_from_slice(MAGIC);
@@ -297,6 +309,90 @@ fn npy_header(descr: &str, shape: &[usize], data_bytes: usize) -> Vec<u8> {
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
     out
+}
+
+/// A float32 `.npy` of shape (n, item...) written one item at a time,
+/// without knowing n before the end: the header goes first with room for
+/// any n and is rewritten with the count by [`Self::finish`]. The file is
+/// an [`super::AtomicFile`]: `path` is replaced only when finished, and an
+/// interrupted or failed write leaves it as it was.
+#[derive(Debug)]
+pub struct NpyF32Stream {
+    file: std::io::BufWriter<super::AtomicFile>,
+    path: String,
+    item: Vec<usize>,
+    header_len: usize,
+    items: u64,
+}
+
+impl NpyF32Stream {
+    pub fn create(path: &Path, item: &[usize]) -> Result<Self, NpyError> {
+        let p = path.display().to_string();
+        let fail = |cause| NpyError::Write {
+            path: p.clone(),
+            cause,
+        };
+        let file = super::AtomicFile::create(path).map_err(fail)?;
+        let mut file = std::io::BufWriter::with_capacity(1 << 20, file);
+        let header = Self::header(item, u64::MAX, 0);
+        file.write_all(&header).map_err(fail)?;
+        Ok(Self {
+            file,
+            path: p,
+            item: item.to_vec(),
+            header_len: header.len(),
+            items: 0,
+        })
+    }
+
+    fn header(item: &[usize], items: u64, min_len: usize) -> Vec<u8> {
+        let mut shape = vec![usize::try_from(items).unwrap_or(usize::MAX)];
+        shape.extend_from_slice(item);
+        npy_header_of_length("<f4", &shape, min_len, 0)
+    }
+
+    /// Append one item: its values in C order, as many as its shape holds.
+    pub fn push(&mut self, values: &[f32]) -> Result<(), NpyError> {
+        let fail = |cause| NpyError::Write {
+            path: self.path.clone(),
+            cause,
+        };
+        let expected: usize = self.item.iter().product();
+        if values.len() != expected {
+            return Err(fail(std::io::Error::other(format!(
+                "an item of {} values, not the {expected} of shape {:?}",
+                values.len(),
+                self.item
+            ))));
+        }
+        for v in values {
+            self.file.write_all(&v.to_le_bytes()).map_err(fail)?;
+        }
+        self.items += 1;
+        Ok(())
+    }
+
+    pub fn items(&self) -> u64 {
+        self.items
+    }
+
+    /// Write the count into the header and replace `path` with the file.
+    pub fn finish(self) -> Result<u64, NpyError> {
+        let fail = |cause| NpyError::Write {
+            path: self.path.clone(),
+            cause,
+        };
+        let header = Self::header(&self.item, self.items, self.header_len);
+        debug_assert_eq!(header.len(), self.header_len);
+        let mut file = self.file.into_inner().map_err(|e| fail(e.into_error()))?;
+        use std::io::Seek;
+        file.file()
+            .seek(std::io::SeekFrom::Start(0))
+            .and_then(|_| file.write_all(&header))
+            .map_err(fail)?;
+        file.commit().map_err(fail)?;
+        Ok(self.items)
+    }
 }
 
 /// An n-dimensional float32 array as a `.npy` file (C order): for arrays
@@ -408,6 +504,49 @@ mod tests {
         let mut out = bytes.to_vec();
         out[at..at + to.len()].copy_from_slice(to);
         out
+    }
+
+    #[test]
+    fn a_stream_writes_items_one_by_one_and_replaces_the_file_when_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("xyz.npy");
+        std::fs::write(&path, b"the old file").unwrap();
+        let mut s = NpyF32Stream::create(&path, &[2, 3]).unwrap();
+        let tmp = dir.path().join(".xyz.npy.tmp");
+        assert!(tmp.exists());
+        for k in 0..3 {
+            let item: Vec<f32> = (0..6).map(|i| (10 * k + i) as f32).collect();
+            s.push(&item).unwrap();
+        }
+        assert_eq!(s.items(), 3);
+        // An item of the wrong size is refused.
+        assert!(s.push(&[1.0; 5]).is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), b"the old file");
+        assert_eq!(s.finish().unwrap(), 3);
+        assert!(!tmp.exists());
+        let bytes = std::fs::read(&path).unwrap();
+        let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize + 10;
+        // Room for a count of 20 digits, as written first.
+        assert_eq!(len, 128);
+        let text = std::str::from_utf8(&bytes[10..len]).unwrap();
+        assert!(
+            text.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (3, 2, 3), }"),
+            "{text}"
+        );
+        assert!(text.ends_with(" \n"), "{text:?}");
+        let values: Vec<f32> = bytes[len..]
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect();
+        let expected: Vec<f32> = (0..3)
+            .flat_map(|k| (0..6).map(move |i| (10 * k + i) as f32))
+            .collect();
+        assert_eq!(values, expected);
+        // Dropped unfinished: the temporary file goes, the old file stays.
+        let s = NpyF32Stream::create(&path, &[1]).unwrap();
+        drop(s);
+        assert!(!tmp.exists());
+        assert_eq!(std::fs::read(&path).unwrap(), bytes);
     }
 
     #[test]

@@ -654,6 +654,251 @@ fn inspect_ins_decodes_a_recording_and_names_a_missing_port() {
     assert!(err.contains("/dev/nonexistent-ins"), "{err}");
 }
 
+/// One byte that is not UTF-8 (and a line too long to be candump's) is a
+/// bad line like any other: skipped and counted, the rest of the log and
+/// the summary printed.
+#[test]
+fn inspect_can_skips_and_counts_lines_that_are_not_text() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("bus.log");
+    let mut bytes = b"(1700000000.000000) can0 421#0100000000000000\n".to_vec();
+    bytes.extend_from_slice(b"(1700000000.010000) can0 111#\xFF\xFE00\n");
+    bytes.extend_from_slice(&[b'7'; 10_000]);
+    bytes.extend_from_slice(b"\n(1700000000.100000) can0 311#000003E8FFFFFC18\n");
+    std::fs::write(&log, bytes).unwrap();
+    let out = ridgeline(&["inspect", "can", "--candump", log.to_str().unwrap()]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "{stdout}");
+    assert_eq!(lines[1]["kind"], "odometry");
+    assert_eq!(lines[2]["summary"]["frames"], 2);
+    assert_eq!(lines[2]["summary"]["bad_lines"], 2);
+    assert!(
+        stderr.contains("bus.log:2") && stderr.contains("UTF-8"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("bus.log:3"), "{stderr}");
+}
+
+/// Counts, durations and rates that mean nothing are refused by flag name
+/// with the valid range, before anything is opened.
+#[test]
+fn inspect_refuses_nonsense_counts_durations_and_rates() {
+    for (args, flag, range) in [
+        ("ins --file x --seconds nan", "--seconds", "at most"),
+        ("ins --file x --seconds -1", "--seconds", "more than 0"),
+        ("ins --file x --seconds 0", "--seconds", "more than 0"),
+        ("ins --file x --seconds inf", "--seconds", "a year"),
+        ("ins --file x --logs 0", "--logs", "1.."),
+        ("ins --serial /dev/null --baud 0", "--baud", "50..=4000000"),
+        ("can --iface vcan0 --seconds nan", "--seconds", "at most"),
+        ("can --candump x --frames 0", "--frames", "1.."),
+        ("lidar --metadata m --pcap x --frames 0", "--frames", "1.."),
+        ("lidar --metadata m --pcap x --frames -3", "--frames", "-3"),
+    ] {
+        let args: Vec<&str> = std::iter::once("inspect").chain(args.split(' ')).collect();
+        let err = fails(&args);
+        assert!(err.contains(flag) && err.contains(range), "{args:?}: {err}");
+    }
+}
+
+/// `inspect ins --file FIFO --seconds 1` ends after about a second when
+/// the FIFO stays silent: no writer at all, or one that holds it open and
+/// sends nothing; so does `--serial` on a silent serial device.
+#[test]
+fn inspect_ins_honours_seconds_on_a_silent_fifo() {
+    use std::os::unix::ffi::OsStrExt;
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("ins.fifo");
+    let c = std::ffi::CString::new(fifo.as_os_str().as_bytes()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let run_on = |source: &str, path: &str| {
+        let t0 = std::time::Instant::now();
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+            .args(["inspect", "ins", source, path, "--seconds", "1"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        while child.try_wait().unwrap().is_none() && t0.elapsed().as_secs() < 20 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let took = t0.elapsed();
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap();
+        }
+        let out = child.wait_with_output().unwrap();
+        (took, out)
+    };
+    let run = || run_on("--file", fifo.to_str().unwrap());
+    let (took, out) = run();
+    assert!(
+        took.as_secs_f64() < 4.0,
+        "still running after {took:?} with no writer"
+    );
+    assert!(took.as_secs_f64() >= 0.9, "ended after {took:?}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!(summary["summary"]["logs"], 0, "{summary}");
+    // A writer that keeps the FIFO open and never writes.
+    let _writer = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&fifo)
+        .unwrap();
+    let (took, out) = run();
+    assert!(
+        took.as_secs_f64() < 4.0,
+        "still running after {took:?} with a silent writer"
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A serial device (a pseudo-terminal) that sends nothing.
+    let pty = ridgeline_hal::stream::PtyPair::new().unwrap();
+    let (took, out) = run_on("--serial", pty.path());
+    assert!(
+        (0.9..4.0).contains(&took.as_secs_f64()),
+        "a silent tty: {took:?}"
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A capture of three frames of lidar packets (the last one never closed):
+/// its metadata file and the capture in both formats.
+fn lidar_captures(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
+    use ridgeline_hal::ouster::{Metadata, frame_packets, sample};
+    let meta_path = dir.join("meta.json");
+    std::fs::write(&meta_path, sample::OS0_128_1024X10_LEGACY).unwrap();
+    let meta = Metadata::parse(sample::OS0_128_1024X10_LEGACY).unwrap();
+    let mut datagrams = Vec::new();
+    for id in 0..4u16 {
+        let range = move |u: usize, v: usize| 1000 + 10 * u32::from(id) + (u * 7 + v) as u32 % 500;
+        for p in frame_packets(&meta, id, |v| v as u64 * 97_656, range) {
+            datagrams.push((1.7e9 + f64::from(id) * 0.1, p));
+        }
+    }
+    let (pcap, pcapng) = (dir.join("drive.pcap"), dir.join("drive.pcapng"));
+    let mut bytes = Vec::new();
+    ridgeline_hal::pcap::write_pcap(&datagrams, meta.udp_port_lidar, 1500, &mut bytes);
+    std::fs::write(&pcap, &bytes).unwrap();
+    bytes.clear();
+    ridgeline_hal::pcap::write_pcapng(&datagrams, meta.udp_port_lidar, 1500, &mut bytes);
+    std::fs::write(&pcapng, &bytes).unwrap();
+    (meta_path, pcap, pcapng)
+}
+
+/// `inspect lidar` reads pcapng (tcpdump's and Wireshark's default) to the
+/// same XYZ as pcap, and writes frames as they come: a count past what the
+/// capture holds is "until it ends", in bounded memory (the process is
+/// limited to 1 GiB of address space; 10 000 frames of this sensor are
+/// 15.7 GB), never a panic.
+#[test]
+fn inspect_lidar_reads_pcapng_and_streams_any_count_of_frames() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let (meta, pcap, pcapng) = lidar_captures(dir.path());
+    let inspect = |capture: &Path, frames: &str, out: &Path| {
+        let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"));
+        command.args([
+            "inspect",
+            "lidar",
+            "--metadata",
+            meta.to_str().unwrap(),
+            "--pcap",
+            capture.to_str().unwrap(),
+            "--frames",
+            frames,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        // SAFETY: setrlimit only, between fork and exec.
+        unsafe {
+            command.pre_exec(|| {
+                let limit = libc::rlimit {
+                    rlim_cur: 1 << 30,
+                    rlim_max: 1 << 30,
+                };
+                if libc::setrlimit(libc::RLIMIT_AS, &limit) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        command.output().unwrap()
+    };
+    let mut written = Vec::new();
+    for (capture, frames) in [
+        (&pcap, "2"),
+        (&pcapng, "2"),
+        (&pcapng, "10000"),
+        (&pcap, "18446744073709551615"),
+    ] {
+        let npy = dir.path().join(format!("xyz-{}.npy", written.len()));
+        let out = inspect(capture, frames, &npy);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{} --frames {frames}: {}",
+            capture.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let summary: serde_json::Value =
+            serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        assert_eq!(
+            summary["summary"]["frames_written"],
+            3.min(frames.parse::<u64>().unwrap())
+        );
+        let bytes = std::fs::read(&npy).unwrap();
+        let header = u16::from_le_bytes([bytes[8], bytes[9]]) as usize + 10;
+        let n = summary["summary"]["frames_written"].as_u64().unwrap() as usize;
+        assert!(
+            String::from_utf8_lossy(&bytes[..header])
+                .contains(&format!("'shape': ({n}, 128, 1024, 3)")),
+            "{}",
+            String::from_utf8_lossy(&bytes[..header])
+        );
+        assert_eq!(bytes.len() - header, n * 128 * 1024 * 3 * 4);
+        written.push(bytes[header..].to_vec());
+    }
+    // pcap and pcapng give the same points; more frames asked, the same first ones.
+    assert_eq!(written[0], written[1]);
+    assert_eq!(written[2], written[3]);
+    assert_eq!(written[2][..written[0].len()], written[0][..]);
+    // A capture cut short is named with where it ends.
+    let bytes = std::fs::read(&pcapng).unwrap();
+    let cut = dir.path().join("cut.pcapng");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let npy = dir.path().join("cut.npy");
+    let out = inspect(&cut, "5", &npy);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("cut.pcapng") && err.contains("ends inside block") && err.contains("at byte"),
+        "{err}"
+    );
+    assert!(!npy.exists());
+}
+
 /// `inspect ins --serial` on a pseudo-terminal the SBG twin writes into at
 /// 50 Hz: the field tool reads it as it reads the INS's USB port.
 #[test]
@@ -791,16 +1036,7 @@ fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
     let mounting = Transform::from_rpy([0.2, 0.0, 0.6], [0.0; 3]);
     let sensor = Transform::from_rpy([0.0, 0.0, 0.5], [0.0; 3]).compose(&mounting);
     let mut twin = OusterTwin::new(meta.clone(), TwinConfig::default());
-    let mut datagrams = Vec::new();
-    for k in 0..3u16 {
-        let t0 = 1_000_000_000 + u64::from(k) * 100_000_000;
-        twin.cast(&field, t0, k, &mut |_| sensor);
-        twin.packets(k, |p| {
-            datagrams.push((t0 as f64 * 1e-9, p.to_vec()));
-            Ok::<_, ()>(())
-        })
-        .unwrap();
-    }
+    let datagrams = twin.record(&field, 1_000_000_000, 3, &mut |_| sensor);
     let mut capture = Vec::new();
     ridgeline_hal::pcap::write_pcap(&datagrams, meta.udp_port_lidar, 9000, &mut capture);
     let pcap = dir.path().join("drive.pcap");
