@@ -37,6 +37,13 @@ pub enum DemError {
         line: usize,
         what: String,
     },
+    #[error("{path}: line {line}, column {column}: {what}")]
+    AscValue {
+        path: String,
+        line: usize,
+        column: usize,
+        what: String,
+    },
     #[error("{path}: {cause}")]
     Geometry { path: String, cause: GridError },
     #[error("--{flag}: {cause}")]
@@ -180,7 +187,12 @@ fn finite_or_nan(grid: Grid<f64>, path: &str) -> Result<Grid<f64>, DemError> {
 
 /// Read an ESRI ASCII grid. Header keys (any order, case-insensitive): `ncols`,
 /// `nrows`, `xllcorner`|`xllcenter`, `yllcorner`|`yllcenter`, `cellsize`,
-/// optional `nodata_value`.
+/// optional `nodata_value`. The header ends at the first line that is not
+/// one of them: a word that is not a key is a misspelled key while the
+/// header lacks one it needs, else the first data value. Data values are
+/// finite numbers or the NODATA_value (the format's way to say missing; a
+/// header's `NODATA_value nan`, as GDAL writes for float grids, makes `nan`
+/// the marker); a bad one is named by its line and column.
 fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, DemError> {
     let p = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|cause| DemError::Read {
@@ -216,6 +228,19 @@ fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
             "cellsize",
             "nodata_value",
         ];
+        let complete = ["ncols", "nrows", "cellsize"]
+            .iter()
+            .all(|k| header.contains_key(*k))
+            && ["xllcorner", "xllcenter"]
+                .iter()
+                .any(|k| header.contains_key(*k))
+            && ["yllcorner", "yllcenter"]
+                .iter()
+                .any(|k| header.contains_key(*k));
+        if !known.contains(&key.as_str()) && complete {
+            // A word such as nan, inf or abc where the data begins.
+            break;
+        }
         if !known.contains(&key.as_str()) {
             return Err(asc_err(
                 n + 1,
@@ -282,23 +307,46 @@ fn load_asc_dem(path: &Path, overrides: GeometryOverride) -> Result<Grid<f64>, D
             format!("header promises nrows × ncols = {rows} × {cols} values, more than the file's {} bytes can hold", text.len()),
         )
     })?;
+    let is_nodata = |v: f64| nodata.is_some_and(|m| v == m || (v.is_nan() && m.is_nan()));
     let mut values = vec![f64::NAN; cells];
     let mut read = 0usize;
     for (n, line) in lines {
         for word in line.split_whitespace() {
+            let value_err = |what: String| {
+                // The word is a slice of the line: its character column.
+                let at = word.as_ptr() as usize - line.as_ptr() as usize;
+                DemError::AscValue {
+                    path: p.clone(),
+                    line: n + 1,
+                    column: line[..at].chars().count() + 1,
+                    what,
+                }
+            };
             let v: f64 = word
                 .parse()
-                .map_err(|_| asc_err(n + 1, format!("'{word}' is not a number")))?;
+                .map_err(|_| value_err(format!("'{word}' is not a number")))?;
+            if !v.is_finite() && !is_nodata(v) {
+                return Err(value_err(format!(
+                    "'{word}' is not a finite number: an ESRI ASCII grid marks a missing cell \
+                     with the value its header's NODATA_value names, {}",
+                    match nodata {
+                        Some(m) => format!("here {m}"),
+                        None => "and this header has none: add one (say NODATA_value -9999) \
+                                 and write that value in the cell"
+                            .to_string(),
+                    }
+                )));
+            }
             if read >= rows * cols {
-                return Err(asc_err(
-                    n + 1,
-                    format!("more than nrows × ncols = {} values", rows * cols),
-                ));
+                return Err(value_err(format!(
+                    "more than nrows × ncols = {} values",
+                    rows * cols
+                )));
             }
             // File row 0 is the north edge; Ridgeline's row 0 is the south edge.
             let (file_row, col) = (read / cols, read % cols);
             let row = rows - 1 - file_row;
-            values[row * cols + col] = if Some(v) == nodata { f64::NAN } else { v };
+            values[row * cols + col] = if is_nodata(v) { f64::NAN } else { v };
             read += 1;
         }
     }
@@ -496,11 +544,69 @@ mod tests {
         let err = load_dem(&path, GeometryOverride::default())
             .unwrap_err()
             .to_string();
-        assert!(err.contains("line 6") && err.contains("'x'"), "{err}");
+        assert!(
+            err.contains("line 6, column 3") && err.contains("'x'"),
+            "{err}"
+        );
         std::fs::write(&path, "ncols 3\nnrows 1\nyllcorner 0\ncellsize 1\n1 2 3\n").unwrap();
         let err = load_dem(&path, GeometryOverride::default())
             .unwrap_err()
             .to_string();
         assert!(err.contains("xllcorner"), "{err}");
+    }
+
+    /// Words that are not numbers where the data begins (the first value
+    /// of a row or any other) are named by line and column, not taken for
+    /// header keys; non-finite values are refused, the format's
+    /// NODATA_value being the way to say missing.
+    #[test]
+    fn asc_bad_values_are_named_by_line_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.asc");
+        let header = "ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n";
+        let load = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            load_dem(&path, GeometryOverride::default())
+        };
+        for (data, word, line, column) in [
+            ("nan 2 3\n4 5 6\n", "nan", 6, 1),
+            ("1 2 3\n4  inf 6\n", "inf", 7, 4),
+            ("1 2 3\nabc 5 6\n", "abc", 7, 1),
+            ("abc 2 3\n4 5 6\n", "abc", 6, 1),
+            ("1 2 -Infinity\n4 5 6\n", "-Infinity", 6, 5),
+        ] {
+            let err = load(&format!("{header}{data}")).unwrap_err().to_string();
+            assert!(
+                err.contains(&format!("line {line}, column {column}: '{word}'")),
+                "{data:?}: {err}"
+            );
+            assert!(!err.contains("header key"), "{err}");
+            if word != "abc" {
+                assert!(
+                    err.contains("not a finite number") && err.contains("NODATA_value"),
+                    "{err}"
+                );
+            }
+        }
+        // With `NODATA_value nan` in the header, nan is the missing-cell marker.
+        let g = load(&format!("{header}NODATA_value nan\nnan 2 3\n4 5 NaN\n")).unwrap();
+        assert!(g.row(1)[0].is_nan() && g.row(0)[2].is_nan());
+        assert_eq!(g.row(1)[1], 2.0);
+        // A marker other than nan leaves nan refused.
+        let err = load(&format!("{header}NODATA_value -9999\nnan 2 3\n4 5 6\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("line 7, column 1") && err.contains("here -9999"),
+            "{err}"
+        );
+        // A misspelled key while the header is incomplete is still named as a key.
+        let err = load("ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncelsize 1\n1 2 3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("line 5") && err.contains("unknown header key 'celsize'"),
+            "{err}"
+        );
     }
 }
