@@ -4,7 +4,7 @@
 //! firmware's commands move it. A twin of another scenario, none at all,
 //! one falling silent and a second one on the bus are each refused with
 //! what to do. (The two processes on a real vcan0 are
-//! `tests/vcan_closed_loop.rs`.)
+//! `tests/realtime/vcan_closed_loop.rs`.)
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};

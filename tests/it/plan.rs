@@ -486,14 +486,14 @@ fn tight_turns_small_margins_and_turns_in_place_sweep_clear_of_lethal_cells() {
         rng ^= rng << 17;
         (rng >> 11) as f64 / (1u64 << 53) as f64
     };
-    // (radius, margin, turns in place, searches today's planner gives up
-    // on of these 60 fixed queries though no proof puts the goal out of
-    // reach: issue 22 brings them to 0, and with turns in place fewer, not
-    // more).
-    for (radius, margin, in_place, known_gaps) in [
-        (0.05, 0.0, false, 2),
-        (0.3, 0.0, false, 4),
-        (0.05, 0.0, true, 7),
+    // (radius, margin, turns in place, paths today's planner finds of
+    // these 60 fixed queries, searches it gives up on though no proof puts
+    // the goal out of reach: issue 22 brings those to 0, and with turns in
+    // place fewer, not more).
+    for (radius, margin, in_place, known_planned, known_gaps) in [
+        (0.05, 0.0, false, 56, 2),
+        (0.3, 0.0, false, 52, 4),
+        (0.05, 0.0, true, 52, 7),
     ] {
         let mut config = Config::default();
         config.planner.min_turning_radius_m = radius;
@@ -548,6 +548,11 @@ fn tight_turns_small_margins_and_turns_in_place_sweep_clear_of_lethal_cells() {
             "radius {radius}, in place {in_place}: {planned} planned, {} proved out of reach, {} not found",
             proved.len(),
             other.len()
+        );
+        // A planner that wrongly claimed a proof would plan fewer.
+        assert!(
+            planned >= known_planned,
+            "radius {radius}, in place {in_place}: {planned} planned, {known_planned} before: {failed:#?}"
         );
         assert!(
             other.len() <= known_gaps,

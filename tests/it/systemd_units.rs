@@ -731,16 +731,16 @@ fn strace_runs() -> Result<(), String> {
 fn traced_config(dir: &Path, tag: &str) -> (PathBuf, bool) {
     let path = cli::isolated_config(dir, tag);
     let rt = default_config().runtime;
+    // SCHED_FIFO tried on a probe thread (root without CAP_SYS_NICE, as
+    // in a container, is refused); mlockall needs root or no limit.
     // SAFETY: plain system calls filling a local struct.
-    let permitted = unsafe {
-        let mut rtprio = std::mem::zeroed::<libc::rlimit>();
-        let mut memlock = std::mem::zeroed::<libc::rlimit>();
-        libc::geteuid() == 0
-            || (libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rtprio) == 0
-                && libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut memlock) == 0
-                && rtprio.rlim_cur >= u64::from(rt.rt_priority)
-                && memlock.rlim_cur == libc::RLIM_INFINITY)
-    };
+    let permitted = crate::common::cyclictest::realtime_permitted(rt.rt_priority)
+        && unsafe {
+            let mut memlock = std::mem::zeroed::<libc::rlimit>();
+            libc::geteuid() == 0
+                || (libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut memlock) == 0
+                    && memlock.rlim_cur == libc::RLIM_INFINITY)
+        };
     let mut toml = std::fs::read_to_string(&path).unwrap();
     if permitted {
         toml.push_str(&format!(
@@ -778,6 +778,12 @@ struct Traced {
 /// strace cannot trace.
 fn traced_run(tag: &str, args: &[&str]) -> Option<Traced> {
     if let Err(why) = strace_runs() {
+        // CI sets RIDGELINE_REQUIRE_TRACE: there a trace that cannot run is
+        // a failure, not a skip.
+        assert!(
+            std::env::var_os("RIDGELINE_REQUIRE_TRACE").is_none(),
+            "RIDGELINE_REQUIRE_TRACE is set and strace cannot trace: {why}"
+        );
         println!("SKIPPED the trace: {why}");
         return None;
     }

@@ -37,9 +37,13 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     );
     // The machine's own floor, measured in the same run: a thread that
     // only sleeps on absolute 20 ms deadlines, as the control loop does,
-    // at the control thread's priority (SCHED_FIFO where permitted, as on
-    // the robot).
-    let priority = cyclictest::test_priority();
+    // at the control thread's priority (SCHED_FIFO with the memory locked
+    // where permitted, as on the robot).
+    let priority = if cyclictest::realtime_permitted(cyclictest::RT_PRIORITY) {
+        cyclictest::RT_PRIORITY
+    } else {
+        0
+    };
     let mut toml = std::fs::read_to_string(&config).unwrap();
     // (isolated_config ends in its [runtime] table.)
     toml.push_str(&format!(
@@ -47,7 +51,7 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         priority > 0
     ));
     std::fs::write(&config, toml).unwrap();
-    let floor = cyclictest::Cyclictest::start(20_000, priority);
+    let floor = cyclictest::Floor::start(20_000, priority);
     let out = ridgeline(&[
         "--config",
         config.to_str().unwrap(),
@@ -96,14 +100,16 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         (ticks / time - 50.0).abs() < 5.0,
         "{ticks} ticks in {time} s"
     );
-    let floor = floor.finish();
+    let floor = floor.finish(20_000);
     let p99 = s["wake_late_us"]["p99"].as_f64().unwrap();
+    let misses = s["deadline_misses"].as_u64().unwrap();
     println!(
-        "priority {priority}: wake-up lateness p99 {p99} µs (cyclictest in the same run: p50 {} µs, p99 {} µs, max {} µs \
-         over {} wake-ups), tick p99 {} µs, cost map p99 {} ms",
+        "priority {priority}: wake-up lateness p99 {p99} µs, {misses} deadlines missed (the floor in the same run: \
+         p50 {} µs, p99 {} µs, max {} µs, {} a period late, over {} wake-ups), tick p99 {} µs, cost map p99 {} ms",
         floor.p50_us,
         floor.p99_us,
         floor.max_us,
+        floor.missed,
         floor.samples,
         s["tick_us"]["p99"],
         s["costmap_latency_ms"]["p99"]
@@ -135,8 +141,16 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     // against cyclictest's 28–73 µs; unlocked, page faults made it 2–5
     // ms). At the normal priority it shares the cores with the firmware's
     // other threads: twice the floor, 1 ms at least. Its histogram reports
-    // the bound of the bucket the p99 falls in, so the allowance is
-    // rounded up alike.
+    // the bound of the 1-2-5 bucket the p99 falls in, so the allowance is
+    // rounded up alike (four times is at most ten). A floor whose p99 is
+    // past 5 ms leaves nothing to judge: the machine is too noisy, and
+    // the test says so rather than pass on a whole period's allowance.
+    assert!(
+        floor.p99_us <= 5000.0,
+        "the machine is too noisy to judge the control loop's timing: the floor's p99 is {} µs \
+         (priority {priority}); rerun on a quieter machine",
+        floor.p99_us
+    );
     let allowed_us = if priority > 0 {
         4.0 * floor.p99_us.max(250.0)
     } else {
@@ -144,17 +158,26 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     };
     assert!(
         p99 <= ridgeline::runtime::clock::Histogram::bucket_bound_us(allowed_us),
-        "the control loop's wake-up lateness p99 {p99} µs against cyclictest's {} µs in the same run",
+        "the control loop's wake-up lateness p99 {p99} µs against the floor's {} µs in the same run",
         floor.p99_us
     );
     // A gap is 20 ms plus this wake-up's lateness minus the last one's.
     assert!(
         (gap(0.99) - 20.0).abs() <= 2.0 * allowed_us * 1e-3
             && (20.0 - gap(0.01)) <= 2.0 * allowed_us * 1e-3,
-        "command gaps p1 {} ms, p99 {} ms against cyclictest's p99 {} µs",
+        "command gaps p1 {} ms, p99 {} ms against the floor's p99 {} µs",
         gap(0.01),
         gap(0.99),
         floor.p99_us
+    );
+    // Whole periods missed: no more than the floor missed, per wake-up,
+    // and two.
+    let allowed_misses = (floor.missed as f64 * ticks / floor.samples as f64).ceil() as u64 + 2;
+    assert!(
+        misses <= allowed_misses,
+        "{misses} deadlines missed; the floor missed {} of {} wake-ups",
+        floor.missed,
+        floor.samples
     );
     assert!(
         (ticks / time - 50.0).abs() < 1.0,

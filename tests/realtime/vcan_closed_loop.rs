@@ -12,7 +12,7 @@
 //! coarse rate. Not timing: its one CPU goes through ptrace, wake-ups come
 //! late by up to seconds (p99 2 s measured), and bounds on single gaps
 //! failed there on some hosts every time; the loop's timing is judged
-//! natively, against cyclictest, in tests/run_cli.rs. Lock-step rather
+//! natively, against cyclictest, in tests/realtime/run_cli.rs. Lock-step rather
 //! than threads: the threaded simulation (a thread per twin and per
 //! stage) does not keep its deadlines inside user-mode Linux (measured:
 //! tick p99 50 ms, 260 deadline misses, a safe stop after 0.4 m).
@@ -124,8 +124,12 @@ fn closed_loop_with(separate: bool) {
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("chassis-twin said {said:?}"));
         assert!(taken > 500, "the twin process took {taken} commands");
-        // The firmware ended, its commands stopped, and the chassis stopped
-        // itself by the protocol's 500 ms command timeout.
+        // The firmware ended, its commands stopped, and the twin counted
+        // the silence as the protocol's 500 ms command timeout. (At least
+        // one: a stall of user-mode Linux mid-run may add one. The last
+        // command is zero, so this shows the timeout is kept on the real
+        // bus, not that it stopped a moving robot: hal/src/agilex_twin.rs
+        // tests that.)
         let timeouts: u64 = said
             .split(" m driven, ")
             .nth(1)
@@ -148,7 +152,7 @@ fn closed_loop_with(separate: bool) {
     // The bus as candump saw it. Inside user-mode Linux it proves bytes,
     // ids, the protocol's modes and the closed loop, not timing (one
     // ptrace'd CPU: wake-ups late by up to seconds, caught up after);
-    // tests/run_cli.rs judges the loop's timing natively, against
+    // tests/realtime/run_cli.rs judges the loop's timing natively, against
     // cyclictest.
     let text = std::fs::read_to_string(&dump_path).unwrap();
     let frames: Vec<(f64, ridgeline_hal::can::CanFrame)> = text
