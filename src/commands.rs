@@ -25,6 +25,68 @@ use crate::sim::scenario::{ScenarioName, generate};
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureMaps, compute_features};
 
+/// The files `ridgeline costmap` writes into its folder.
+pub const COSTMAP_FILES: [&str; 9] = [
+    "slope.npy",
+    "slope.json",
+    "roughness.npy",
+    "roughness.json",
+    "cost.npy",
+    "cost.json",
+    "state.npy",
+    "state.json",
+    "costmap.png",
+];
+
+/// The files `ridgeline map` writes into its folder.
+pub const MAP_FILES: [&str; 5] = [
+    "dem.npy",
+    "dem.json",
+    "variance.npy",
+    "variance.json",
+    "map.png",
+];
+
+/// How many demonstrations `ridgeline scenario` makes: `--demos`, or the
+/// configuration's, within `demonstrator.demos`'s range.
+fn scenario_demos(demos: Option<usize>, config: &Config) -> Result<usize> {
+    let mut checked = config.demonstrator.clone();
+    checked.demos = demos.unwrap_or(config.demonstrator.demos);
+    checked.validate("--demos")?;
+    Ok(checked.demos)
+}
+
+/// The files `ridgeline scenario --demos DEMOS` writes into its folder.
+pub fn scenario_files(demos: Option<usize>, config: &Config) -> Result<Vec<String>> {
+    Ok(["dem.npy", "dem.json", "meta.json", "scenario.png"]
+        .into_iter()
+        .map(String::from)
+        .chain((0..scenario_demos(demos, config)?).map(demo_file_name))
+        .collect())
+}
+
+/// The files `ridgeline eval` writes into its folder.
+pub fn eval_files(request: &EvalRequest) -> Vec<String> {
+    let terrains = request
+        .scenarios
+        .iter()
+        .map(|s| format!("{s:?}"))
+        .chain(request.test_dems.iter().map(|p| test_dem_name(p)));
+    ["table.md", "results.json", "fig6.png", "fig7.png"]
+        .into_iter()
+        .map(String::from)
+        .chain(terrains.map(|t| format!("scenario_{t}.png")))
+        .collect()
+}
+
+/// A `--test-dem`'s name in the evaluation: its file stem.
+fn test_dem_name(path: &Path) -> String {
+    path.file_stem().map_or_else(
+        || path.display().to_string(),
+        |s| s.to_string_lossy().into_owned(),
+    )
+}
+
 fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create output folder {}", dir.display()))
@@ -46,10 +108,7 @@ pub fn scenario(
     config: &Config,
     out_dir: &Path,
 ) -> Result<ScenarioSummary> {
-    let count = demos.unwrap_or(config.demonstrator.demos);
-    let mut checked = config.demonstrator.clone();
-    checked.demos = count;
-    checked.validate("--demos")?;
+    let count = scenario_demos(demos, config)?;
     create_dir(out_dir)?;
     let s = generate(name, seed, config);
     let truth = ground_truth(&s.truth, config);
@@ -389,7 +448,7 @@ pub fn plan(
         };
         if !path.is_empty() {
             let file = if functions.len() > 1 && !risk {
-                sibling(out, "-standard")
+                standard_path(out)
             } else {
                 out.to_path_buf()
             };
@@ -524,6 +583,12 @@ pub fn track(
         files.push(png.to_path_buf());
     }
     Ok(TrackSummary { run, files })
+}
+
+/// Where `plan --cost-function both` writes the standard cost's path
+/// beside `out` (`<stem>-standard.csv`).
+pub fn standard_path(out: &Path) -> PathBuf {
+    sibling(out, "-standard")
 }
 
 /// `dir/stem<suffix>.ext` beside `path`.
@@ -784,12 +849,10 @@ pub fn train(
     })
 }
 
-/// Write pretty JSON, via a temporary file and a rename so a crash never leaves half a file.
+/// Write pretty JSON ([`crate::files::write_json`]: whole or not at all).
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    let text = serde_json::to_string_pretty(value).context("serialising JSON")? + "\n";
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
+    crate::files::write_json(path, value)
+        .with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// What `ridgeline eval` is asked to do (its command-line arguments).
@@ -867,11 +930,7 @@ pub fn eval(
     for path in &request.test_dems {
         let dem = load_dem(path, GeometryOverride::default())
             .with_context(|| format!("--test-dem {}", path.display()))?;
-        let name = path.file_stem().map_or_else(
-            || path.display().to_string(),
-            |s| s.to_string_lossy().into_owned(),
-        );
-        dems.push((name, dem));
+        dems.push((test_dem_name(path), dem));
     }
     create_dir(&request.out_dir)?;
     let clock = ridgeline_hal::MonotonicClock::new();
@@ -880,7 +939,7 @@ pub fn eval(
     let mut files = Vec::new();
     let table = report::table_md(&evaluation);
     let table_path = dir.join("table.md");
-    std::fs::write(&table_path, &table)
+    crate::files::write_atomically(&table_path, table.as_bytes())
         .with_context(|| format!("{}: cannot write", table_path.display()))?;
     files.push(table_path);
     let json_path = dir.join("results.json");

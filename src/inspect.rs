@@ -158,6 +158,7 @@ pub fn inspect_bus(
     loop {
         if frames.is_some_and(|f| summary.frames >= f)
             || seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s)
+            || crate::runtime::stop::requested().is_some()
         {
             return Ok(summary);
         }
@@ -240,7 +241,9 @@ pub fn inspect_ins(
     let mut reader = SbgReader::new(stream);
     let mut n = 0u64;
     loop {
-        if logs.is_some_and(|l| n >= l) || seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s)
+        if logs.is_some_and(|l| n >= l)
+            || seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s)
+            || crate::runtime::stop::requested().is_some()
         {
             break;
         }
@@ -283,7 +286,7 @@ pub fn inspect_lidar(
     let mut xyz: Vec<f32> = Vec::with_capacity(frames * rows * cols * 3);
     let (mut n, mut refused) = (0usize, 0u64);
     let mut staggered = Vec::new();
-    while n < frames {
+    while n < frames && crate::runtime::stop::requested().is_none() {
         let len = match source.recv(&mut buf, Duration::from_secs(1)) {
             Ok(len) => len,
             Err(e) if e.kind == StreamErrorKind::Timeout => continue,

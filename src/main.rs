@@ -8,8 +8,11 @@ use clap::{Parser, Subcommand};
 use ridgeline::commands::{self, CostFunction};
 use ridgeline::config::Config;
 use ridgeline::files::dem::GeometryOverride;
+use ridgeline::files::outputs::FileUse;
 use ridgeline::plan::Pose;
+use ridgeline::runtime::stop;
 use ridgeline::sim::scenario::ScenarioName;
+use ridgeline::{note, say};
 
 #[derive(Parser)]
 #[command(
@@ -21,6 +24,10 @@ struct Cli {
     /// Configuration file (TOML); keys left out take their defaults.
     #[arg(long, global = true, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// Replace an existing default output (path.csv, reward.json, xyz.npy)
+    /// and a demonstration set in `scenario --out-dir`. Never an input.
+    #[arg(long, global = true)]
+    force: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -43,6 +50,12 @@ struct MapArgs {
 }
 
 impl MapArgs {
+    /// The DEM and the reward, as inputs.
+    fn inputs(&self, f: FileUse) -> FileUse {
+        f.dem_input("--dem", &self.dem)
+            .input_opt("--reward", self.reward.as_deref())
+    }
+
     fn overrides(&self) -> GeometryOverride {
         GeometryOverride {
             resolution_m: self.resolution,
@@ -63,6 +76,7 @@ enum Command {
         /// Number of demonstrations (default: demonstrator.demos of the config).
         #[arg(long)]
         demos: Option<usize>,
+        /// A new folder, or one without a set (meta.json) unless --force.
         #[arg(long, value_name = "DIR")]
         out_dir: PathBuf,
     },
@@ -78,9 +92,10 @@ enum Command {
         /// The demonstration set (meta.json, the DEM, demo-NNN.csv).
         #[arg(long, value_name = "DIR")]
         demos: PathBuf,
-        /// Where to write the learned reward.
-        #[arg(long, value_name = "FILE", default_value = "reward.json")]
-        out: PathBuf,
+        /// Where to write the learned reward [default: reward.json, not
+        /// replaced without --force].
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
         /// Also write the exact problem solved (MDP, demonstrations, result) as JSON.
         #[arg(long, value_name = "FILE")]
         dump_mdp: Option<PathBuf>,
@@ -98,9 +113,10 @@ enum Command {
         /// Goal pose x,y,yaw (m, m, rad; or the yaw in degrees as 90deg).
         #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
         goal: Pose,
-        /// Where to write the path (CSV x,y,yaw,dir).
-        #[arg(long, value_name = "FILE", default_value = "path.csv")]
-        out: PathBuf,
+        /// Where to write the path (CSV x,y,yaw,dir) [default: path.csv,
+        /// not replaced without --force].
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
         /// Also draw the cost map with the path(s) as PNG.
         #[arg(long, value_name = "FILE")]
         png: Option<PathBuf>,
@@ -274,6 +290,118 @@ struct RunArgs {
     no_resume: bool,
 }
 
+/// The default outputs, written in the current folder.
+const PLAN_OUT: &str = "path.csv";
+const TRAIN_OUT: &str = "reward.json";
+const LIDAR_OUT: &str = "xyz.npy";
+
+/// The output `out`, or the default; and whether the user named it.
+fn named_or(out: &Option<PathBuf>, default: &str) -> (PathBuf, bool) {
+    match out {
+        Some(p) => (p.clone(), true),
+        None => (PathBuf::from(default), false),
+    }
+}
+
+impl Command {
+    /// The files the command reads and writes, checked before it starts
+    /// ([`FileUse::check`]); `--config` is added by the caller.
+    fn files(&self, config: &Config) -> Result<FileUse> {
+        let f = FileUse::new();
+        Ok(match self {
+            Command::Scenario { demos, out_dir, .. } => f
+                .outputs_in(
+                    "--out-dir",
+                    out_dir,
+                    commands::scenario_files(*demos, config)?,
+                )
+                .new_set("--out-dir", out_dir),
+            Command::Costmap { map, out_dir } => {
+                map.inputs(f)
+                    .outputs_in("--out-dir", out_dir, commands::COSTMAP_FILES)
+            }
+            Command::Train {
+                demos,
+                out,
+                dump_mdp,
+                plot,
+            } => {
+                let (out, named) = named_or(out, TRAIN_OUT);
+                f.set_input("--demos", demos)
+                    .output_named("--out", &out, named)
+                    .output_opt("--dump-mdp", dump_mdp.as_deref())
+                    .output_opt("--plot", plot.as_deref())
+            }
+            Command::Plan {
+                map,
+                out,
+                png,
+                cost_function,
+                ..
+            } => {
+                let (out, named) = named_or(out, PLAN_OUT);
+                let mut f = map.inputs(f).output_named("--out", &out, named);
+                if *cost_function == CostFunction::Both {
+                    f = f.output_named(
+                        "--out (its standard path)",
+                        &commands::standard_path(&out),
+                        named,
+                    );
+                }
+                f.output_opt("--png", png.as_deref())
+            }
+            Command::Track {
+                map,
+                path,
+                out,
+                png,
+                ..
+            } => map
+                .inputs(f)
+                .input("--path", path)
+                .output_opt("--out", out.as_deref())
+                .output_opt("--png", png.as_deref()),
+            Command::Eval(request) => request
+                .test_dems
+                .iter()
+                .fold(f, |f, d| f.dem_input("--test-dem", d))
+                .outputs_in("--out-dir", &request.out_dir, commands::eval_files(request)),
+            Command::Map(request) => f
+                .input_opt("--metadata", request.metadata.as_deref())
+                .input_opt("--pcap", request.pcap.as_deref())
+                .input_opt("--poses", request.poses.as_deref())
+                .input_opt("--trajectory", request.trajectory.as_deref())
+                .outputs_in("--out-dir", &request.out_dir, commands::MAP_FILES),
+            Command::Inspect(Inspect::Can { candump, .. }) => {
+                f.input_opt("--candump", candump.as_deref())
+            }
+            Command::Inspect(Inspect::Ins { file, .. }) => f.input_opt("--file", file.as_deref()),
+            Command::Inspect(Inspect::Lidar {
+                metadata,
+                pcap,
+                out,
+                ..
+            }) => {
+                let (out, named) = named_or(out, LIDAR_OUT);
+                f.input("--metadata", metadata)
+                    .input_opt("--pcap", pcap.as_deref())
+                    .output_named("--out", &out, named)
+            }
+            Command::Run(args) => f
+                .input_opt("--reward", args.reward.as_deref())
+                .output_opt("--summary", args.summary.as_deref())
+                .output_opt("--png", args.png.as_deref())
+                .output_opt("--commands", args.commands.as_deref()),
+            Command::Config { check, .. } => f.input_opt("--check", check.as_deref()),
+            Command::ChassisTwin { .. }
+            | Command::Teleop { .. }
+            | Command::Goal { .. }
+            | Command::Status { .. }
+            | Command::Stop { .. } => f,
+        })
+    }
+}
+
 fn parse_goal(text: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     let values: Vec<f64> = parts
@@ -324,7 +452,7 @@ fn parse_pose(text: &str) -> Result<Pose, String> {
 }
 
 /// One line naming the files written into `dir`, runs of numbered files shortened.
-fn print_written(dir: &std::path::Path, files: &[PathBuf]) {
+fn print_written(dir: &std::path::Path, files: &[PathBuf]) -> Result<()> {
     let names: Vec<String> = files
         .iter()
         .map(|f| {
@@ -345,11 +473,11 @@ fn print_written(dir: &std::path::Path, files: &[PathBuf]) {
         [one] => shown.push((*one).clone()),
         [first, .., last] => shown.push(format!("{first} … {last}")),
     }
-    println!("  wrote into {}: {}", dir.display(), shown.join(", "));
+    say!("  wrote into {}: {}", dir.display(), shown.join(", "))
 }
 
 /// The plans as text (a TL/CSR table when there are two) or JSON lines.
-fn print_plans(outcomes: &[commands::PlanOutcome], json: bool) {
+fn print_plans(outcomes: &[commands::PlanOutcome], json: bool) -> Result<()> {
     for o in outcomes {
         let report = o.result.as_ref().ok();
         if json {
@@ -363,11 +491,11 @@ fn print_plans(outcomes: &[commands::PlanOutcome], json: bool) {
                 "expansions": report.map(|r| r.expansions),
                 "error": o.result.as_ref().err().map(|e| e.to_string()),
             });
-            println!("{line}");
+            say!("{line}")?;
             continue;
         }
         match &o.result {
-            Ok(r) => println!(
+            Ok(r) => say!(
                 "{} cost: planned {:.2} m (cost {:.2}, CSR {}) in {:.2} ms, {} expansions{}",
                 o.cost_function,
                 o.length_m,
@@ -376,33 +504,38 @@ fn print_plans(outcomes: &[commands::PlanOutcome], json: bool) {
                 r.planning_ms,
                 r.expansions,
                 if r.h2d_reused { " (h_2d reused)" } else { "" }
-            ),
-            Err(e) => println!("{} cost: {}", o.cost_function, e.status()),
+            )?,
+            Err(e) => say!("{} cost: {}", o.cost_function, e.status())?,
         }
         if let Some(f) = &o.file {
-            println!(
+            say!(
                 "  wrote {} ({} poses{})",
                 f.display(),
                 o.poses,
                 if o.result.is_err() { ", partial" } else { "" }
-            );
+            )?;
         }
     }
     if outcomes.len() > 1 && !json {
-        println!("cost function   TL (m)   CSR");
+        say!("cost function   TL (m)   CSR")?;
         for o in outcomes {
-            println!(
+            say!(
                 "{:<15} {:>6.2}   {}",
                 o.cost_function,
                 o.length_m,
                 o.csr.map_or_else(|| "-".to_string(), |c| format!("{c:.3}"))
-            );
+            )?;
         }
     }
+    Ok(())
 }
 
 fn run(cli: Cli) -> Result<()> {
     let config = Config::load_or_default(cli.config.as_deref())?;
+    cli.command
+        .files(&config)?
+        .input_opt("--config", cli.config.as_deref())
+        .check(cli.force)?;
     match cli.command {
         Command::Scenario {
             name,
@@ -411,11 +544,12 @@ fn run(cli: Cli) -> Result<()> {
             out_dir,
         } => {
             let s = commands::scenario(name, seed, demos, &config, &out_dir)?;
-            println!(
+            say!(
                 "scenario {name:?}, seed {seed}: 20 m × 20 m at 0.1 m, {} demonstrations (mean length {:.1} m)",
-                s.demos, s.mean_length_m
-            );
-            print_written(&out_dir, &s.files);
+                s.demos,
+                s.mean_length_m
+            )?;
+            print_written(&out_dir, &s.files)?;
         }
         Command::Costmap { map, out_dir } => {
             let s = commands::costmap(
@@ -430,7 +564,7 @@ fn run(cli: Cli) -> Result<()> {
                 || "none".to_string(),
                 |(lo, hi)| format!("cost {lo:.3}–{hi:.3}"),
             );
-            println!(
+            say!(
                 "{} cost map of {} × {} cells: {:.1}% traversable ({range}), {:.1}% lethal, {:.1}% unknown; features in {:.2} ms (one cold run)",
                 if s.learned { "learned" } else { "geometric" },
                 s.rows,
@@ -439,8 +573,8 @@ fn run(cli: Cli) -> Result<()> {
                 share(s.lethal),
                 share(s.unknown),
                 s.features_ms
-            );
-            print_written(&out_dir, &s.files);
+            )?;
+            print_written(&out_dir, &s.files)?;
         }
         Command::Train {
             demos,
@@ -449,12 +583,18 @@ fn run(cli: Cli) -> Result<()> {
             plot,
         } => {
             use std::io::IsTerminal;
+            stop::install()?;
             let terminal = std::io::stderr().is_terminal();
             let progress = |k: usize, step: f64| {
                 if terminal && k.is_multiple_of(10) {
-                    eprint!("\r  iteration {k}: max |Δθ| = {step:.2e}   ");
+                    use std::io::Write as _;
+                    let _ = write!(
+                        std::io::stderr(),
+                        "\r  iteration {k}: max |Δθ| = {step:.2e}   "
+                    );
                 }
             };
+            let (out, _) = named_or(&out, TRAIN_OUT);
             let s = commands::train(
                 &demos,
                 &config,
@@ -464,7 +604,7 @@ fn run(cli: Cli) -> Result<()> {
                 progress,
             )?;
             if terminal {
-                eprintln!();
+                note!("");
             }
             let t = &s.training;
             let (lo, hi) = t
@@ -473,7 +613,7 @@ fn run(cli: Cli) -> Result<()> {
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
                     (l.min(v), h.max(v))
                 });
-            println!(
+            say!(
                 "trained on {} demonstrations{}: {} iterations, {} (final max |Δθ| {:.1e}), gradient norm {:.1e}, θ in [{lo:.2}, {hi:.2}]; optimisation {:.3} s, whole command {:.3} s",
                 s.demos_used,
                 if s.skipped.is_empty() {
@@ -492,9 +632,9 @@ fn run(cli: Cli) -> Result<()> {
                 t.gradient.iter().map(|g| g * g).sum::<f64>().sqrt(),
                 s.optimisation_s,
                 s.wall_s
-            );
+            )?;
             for f in &s.files {
-                println!("  wrote {}", f.display());
+                say!("  wrote {}", f.display())?;
             }
         }
         Command::Plan {
@@ -506,6 +646,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
             cost_function,
         } => {
+            let (out, _) = named_or(&out, PLAN_OUT);
             let outcomes = commands::plan(
                 &map.dem,
                 map.overrides(),
@@ -517,11 +658,11 @@ fn run(cli: Cli) -> Result<()> {
                 &out,
                 png.as_deref(),
             )?;
-            print_plans(&outcomes, json);
+            print_plans(&outcomes, json)?;
             if let Some(png) = &png
                 && !json
             {
-                println!("  wrote {}", png.display());
+                say!("  wrote {}", png.display())?;
             }
             if let Some(failed) = outcomes.iter().find_map(|o| o.result.as_ref().err()) {
                 anyhow::bail!("{failed}");
@@ -569,9 +710,9 @@ fn run(cli: Cli) -> Result<()> {
                     "failure": run.failure.as_ref().map(|f| f.to_string()),
                     "failure_kind": run.failure.as_ref().map(|f| f.kind()),
                 });
-                println!("{line}");
+                say!("{line}")?;
             } else {
-                println!(
+                say!(
                     "{} after {:.2} s: cross-track RMS {rms:.3} m (max {max:.3} m), heading RMS {heading_rms:.3} rad, \
                      MPC solve p50 {p50:.1} µs / p99 {p99:.1} µs, max roll {roll:.3} rad, max pitch {pitch:.3} rad",
                     if run.reached {
@@ -580,13 +721,13 @@ fn run(cli: Cli) -> Result<()> {
                         "did not reach the goal".to_string()
                     },
                     run.time_s()
-                );
-                println!(
+                )?;
+                say!(
                     "  {} MPC solves, at most {iterations_max} ADMM iterations, {capped} stopped at mpc.max_iterations",
                     run.samples.len()
-                );
+                )?;
                 for f in &s.files {
-                    println!("  wrote {}", f.display());
+                    say!("  wrote {}", f.display())?;
                 }
             }
             if let Some(f) = &run.failure {
@@ -594,6 +735,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Eval(request) => {
+            stop::install()?;
             let bar = indicatif::ProgressBar::new(1);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(
@@ -610,15 +752,16 @@ fn run(cli: Cli) -> Result<()> {
             let summary = commands::eval(&request, &config, &mut progress);
             bar.finish_and_clear();
             let summary = summary?;
-            print!("{}", summary.table);
-            println!("\nevaluated in {:.1} s", summary.wall_s);
+            ridgeline::runtime::console::print(format_args!("{}", summary.table))?;
+            say!("\nevaluated in {:.1} s", summary.wall_s)?;
             for f in &summary.files {
-                println!("  wrote {}", f.display());
+                say!("  wrote {}", f.display())?;
             }
         }
         Command::Map(request) => {
+            stop::install()?;
             let s = commands::map(&request, &config)?;
-            println!(
+            say!(
                 "mapped {} frames: {} points kept, {} of {} cells observed ({:.1}%); update {:.2} ms median, {:.2} ms max",
                 s.frames,
                 s.points_kept,
@@ -627,15 +770,15 @@ fn run(cli: Cli) -> Result<()> {
                 100.0 * s.cells_observed as f64 / s.cells.max(1) as f64,
                 s.update_ms[0],
                 s.update_ms[1]
-            );
+            )?;
             if let Some((rms, cells)) = s.reconstruction {
-                println!(
+                say!(
                     "against the true DEM: RMS height error {:.1} mm over the {cells} cells seen at least 5 times",
                     rms * 1e3
-                );
+                )?;
             }
             for f in &s.files {
-                println!("  wrote {}", f.display());
+                say!("  wrote {}", f.display())?;
             }
         }
         Command::Inspect(what) => inspect(what)?,
@@ -646,13 +789,13 @@ fn run(cli: Cli) -> Result<()> {
             seed,
         } => {
             let s = ridgeline::runtime::run::chassis_twin(&config, &can, scenario, seed)?;
-            println!(
+            say!(
                 "chassis twin on {can} ended: {} motion commands taken, {:.1} m driven{}",
                 s.commands,
                 s.driven_m,
                 s.failure
                     .map_or(String::new(), |f| format!("; the robot stopped: {f}"))
-            );
+            )?;
         }
         Command::Teleop {
             keyboard: _,
@@ -675,15 +818,18 @@ fn run(cli: Cli) -> Result<()> {
         } => match check {
             None => {
                 debug_assert!(print_default, "clap requires one of the two");
-                print!("{}", Config::documented_default());
+                ridgeline::runtime::console::print(format_args!(
+                    "{}",
+                    Config::documented_default()
+                ))?;
             }
             Some(path) => {
                 let c = Config::load(&path)?;
-                println!("# {}: valid", path.display());
-                print!(
+                say!("# {}: valid", path.display())?;
+                ridgeline::runtime::console::print(format_args!(
                     "{}",
                     toml::to_string(&c).context("printing the configuration")?
-                );
+                ))?;
             }
         },
     }
@@ -710,12 +856,15 @@ fn run_command(
         }
         return run::run_robot(config);
     }
+    // Until the firmware runs (the default reward's training), a signal
+    // ends the process at once; then the run stops itself safely.
+    stop::install()?;
     let theta = if args.geometric {
         None
     } else if let Some(path) = &args.reward {
         Some(commands::load_reward(path, config)?.theta)
     } else {
-        eprintln!(
+        note!(
             "training a reward on scenario A's {} simulated demonstrations (--reward FILE to use your own)…",
             config.eval.demos
         );
@@ -744,7 +893,7 @@ fn run_command(
         resume: !args.no_resume,
         by_hand: args.by_hand,
     };
-    eprintln!(
+    note!(
         "scenario {:?}: {} firmware on the simulated Ouster (UDP), SBG (serial) and chassis (CAN){}",
         args.scenario,
         if args.lockstep {
@@ -758,6 +907,7 @@ fn run_command(
             .map_or(String::new(), |i| format!(" on {i}"))
     );
     let args_by_hand = options.by_hand;
+    stop::cooperate();
     let outcome = run::run_sim(&options, config)?;
     let files = run::write_outputs(
         &outcome,
@@ -767,10 +917,12 @@ fn run_command(
         args.commands.as_deref(),
     )?;
     let s = &outcome.summary;
-    println!(
+    say!(
         "{}: {} in {:.1} s, {:.1} m driven (CSR {}), {} plans; control tick p99 {:.0} µs, wake-up late p99 {:.0} µs, {} deadline misses; cost map {:.1} ms p99 after its frame",
         if s.reached {
             "reached the goal"
+        } else if s.interrupted.is_some() {
+            "interrupted"
         } else if args_by_hand {
             "drove by hand"
         } else {
@@ -785,12 +937,15 @@ fn run_command(
         s.wake_late_us.p99,
         s.deadline_misses,
         s.costmap_latency_ms.p99,
-    );
+    )?;
     for f in files {
-        println!("  wrote {}", f.display());
+        say!("  wrote {}", f.display())?;
     }
     if let Some([x, y]) = s.entered_lethal {
         anyhow::bail!("the robot entered ground-truth lethal ground at ({x:.2}, {y:.2}) m");
+    }
+    if s.interrupted.is_some() {
+        stop::check(|| "the run until then is summarised above and in the files written".into())?;
     }
     if !s.reached && !args_by_hand {
         anyhow::bail!("the goal was not reached: {}", s.end);
@@ -834,9 +989,10 @@ enum Inspect {
         /// Shift each row by its pixel_shift_by_row (an image-like frame).
         #[arg(long)]
         destagger: bool,
-        /// Where to write the float32 array (frames, rows, columns, 3), metres.
-        #[arg(long, value_name = "FILE", default_value = "xyz.npy")]
-        out: PathBuf,
+        /// Where to write the float32 array (frames, rows, columns, 3), metres
+        /// [default: xyz.npy, not replaced without --force].
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
     },
     /// INS logs (SBG sbgECom), from a recording of the serial line or a live port.
     #[command(group(clap::ArgGroup::new("source").required(true).args(["file", "serial"])))]
@@ -859,7 +1015,25 @@ enum Inspect {
     },
 }
 
+/// `ridgeline inspect`: until its count, its time, the end of its file,
+/// or a signal (then the summary of what came, exit 130 or 143).
 fn inspect(what: Inspect) -> Result<()> {
+    if !matches!(
+        what,
+        Inspect::Can {
+            candump: Some(_),
+            ..
+        }
+    ) {
+        stop::install()?;
+        stop::cooperate();
+    }
+    inspect_until_done(what)?;
+    stop::check(|| "the summary is of what came before".into())?;
+    Ok(())
+}
+
+fn inspect_until_done(what: Inspect) -> Result<()> {
     match what {
         Inspect::Can {
             candump,
@@ -867,8 +1041,7 @@ fn inspect(what: Inspect) -> Result<()> {
             frames,
             seconds,
         } => {
-            let stdout = std::io::stdout();
-            let mut out = stdout.lock();
+            let mut out = ridgeline::runtime::console::Stdout::lock();
             let summary = match (candump, iface) {
                 (Some(log), _) => ridgeline::inspect::inspect_candump(&log, frames, &mut out)?,
                 (None, Some(iface)) => {
@@ -898,13 +1071,13 @@ fn inspect(what: Inspect) -> Result<()> {
             out,
         } => {
             use std::io::Write;
+            let (out, _) = named_or(&out, LIDAR_OUT);
             let text = std::fs::read_to_string(&metadata)
                 .with_context(|| format!("{}: cannot read", metadata.display()))?;
             let meta = ridgeline_hal::ouster::Metadata::parse(&text)
                 .with_context(|| format!("{}", metadata.display()))?;
             let port = meta.udp_port_lidar;
-            let stdout = std::io::stdout();
-            let mut lines = stdout.lock();
+            let mut lines = ridgeline::runtime::console::Stdout::lock();
             let summary = match (pcap, udp) {
                 (Some(path), _) => {
                     let f = std::fs::File::open(&path)
@@ -948,8 +1121,7 @@ fn inspect(what: Inspect) -> Result<()> {
             seconds,
         } => {
             use std::io::Write;
-            let stdout = std::io::stdout();
-            let mut out = stdout.lock();
+            let mut out = ridgeline::runtime::console::Stdout::lock();
             let summary = match (file, serial) {
                 (Some(path), _) => {
                     let f = std::fs::File::open(&path)
@@ -973,13 +1145,25 @@ fn inspect(what: Inspect) -> Result<()> {
     }
 }
 
+/// Exit status 1 for an error; 128 + the signal for a command a signal
+/// stopped (130 SIGINT, 143 SIGTERM); 141 (128 + SIGPIPE) for one whose
+/// stdout was closed by its reader, quietly.
 fn main() -> ExitCode {
     ridgeline::runtime::service::init_logging();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+        Err(e) if ridgeline::runtime::console::is_stdout_closed(&e) => {
+            ExitCode::from(ridgeline::runtime::console::STDOUT_CLOSED_EXIT)
         }
+        Err(e) => match e.downcast_ref::<stop::Interrupted>() {
+            Some(i) => {
+                note!("{i}");
+                ExitCode::from(i.signal.exit_code())
+            }
+            None => {
+                note!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
     }
 }

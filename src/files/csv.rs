@@ -96,7 +96,7 @@ pub fn write_table<const N: usize>(
             write!(text, "{v}{sep}").expect("writing to a String");
         }
     }
-    std::fs::write(path, text).map_err(|cause| CsvError::Write {
+    super::write_atomically(path, text.as_bytes()).map_err(|cause| CsvError::Write {
         path: path.display().to_string(),
         cause,
     })

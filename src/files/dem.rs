@@ -357,8 +357,7 @@ fn save_npy_with_sidecar(
         resolution: geometry.resolution_m(),
         origin: geometry.origin_m(),
     };
-    let text = serde_json::to_string_pretty(&sidecar).expect("sidecar serialises") + "\n";
-    std::fs::write(&side, text).map_err(|cause| DemError::Write {
+    super::write_json(&side, &sidecar).map_err(|cause| DemError::Write {
         path: side.display().to_string(),
         cause,
     })

@@ -64,10 +64,9 @@ impl SetMeta {
     }
 
     /// Write it so that a crash leaves the old meta or the new, never half
-    /// of one ([`super::write_atomically`]).
+    /// of one ([`super::AtomicFile`]).
     pub fn save(&self, path: &Path) -> Result<(), DemoFileError> {
-        let text = serde_json::to_string_pretty(self).expect("meta serialises") + "\n";
-        super::write_atomically(path, text.as_bytes()).map_err(|cause| DemoFileError::Write {
+        super::write_json(path, self).map_err(|cause| DemoFileError::Write {
             path: path.display().to_string(),
             cause,
         })

@@ -3,7 +3,6 @@
 //! Only what Ridgeline exchanges with people is supported; anything else is an
 //! error that says what was found and what is accepted.
 
-use std::io::Write;
 use std::path::Path;
 
 use thiserror::Error;
@@ -338,12 +337,10 @@ pub fn encode_npy(array: &NpyArray) -> Vec<u8> {
 /// Write a 2-D array to a `.npy` file.
 pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
     let bytes = encode_npy(array);
-    std::fs::File::create(path)
-        .and_then(|mut f| f.write_all(&bytes))
-        .map_err(|cause| NpyError::Write {
-            path: path.display().to_string(),
-            cause,
-        })
+    super::write_atomically(path, &bytes).map_err(|cause| NpyError::Write {
+        path: path.display().to_string(),
+        cause,
+    })
 }
 
 #[cfg(test)]

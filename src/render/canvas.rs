@@ -1,6 +1,5 @@
 //! An RGB raster with the few drawing operations map pictures need, and PNG output.
 
-use std::io::BufWriter;
 use std::path::Path;
 
 use font8x8::UnicodeFonts;
@@ -153,9 +152,8 @@ impl Canvas {
             path: path.display().to_string(),
             message,
         };
-        let file = std::fs::File::create(path).map_err(|e| err(e.to_string()))?;
-        let mut encoder =
-            png::Encoder::new(BufWriter::new(file), self.width as u32, self.height as u32);
+        let mut file = crate::files::AtomicFile::create(path).map_err(|e| err(e.to_string()))?;
+        let mut encoder = png::Encoder::new(&mut file, self.width as u32, self.height as u32);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         let mut writer = encoder.write_header().map_err(|e| err(e.to_string()))?;
@@ -163,7 +161,8 @@ impl Canvas {
         writer
             .write_image_data(&bytes)
             .map_err(|e| err(e.to_string()))?;
-        writer.finish().map_err(|e| err(e.to_string()))
+        writer.finish().map_err(|e| err(e.to_string()))?;
+        file.commit().map_err(|e| err(e.to_string()))
     }
 }
 

@@ -84,13 +84,15 @@ impl Domain {
     }
 
     /// A domain of this process alone (the lock-step simulation's): a
-    /// prefix of its pid and the clock, under iceoryx2's default root.
+    /// prefix of the tag, its pid and the clock (`rl<tag>_<pid>x<ns>_`),
+    /// under iceoryx2's default root. [`remove_dead_private`] recognises
+    /// it by that form once the process is gone.
     pub fn private(tag: &str) -> Self {
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.subsec_nanos());
         Self {
-            prefix: format!("rl{tag}{}x{nanos}_", std::process::id()),
+            prefix: format!("rl{tag}_{}x{nanos}_", std::process::id()),
             root_path: None,
         }
     }
@@ -98,25 +100,80 @@ impl Domain {
     /// Remove what the domain leaves in /dev/shm once its nodes are gone
     /// (iceoryx2 keeps a small management segment per domain).
     pub fn remove_leftovers(&self) {
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
-                    let _ = std::fs::remove_file(e.path());
+        remove_prefixed(std::path::Path::new("/dev/shm"), &self.prefix);
+    }
+
+    /// Remove every file of the domain: its shared memory in /dev/shm and
+    /// its service and node records under its root. Only for a domain no
+    /// live process uses any more, or this process's own at its end (a
+    /// private domain).
+    pub fn remove_files(&self) {
+        self.remove_leftovers();
+        if let Ok(config) = self.config() {
+            let g = &config.global;
+            let services = PathBuf::from(g.service_dir().to_string());
+            let nodes = PathBuf::from(g.node_dir().to_string());
+            remove_prefixed(&services, &self.prefix);
+            remove_prefixed(&nodes, &self.prefix);
+            // A node's folder (named by its id) holds its prefixed port tags.
+            for dir in std::fs::read_dir(&nodes).into_iter().flatten().flatten() {
+                let path = dir.path();
+                if path.is_dir() && remove_prefixed(&path, &self.prefix) > 0 {
+                    let _ = std::fs::remove_dir(&path);
                 }
             }
         }
     }
 
+    /// Remove the files of the private domains ([`Domain::private`]) of
+    /// processes that are gone: what a lock-step run killed (SIGKILL, a
+    /// crash) left. Returns how many domains.
+    pub fn remove_dead_private() -> usize {
+        let mut dead: Vec<String> = std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| private_prefix(&e.file_name().to_string_lossy()))
+            .filter(|(_, pid)| !process_alive(*pid))
+            .map(|(prefix, _)| prefix)
+            .collect();
+        dead.sort();
+        dead.dedup();
+        for prefix in &dead {
+            log::info!("removing what the lock-step run {prefix:?} (its process gone) left");
+            Domain {
+                prefix: prefix.clone(),
+                root_path: None,
+            }
+            .remove_files();
+        }
+        dead.len()
+    }
+
     /// The domain's live nodes named `name` (another firmware's, say).
     pub fn live_nodes(&self, name: &str) -> Result<usize> {
+        self.count_live(Some(name))
+    }
+
+    /// [`remove_leftovers`](Self::remove_leftovers) if no node of the
+    /// domain lives (a shared domain, once its last process is done).
+    pub fn remove_leftovers_if_idle(&self) {
+        if self.count_live(None).is_ok_and(|n| n == 0) {
+            self.remove_leftovers();
+        }
+    }
+
+    /// The domain's live nodes, those named `name` if given.
+    fn count_live(&self, name: Option<&str>) -> Result<usize> {
         let config = self.config()?;
         let mut n = 0;
         Node::<iceoryx2::prelude::ipc::Service>::list(&config, |state| {
             if let NodeState::Alive(view) = state
-                && view
-                    .details()
-                    .as_ref()
-                    .is_some_and(|d| d.name().as_str() == name)
+                && name.is_none_or(|name| {
+                    view.details()
+                        .as_ref()
+                        .is_some_and(|d| d.name().as_str() == name)
+                })
             {
                 n += 1;
             }
@@ -139,6 +196,58 @@ impl Domain {
         }
         Ok(config)
     }
+}
+
+/// Remove the entries of `dir` whose names begin with `prefix`; returns
+/// how many.
+fn remove_prefixed(dir: &std::path::Path, prefix: &str) -> usize {
+    let mut n = 0;
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        if e.file_name().to_string_lossy().starts_with(prefix)
+            && std::fs::remove_file(e.path()).is_ok()
+        {
+            n += 1;
+        }
+    }
+    n
+}
+
+/// The prefix and pid of a private domain's file name
+/// (`rl<tag>_<pid>x<ns>_…`, or before it had the `_`, `rl<letters><pid>x<ns>_…`).
+fn private_prefix(name: &str) -> Option<(String, u32)> {
+    let rest = name.strip_prefix("rl")?;
+    let tag_len = rest
+        .find(|c: char| !c.is_ascii_lowercase())
+        .unwrap_or(rest.len());
+    let (tag, rest) = rest.split_at(tag_len);
+    // The tag may go on in digits up to its `_`.
+    let (tag, rest) = match rest.split_once('_') {
+        Some((more, after))
+            if more.bytes().all(|b| b.is_ascii_alphanumeric())
+                && !more.contains('x')
+                && after.starts_with(|c: char| c.is_ascii_digit()) =>
+        {
+            (format!("{tag}{more}_"), after)
+        }
+        _ => (tag.to_string(), rest),
+    };
+    let (pid, rest) = rest.split_once('x')?;
+    let (nanos, _) = rest.split_once('_')?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if tag.is_empty() || !digits(pid) || !digits(nanos) {
+        return None;
+    }
+    Some((format!("rl{tag}{pid}x{nanos}_"), pid.parse().ok()?))
+}
+
+/// Whether a process of that id runs (one of another user counts).
+fn process_alive(pid: u32) -> bool {
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    // SAFETY: signal 0 only checks that the process exists.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
 }
 
 /// A node of `domain` named `name`, after removing the resources of the
@@ -250,4 +359,37 @@ where
     sample
         .send()
         .map_err(|e| anyhow!("cannot send a sample: {e:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn private_prefixes_are_read_back_from_their_files() {
+        let d = Domain::private("ls");
+        let file = format!("{}0354a2_1109.data", d.prefix);
+        assert_eq!(
+            private_prefix(&file),
+            Some((d.prefix.clone(), std::process::id()))
+        );
+        assert_eq!(
+            private_prefix("rld2_77x5_abc.data"),
+            Some(("rld2_77x5_".into(), 77))
+        );
+        assert_eq!(
+            private_prefix("rlls8902x696786302_9204dd_node.0_10_0.global_mgmt"),
+            Some(("rlls8902x696786302_".into(), 8902))
+        );
+        // The real-time simulation's and the robot's domains are not private.
+        for name in [
+            "rlsim_ridgeline_0354a2.data",
+            "rlsim_trt123_x.data",
+            "ridgeline_abc",
+            "rl123x45_abc",
+        ] {
+            assert_eq!(private_prefix(name), None, "{name}");
+        }
+        assert!(process_alive(std::process::id()));
+    }
 }

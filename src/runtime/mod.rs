@@ -3,12 +3,14 @@
 
 pub mod bus;
 pub mod clock;
+pub mod console;
 pub mod control;
 pub mod messages;
 pub mod ops;
 pub mod pipeline;
 pub mod run;
 pub mod service;
+pub mod stop;
 pub mod supervisor;
 pub mod teleop;
 pub mod world;

@@ -29,12 +29,12 @@ use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
     PlannerStage, RecorderStage, SimClock, StatusPublisher, TickReport,
 };
-use crate::runtime::service;
 use crate::runtime::supervisor::{Mode, Reason};
 use crate::runtime::world::{
     BaseSample, CHASSIS_NODE, ChassisProcess, ChassisTwinProcess, ChassisTwinSummary,
     LockstepWorld, RealtimeWorld, SIM_DATUM,
 };
+use crate::runtime::{service, stop};
 use crate::sim::scenario::{Scenario, ScenarioName, generate};
 use crate::terrain::Grid;
 
@@ -164,6 +164,9 @@ pub struct RunSummary {
     /// Every change of mode.
     pub modes: Vec<ModeChange>,
     pub plan_events: Vec<PlanEvent>,
+    /// The signal that ended the run ("SIGINT", "SIGTERM"), after a safe
+    /// stop; what the summary shows is what happened until then.
+    pub interrupted: Option<&'static str>,
 }
 
 /// What a run leaves besides its summary.
@@ -289,15 +292,48 @@ fn judge(
 }
 
 /// `ridgeline run --sim`: the firmware on the simulated hardware of a
-/// scenario, to its goal.
+/// scenario, to its goal, or until a signal asks to stop
+/// ([`stop::requested`]: the robot is brought to a stop first).
 pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
     let scenario = generate(options.scenario, options.seed, config);
     if options.lockstep {
-        let outcome = run_lockstep(&scenario, options, config);
-        options.domain.remove_leftovers();
-        outcome
+        // What killed lock-step runs left, and on every way out of this
+        // one (an error, a panic, a second signal) what it leaves.
+        let dead = Domain::remove_dead_private();
+        if dead > 0 {
+            log::info!("removed the bus files of {dead} lock-step runs whose processes are gone");
+        }
+        let _files = PrivateFiles::new(&options.domain);
+        run_lockstep(&scenario, options, config)
     } else {
-        run_realtime(&scenario, options, config)
+        let outcome = run_realtime(&scenario, options, config);
+        // The domain is shared (teleop, status): its management segment
+        // goes with its last node.
+        options.domain.remove_leftovers_if_idle();
+        outcome
+    }
+}
+
+/// A private domain's files, removed when dropped and if the process ends
+/// at once on a signal.
+struct PrivateFiles {
+    domain: Domain,
+    _on_exit: stop::OnExit,
+}
+
+impl PrivateFiles {
+    fn new(domain: &Domain) -> Self {
+        let d = domain.clone();
+        Self {
+            domain: domain.clone(),
+            _on_exit: stop::on_exit(move || d.remove_files()),
+        }
+    }
+}
+
+impl Drop for PrivateFiles {
+    fn drop(&mut self) {
+        self.domain.remove_files();
     }
 }
 
@@ -539,8 +575,18 @@ fn drive_lockstep<B: CanBus>(
     let mut end = format!("not reached within {} s", o.timeout_s);
     let mut reached = false;
     let mut t_s = 0.0;
+    // A signal: a safe stop to zero (at most 5 s), then the summary.
+    let mut interrupted: Option<(stop::Signal, u64)> = None;
+    let stop_ticks = (SAFE_STOP_S / config.mpc.period_s).ceil() as u64;
     for k in 0..max_ticks {
         t_s = sim.t_s();
+        if interrupted.is_none()
+            && let Some(signal) = stop::requested()
+        {
+            log::warn!("{}: a safe stop at t = {t_s:.1} s", signal.name());
+            sim.control.wind_down();
+            interrupted = Some((signal, k));
+        }
         if let Some((at, fault)) = o.fault
             && t_s >= at
         {
@@ -567,6 +613,13 @@ fn drive_lockstep<B: CanBus>(
         if let Some(f) = sim.world.failure() {
             end = format!("the robot stopped: {f}");
             break;
+        }
+        if let Some((signal, at)) = interrupted {
+            let stopped = report.decision.command == [0.0; 2];
+            if stopped || k >= at + stop_ticks {
+                end = interrupted_end(signal, t_s, stopped);
+                break;
+            }
         }
     }
     let Lockstep {
@@ -601,6 +654,7 @@ fn drive_lockstep<B: CanBus>(
         faults: rec.faults(),
         modes: rec.changes.clone(),
         plan_events: planner.events.clone(),
+        interrupted: interrupted.map(|(s, _)| s.name()),
     };
     Ok(RunOutcome {
         summary,
@@ -634,9 +688,12 @@ fn progress(t_s: f64, r: &TickReport, v: f64) {
         .decision
         .reason
         .map_or(String::new(), |r| format!(" ({r:?})"));
-    eprintln!(
+    crate::note!(
         "t = {t_s:6.1} s  {:?}{reason}  at ({:5.2}, {:5.2}) m, {:4.2} m/s",
-        r.decision.mode, r.pose.x, r.pose.y, v
+        r.decision.mode,
+        r.pose.x,
+        r.pose.y,
+        v
     );
 }
 
@@ -662,6 +719,8 @@ impl FirstError {
 #[derive(Default)]
 struct ThreadResults {
     recorder: Option<Recorder>,
+    /// The control loop's last command was zero (its safe stop done).
+    stopped: bool,
     ticks: u64,
     misses: u64,
     wake: Histogram,
@@ -687,6 +746,20 @@ impl Drop for StopOnDrop<'_> {
 
 /// The firmware's threads.
 const FIRMWARE_THREADS: usize = 7;
+
+/// How long a stopping firmware ticks on for its safe stop to bring the
+/// command to zero (s).
+const SAFE_STOP_S: f64 = 5.0;
+
+/// How an interrupted run ended, for its summary's `end`.
+fn interrupted_end(signal: stop::Signal, t_s: f64, stopped: bool) -> String {
+    let how = if stopped {
+        "the robot stopped safely".to_string()
+    } else {
+        format!("the command not at zero within {SAFE_STOP_S} s")
+    };
+    format!("{} at t = {t_s:.1} s, {how}", signal.name())
+}
 
 /// Wait until the firmware's threads are made (each counts itself in
 /// `ready`), or one failed (`stop`), for at most 10 s.
@@ -934,10 +1007,14 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 // zero before the loop ends, not the last command left to
                 // the chassis's timeout; at most 5 s.
                 control.wind_down();
-                let limit = (5.0 / config.mpc.period_s) as usize;
+                let limit = (SAFE_STOP_S / config.mpc.period_s).ceil() as usize;
+                let mut stopped = false;
                 for _ in 0..limit {
                     match tick_once(&mut control) {
-                        Ok(r) if r.decision.command == [0.0; 2] => break,
+                        Ok(r) if r.decision.command == [0.0; 2] => {
+                            stopped = true;
+                            break;
+                        }
                         Ok(_) => {}
                         Err(e) => {
                             log::error!("control loop while stopping: {e:#}");
@@ -947,6 +1024,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 }
                 sh.control_done.store(true, Ordering::Relaxed);
                 if let Ok(mut r) = sh.results.lock() {
+                    r.stopped = stopped;
                     r.ticks = control.control().ticks();
                     r.misses = control.deadline_misses();
                     r.wake = control.wake_lateness().clone();
@@ -1010,6 +1088,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     let mut last_resume: Option<Instant> = None;
     let mut reached = false;
     let mut end = format!("not reached within {} s", o.timeout_s);
+    let mut interrupted = None;
     // Two endpoints only: an endpoint nobody reads fills up.
     let firmware_can = MemoryBus::new();
     let injector = firmware_can.fault_injector();
@@ -1067,12 +1146,8 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             }
         }
         wait_ready(&ready, &stop, &errors)?;
-        let ended = Arc::new(AtomicBool::new(false));
         if o.by_hand {
-            for signal in [libc::SIGTERM, libc::SIGINT] {
-                signal_hook_flag(signal, &ended)?;
-            }
-            eprintln!(
+            crate::note!(
                 "driving by hand: `ridgeline teleop --keyboard --sim` in another terminal; Ctrl-C ends the run"
             );
         } else {
@@ -1124,7 +1199,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                 }
                 if o.progress && last_print.elapsed() >= Duration::from_secs(1) {
                     last_print = Instant::now();
-                    eprintln!(
+                    crate::note!(
                         "t = {t:6.1} s  {}  at ({:5.2}, {:5.2}) m, {:4.2} m/s, plans {}",
                         Mode::from_code(st.mode).map_or("?", Mode::name),
                         st.pose[0],
@@ -1143,8 +1218,14 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                 end = format!("the robot stopped: {f}");
                 break;
             }
-            if ended.load(Ordering::Relaxed) {
-                end = "ended by the operator".into();
+            if let Some(signal) = stop::requested() {
+                // Driving by hand, the operator's end; else an interruption.
+                // The control thread brings the robot to a stop.
+                if o.by_hand {
+                    end = "ended by the operator".into();
+                } else {
+                    interrupted = Some((signal, t));
+                }
                 break;
             }
             if t > o.timeout_s {
@@ -1164,6 +1245,9 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
     let time_s = t0.elapsed().as_secs_f64();
     let driven = world.driven.lock().expect("not poisoned").clone();
     let r = results.into_inner().expect("not poisoned");
+    if let Some((signal, t)) = interrupted {
+        end = interrupted_end(signal, t, r.stopped);
+    }
     let (tl, csr, lethal) = judge(scenario, config, &driven);
     let recorder = r.recorder.unwrap_or_default();
     let summary = RunSummary {
@@ -1188,6 +1272,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
         faults: recorder.faults(),
         modes: recorder.changes.clone(),
         plan_events: r.events,
+        interrupted: interrupted.map(|(s, _)| s.name()),
     };
     Ok(RunOutcome {
         summary,
@@ -1237,10 +1322,8 @@ pub fn run_robot(config: &Config) -> Result<()> {
     let errors = FirstError::default();
     let results = Mutex::new(ThreadResults::default());
     let ready = AtomicUsize::new(0);
-    let term = Arc::new(AtomicBool::new(false));
-    for signal in [libc::SIGTERM, libc::SIGINT] {
-        signal_hook_flag(signal, &term)?;
-    }
+    stop::install()?;
+    stop::cooperate();
     let (node, dead) = bus::node::<Ipc>("supervisor", &domain)?;
     if dead > 0 {
         log::info!("removed what {dead} dead nodes of an earlier run left on the bus");
@@ -1273,7 +1356,7 @@ pub fn run_robot(config: &Config) -> Result<()> {
         service::notify_ready("running: standby, waiting for a goal")?;
         let mut watchdog = service::Watchdog::from_env();
         let mut last_mode = None;
-        while !stop.load(Ordering::Relaxed) && !term.load(Ordering::Relaxed) {
+        while !stop.load(Ordering::Relaxed) && stop::requested().is_none() {
             std::thread::sleep(Duration::from_millis(50));
             if let Some(st) = latest_status(&status_sub)? {
                 let _ = watchdog.pet(st.ticks);
@@ -1317,10 +1400,8 @@ pub fn chassis_twin(
     scenario: ScenarioName,
     seed: u64,
 ) -> Result<ChassisTwinSummary> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [libc::SIGTERM, libc::SIGINT] {
-        signal_hook_flag(signal, &stop)?;
-    }
+    stop::install()?;
+    stop::cooperate();
     let s = generate(scenario, seed, config);
     let (start, _) = start_and_goal(&s, None);
     let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
@@ -1336,14 +1417,7 @@ pub fn chassis_twin(
         start.yaw,
         domain.prefix
     );
-    twin.serve(&stop)
-}
-
-/// Set `flag` when `signal` comes.
-fn signal_hook_flag(signal: libc::c_int, flag: &Arc<AtomicBool>) -> Result<()> {
-    signal_hook::flag::register(signal, flag.clone())
-        .map(drop)
-        .with_context(|| format!("cannot handle signal {signal}"))
+    twin.serve(stop::flag())
 }
 
 /// The bus domain of `[runtime]`: the robot's, or (`sim`) the real-time
@@ -1404,14 +1478,15 @@ pub fn write_outputs(
     };
     if let Some(p) = summary {
         create_parent(p)?;
-        let text = serde_json::to_string_pretty(&outcome.summary).context("the run summary")?;
-        std::fs::write(p, text + "\n").with_context(|| format!("cannot write {}", p.display()))?;
+        crate::files::write_json(p, &outcome.summary)
+            .with_context(|| format!("cannot write {}", p.display()))?;
         files.push(p.to_path_buf());
     }
     if let Some(p) = commands {
         create_parent(p)?;
         let text = format!("tick,t_s,v_m_s,omega_rad_s,mode\n{}", outcome.commands_csv);
-        std::fs::write(p, text).with_context(|| format!("cannot write {}", p.display()))?;
+        crate::files::write_atomically(p, text.as_bytes())
+            .with_context(|| format!("cannot write {}", p.display()))?;
         files.push(p.to_path_buf());
     }
     if let Some(p) = png {
