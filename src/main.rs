@@ -1150,7 +1150,20 @@ fn inspect_until_done(what: Inspect) -> Result<()> {
 /// stdout was closed by its reader, quietly.
 fn main() -> ExitCode {
     ridgeline::runtime::service::init_logging();
-    match run(Cli::parse()) {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // Help, the version, or a usage error: clap's text and status,
+        // or quietly 141 if stdout is closed.
+        Err(e) => {
+            return match e.print() {
+                Err(io) if io.kind() == std::io::ErrorKind::BrokenPipe => {
+                    ExitCode::from(ridgeline::runtime::console::STDOUT_CLOSED_EXIT)
+                }
+                _ => ExitCode::from(u8::try_from(e.exit_code()).unwrap_or(2)),
+            };
+        }
+    };
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if ridgeline::runtime::console::is_stdout_closed(&e) => {
             ExitCode::from(ridgeline::runtime::console::STDOUT_CLOSED_EXIT)

@@ -10,7 +10,7 @@ use ridgeline::files::npy::{NpyData, read_npy};
 
 #[path = "common/cli.rs"]
 mod cli;
-use cli::{fails, ok, ridgeline, scenario_set};
+use cli::{fails, ok, ridgeline, ridgeline_in, scenario_set, tree, with_stdout_closed};
 
 fn png_size(path: &Path) -> (u32, u32) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
@@ -654,39 +654,65 @@ fn inspect_ins_decodes_a_recording_and_names_a_missing_port() {
     assert!(err.contains("/dev/nonexistent-ins"), "{err}");
 }
 
+/// The SBG twin writing into a pseudo-terminal at 50 Hz (for at most
+/// 10 s, until the flag is set), as the INS writes into its USB port.
+struct SbgOnPty {
+    pty: ridgeline_hal::stream::PtyPair,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    writer: Option<std::thread::JoinHandle<()>>,
+}
+
+impl SbgOnPty {
+    fn start() -> Self {
+        use ridgeline_hal::sbg_twin::{SbgTwin, TwinPose};
+        let pty = ridgeline_hal::stream::PtyPair::new().unwrap();
+        let mut device = pty.device.try_clone_native().unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let writer = std::thread::spawn({
+            let stop = stop.clone();
+            move || {
+                let mut twin = SbgTwin::new([47.4, 8.5, 430.0], 5);
+                let start = std::time::Instant::now();
+                for k in 0..500u32 {
+                    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        break;
+                    }
+                    let t = f64::from(k) * 0.02;
+                    let due = start + std::time::Duration::from_secs_f64(t);
+                    std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
+                    let pose = TwinPose {
+                        t_s: t,
+                        position_m: [t, 0.0, 0.0],
+                        rpy_rad: [0.0, 0.0, 0.3],
+                    };
+                    twin.write_pose(&pose, &mut device).unwrap();
+                }
+            }
+        });
+        Self {
+            pty,
+            stop,
+            writer: Some(writer),
+        }
+    }
+}
+
+impl Drop for SbgOnPty {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(w) = self.writer.take() {
+            w.join().unwrap();
+        }
+    }
+}
+
 /// `inspect ins --serial` on a pseudo-terminal the SBG twin writes into at
 /// 50 Hz: the field tool reads it as it reads the INS's USB port.
 #[test]
 fn inspect_ins_reads_the_sbg_twin_through_a_serial_port() {
-    use ridgeline_hal::sbg_twin::{SbgTwin, TwinPose};
-    let pty = ridgeline_hal::stream::PtyPair::new().unwrap();
-    let mut device = pty.device.try_clone_native().unwrap();
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let writer = std::thread::spawn({
-        let stop = stop.clone();
-        move || {
-            let mut twin = SbgTwin::new([47.4, 8.5, 430.0], 5);
-            let start = std::time::Instant::now();
-            // Until the tool has what it asked for (at most 10 s).
-            for k in 0..500u32 {
-                if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    break;
-                }
-                let t = f64::from(k) * 0.02;
-                let due = start + std::time::Duration::from_secs_f64(t);
-                std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
-                let pose = TwinPose {
-                    t_s: t,
-                    position_m: [t, 0.0, 0.0],
-                    rpy_rad: [0.0, 0.0, 0.3],
-                };
-                twin.write_pose(&pose, &mut device).unwrap();
-            }
-        }
-    });
-    let out = ok(&["inspect", "ins", "--serial", pty.path(), "--logs", "12"]);
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    writer.join().unwrap();
+    let sbg = SbgOnPty::start();
+    let out = ok(&["inspect", "ins", "--serial", sbg.pty.path(), "--logs", "12"]);
+    drop(sbg);
     let lines: Vec<serde_json::Value> = out
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
@@ -696,6 +722,45 @@ fn inspect_ins_reads_the_sbg_twin_through_a_serial_port() {
     assert_eq!(summary["crc_errors"], 0, "{out}");
     assert!(lines.iter().any(|l| l["kind"] == "ekf_nav"), "{out}");
     assert!(lines.iter().any(|l| l["kind"] == "status"), "{out}");
+}
+
+/// `inspect ins --serial … --seconds 60` ends on SIGINT with the summary of
+/// what came, exit 130.
+#[test]
+fn inspect_ends_on_sigint_with_its_summary() {
+    use std::io::BufRead;
+    let sbg = SbgOnPty::start();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args([
+            "inspect",
+            "ins",
+            "--serial",
+            sbg.pty.path(),
+            "--seconds",
+            "60",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    stdout.read_line(&mut line).unwrap();
+    assert!(line.starts_with('{'), "{line}");
+    // SAFETY: kill(2) with a child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut rest).unwrap();
+    let out = child.wait_with_output().unwrap();
+    drop(sbg);
+    assert_eq!(out.status.code(), Some(130), "{out:?}");
+    let last: serde_json::Value = serde_json::from_str(rest.lines().last().unwrap()).unwrap();
+    assert!(last["summary"]["logs"].as_u64().unwrap() >= 1, "{last}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("interrupted by SIGINT: the summary is of what came before"),
+        "{err}"
+    );
 }
 
 /// `map --sim` over a short stretch of scenario A: the files, the summary,
@@ -880,4 +945,507 @@ fn map_reads_a_capture_with_its_poses_and_names_what_is_wrong() {
     assert!(err.contains("bad.csv") && err.contains("line 2"), "{err}");
     let err = fails(&["map", "--pcap", "x.pcap", "--out-dir", "o"]);
     assert!(err.contains("--poses"), "{err}");
+}
+
+// ---------------------------------------------------------------------------
+// No command destroys a user's file (issue 18 §1).
+
+/// [`scenario_c`] with its start and goal as `--start`/`--goal` values
+/// facing `yaw`.
+fn c_with_poses(dir: &Path, yaw: &str) -> (std::path::PathBuf, String, String) {
+    let (dem, [sx, sy], [gx, gy]) = scenario_c(dir);
+    (dem, format!("{sx},{sy},{yaw}"), format!("{gx},{gy},{yaw}"))
+}
+
+/// `ridgeline args` (run in `dir`) is refused before any work: exit 1, a
+/// message with each of `says`, and every file under `dir` byte-identical
+/// afterwards (the inputs untouched, no output begun).
+fn refused_untouched(dir: &Path, args: &[&str], says: &[&str]) {
+    let before = tree(dir);
+    let out = ridgeline_in(dir, args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{args:?} should be refused: {err}"
+    );
+    for s in says {
+        assert!(err.contains(s), "{args:?}: {s:?} not in {err}");
+    }
+    assert!(
+        tree(dir) == before,
+        "{args:?} changed files under {}",
+        dir.display()
+    );
+}
+
+/// `args` followed by `extra`.
+fn with<'a>(args: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+    args.iter().chain(extra).copied().collect()
+}
+
+#[test]
+fn plan_never_writes_over_its_dem_by_any_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (dem, start, goal) = c_with_poses(d, "0");
+    std::os::unix::fs::symlink(&dem, d.join("link.npy")).unwrap();
+    std::fs::hard_link(&dem, d.join("hard.npy")).unwrap();
+    let plan = [
+        "plan",
+        "--dem",
+        "C/dem.npy",
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+    ];
+    let is_dem = "is the --dem input C/dem.npy";
+    let cases: &[(&[&str], &[&str])] = &[
+        (
+            &["--out", "C/dem.npy"],
+            &[&format!("--out C/dem.npy {is_dem}: give another path")],
+        ),
+        (
+            &["--out", "p.csv", "--png", "C/dem.npy"],
+            &["--png C/dem.npy", is_dem],
+        ),
+        (
+            &["--out", "C/dem.json"],
+            &["the sidecar C/dem.json of the --dem input"],
+        ),
+        (
+            &["--out", "link.npy"],
+            &["--out link.npy", is_dem, "(the same file)"],
+        ),
+        (
+            &["--out", "hard.npy"],
+            &["--out hard.npy", is_dem, "(the same file)"],
+        ),
+        (&["--out", "C/../C/./dem.npy"], &[is_dem]),
+    ];
+    for (extra, says) in cases {
+        refused_untouched(d, &with(&plan, extra), says);
+    }
+    refused_untouched(
+        d,
+        &[
+            "plan",
+            "--dem",
+            "link.npy",
+            "--start",
+            &start,
+            "--goal",
+            &goal,
+            "--out",
+            "C/dem.npy",
+        ],
+        &["is the --dem input link.npy (the same file)"],
+    );
+    // The standard path of `both` beside --out, and two outputs in one file.
+    refused_untouched(
+        d,
+        &with(
+            &plan,
+            &[
+                "--cost-function",
+                "both",
+                "--out",
+                "C/dem",
+                "--png",
+                "C/dem-standard",
+            ],
+        ),
+        &["is also --out (its standard path) C/dem-standard"],
+    );
+    refused_untouched(
+        d,
+        &with(&plan, &["--out", "p.csv", "--png", "p.csv"]),
+        &["--png p.csv is also --out p.csv"],
+    );
+    // And --force never allows it.
+    refused_untouched(
+        d,
+        &with(&plan, &["--force", "--out", "hard.npy"]),
+        &[is_dem],
+    );
+    // The DEM is read as before.
+    ok(&[
+        "plan",
+        "--dem",
+        dem.to_str().unwrap(),
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+        "--out",
+        d.join("p.csv").to_str().unwrap(),
+    ]);
+}
+
+#[test]
+fn train_never_writes_over_its_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::rename(scenario_set(d, "C"), d.join("set")).unwrap();
+    std::fs::hard_link(d.join("set/meta.json"), d.join("meta-link.json")).unwrap();
+    let train = ["train", "--demos", "set"];
+    let cases: &[(&[&str], &[&str])] = &[
+        (
+            &["--out", "set/meta.json"],
+            &["--out set/meta.json is set/meta.json of the --demos set"],
+        ),
+        (
+            &["--out", "set/demo-000.csv"],
+            &["set/demo-000.csv of the --demos set"],
+        ),
+        (
+            &["--out", "r.json", "--dump-mdp", "set/dem.npy"],
+            &["--dump-mdp set/dem.npy"],
+        ),
+        (
+            &["--out", "r.json", "--plot", "set/dem.json"],
+            &["--plot set/dem.json"],
+        ),
+        (
+            &["--out", "meta-link.json"],
+            &["set/meta.json of the --demos set (the same file)"],
+        ),
+    ];
+    for (extra, says) in cases {
+        refused_untouched(d, &with(&train, extra), says);
+    }
+    // A new file in the set's folder is no file of the set.
+    ok(&[
+        "train",
+        "--demos",
+        d.join("set").to_str().unwrap(),
+        "--out",
+        d.join("set/reward.json").to_str().unwrap(),
+    ]);
+}
+
+#[test]
+fn track_never_writes_over_its_path_or_dem() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (dem, start, goal) = c_with_poses(d, "90deg");
+    let p = d.join("p.csv");
+    ok(&[
+        "plan",
+        "--dem",
+        dem.to_str().unwrap(),
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+        "--out",
+        p.to_str().unwrap(),
+    ]);
+    std::os::unix::fs::symlink("p.csv", d.join("latest.csv")).unwrap();
+    let track = ["track", "--dem", "C/dem.npy", "--path", "p.csv"];
+    let cases: &[(&[&str], &[&str])] = &[
+        (
+            &["--out", "p.csv"],
+            &["--out p.csv is the --path input p.csv: give another path"],
+        ),
+        (
+            &["--png", "latest.csv"],
+            &["--png latest.csv is the --path input p.csv (the same file)"],
+        ),
+        (&["--out", "C/dem.npy"], &["is the --dem input"]),
+        (
+            &["--out", "run.csv", "--png", "run.csv"],
+            &["is also --out"],
+        ),
+    ];
+    for (extra, says) in cases {
+        refused_untouched(d, &with(&track, extra), says);
+    }
+}
+
+#[test]
+fn costmap_never_writes_over_its_dem() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (dem, _, _) = scenario_c(d);
+    // The DEM as the cost.npy of the folder written.
+    std::fs::create_dir(d.join("m")).unwrap();
+    std::fs::copy(&dem, d.join("m/cost.npy")).unwrap();
+    std::fs::copy(dem.with_extension("json"), d.join("m/cost.json")).unwrap();
+    refused_untouched(
+        d,
+        &["costmap", "--dem", "m/cost.npy", "--out-dir", "m"],
+        &["--out-dir m (its cost.npy) is the --dem input m/cost.npy: give another folder"],
+    );
+    // Through a hard link and a symlinked folder.
+    std::fs::create_dir(d.join("h")).unwrap();
+    std::fs::hard_link(&dem, d.join("h/slope.npy")).unwrap();
+    refused_untouched(
+        d,
+        &["costmap", "--dem", "C/dem.npy", "--out-dir", "h"],
+        &["(its slope.npy) is the --dem input C/dem.npy (the same file)"],
+    );
+    std::os::unix::fs::symlink("m", d.join("mlink")).unwrap();
+    refused_untouched(
+        d,
+        &["costmap", "--dem", "m/cost.npy", "--out-dir", "mlink"],
+        &["(its cost.npy) is the --dem input m/cost.npy"],
+    );
+    // The files it writes are the ones it declares (so the check sees them all).
+    ok(&[
+        "costmap",
+        "--dem",
+        dem.to_str().unwrap(),
+        "--out-dir",
+        d.join("out").to_str().unwrap(),
+    ]);
+    let mut written: Vec<String> = std::fs::read_dir(d.join("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    written.sort();
+    let mut declared = ridgeline::commands::COSTMAP_FILES
+        .map(String::from)
+        .to_vec();
+    declared.sort();
+    assert_eq!(written, declared);
+}
+
+#[test]
+fn scenario_refuses_a_folder_that_holds_a_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let set = scenario_set(d, "C");
+    std::fs::rename(&set, d.join("userset")).unwrap();
+    refused_untouched(
+        d,
+        &[
+            "scenario",
+            "--name",
+            "B",
+            "--demos",
+            "1",
+            "--out-dir",
+            "userset",
+        ],
+        &[
+            "--out-dir userset already holds a demonstration set (userset/meta.json): give another folder, or --force",
+        ],
+    );
+    // A folder without a set is fine; --force replaces a set, writing what it declares.
+    std::fs::create_dir(d.join("empty")).unwrap();
+    ok(&[
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "1",
+        "--out-dir",
+        d.join("empty").to_str().unwrap(),
+    ]);
+    let userset = d.join("userset");
+    ok(&[
+        "--force",
+        "scenario",
+        "--name",
+        "B",
+        "--demos",
+        "2",
+        "--out-dir",
+        userset.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        SetMeta::load(&userset.join("meta.json")).unwrap().scenario,
+        Some(ridgeline::sim::scenario::ScenarioName::B)
+    );
+    let config = ridgeline::config::Config::default();
+    for f in ridgeline::commands::scenario_files(Some(2), &config).unwrap() {
+        assert!(userset.join(&f).exists(), "{f}");
+    }
+}
+
+#[test]
+fn a_default_output_that_exists_is_not_replaced() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (_, start, goal) = c_with_poses(d, "0");
+    let plan = [
+        "plan",
+        "--dem",
+        "C/dem.npy",
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+    ];
+    std::fs::write(d.join("path.csv"), "my path\n").unwrap();
+    refused_untouched(
+        d,
+        &plan,
+        &[
+            "path.csv exists (the default of --out): name the output with --out FILE, or give --force to replace it",
+        ],
+    );
+    // Named, or with --force, it is replaced.
+    assert!(
+        ridgeline_in(d, &with(&plan, &["--out", "path.csv"]))
+            .status
+            .success()
+    );
+    assert!(
+        std::fs::read_to_string(d.join("path.csv"))
+            .unwrap()
+            .starts_with("x,y,yaw,dir\n")
+    );
+    std::fs::write(d.join("path.csv"), "my path\n").unwrap();
+    assert!(ridgeline_in(d, &with(&["--force"], &plan)).status.success());
+    assert!(
+        std::fs::read_to_string(d.join("path.csv"))
+            .unwrap()
+            .starts_with("x,y,yaw,dir\n")
+    );
+    // train's reward.json and inspect lidar's xyz.npy alike.
+    std::fs::write(d.join("reward.json"), "{}").unwrap();
+    refused_untouched(
+        d,
+        &["train", "--demos", "C"],
+        &["reward.json exists (the default of --out)"],
+    );
+    std::fs::write(d.join("xyz.npy"), "frames").unwrap();
+    std::fs::write(d.join("meta.json"), "{}").unwrap();
+    refused_untouched(
+        d,
+        &[
+            "inspect",
+            "lidar",
+            "--metadata",
+            "meta.json",
+            "--udp",
+            "127.0.0.1:0",
+        ],
+        &["xyz.npy exists (the default of --out)"],
+    );
+}
+
+/// A write that fails half-way leaves neither a partial file nor a
+/// temporary: here the picture's name is taken by a folder.
+#[test]
+fn a_failed_write_leaves_no_partial_file_and_no_temporary() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (_, start, goal) = c_with_poses(d, "0");
+    std::fs::create_dir(d.join("plan.png")).unwrap();
+    std::fs::write(d.join("plan.png/mine"), "x").unwrap();
+    let out = ridgeline_in(
+        d,
+        &[
+            "plan",
+            "--dem",
+            "C/dem.npy",
+            "--start",
+            &start,
+            "--goal",
+            &goal,
+            "--out",
+            "p.csv",
+            "--png",
+            "plan.png",
+        ],
+    );
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("plan.png"),
+        "{out:?}"
+    );
+    let mut names: Vec<String> = std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["C", "p.csv", "plan.png"], "no temporary left");
+    assert_eq!(
+        std::fs::read_to_string(d.join("plan.png/mine")).unwrap(),
+        "x"
+    );
+}
+
+// ---------------------------------------------------------------------------
+// A closed stdout ends a command quietly: exit 141, no panic (issue 18 §2).
+
+#[test]
+fn a_closed_stdout_ends_every_command_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (dem, start, goal) = c_with_poses(d, "90deg");
+    let (dem, set) = (dem.to_str().unwrap(), d.join("C"));
+    let s = |p: &str| d.join(p).to_str().unwrap().to_string();
+    let (path, log, rec) = (s("p.csv"), s("bus.log"), s("ins.bin"));
+    ok(&[
+        "plan", "--dem", dem, "--start", &start, "--goal", &goal, "--out", &path,
+    ]);
+    std::fs::write(&log, "(1700000000.000000) can0 421#0100000000000000\n").unwrap();
+    std::fs::write(&rec, b"\x13\x37noise").unwrap();
+    let drive = s("drive.csv");
+    std::fs::write(&drive, "t,x,y,yaw\n0,3,10,0\n0.3,3.3,10,0\n").unwrap();
+    let (cm, sc, map, r) = (s("cm"), s("sc"), s("map"), s("r.json"));
+    let commands: Vec<Vec<&str>> = vec![
+        vec!["scenario", "--name", "C", "--demos", "1", "--out-dir", &sc],
+        vec!["costmap", "--dem", dem, "--out-dir", &cm],
+        vec!["train", "--demos", set.to_str().unwrap(), "--out", &r],
+        vec![
+            "plan",
+            "--dem",
+            dem,
+            "--start",
+            &start,
+            "--goal",
+            &goal,
+            "--out",
+            &path,
+            "--cost-function",
+            "both",
+        ],
+        vec![
+            "plan", "--dem", dem, "--start", &start, "--goal", &goal, "--out", &path, "--json",
+        ],
+        vec!["track", "--dem", dem, "--path", &path],
+        vec!["map", "--sim", "--trajectory", &drive, "--out-dir", &map],
+        vec!["inspect", "can", "--candump", &log],
+        vec!["inspect", "ins", "--file", &rec],
+        vec!["config", "--print-default"],
+        vec!["--help"],
+    ];
+    for args in &commands {
+        let out = with_stdout_closed(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert_eq!(out.status.code(), Some(141), "{args:?}: {err}");
+        assert!(err.is_empty(), "{args:?} said: {err}");
+    }
+    // A reader that takes one line and goes: no panic, 0 or 141 (the
+    // outputs are there from the first round: --force for the set).
+    for args in &commands[..4] {
+        let args = with(&["--force"], args);
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut first)
+            .unwrap();
+        assert!(!first.is_empty(), "{args:?}");
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(
+            matches!(out.status.code(), Some(0 | 141)),
+            "{args:?}: {:?} {err}",
+            out.status
+        );
+    }
 }

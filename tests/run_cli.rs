@@ -110,16 +110,21 @@ struct Firmware {
 
 impl Firmware {
     fn start(config: &Path) -> Self {
+        Self::spawn(&[
+            "--config",
+            config.to_str().unwrap(),
+            "run",
+            "--sim",
+            "--geometric",
+            "--timeout",
+            "120",
+        ])
+    }
+
+    /// `ridgeline args` in the background.
+    fn spawn(args: &[&str]) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_ridgeline"))
-            .args([
-                "--config",
-                config.to_str().unwrap(),
-                "run",
-                "--sim",
-                "--geometric",
-                "--timeout",
-                "120",
-            ])
+            .args(args)
             .env("RUST_LOG", "info")
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
@@ -234,4 +239,281 @@ fn the_operator_commands_say_when_no_firmware_runs() {
     let out = ridgeline(&["run"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("give --config FILE"));
     remove_shm(&format!("rlsim_tnone{}_", std::process::id()));
+}
+
+// ---------------------------------------------------------------------------
+// SIGINT and SIGTERM (issue 18 §2).
+
+/// Send `signal` to the process `pid`.
+fn send(pid: u32, signal: i32) {
+    // SAFETY: kill(2) with a child's pid.
+    assert_eq!(unsafe { libc::kill(pid as i32, signal) }, 0);
+}
+
+/// Wait for the process to end (at most `within`): its exit code and the
+/// rest of its stderr.
+fn finish(mut fw: Firmware, within: Duration) -> (Option<i32>, Vec<String>) {
+    let deadline = Instant::now() + within;
+    let mut lines = Vec::new();
+    loop {
+        while let Ok(line) = fw.stderr.try_recv() {
+            lines.push(line);
+        }
+        if let Some(status) = fw.child.try_wait().unwrap() {
+            std::thread::sleep(Duration::from_millis(50));
+            lines.extend(fw.stderr.try_iter());
+            return (status.code(), lines);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "still running after {within:?}: {lines:#?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The names under `dir` (recursively) that contain `what`.
+fn files_with(dir: &Path, what: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.contains(what) {
+                found.push(e.path().display().to_string());
+            }
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                todo.push(e.path());
+            }
+        }
+    }
+    found
+}
+
+/// What a lock-step run of process `pid` keeps in shared memory and in
+/// iceoryx2's default root: nothing, once it has ended.
+fn lockstep_files(pid: u32) -> Vec<String> {
+    let tag = format!("rlls_{pid}x");
+    let mut v = files_with(Path::new("/dev/shm"), &tag);
+    v.extend(files_with(Path::new("/tmp/iceoryx2"), &tag));
+    v
+}
+
+/// A configuration whose MCE IRL runs for ever (1e6 iterations towards a
+/// step of 1e-300): a training under way when the signal comes.
+fn endless_training(dir: &Path) -> std::path::PathBuf {
+    let path = dir.join("slow.toml");
+    std::fs::write(
+        &path,
+        "[irl]\nconvergence = 1e-300\nmax_iterations = 1000000\n",
+    )
+    .unwrap();
+    path
+}
+
+/// The run's files after a signal: the summary marked interrupted by
+/// `signal`, the robot stopped safely (the last command zero), the
+/// picture; no temporary beside them.
+fn check_interrupted_run(dir: &Path, signal: &str) {
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(s["interrupted"], signal, "{s}");
+    assert_eq!(s["reached"], false);
+    let end = s["end"].as_str().unwrap();
+    assert!(
+        end.starts_with(signal) && end.ends_with("the robot stopped safely"),
+        "{end}"
+    );
+    let log = std::fs::read_to_string(dir.join("commands.csv")).unwrap();
+    let last: Vec<&str> = log.lines().last().unwrap().split(',').collect();
+    assert_eq!((last[2], last[3], last[4]), ("0", "0", "SafeStop"), "{log}");
+    assert!(log.lines().count() > 50, "{log}");
+    assert_eq!(
+        &std::fs::read(dir.join("run.png")).unwrap()[..4],
+        b"\x89PNG"
+    );
+    let hidden = files_with(dir, ".tmp");
+    assert!(hidden.is_empty(), "temporaries left: {hidden:?}");
+}
+
+/// `--summary run.json --png run.png --commands commands.csv` in `dir`.
+fn outputs(dir: &Path) -> Vec<String> {
+    [
+        ("--summary", "run.json"),
+        ("--png", "run.png"),
+        ("--commands", "commands.csv"),
+    ]
+    .iter()
+    .flat_map(|(flag, name)| [flag.to_string(), dir.join(name).display().to_string()])
+    .collect()
+}
+
+#[test]
+fn a_lockstep_run_stops_safely_on_sigint_and_sigterm_and_leaves_no_shared_memory() {
+    let _one = one_at_a_time();
+    // SIGINT while driving, SIGTERM before the robot moved.
+    for (signal, name, code, wait_for) in [
+        (libc::SIGINT, "SIGINT", 130, "Autonomous"),
+        (libc::SIGTERM, "SIGTERM", 143, "t =    1.0 s"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = outputs(dir.path());
+        let mut args = vec![
+            "run",
+            "--sim",
+            "--lockstep",
+            "--geometric",
+            "--scenario",
+            "A",
+        ];
+        args.extend(out.iter().map(String::as_str));
+        let fw = Firmware::spawn(&args);
+        let pid = fw.child.id();
+        fw.wait_for(wait_for, Duration::from_secs(60));
+        assert!(
+            !lockstep_files(pid).is_empty(),
+            "the run's bus is in /dev/shm"
+        );
+        send(pid, signal);
+        let (exit, lines) = finish(fw, Duration::from_secs(30));
+        assert_eq!(exit, Some(code), "{name}: {lines:#?}");
+        assert!(
+            lines.iter().any(|l| l.contains("stopping safely")),
+            "{lines:#?}"
+        );
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.starts_with(&format!("interrupted by {name}: the run until then"))),
+            "{lines:#?}"
+        );
+        check_interrupted_run(dir.path(), name);
+        assert_eq!(lockstep_files(pid), Vec::<String>::new(), "{name}");
+    }
+}
+
+#[test]
+fn a_real_time_run_stops_safely_on_sigint_and_sigterm_and_leaves_no_shared_memory() {
+    let _one = one_at_a_time();
+    for (signal, name, code) in [
+        (libc::SIGINT, "SIGINT", 130),
+        (libc::SIGTERM, "SIGTERM", 143),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let tag = format!("sig{code}");
+        let config = cli::isolated_config(dir.path(), &tag);
+        let out = outputs(dir.path());
+        let mut args = vec![
+            "--config",
+            config.to_str().unwrap(),
+            "run",
+            "--sim",
+            "--geometric",
+            "--scenario",
+            "C",
+        ];
+        args.extend(out.iter().map(String::as_str));
+        let fw = Firmware::spawn(&args);
+        fw.wait_for("autonomous  at", Duration::from_secs(60));
+        std::thread::sleep(Duration::from_secs(2));
+        send(fw.child.id(), signal);
+        let (exit, lines) = finish(fw, Duration::from_secs(30));
+        assert_eq!(exit, Some(code), "{name}: {lines:#?}");
+        check_interrupted_run(dir.path(), name);
+        let prefix = format!("rlsim_t{tag}{}_", std::process::id());
+        assert_eq!(
+            files_with(Path::new("/dev/shm"), &prefix),
+            Vec::<String>::new()
+        );
+        assert_eq!(
+            files_with(&dir.path().join("iceoryx2"), &prefix),
+            Vec::<String>::new()
+        );
+    }
+}
+
+/// A signal while the default reward is trained (nothing runs yet):
+/// the process ends at once, 130/143, with no file begun and no bus made.
+#[test]
+fn a_signal_during_training_ends_at_once_with_nothing_written() {
+    let _one = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let slow = endless_training(dir.path());
+    let out = outputs(dir.path());
+    let mut args = vec![
+        "--config",
+        slow.to_str().unwrap(),
+        "run",
+        "--sim",
+        "--lockstep",
+    ];
+    args.extend(out.iter().map(String::as_str));
+    let fw = Firmware::spawn(&args);
+    let pid = fw.child.id();
+    fw.wait_for("training a reward", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(500));
+    send(pid, libc::SIGINT);
+    let (exit, lines) = finish(fw, Duration::from_secs(5));
+    assert_eq!(exit, Some(130), "{lines:#?}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("interrupted by SIGINT: ended at once")),
+        "{lines:#?}"
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "only the configuration"
+    );
+    assert_eq!(lockstep_files(pid), Vec::<String>::new());
+
+    // `train` alike, on SIGTERM: no reward, no temporary.
+    let set = cli::scenario_set(dir.path(), "C");
+    let reward = dir.path().join("reward.json");
+    let fw = Firmware::spawn(&[
+        "--config",
+        slow.to_str().unwrap(),
+        "train",
+        "--demos",
+        set.to_str().unwrap(),
+        "--out",
+        reward.to_str().unwrap(),
+    ]);
+    std::thread::sleep(Duration::from_secs(2));
+    send(fw.child.id(), libc::SIGTERM);
+    let (exit, lines) = finish(fw, Duration::from_secs(5));
+    assert_eq!(exit, Some(143), "{lines:#?}");
+    assert!(!reward.exists());
+    assert_eq!(files_with(dir.path(), ".tmp"), Vec::<String>::new());
+}
+
+/// A lock-step run killed with SIGKILL leaves its bus behind; the next
+/// lock-step run removes it.
+#[test]
+fn the_next_lockstep_run_removes_what_a_killed_one_left() {
+    let _one = one_at_a_time();
+    let fw = Firmware::spawn(&["run", "--sim", "--lockstep", "--geometric"]);
+    let pid = fw.child.id();
+    fw.wait_for("t =    0.0 s", Duration::from_secs(60));
+    send(pid, libc::SIGKILL);
+    let (exit, _) = finish(fw, Duration::from_secs(10));
+    assert_eq!(exit, None, "killed by the signal");
+    let left = lockstep_files(pid);
+    assert!(left.len() > 10, "{left:?}");
+    let next = Firmware::spawn(&[
+        "run",
+        "--sim",
+        "--lockstep",
+        "--geometric",
+        "--timeout",
+        "0.5",
+    ]);
+    let (_, lines) = finish(next, Duration::from_secs(60));
+    let err = lines.join("\n");
+    assert!(
+        err.contains(&format!("rlls_{pid}x")) && err.contains("its process gone"),
+        "{err}"
+    );
+    assert_eq!(lockstep_files(pid), Vec::<String>::new(), "{err}");
 }

@@ -70,13 +70,13 @@ pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<()> {
         if let Some(s) = latest_status(&status)?
             && s.goal_seq == seq
         {
-            println!(
+            crate::say!(
                 "goal ({}, {}, {}) taken: {}",
                 g[0],
                 g[1],
                 g[2],
                 Mode::from_code(s.mode).map_or("?", Mode::name)
-            );
+            )?;
             return Ok(());
         }
         if Instant::now() > deadline {
@@ -112,10 +112,10 @@ pub fn stop(config: &Config, sim: bool) -> Result<()> {
             Some(Mode::SafeStop | Mode::Standby | Mode::Fault)
         )
     })?;
-    println!(
+    crate::say!(
         "stopping: {}",
         Mode::from_code(s.mode).map_or("?", Mode::name)
-    );
+    )?;
     Ok(())
 }
 
@@ -209,17 +209,17 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         record_error: Some(last.record_error().to_string()).filter(|e| !e.is_empty()),
     };
     if json {
-        println!("{}", serde_json::to_string(&report)?);
+        crate::say!("{}", serde_json::to_string(&report)?)?;
         return Ok(());
     }
     let r = &report;
     let age = |a: Option<f32>| a.map_or_else(|| "never".to_string(), |v| format!("{v:.0} ms"));
-    println!(
+    crate::say!(
         "mode      {}{}",
         r.mode,
         r.reason.map_or(String::new(), |x| format!(" ({x})"))
-    );
-    println!(
+    )?;
+    crate::say!(
         "pose      ({:.2}, {:.2}) m, yaw {:.2} rad; command {:.2} m/s, {:.2} rad/s; battery {}",
         r.pose[0],
         r.pose[1],
@@ -228,19 +228,22 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         r.command[1],
         r.battery_v
             .map_or_else(|| "-".to_string(), |v| format!("{v:.1} V"))
-    );
-    println!(
+    )?;
+    crate::say!(
         "rates     LiDAR {:.1} Hz, INS {:.0} Hz, cost map {:.1} Hz, control {:.0} Hz",
-        r.lidar_hz, r.pose_hz, r.costmap_hz, r.control_hz
-    );
-    println!(
+        r.lidar_hz,
+        r.pose_hz,
+        r.costmap_hz,
+        r.control_hz
+    )?;
+    crate::say!(
         "ages      pose {}, LiDAR {}, cost map {}, path {}",
         age(r.pose_age_ms),
         age(r.lidar_age_ms),
         age(r.costmap_age_ms),
         age(r.path_age_ms)
-    );
-    println!(
+    )?;
+    crate::say!(
         "loop      {} ticks, {} deadline misses; tick p99 {:.0} µs (max {:.0}), wake-up late p99 {:.0} µs (max {:.0})",
         r.ticks,
         r.deadline_misses,
@@ -248,16 +251,16 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         r.tick_us_max,
         r.wake_late_us_p99,
         r.wake_late_us_max
-    );
-    println!(
+    )?;
+    crate::say!(
         "faults    {} CAN write errors; plans {}{}",
         r.can_write_errors,
         r.plans,
         r.plan_error
             .as_deref()
             .map_or(String::new(), |e| format!("; last plan failed: {e}"))
-    );
-    println!(
+    )?;
+    crate::say!(
         "recording {}; {} demonstrations in the set{}",
         if r.recording {
             format!("on, {} poses", r.recorded_poses)
@@ -268,6 +271,6 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         r.record_error
             .as_deref()
             .map_or(String::new(), |e| format!("; {e}"))
-    );
+    )?;
     Ok(())
 }

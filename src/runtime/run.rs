@@ -1491,6 +1491,13 @@ pub fn write_outputs(
     }
     if let Some(p) = png {
         let Some(cost) = &outcome.cost else {
+            if let Some(signal) = outcome.summary.interrupted {
+                log::warn!(
+                    "{signal} came before the first cost map: {} is not drawn",
+                    p.display()
+                );
+                return Ok(files);
+            }
             bail!("no cost map was made: nothing to draw in {}", p.display());
         };
         create_parent(p)?;

@@ -173,7 +173,7 @@ impl Drop for RawMode {
     fn drop(&mut self) {
         let _ = crossterm::terminal::disable_raw_mode();
         let _ = crossterm::execute!(std::io::stdout(), crossterm::cursor::Show);
-        println!();
+        let _ = writeln!(std::io::stdout());
     }
 }
 
@@ -377,14 +377,13 @@ pub fn gamepad(config: &Config, sim: bool, set: &str) -> Result<()> {
         std::thread::sleep(Duration::from_millis(50));
     };
     let mut link = Link::new(config, sim, set)?;
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for signal in [libc::SIGTERM, libc::SIGINT] {
-        signal_hook::flag::register(signal, stop.clone()).context("cannot handle signals")?;
-    }
-    println!(
+    crate::runtime::stop::install()?;
+    crate::runtime::stop::cooperate();
+    let stop = crate::runtime::stop::flag();
+    crate::say!(
         "gamepad {}: hold the left shoulder (dead-man) and steer with the sticks; Start records, Select quits",
         gilrs.gamepad(id).name()
-    );
+    )?;
     let c = &config.supervisor;
     let limits = [c.teleop_v_max_m_s, c.teleop_omega_max_rad_s];
     let period = Duration::from_millis(20);
@@ -398,7 +397,9 @@ pub fn gamepad(config: &Config, sim: bool, set: &str) -> Result<()> {
                 EventType::ButtonPressed(Button::Select, _) if e.id == id => {
                     return link.release();
                 }
-                EventType::Disconnected if e.id == id => println!("the gamepad is gone: stopping"),
+                EventType::Disconnected if e.id == id => {
+                    crate::say!("the gamepad is gone: stopping")?
+                }
                 _ => {}
             }
         }
@@ -416,10 +417,10 @@ pub fn gamepad(config: &Config, sim: bool, set: &str) -> Result<()> {
                 omega_rad_s: command[1],
                 ..Keyboard::new(limits)
             };
-            println!(
+            crate::say!(
                 "{}",
                 screen(&k, held, link.status.as_ref(), link.seq)[1..].join(" | ")
-            );
+            )?;
         }
         next += period;
         std::thread::sleep(next.saturating_duration_since(Instant::now()));

@@ -64,3 +64,57 @@ pub fn isolated_config(dir: &Path, tag: &str) -> PathBuf {
     .unwrap();
     path
 }
+
+/// Run it in the folder `dir` (where its default outputs go).
+#[allow(dead_code)] // not every test file needs a folder
+pub fn ridgeline_in(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args(args)
+        .current_dir(dir)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run the ridgeline binary")
+}
+
+/// Run it with stdout a pipe whose reader has already gone.
+#[allow(dead_code)] // not every test file closes stdout
+pub fn with_stdout_closed(args: &[&str]) -> Output {
+    let (reader, writer) = std::io::pipe().expect("a pipe");
+    drop(reader);
+    let child = Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run the ridgeline binary");
+    child.wait_with_output().expect("wait for it")
+}
+
+/// Every file under `dir` (recursively) with its bytes, sorted by path.
+#[allow(dead_code)] // not every test file compares folders
+pub fn tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            let m = std::fs::symlink_metadata(&p).unwrap();
+            if m.is_dir() {
+                todo.push(p);
+            } else if m.file_type().is_symlink() {
+                out.push((
+                    p.clone(),
+                    std::fs::read_link(&p)
+                        .unwrap()
+                        .into_os_string()
+                        .into_encoded_bytes(),
+                ));
+            } else {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
