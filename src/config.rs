@@ -53,7 +53,7 @@ macro_rules! config_section {
         pub struct $name:ident in $section:literal {
             $(
                 $(#[doc = $doc:literal])*
-                pub $field:ident : $ty:ty = $default:expr, valid if $check:expr, $expect:literal;
+                pub $field:ident : $ty:ty = $default:expr, valid if $check:expr, $expect:expr;
             )*
         }
     ) => {
@@ -95,7 +95,7 @@ macro_rules! config_section {
                 out.push_str(concat!("[", $section, "]\n"));
                 $(
                     $( out.push_str(concat!("#", $doc, "\n")); )*
-                    out.push_str(concat!("# valid: ", $expect, "\n"));
+                    out.push_str(&format!("# valid: {}\n", $expect));
                     out.push_str(&format!("{} = {}\n\n", stringify!($field), toml_value(&self.$field)));
                 )*
             }
@@ -112,6 +112,64 @@ pub enum RsHeuristic {
     /// w1 times the curve's length: admissible, ignores the terrain.
     Length,
 }
+
+/// `bytes` as "4.8 GB".
+fn gigabytes(bytes: u64) -> String {
+    format!("{:.1} GB", bytes as f64 / 1e9)
+}
+
+/// What this process may allocate (bytes), and what says so: the
+/// physical memory, or less where an rlimit (RLIMIT_AS, RLIMIT_DATA) or
+/// the process's cgroup (`memory.max`, systemd's MemoryMax=) limits it.
+pub fn memory_budget() -> (u64, String) {
+    // SAFETY: sysconf and getrlimit only read the process's limits.
+    let pages = unsafe { libc::sysconf(libc::_SC_PHYS_PAGES) };
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) };
+    let mut best = (
+        u64::try_from(pages)
+            .unwrap_or(0)
+            .saturating_mul(u64::try_from(page).unwrap_or(0)),
+        "the physical memory".to_string(),
+    );
+    if best.0 == 0 {
+        best.0 = u64::MAX;
+    }
+    for (resource, name) in [
+        (libc::RLIMIT_AS, "RLIMIT_AS"),
+        (libc::RLIMIT_DATA, "RLIMIT_DATA"),
+    ] {
+        let mut r = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        // SAFETY: `r` is a valid rlimit to fill.
+        if unsafe { libc::getrlimit(resource, &mut r) } == 0
+            && r.rlim_cur != libc::RLIM_INFINITY
+            && r.rlim_cur < best.0
+        {
+            best = (r.rlim_cur, name.to_string());
+        }
+    }
+    let cgroup = std::fs::read_to_string("/proc/self/cgroup")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find_map(|l| l.strip_prefix("0::").map(str::to_string))
+        });
+    if let Some(max) = cgroup
+        .and_then(|c| std::fs::read_to_string(format!("/sys/fs/cgroup{c}/memory.max")).ok())
+        .and_then(|t| t.trim().parse::<u64>().ok())
+        && max < best.0
+    {
+        best = (max, "the cgroup's memory.max".to_string());
+    }
+    best
+}
+
+/// Cells per side of the rolling map at most (`mapping.cells`): its cost map
+/// travels in one message of this many squared
+/// ([`crate::runtime::messages::COSTMAP_MAX_CELLS`]).
+pub const MAPPING_MAX_CELLS: usize = 400;
 
 fn positive(v: &f64) -> bool {
     v.is_finite() && *v > 0.0
@@ -464,8 +522,9 @@ config_section! {
     /// robot-centred DEM, fused per cell in the manner of ANYbotics'
     /// elevation_mapping, then features and cost over what changed.
     pub struct MappingConfig in "mapping" {
-        /// Cells per side of the rolling map (square).
-        pub cells: usize = 200, valid if |n| (16..=4000).contains(n), "16 ≤ n ≤ 4000";
+        /// Cells per side of the rolling map (square); its cost map travels in one
+        /// message of at most MAPPING_MAX_CELLS² cells.
+        pub cells: usize = 200, valid if |n| (16..=MAPPING_MAX_CELLS).contains(n), format!("16 ≤ n ≤ {MAPPING_MAX_CELLS}");
         /// Cell side (m).
         pub resolution_m: f64 = 0.1, valid if |v| *v >= 0.01 && *v <= 10.0, "0.01 ≤ r ≤ 10";
         /// The map recentres on the robot (by whole cells) when the robot is this far
@@ -714,6 +773,7 @@ impl Config {
                 ),
             });
         }
+        self.check_memory(path, memory_budget())?;
         if m.recenter_distance_m > side / 4.0 {
             return Err(out_of_range(
                 "recenter_distance_m",
@@ -739,6 +799,39 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// Refuse what the configuration makes a process allocate at once
+    /// beyond half of `budget` (bytes this process may allocate, and what
+    /// says so: [`memory_budget`]), naming the key and the memory it takes.
+    pub fn check_memory(&self, path: &str, budget: (u64, String)) -> Result<(), ConfigError> {
+        let (limit, source) = budget;
+        let share = limit / 2;
+        let bytes = |n: usize| crate::plan::hybrid_astar::reserved_bytes(n) as u64;
+        let n = self.planner.max_nodes;
+        if bytes(n) <= share {
+            return Ok(());
+        }
+        // The most nodes within the share.
+        let (mut lo, mut hi) = (0usize, n);
+        while lo < hi {
+            let mid = lo + (hi - lo).div_ceil(2);
+            if bytes(mid) <= share {
+                lo = mid
+            } else {
+                hi = mid - 1
+            }
+        }
+        Err(ConfigError::OutOfRange {
+            path: path.to_string(),
+            key: "planner.max_nodes".into(),
+            value: n.to_string(),
+            expected: format!(
+                "its node pool would take {}, more than half of the {} this process may allocate ({source}); at most {lo}",
+                gigabytes(bytes(n)),
+                gigabytes(limit)
+            ),
+        })
     }
 
     /// The documented default configuration file.

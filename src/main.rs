@@ -199,8 +199,8 @@ enum Command {
     },
     /// Send the running firmware a goal (world frame); autonomy starts on it.
     Goal {
-        /// X,Y,YAW: metres, metres, radians.
-        #[arg(value_parser = parse_goal, allow_hyphen_values = true)]
+        /// X,Y,YAW: metres, metres, radians (or degrees as 90deg).
+        #[arg(value_parser = parse_pose_xyz, allow_hyphen_values = true)]
         goal: [f64; 3],
         /// The real-time simulation's firmware (`run --sim`), not the robot's.
         #[arg(long)]
@@ -251,8 +251,8 @@ struct RunArgs {
     /// Plan on the geometric cost (γ + ω) instead of a learned one.
     #[arg(long, conflicts_with = "reward", requires = "sim")]
     geometric: bool,
-    /// X,Y,YAW of the goal (m, m, rad); default: the scenario's goal region.
-    #[arg(long, value_parser = parse_goal, allow_hyphen_values = true, requires = "sim")]
+    /// X,Y,YAW of the goal (m, m, rad or e.g. 90deg); default: the scenario's goal region.
+    #[arg(long, value_parser = parse_pose_xyz, allow_hyphen_values = true, requires = "sim")]
     goal: Option<[f64; 3]>,
     /// Step every stage in a fixed order on a simulated clock: runs repeat exactly.
     #[arg(long, requires = "sim")]
@@ -275,7 +275,7 @@ struct RunArgs {
     #[arg(long, value_name = "FILE", requires = "sim")]
     commands: Option<PathBuf>,
     /// Give up after this many seconds (default: [runtime] sim_timeout_s).
-    #[arg(long, requires = "sim")]
+    #[arg(long, requires = "sim", allow_negative_numbers = true)]
     timeout: Option<f64>,
     /// Demonstration sets go here (overrides [recording] folder).
     #[arg(long, value_name = "DIR", requires = "sim")]
@@ -402,20 +402,6 @@ impl Command {
     }
 }
 
-fn parse_goal(text: &str) -> Result<[f64; 3], String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let values: Vec<f64> = parts
-        .iter()
-        .filter_map(|s| s.parse::<f64>().ok().filter(|v| v.is_finite()))
-        .collect();
-    match values.as_slice() {
-        [x, y, yaw] if parts.len() == 3 => Ok([*x, *y, *yaw]),
-        _ => Err(format!(
-            "{text:?} is not X,Y,YAW: three finite numbers (m, m, rad), e.g. 15,12,0.8"
-        )),
-    }
-}
-
 fn parse_origin(text: &str) -> Result<[f64; 2], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     let parse = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite());
@@ -430,8 +416,13 @@ fn parse_origin(text: &str) -> Result<[f64; 2], String> {
     }
 }
 
-/// `x,y,yaw` with the yaw in radians or, suffixed `deg`, degrees.
-fn parse_pose(text: &str) -> Result<Pose, String> {
+/// The largest yaw taken (rad, either sign: two turns); beyond it a yaw
+/// is a mistake, most likely degrees without their `deg`.
+const MAX_YAW_RAD: f64 = 4.0 * std::f64::consts::PI;
+
+/// A pose `x,y,yaw` (m, m, and the yaw in radians or, suffixed `deg`,
+/// degrees), as every command takes one: `--start`, `--goal`, `goal`.
+fn parse_pose_xyz(text: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     let number = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite());
     let yaw = |s: &str| match s.strip_suffix("deg") {
@@ -440,7 +431,11 @@ fn parse_pose(text: &str) -> Result<Pose, String> {
     };
     match parts.as_slice() {
         [x, y, a] => match (number(x), number(y), yaw(a)) {
-            (Some(x), Some(y), Some(a)) => Ok(Pose::new(x, y, a)),
+            (Some(_), Some(_), Some(rad)) if rad.abs() > MAX_YAW_RAD => Err(format!(
+                "'{text}': the yaw {a} is more than two turns (±{MAX_YAW_RAD:.4} rad); \
+                 give radians, or degrees as e.g. 90deg"
+            )),
+            (Some(x), Some(y), Some(a)) => Ok([x, y, a]),
             _ => Err(format!(
                 "'{text}' is not three finite numbers x,y,yaw (m, m, rad or e.g. 90deg)"
             )),
@@ -449,6 +444,11 @@ fn parse_pose(text: &str) -> Result<Pose, String> {
             "'{text}' is not of the form x,y,yaw (m, m, rad), for example --start=2,10,0 or --goal=18,10,90deg"
         )),
     }
+}
+
+/// [`parse_pose_xyz`] as a planner's [`Pose`].
+fn parse_pose(text: &str) -> Result<Pose, String> {
+    parse_pose_xyz(text).map(|[x, y, yaw]| Pose::new(x, y, yaw))
 }
 
 /// One line naming the files written into `dir`, runs of numbered files shortened.
@@ -781,7 +781,7 @@ fn run(cli: Cli) -> Result<()> {
                 say!("  wrote {}", f.display())?;
             }
         }
-        Command::Inspect(what) => inspect(what)?,
+        Command::Inspect(what) => inspect(what, &config)?,
         Command::Run(args) => run_command(args, cli.config.as_deref(), &config)?,
         Command::ChassisTwin {
             can,
@@ -846,6 +846,11 @@ fn run_command(
     if let Some(dir) = &args.demos {
         config.recording.folder = dir.display().to_string();
     }
+    // --timeout is runtime.sim_timeout_s, within its range.
+    if let Some(t) = args.timeout {
+        config.runtime.sim_timeout_s = t;
+        config.runtime.validate("--timeout")?;
+    }
     let config = &config;
     if !args.sim {
         if config_path.is_none() {
@@ -885,11 +890,11 @@ fn run_command(
         },
         progress: true,
         fault: None,
-        timeout_s: args.timeout.unwrap_or(if args.by_hand {
+        timeout_s: if args.by_hand && args.timeout.is_none() {
             f64::INFINITY
         } else {
             config.runtime.sim_timeout_s
-        }),
+        },
         resume: !args.no_resume,
         by_hand: args.by_hand,
     };
@@ -1003,9 +1008,10 @@ enum Inspect {
         /// A serial port (say /dev/ttyUSB0).
         #[arg(long, value_name = "DEV")]
         serial: Option<String>,
-        /// Baud rate of the serial port (the Ellipse's default).
-        #[arg(long, default_value_t = 115_200)]
-        baud: u32,
+        /// Baud rate of the serial port [default: runtime.ins_baud, the
+        /// Ellipse's 115200].
+        #[arg(long)]
+        baud: Option<u32>,
         /// Stop after this many logs.
         #[arg(long)]
         logs: Option<u64>,
@@ -1017,7 +1023,7 @@ enum Inspect {
 
 /// `ridgeline inspect`: until its count, its time, the end of its file,
 /// or a signal (then the summary of what came, exit 130 or 143).
-fn inspect(what: Inspect) -> Result<()> {
+fn inspect(what: Inspect, config: &Config) -> Result<()> {
     if !matches!(
         what,
         Inspect::Can {
@@ -1028,12 +1034,12 @@ fn inspect(what: Inspect) -> Result<()> {
         stop::install()?;
         stop::cooperate();
     }
-    inspect_until_done(what)?;
+    inspect_until_done(what, config)?;
     stop::check(|| "the summary is of what came before".into())?;
     Ok(())
 }
 
-fn inspect_until_done(what: Inspect) -> Result<()> {
+fn inspect_until_done(what: Inspect, config: &Config) -> Result<()> {
     match what {
         Inspect::Can {
             candump,
@@ -1134,7 +1140,11 @@ fn inspect_until_done(what: Inspect) -> Result<()> {
                     )?
                 }
                 (None, Some(dev)) => {
-                    let port = ridgeline_hal::stream::SerialStream::open(&dev, baud)?;
+                    // --baud is runtime.ins_baud, within its range.
+                    let mut rc = config.runtime.clone();
+                    rc.ins_baud = baud.unwrap_or(rc.ins_baud);
+                    rc.validate("--baud")?;
+                    let port = ridgeline_hal::stream::SerialStream::open(&dev, rc.ins_baud)?;
                     ridgeline::inspect::inspect_ins(port, logs, seconds, &mut out)?
                 }
                 (None, None) => unreachable!("clap requires a source"),

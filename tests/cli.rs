@@ -1449,3 +1449,135 @@ fn a_closed_stdout_ends_every_command_quietly() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------
+// Bounded inputs: one declaration per limit, checked by `config --check`
+// and by the command alike (issue 18 §3).
+
+/// `ridgeline args` with its address space limited to `bytes` (RLIMIT_AS).
+fn ridgeline_within(bytes: u64, args: &[&str]) -> std::process::Output {
+    use std::os::unix::process::CommandExt;
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"));
+    command.args(args).env("RUST_LOG", "warn");
+    // SAFETY: setrlimit is async-signal-safe, called in the child before exec.
+    unsafe {
+        command.pre_exec(move || {
+            let limit = libc::rlimit {
+                rlim_cur: bytes,
+                rlim_max: bytes,
+            };
+            if libc::setrlimit(libc::RLIMIT_AS, &limit) == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    }
+    command.output().unwrap()
+}
+
+#[test]
+fn limits_are_checked_by_config_check_and_by_the_command_alike() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let toml = |name: &str, text: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    // The rolling map's side: one limit, the cost-map message's.
+    let wide = toml("wide.toml", "[mapping]\ncells = 4000\n");
+    let e = fails(&["config", "--check", &wide]);
+    assert!(
+        e.contains("`mapping.cells` = 4000 is out of range: 16 ≤ n ≤ 400"),
+        "{e}"
+    );
+    let e = fails(&["--config", &wide, "run", "--sim", "--lockstep"]);
+    assert!(
+        e.contains("`mapping.cells` = 4000") && !e.contains("training"),
+        "{e}"
+    );
+    ok(&[
+        "config",
+        "--check",
+        &toml("400.toml", "[mapping]\ncells = 400\n"),
+    ]);
+    // The planner's node pool: within what the process may allocate.
+    let big = toml("big.toml", "[planner]\nmax_nodes = 100000000\n");
+    let (start, goal) = ("2,10,0", "18,10,0");
+    for args in [
+        vec!["config", "--check", &big],
+        vec![
+            "--config", &big, "plan", "--dem", "d.npy", "--start", start, "--goal", goal,
+        ],
+    ] {
+        let out = ridgeline_within(1 << 30, &args);
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {e}");
+        assert!(
+            e.contains(
+                "`planner.max_nodes` = 100000000 is out of range: its node pool would take 4."
+            ) && e.contains(
+                "GB, more than half of the 1.1 GB this process may allocate (RLIMIT_AS); at most"
+            ),
+            "{e}"
+        );
+    }
+    let fits = toml("fits.toml", "[planner]\nmax_nodes = 1000000\n");
+    assert!(
+        ridgeline_within(1 << 30, &["config", "--check", &fits])
+            .status
+            .success()
+    );
+    // Command-line values within their keys' ranges, before any work.
+    for t in ["nan", "0", "-1", "inf"] {
+        let e = fails(&["run", "--sim", "--timeout", t]);
+        assert!(
+            e.contains("--timeout: `runtime.sim_timeout_s`") && !e.contains("training"),
+            "{t}: {e}"
+        );
+    }
+    let e = fails(&["inspect", "ins", "--serial", "/dev/null", "--baud", "0"]);
+    assert!(
+        e.contains("--baud: `runtime.ins_baud` = 0 is out of range"),
+        "{e}"
+    );
+    // A yaw beyond two turns, wherever a pose is given.
+    for args in [
+        vec![
+            "plan",
+            "--dem",
+            "d.npy",
+            "--start",
+            "2,10,1e300",
+            "--goal",
+            goal,
+        ],
+        vec!["run", "--sim", "--goal", "17,10,1e300"],
+        vec!["goal", "17,10,-1e300"],
+        vec!["goal", "17,10,800deg"],
+    ] {
+        let e = fails(&args);
+        assert!(e.contains("is more than two turns"), "{args:?}: {e}");
+    }
+}
+
+/// One pose parser: `run --goal` takes degrees as `plan` does (issue 18 §4).
+#[test]
+fn run_takes_a_goal_in_degrees() {
+    let out = ridgeline(&[
+        "run",
+        "--sim",
+        "--lockstep",
+        "--geometric",
+        "--goal",
+        "17.5,10,90deg",
+        "--timeout",
+        "0.1",
+    ]);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("the goal was not reached: not reached within 0.1 s"),
+        "{e}"
+    );
+}

@@ -235,7 +235,7 @@ fn the_operator_commands_say_when_no_firmware_runs() {
         assert!(err.contains("no firmware answered"), "{err}");
     }
     let out = ridgeline(&["--config", c, "goal", "1,2"]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("is not X,Y,YAW"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is not of the form x,y,yaw"));
     let out = ridgeline(&["run"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("give --config FILE"));
     remove_shm(&format!("rlsim_tnone{}_", std::process::id()));

@@ -127,10 +127,19 @@ impl ByteStream for SerialStream {
                 format!("{}: end of stream", self.path),
             )),
             Ok(n) => Ok(n),
-            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => Err(StreamError::new(
-                StreamErrorKind::Timeout,
-                format!("{}: nothing within {} ms", self.path, timeout.as_millis()),
-            )),
+            // A wait a signal cut short (EINTR: the port's poll takes every
+            // signal) received nothing either; the caller reads again.
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                Err(StreamError::new(
+                    StreamErrorKind::Timeout,
+                    format!("{}: nothing within {} ms", self.path, timeout.as_millis()),
+                ))
+            }
             Err(e) => Err(StreamError::new(
                 StreamErrorKind::Closed,
                 format!("{}: {e}", self.path),

@@ -195,6 +195,17 @@ const NO_PARENT: u32 = u32::MAX;
 const MAX_BINS: usize = 1 << 27;
 /// Largest primitive sample table (headings × primitives × samples).
 const MAX_SAMPLES: usize = 1 << 21;
+/// Entries the open queue reserves at most (it grows beyond if it must).
+const QUEUE_RESERVE: usize = 1 << 22;
+
+/// Bytes a planner of `max_nodes` (`planner.max_nodes`) reserves for its
+/// node pool and its open queue, allocated once when it is made.
+pub fn reserved_bytes(max_nodes: usize) -> usize {
+    let entry = std::mem::size_of::<Reverse<(u64, u32)>>();
+    max_nodes
+        .saturating_mul(std::mem::size_of::<Node>())
+        .saturating_add(max_nodes.min(QUEUE_RESERVE).saturating_mul(entry))
+}
 
 /// The planner and all its memory.
 pub struct Planner {
@@ -360,7 +371,7 @@ impl Planner {
             primitives,
             samples_per_primitive,
             nodes: Vec::with_capacity(pc.max_nodes),
-            queue: BinaryHeap::with_capacity(pc.max_nodes.min(1 << 22)),
+            queue: BinaryHeap::with_capacity(pc.max_nodes.min(QUEUE_RESERVE)),
             bin_stamp: vec![0; bins],
             bin_node: vec![0; bins],
             generation: 0,

@@ -6,11 +6,14 @@
 
 use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
 
+use crate::config::MAPPING_MAX_CELLS;
+
 /// Rows and columns a LiDAR frame message holds at most (an OS0-128 in 2048 × 10).
 pub const LIDAR_MAX_ROWS: usize = 128;
 pub const LIDAR_MAX_COLS: usize = 2048;
-/// Cells a cost-map message holds at most (400 × 400: a 40 m window at 0.1 m).
-pub const COSTMAP_MAX_CELLS: usize = 400 * 400;
+/// Cells a cost-map message holds at most: the largest rolling map
+/// (`mapping.cells` ≤ [`MAPPING_MAX_CELLS`], 400 × 400: a 40 m window at 0.1 m).
+pub const COSTMAP_MAX_CELLS: usize = MAPPING_MAX_CELLS * MAPPING_MAX_CELLS;
 /// Poses a path message holds at most (400 m at 0.1 m).
 pub const PATH_MAX_POSES: usize = 4096;
 

@@ -409,14 +409,11 @@ impl CostmapUpdater {
         meta: &Metadata,
         health: Arc<Health>,
     ) -> Result<Self> {
-        let n = config.mapping.cells;
-        if n * n > messages::COSTMAP_MAX_CELLS {
-            bail!(
-                "mapping.cells = {n}: a {n} × {n} map does not fit the cost-map message's {} cells; \
-                 at most 400 (a coarser mapping.resolution_m covers more ground)",
-                messages::COSTMAP_MAX_CELLS
-            );
-        }
+        // A configuration built in code skips its file's validation.
+        config
+            .mapping
+            .validate("the configuration")
+            .context("the cost-map updater")?;
         let (node, _) = bus::node::<Ipc>("costmap", domain)?;
         Ok(Self {
             frames: subscriber(&node, topic::LIDAR)?,

@@ -88,6 +88,17 @@ pub fn install() -> Result<()> {
             }
         })
         .context("cannot start the signal thread")?;
+    // This thread, and every thread it starts from now on, blocks the two
+    // signals: they come to the signal thread alone, and no blocking call
+    // elsewhere (a serial port's poll, say) is cut short with EINTR.
+    // SAFETY: a signal set built by sigemptyset/sigaddset, for this thread.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+    }
     *installed = true;
     Ok(())
 }
