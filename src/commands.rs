@@ -654,7 +654,7 @@ pub fn train(
             meta.incomplete.join(", ")
         );
     }
-    let dem_path = set_dir.join(&meta.dem);
+    let dem_path = crate::files::demo::set_file(set_dir, &meta.dem)?;
     let dem = load_dem(&dem_path, GeometryOverride::default())?;
     // The digest covers every file the problem depends on, each as name, length, bytes.
     let mut digest = Sha256::new();
@@ -691,7 +691,7 @@ pub fn train(
     let mut used = Vec::new();
     let mut skipped = Vec::new();
     for name in &meta.demos {
-        let path = set_dir.join(name);
+        let path = crate::files::demo::set_file(set_dir, name)?;
         let outcome = read_demo_csv_lines(&path)
             .map_err(anyhow::Error::from)
             .and_then(|(poses, lines)| {

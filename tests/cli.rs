@@ -1581,3 +1581,58 @@ fn run_takes_a_goal_in_degrees() {
         "{e}"
     );
 }
+
+/// A set's meta.json names files of the set only, each once (issue 18 §4).
+#[test]
+fn train_reads_only_the_sets_own_files_each_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = scenario_set(dir.path(), "C");
+    let meta_path = set.join("meta.json");
+    let good = std::fs::read_to_string(&meta_path).unwrap();
+    let set_s = set.to_str().unwrap();
+    let reward = dir.path().join("r.json");
+    let train = ["train", "--demos", set_s, "--out", reward.to_str().unwrap()];
+    let with_demos = |demos: &str| {
+        good.replace(
+            r#""demos": [
+    "demo-000.csv"
+  ]"#,
+            &format!(r#""demos": {demos}"#),
+        )
+    };
+    assert_ne!(with_demos("[]"), good, "the meta's layout changed");
+    for (demos, says) in [
+        (
+            r#"["/etc/passwd"]"#,
+            r#"demos lists "/etc/passwd", which is not a file of the set"#,
+        ),
+        (
+            r#"["../../C/demo-000.csv"]"#,
+            r#"demos lists "../../C/demo-000.csv", which is not a file of the set"#,
+        ),
+        (
+            r#"["demo-000.csv", "demo-000.csv", "demo-000.csv", "demo-000.csv", "demo-000.csv"]"#,
+            r#"demos lists "demo-000.csv" again (demos names it already)"#,
+        ),
+        (r#"["./demo-000.csv", "demo-000.csv"]"#, "again"),
+        (
+            r#"["dem.npy"]"#,
+            r#"demos lists "dem.npy" again (dem names it already)"#,
+        ),
+    ] {
+        std::fs::write(&meta_path, with_demos(demos)).unwrap();
+        let e = fails(&train);
+        assert!(e.contains(says), "{demos}: {e}");
+        assert!(!reward.exists());
+    }
+    // Nor through a link out of the folder.
+    std::fs::write(&meta_path, &good).unwrap();
+    std::fs::remove_file(set.join("demo-000.csv")).unwrap();
+    std::os::unix::fs::symlink("/etc/passwd", set.join("demo-000.csv")).unwrap();
+    let e = fails(&train);
+    assert!(
+        e.contains("demo-000.csv: a link out of the set's folder"),
+        "{e}"
+    );
+    assert!(!e.contains("root"), "nothing of the file shown: {e}");
+}

@@ -517,3 +517,43 @@ fn the_next_lockstep_run_removes_what_a_killed_one_left() {
     );
     assert_eq!(lockstep_files(pid), Vec::<String>::new(), "{err}");
 }
+
+/// A goal on lethal ground: the planner's reason at once, a failing exit
+/// (not "Standby" until the timeout; issue 18 §4).
+#[test]
+fn a_goal_on_lethal_ground_ends_the_run_at_once_with_the_planners_reason() {
+    let _one = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let summary = dir.path().join("run.json");
+    let started = Instant::now();
+    // On scenario C's curb (seed 1).
+    let out = ridgeline(&[
+        "run",
+        "--sim",
+        "--lockstep",
+        "--geometric",
+        "--scenario",
+        "C",
+        "--goal",
+        "12.05,9.35,0",
+        "--timeout",
+        "60",
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("error: the goal was not reached: the planner refused the goal: the goal (12.05, 9.35) is in a lethal cell"),
+        "{e}"
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(30),
+        "{:?}",
+        started.elapsed()
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert!(s["time_s"].as_f64().unwrap() < 1.0, "{s}");
+    assert_eq!(s["plan_events"][0]["goal_refused"], true, "{s}");
+}

@@ -57,10 +57,47 @@ impl SetMeta {
             path: p.clone(),
             cause,
         })?;
-        serde_json::from_str(&text).map_err(|e| DemoFileError::Meta {
-            path: p,
+        let meta: Self = serde_json::from_str(&text).map_err(|e| DemoFileError::Meta {
+            path: p.clone(),
             what: e.to_string(),
-        })
+        })?;
+        meta.check_names()
+            .map_err(|what| DemoFileError::Meta { path: p, what })?;
+        Ok(meta)
+    }
+
+    /// The files the meta names are the set's own: relative to its folder
+    /// and inside it (no `..`, no absolute path), each named once.
+    pub fn check_names(&self) -> Result<(), String> {
+        use std::path::Component;
+        let mut seen: Vec<(PathBuf, &str)> = Vec::new();
+        let named = std::iter::once(("dem", &self.dem))
+            .filter(|(_, d)| !d.is_empty())
+            .chain(self.demos.iter().map(|d| ("demos", d)))
+            .chain(self.incomplete.iter().map(|d| ("incomplete", d)));
+        for (key, name) in named {
+            let path = Path::new(name);
+            let own = !name.is_empty()
+                && path
+                    .components()
+                    .all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+            if !own {
+                return Err(format!(
+                    "{key} lists {name:?}, which is not a file of the set: name its files relative to the set's folder, inside it"
+                ));
+            }
+            let clean: PathBuf = path
+                .components()
+                .filter(|c| *c != Component::CurDir)
+                .collect();
+            if let Some((_, first)) = seen.iter().find(|(p, _)| *p == clean) {
+                return Err(format!(
+                    "{key} lists {name:?} again ({first} names it already): each file of a set is listed once"
+                ));
+            }
+            seen.push((clean, key));
+        }
+        Ok(())
     }
 
     /// Write it so that a crash leaves the old meta or the new, never half
@@ -69,6 +106,26 @@ impl SetMeta {
         super::write_json(path, self).map_err(|cause| DemoFileError::Write {
             path: path.display().to_string(),
             cause,
+        })
+    }
+}
+
+/// The file `name` of the set in `dir`, as [`SetMeta::check_names`]
+/// allows it, and where it is: inside the set's folder also through
+/// symlinks (a set names none of the machine's other files).
+pub fn set_file(dir: &Path, name: &str) -> Result<PathBuf, DemoFileError> {
+    let path = dir.join(name);
+    let inside = match (std::fs::canonicalize(dir), std::fs::canonicalize(&path)) {
+        (Ok(d), Ok(p)) => p.starts_with(&d),
+        // Missing: reading it says so.
+        _ => true,
+    };
+    if inside {
+        Ok(path)
+    } else {
+        Err(DemoFileError::Meta {
+            path: path.display().to_string(),
+            what: "a link out of the set's folder: a set's files are inside it".into(),
         })
     }
 }

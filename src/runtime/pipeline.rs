@@ -94,6 +94,10 @@ pub struct Health {
     pub plans: AtomicU64,
     /// The planner's last failure, NUL-padded (empty: its last plan worked).
     pub plan_error: std::sync::Mutex<[u8; 96]>,
+    /// A goal the planner refused outright (its seq, and why): the goal's
+    /// own pose is in a lethal cell, its footprint collides, or it is not
+    /// finite. Planning again cannot help until another goal comes.
+    pub goal_refused: std::sync::Mutex<Option<(u64, String)>>,
     /// The control loop's newest status, for the status thread to publish.
     pub status: std::sync::Mutex<Status>,
     /// The recorder's state for the status: recording, poses written,
@@ -117,6 +121,7 @@ impl Default for Health {
             costmaps: AtomicU64::new(0),
             plans: AtomicU64::new(0),
             plan_error: std::sync::Mutex::new([0; 96]),
+            goal_refused: std::sync::Mutex::new(None),
             status: std::sync::Mutex::new(Status::default()),
             recording: Default::default(),
             recorded_poses: AtomicU64::new(0),
@@ -557,6 +562,30 @@ pub struct PlanEvent {
     /// Where it planned to: the goal, or the intermediate goal.
     pub target: [f64; 3],
     pub reaches_goal: bool,
+    /// The goal itself was refused ([`Health::goal_refused`]).
+    pub goal_refused: bool,
+}
+
+/// Why the planner has nowhere to plan to, and whether it is the goal's
+/// own pose that is refused (in a lethal cell, colliding, not finite).
+struct NoTarget {
+    why: String,
+    goal_refused: bool,
+}
+
+impl From<String> for NoTarget {
+    fn from(why: String) -> Self {
+        Self {
+            why,
+            goal_refused: false,
+        }
+    }
+}
+
+impl From<&str> for NoTarget {
+    fn from(why: &str) -> Self {
+        why.to_string().into()
+    }
 }
 
 /// The route followed.
@@ -836,7 +865,7 @@ impl PlannerStage {
     /// inside its edge) — refused if the robot cannot stand there — else
     /// the farthest pose on the line toward it inside the margin where the
     /// robot can stand (an intermediate goal).
-    fn target(&mut self, pose: Pose, goal: Goal) -> Result<(Pose, bool), String> {
+    fn target(&mut self, pose: Pose, goal: Goal) -> Result<(Pose, bool), NoTarget> {
         let (Some(planner), Some(cost)) = (self.planner.as_mut(), self.cost.as_ref()) else {
             return Err("no cost map yet".into());
         };
@@ -854,13 +883,22 @@ impl PlannerStage {
         if lo[0] >= hi[0] || lo[1] >= hi[1] {
             return Err(format!(
                 "replan.edge_margin_m = {margin} leaves nothing of a {w} m × {h} m map"
-            ));
+            )
+            .into());
         }
         let inside = |x: f64, y: f64| x >= lo[0] && x <= hi[0] && y >= lo[1] && y <= hi[1];
         if inside(goal.x, goal.y) {
             return match planner.pose_error("goal", goal_pose) {
                 None => Ok((goal_pose, true)),
-                Some(e) => Err(e.to_string()),
+                Some(e) => Err(NoTarget {
+                    why: e.to_string(),
+                    goal_refused: matches!(
+                        e,
+                        PlanError::InLethalCell { .. }
+                            | PlanError::FootprintCollision { .. }
+                            | PlanError::NotFinite { .. }
+                    ),
+                }),
             };
         }
         // The line from the robot toward the goal, clipped to the margin's
@@ -893,7 +931,8 @@ impl PlannerStage {
         Err(format!(
             "no pose toward the goal ({:.1}, {:.1}) on the map where the robot can stand",
             goal.x, goal.y
-        ))
+        )
+        .into())
     }
 
     fn plan(&mut self, trigger: Trigger, pose: Pose, goal: Goal, now: u64) -> Result<PlanEvent> {
@@ -910,9 +949,14 @@ impl PlannerStage {
                 .as_ref()
                 .map_or([goal.x, goal.y, goal.yaw], |(p, _)| [p.x, p.y, p.yaw]),
             reaches_goal: target.as_ref().is_ok_and(|t| t.1),
+            goal_refused: false,
         };
         let result = match target {
-            Err(e) => Err(anyhow!("{e}")),
+            Err(e) => {
+                // A new goal whose own pose is refused.
+                event.goal_refused = trigger == Trigger::Goal && e.goal_refused;
+                Err(anyhow!("{}", e.why))
+            }
             Ok((to, _)) => {
                 let planner = self.planner.as_mut().expect("a map");
                 let cost = self.cost.as_ref().expect("a map");
@@ -959,6 +1003,11 @@ impl PlannerStage {
             Err(e) => {
                 let text = e.to_string();
                 messages::put_text(&mut error_text, &text);
+                if event.goal_refused
+                    && let Ok(mut slot) = self.health.goal_refused.lock()
+                {
+                    *slot = Some((goal.seq, text.clone()));
+                }
                 event.error = Some(text);
                 // A lethal route is cut short before the lethal ground (the
                 // robot stops there while the planner tries again), or

@@ -614,6 +614,10 @@ fn drive_lockstep<B: CanBus>(
             end = format!("the robot stopped: {f}");
             break;
         }
+        if let Some(why) = goal_refused(&sim.health, 1) {
+            end = why;
+            break;
+        }
         if let Some((signal, at)) = interrupted {
             let stopped = report.decision.command == [0.0; 2];
             if stopped || k >= at + stop_ticks {
@@ -750,6 +754,14 @@ const FIRMWARE_THREADS: usize = 7;
 /// How long a stopping firmware ticks on for its safe stop to bring the
 /// command to zero (s).
 const SAFE_STOP_S: f64 = 5.0;
+
+/// Why the planner refused goal `seq` outright, if it did: the run's end.
+fn goal_refused(health: &Health, seq: u64) -> Option<String> {
+    let slot = health.goal_refused.lock().ok()?;
+    slot.as_ref()
+        .filter(|(s, _)| *s == seq)
+        .map(|(_, why)| format!("the planner refused the goal: {why}"))
+}
 
 /// How an interrupted run ended, for its summary's `end`.
 fn interrupted_end(signal: stop::Signal, t_s: f64, stopped: bool) -> String {
@@ -1216,6 +1228,12 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             }
             if let Some(f) = *world.failure.lock().expect("not poisoned") {
                 end = format!("the robot stopped: {f}");
+                break;
+            }
+            if !o.by_hand
+                && let Some(why) = goal_refused(&health, 1)
+            {
+                end = why;
                 break;
             }
             if let Some(signal) = stop::requested() {
