@@ -781,7 +781,7 @@ fn run(cli: Cli) -> Result<()> {
                 say!("  wrote {}", f.display())?;
             }
         }
-        Command::Inspect(what) => inspect(what, &config)?,
+        Command::Inspect(what) => inspect(what)?,
         Command::Run(args) => run_command(args, cli.config.as_deref(), &config)?,
         Command::ChassisTwin {
             can,
@@ -790,9 +790,10 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = ridgeline::runtime::run::chassis_twin(&config, &can, scenario, seed)?;
             say!(
-                "chassis twin on {can} ended: {} motion commands taken, {:.1} m driven{}",
+                "chassis twin on {can} ended: {} motion commands taken, {:.1} m driven, {} command timeouts{}",
                 s.commands,
                 s.driven_m,
+                s.timeouts,
                 s.failure
                     .map_or(String::new(), |f| format!("; the robot stopped: {f}"))
             )?;
@@ -970,27 +971,27 @@ enum Inspect {
         #[arg(long, value_name = "IF")]
         iface: Option<String>,
         /// Stop after this many frames.
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
         frames: Option<u64>,
         /// Stop after this many seconds (live interface only).
-        #[arg(long)]
-        seconds: Option<f64>,
+        #[arg(long, value_parser = ridgeline::inspect::parse_seconds, allow_negative_numbers = true)]
+        seconds: Option<std::time::Duration>,
     },
-    /// Lidar frames (Ouster), from a pcap capture or live UDP, to XYZ in an .npy.
+    /// Lidar frames (Ouster), from a capture (pcap or pcapng) or live UDP, to XYZ in an .npy.
     #[command(group(clap::ArgGroup::new("source").required(true).args(["pcap", "udp"])))]
     Lidar {
         /// The sensor's metadata JSON (GET http://SENSOR/api/v1/sensor/metadata).
         #[arg(long, value_name = "FILE")]
         metadata: PathBuf,
-        /// A pcap capture (UDP to the metadata's lidar port).
+        /// A capture, pcap or pcapng (UDP to the metadata's lidar port).
         #[arg(long, value_name = "FILE")]
         pcap: Option<PathBuf>,
         /// Listen on this address, say 0.0.0.0:7502.
         #[arg(long, value_name = "ADDR:PORT")]
         udp: Option<std::net::SocketAddr>,
-        /// Complete frames to write.
-        #[arg(long, default_value_t = 1)]
-        frames: usize,
+        /// Complete frames to write (more than the input holds: until it ends).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
+        frames: u64,
         /// Shift each row by its pixel_shift_by_row (an image-like frame).
         #[arg(long)]
         destagger: bool,
@@ -1008,22 +1009,23 @@ enum Inspect {
         /// A serial port (say /dev/ttyUSB0).
         #[arg(long, value_name = "DEV")]
         serial: Option<String>,
-        /// Baud rate of the serial port [default: runtime.ins_baud, the
-        /// Ellipse's 115200].
-        #[arg(long)]
-        baud: Option<u32>,
+        /// Baud rate of the serial port (the Ellipse's default).
+        #[arg(long, default_value_t = 115_200, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(
+            i64::from(*ridgeline_hal::stream::BAUD_RATES.start())..=i64::from(*ridgeline_hal::stream::BAUD_RATES.end())
+        ))]
+        baud: u32,
         /// Stop after this many logs.
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
         logs: Option<u64>,
         /// Stop after this many seconds.
-        #[arg(long)]
-        seconds: Option<f64>,
+        #[arg(long, value_parser = ridgeline::inspect::parse_seconds, allow_negative_numbers = true)]
+        seconds: Option<std::time::Duration>,
     },
 }
 
 /// `ridgeline inspect`: until its count, its time, the end of its file,
 /// or a signal (then the summary of what came, exit 130 or 143).
-fn inspect(what: Inspect, config: &Config) -> Result<()> {
+fn inspect(what: Inspect) -> Result<()> {
     if !matches!(
         what,
         Inspect::Can {
@@ -1034,12 +1036,12 @@ fn inspect(what: Inspect, config: &Config) -> Result<()> {
         stop::install()?;
         stop::cooperate();
     }
-    inspect_until_done(what, config)?;
+    inspect_until_done(what)?;
     stop::check(|| "the summary is of what came before".into())?;
     Ok(())
 }
 
-fn inspect_until_done(what: Inspect, config: &Config) -> Result<()> {
+fn inspect_until_done(what: Inspect) -> Result<()> {
     match what {
         Inspect::Can {
             candump,
@@ -1047,7 +1049,14 @@ fn inspect_until_done(what: Inspect, config: &Config) -> Result<()> {
             frames,
             seconds,
         } => {
-            let mut out = ridgeline::runtime::console::Stdout::lock();
+            let stdout = ridgeline::runtime::console::Stdout::lock;
+            // A log is read as fast as it can be written: buffered (a
+            // live bus is printed line by line, as it comes).
+            let mut out: Box<dyn std::io::Write> = if candump.is_some() {
+                Box::new(std::io::BufWriter::with_capacity(1 << 16, stdout()))
+            } else {
+                Box::new(stdout())
+            };
             let summary = match (candump, iface) {
                 (Some(log), _) => ridgeline::inspect::inspect_candump(&log, frames, &mut out)?,
                 (None, Some(iface)) => {
@@ -1066,6 +1075,7 @@ fn inspect_until_done(what: Inspect, config: &Config) -> Result<()> {
             });
             use std::io::Write;
             writeln!(out, "{line}")?;
+            out.flush()?;
             Ok(())
         }
         Inspect::Lidar {
@@ -1130,21 +1140,11 @@ fn inspect_until_done(what: Inspect, config: &Config) -> Result<()> {
             let mut out = ridgeline::runtime::console::Stdout::lock();
             let summary = match (file, serial) {
                 (Some(path), _) => {
-                    let f = std::fs::File::open(&path)
-                        .with_context(|| format!("{}: cannot open", path.display()))?;
-                    ridgeline::inspect::inspect_ins(
-                        ridgeline::inspect::FileStream(f),
-                        logs,
-                        seconds,
-                        &mut out,
-                    )?
+                    let file = ridgeline_hal::stream::FileStream::open(&path)?;
+                    ridgeline::inspect::inspect_ins(file, logs, seconds, &mut out)?
                 }
                 (None, Some(dev)) => {
-                    // --baud is runtime.ins_baud, within its range.
-                    let mut rc = config.runtime.clone();
-                    rc.ins_baud = baud.unwrap_or(rc.ins_baud);
-                    rc.validate("--baud")?;
-                    let port = ridgeline_hal::stream::SerialStream::open(&dev, rc.ins_baud)?;
+                    let port = ridgeline_hal::stream::SerialStream::open(&dev, baud)?;
                     ridgeline::inspect::inspect_ins(port, logs, seconds, &mut out)?
                 }
                 (None, None) => unreachable!("clap requires a source"),

@@ -1,4 +1,4 @@
-//! The SBG sbgECom binary protocol (Ellipse-N INS; PROTOCOLS.md §2):
+//! The SBG sbgECom binary protocol (Ellipse-N INS; docs/hardware.md, SBG):
 //! frame sync and resync on garbage, CRC-16 (KERMIT) and ETX checks,
 //! length limits, and the output logs the firmware uses. Fields are only
 //! ever appended by newer firmware, so every log is read up to its known
@@ -360,7 +360,7 @@ impl Le<'_> {
     }
 }
 
-/// Decode a frame's payload to the log it carries (PROTOCOLS.md §2.3).
+/// Decode a frame's payload to the log it carries (docs/hardware.md, SBG logs).
 pub fn decode_log(frame: &FrameRef<'_>) -> Result<Log, LogError> {
     let (class, msg) = (frame.class, frame.msg);
     let need = match (class, msg) {
@@ -475,25 +475,62 @@ impl<S: crate::stream::ByteStream> SbgReader<S> {
         &mut self,
         timeout: std::time::Duration,
     ) -> Result<Log, crate::stream::StreamError> {
+        self.next_log_reading(|| Some(timeout))
+    }
+
+    /// The next log if it comes by `deadline`, else an error of kind
+    /// `Timeout`, however the bytes come: none at all, or a stream that
+    /// never stops but never holds a log (noise, the wrong baud rate).
+    pub fn next_log_until(
+        &mut self,
+        deadline: std::time::Instant,
+    ) -> Result<Log, crate::stream::StreamError> {
+        self.next_log_reading(|| {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            (!left.is_zero()).then_some(left)
+        })
+    }
+
+    /// The next log, each read waiting what `wait` says; `wait` saying
+    /// `None` is a timeout.
+    fn next_log_reading(
+        &mut self,
+        mut wait: impl FnMut() -> Option<std::time::Duration>,
+    ) -> Result<Log, crate::stream::StreamError> {
         loop {
-            // Bytes read but not yet taken by the parser go in first.
-            let (from, to) = self.pending;
-            if from < to {
-                let n = self.parser.push(&self.scratch[from..to]);
-                self.pending = (from + n, to);
+            if let Some(log) = self.take_buffered() {
+                return Ok(log);
             }
-            while let Some(f) = self.parser.next_frame() {
-                match decode_log(&f) {
-                    Ok(log) => return Ok(log),
-                    Err(LogError::Unsupported { .. }) => self.unsupported += 1,
-                    Err(LogError::Short { .. }) => self.short += 1,
-                }
-            }
+            let Some(timeout) = wait() else {
+                return Err(crate::stream::StreamError::new(
+                    crate::stream::StreamErrorKind::Timeout,
+                    "no log by the deadline",
+                ));
+            };
             if self.pending.0 >= self.pending.1 {
                 let n = self.stream.read(&mut self.scratch, timeout)?;
                 self.pending = (0, n);
             }
         }
+    }
+
+    /// A log from the bytes already read, if they hold one; what they
+    /// hold that is not a log is counted.
+    fn take_buffered(&mut self) -> Option<Log> {
+        // Bytes read but not yet taken by the parser go in first.
+        let (from, to) = self.pending;
+        if from < to {
+            let n = self.parser.push(&self.scratch[from..to]);
+            self.pending = (from + n, to);
+        }
+        while let Some(f) = self.parser.next_frame() {
+            match decode_log(&f) {
+                Ok(log) => return Some(log),
+                Err(LogError::Unsupported { .. }) => self.unsupported += 1,
+                Err(LogError::Short { .. }) => self.short += 1,
+            }
+        }
+        None
     }
 }
 
@@ -508,7 +545,7 @@ mod tests {
             .collect()
     }
 
-    /// EKF_EULER as the official C library writes it (PROTOCOLS.md §2.5).
+    /// EKF_EULER as the official C library writes it (docs/hardware.md, SBG test vector).
     const EULER: &str = "ff5a0600280015cd5b07cdcccc3dcdcc4cbe000040400ad7233c0ad7a33c8fc2f53c34000000cdcc4c3dcdcc8c3f503433";
 
     #[test]

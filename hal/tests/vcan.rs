@@ -2,7 +2,7 @@
 //! an independent party: `candump -L` records the bus, `cansend` injects
 //! an E-stop. Where the kernel has CAN the test runs directly (setting up
 //! vcan0 if it can); where it has none (as on the build machines) it
-//! boots user-mode Linux (DESIGN.md §7) and runs itself inside it.
+//! boots user-mode Linux (docs/testing.md, CAN in user-mode Linux) and runs itself inside it.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -14,24 +14,23 @@ use ridgeline_hal::can::parse_candump;
 use ridgeline_hal::socketcan_bus::SocketCanBus;
 
 const IFACE: &str = "vcan0";
-const TEST: &str = "chassis_driver_and_twin_over_vcan";
-const INSIDE: &str = "RIDGELINE_IN_UML";
 
 #[path = "common/uml.rs"]
 mod uml;
 
 #[test]
 fn chassis_driver_and_twin_over_vcan() {
-    if std::env::var_os(INSIDE).is_some() || uml::can_up(IFACE) || uml::try_host_vcan(IFACE) {
-        run_on_vcan();
-    } else {
-        uml::run_in_uml(TEST, INSIDE, IFACE, false, Duration::from_secs(120));
-    }
+    uml::on_vcan(
+        module_path!(),
+        "chassis_driver_and_twin_over_vcan",
+        IFACE,
+        false,
+        Duration::from_secs(120),
+        run_on_vcan,
+    );
 }
 
-/// Boot user-mode Linux with the host's file system, load the CAN
-/// modules, bring vcan0 up and run this very test inside; its exit status
-/// and output come back through files.
+/// Seconds since `t0`.
 fn now_s(t0: Instant) -> f64 {
     t0.elapsed().as_secs_f64()
 }

@@ -1,5 +1,6 @@
-//! File formats a person hands to Ridgeline or gets back from it (DESIGN.md §5),
-//! and the one way every file is written ([`AtomicFile`]).
+//! File formats a person hands to Ridgeline or gets back from it
+//! (docs/file-formats.md), and the one way every file is written
+//! ([`AtomicFile`]).
 
 pub mod csv;
 pub mod dem;
@@ -32,6 +33,7 @@ fn temporaries() -> MutexGuard<'static, Vec<PathBuf>> {
 /// way), the temporary is removed and the file is as it was.
 ///
 /// A symlink is written through: the file it points to is replaced.
+#[derive(Debug)]
 pub struct AtomicFile {
     path: PathBuf,
     tmp: PathBuf,
@@ -81,6 +83,15 @@ impl AtomicFile {
     /// The file written (a symlink's target).
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The temporary file, what was written so far flushed into it (to
+    /// seek in and rewrite what was written; writes go on from where it
+    /// is left).
+    pub fn file(&mut self) -> std::io::Result<&mut std::fs::File> {
+        let out = self.out.as_mut().expect("until commit");
+        out.flush()?;
+        Ok(out.get_mut())
     }
 
     /// Finish: the bytes on the disk under the file's name.

@@ -1,10 +1,41 @@
 //! Running a test inside user-mode Linux where the kernel has no CAN
-//! (DESIGN.md §7), for the tests that need a real vcan0: the hal's driver
+//! (docs/testing.md, CAN in user-mode Linux), for the tests that need a real vcan0: the hal's driver
 //! test and the firmware's closed loop (`#[path]`-included by each).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// Set in the environment of a test run inside user-mode Linux.
+const INSIDE: &str = "RIDGELINE_IN_UML";
+
+/// Run the test `function` (of the module `module`, its `module_path!()`)
+/// where `iface` is a CAN interface: `body` here, if this kernel has one
+/// (or can make a vcan), else the same test inside user-mode Linux, whose
+/// `body` then runs there (`devices`, `limit`: as `run_in_uml`).
+pub fn on_vcan(
+    module: &str,
+    function: &str,
+    iface: &str,
+    devices: bool,
+    limit: Duration,
+    body: impl FnOnce(),
+) {
+    if std::env::var_os(INSIDE).is_some() || can_up(iface) || try_host_vcan(iface) {
+        body();
+    } else {
+        run_in_uml(&test_name(module, function), iface, devices, limit);
+    }
+}
+
+/// The name libtest knows a test by inside its binary, for `--exact`:
+/// `module` is the test's `module_path!()` (the binary's crate first).
+pub fn test_name(module: &str, function: &str) -> String {
+    match module.split_once("::") {
+        Some((_, inner)) => format!("{inner}::{function}"),
+        None => function.to_string(),
+    }
+}
 
 /// Whether `iface` is a CAN interface this process can open.
 pub fn can_up(iface: &str) -> bool {
@@ -53,10 +84,10 @@ pub fn find_uml() -> PathBuf {
 
 /// Boot user-mode Linux with the host's file system, load the CAN
 /// modules, bring `iface` up as a vcan, and run the test `test` of this
-/// very test binary inside with `inside` set in its environment (and a
+/// very test binary inside with `INSIDE` set in its environment (and a
 /// loopback, devpts and a tmpfs on /dev/shm when `devices`); its
 /// exit status and output come back through files, within `limit`.
-pub fn run_in_uml(test: &str, inside: &str, iface: &str, devices: bool, limit: Duration) {
+pub fn run_in_uml(test: &str, iface: &str, devices: bool, limit: Duration) {
     let uml = find_uml();
     // <prefix>/usr/bin/linux.uml → <prefix>/usr/lib/uml/modules/<version>/kernel
     let module_root = uml
@@ -92,7 +123,7 @@ pub fn run_in_uml(test: &str, inside: &str, iface: &str, devices: bool, limit: D
              {dev}\
              ip link add dev {iface} type vcan && ip link set up {iface}\n\
              cd {cwd}\n\
-             {inside}=1 {exe} --exact {test} --nocapture --test-threads 1 > {log} 2>&1\n\
+             {INSIDE}=1 {exe} --exact {test} --nocapture --test-threads 1 > {log} 2>&1\n\
              echo $? > {status}\n\
              halt -f\n",
             cwd = cwd.display(),
@@ -163,4 +194,26 @@ pub fn run_in_uml(test: &str, inside: &str, iface: &str, devices: bool, limit: D
             .join("\n")
     );
     println!("inside user-mode Linux:\n{inner}");
+    assert_ran_one(&inner, test);
+}
+
+/// The inner run's own summary says exactly one test ran and passed: a
+/// renamed test, or one filtered out, runs zero tests and exits 0.
+pub fn assert_ran_one(output: &str, test: &str) {
+    let summary = output
+        .lines()
+        .find(|l| l.starts_with("test result: "))
+        .unwrap_or_else(|| {
+            panic!("the run inside user-mode Linux printed no test result:\n{output}")
+        });
+    assert!(
+        summary.starts_with("test result: ok. 1 passed; 0 failed;"),
+        "inside user-mode Linux, `--exact {test}` did not run exactly one passing test: {summary}"
+    );
+    assert!(
+        output
+            .lines()
+            .any(|l| l.starts_with(&format!("test {test} ... "))),
+        "inside user-mode Linux, {test} is not among the tests that ran:\n{output}"
+    );
 }
