@@ -252,7 +252,9 @@ pub fn inspect_bus(
     let t0 = Instant::now();
     let mut summary = CanSummary::default();
     loop {
-        if frames.is_some_and(|f| summary.frames >= f) || seconds.is_some_and(|s| t0.elapsed() >= s)
+        if frames.is_some_and(|f| summary.frames >= f)
+            || seconds.is_some_and(|s| t0.elapsed() >= s)
+            || crate::runtime::stop::requested().is_some()
         {
             return Ok(summary);
         }
@@ -337,7 +339,10 @@ pub fn inspect_ins(
     let mut n = 0u64;
     loop {
         let now = Instant::now();
-        if logs.is_some_and(|l| n >= l) || end.is_some_and(|e| now >= e) {
+        if logs.is_some_and(|l| n >= l)
+            || end.is_some_and(|e| now >= e)
+            || crate::runtime::stop::requested().is_some()
+        {
             break;
         }
         let slice = now + Duration::from_millis(200);
@@ -384,7 +389,7 @@ pub fn inspect_lidar(
     let mut refused = 0u64;
     let mut staggered = Vec::new();
     let mut ranges = Vec::with_capacity(rows * cols);
-    while xyz.items() < frames {
+    while xyz.items() < frames && crate::runtime::stop::requested().is_none() {
         let len = match source.recv(&mut buf, Duration::from_secs(1)) {
             Ok(len) => len,
             Err(e) if e.kind == StreamErrorKind::Timeout => continue,

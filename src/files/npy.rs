@@ -387,7 +387,7 @@ impl NpyF32Stream {
         let mut file = self.file.into_inner().map_err(|e| fail(e.into_error()))?;
         use std::io::Seek;
         file.file()
-            .seek(std::io::SeekFrom::Start(0))
+            .and_then(|f| f.seek(std::io::SeekFrom::Start(0)))
             .and_then(|_| file.write_all(&header))
             .map_err(fail)?;
         file.commit().map_err(fail)?;
@@ -434,12 +434,10 @@ pub fn encode_npy(array: &NpyArray) -> Vec<u8> {
 /// Write a 2-D array to a `.npy` file.
 pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
     let bytes = encode_npy(array);
-    std::fs::File::create(path)
-        .and_then(|mut f| f.write_all(&bytes))
-        .map_err(|cause| NpyError::Write {
-            path: path.display().to_string(),
-            cause,
-        })
+    super::write_atomically(path, &bytes).map_err(|cause| NpyError::Write {
+        path: path.display().to_string(),
+        cause,
+    })
 }
 
 #[cfg(test)]
@@ -512,8 +510,18 @@ mod tests {
         let path = dir.path().join("xyz.npy");
         std::fs::write(&path, b"the old file").unwrap();
         let mut s = NpyF32Stream::create(&path, &[2, 3]).unwrap();
-        let tmp = dir.path().join(".xyz.npy.tmp");
-        assert!(tmp.exists());
+        // The temporaries beside it (`.xyz.npy.<pid>-<n>.tmp`).
+        let temporaries = || {
+            std::fs::read_dir(dir.path())
+                .unwrap()
+                .filter(|e| {
+                    let name = e.as_ref().unwrap().file_name();
+                    let name = name.to_string_lossy();
+                    name.starts_with(".xyz.npy.") && name.ends_with(".tmp")
+                })
+                .count()
+        };
+        assert_eq!(temporaries(), 1);
         for k in 0..3 {
             let item: Vec<f32> = (0..6).map(|i| (10 * k + i) as f32).collect();
             s.push(&item).unwrap();
@@ -523,7 +531,7 @@ mod tests {
         assert!(s.push(&[1.0; 5]).is_err());
         assert_eq!(std::fs::read(&path).unwrap(), b"the old file");
         assert_eq!(s.finish().unwrap(), 3);
-        assert!(!tmp.exists());
+        assert_eq!(temporaries(), 0);
         let bytes = std::fs::read(&path).unwrap();
         let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize + 10;
         // Room for a count of 20 digits, as written first.
@@ -545,7 +553,7 @@ mod tests {
         // Dropped unfinished: the temporary file goes, the old file stays.
         let s = NpyF32Stream::create(&path, &[1]).unwrap();
         drop(s);
-        assert!(!tmp.exists());
+        assert_eq!(temporaries(), 0);
         assert_eq!(std::fs::read(&path).unwrap(), bytes);
     }
 
