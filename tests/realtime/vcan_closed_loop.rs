@@ -62,10 +62,12 @@ fn closed_loop_with(separate: bool) {
         // The twin process drives the robot in real time, and inside
         // user-mode Linux's one CPU the firmware's ticks fall behind the
         // wall clock at times (wake-up lateness p99 0.2–1.4 s measured):
-        // it then steers on poses that old. At half the cruise speed that
-        // costs half the distance (at 1 m/s one such run struck a curb).
+        // it then steers on poses that old, a stall of the guest the
+        // robot's, not the firmware's. Slowly, that costs little distance:
+        // at 1 m/s one CI run struck a curb of scenario C, at 0.5 m/s one
+        // run in 20 (21.5 m driven instead of 15.8); hence 0.3 m/s.
         let mut toml = std::fs::read_to_string(&config).unwrap();
-        toml.push_str("[tracker]\ncruise_speed_m_s = 0.5\n");
+        toml.push_str("[tracker]\ncruise_speed_m_s = 0.3\n");
         std::fs::write(&config, toml).unwrap();
     }
     let dump_path = dir.path().join("candump.log");
