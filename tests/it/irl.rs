@@ -144,3 +144,38 @@ fn scenario_a_teaches_what_b_should_avoid() {
         "median learned cost: high-risk {mh}, low-risk {ml}"
     );
 }
+
+/// What ships is what is evaluated: `ridgeline train` on a scenario set, the
+/// evaluation's training of the same demonstrations and `run --sim`'s
+/// built-in reward give bit-identical θ (one learning step, one file format
+/// that keeps every bit).
+#[test]
+fn train_evaluation_and_run_sim_learn_the_same_theta() {
+    use ridgeline::eval::{Learned, Method, learn};
+    use ridgeline::sim::learn::scenario_demonstrations;
+
+    let dir = tempfile::tempdir().unwrap();
+    // Fewer demonstrations than the defaults, for time; the evaluation's and
+    // run --sim's counts follow.
+    let mut config = Config::default();
+    config.eval.demos = 4;
+    let set = dir.path().join("A");
+    commands::scenario(ScenarioName::A, 1, Some(4), &config, &set).unwrap();
+    let out = dir.path().join("reward.json");
+    commands::train(&set, &config, &out, None, None, |_, _| {}).unwrap();
+    let shipped = commands::load_reward(&out, &config).unwrap().theta;
+
+    // The evaluation: terrain of seed 1, demonstrations of its seed (1 here).
+    let a = generate(ScenarioName::A, 1, &config);
+    let drives = scenario_demonstrations(&a, &config, 4, 1).unwrap();
+    let (learned, record) = learn(Method::Ours, &a.dem, &drives, &config);
+    let Learned::Ours { theta, .. } = learned else {
+        panic!("the method learns θ")
+    };
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&shipped), bits(&theta), "train vs the evaluation");
+    assert_eq!(bits(&record.parameters), bits(&theta));
+
+    let built_in = ridgeline::runtime::run::default_reward(&config, 1).unwrap();
+    assert_eq!(bits(&built_in), bits(&shipped), "run --sim vs train");
+}
