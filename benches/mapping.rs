@@ -56,7 +56,7 @@ fn bench(c: &mut Criterion) {
             Transform::from_rpy(p, rpy).compose(&mounting)
         })
         .clone();
-    let (theta, _) = learn_reward(&scenario, &config, 20, 1).unwrap();
+    let theta = learn_reward(&scenario, &config, 20, 1).unwrap().theta;
 
     let mut points = Vec::with_capacity(128 * 1024);
     let stats = frame_points(

@@ -66,7 +66,7 @@ fn costmap(c: &mut Criterion) {
                 .clone()
         })
         .collect();
-    let (theta, _) = learn_reward(&scenario, &config, 20, 1).unwrap();
+    let theta = learn_reward(&scenario, &config, 20, 1).unwrap().theta;
     let domain = Domain::private("bench");
     let health = Arc::new(Health::default());
     let mut updater =

@@ -7,20 +7,20 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
 use ridgeline::irl::mce::train;
 use ridgeline::irl::mdp::FeatureMdp;
-use ridgeline::sim::learn::scenario_problem;
+use ridgeline::irl::{LearnSettings, feature_states, problem};
+use ridgeline::sim::learn::scenario_demonstrations;
 use ridgeline::sim::scenario::{ScenarioName, generate};
-use ridgeline::terrain::features::compute_features;
 
 fn mce_irl(c: &mut Criterion) {
     let config = Config::default();
     let s = generate(ScenarioName::A, 1, &config);
-    let (mdp, demos) = scenario_problem(&s, &config, 20, 1).unwrap();
-    let bins = config.feature_bins();
-    let k2 = bins.state_count();
-    let states = bins
-        .state_map(&compute_features(&s.dem, &config.feature_params()))
-        .map(|&v| if v < 0 { k2 } else { v as usize });
-    let settings = config.mce_settings();
+    let settings = LearnSettings::from_config(&config);
+    let drives = scenario_demonstrations(&s, &config, 20, 1).unwrap();
+    let problem = problem(&s.dem, &drives, &settings);
+    let (mdp, demos) = (problem.mdp, problem.demos);
+    let states = feature_states(&s.dem, &settings);
+    let k2 = settings.bins.state_count();
+    let settings = settings.mce;
     let mut group = c.benchmark_group("irl");
     group.sample_size(20);
     group.bench_function("mce_irl_scenario_a_20_demos_k10", |b| {

@@ -560,10 +560,9 @@ pub fn train(
     progress: impl FnMut(usize, f64),
 ) -> Result<TrainSummary> {
     use crate::files::demo::read_demo_csv_lines;
-    use crate::irl::mce::{mean_demo_length, train_with_progress};
-    use crate::irl::mdp::FeatureMdp;
+    use crate::irl::mce::mean_demo_length;
     use crate::irl::trajectory::TrajectoryError;
-    use crate::irl::trajectory::{cell_path, state_actions};
+    use crate::irl::{LearnError, LearnSettings};
     use sha2::{Digest, Sha256};
 
     let started = Instant::now();
@@ -613,75 +612,70 @@ pub fn train(
         hash_file(&sidecar)?;
     }
 
-    let params = config.feature_params();
-    let bins = config.feature_bins();
-    let features = compute_features(&dem, &params);
-    let n_features = bins.state_count();
-    let states = bins
-        .state_map(&features)
-        .map(|&s| if s < 0 { n_features } else { s as usize });
-    let mdp = FeatureMdp::estimate(&states, n_features);
-
-    let mut demos = Vec::new();
-    let mut used = Vec::new();
+    let mut drives = Vec::new();
+    let mut read = Vec::new();
     let mut skipped = Vec::new();
-    for name in &meta.demos {
+    for (i, name) in meta.demos.iter().enumerate() {
         let path = set_dir.join(name);
-        let outcome = read_demo_csv_lines(&path)
-            .map_err(anyhow::Error::from)
-            .and_then(|(poses, lines)| {
-                cell_path(&poses, dem.geometry()).map_err(|e| match e {
-                    TrajectoryError::Outside { pose, .. } => {
-                        anyhow::anyhow!("{}: line {}: {e}", path.display(), lines[pose])
-                    }
-                    other => anyhow::anyhow!("{}: {other}", path.display()),
-                })
-            });
-        match outcome {
-            Ok(cells) => {
-                demos.push(state_actions(&cells, &states));
-                hash_file(&path)?;
-                used.push(name.clone());
+        match read_demo_csv_lines(&path) {
+            Ok((poses, lines)) => {
+                drives.push(poses);
+                read.push((i, path, lines));
             }
-            Err(e) => {
-                warn!("skipping {name}: {e:#}");
-                skipped.push(format!("{e:#}"));
-            }
+            Err(e) => skipped.push((i, format!("{e:#}"))),
         }
     }
-    if demos.is_empty() {
-        bail!(
+    let learn_settings = LearnSettings::from_config(config);
+    let outcome = crate::irl::learn(&dem, &drives, &learn_settings, progress);
+    let left_out: &[_] = match &outcome {
+        Ok(l) => &l.problem.skipped,
+        Err(LearnError::NoDemonstration { skipped, .. }) => skipped,
+        Err(LearnError::NoKnownGround) => &[],
+    };
+    for (k, e) in left_out {
+        let (i, path, lines) = &read[*k];
+        let reason = match e {
+            TrajectoryError::Outside { pose, .. } => {
+                format!("{}: line {}: {e}", path.display(), lines[*pose])
+            }
+            other => format!("{}: {other}", path.display()),
+        };
+        skipped.push((*i, reason));
+    }
+    skipped.sort_by_key(|(i, _)| *i);
+    for (i, reason) in &skipped {
+        warn!("skipping {}: {reason}", meta.demos[*i]);
+    }
+    let skipped: Vec<String> = skipped.into_iter().map(|(_, r)| r).collect();
+    let learned = outcome.map_err(|e| match e {
+        LearnError::NoDemonstration { .. } => anyhow::anyhow!(
             "{}: no usable demonstration ({} listed in meta.json); {}",
             set_dir.display(),
             meta.demos.len(),
             skipped.first().map_or("the list is empty", String::as_str)
-        );
+        ),
+        e => anyhow::anyhow!("{}: {e}", set_dir.display()),
+    })?;
+    let mut used = Vec::new();
+    for (k, (i, path, _)) in read.iter().enumerate() {
+        if learned.problem.skipped.iter().all(|(s, _)| *s != k) {
+            hash_file(path)?;
+            used.push(meta.demos[*i].clone());
+        }
     }
-
-    let known_visits = demos
-        .iter()
-        .flat_map(|d| &d.states)
-        .filter(|&&s| s < n_features)
-        .count();
-    if known_visits == 0 {
-        bail!(
-            "{}: the demonstrations cross no cell with known features (is the DEM empty there?); nothing to learn from",
-            set_dir.display()
-        );
-    }
-    let settings = config.mce_settings();
-    let t0 = Instant::now();
-    let training = train_with_progress(&mdp, &demos, &settings, progress);
-    let optimisation_s = t0.elapsed().as_secs_f64();
-    if training.value_caps > 0 {
-        warn!(
-            "{} soft value iterations stopped at irl.max_value_iterations = {} before irl.value_tolerance; \
-             the gradient is approximate: raise the cap, or lower irl.discount",
-            training.value_caps, settings.max_value_iterations
-        );
-    }
-    let mut theta = training.theta.clone();
-    let unseen = crate::irl::mce::assign_unseen_states(&mut theta, &mdp);
+    let crate::irl::LearnedReward {
+        theta,
+        unseen_states: unseen,
+        training,
+        problem,
+        optimisation_s,
+    } = learned;
+    let (mdp, demos) = (problem.mdp, problem.demos);
+    let (params, bins, settings) = (
+        learn_settings.features,
+        learn_settings.bins,
+        learn_settings.mce,
+    );
     let gradient_norm = training.gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
     let final_max_step = training
         .trace_log10_max_step

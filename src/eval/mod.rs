@@ -29,11 +29,11 @@ use crate::config::Config;
 use crate::costmap::{CostModel, inverse_preference};
 use crate::irl::mce::StopReason;
 use crate::irl::trajectory::cell_path;
+use crate::irl::{LearnError, LearnSettings};
 use crate::metrics::{cells_of, mhd};
 use crate::plan::hybrid_astar::Planner;
 use crate::plan::{Pose, wrap_angle};
 use crate::sim::demonstrator::DemoPose;
-use crate::sim::learn::{feature_problem, learn_theta};
 use crate::sim::risk::{GroundTruth, ground_truth};
 use crate::sim::scenario::{Scenario, query_pairs, sensed};
 use crate::sim::trial::{TrialOutcome, run_trial};
@@ -117,6 +117,7 @@ impl Learned {
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainingRecord {
     pub method: Method,
+    /// Demonstrations learned from (those the training DEM holds).
     pub demos: usize,
     /// Wall time to the convergence criterion or the cap (s).
     pub seconds: f64,
@@ -130,27 +131,31 @@ pub struct TrainingRecord {
     pub parameters: Vec<f64>,
 }
 
-/// Train `method` on demonstrations driven over `dem` (the training DEM).
+/// Train `method` on demonstrations driven over `dem` (the training DEM);
+/// ours through [`crate::irl::learn`], the learning step `ridgeline train` ships.
 pub fn learn(
     method: Method,
     dem: &Grid<f64>,
     drives: &[Vec<DemoPose>],
     config: &Config,
-) -> (Learned, TrainingRecord) {
+) -> Result<(Learned, TrainingRecord), LearnError> {
     let t0 = Instant::now();
-    let (learned, iterations, converged, trace, objective) = match method {
+    let (learned, demos, iterations, converged, trace, objective) = match method {
         Method::Ours => {
-            let (mdp, demos) = feature_problem(dem, drives, config);
-            let (theta, t) = learn_theta(&mdp, &demos, config);
-            let inverse = inverse_preference(&theta, config.costmap.max_inverse_preference);
-            let converged = t.stop == StopReason::Converged;
+            let l = crate::irl::learn(dem, drives, &LearnSettings::from_config(config), |_, _| {})?;
+            for (i, e) in &l.problem.skipped {
+                log::warn!("demonstration {i} left out: {e}");
+            }
+            let inverse = inverse_preference(&l.theta, config.costmap.max_inverse_preference);
+            let t = l.training;
             (
                 Learned::Ours {
-                    theta,
+                    theta: l.theta,
                     inverse_preference: inverse,
                 },
+                l.problem.demos.len(),
                 t.iterations,
-                converged,
+                t.stop == StopReason::Converged,
                 t.trace_log10_max_step,
                 Vec::new(),
             )
@@ -169,6 +174,7 @@ pub fn learn(
             };
             (
                 Learned::Baseline { w: t.w },
+                cells.len(),
                 t.iterations,
                 t.converged,
                 t.trace_log10_max_step,
@@ -178,7 +184,7 @@ pub fn learn(
     };
     let record = TrainingRecord {
         method,
-        demos: drives.len(),
+        demos,
         seconds: t0.elapsed().as_secs_f64(),
         iterations,
         converged,
@@ -186,7 +192,7 @@ pub fn learn(
         objective,
         parameters: learned.parameters(),
     };
-    (learned, record)
+    Ok((learned, record))
 }
 
 /// A terrain to evaluate on.
@@ -528,6 +534,8 @@ pub enum EvalError {
         "terrain {0}: no start/goal pair where the robot fits on known, passable ground; is it all lethal or unknown, or smaller than eval.test_dem_min_distance_m?"
     )]
     NoPairs(String),
+    #[error("learning on scenario A: {0}")]
+    Learn(#[from] LearnError),
 }
 
 /// Keys of results.json beside the terrains, and the scenarios' names: a
@@ -608,7 +616,7 @@ pub fn evaluate(
     let mut learned = Vec::new();
     for m in Method::ALL {
         progress(done, total, &format!("training {} on A", m.name()));
-        let (l, r) = learn(m, &a.dem, drives, config);
+        let (l, r) = learn(m, &a.dem, drives, config)?;
         log::info!(
             "{} trained on A in {:.1} s ({} iterations, {})",
             m.name(),
@@ -686,7 +694,7 @@ pub fn evaluate(
                         .expect("trained");
                     (learned[i].1.clone(), training[i].clone())
                 } else {
-                    learn(m, &a.dem, &all_drives[..n], config)
+                    learn(m, &a.dem, &all_drives[..n], config)?
                 };
                 seconds.push(r.seconds);
                 models.push((m, l));
@@ -748,6 +756,28 @@ mod tests {
         assert_eq!(name("A"), "A-2");
         assert_eq!(name("C"), "C-2", "a scenario's name, though C is not run");
         assert_eq!(name("training"), "training-2");
+    }
+
+    /// Before the one learning step, the evaluation learned θ = NaN
+    /// ("converged" after one iteration) from demonstrations the DEM does not hold.
+    #[test]
+    fn ours_refuses_demonstrations_the_dem_does_not_hold() {
+        let config = Config::default();
+        let g = crate::terrain::GridGeometry::new(20, 20, 0.1, [0.0, 0.0]).unwrap();
+        let dem = Grid::filled(g, 0.0);
+        let off: Vec<DemoPose> = (0..2)
+            .map(|i| DemoPose {
+                t: i as f64,
+                x: 100.0 + i as f64,
+                y: 100.0,
+                yaw: 0.0,
+            })
+            .collect();
+        let e = learn(Method::Ours, &dem, &[off], &config).unwrap_err();
+        assert!(
+            matches!(e, LearnError::NoDemonstration { given: 1, .. }),
+            "{e}"
+        );
     }
 
     #[test]

@@ -5,7 +5,7 @@ use thiserror::Error;
 use crate::sim::demonstrator::DemoPose;
 use crate::terrain::{Cell, Grid, GridGeometry, MOVES};
 
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Clone, Error, PartialEq)]
 pub enum TrajectoryError {
     /// `pose` is the index of the pose in the demonstration (0-based).
     #[error("pose {pose} at ({x}, {y}) m lies outside the DEM")]

@@ -1381,9 +1381,9 @@ fn ensure_alone(domain: &Domain) -> Result<()> {
 /// them), as the evaluation learns it: the built-in simulation's reward.
 pub fn default_reward(config: &Config, seed: u64) -> Result<Vec<f64>> {
     let a = generate(ScenarioName::A, seed, config);
-    let (theta, _) = crate::sim::learn::learn_reward(&a, config, config.eval.demos, seed)
-        .map_err(|e| anyhow!("cannot make scenario A's demonstrations: {e}"))?;
-    Ok(theta)
+    let learned = crate::sim::learn::learn_reward(&a, config, config.eval.demos, seed)
+        .map_err(|e| anyhow!("cannot learn a reward on scenario A: {e}"))?;
+    Ok(learned.theta)
 }
 
 /// Write the summary (JSON), the picture and the command log asked for;

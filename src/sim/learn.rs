@@ -1,6 +1,9 @@
 //! The method end to end on a generated scenario, without files: simulated
-//! demonstrations → feature states → MCE IRL → θ. What benchmarks and the
-//! evaluation use; `ridgeline train` does the same from a demonstration set.
+//! demonstrations → [`irl::learn`](crate::irl::learn) → θ. What benchmarks,
+//! the evaluation and `run --sim` use; `ridgeline train` calls the same
+//! learning step on a demonstration set.
+
+use thiserror::Error;
 
 use super::demonstrator::{DemoPose, DemonstratorError, demonstrate};
 use super::risk::ground_truth;
@@ -8,25 +11,19 @@ use super::scenario::Scenario;
 use super::scenario::{ScenarioName, generate, query_pairs};
 use crate::config::Config;
 use crate::costmap::{CostModel, inverse_preference};
-use crate::irl::mce::{Training, assign_unseen_states, train};
-use crate::irl::mdp::FeatureMdp;
-use crate::irl::trajectory::{StateActions, cell_path, state_actions};
+use crate::irl::{LearnError, LearnSettings, LearnedReward, learn};
 use crate::plan::Pose;
 use crate::plan::hybrid_astar::Planner;
 use crate::terrain::Grid;
 use crate::terrain::features::compute_features;
 
-/// The learning problem of a scenario: the feature-state MDP of its DEM and
-/// `demos` simulated demonstrations as state-action sequences (those the
-/// DEM cannot hold are left out).
-pub fn scenario_problem(
-    scenario: &Scenario,
-    config: &Config,
-    demos: usize,
-    seed: u64,
-) -> Result<(FeatureMdp, Vec<StateActions>), DemonstratorError> {
-    let drives = scenario_demonstrations(scenario, config, demos, seed)?;
-    Ok(feature_problem(&scenario.dem, &drives, config))
+/// Why a scenario's reward could not be learned.
+#[derive(Debug, Error)]
+pub enum ScenarioLearnError {
+    #[error("the simulated demonstrations: {0}")]
+    Demonstrations(#[from] DemonstratorError),
+    #[error(transparent)]
+    Learn(#[from] LearnError),
 }
 
 /// `demos` simulated demonstrations on `scenario`, between its regions.
@@ -48,52 +45,20 @@ pub fn scenario_demonstrations(
     )
 }
 
-/// The feature-state MDP of `dem` and the drives as its state-action
-/// sequences (drives the DEM cannot hold are left out): what MCE IRL
-/// learns from.
-pub fn feature_problem(
-    dem: &Grid<f64>,
-    drives: &[Vec<DemoPose>],
-    config: &Config,
-) -> (FeatureMdp, Vec<StateActions>) {
-    let bins = config.feature_bins();
-    let features = compute_features(dem, &config.feature_params());
-    let k2 = bins.state_count();
-    let states = bins
-        .state_map(&features)
-        .map(|&v| if v < 0 { k2 } else { v as usize });
-    let mdp = FeatureMdp::estimate(&states, k2);
-    let demos = drives
-        .iter()
-        .filter_map(|d| cell_path(d, dem.geometry()).ok())
-        .map(|cells| state_actions(&cells, &states))
-        .collect();
-    (mdp, demos)
-}
-
-/// θ learned by MCE IRL on a feature problem, unseen states assigned as
-/// `ridgeline train` does, with the training record.
-pub fn learn_theta(
-    mdp: &FeatureMdp,
-    demos: &[StateActions],
-    config: &Config,
-) -> (Vec<f64>, Training) {
-    let training = train(mdp, demos, &config.mce_settings());
-    let mut theta = training.theta.clone();
-    assign_unseen_states(&mut theta, mdp);
-    (theta, training)
-}
-
-/// θ learned from `demos` simulated demonstrations on `scenario` (unseen
-/// states assigned as `ridgeline train` does), with the training record.
+/// The reward learned from `demos` simulated demonstrations on `scenario`'s DEM.
 pub fn learn_reward(
     scenario: &Scenario,
     config: &Config,
     demos: usize,
     seed: u64,
-) -> Result<(Vec<f64>, Training), DemonstratorError> {
-    let (mdp, demos) = scenario_problem(scenario, config, demos, seed)?;
-    Ok(learn_theta(&mdp, &demos, config))
+) -> Result<LearnedReward, ScenarioLearnError> {
+    let drives = scenario_demonstrations(scenario, config, demos, seed)?;
+    Ok(learn(
+        &scenario.dem,
+        &drives,
+        &LearnSettings::from_config(config),
+        |_, _| {},
+    )?)
 }
 
 /// A cost map with start/goal pairs to plan between.
@@ -112,9 +77,9 @@ pub fn planning_cases(
     config: &Config,
     pairs: usize,
     seed: u64,
-) -> Result<Vec<PlanningCase>, DemonstratorError> {
+) -> Result<Vec<PlanningCase>, ScenarioLearnError> {
     let a = generate(ScenarioName::A, 1, config);
-    let (theta, _) = learn_reward(&a, config, 20, 1)?;
+    let theta = learn_reward(&a, config, 20, 1)?.theta;
     let factors = inverse_preference(&theta, config.costmap.max_inverse_preference);
     let cases = [
         (ScenarioName::A, true),

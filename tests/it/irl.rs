@@ -168,7 +168,7 @@ fn train_evaluation_and_run_sim_learn_the_same_theta() {
     // The evaluation: terrain of seed 1, demonstrations of its seed (1 here).
     let a = generate(ScenarioName::A, 1, &config);
     let drives = scenario_demonstrations(&a, &config, 4, 1).unwrap();
-    let (learned, record) = learn(Method::Ours, &a.dem, &drives, &config);
+    let (learned, record) = learn(Method::Ours, &a.dem, &drives, &config).unwrap();
     let Learned::Ours { theta, .. } = learned else {
         panic!("the method learns θ")
     };
