@@ -5,7 +5,8 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
 use ridgeline::costmap::{CostModel, inverse_preference};
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::domain::ScenarioName;
+use ridgeline::sim::scenario::generate;
 use ridgeline::terrain::Grid;
 use ridgeline::terrain::features::{BAND_ROWS, FeatureMaps, FeatureWorkspace, RoughnessKind};
 

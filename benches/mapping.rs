@@ -5,13 +5,14 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::mapping::fusion::{ElevationMap, FusionParams};
 use ridgeline::mapping::points::{Deskew, frame_points};
 use ridgeline::mapping::pose::{PoseTrack, StampedPose};
 use ridgeline::mapping::sim::{SimLidar, base_on_terrain, pose_at};
 use ridgeline::mapping::updater::MapUpdater;
 use ridgeline::sim::learn::{learn_reward, scenario_demonstrations};
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{Metadata, sample};
 use ridgeline_hal::ouster_twin::TwinConfig;

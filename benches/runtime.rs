@@ -11,13 +11,14 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::mapping::sim::{SimLidar, base_on_terrain, pose_at};
 use ridgeline::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use ridgeline::runtime::messages::{LidarFrame, Pose};
 use ridgeline::runtime::pipeline::{CostmapUpdater, Health, Ipc, SimClock};
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
 use ridgeline::sim::learn::{learn_reward, scenario_demonstrations};
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{Metadata, sample};
 use ridgeline_hal::ouster_twin::TwinConfig;

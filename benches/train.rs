@@ -5,11 +5,12 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::irl::mce::train;
 use ridgeline::irl::mdp::FeatureMdp;
 use ridgeline::irl::{LearnSettings, feature_states, problem};
 use ridgeline::sim::learn::scenario_demonstrations;
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 
 fn mce_irl(c: &mut Criterion) {
     let config = Config::default();

@@ -1,6 +1,7 @@
 //! Runs the feature computation in a loop for profilers (perf, callgrind).
 use ridgeline::config::Config;
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::domain::ScenarioName;
+use ridgeline::sim::scenario::generate;
 use ridgeline::terrain::features::{FeatureMaps, FeatureWorkspace};
 
 fn main() {

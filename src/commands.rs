@@ -10,6 +10,7 @@ use log::warn;
 use crate::config::Config;
 use crate::control::tracker::Run;
 use crate::costmap::{CostModel, inverse_preference};
+use crate::domain::ScenarioName;
 use crate::files::csv::write_table;
 use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
 use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
@@ -21,7 +22,7 @@ use crate::render::{PATH_COLOURS, PathMark, RegionMark, costmap_png, plan_png, s
 use crate::reward::Reward;
 use crate::sim::demonstrator::demonstrate;
 use crate::sim::risk::ground_truth;
-use crate::sim::scenario::{ScenarioName, generate};
+use crate::sim::scenario::generate;
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureMaps, compute_features};
 
@@ -101,7 +102,7 @@ pub fn scenario(
         .map(|d| d.iter().map(|p| [p.x, p.y]).collect())
         .collect();
     let png_path = out_dir.join("scenario.png");
-    let mark = |r: &crate::sim::scenario::Region| RegionMark {
+    let mark = |r: &crate::domain::Region| RegionMark {
         center_m: r.center_m,
         radius_m: r.radius_m,
     };

@@ -10,6 +10,7 @@ pub mod commands;
 pub mod config;
 pub mod control;
 pub mod costmap;
+pub mod domain;
 pub mod eval;
 pub mod files;
 pub mod inspect;

@@ -7,9 +7,9 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use ridgeline::commands::{self, CostFunction};
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::files::dem::GeometryOverride;
 use ridgeline::plan::Pose;
-use ridgeline::sim::scenario::ScenarioName;
 
 #[derive(Parser)]
 #[command(

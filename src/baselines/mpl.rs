@@ -121,10 +121,11 @@ fn descend(start: Cell, goal: Cell, rate: &Grid<f64>, to_go: &Grid<f64>, out: &m
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::domain::ScenarioName;
     use crate::irl::trajectory::cell_path;
     use crate::sim::demonstrator::demonstrate;
     use crate::sim::risk::ground_truth;
-    use crate::sim::scenario::{ScenarioName, generate};
+    use crate::sim::scenario::generate;
     use crate::terrain::features::compute_features;
 
     #[test]

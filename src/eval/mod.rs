@@ -27,13 +27,13 @@ use serde::Serialize;
 use crate::baselines::{self, N_FEATURES, cell_features, cost_factor, feature_grid};
 use crate::config::Config;
 use crate::costmap::{CostModel, inverse_preference};
+use crate::domain::DemoPose;
 use crate::irl::mce::StopReason;
 use crate::irl::trajectory::cell_path;
 use crate::irl::{LearnError, LearnSettings};
 use crate::metrics::{cells_of, mhd};
 use crate::plan::hybrid_astar::Planner;
 use crate::plan::{Pose, wrap_angle};
-use crate::sim::demonstrator::DemoPose;
 use crate::sim::risk::{GroundTruth, ground_truth};
 use crate::sim::scenario::{Scenario, query_pairs, sensed};
 use crate::sim::trial::{TrialOutcome, run_trial};
@@ -481,7 +481,7 @@ pub fn demonstration_cells(
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalSettings {
     pub seed: u64,
-    pub scenarios: Vec<crate::sim::scenario::ScenarioName>,
+    pub scenarios: Vec<crate::domain::ScenarioName>,
     pub trials: usize,
     pub demos: usize,
     /// Demonstration counts of the learning curve (empty: no curve).
@@ -571,8 +571,9 @@ pub fn evaluate(
     clock: &dyn Clock,
     progress: Progress<'_>,
 ) -> Result<Evaluation, EvalError> {
+    use crate::domain::ScenarioName;
     use crate::sim::learn::scenario_demonstrations;
-    use crate::sim::scenario::{ScenarioName, generate};
+    use crate::sim::scenario::generate;
     // Plans end at the node limit, not the wall-clock one, so that a loaded
     // machine cannot change a trial's outcome; PT is still the wall time.
     let config = &Config {

@@ -9,8 +9,8 @@ use thiserror::Error;
 
 use super::csv::{CsvError, read_header, read_table, write_table};
 use crate::config::RobotConfig;
-use crate::sim::demonstrator::DemoPose;
-use crate::sim::scenario::{Region, ScenarioName};
+use crate::domain::DemoPose;
+use crate::domain::{Region, ScenarioName};
 
 #[derive(Debug, Error)]
 pub enum DemoFileError {

@@ -25,8 +25,8 @@ use super::dem::{DemError, GeometryOverride, load_dem, save_grid_npy, sidecar_pa
 use super::demo::{DemoFileError, SetMeta, demo_file_name, read_demo_csv};
 use super::{sync_dir, sync_file};
 use crate::config::RobotConfig;
+use crate::domain::Region;
 use crate::mapping::drive::{DriveDemError, merge};
-use crate::sim::scenario::Region;
 use crate::terrain::Grid;
 
 #[derive(Debug, Error)]

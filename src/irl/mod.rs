@@ -20,7 +20,7 @@ use std::time::Instant;
 use thiserror::Error;
 
 use crate::config::Config;
-use crate::sim::demonstrator::DemoPose;
+use crate::domain::DemoPose;
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureBins, FeatureParams, compute_features};
 use mce::{MceSettings, Training, assign_unseen_states, train_with_progress};

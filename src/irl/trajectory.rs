@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-use crate::sim::demonstrator::DemoPose;
+use crate::domain::DemoPose;
 use crate::terrain::{Cell, Grid, GridGeometry, MOVES};
 
 #[derive(Debug, Clone, Error, PartialEq)]

@@ -8,10 +8,10 @@ use ridgeline_hal::ouster::{Frame, FrameAssembler, Metadata};
 use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, TwinConfig};
 
 use crate::config::Config;
+use crate::domain::DemoPose;
 use crate::mapping::pose::{PoseTrack, StampedPose};
 use crate::mapping::updater::{MapUpdater, UpdateStats};
 use crate::plan::Pose;
-use crate::sim::demonstrator::DemoPose;
 use crate::sim::robot::SimRobot;
 use crate::terrain::Grid;
 

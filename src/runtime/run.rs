@@ -20,6 +20,7 @@ use ridgeline_hal::{ManualClock, MonotonicClock};
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::domain::ScenarioName;
 use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use crate::runtime::clock::{Histogram, Ticker};
@@ -35,7 +36,7 @@ use crate::runtime::world::{
     BaseSample, CHASSIS_NODE, ChassisProcess, ChassisTwinProcess, ChassisTwinSummary,
     LockstepWorld, RealtimeWorld, SIM_DATUM,
 };
-use crate::sim::scenario::{Scenario, ScenarioName, generate};
+use crate::sim::scenario::{Scenario, generate};
 use crate::terrain::Grid;
 
 /// A fault a test puts into the simulated hardware at a time.

@@ -33,6 +33,7 @@ use ridgeline_hal::stream::{ByteStream, StreamError, StreamErrorKind};
 use ridgeline_hal::udp::DatagramSource;
 
 use crate::config::Config;
+use crate::domain::ScenarioName;
 use crate::mapping::sim::height_field;
 use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, topic};
@@ -41,7 +42,6 @@ use crate::runtime::messages::{SimBase, put_text};
 use crate::runtime::pipeline::Ipc;
 use crate::sim::chassis::RobotDrive;
 use crate::sim::robot::{Failure, SimRobot};
-use crate::sim::scenario::ScenarioName;
 use crate::terrain::Grid;
 
 /// Where the simulated INS's world frame is (a field near Munich).

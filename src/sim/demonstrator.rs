@@ -14,24 +14,14 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::noise::ValueNoise;
 use super::risk::GroundTruth;
-use super::scenario::Region;
 use crate::config::{DemonstratorConfig, RobotConfig};
+use crate::domain::{DemoPose, Region};
 use crate::terrain::search::cost_to_go;
 use crate::terrain::{Cell, Grid};
-
-/// One pose of a demonstration (s, m, m, rad; world frame).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DemoPose {
-    pub t: f64,
-    pub x: f64,
-    pub y: f64,
-    pub yaw: f64,
-}
 
 #[derive(Debug, Error, PartialEq)]
 pub enum DemonstratorError {
@@ -347,8 +337,9 @@ fn sample_at_speed(points: &[[f64; 2]], speed: f64, rate_hz: f64) -> Vec<DemoPos
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::domain::ScenarioName;
     use crate::sim::risk::ground_truth;
-    use crate::sim::scenario::{ScenarioName, generate};
+    use crate::sim::scenario::generate;
 
     #[test]
     fn demos_reach_the_goal_avoid_hazards_and_vary() {

@@ -5,12 +5,15 @@
 
 use thiserror::Error;
 
-use super::demonstrator::{DemoPose, DemonstratorError, demonstrate};
+use super::demonstrator::{DemonstratorError, demonstrate};
+
 use super::risk::ground_truth;
 use super::scenario::Scenario;
-use super::scenario::{ScenarioName, generate, query_pairs};
+use super::scenario::{generate, query_pairs};
 use crate::config::Config;
 use crate::costmap::{CostModel, inverse_preference};
+use crate::domain::DemoPose;
+use crate::domain::ScenarioName;
 use crate::irl::{LearnError, LearnSettings, LearnedReward, learn};
 use crate::plan::Pose;
 use crate::plan::hybrid_astar::Planner;

@@ -107,7 +107,8 @@ impl GroundTruth {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::scenario::{CURB_HEIGHT_M, ScenarioName, generate};
+    use crate::domain::ScenarioName;
+    use crate::sim::scenario::{CURB_HEIGHT_M, generate};
 
     fn count(truth: &GroundTruth, hazard: Hazard) -> usize {
         truth

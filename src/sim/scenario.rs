@@ -15,10 +15,10 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use super::noise::ValueNoise;
 use crate::config::Config;
+use crate::domain::{Region, ScenarioName};
 use crate::plan::{Pose, wrap_angle};
 use crate::terrain::{Grid, GridGeometry};
 
@@ -26,29 +26,6 @@ use crate::terrain::{Grid, GridGeometry};
 pub const SCENARIO_CELLS: usize = 200;
 /// Cell side of every scenario (m).
 pub const SCENARIO_RESOLUTION_M: f64 = 0.1;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-pub enum ScenarioName {
-    #[value(name = "A", alias = "a")]
-    A,
-    #[value(name = "B", alias = "b")]
-    B,
-    #[value(name = "C", alias = "c")]
-    C,
-}
-
-/// A disc where demonstrations start or end (world frame, m).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Region {
-    pub center_m: [f64; 2],
-    pub radius_m: f64,
-}
-
-impl Region {
-    pub fn contains(&self, x: f64, y: f64) -> bool {
-        (x - self.center_m[0]).hypot(y - self.center_m[1]) <= self.radius_m
-    }
-}
 
 /// A generated scenario.
 #[derive(Debug, Clone)]

@@ -183,8 +183,9 @@ pub fn run_trial(
 mod tests {
     use super::*;
     use crate::costmap::CostModel;
+    use crate::domain::ScenarioName;
     use crate::sim::risk::ground_truth;
-    use crate::sim::scenario::{ScenarioName, generate};
+    use crate::sim::scenario::generate;
     use crate::terrain::features::compute_features;
     use ridgeline_hal::MonotonicClock;
 

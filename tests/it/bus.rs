@@ -8,9 +8,10 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use ridgeline::config::Config;
 use ridgeline::costmap::CostModel;
+use ridgeline::domain::ScenarioName;
 use ridgeline::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber, topic};
 use ridgeline::runtime::messages::{CostMap, LidarFrame, MessageError, Status};
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 use ridgeline::terrain::features::compute_features;
 
 /// Remove what a domain leaves in /dev/shm (iceoryx2 keeps a small

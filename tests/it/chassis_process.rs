@@ -10,11 +10,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::runtime::bus::Domain;
 use ridgeline::runtime::clock::monotonic_ns;
 use ridgeline::runtime::run::{sim_metadata, start_and_goal};
 use ridgeline::runtime::world::{ChassisProcess, ChassisTwinProcess, LockstepWorld};
-use ridgeline::sim::scenario::{Scenario, ScenarioName, generate};
+use ridgeline::sim::scenario::{Scenario, generate};
 use ridgeline_hal::agilex::Chassis;
 use ridgeline_hal::can::MemoryBus;
 use ridgeline_hal::stream::ByteStream;

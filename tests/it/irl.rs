@@ -3,12 +3,13 @@
 
 use ridgeline::commands;
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::files::dem::{GeometryOverride, load_dem};
 use ridgeline::files::npy::read_npy;
 use ridgeline::irl::mce::StopReason;
 use ridgeline::reward::Reward;
 use ridgeline::sim::risk::ground_truth;
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 
 #[test]
 fn scenario_a_teaches_what_b_should_avoid() {

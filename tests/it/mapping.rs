@@ -4,13 +4,14 @@
 
 use ridgeline::config::Config;
 use ridgeline::costmap::CostModel;
+use ridgeline::domain::DemoPose;
+use ridgeline::domain::ScenarioName;
 use ridgeline::mapping::points::Deskew;
 use ridgeline::mapping::pose::{PoseTrack, StampedPose};
 use ridgeline::mapping::sim::{SimLidar, drive};
 use ridgeline::mapping::updater::MapUpdater;
-use ridgeline::sim::demonstrator::DemoPose;
 use ridgeline::sim::learn::scenario_demonstrations;
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 use ridgeline::terrain::features::compute_features;
 use ridgeline::terrain::{Cell, Grid, GridGeometry};
 use ridgeline_hal::ouster::{Metadata, sample};

@@ -5,11 +5,12 @@
 use crate::counting_alloc;
 
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::mapping::pose::{PoseTrack, StampedPose};
 use ridgeline::mapping::sim::{SimLidar, base_on_terrain, pose_at};
 use ridgeline::mapping::updater::MapUpdater;
 use ridgeline::sim::learn::scenario_demonstrations;
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{Frame, Metadata, sample};
 use ridgeline_hal::ouster_twin::TwinConfig;

@@ -7,10 +7,10 @@
 use std::sync::OnceLock;
 
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::runtime::bus::Domain;
 use ridgeline::runtime::run::{Fault, RunOutcome, SimOptions, run_sim};
 use ridgeline::runtime::supervisor::{Mode, Reason};
-use ridgeline::sim::scenario::ScenarioName;
 
 /// θ trained on scenario A's demonstrations, once for all tests.
 fn theta() -> Vec<f64> {

@@ -10,10 +10,11 @@ use crate::counting_alloc;
 use std::time::Duration;
 
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::mapping::drive::DriveDem;
 use ridgeline::runtime::bus::Domain;
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 
 use counting_alloc::allocations;
 

@@ -6,12 +6,13 @@
 //! hand make a demonstration set that `train` learns a reward from.
 
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use ridgeline::runtime::messages::{RecordRequest, Teleop};
 use ridgeline::runtime::pipeline::{Ipc, TickReport};
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
 use ridgeline::runtime::supervisor::{Mode, Reason};
-use ridgeline::sim::scenario::{ScenarioName, generate};
+use ridgeline::sim::scenario::generate;
 
 /// What `ridgeline teleop` sends, from the test.
 struct Operator {
