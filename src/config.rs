@@ -606,13 +606,26 @@ config_section! {
     }
 }
 
+/// Whether `name` may name a demonstration set: a plain folder name of 1 to
+/// 64 letters, digits, `-` and `_` (`recording.set`, teleop's set).
+pub fn valid_set_name(name: &str) -> bool {
+    (1..=64).contains(&name.len())
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
+/// Cells a recording set's merged DEM may have (a 400 m square at 0.1 m):
+/// bounds `recording.extent_m` here and every merge of a drive into a set.
+pub const RECORDING_MAX_CELLS: usize = 4000 * 4000;
+
 config_section! {
     /// Demonstrations recorded while driving by hand (`r` in `ridgeline teleop`).
     pub struct RecordingConfig in "recording" {
         /// Where the demonstration sets are: one folder per set.
         pub folder: String = "/var/lib/ridgeline/demos".into(), valid if |s| !s.is_empty(), "a path";
         /// The set recordings go into when teleop names none.
-        pub set: String = "demos".into(), valid if |s| crate::files::recording::check_set_name(s).is_ok(), "letters, digits, - and _";
+        pub set: String = "demos".into(), valid if |s| valid_set_name(s), "letters, digits, - and _";
         /// Poses closer together than this are not written (s; 0.1 or less: at least 10 Hz).
         pub min_interval_s: f64 = 0.05, valid if |v| v.is_finite() && *v >= 0.0 && *v <= 0.1, "0 to 0.1";
         /// Side of the square around the robot a recording's map may cover (m).
@@ -701,16 +714,16 @@ impl Config {
         };
         let r = &self.recording;
         let cells = (r.extent_m / m.resolution_m).ceil();
-        if cells * cells > crate::mapping::drive::MAX_CELLS as f64 {
+        if cells * cells > RECORDING_MAX_CELLS as f64 {
             return Err(ConfigError::OutOfRange {
                 path: path.to_string(),
                 key: "recording.extent_m".into(),
                 value: r.extent_m.to_string(),
                 expected: format!(
                     "at most {} m at mapping.resolution_m = {} (a recording's map of at most {} cells)",
-                    (crate::mapping::drive::MAX_CELLS as f64).sqrt() * m.resolution_m,
+                    (RECORDING_MAX_CELLS as f64).sqrt() * m.resolution_m,
                     m.resolution_m,
-                    crate::mapping::drive::MAX_CELLS
+                    RECORDING_MAX_CELLS
                 ),
             });
         }
@@ -777,20 +790,6 @@ impl Config {
             window_cells: self.features.window_cells,
             wheel_diameter_m: self.robot.wheel_diameter_m,
             roughness: self.features.roughness,
-        }
-    }
-
-    /// What the learner needs from the configuration.
-    pub fn mce_settings(&self) -> crate::irl::mce::MceSettings {
-        let i = &self.irl;
-        crate::irl::mce::MceSettings {
-            discount: i.discount,
-            value_tolerance: i.value_tolerance,
-            max_value_iterations: i.max_value_iterations,
-            l2: i.l2,
-            learning_rate: i.learning_rate,
-            convergence: i.convergence,
-            max_iterations: i.max_iterations,
         }
     }
 

@@ -68,14 +68,10 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
     }
 }
 
-/// Check a set's name: a plain folder name.
+/// Check a set's name: a plain folder name ([`crate::config::valid_set_name`]).
 pub fn check_set_name(name: &str) -> Result<(), RecordError> {
-    let ok = !name.is_empty()
-        && name.len() <= 64
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-    ok.then_some(())
+    crate::config::valid_set_name(name)
+        .then_some(())
         .ok_or_else(|| RecordError::BadName(name.into()))
 }
 

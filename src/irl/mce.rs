@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::mdp::{FeatureMdp, N_ACTIONS};
 use super::trajectory::StateActions;
+use crate::config::IrlConfig;
 
 /// Settings of the learner.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -36,6 +37,21 @@ pub struct MceSettings {
     pub convergence: f64,
     /// Cap on gradient steps.
     pub max_iterations: usize,
+}
+
+impl MceSettings {
+    /// The settings of the configuration's `[irl]` section.
+    pub fn from_config(irl: &IrlConfig) -> Self {
+        Self {
+            discount: irl.discount,
+            value_tolerance: irl.value_tolerance,
+            max_value_iterations: irl.max_value_iterations,
+            l2: irl.l2,
+            learning_rate: irl.learning_rate,
+            convergence: irl.convergence,
+            max_iterations: irl.max_iterations,
+        }
+    }
 }
 
 /// Why training stopped.

@@ -43,7 +43,7 @@ impl LearnSettings {
         Self {
             features: config.feature_params(),
             bins: config.feature_bins(),
-            mce: config.mce_settings(),
+            mce: MceSettings::from_config(&config.irl),
         }
     }
 }

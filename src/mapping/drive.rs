@@ -7,6 +7,7 @@
 
 use thiserror::Error;
 
+use crate::config::RECORDING_MAX_CELLS;
 use crate::terrain::{Cell, Grid, GridError, GridGeometry};
 
 #[derive(Debug, Error)]
@@ -28,9 +29,6 @@ pub enum DriveDemError {
         max: usize,
     },
 }
-
-/// Cells a merged DEM may have (a 400 m square at 0.1 m).
-pub const MAX_CELLS: usize = 4000 * 4000;
 
 /// A square world grid `extent_m` on a side around `center`, on the world
 /// lattice of `resolution_m` cells, every cell unknown (NaN).
@@ -154,11 +152,11 @@ pub fn merge(old: &Grid<f64>, new: &Grid<f64>) -> Result<Grid<f64>, DriveDemErro
         (a[1] + go.rows() as i64).max(b[1] + gn.rows() as i64),
     ];
     let (cols, rows) = ((hi[0] - lo[0]) as usize, (hi[1] - lo[1]) as usize);
-    if rows.saturating_mul(cols) > MAX_CELLS {
+    if rows.saturating_mul(cols) > RECORDING_MAX_CELLS {
         return Err(DriveDemError::TooLarge {
             rows,
             cols,
-            max: MAX_CELLS,
+            max: RECORDING_MAX_CELLS,
         });
     }
     let g = GridGeometry::new(rows, cols, res, [lo[0] as f64 * res, lo[1] as f64 * res])?;
