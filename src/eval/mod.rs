@@ -210,7 +210,7 @@ pub struct Terrain {
 }
 
 /// The judge of a fair pair: a planner loaded with the true terrain's
-/// geometric cost map, unknown ground lethal; [`fits`] asks it.
+/// geometric cost map, unknown ground lethal; [`Planner::fits`] asks it.
 fn pair_judge(truth: &GroundTruth, config: &Config) -> Option<Planner> {
     let res = truth.features.slope_rad.geometry().resolution_m();
     let mut model = CostModel::from_config(config, res, None);
@@ -219,11 +219,6 @@ fn pair_judge(truth: &GroundTruth, config: &Config) -> Option<Planner> {
     let mut planner = Planner::new(*cost.geometry(), config).ok()?;
     planner.set_map(&cost).ok()?;
     Some(planner)
-}
-
-/// Whether both poses are clear for the robot's footprint on the judge's map.
-pub fn fits(judge: &mut Planner, start: Pose, goal: Pose) -> bool {
-    judge.pose_error("start", start).is_none() && judge.pose_error("goal", goal).is_none()
 }
 
 impl Terrain {
@@ -237,7 +232,7 @@ impl Terrain {
     ) -> Self {
         let truth = ground_truth(&s.truth, config);
         let pairs = match pair_judge(&truth, config) {
-            Some(mut judge) => query_pairs(s, trials, seed, |a, b| fits(&mut judge, a, b)),
+            Some(mut judge) => query_pairs(s, trials, seed, |a, b| judge.fits(a, b)),
             None => Vec::new(),
         };
         Self {
@@ -273,7 +268,7 @@ impl Terrain {
                     break;
                 }
                 let (a, b) = (pose(&mut rng), pose(&mut rng));
-                if (a.x - b.x).hypot(a.y - b.y) >= min_d && fits(&mut judge, a, b) {
+                if (a.x - b.x).hypot(a.y - b.y) >= min_d && judge.fits(a, b) {
                     pairs.push((a, b));
                 }
             }

@@ -510,6 +510,11 @@ impl Planner {
         self.check_pose(which, pose).err()
     }
 
+    /// Whether the robot stands clear at both `start` and `goal` on the loaded map.
+    pub fn fits(&mut self, start: Pose, goal: Pose) -> bool {
+        self.pose_error("start", start).is_none() && self.pose_error("goal", goal).is_none()
+    }
+
     /// h_2d to `goal`'s cell on `cost`, computed afresh (for benchmarks and
     /// pictures; `plan` computes and keeps it itself).
     pub fn heuristic_2d(&mut self, cost: &Grid<f64>, goal: Pose) -> Result<&Grid<f64>, PlanError> {

@@ -108,9 +108,7 @@ pub fn planning_cases(
                 Ok(p)
             });
             let pairs = match planner {
-                Ok(mut planner) => query_pairs(&s, pairs, seed, |a, b| {
-                    crate::eval::fits(&mut planner, a, b)
-                }),
+                Ok(mut planner) => query_pairs(&s, pairs, seed, |a, b| planner.fits(a, b)),
                 Err(_) => Vec::new(),
             };
             let label = format!("{name:?} {}", if learned { "learned" } else { "geometric" });
