@@ -122,44 +122,6 @@ pub fn scenario(
     })
 }
 
-/// The feature settings in which a reward differs from the configuration, as `key: reward (config)`.
-fn feature_setting_differences(r: &Reward, config: &Config) -> Vec<String> {
-    let f = &config.features;
-    let mut out = Vec::new();
-    let mut differ = |key: &str, reward: String, configured: String| {
-        if reward != configured {
-            out.push(format!("{key} = {reward} (configuration: {configured})"));
-        }
-    };
-    differ(
-        "window_cells",
-        r.window_cells.to_string(),
-        f.window_cells.to_string(),
-    );
-    differ("bins", r.bins.to_string(), f.bins.to_string());
-    differ(
-        "slope_scale_rad",
-        r.slope_scale_rad.to_string(),
-        f.slope_scale_rad.to_string(),
-    );
-    differ(
-        "roughness_scale",
-        r.roughness_scale.to_string(),
-        f.roughness_scale.to_string(),
-    );
-    differ(
-        "roughness",
-        format!("{:?}", r.roughness),
-        format!("{:?}", f.roughness),
-    );
-    differ(
-        "wheel_diameter_m",
-        r.wheel_diameter_m.to_string(),
-        config.robot.wheel_diameter_m.to_string(),
-    );
-    out
-}
-
 /// What `ridgeline costmap` computed.
 #[derive(Debug)]
 pub struct CostmapSummary {
@@ -201,7 +163,9 @@ pub fn cost_inputs(
     config: &Config,
 ) -> Result<CostInputs> {
     let dem = load_dem(dem_path, overrides)?;
-    let reward = reward_path.map(|p| load_reward(p, config)).transpose()?;
+    let reward = reward_path
+        .map(|p| Reward::load_for(p, config))
+        .transpose()?;
     let (params, bins) = (config.feature_params(), config.feature_bins());
     let t0 = Instant::now();
     let features = compute_features(&dem, &params);
@@ -233,22 +197,6 @@ pub fn cost_inputs(
         learned: reward.is_some(),
         features_ms,
     })
-}
-
-/// A learned reward, checked against the configuration's feature settings
-/// (its states would mean something else under others).
-pub fn load_reward(path: &Path, config: &Config) -> Result<Reward> {
-    let reward = Reward::load(path)?;
-    let differences = feature_setting_differences(&reward, config);
-    if !differences.is_empty() {
-        bail!(
-            "{}: the reward was learned with other feature settings than the configuration's: {}; \
-             set these in the configuration (the states would mean something else otherwise) or retrain",
-            path.display(),
-            differences.join(", ")
-        );
-    }
-    Ok(reward)
 }
 
 /// `ridgeline costmap`: features, feature states and cost map of a DEM into `out_dir`.

@@ -714,7 +714,7 @@ fn run_command(
     let theta = if args.geometric {
         None
     } else if let Some(path) = &args.reward {
-        Some(commands::load_reward(path, config)?.theta)
+        Some(ridgeline::reward::Reward::load_for(path, config)?.theta)
     } else {
         eprintln!(
             "training a reward on scenario A's {} simulated demonstrations (--reward FILE to use your own)…",

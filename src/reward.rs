@@ -9,6 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::config::Config;
 use crate::costmap::MAX_THETA_SPAN;
 use crate::terrain::features::{
     BINS_RANGE, FeatureBins, FeatureParams, RoughnessKind, window_cells_valid,
@@ -22,6 +23,16 @@ pub enum RewardError {
     Parse { path: String, message: String },
     #[error("{path}: {what}")]
     Invalid { path: String, what: String },
+    #[error(
+        "{path}: the reward was learned with other feature settings than the configuration's: {}; \
+         set these in the configuration (the states would mean something else otherwise) or retrain",
+        differences.join(", ")
+    )]
+    OtherFeatures {
+        path: String,
+        /// `key = reward's (configuration: configured)`, each.
+        differences: Vec<String>,
+    },
 }
 
 /// R_θ(s) = θ·φ(s) = θ_s (eq. 1, 10) and how states were formed.
@@ -63,6 +74,21 @@ impl Reward {
             .validate()
             .map_err(|what| RewardError::Invalid { path: p, what })?;
         Ok(reward)
+    }
+
+    /// [`load`](Self::load), checked against the configuration's feature
+    /// settings (its states would mean something else under others).
+    pub fn load_for(path: &Path, config: &Config) -> Result<Self, RewardError> {
+        let reward = Self::load(path)?;
+        let differences = feature_setting_differences(&reward, config);
+        if differences.is_empty() {
+            Ok(reward)
+        } else {
+            Err(RewardError::OtherFeatures {
+                path: path.display().to_string(),
+                differences,
+            })
+        }
     }
 
     /// The consistency a cost map relies on.
@@ -128,6 +154,44 @@ impl Reward {
             roughness: self.roughness,
         }
     }
+}
+
+/// The feature settings in which a reward differs from the configuration, as `key: reward (config)`.
+fn feature_setting_differences(r: &Reward, config: &Config) -> Vec<String> {
+    let f = &config.features;
+    let mut out = Vec::new();
+    let mut differ = |key: &str, reward: String, configured: String| {
+        if reward != configured {
+            out.push(format!("{key} = {reward} (configuration: {configured})"));
+        }
+    };
+    differ(
+        "window_cells",
+        r.window_cells.to_string(),
+        f.window_cells.to_string(),
+    );
+    differ("bins", r.bins.to_string(), f.bins.to_string());
+    differ(
+        "slope_scale_rad",
+        r.slope_scale_rad.to_string(),
+        f.slope_scale_rad.to_string(),
+    );
+    differ(
+        "roughness_scale",
+        r.roughness_scale.to_string(),
+        f.roughness_scale.to_string(),
+    );
+    differ(
+        "roughness",
+        format!("{:?}", r.roughness),
+        format!("{:?}", f.roughness),
+    );
+    differ(
+        "wheel_diameter_m",
+        r.wheel_diameter_m.to_string(),
+        config.robot.wheel_diameter_m.to_string(),
+    );
+    out
 }
 
 #[cfg(test)]

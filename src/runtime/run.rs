@@ -1223,7 +1223,7 @@ pub fn run_robot(config: &Config) -> Result<()> {
         );
         None
     } else {
-        Some(crate::commands::load_reward(FsPath::new(&rc.reward), config)?.theta)
+        Some(crate::reward::Reward::load_for(FsPath::new(&rc.reward), config)?.theta)
     };
     let domain = domain(rc, false);
     ensure_alone(&domain)?;

@@ -164,7 +164,7 @@ fn train_evaluation_and_run_sim_learn_the_same_theta() {
     commands::scenario(ScenarioName::A, 1, Some(4), &config, &set).unwrap();
     let out = dir.path().join("reward.json");
     commands::train(&set, &config, &out, None, None, |_, _| {}).unwrap();
-    let shipped = commands::load_reward(&out, &config).unwrap().theta;
+    let shipped = Reward::load_for(&out, &config).unwrap().theta;
 
     // The evaluation: terrain of seed 1, demonstrations of its seed (1 here).
     let a = generate(ScenarioName::A, 1, &config);
