@@ -8,7 +8,6 @@ use anyhow::{Context, Result, bail};
 use log::warn;
 
 use crate::config::Config;
-use crate::control::tracker::Run;
 use crate::costmap::{CostModel, inverse_preference};
 use crate::domain::ScenarioName;
 use crate::files::csv::write_table;
@@ -23,6 +22,7 @@ use crate::reward::Reward;
 use crate::sim::demonstrator::demonstrate;
 use crate::sim::risk::ground_truth;
 use crate::sim::scenario::generate;
+use crate::sim::track::Run;
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureMaps, compute_features};
 
@@ -417,7 +417,7 @@ pub fn track(
         cost.at_world(x, y)
             .map_or(c_max, |&c| if c.is_finite() { c } else { c_max })
     };
-    let run = crate::control::tracker::track(
+    let run = crate::sim::track::track(
         &inputs.dem,
         &path,
         cost_at,
@@ -902,8 +902,8 @@ pub struct MapSummary {
 /// `ridgeline map`: build the DEM of a drive (recorded, or simulated over a
 /// scenario) into `out_dir`.
 pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
-    use crate::mapping::sim::{SimLidar, drive};
     use crate::mapping::updater::MapUpdater;
+    use crate::sim::lidar::{SimLidar, drive};
     use ridgeline_hal::ouster::{Metadata, sample};
 
     let meta_text = match &request.metadata {
@@ -1030,7 +1030,7 @@ pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
 /// the drive's track.
 type MappedDrive = (
     crate::mapping::updater::MapUpdater,
-    crate::mapping::sim::DriveReport,
+    crate::sim::lidar::DriveReport,
     Option<Grid<f64>>,
     Vec<[f64; 2]>,
 );
@@ -1086,12 +1086,12 @@ fn map_recording(
     let reader = PcapReader::new(&name, std::io::BufReader::new(file), meta.udp_port_lidar)?;
     let mut source = CaptureSource::new(reader);
     let mut assembler = FrameAssembler::new(meta.clone());
-    let mut report = crate::mapping::sim::DriveReport::default();
+    let mut report = crate::sim::lidar::DriveReport::default();
     let mut buf = vec![0u8; 65_536];
     let mut refused = 0u64;
     let take = |frame: &ridgeline_hal::ouster::Frame,
                 updater: &mut MapUpdater,
-                report: &mut crate::mapping::sim::DriveReport| {
+                report: &mut crate::sim::lidar::DriveReport| {
         let clock = Instant::now();
         let stats = updater.update(frame, &track);
         report.update_ms.push(clock.elapsed().as_secs_f64() * 1e3);

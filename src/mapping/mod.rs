@@ -6,5 +6,4 @@ pub mod drive;
 pub mod fusion;
 pub mod points;
 pub mod pose;
-pub mod sim;
 pub mod updater;

@@ -34,13 +34,13 @@ use ridgeline_hal::udp::DatagramSource;
 
 use crate::config::Config;
 use crate::domain::ScenarioName;
-use crate::mapping::sim::height_field;
 use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, topic};
 use crate::runtime::clock::monotonic_ns;
 use crate::runtime::messages::{SimBase, put_text};
 use crate::runtime::pipeline::Ipc;
 use crate::sim::chassis::RobotDrive;
+use crate::sim::lidar::height_field;
 use crate::sim::robot::{Failure, SimRobot};
 use crate::terrain::Grid;
 

@@ -6,8 +6,8 @@
 use ridgeline_hal::Clock;
 
 use super::risk::GroundTruth;
+use super::track::{Run, Untrackable, track};
 use crate::config::Config;
-use crate::control::tracker::{Run, TrackError, track};
 use crate::metrics::{csr, trajectory_length};
 use crate::plan::hybrid_astar::{PlanError, Planner};
 use crate::plan::{PathPose, Pose};
@@ -22,7 +22,7 @@ pub enum Verdict {
     /// The planner found no path (or only a partial one).
     NoPlan(PlanError),
     /// The path could not be driven at all.
-    Untrackable(TrackError),
+    Untrackable(Untrackable),
     /// The run ended short of the goal: `kind` is the failure's
     /// (`tip_over`, `strike`, `off_map`, `no_known_ground`, `timeout`) or
     /// `not_reached`.

@@ -6,10 +6,10 @@
 use std::f64::consts::PI;
 
 use ridgeline::config::Config;
-use ridgeline::control::tracker::{Run, RunFailure, track};
 use ridgeline::plan::motion::Piece;
 use ridgeline::plan::{PathPose, Pose, path_of_pieces, reeds_shepp};
 use ridgeline::sim::robot::Failure;
+use ridgeline::sim::track::{Run, RunFailure, track};
 use ridgeline::terrain::{Grid, GridGeometry};
 use ridgeline_hal::MonotonicClock;
 
@@ -171,7 +171,7 @@ fn the_same_seed_gives_the_same_run_and_another_seed_another() {
         .unwrap()
     };
     let poses =
-        |r: &ridgeline::control::tracker::Run| r.samples.iter().map(|s| s.pose).collect::<Vec<_>>();
+        |r: &ridgeline::sim::track::Run| r.samples.iter().map(|s| s.pose).collect::<Vec<_>>();
     let (a, b, c) = (run(7), run(7), run(8));
     assert_eq!(poses(&a), poses(&b));
     assert_ne!(poses(&a), poses(&c));
@@ -301,6 +301,7 @@ fn coarse_maps_gaps_and_unknown_starts_are_no_strike_or_tip_over() {
 #[test]
 fn bad_paths_are_errors_not_panics() {
     use ridgeline::control::tracker::TrackError;
+    use ridgeline::sim::track::Untrackable;
     let mut config = Config::default();
     let far = [
         PathPose {
@@ -325,7 +326,7 @@ fn bad_paths_are_errors_not_panics() {
         &MonotonicClock::new(),
     )
     .unwrap_err();
-    assert!(matches!(e, TrackError::OffMap { index: 1, .. }), "{e}");
+    assert!(matches!(e, Untrackable::OffMap { index: 1, .. }), "{e}");
     // Poses a metre apart, whatever planner.path_step_m says.
     config.planner.path_step_m = 1.0;
     let sparse = path_of_pieces(Pose::new(3.0, 10.0, 0.0), &[Piece::arc(0.0, 10.0)], 1.0);
@@ -346,6 +347,6 @@ fn bad_paths_are_errors_not_panics() {
             1,
             &MonotonicClock::new()
         ),
-        Err(TrackError::TooShort(1))
+        Err(Untrackable::Path(TrackError::TooShort(1)))
     ));
 }

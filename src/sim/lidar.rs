@@ -7,12 +7,12 @@ use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{Frame, FrameAssembler, Metadata};
 use ridgeline_hal::ouster_twin::{HeightField, OusterTwin, TwinConfig};
 
+use super::robot::SimRobot;
 use crate::config::Config;
 use crate::domain::DemoPose;
 use crate::mapping::pose::{PoseTrack, StampedPose};
 use crate::mapping::updater::{MapUpdater, UpdateStats};
 use crate::plan::Pose;
-use crate::sim::robot::SimRobot;
 use crate::terrain::Grid;
 
 /// The twin's view of a DEM.
