@@ -19,6 +19,7 @@ mod control_loop;
 mod eval;
 mod features_brute_force;
 mod irl;
+mod layers;
 mod mapping;
 mod mapping_alloc;
 mod mpc;
