@@ -19,8 +19,6 @@ use crate::plan::Pose;
 use crate::plan::hybrid_astar::{PlanError, PlanReport, Planner};
 use crate::render::{PATH_COLOURS, PathMark, RegionMark, costmap_png, plan_png, scenario_png};
 use crate::reward::Reward;
-use crate::sim::demonstrator::demonstrate;
-use crate::sim::risk::ground_truth;
 use crate::sim::scenario::generate;
 use crate::sim::track::Run;
 use crate::terrain::Grid;
@@ -53,17 +51,10 @@ pub fn scenario(
     checked.validate("--demos")?;
     create_dir(out_dir)?;
     let s = generate(name, seed, config);
-    let truth = ground_truth(&s.truth, config);
-    let drives = demonstrate(
-        &truth,
-        &s.start,
-        &s.goal,
-        count,
-        &config.demonstrator,
-        &config.robot,
-        seed,
-    )
-    .with_context(|| format!("scenario {name:?} seed {seed}: the simulated demonstrator failed"))?;
+    let drives =
+        crate::sim::learn::scenario_demonstrations(&s, config, count, seed).with_context(|| {
+            format!("scenario {name:?} seed {seed}: the simulated demonstrator failed")
+        })?;
 
     let mut files = Vec::new();
     let dem_path = out_dir.join("dem.npy");
