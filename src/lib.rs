@@ -7,18 +7,18 @@
 //!
 //! # Layers
 //!
-//! A module uses only modules of lower layers, so no import goes in a
-//! circle; unit tests may use any. `cargo test --test it layers::` reads
-//! this table and checks every `crate::` path in src/ against it.
+//! A module uses only modules (and exported macros) of lower layers, so no
+//! import goes in a circle; unit tests may use any. `cargo test --test it
+//! layers::` reads this table and checks every `crate::` path in src/ against it.
 //!
 //! | layer | modules | what they hold |
 //! |---|---|---|
-//! | 7 | `commands` | the offline commands of the CLI |
-//! | 6 | `eval`, `runtime`, `inspect` | the evaluation, the firmware, the device tools |
-//! | 5 | `sim` | the simulated world: scenarios, robot, demonstrator, trials |
+//! | 7 | `commands`, `inspect` | the offline commands of the CLI, the device tools |
+//! | 6 | `eval`, `runtime` | the evaluation, the firmware |
+//! | 5 | `sim`, `render` | the simulated world: scenarios, robot, demonstrator, trials; pictures |
 //! | 4 | `files`, `reward` | file formats |
 //! | 3 | `control`, `mapping`, `metrics`, `baselines` | algorithms built on layer 2 |
-//! | 2 | `costmap`, `plan`, `irl`, `render` | algorithms on grids |
+//! | 2 | `costmap`, `plan`, `irl` | algorithms on grids |
 //! | 1 | `config` | the settings, their ranges and limits |
 //! | 0 | `domain`, `terrain` | plain types; grids and their features |
 

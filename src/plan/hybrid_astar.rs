@@ -37,7 +37,10 @@ use super::footprint::{Contact, Footprint, LethalField, MAX_FOOTPRINT_CELLS};
 use super::motion::Piece;
 use super::reeds_shepp::{self, RsPath};
 use super::{PathPose, Pose, append_piece, wrap_angle};
-use crate::config::{Config, PlannerConfig, RsHeuristic};
+use crate::config::{
+    Config, PLANNER_NODE_BYTES, PLANNER_QUEUE_ENTRY_BYTES, PLANNER_QUEUE_RESERVE, PlannerConfig,
+    RsHeuristic,
+};
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, GridGeometry, short};
 
@@ -195,6 +198,9 @@ const NO_PARENT: u32 = u32::MAX;
 const MAX_BINS: usize = 1 << 27;
 /// Largest primitive sample table (headings × primitives × samples).
 const MAX_SAMPLES: usize = 1 << 21;
+// What config::planner_reserved_bytes counts per node and queue entry.
+const _: () = assert!(std::mem::size_of::<Node>() <= PLANNER_NODE_BYTES);
+const _: () = assert!(std::mem::size_of::<Reverse<(u64, u32)>>() <= PLANNER_QUEUE_ENTRY_BYTES);
 
 /// The planner and all its memory.
 pub struct Planner {
@@ -360,7 +366,7 @@ impl Planner {
             primitives,
             samples_per_primitive,
             nodes: Vec::with_capacity(pc.max_nodes),
-            queue: BinaryHeap::with_capacity(pc.max_nodes.min(1 << 22)),
+            queue: BinaryHeap::with_capacity(pc.max_nodes.min(PLANNER_QUEUE_RESERVE)),
             bin_stamp: vec![0; bins],
             bin_node: vec![0; bins],
             generation: 0,

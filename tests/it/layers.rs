@@ -151,15 +151,22 @@ fn without_test_items(code: &str) -> String {
     out
 }
 
-/// The top-level modules that `code` names, with the line: every
+/// The names at the crate root that `code` uses, with the line: every
 /// `crate::a` and `crate::{a, b::c}`, and `super::…::a` where the supers
-/// climb from `module` (its path below the crate) to the crate root.
+/// climb from `module` (its path below the crate) to the crate root. A
+/// name followed by `!` is an exported macro's.
 fn named_modules(code: &str, module: &[String]) -> Vec<(usize, String)> {
     let ident = |s: &str| -> String {
-        s.trim_start()
+        let s = s.trim_start();
+        let name: String = s
             .chars()
             .take_while(|c| c.is_alphanumeric() || *c == '_')
-            .collect()
+            .collect();
+        if s[name.len()..].starts_with('!') {
+            name + "!"
+        } else {
+            name
+        }
     };
     let line_of = |at: usize| code[..at].matches('\n').count() + 1;
     let mut found = Vec::new();
@@ -245,6 +252,22 @@ fn violations(src: &Path, layers: &BTreeMap<String, usize>) -> Vec<String> {
     let mut files = Vec::new();
     rust_files(src, &mut files);
     files.sort();
+    // Exported macros live at the crate root: each belongs to the module
+    // that defines it.
+    let mut homes = BTreeMap::new();
+    for file in &files {
+        let code = without_test_items(&code_only(&std::fs::read_to_string(file).unwrap()));
+        for part in code.split("#[macro_export]").skip(1) {
+            if let Some(rest) = part.trim_start().strip_prefix("macro_rules!") {
+                let name: String = rest
+                    .trim_start()
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                homes.insert(name + "!", module_path(src, file)[0].clone());
+            }
+        }
+    }
     let mut out = Vec::new();
     for file in files {
         let module = module_path(src, &file);
@@ -264,7 +287,8 @@ fn violations(src: &Path, layers: &BTreeMap<String, usize>) -> Vec<String> {
             continue;
         };
         let code = without_test_items(&code_only(&std::fs::read_to_string(&file).unwrap()));
-        for (line, used) in named_modules(&code, &module) {
+        for (line, name) in named_modules(&code, &module) {
+            let used = homes.get(&name).cloned().unwrap_or(name);
             if used == module[0] {
                 continue;
             }
@@ -314,7 +338,8 @@ fn no_module_imports_from_its_own_layer_or_above() {
 }
 
 /// The checker itself: it sees an upward import in each form a module can
-/// write one, and nothing in comments, strings or unit tests.
+/// write one (an exported macro counting as its module's), and nothing in
+/// comments, strings or unit tests.
 #[test]
 fn the_checker_sees_every_form_of_an_upward_import() {
     let dir = tempfile::tempdir().unwrap();
@@ -332,7 +357,11 @@ fn the_checker_sees_every_form_of_an_upward_import() {
                  fn f<'a>(x: &'a str) -> char { '{' }\n\
                  #[cfg(test)]\nmod tests { use crate::top::z; }\n";
     std::fs::write(src.join("low/mod.rs"), clean).unwrap();
-    std::fs::write(src.join("high.rs"), "use crate::low::a;\n").unwrap();
+    std::fs::write(
+        src.join("high.rs"),
+        "use crate::low::a;\n#[macro_export]\nmacro_rules! shout { () => {} }\nfn f() { crate::shout!(); }\n",
+    )
+    .unwrap();
     assert_eq!(violations(&src, &layers), Vec::<String>::new());
 
     for (text, used) in [
@@ -341,6 +370,7 @@ fn the_checker_sees_every_form_of_an_upward_import() {
         ("use crate::{\n    high::{a, b},\n};\n", "high"),
         ("fn f() { crate::top::g() }\n", "top"),
         ("use super::super::high::a;\n", "high"),
+        ("fn f() { crate::shout!() }\n", "high"),
     ] {
         std::fs::write(src.join("low/deep.rs"), text).unwrap();
         let v = violations(&src, &layers);
