@@ -8,8 +8,8 @@ use anyhow::{Context, Result, bail};
 use log::warn;
 
 use crate::config::Config;
-use crate::control::tracker::Run;
 use crate::costmap::{CostModel, inverse_preference};
+use crate::domain::ScenarioName;
 use crate::files::csv::write_table;
 use crate::files::dem::{GeometryOverride, load_dem, save_grid_npy, save_grid_npy_i32};
 use crate::files::demo::{SetMeta, demo_file_name, write_demo_csv};
@@ -19,9 +19,8 @@ use crate::plan::Pose;
 use crate::plan::hybrid_astar::{PlanError, PlanReport, Planner};
 use crate::render::{PATH_COLOURS, PathMark, RegionMark, costmap_png, plan_png, scenario_png};
 use crate::reward::Reward;
-use crate::sim::demonstrator::demonstrate;
-use crate::sim::risk::ground_truth;
-use crate::sim::scenario::{ScenarioName, generate};
+use crate::sim::scenario::generate;
+use crate::sim::track::Run;
 use crate::terrain::Grid;
 use crate::terrain::features::{FeatureMaps, compute_features};
 
@@ -111,17 +110,10 @@ pub fn scenario(
     let count = scenario_demos(demos, config)?;
     create_dir(out_dir)?;
     let s = generate(name, seed, config);
-    let truth = ground_truth(&s.truth, config);
-    let drives = demonstrate(
-        &truth,
-        &s.start,
-        &s.goal,
-        count,
-        &config.demonstrator,
-        &config.robot,
-        seed,
-    )
-    .with_context(|| format!("scenario {name:?} seed {seed}: the simulated demonstrator failed"))?;
+    let drives =
+        crate::sim::learn::scenario_demonstrations(&s, config, count, seed).with_context(|| {
+            format!("scenario {name:?} seed {seed}: the simulated demonstrator failed")
+        })?;
 
     let mut files = Vec::new();
     let dem_path = out_dir.join("dem.npy");
@@ -160,7 +152,7 @@ pub fn scenario(
         .map(|d| d.iter().map(|p| [p.x, p.y]).collect())
         .collect();
     let png_path = out_dir.join("scenario.png");
-    let mark = |r: &crate::sim::scenario::Region| RegionMark {
+    let mark = |r: &crate::domain::Region| RegionMark {
         center_m: r.center_m,
         radius_m: r.radius_m,
     };
@@ -178,44 +170,6 @@ pub fn scenario(
         mean_length_m: total_length / count as f64,
         files,
     })
-}
-
-/// The feature settings in which a reward differs from the configuration, as `key: reward (config)`.
-fn feature_setting_differences(r: &Reward, config: &Config) -> Vec<String> {
-    let f = &config.features;
-    let mut out = Vec::new();
-    let mut differ = |key: &str, reward: String, configured: String| {
-        if reward != configured {
-            out.push(format!("{key} = {reward} (configuration: {configured})"));
-        }
-    };
-    differ(
-        "window_cells",
-        r.window_cells.to_string(),
-        f.window_cells.to_string(),
-    );
-    differ("bins", r.bins.to_string(), f.bins.to_string());
-    differ(
-        "slope_scale_rad",
-        r.slope_scale_rad.to_string(),
-        f.slope_scale_rad.to_string(),
-    );
-    differ(
-        "roughness_scale",
-        r.roughness_scale.to_string(),
-        f.roughness_scale.to_string(),
-    );
-    differ(
-        "roughness",
-        format!("{:?}", r.roughness),
-        format!("{:?}", f.roughness),
-    );
-    differ(
-        "wheel_diameter_m",
-        r.wheel_diameter_m.to_string(),
-        config.robot.wheel_diameter_m.to_string(),
-    );
-    out
 }
 
 /// What `ridgeline costmap` computed.
@@ -259,7 +213,9 @@ pub fn cost_inputs(
     config: &Config,
 ) -> Result<CostInputs> {
     let dem = load_dem(dem_path, overrides)?;
-    let reward = reward_path.map(|p| load_reward(p, config)).transpose()?;
+    let reward = reward_path
+        .map(|p| Reward::load_for(p, config))
+        .transpose()?;
     let (params, bins) = (config.feature_params(), config.feature_bins());
     let t0 = Instant::now();
     let features = compute_features(&dem, &params);
@@ -291,22 +247,6 @@ pub fn cost_inputs(
         learned: reward.is_some(),
         features_ms,
     })
-}
-
-/// A learned reward, checked against the configuration's feature settings
-/// (its states would mean something else under others).
-pub fn load_reward(path: &Path, config: &Config) -> Result<Reward> {
-    let reward = Reward::load(path)?;
-    let differences = feature_setting_differences(&reward, config);
-    if !differences.is_empty() {
-        bail!(
-            "{}: the reward was learned with other feature settings than the configuration's: {}; \
-             set these in the configuration (the states would mean something else otherwise) or retrain",
-            path.display(),
-            differences.join(", ")
-        );
-    }
-    Ok(reward)
 }
 
 /// `ridgeline costmap`: features, feature states and cost map of a DEM into `out_dir`.
@@ -527,7 +467,7 @@ pub fn track(
         cost.at_world(x, y)
             .map_or(c_max, |&c| if c.is_finite() { c } else { c_max })
     };
-    let run = crate::control::tracker::track(
+    let run = crate::sim::track::track(
         &inputs.dem,
         &path,
         cost_at,
@@ -625,10 +565,9 @@ pub fn train(
     progress: impl FnMut(usize, f64),
 ) -> Result<TrainSummary> {
     use crate::files::demo::read_demo_csv_lines;
-    use crate::irl::mce::{mean_demo_length, train_with_progress};
-    use crate::irl::mdp::FeatureMdp;
+    use crate::irl::mce::mean_demo_length;
     use crate::irl::trajectory::TrajectoryError;
-    use crate::irl::trajectory::{cell_path, state_actions};
+    use crate::irl::{LearnError, LearnSettings};
     use sha2::{Digest, Sha256};
 
     let started = Instant::now();
@@ -678,75 +617,70 @@ pub fn train(
         hash_file(&sidecar)?;
     }
 
-    let params = config.feature_params();
-    let bins = config.feature_bins();
-    let features = compute_features(&dem, &params);
-    let n_features = bins.state_count();
-    let states = bins
-        .state_map(&features)
-        .map(|&s| if s < 0 { n_features } else { s as usize });
-    let mdp = FeatureMdp::estimate(&states, n_features);
-
-    let mut demos = Vec::new();
-    let mut used = Vec::new();
+    let mut drives = Vec::new();
+    let mut read = Vec::new();
     let mut skipped = Vec::new();
-    for name in &meta.demos {
+    for (i, name) in meta.demos.iter().enumerate() {
         let path = crate::files::demo::set_file(set_dir, name)?;
-        let outcome = read_demo_csv_lines(&path)
-            .map_err(anyhow::Error::from)
-            .and_then(|(poses, lines)| {
-                cell_path(&poses, dem.geometry()).map_err(|e| match e {
-                    TrajectoryError::Outside { pose, .. } => {
-                        anyhow::anyhow!("{}: line {}: {e}", path.display(), lines[pose])
-                    }
-                    other => anyhow::anyhow!("{}: {other}", path.display()),
-                })
-            });
-        match outcome {
-            Ok(cells) => {
-                demos.push(state_actions(&cells, &states));
-                hash_file(&path)?;
-                used.push(name.clone());
+        match read_demo_csv_lines(&path) {
+            Ok((poses, lines)) => {
+                drives.push(poses);
+                read.push((i, path, lines));
             }
-            Err(e) => {
-                warn!("skipping {name}: {e:#}");
-                skipped.push(format!("{e:#}"));
-            }
+            Err(e) => skipped.push((i, format!("{e:#}"))),
         }
     }
-    if demos.is_empty() {
-        bail!(
+    let learn_settings = LearnSettings::from_config(config);
+    let outcome = crate::irl::learn(&dem, &drives, &learn_settings, progress);
+    let left_out: &[_] = match &outcome {
+        Ok(l) => &l.problem.skipped,
+        Err(LearnError::NoDemonstration { skipped, .. }) => skipped,
+        Err(LearnError::NoKnownGround) => &[],
+    };
+    for (k, e) in left_out {
+        let (i, path, lines) = &read[*k];
+        let reason = match e {
+            TrajectoryError::Outside { pose, .. } => {
+                format!("{}: line {}: {e}", path.display(), lines[*pose])
+            }
+            other => format!("{}: {other}", path.display()),
+        };
+        skipped.push((*i, reason));
+    }
+    skipped.sort_by_key(|(i, _)| *i);
+    for (i, reason) in &skipped {
+        warn!("skipping {}: {reason}", meta.demos[*i]);
+    }
+    let skipped: Vec<String> = skipped.into_iter().map(|(_, r)| r).collect();
+    let learned = outcome.map_err(|e| match e {
+        LearnError::NoDemonstration { .. } => anyhow::anyhow!(
             "{}: no usable demonstration ({} listed in meta.json); {}",
             set_dir.display(),
             meta.demos.len(),
             skipped.first().map_or("the list is empty", String::as_str)
-        );
+        ),
+        e => anyhow::anyhow!("{}: {e}", set_dir.display()),
+    })?;
+    let mut used = Vec::new();
+    for (k, (i, path, _)) in read.iter().enumerate() {
+        if learned.problem.skipped.iter().all(|(s, _)| *s != k) {
+            hash_file(path)?;
+            used.push(meta.demos[*i].clone());
+        }
     }
-
-    let known_visits = demos
-        .iter()
-        .flat_map(|d| &d.states)
-        .filter(|&&s| s < n_features)
-        .count();
-    if known_visits == 0 {
-        bail!(
-            "{}: the demonstrations cross no cell with known features (is the DEM empty there?); nothing to learn from",
-            set_dir.display()
-        );
-    }
-    let settings = config.mce_settings();
-    let t0 = Instant::now();
-    let training = train_with_progress(&mdp, &demos, &settings, progress);
-    let optimisation_s = t0.elapsed().as_secs_f64();
-    if training.value_caps > 0 {
-        warn!(
-            "{} soft value iterations stopped at irl.max_value_iterations = {} before irl.value_tolerance; \
-             the gradient is approximate: raise the cap, or lower irl.discount",
-            training.value_caps, settings.max_value_iterations
-        );
-    }
-    let mut theta = training.theta.clone();
-    let unseen = crate::irl::mce::assign_unseen_states(&mut theta, &mdp);
+    let crate::irl::LearnedReward {
+        theta,
+        unseen_states: unseen,
+        training,
+        problem,
+        optimisation_s,
+    } = learned;
+    let (mdp, demos) = (problem.mdp, problem.demos);
+    let (params, bins, settings) = (
+        learn_settings.features,
+        learn_settings.bins,
+        learn_settings.mce,
+    );
     let gradient_norm = training.gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
     let final_max_step = training
         .trace_log10_max_step
@@ -1018,8 +952,8 @@ pub struct MapSummary {
 /// `ridgeline map`: build the DEM of a drive (recorded, or simulated over a
 /// scenario) into `out_dir`.
 pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
-    use crate::mapping::sim::{SimLidar, drive};
     use crate::mapping::updater::MapUpdater;
+    use crate::sim::lidar::{SimLidar, drive};
     use ridgeline_hal::ouster::{Metadata, sample};
 
     let meta_text = match &request.metadata {
@@ -1146,7 +1080,7 @@ pub fn map(request: &MapRequest, config: &Config) -> Result<MapSummary> {
 /// the drive's track.
 type MappedDrive = (
     crate::mapping::updater::MapUpdater,
-    crate::mapping::sim::DriveReport,
+    crate::sim::lidar::DriveReport,
     Option<Grid<f64>>,
     Vec<[f64; 2]>,
 );
@@ -1202,12 +1136,12 @@ fn map_recording(
     let reader = PcapReader::new(&name, std::io::BufReader::new(file), meta.udp_port_lidar)?;
     let mut source = CaptureSource::new(reader);
     let mut assembler = FrameAssembler::new(meta.clone());
-    let mut report = crate::mapping::sim::DriveReport::default();
+    let mut report = crate::sim::lidar::DriveReport::default();
     let mut buf = vec![0u8; 65_536];
     let mut refused = 0u64;
     let take = |frame: &ridgeline_hal::ouster::Frame,
                 updater: &mut MapUpdater,
-                report: &mut crate::mapping::sim::DriveReport| {
+                report: &mut crate::sim::lidar::DriveReport| {
         let clock = Instant::now();
         let stats = updater.update(frame, &track);
         report.update_ms.push(clock.elapsed().as_secs_f64() * 1e3);

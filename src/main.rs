@@ -7,11 +7,11 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use ridgeline::commands::{self, CostFunction};
 use ridgeline::config::Config;
+use ridgeline::domain::ScenarioName;
 use ridgeline::files::dem::GeometryOverride;
 use ridgeline::files::outputs::FileUse;
 use ridgeline::plan::Pose;
 use ridgeline::runtime::stop;
-use ridgeline::sim::scenario::ScenarioName;
 use ridgeline::{note, say};
 
 #[derive(Parser)]
@@ -868,7 +868,7 @@ fn run_command(
     let theta = if args.geometric {
         None
     } else if let Some(path) = &args.reward {
-        Some(commands::load_reward(path, config)?.theta)
+        Some(ridgeline::reward::Reward::load_for(path, config)?.theta)
     } else {
         note!(
             "training a reward on scenario A's {} simulated demonstrations (--reward FILE to use your own)…",

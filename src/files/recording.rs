@@ -25,8 +25,8 @@ use super::dem::{DemError, GeometryOverride, load_dem, save_grid_npy, sidecar_pa
 use super::demo::{DemoFileError, SetMeta, demo_file_name, read_demo_csv};
 use super::{sync_dir, sync_file};
 use crate::config::RobotConfig;
+use crate::domain::Region;
 use crate::mapping::drive::{DriveDemError, merge};
-use crate::sim::scenario::Region;
 use crate::terrain::Grid;
 
 #[derive(Debug, Error)]
@@ -68,14 +68,10 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
     }
 }
 
-/// Check a set's name: a plain folder name.
+/// Check a set's name: a plain folder name ([`crate::config::valid_set_name`]).
 pub fn check_set_name(name: &str) -> Result<(), RecordError> {
-    let ok = !name.is_empty()
-        && name.len() <= 64
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-    ok.then_some(())
+    crate::config::valid_set_name(name)
+        .then_some(())
         .ok_or_else(|| RecordError::BadName(name.into()))
 }
 

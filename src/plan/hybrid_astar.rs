@@ -37,7 +37,10 @@ use super::footprint::{Contact, Footprint, LethalField, MAX_FOOTPRINT_CELLS};
 use super::motion::Piece;
 use super::reeds_shepp::{self, RsPath};
 use super::{PathPose, Pose, append_piece, wrap_angle};
-use crate::config::{Config, PlannerConfig, RsHeuristic};
+use crate::config::{
+    Config, PLANNER_NODE_BYTES, PLANNER_QUEUE_ENTRY_BYTES, PLANNER_QUEUE_RESERVE, PlannerConfig,
+    RsHeuristic,
+};
 use crate::terrain::search::Dijkstra;
 use crate::terrain::{Cell, Grid, GridGeometry, short};
 
@@ -195,17 +198,9 @@ const NO_PARENT: u32 = u32::MAX;
 const MAX_BINS: usize = 1 << 27;
 /// Largest primitive sample table (headings × primitives × samples).
 const MAX_SAMPLES: usize = 1 << 21;
-/// Entries the open queue reserves at most (it grows beyond if it must).
-const QUEUE_RESERVE: usize = 1 << 22;
-
-/// Bytes a planner of `max_nodes` (`planner.max_nodes`) reserves for its
-/// node pool and its open queue, allocated once when it is made.
-pub fn reserved_bytes(max_nodes: usize) -> usize {
-    let entry = std::mem::size_of::<Reverse<(u64, u32)>>();
-    max_nodes
-        .saturating_mul(std::mem::size_of::<Node>())
-        .saturating_add(max_nodes.min(QUEUE_RESERVE).saturating_mul(entry))
-}
+// What config::planner_reserved_bytes counts per node and queue entry.
+const _: () = assert!(std::mem::size_of::<Node>() <= PLANNER_NODE_BYTES);
+const _: () = assert!(std::mem::size_of::<Reverse<(u64, u32)>>() <= PLANNER_QUEUE_ENTRY_BYTES);
 
 /// The planner and all its memory.
 pub struct Planner {
@@ -371,7 +366,7 @@ impl Planner {
             primitives,
             samples_per_primitive,
             nodes: Vec::with_capacity(pc.max_nodes),
-            queue: BinaryHeap::with_capacity(pc.max_nodes.min(QUEUE_RESERVE)),
+            queue: BinaryHeap::with_capacity(pc.max_nodes.min(PLANNER_QUEUE_RESERVE)),
             bin_stamp: vec![0; bins],
             bin_node: vec![0; bins],
             generation: 0,
@@ -519,6 +514,11 @@ impl Planner {
     pub fn pose_error(&mut self, which: &'static str, pose: Pose) -> Option<PlanError> {
         self.set_lattice(pose.yaw);
         self.check_pose(which, pose).err()
+    }
+
+    /// Whether the robot stands clear at both `start` and `goal` on the loaded map.
+    pub fn fits(&mut self, start: Pose, goal: Pose) -> bool {
+        self.pose_error("start", start).is_none() && self.pose_error("goal", goal).is_none()
     }
 
     /// h_2d to `goal`'s cell on `cost`, computed afresh (for benchmarks and

@@ -20,6 +20,7 @@ use ridgeline_hal::{ManualClock, MonotonicClock};
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::domain::ScenarioName;
 use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use crate::runtime::clock::{Histogram, Ticker};
@@ -35,7 +36,7 @@ use crate::runtime::world::{
     LockstepWorld, RealtimeWorld, SIM_DATUM,
 };
 use crate::runtime::{service, stop};
-use crate::sim::scenario::{Scenario, ScenarioName, generate};
+use crate::sim::scenario::{Scenario, generate};
 use crate::terrain::Grid;
 
 /// A fault a test puts into the simulated hardware at a time.
@@ -1325,7 +1326,7 @@ pub fn run_robot(config: &Config) -> Result<()> {
         );
         None
     } else {
-        Some(crate::commands::load_reward(FsPath::new(&rc.reward), config)?.theta)
+        Some(crate::reward::Reward::load_for(FsPath::new(&rc.reward), config)?.theta)
     };
     let domain = domain(rc, false);
     ensure_alone(&domain)?;
@@ -1473,9 +1474,9 @@ fn ensure_alone(domain: &Domain) -> Result<()> {
 /// them), as the evaluation learns it: the built-in simulation's reward.
 pub fn default_reward(config: &Config, seed: u64) -> Result<Vec<f64>> {
     let a = generate(ScenarioName::A, seed, config);
-    let (theta, _) = crate::sim::learn::learn_reward(&a, config, config.eval.demos, seed)
-        .map_err(|e| anyhow!("cannot make scenario A's demonstrations: {e}"))?;
-    Ok(theta)
+    let learned = crate::sim::learn::learn_reward(&a, config, config.eval.demos, seed)
+        .map_err(|e| anyhow!("cannot learn a reward on scenario A: {e}"))?;
+    Ok(learned.theta)
 }
 
 /// Write the summary (JSON), the picture and the command log asked for;

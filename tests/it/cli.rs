@@ -1493,7 +1493,7 @@ fn scenario_refuses_a_folder_that_holds_a_set() {
     ]);
     assert_eq!(
         SetMeta::load(&userset.join("meta.json")).unwrap().scenario,
-        Some(ridgeline::sim::scenario::ScenarioName::B)
+        Some(ridgeline::domain::ScenarioName::B)
     );
     let config = ridgeline::config::Config::default();
     for f in ridgeline::commands::scenario_files(Some(2), &config).unwrap() {
