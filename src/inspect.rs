@@ -371,7 +371,9 @@ pub fn inspect_ins(
 /// complete when the next one begins, so a capture's last frame is not.
 /// Frames are written as they come, one held at a time, so any count
 /// fits in memory; a count past what the input holds means "until it
-/// ends". `out_npy` is replaced only when the frames are all written.
+/// ends". `out_npy` is replaced only when the frames are all written;
+/// a closed `out` (its reader gone) ends the lines, not the file, and then
+/// the command with [`StdoutClosed`](crate::runtime::console::StdoutClosed).
 pub fn inspect_lidar(
     meta: ridgeline_hal::ouster::Metadata,
     source: &mut dyn ridgeline_hal::udp::DatagramSource,
@@ -389,6 +391,7 @@ pub fn inspect_lidar(
     let mut refused = 0u64;
     let mut staggered = Vec::new();
     let mut ranges = Vec::with_capacity(rows * cols);
+    let mut stdout_closed = false;
     while xyz.items() < frames && crate::runtime::stop::requested().is_none() {
         let len = match source.recv(&mut buf, Duration::from_secs(1)) {
             Ok(len) => len,
@@ -415,17 +418,21 @@ pub fn inspect_lidar(
                 .get(((ranges.len() as f64 - 1.0) * q) as usize)
                 .map(|&r| r as f64 / 1000.0)
         };
-        writeln!(
-            out,
-            "{}",
-            json!({
+        if !stdout_closed {
+            let line = json!({
                 "frame_id": frame.frame_id,
                 "packets": frame.packets,
                 "valid_columns": frame.column_valid.iter().filter(|&&v| v).count(),
                 "returns": ranges.len() as f64 / (rows * cols) as f64,
                 "range_m": {"min": pick(0.0), "median": pick(0.5), "max": pick(1.0)},
-            })
-        )?;
+            });
+            match writeln!(out, "{line}") {
+                Ok(()) => {}
+                // `… | head -1`: the frames asked for still go into the file.
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => stdout_closed = true,
+                Err(e) => return Err(e).context("printing a frame's line"),
+            }
+        }
         let points = if destagger {
             frame.destagger(&frame.xyz, &shift, &mut staggered);
             &staggered
@@ -440,6 +447,9 @@ pub fn inspect_lidar(
         );
     }
     let n = xyz.finish()?;
+    if stdout_closed {
+        return Err(crate::runtime::console::StdoutClosed.into());
+    }
     let c = assembler.counters();
     Ok(json!({"summary": {
         "frames_written": n, "shape": [n, rows, cols, 3], "destaggered": destagger,

@@ -13,7 +13,8 @@
 //!
 //! | layer | modules | what they hold |
 //! |---|---|---|
-//! | 7 | `commands`, `inspect` | the offline commands of the CLI, the device tools |
+//! | 8 | `cli` | the command line: one file per command |
+//! | 7 | `inspect` | the device tools: decode what a device sends |
 //! | 6 | `eval`, `runtime` | the evaluation, the firmware |
 //! | 5 | `sim`, `render` | the simulated world: scenarios, robot, demonstrator, trials; pictures |
 //! | 4 | `files`, `reward` | file formats |
@@ -23,7 +24,7 @@
 //! | 0 | `domain`, `terrain` | plain types; grids and their features |
 
 pub mod baselines;
-pub mod commands;
+pub mod cli;
 pub mod config;
 pub mod control;
 pub mod costmap;

@@ -1,7 +1,8 @@
 //! The operator's small processes over the firmware's services:
 //! `ridgeline goal`, `ridgeline status`, `ridgeline stop`. Each opens a
 //! node in the bus domain of `[runtime]`, says what it has to say, and
-//! waits for the firmware's status to show it was heard.
+//! waits for the firmware's status to show it was heard; it returns what
+//! the firmware answered (the CLI prints it).
 
 use std::time::{Duration, Instant};
 
@@ -53,8 +54,8 @@ fn unique_seq() -> u64 {
         .max(2)
 }
 
-/// `ridgeline goal X,Y,YAW`.
-pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<()> {
+/// `ridgeline goal X,Y,YAW`: the firmware's mode once it follows the goal.
+pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<&'static str> {
     let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("goal", &domain)?;
     let status = subscriber::<_, Status>(&node, topic::STATUS)?;
@@ -70,14 +71,7 @@ pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<()> {
         if let Some(s) = latest_status(&status)?
             && s.goal_seq == seq
         {
-            crate::say!(
-                "goal ({}, {}, {}) taken: {}",
-                g[0],
-                g[1],
-                g[2],
-                Mode::from_code(s.mode).map_or("?", Mode::name)
-            )?;
-            return Ok(());
+            return Ok(Mode::from_code(s.mode).map_or("?", Mode::name));
         }
         if Instant::now() > deadline {
             bail!(
@@ -92,8 +86,8 @@ pub fn goal(config: &Config, sim: bool, g: [f64; 3]) -> Result<()> {
     }
 }
 
-/// `ridgeline stop`.
-pub fn stop(config: &Config, sim: bool) -> Result<()> {
+/// `ridgeline stop`: the firmware's mode once it stops.
+pub fn stop(config: &Config, sim: bool) -> Result<&'static str> {
     let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("stop", &domain)?;
     let status = subscriber::<_, Status>(&node, topic::STATUS)?;
@@ -112,14 +106,10 @@ pub fn stop(config: &Config, sim: bool) -> Result<()> {
             Some(Mode::SafeStop | Mode::Standby | Mode::Fault)
         )
     })?;
-    crate::say!(
-        "stopping: {}",
-        Mode::from_code(s.mode).map_or("?", Mode::name)
-    )?;
-    Ok(())
+    Ok(Mode::from_code(s.mode).map_or("?", Mode::name))
 }
 
-/// What `ridgeline status --json` prints.
+/// What `ridgeline status` prints.
 #[derive(Debug, Serialize)]
 pub struct StatusReport {
     pub mode: &'static str,
@@ -162,8 +152,8 @@ fn finite(v: f32) -> Option<f32> {
     v.is_finite().then_some(v)
 }
 
-/// `ridgeline status [--json]`: two statuses a second apart, for rates.
-pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
+/// `ridgeline status`: two statuses a second apart, for rates.
+pub fn status(config: &Config, sim: bool) -> Result<StatusReport> {
     let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("status", &domain)?;
     let sub = subscriber::<_, Status>(&node, topic::STATUS)?;
@@ -208,69 +198,5 @@ pub fn status(config: &Config, sim: bool, json: bool) -> Result<()> {
         demos: last.demos,
         record_error: Some(last.record_error().to_string()).filter(|e| !e.is_empty()),
     };
-    if json {
-        crate::say!("{}", serde_json::to_string(&report)?)?;
-        return Ok(());
-    }
-    let r = &report;
-    let age = |a: Option<f32>| a.map_or_else(|| "never".to_string(), |v| format!("{v:.0} ms"));
-    crate::say!(
-        "mode      {}{}",
-        r.mode,
-        r.reason.map_or(String::new(), |x| format!(" ({x})"))
-    )?;
-    crate::say!(
-        "pose      ({:.2}, {:.2}) m, yaw {:.2} rad; command {:.2} m/s, {:.2} rad/s; battery {}",
-        r.pose[0],
-        r.pose[1],
-        r.pose[2],
-        r.command[0],
-        r.command[1],
-        r.battery_v
-            .map_or_else(|| "-".to_string(), |v| format!("{v:.1} V"))
-    )?;
-    crate::say!(
-        "rates     LiDAR {:.1} Hz, INS {:.0} Hz, cost map {:.1} Hz, control {:.0} Hz",
-        r.lidar_hz,
-        r.pose_hz,
-        r.costmap_hz,
-        r.control_hz
-    )?;
-    crate::say!(
-        "ages      pose {}, LiDAR {}, cost map {}, path {}",
-        age(r.pose_age_ms),
-        age(r.lidar_age_ms),
-        age(r.costmap_age_ms),
-        age(r.path_age_ms)
-    )?;
-    crate::say!(
-        "loop      {} ticks, {} deadline misses; tick p99 {:.0} µs (max {:.0}), wake-up late p99 {:.0} µs (max {:.0})",
-        r.ticks,
-        r.deadline_misses,
-        r.tick_us_p99,
-        r.tick_us_max,
-        r.wake_late_us_p99,
-        r.wake_late_us_max
-    )?;
-    crate::say!(
-        "faults    {} CAN write errors; plans {}{}",
-        r.can_write_errors,
-        r.plans,
-        r.plan_error
-            .as_deref()
-            .map_or(String::new(), |e| format!("; last plan failed: {e}"))
-    )?;
-    crate::say!(
-        "recording {}; {} demonstrations in the set{}",
-        if r.recording {
-            format!("on, {} poses", r.recorded_poses)
-        } else {
-            "off".into()
-        },
-        r.demos,
-        r.record_error
-            .as_deref()
-            .map_or(String::new(), |e| format!("; {e}"))
-    )?;
-    Ok(())
+    Ok(report)
 }

@@ -729,7 +729,7 @@ pub struct ChassisTwinProcess<'a, B: CanBus> {
 }
 
 /// What a chassis twin process did.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ChassisTwinSummary {
     /// Motion commands taken.
     pub commands: u64,

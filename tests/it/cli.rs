@@ -1441,7 +1441,7 @@ fn costmap_never_writes_over_its_dem() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     written.sort();
-    let mut declared = ridgeline::commands::COSTMAP_FILES
+    let mut declared = ridgeline::cli::costmap::FILES
         .map(String::from)
         .to_vec();
     declared.sort();
@@ -1496,7 +1496,13 @@ fn scenario_refuses_a_folder_that_holds_a_set() {
         Some(ridgeline::domain::ScenarioName::B)
     );
     let config = ridgeline::config::Config::default();
-    for f in ridgeline::commands::scenario_files(Some(2), &config).unwrap() {
+    let args = ridgeline::cli::scenario::Args {
+        name: ridgeline::domain::ScenarioName::B,
+        seed: 1,
+        demos: Some(2),
+        out_dir: userset.clone(),
+    };
+    for f in args.file_names(&config).unwrap() {
         assert!(userset.join(&f).exists(), "{f}");
     }
 }

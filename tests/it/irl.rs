@@ -1,7 +1,8 @@
 //! Learning from the simulated demonstrations of scenario A, and what the
 //! learned reward does on scenario B (issue 3, "what must be shown").
 
-use ridgeline::commands;
+use ridgeline::cli::map_args::MapArgs;
+use ridgeline::cli::{Command, Context, costmap, scenario, train};
 use ridgeline::config::Config;
 use ridgeline::domain::ScenarioName;
 use ridgeline::files::dem::{GeometryOverride, load_dem};
@@ -16,18 +17,24 @@ fn scenario_a_teaches_what_b_should_avoid() {
     let dir = tempfile::tempdir().unwrap();
     let config = Config::default();
     let a = dir.path().join("A");
-    commands::scenario(ScenarioName::A, 1, None, &config, &a).unwrap();
+    scenario::Args {
+        name: ScenarioName::A,
+        seed: 1,
+        demos: None,
+        out_dir: a.clone(),
+    }
+    .run(&Context::new(config.clone()))
+    .unwrap();
     let reward_path = dir.path().join("reward.json");
     let mdp_path = dir.path().join("mdp.json");
     let plot = dir.path().join("convergence.png");
-    let s = commands::train(
-        &a,
-        &config,
-        &reward_path,
-        Some(&mdp_path),
-        Some(&plot),
-        |_, _| {},
-    )
+    let s = train::Args {
+        demos: a.clone(),
+        out: Some(reward_path.clone()),
+        dump_mdp: Some(mdp_path.clone()),
+        plot: Some(plot.clone()),
+    }
+    .train(&config, |_, _| {})
     .unwrap();
     assert_eq!(s.demos_used, 20);
     assert_eq!(
@@ -103,15 +110,23 @@ fn scenario_a_teaches_what_b_should_avoid() {
 
     // On scenario B the learned cost map is dearer where the true risk is high.
     let b = dir.path().join("B");
-    commands::scenario(ScenarioName::B, 1, Some(1), &config, &b).unwrap();
+    scenario::Args {
+        name: ScenarioName::B,
+        seed: 1,
+        demos: Some(1),
+        out_dir: b.clone(),
+    }
+    .run(&Context::new(config.clone()))
+    .unwrap();
     let out = dir.path().join("B-cost");
-    let summary = commands::costmap(
-        &b.join("dem.npy"),
-        GeometryOverride::default(),
-        Some(&reward_path),
-        &config,
-        &out,
-    )
+    let summary = costmap::Args {
+        map: MapArgs {
+            reward: Some(reward_path.clone()),
+            ..MapArgs::dem(b.join("dem.npy"))
+        },
+        out_dir: out.clone(),
+    }
+    .run(&Context::new(config.clone()))
     .unwrap();
     assert!(summary.learned);
     let cost = read_npy(&out.join("cost.npy")).unwrap().to_f64();
@@ -161,9 +176,18 @@ fn train_evaluation_and_run_sim_learn_the_same_theta() {
     let mut config = Config::default();
     config.eval.demos = 4;
     let set = dir.path().join("A");
-    commands::scenario(ScenarioName::A, 1, Some(4), &config, &set).unwrap();
+    scenario::Args {
+        name: ScenarioName::A,
+        seed: 1,
+        demos: Some(4),
+        out_dir: set.clone(),
+    }
+    .run(&Context::new(config.clone()))
+    .unwrap();
     let out = dir.path().join("reward.json");
-    commands::train(&set, &config, &out, None, None, |_, _| {}).unwrap();
+    train::Args::new(&set, &out)
+        .train(&config, |_, _| {})
+        .unwrap();
     let shipped = Reward::load_for(&out, &config).unwrap().theta;
 
     // The evaluation: terrain of seed 1, demonstrations of its seed (1 here).

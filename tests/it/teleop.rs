@@ -237,7 +237,9 @@ fn three_recorded_drives_make_a_set_that_trains_a_reward() {
         assert!(rate >= 10.0, "{d}: {} poses, {rate:.1} Hz", poses.len());
     }
     let out = dir.path().join("reward.json");
-    let summary = ridgeline::commands::train(&set, &config, &out, None, None, |_, _| {}).unwrap();
+    let summary = ridgeline::cli::train::Args::new(&set, &out)
+        .train(&config, |_, _| {})
+        .unwrap();
     println!(
         "trained on {} recorded demonstrations: {} iterations, {:?}",
         summary.demos_used, summary.training.iterations, summary.training.stop
