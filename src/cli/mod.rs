@@ -253,3 +253,17 @@ pub fn fmt_wrote_into(
 pub fn csr_text(csr: Option<f64>) -> String {
     csr.map_or_else(|| "-".to_string(), |c| format!("{c:.3}"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// clap's own checks of every command's arguments (names, groups,
+    /// conflicts, defaults), which it otherwise makes only when a command
+    /// is parsed.
+    #[test]
+    fn the_command_line_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+}

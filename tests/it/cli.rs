@@ -859,6 +859,50 @@ fn lidar_captures(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, std::p
     (meta_path, pcap, pcapng)
 }
 
+/// `inspect lidar … | head -1`: the reader going ends the lines, not the
+/// file; the .npy holds every frame asked for, byte for byte as with stdout
+/// open, and the command ends quietly with 141.
+#[test]
+fn inspect_lidar_with_stdout_closed_still_writes_its_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (meta, pcap, _) = lidar_captures(dir.path());
+    let args = |out: &Path| {
+        [
+            "inspect",
+            "lidar",
+            "--metadata",
+            meta.to_str().unwrap(),
+            "--pcap",
+            pcap.to_str().unwrap(),
+            "--frames",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .map(String::from)
+    };
+    let (open, closed) = (dir.path().join("open.npy"), dir.path().join("closed.npy"));
+    let a = args(&open);
+    let printed = ok(&a.each_ref().map(String::as_str));
+    assert_eq!(
+        printed.lines().count(),
+        4,
+        "three frames and the summary: {printed}"
+    );
+    let b = args(&closed);
+    let out = with_stdout_closed(&b.each_ref().map(String::as_str));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{err}");
+    assert!(err.is_empty(), "{err}");
+    let open_bytes = std::fs::read(&open).unwrap();
+    assert!(
+        open_bytes.len() > 3 * 128 * 1024 * 3 * 4,
+        "{}",
+        open_bytes.len()
+    );
+    assert!(std::fs::read(&closed).unwrap() == open_bytes);
+}
+
 /// `inspect lidar` reads pcapng (tcpdump's and Wireshark's default) to the
 /// same XYZ as pcap, and writes frames as they come: a count past what the
 /// capture holds is "until it ends", in bounded memory (the process is
@@ -1441,9 +1485,7 @@ fn costmap_never_writes_over_its_dem() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     written.sort();
-    let mut declared = ridgeline::cli::costmap::FILES
-        .map(String::from)
-        .to_vec();
+    let mut declared = ridgeline::cli::costmap::FILES.map(String::from).to_vec();
     declared.sort();
     assert_eq!(written, declared);
 }
@@ -1505,6 +1547,130 @@ fn scenario_refuses_a_folder_that_holds_a_set() {
     for f in args.file_names(&config).unwrap() {
         assert!(userset.join(&f).exists(), "{f}");
     }
+    // A set replaced by a smaller one loses the demonstrations the new
+    // one does not write; a file of the user's in the folder stays.
+    std::fs::write(userset.join("notes.txt"), "mine").unwrap();
+    let out = ok(&[
+        "--force",
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "1",
+        "--out-dir",
+        userset.to_str().unwrap(),
+    ]);
+    assert!(
+        out.contains("removed 1 demonstration(s) of the set replaced"),
+        "{out}"
+    );
+    assert!(userset.join("demo-000.csv").exists());
+    assert!(!userset.join("demo-001.csv").exists());
+    assert_eq!(
+        std::fs::read_to_string(userset.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    assert_eq!(
+        SetMeta::load(&userset.join("meta.json")).unwrap().demos,
+        ["demo-000.csv"]
+    );
+}
+
+/// Every command's summary as JSON (`--json`, anywhere on the line): one
+/// object per line, holding what the text says.
+#[test]
+fn every_command_summarises_as_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let s = |p: &str| d.join(p).to_str().unwrap().to_string();
+    let json = |args: &[&str]| -> Vec<serde_json::Value> {
+        ok(args)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{args:?}: {l}: {e}")))
+            .collect()
+    };
+    let one = |args: &[&str]| {
+        let mut lines = json(args);
+        assert_eq!(lines.len(), 1, "{args:?}: {lines:?}");
+        lines.remove(0)
+    };
+    let set = s("set");
+    let v = one(&[
+        "--json",
+        "scenario",
+        "--name",
+        "C",
+        "--demos",
+        "1",
+        "--out-dir",
+        &set,
+    ]);
+    assert_eq!(
+        (v["name"].as_str(), v["demos"].as_u64()),
+        (Some("C"), Some(1))
+    );
+    assert!(v["files"].as_array().unwrap().len() >= 5, "{v}");
+    let dem = format!("{set}/dem.npy");
+    let text = ok(&["costmap", "--dem", &dem, "--out-dir", &s("cm-text")]);
+    let v = one(&["costmap", "--dem", &dem, "--out-dir", &s("cm"), "--json"]);
+    let (rows, cols) = (v["rows"].as_u64().unwrap(), v["cols"].as_u64().unwrap());
+    assert!(
+        text.contains(&format!("{rows} × {cols} cells")),
+        "{text} / {v}"
+    );
+    assert_eq!(v["learned"], false);
+    let reward = s("r.json");
+    let v = one(&["--json", "train", "--demos", &set, "--out", &reward]);
+    assert_eq!(v["demos_used"], 1);
+    assert_eq!(v["files"][0].as_str(), Some(reward.as_str()));
+    let meta = SetMeta::load(&d.join("set/meta.json")).unwrap();
+    let [sx, sy] = meta.start_region.center_m;
+    let [gx, gy] = meta.goal_region.center_m;
+    let (start, goal) = (format!("{sx},{sy},0"), format!("{gx},{gy},0"));
+    let path = s("p.csv");
+    let lines = json(&[
+        "plan",
+        "--dem",
+        &dem,
+        "--start",
+        &start,
+        "--goal",
+        &goal,
+        "--out",
+        &path,
+        "--json",
+        "--cost-function",
+        "both",
+    ]);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    assert_eq!(lines[0]["cost_function"], "risk");
+    assert_eq!(lines[1]["cost_function"], "standard");
+    assert!(lines.iter().all(|l| l["status"] == "reached"), "{lines:?}");
+    let v = one(&["--json", "track", "--dem", &dem, "--path", &path]);
+    assert_eq!(v["reached"], true, "{v}");
+    assert!(v["solves"].as_u64().unwrap() > 10, "{v}");
+    let drive = s("drive.csv");
+    std::fs::write(&drive, "t,x,y,yaw\n0,3,10,0\n0.3,3.3,10,0\n").unwrap();
+    let v = one(&[
+        "--json",
+        "map",
+        "--sim",
+        "--trajectory",
+        &drive,
+        "--out-dir",
+        &s("map"),
+    ]);
+    assert!(v["frames"].as_u64().unwrap() >= 1, "{v}");
+    let v = one(&["--json", "config", "--print-default"]);
+    assert!(
+        v["file"].is_null() && v["config"]["planner"].is_object(),
+        "{v}"
+    );
+    let toml = s("r.toml");
+    std::fs::write(&toml, "[planner]\nrisk_weight = 2.5\n").unwrap();
+    let v = one(&["--json", "config", "--check", &toml]);
+    assert_eq!(v["config"]["planner"]["risk_weight"], 2.5);
+    assert_eq!(v["file"].as_str(), Some(toml.as_str()));
 }
 
 #[test]
