@@ -76,6 +76,13 @@ pub struct PcapCounters {
 /// (past this, the oldest is given up and counted incomplete).
 const MAX_PARTIAL: usize = 64;
 
+/// Fragments held for one datagram: a sensor's 24 KB packet is some 17 at
+/// an MTU of 1500, 45 at 576; the largest datagram (64 KiB) at 512-byte
+/// fragments is 128. Past this (duplicates, or a crafted capture of tiny
+/// fragments) the datagram is given up and counted incomplete, so each
+/// record costs a bounded amount of work and memory.
+const MAX_FRAGMENTS: usize = 128;
+
 #[derive(Debug, Default)]
 struct Partial {
     data: Vec<u8>,
@@ -492,6 +499,12 @@ impl<R: Read> PcapReader<R> {
             if p.data.len() < end {
                 p.data.resize(end, 0);
             }
+            if p.have.len() >= MAX_FRAGMENTS {
+                self.partial.remove(&key);
+                self.partial_order.retain(|k| *k != key);
+                self.counters.incomplete += 1;
+                return false;
+            }
             p.data[offset..end].copy_from_slice(body);
             p.have.push((offset, end));
             if !more {
@@ -775,6 +788,54 @@ mod tests {
             panic!("{end:?}")
         };
         assert_eq!((at.number, at.offset), (3, epb as u64), "{e}");
+    }
+
+    #[test]
+    fn a_datagram_of_endless_fragments_is_given_up_past_a_bound() {
+        // One datagram's first fragment repeated 10 000 times, then the
+        // rest: never more than MAX_FRAGMENTS ranges held, the datagram
+        // given up (counted) at every MAX_FRAGMENTS + 1 copies; the copies
+        // after the last give-up and the rest make it whole again, and the
+        // next datagram is read whole.
+        let mut frames = Vec::new();
+        ethernet_frames(&[(0.0, vec![7; 3000])], 7502, 1500, |_, f| {
+            frames.push(f.to_vec())
+        });
+        let mut whole = Vec::new();
+        ethernet_frames(&[(1.0, vec![9; 100])], 7502, 1500, |_, f| {
+            whole.push(f.to_vec())
+        });
+        let mut bytes = Vec::new();
+        let mut w = pcap_file::pcap::PcapWriter::with_header(
+            &mut bytes,
+            pcap_file::pcap::PcapHeader {
+                endianness: Endianness::Little,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let records = std::iter::repeat_n(&frames[0], 10_000)
+            .chain(&frames[1..])
+            .chain(&whole);
+        for f in records {
+            w.write_packet(&pcap_file::pcap::PcapPacket::new(
+                stamp(0.0),
+                f.len() as u32,
+                f,
+            ))
+            .unwrap();
+        }
+        let mut r = PcapReader::new("t", &bytes[..], 7502).unwrap();
+        let mut out = Vec::new();
+        let mut got = Vec::new();
+        while r.next_datagram(&mut out).unwrap().is_some() {
+            got.push(out.clone());
+            assert!(r.partial.values().all(|p| p.have.len() <= MAX_FRAGMENTS));
+        }
+        assert_eq!(got, [vec![7u8; 3000], vec![9u8; 100]]);
+        let c = r.counters();
+        assert_eq!(c.incomplete, 10_000 / (MAX_FRAGMENTS as u64 + 1), "{c:?}");
+        assert!(r.partial.len() <= MAX_PARTIAL);
     }
 
     #[test]
