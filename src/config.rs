@@ -104,7 +104,7 @@ macro_rules! config_section {
 }
 
 /// Which Reeds-Shepp heuristic the planner uses (eq. 18).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RsHeuristic {
     /// Eq. 17 summed along the shortest Reeds-Shepp curve (the paper's form).

@@ -27,12 +27,13 @@ impl Region {
 }
 
 /// The built-in terrain scenarios (`sim::scenario` generates them).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ScenarioName {
-    #[value(name = "A", alias = "a")]
     A,
-    #[value(name = "B", alias = "b")]
     B,
-    #[value(name = "C", alias = "c")]
     C,
+}
+
+impl ScenarioName {
+    pub const ALL: [ScenarioName; 3] = [ScenarioName::A, ScenarioName::B, ScenarioName::C];
 }

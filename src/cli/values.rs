@@ -1,6 +1,24 @@
-//! The values an argument takes that clap does not know: poses, an origin.
+//! The values an argument takes that clap does not know: poses, an
+//! origin, a scenario's name (the library's types know nothing of clap).
 
+use crate::domain::ScenarioName;
 use crate::plan::Pose;
+
+/// `--name A`, `--scenario b`: a scenario by its letter, either case.
+impl clap::ValueEnum for ScenarioName {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        let (name, alias) = match self {
+            ScenarioName::A => ("A", "a"),
+            ScenarioName::B => ("B", "b"),
+            ScenarioName::C => ("C", "c"),
+        };
+        Some(clap::builder::PossibleValue::new(name).alias(alias))
+    }
+}
 
 /// An origin `x,y` (m), as `--origin` takes it.
 pub fn parse_origin(text: &str) -> Result<[f64; 2], String> {

@@ -382,3 +382,34 @@ fn the_checker_sees_every_form_of_an_upward_import() {
     std::fs::write(src.join("low/deep.rs"), "use crate::nowhere::a;\n").unwrap();
     assert!(violations(&src, &layers)[0].contains("`nowhere` has no layer"));
 }
+
+/// The command line is `cli`'s alone: no other module of the library
+/// names clap (in code; comments and strings do not count), so the
+/// algorithms and types can be used without it.
+#[test]
+fn only_the_command_line_knows_clap() {
+    let mut files = Vec::new();
+    rust_files(&src(), &mut files);
+    files.sort();
+    let mut checked = 0;
+    let mut found = Vec::new();
+    for file in &files {
+        let module = module_path(&src(), file);
+        if module.first().is_some_and(|m| m == "cli" || m == "main") {
+            continue;
+        }
+        checked += 1;
+        let code = code_only(&std::fs::read_to_string(file).unwrap());
+        for (i, line) in code.lines().enumerate() {
+            if line.contains("clap::") || line.contains("use clap") {
+                found.push(format!("{}:{}: {}", file.display(), i + 1, line.trim()));
+            }
+        }
+    }
+    assert!(checked > 50, "only {checked} files read");
+    assert!(
+        found.is_empty(),
+        "clap outside src/cli:\n{}",
+        found.join("\n")
+    );
+}
