@@ -448,6 +448,8 @@ pub fn inspect_lidar(
     }
     let n = xyz.finish()?;
     if stdout_closed {
+        // A signal that came as well is the one to report (130, 143).
+        crate::runtime::stop::check(|| "the frames until then are in the file".into())?;
         return Err(crate::runtime::console::StdoutClosed.into());
     }
     let c = assembler.counters();

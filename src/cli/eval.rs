@@ -193,12 +193,12 @@ impl std::fmt::Display for Summary {
 
 impl Report for Summary {
     /// results.json's content, with the time taken and the files written.
-    fn json(&self) -> Result<Vec<serde_json::Value>> {
+    fn json(&self) -> Result<Vec<String>> {
         let mut results = crate::eval::report::results_json(&self.evaluation);
         if let serde_json::Value::Object(map) = &mut results {
             map.insert("wall_s".into(), self.wall_s.into());
             map.insert("files".into(), serde_json::to_value(&self.files)?);
         }
-        Ok(vec![results])
+        Ok(vec![results.to_string()])
     }
 }

@@ -47,7 +47,8 @@ pub struct Cli {
     #[arg(long, global = true, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Replace an existing default output (path.csv, reward.json, xyz.npy)
-    /// and a demonstration set in `scenario --out-dir`. Never an input.
+    /// and a simulated demonstration set in `scenario --out-dir`. Never an
+    /// input, never a recorded set.
     #[arg(long, global = true)]
     pub force: bool,
     /// Print the command's summary as JSON (one object per line) instead
@@ -67,6 +68,9 @@ pub struct Context {
     pub config_path: Option<PathBuf>,
     /// `--json`: a summary for a program, not a person.
     pub json: bool,
+    /// `--force`: existing default outputs, and a simulated set in
+    /// `scenario --out-dir`, may be replaced.
+    pub force: bool,
 }
 
 impl Context {
@@ -76,6 +80,7 @@ impl Context {
             config,
             config_path: None,
             json: false,
+            force: false,
         }
     }
 }
@@ -97,11 +102,12 @@ pub trait Command {
 /// A command's summary: for a person (its `Display`, the lines printed)
 /// or, with `--json`, for a program.
 pub trait Report: std::fmt::Display + Serialize {
-    /// The JSON lines printed with `--json`: the summary as one object,
+    /// The JSON lines printed with `--json`: the summary as one object
+    /// (its fields in their order; a NaN or an infinity is `null`),
     /// unless a command says otherwise.
-    fn json(&self) -> Result<Vec<serde_json::Value>> {
+    fn json(&self) -> Result<Vec<String>> {
         Ok(vec![
-            serde_json::to_value(self).context("the summary as JSON")?,
+            serde_json::to_string(self).context("the summary as JSON")?,
         ])
     }
 
@@ -139,35 +145,35 @@ pub fn execute(cli: Cli) -> Result<()> {
         config: Config::load_or_default(cli.config.as_deref())?,
         config_path: cli.config,
         json: cli.json,
+        force: cli.force,
     };
-    let force = cli.force;
     match cli.command {
-        Commands::Scenario(a) => complete(a, &ctx, force),
-        Commands::Costmap(a) => complete(a, &ctx, force),
-        Commands::Train(a) => complete(a, &ctx, force),
-        Commands::Plan(a) => complete(a, &ctx, force),
-        Commands::Track(a) => complete(a, &ctx, force),
-        Commands::Eval(a) => complete(a, &ctx, force),
-        Commands::Map(a) => complete(a, &ctx, force),
-        Commands::Inspect(inspect::Inspect::Can(a)) => complete(a, &ctx, force),
-        Commands::Inspect(inspect::Inspect::Lidar(a)) => complete(a, &ctx, force),
-        Commands::Inspect(inspect::Inspect::Ins(a)) => complete(a, &ctx, force),
-        Commands::Run(a) => complete(a, &ctx, force),
-        Commands::ChassisTwin(a) => complete(a, &ctx, force),
-        Commands::Teleop(a) => complete(a, &ctx, force),
-        Commands::Goal(a) => complete(a, &ctx, force),
-        Commands::Status(a) => complete(a, &ctx, force),
-        Commands::Stop(a) => complete(a, &ctx, force),
-        Commands::Config(a) => complete(a, &ctx, force),
+        Commands::Scenario(a) => complete(a, &ctx),
+        Commands::Costmap(a) => complete(a, &ctx),
+        Commands::Train(a) => complete(a, &ctx),
+        Commands::Plan(a) => complete(a, &ctx),
+        Commands::Track(a) => complete(a, &ctx),
+        Commands::Eval(a) => complete(a, &ctx),
+        Commands::Map(a) => complete(a, &ctx),
+        Commands::Inspect(inspect::Inspect::Can(a)) => complete(a, &ctx),
+        Commands::Inspect(inspect::Inspect::Lidar(a)) => complete(a, &ctx),
+        Commands::Inspect(inspect::Inspect::Ins(a)) => complete(a, &ctx),
+        Commands::Run(a) => complete(a, &ctx),
+        Commands::ChassisTwin(a) => complete(a, &ctx),
+        Commands::Teleop(a) => complete(a, &ctx),
+        Commands::Goal(a) => complete(a, &ctx),
+        Commands::Status(a) => complete(a, &ctx),
+        Commands::Stop(a) => complete(a, &ctx),
+        Commands::Config(a) => complete(a, &ctx),
     }
 }
 
 /// One command from its files' check to its verdict.
-fn complete<C: Command>(command: C, ctx: &Context, force: bool) -> Result<()> {
+fn complete<C: Command>(command: C, ctx: &Context) -> Result<()> {
     command
         .files(FileUse::new(), &ctx.config)?
         .input_opt("--config", ctx.config_path.as_deref())
-        .check(force)?;
+        .check(ctx.force)?;
     let summary = command.run(ctx)?;
     print(&summary, ctx.json)?;
     summary.verdict()

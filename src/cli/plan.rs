@@ -263,8 +263,8 @@ impl std::fmt::Display for Summary {
 
 impl Report for Summary {
     /// One line per plan.
-    fn json(&self) -> Result<Vec<serde_json::Value>> {
-        Ok(self.outcomes.iter().map(Outcome::json).collect())
+    fn json(&self) -> Result<Vec<String>> {
+        Ok(self.outcomes.iter().map(|o| o.json().to_string()).collect())
     }
 
     /// A plan not found fails the command, after its report.

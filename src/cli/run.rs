@@ -216,6 +216,14 @@ impl std::fmt::Display for Summary {
 }
 
 impl Report for Summary {
+    /// The simulated run's summary; nothing on the robot (the service logs).
+    fn json(&self) -> Result<Vec<String>> {
+        match &self.run {
+            Some(_) => Ok(vec![serde_json::to_string(self)?]),
+            None => Ok(Vec::new()),
+        }
+    }
+
     /// A run that entered lethal ground, was interrupted (exit 130/143) or
     /// did not reach its goal fails, after its summary.
     fn verdict(&self) -> Result<()> {

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context as _, Result};
+use anyhow::{Context as _, Result, bail};
 use serde::Serialize;
 
 use super::{Context, Report, create_dir, fmt_wrote_into};
@@ -43,6 +43,8 @@ pub struct Summary {
     /// Demonstrations of the set this one replaced (`--force`) that it
     /// does not write, removed.
     pub removed: Vec<PathBuf>,
+    /// Those that could not be removed, with the reason (each also a warning).
+    pub kept: Vec<String>,
 }
 
 impl Args {
@@ -78,9 +80,8 @@ impl super::Command for Args {
     fn run(self, ctx: &Context) -> Result<Summary> {
         let (config, name, seed, out_dir) = (&ctx.config, self.name, self.seed, &self.out_dir);
         let count = self.demo_count(config)?;
+        let replaced = self.replaced(ctx)?;
         create_dir(out_dir)?;
-        // A set this one replaces (the files check let it through: --force).
-        let replaced = SetMeta::load(&out_dir.join("meta.json")).ok();
         let s = generate(name, seed, config);
         let drives = crate::sim::learn::scenario_demonstrations(&s, config, count, seed)
             .with_context(|| {
@@ -118,10 +119,6 @@ impl super::Command for Args {
         let meta_path = out_dir.join("meta.json");
         meta.save(&meta_path)?;
         files.push(meta_path);
-        let removed = match replaced {
-            Some(old) => remove_replaced(out_dir, &old, &meta)?,
-            None => Vec::new(),
-        };
 
         let lines: Vec<Vec<[f64; 2]>> = drives
             .iter()
@@ -141,6 +138,10 @@ impl super::Command for Args {
             Some((&mark(&s.start), &mark(&s.goal))),
         )?;
         files.push(png_path);
+        let (removed, kept) = match replaced {
+            Some(old) => remove_replaced(out_dir, &old, &files),
+            None => Default::default(),
+        };
         Ok(Summary {
             name,
             seed,
@@ -149,36 +150,75 @@ impl super::Command for Args {
             out_dir: self.out_dir,
             files,
             removed,
+            kept,
         })
     }
 }
 
-/// Remove the demonstrations (complete and incomplete) of the set `old`
-/// that the set `new`, now in `dir`, does not list: a set replaced is
-/// replaced whole. Only files of the set's folder are touched.
-fn remove_replaced(dir: &Path, old: &SetMeta, new: &SetMeta) -> Result<Vec<PathBuf>> {
-    let mut removed = Vec::new();
-    for name in old.demos.iter().chain(&old.incomplete) {
-        if new.demos.contains(name) || *name == new.dem || name == "meta.json" {
-            continue;
+impl Args {
+    /// The set in `--out-dir` this one replaces, if any: a simulated set,
+    /// and only with `--force` (the files check refuses it before; this
+    /// guards a caller of the library too). Recorded drives are never
+    /// replaced: they cannot be made again.
+    fn replaced(&self, ctx: &Context) -> Result<Option<SetMeta>> {
+        let meta_path = self.out_dir.join("meta.json");
+        if !meta_path.exists() {
+            return Ok(None);
         }
+        let dir = self.out_dir.display();
+        if !ctx.force {
+            bail!(
+                "--out-dir {dir} already holds a demonstration set: give another folder, or --force"
+            );
+        }
+        let old = SetMeta::load(&meta_path).with_context(|| {
+            format!("--out-dir {dir} holds a meta.json that is not a demonstration set's: give another folder")
+        })?;
+        if old.scenario.is_none() {
+            bail!(
+                "--out-dir {dir} holds a recorded demonstration set ({} drives): recorded drives are \
+                 never replaced, even with --force; give another folder",
+                old.demos.len() + old.incomplete.len()
+            );
+        }
+        Ok(Some(old))
+    }
+}
+
+/// Remove the demonstrations (complete and incomplete) of the set `old`
+/// in `dir` that are none of the files just `written` (compared as the
+/// files they resolve to, so no spelling of a name reaches a new file): a
+/// set replaced is replaced whole. Only files inside the set's folder are
+/// touched. A file that cannot be removed is kept, with a warning.
+fn remove_replaced(dir: &Path, old: &SetMeta, written: &[PathBuf]) -> (Vec<PathBuf>, Vec<String>) {
+    let new: Vec<PathBuf> = written
+        .iter()
+        .filter_map(|p| std::fs::canonicalize(p).ok())
+        .collect();
+    let (mut removed, mut kept) = (Vec::new(), Vec::new());
+    for name in old.demos.iter().chain(&old.incomplete) {
         let Ok(path) = set_file(dir, name) else {
             continue;
         };
+        match std::fs::canonicalize(&path) {
+            Ok(resolved) if new.contains(&resolved) => continue,
+            Ok(_) => {}
+            // Gone already.
+            Err(_) => continue,
+        }
         match std::fs::remove_file(&path) {
             Ok(()) => removed.push(path),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => {
-                return Err(e).with_context(|| {
-                    format!(
-                        "{}: a demonstration of the set replaced, cannot remove",
-                        path.display()
-                    )
-                });
+                let why = format!(
+                    "{}: a demonstration of the set replaced, not removed: {e}",
+                    path.display()
+                );
+                log::warn!("{why}");
+                kept.push(why);
             }
         }
     }
-    Ok(removed)
+    (removed, kept)
 }
 
 impl std::fmt::Display for Summary {
@@ -194,6 +234,13 @@ impl std::fmt::Display for Summary {
                 f,
                 "  removed {} demonstration(s) of the set replaced",
                 self.removed.len()
+            )?;
+        }
+        if !self.kept.is_empty() {
+            writeln!(
+                f,
+                "  kept {} file(s) of the set replaced that could not be removed (see the warnings)",
+                self.kept.len()
             )?;
         }
         Ok(())

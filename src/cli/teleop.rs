@@ -54,4 +54,9 @@ impl std::fmt::Display for Summary {
     }
 }
 
-impl Report for Summary {}
+impl Report for Summary {
+    /// Nothing: the terminal UI was the report.
+    fn json(&self) -> Result<Vec<String>> {
+        Ok(Vec::new())
+    }
+}

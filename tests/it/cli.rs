@@ -1576,6 +1576,69 @@ fn scenario_refuses_a_folder_that_holds_a_set() {
     );
 }
 
+/// `scenario --force` removes only what was the old set's and is none of
+/// the new set's files, however meta.json spells the names; a recorded set
+/// is never replaced.
+#[test]
+fn scenario_force_removes_nothing_it_writes_and_never_recorded_drives() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let set = d.join("set");
+    let make = |demos: &str| {
+        ok(&[
+            "--force",
+            "scenario",
+            "--name",
+            "C",
+            "--demos",
+            demos,
+            "--out-dir",
+            set.to_str().unwrap(),
+        ])
+    };
+    make("3");
+    let meta_path = set.join("meta.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+    meta["demos"] = serde_json::json!(["./demo-000.csv", "demo-001.csv", "demo-002.csv"]);
+    meta["incomplete"] = serde_json::json!(["dem.json"]);
+    std::fs::write(&meta_path, meta.to_string()).unwrap();
+    let out = make("1");
+    assert!(out.contains("removed 2 demonstration(s)"), "{out}");
+    for kept in [
+        "demo-000.csv",
+        "dem.json",
+        "dem.npy",
+        "meta.json",
+        "scenario.png",
+    ] {
+        assert!(set.join(kept).exists(), "{kept}: {out}");
+    }
+    assert!(!set.join("demo-001.csv").exists() && !set.join("demo-002.csv").exists());
+    SetMeta::load(&meta_path).unwrap();
+    load_dem(&set.join("dem.npy"), GeometryOverride::default()).unwrap();
+
+    // A recorded set (no scenario in its meta.json): refused, untouched.
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+    meta["scenario"] = serde_json::Value::Null;
+    std::fs::write(&meta_path, meta.to_string()).unwrap();
+    refused_untouched(
+        d,
+        &[
+            "--force",
+            "scenario",
+            "--name",
+            "B",
+            "--demos",
+            "1",
+            "--out-dir",
+            "set",
+        ],
+        &["recorded drives are never replaced, even with --force"],
+    );
+}
+
 /// Every command's summary as JSON (`--json`, anywhere on the line): one
 /// object per line, holding what the text says.
 #[test]
@@ -1595,7 +1658,7 @@ fn every_command_summarises_as_json() {
         lines.remove(0)
     };
     let set = s("set");
-    let v = one(&[
+    let line = ok(&[
         "--json",
         "scenario",
         "--name",
@@ -1605,6 +1668,11 @@ fn every_command_summarises_as_json() {
         "--out-dir",
         &set,
     ]);
+    assert!(
+        line.starts_with(r#"{"name":"C","seed":1,"demos":1,"#),
+        "fields in their order: {line}"
+    );
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
     assert_eq!(
         (v["name"].as_str(), v["demos"].as_u64()),
         (Some("C"), Some(1))
