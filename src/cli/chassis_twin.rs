@@ -9,7 +9,8 @@ use crate::runtime::world::ChassisTwinSummary;
 
 /// The simulated chassis as a process of its own on a CAN interface: it
 /// takes the firmware's 0x111 commands, drives the simulated robot over
-/// the scenario's true surface in real time, answers with the chassis's
+/// the scenario's true surface (on the lock-step firmware's clock while one
+/// publishes it, else in real time), answers with the chassis's
 /// frames, and publishes the robot's true base for
 /// `run --sim --lockstep --can IFACE --chassis-process`. Runs until
 /// SIGTERM or Ctrl-C.

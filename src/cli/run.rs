@@ -43,7 +43,7 @@ pub struct Args {
     pub can: Option<String>,
     /// With --lockstep --can: the chassis twin is the separate process
     /// `ridgeline chassis-twin --can IFACE` (same scenario, seed and
-    /// --config), started first; the ticks keep to the wall clock.
+    /// --config), started first; it follows the firmware's clock.
     #[arg(long, requires_all = ["lockstep", "can"])]
     pub chassis_process: bool,
     /// Write the run's summary (JSON).

@@ -7,6 +7,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::node::{Node, NodeView};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -26,6 +28,8 @@ pub mod topic {
     pub const RECORD: &str = "operator/record";
     /// The simulated robot's true base (the chassis twin process's).
     pub const SIM_BASE: &str = "sim/base";
+    /// The lock-step firmware's clock, which the chassis twin process follows.
+    pub const SIM_CLOCK: &str = "sim/clock";
 
     /// Samples a subscriber of `topic` keeps (latest wins beyond): poses
     /// come at 100 Hz to an updater busy for milliseconds per frame, so it
@@ -330,6 +334,43 @@ pub fn subscriber<S: Service, T: ZeroCopySend + std::fmt::Debug + 'static>(
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow!("cannot subscribe to ridgeline/{topic}: {e:?}"))
+}
+
+/// The event service beside `topic` ("a sample came"), for a reader that
+/// must wait for the next sample rather than poll for it.
+fn event_service<S: Service>(
+    node: &Node<S>,
+    topic: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>> {
+    let topic = format!("{topic}/event");
+    node.service_builder(&service_name(&topic)?)
+        .event()
+        .open_or_create()
+        .map_err(|e| anyhow!("cannot open or create the service ridgeline/{topic}: {e:?}"))
+}
+
+/// A notifier of `topic`'s event: [`Notifier::notify`] after publishing.
+pub fn notifier<S: Service>(node: &Node<S>, topic: &str) -> Result<Notifier<S>> {
+    event_service(node, topic)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow!("cannot notify on ridgeline/{topic}/event: {e:?}"))
+}
+
+/// A listener of `topic`'s event: wakes when a notifier of it notifies.
+pub fn listener<S: Service>(node: &Node<S>, topic: &str) -> Result<Listener<S>> {
+    event_service(node, topic)?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow!("cannot listen on ridgeline/{topic}/event: {e:?}"))
+}
+
+/// Wait up to `timeout` for `listener`'s event (false: none came).
+pub fn wait<S: Service>(listener: &Listener<S>, timeout: std::time::Duration) -> Result<bool> {
+    listener
+        .timed_wait(|_| {}, timeout)
+        .map(|n| n > 0)
+        .map_err(|e| anyhow!("cannot wait for an event: {e:?}"))
 }
 
 /// Loan a sample, default it in place, let `fill` write it, send it:

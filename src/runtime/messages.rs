@@ -321,6 +321,21 @@ impl SimBase {
     }
 }
 
+/// The lock-step firmware's clock, for the chassis twin process to follow
+/// (`run --sim --lockstep --chassis-process`): before each step the
+/// firmware publishes the time it steps to, and waits for the twin's base
+/// of that time, so the robot moves by the simulated clock however late
+/// either process runs. Only the simulation publishes it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, PlacementDefault)]
+#[repr(C)]
+#[type_name("ridgeline::SimClock.v1")]
+pub struct SimClock {
+    pub seq: u64,
+    /// The time to step to (ns, on the monotonic clock's scale: the
+    /// simulated clock's 0 is where the firmware's run began).
+    pub now_ns: u64,
+}
+
 /// `Default` as all-zero bytes, for messages too large for derived
 /// `Default` (arrays beyond 32).
 macro_rules! zeroed_default {

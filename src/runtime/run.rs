@@ -67,7 +67,8 @@ pub struct SimOptions {
     pub can: Option<String>,
     /// Lock-step on `can`: the chassis twin is a process of its own
     /// (`ridgeline chassis-twin`), heard on the bus of `[runtime]`'s
-    /// simulation domain; the steps keep to the wall clock.
+    /// simulation domain and following the simulated clock; the steps keep
+    /// to the wall clock.
     pub chassis_process: bool,
     pub domain: Domain,
     /// Print progress once a second (simulated in lock-step).
@@ -500,7 +501,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
     /// Put a fault into the hardware (it persists; CAN faults only on an
     /// in-memory bus).
     pub fn inject(&self, fault: Fault) {
-        if fault == Fault::EStop && self.world.real_time() {
+        if fault == Fault::EStop && self.world.chassis_process() {
             log::warn!("the E-stop is injected into a chassis twin of this process only");
         }
         inject(&self.world.faults, self.can.as_ref(), fault);
@@ -536,8 +537,9 @@ fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             let sim = Lockstep::new(scenario, o, config, start)?;
             drive_lockstep(sim, scenario, o, config, (start, goal), false)
         }
-        // The chassis twin is a process of its own: it drives the robot
-        // in real time, so the ticks keep to the wall clock.
+        // The chassis twin is a process of its own: it follows the
+        // simulated clock; the ticks keep to the wall clock, so that the
+        // bus sees 50 Hz.
         Some(iface) if o.chassis_process => {
             let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
                 .map_err(|e| anyhow!("{iface} for the firmware: {e}"))?;

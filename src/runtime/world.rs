@@ -21,6 +21,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use ridgeline_hal::agilex_twin::{ChassisTwin, TwinParams};
@@ -37,7 +39,7 @@ use crate::domain::ScenarioName;
 use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, topic};
 use crate::runtime::clock::monotonic_ns;
-use crate::runtime::messages::{SimBase, put_text};
+use crate::runtime::messages::{SimBase, SimClock, put_text};
 use crate::runtime::pipeline::Ipc;
 use crate::sim::chassis::RobotDrive;
 use crate::sim::lidar::height_field;
@@ -309,9 +311,9 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
     }
 
     /// The lock-step world whose robot the chassis twin process `chassis`
-    /// moves (in real time: the caller paces the steps to the wall clock
-    /// from the time it gives [`start_clock`](Self::start_clock)), the
-    /// firmware's end on `bus`.
+    /// moves, stepping to the simulated clock (whose 0 the caller gives
+    /// [`start_clock`](Self::start_clock)) at every step, the firmware's end
+    /// on `bus`.
     pub fn with_chassis_process(
         truth: &'a Grid<f64>,
         config: &Config,
@@ -394,9 +396,9 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
         }
     }
 
-    /// Whether the robot moves in real time (a chassis twin process): the
-    /// steps must then keep to the wall clock.
-    pub fn real_time(&self) -> bool {
+    /// Whether a chassis twin process moves the robot (this process cannot
+    /// press its E-stop).
+    pub fn chassis_process(&self) -> bool {
         matches!(self.body, Body::Process(_))
     }
 
@@ -419,7 +421,7 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
                 base
             }
             Body::Process(p) => {
-                p.hear(&mut self.trace)?;
+                p.follow(now_ns, &mut self.trace)?;
                 self.trace.at(now_ns).unwrap_or(p.first)
             }
         };
@@ -566,7 +568,9 @@ impl RealtimeWorld {
                     Ok(())
                 };
                 let e_stop = &self.faults.e_stop;
-                if let Err(e) = chassis_in_real_time(&mut chassis, &self.stop, e_stop, report) {
+                if let Err(e) =
+                    chassis_rounds(&mut chassis, &self.stop, e_stop, &mut real_time, report)
+                {
                     log::error!("the chassis twin stopped: {e:#}");
                 }
             })?;
@@ -666,32 +670,41 @@ type RealtimeChassis<'a, B> = ChassisTwin<B, RobotDrive<'a>>;
 /// once when a frame comes.
 const CHASSIS_ROUND: Duration = Duration::from_millis(5);
 
-/// The chassis twin in real time until `stop` (the real-time simulation's
+/// When the chassis twin's next round is: at a time (ns, monotonic), with
+/// how long it may wait there for a frame; or not yet.
+type NextRound<'n> = &'n mut dyn FnMut() -> Result<Option<(u64, Duration)>>;
+
+/// The real-time rounds of the chassis twin (the real-time world's
 /// thread and the chassis twin process): each round takes the frames that
-/// came, moves the robot to the round's time, answers, and gives `report`
-/// the base stamped with that time. A failing bus is said once a second
-/// (the chassis carries on, as the real one does); an interface that is
-/// gone ends it.
-fn chassis_in_real_time<B: CanBus>(
+/// came, moves the robot to the round's time (`next`'s), answers, and gives
+/// `report` the base stamped with that time. A failing bus is said once a
+/// second (the chassis carries on, as the real one does); an interface that
+/// is gone ends it.
+fn chassis_rounds<B: CanBus>(
     chassis: &mut RealtimeChassis<'_, B>,
     stop: &AtomicBool,
     e_stop: &AtomicBool,
+    next: NextRound<'_>,
     mut report: impl FnMut(BaseSample, &RealtimeChassis<'_, B>) -> Result<()>,
 ) -> Result<()> {
     let (mut failing, mut said_ns) = (0u64, 0u64);
     while !stop.load(Ordering::Relaxed) {
         chassis.set_e_stop(e_stop.load(Ordering::Relaxed));
-        let now = monotonic_ns();
-        match chassis.step(now as f64 * 1e-9, CHASSIS_ROUND) {
+        // None: nothing to do yet (`next` waited for it).
+        let Some((now, wait)) = next()? else {
+            continue;
+        };
+        match chassis.step(now as f64 * 1e-9, wait) {
             Ok(()) => failing = 0,
             Err(e) if e.kind() == CanErrorKind::NoDevice => {
                 bail!("the chassis twin's CAN interface is gone: {e}")
             }
             Err(e) => {
                 failing += 1;
-                if now.saturating_sub(said_ns) >= 1_000_000_000 {
+                let wall = monotonic_ns();
+                if wall.saturating_sub(said_ns) >= 1_000_000_000 {
                     log::warn!("the chassis twin: {e} ({failing} rounds in a row)");
-                    said_ns = now;
+                    said_ns = wall;
                 }
                 // No spinning on a bus that fails at once.
                 std::thread::sleep(CHASSIS_ROUND);
@@ -700,6 +713,80 @@ fn chassis_in_real_time<B: CanBus>(
         report(BaseSample::of(chassis.drive().robot(), now), chassis)?;
     }
     Ok(())
+}
+
+/// Rounds on the wall clock.
+fn real_time() -> Result<Option<(u64, Duration)>> {
+    Ok(Some((monotonic_ns(), CHASSIS_ROUND)))
+}
+
+/// How long a chassis twin process that follows the firmware's clock
+/// waits for its next time, and the firmware for the twin's base of that
+/// time, before they look again (each wakes at once on the other's event).
+const FOLLOW_WAIT: Duration = Duration::from_millis(20);
+
+/// Silence of the firmware's clock after which the chassis twin process
+/// runs on the wall clock again: a little longer than the protocol's 500 ms
+/// command timeout, so a firmware that ended or stalled that long finds the
+/// chassis stopped by its timeout, as the real one would be.
+const FOLLOW_SILENCE_NS: u64 = 600_000_000;
+
+/// The time of the chassis twin process's rounds: the lock-step firmware's
+/// clock while it publishes one ([`SimClock`]), one round per time it steps
+/// to; the wall clock before and after. Never backwards.
+struct FollowClock {
+    subscriber: Subscriber<Ipc, SimClock, ()>,
+    /// Wakes when the firmware publishes its clock.
+    listener: Listener<Ipc>,
+    /// The newest clock heard: its sequence number, its time, and when it
+    /// came (wall, ns); and whether a round has stepped to it.
+    seq: u64,
+    t_ns: u64,
+    heard_ns: u64,
+    taken: bool,
+    /// The last round's time.
+    last_ns: u64,
+}
+
+impl FollowClock {
+    /// The next round's time: waits up to [`FOLLOW_WAIT`] for the
+    /// firmware's next time while following it.
+    fn next(&mut self) -> Result<Option<(u64, Duration)>> {
+        let round = self.take()?;
+        if round.is_some() || !bus::wait(&self.listener, FOLLOW_WAIT)? {
+            return Ok(round);
+        }
+        self.take()
+    }
+
+    fn take(&mut self) -> Result<Option<(u64, Duration)>> {
+        while let Some(m) = self
+            .subscriber
+            .receive()
+            .map_err(|e| anyhow!("cannot receive the firmware's clock: {e:?}"))?
+        {
+            if m.seq > self.seq {
+                (self.seq, self.t_ns, self.taken) = (m.seq, m.now_ns, false);
+                self.heard_ns = monotonic_ns();
+            }
+        }
+        let following =
+            self.seq > 0 && monotonic_ns().saturating_sub(self.heard_ns) < FOLLOW_SILENCE_NS;
+        let round = if !following {
+            real_time()?
+        } else if self.taken {
+            None
+        } else {
+            self.taken = true;
+            // Frames sent before the clock was published are queued
+            // already: none to wait for.
+            Some((self.t_ns, Duration::ZERO))
+        };
+        Ok(round.map(|(t, wait)| {
+            self.last_ns = self.last_ns.max(t);
+            (self.last_ns, wait)
+        }))
+    }
 }
 
 /// The letter of a scenario, as [`SimBase::scenario`] carries it.
@@ -716,12 +803,16 @@ pub const CHASSIS_NODE: &str = "sim-chassis";
 
 /// `ridgeline chassis-twin`: the chassis twin as a process of its own on a
 /// CAN interface. It takes the firmware's commands, drives the simulated
-/// robot over a scenario's true surface in real time, answers with the
+/// robot over a scenario's true surface (following the lock-step
+/// firmware's clock while one publishes it, else in real time), answers with the
 /// chassis's frames, and publishes the robot's base on
 /// `ridgeline/sim/base` for the firmware's simulated INS and LiDAR.
 pub struct ChassisTwinProcess<'a, B: CanBus> {
     chassis: ChassisTwin<B, RobotDrive<'a>>,
     publisher: Publisher<Ipc, SimBase, ()>,
+    /// Wakes a firmware waiting for the base.
+    published: Notifier<Ipc>,
+    clock: FollowClock,
     _node: Node<Ipc>,
     scenario: u8,
     seed: u64,
@@ -766,9 +857,21 @@ impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
         let chassis = ChassisTwin::with_drive(bus, RobotDrive::new(robot), chassis_params(config));
         let (node, _) = bus::node::<Ipc>(CHASSIS_NODE, domain)?;
         let publisher = bus::publisher::<_, SimBase>(&node, topic::SIM_BASE)?;
+        let published = bus::notifier(&node, topic::SIM_BASE)?;
+        let clock = FollowClock {
+            subscriber: bus::subscriber::<_, SimClock>(&node, topic::SIM_CLOCK)?,
+            listener: bus::listener(&node, topic::SIM_CLOCK)?,
+            seq: 0,
+            t_ns: 0,
+            heard_ns: 0,
+            taken: true,
+            last_ns: 0,
+        };
         Ok(Self {
             chassis,
             publisher,
+            published,
+            clock,
             _node: node,
             scenario: scenario_letter(scenario),
             seed,
@@ -776,39 +879,51 @@ impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
         })
     }
 
-    /// Run until `stop` is set (rounds as [`chassis_in_real_time`]'s),
-    /// publishing the base of every round.
+    /// Run until `stop` is set (rounds as [`chassis_rounds`]'s, on the
+    /// lock-step firmware's clock while it publishes one, else on the wall
+    /// clock), publishing the base of every round.
     pub fn serve(&mut self, stop: &AtomicBool) -> Result<ChassisTwinSummary> {
         let mut driven_m = 0.0;
         let mut last = self.chassis.drive().robot().state().pose;
-        let (publisher, seq) = (&self.publisher, &mut self.seq);
+        let (publisher, seq, published) = (&self.publisher, &mut self.seq, &self.published);
         let (scenario, seed) = (self.scenario, self.seed);
         let no_e_stop = AtomicBool::new(false);
-        chassis_in_real_time(&mut self.chassis, stop, &no_e_stop, |base, chassis| {
-            let pose = chassis.drive().robot().state().pose;
-            driven_m += (pose.x - last.x).hypot(pose.y - last.y);
-            last = pose;
-            *seq += 1;
-            let commands = chassis.counters().commands;
-            let failure = chassis.drive().failure().map(|f| f.to_string());
-            publish_in_place(publisher, |m: &mut SimBase| {
-                *m = SimBase {
-                    seq: *seq,
-                    stamp_ns: base.t_ns,
-                    position_m: base.position_m,
-                    rpy_rad: base.rpy_rad,
-                    v_m_s: base.v,
-                    omega_rad_s: base.omega,
-                    scenario,
-                    seed,
-                    commands,
-                    ..SimBase::default()
-                };
-                put_text(&mut m.failure, failure.as_deref().unwrap_or(""));
-                Ok::<_, std::convert::Infallible>(())
-            })
-            .map(drop)
-        })?;
+        let clock = &mut self.clock;
+        let mut next = || clock.next();
+        chassis_rounds(
+            &mut self.chassis,
+            stop,
+            &no_e_stop,
+            &mut next,
+            |base, chassis| {
+                let pose = chassis.drive().robot().state().pose;
+                driven_m += (pose.x - last.x).hypot(pose.y - last.y);
+                last = pose;
+                *seq += 1;
+                let commands = chassis.counters().commands;
+                let failure = chassis.drive().failure().map(|f| f.to_string());
+                publish_in_place(publisher, |m: &mut SimBase| {
+                    *m = SimBase {
+                        seq: *seq,
+                        stamp_ns: base.t_ns,
+                        position_m: base.position_m,
+                        rpy_rad: base.rpy_rad,
+                        v_m_s: base.v,
+                        omega_rad_s: base.omega,
+                        scenario,
+                        seed,
+                        commands,
+                        ..SimBase::default()
+                    };
+                    put_text(&mut m.failure, failure.as_deref().unwrap_or(""));
+                    Ok::<_, std::convert::Infallible>(())
+                })?;
+                published
+                    .notify()
+                    .map(drop)
+                    .map_err(|e| anyhow!("cannot notify the base: {e:?}"))
+            },
+        )?;
         Ok(ChassisTwinSummary {
             commands: self.chassis.counters().commands,
             driven_m,
@@ -823,10 +938,16 @@ impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
 /// `epoch_ns` on the monotonic clock.
 pub struct ChassisProcess {
     subscriber: Subscriber<Ipc, SimBase, ()>,
+    /// The simulated clock, which the twin follows, and its event.
+    clock: Publisher<Ipc, SimClock, ()>,
+    ticked: Notifier<Ipc>,
+    clock_seq: u64,
+    /// Wakes when the twin publishes a base.
+    based: Listener<Ipc>,
     _node: Node<Ipc>,
     epoch_ns: u64,
     first: BaseSample,
-    /// The newest base's time (ns, monotonic).
+    /// When the newest base came (ns, monotonic: the wall clock).
     last_heard_ns: u64,
     /// The newest base heard.
     heard: SimBase,
@@ -835,7 +956,8 @@ pub struct ChassisProcess {
 
 impl ChassisProcess {
     /// Silence after which the chassis twin process counts as gone (it
-    /// publishes every 5 ms; user-mode Linux's one CPU holds a process
+    /// publishes every 5 ms, or at every step it follows; user-mode Linux's
+    /// one CPU holds a process
     /// back for up to half a second).
     pub const SILENCE_NS: u64 = 1_500_000_000;
 
@@ -891,15 +1013,47 @@ impl ChassisProcess {
         let first = BaseSample::from_message(&heard, now).with_context(|| {
             format!("the chassis twin process published a base that is not finite: {heard:?}")
         })?;
+        let clock = bus::publisher::<_, SimClock>(&node, topic::SIM_CLOCK)?;
+        let ticked = bus::notifier(&node, topic::SIM_CLOCK)?;
+        let based = bus::listener(&node, topic::SIM_BASE)?;
         Ok(Self {
             subscriber,
+            clock,
+            ticked,
+            clock_seq: 0,
+            based,
             _node: node,
             epoch_ns: now,
             first,
-            last_heard_ns: heard.stamp_ns,
+            last_heard_ns: now,
             heard,
             failure: None,
         })
+    }
+
+    /// Step the chassis twin process to `now_ns` on the simulated clock:
+    /// publish the time, then wait for its base of that time (the robot
+    /// then moved by the simulated clock, however late either process ran;
+    /// a twin that has stopped following, after a silence, answers with a
+    /// later one).
+    fn follow(&mut self, now_ns: u64, trace: &mut Trace) -> Result<()> {
+        let t = self.epoch_ns + now_ns;
+        self.clock_seq += 1;
+        let seq = self.clock_seq;
+        publish_in_place(&self.clock, |m: &mut SimClock| {
+            *m = SimClock { seq, now_ns: t };
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        self.ticked
+            .notify()
+            .map_err(|e| anyhow!("cannot notify the clock: {e:?}"))?;
+        loop {
+            self.hear(trace)?;
+            if self.heard.stamp_ns >= t || self.failure.is_some() {
+                return Ok(());
+            }
+            bus::wait(&self.based, FOLLOW_WAIT)?;
+        }
     }
 
     /// Every base published since the last call, into `trace`.
@@ -919,7 +1073,7 @@ impl ChassisProcess {
                 );
             }
             self.heard = new;
-            self.last_heard_ns = self.last_heard_ns.max(m.stamp_ns);
+            self.last_heard_ns = monotonic_ns();
             let Some(base) = BaseSample::from_message(&m, self.epoch_ns) else {
                 bail!(
                     "the chassis twin process published a base that is not finite: {:?}",

@@ -80,25 +80,40 @@ fn the_lockstep_world_reports_the_robot_the_chassis_process_moves() {
             bus,
         )
         .unwrap();
-        assert!(world.real_time());
+        assert!(world.chassis_process());
         let epoch = monotonic_ns();
         world.start_clock(epoch);
         let mut firmware = Chassis::new(links.can, [1.0, 1.0]);
         firmware.enable_can_mode().unwrap();
-        // 1.5 s at 50 Hz, 0.5 m/s straight on.
+        // 1.5 s of the simulated clock at 50 Hz, 0.5 m/s straight on, as
+        // fast as the two can go: the twin follows the simulated clock, not
+        // the wall's (on which a few milliseconds pass).
         let began = Instant::now();
-        while began.elapsed() < Duration::from_millis(1500) {
+        for k in 1..=75u64 {
             firmware.command(0.5, 0.0).unwrap();
             firmware.poll(Duration::ZERO, 0.0).unwrap();
-            world.step(monotonic_ns() - epoch).unwrap();
-            std::thread::sleep(Duration::from_millis(20));
+            world.step(k * 20_000_000).unwrap();
         }
+        let wall = began.elapsed();
         let base = *world.base().unwrap();
+        assert_eq!(base.t_ns, 75 * 20_000_000, "the base of the step's time");
         let moved = (base.position_m[0] - start.x, base.position_m[1] - start.y);
         let along = moved.0 * start.yaw.cos() + moved.1 * start.yaw.sin();
         assert!(
             (0.3..0.8).contains(&along),
-            "moved {along} m along the heading in 1.5 s at 0.5 m/s"
+            "moved {along} m along the heading in 1.5 s (simulated; {wall:?} on the wall) at 0.5 m/s"
+        );
+        // A step held up (the firmware late by a second on the wall) moves
+        // the robot by the simulated clock's 20 ms all the same.
+        std::thread::sleep(Duration::from_millis(400));
+        firmware.command(0.5, 0.0).unwrap();
+        world.step(76 * 20_000_000).unwrap();
+        let late = *world.base().unwrap();
+        let step = (late.position_m[0] - base.position_m[0])
+            .hypot(late.position_m[1] - base.position_m[1]);
+        assert!(
+            step < 0.05,
+            "moved {step} m in one 20 ms step after a 400 ms stall"
         );
         assert!(world.failure().is_none());
         assert!(

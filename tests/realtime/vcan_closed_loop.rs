@@ -3,13 +3,14 @@
 //! wall clock — drives scenario C to its goal while `candump`, a separate
 //! process, records the bus. Twice: with the chassis twin a separate
 //! process (`ridgeline chassis-twin --can vcan0`, the robot's true base
-//! published to the firmware's simulated INS and LiDAR over iceoryx2), and
-//! with it on a socket of its own in the firmware's process. Where the
+//! published to the firmware's simulated INS and LiDAR over iceoryx2, its
+//! rounds following the firmware's clock), and with it on a socket of its
+//! own in the firmware's process; the two drive the same route. Where the
 //! kernel has no CAN (these machines) the test boots user-mode Linux and
 //! runs itself inside (docs/testing.md). There it proves what user-mode
 //! Linux can prove: the bytes and ids on the bus, the protocol's CAN mode
-//! and its 500 ms command timeout, the closed loop reaching its goal, and a
-//! coarse rate. Not timing: its one CPU goes through ptrace, wake-ups come
+//! and its 500 ms command timeout, the closed loop reaching its goal by
+//! the same route either way, and a coarse rate. Not timing: its one CPU goes through ptrace, wake-ups come
 //! late by up to seconds (p99 2 s measured), and bounds on single gaps
 //! failed there on some hosts every time; the loop's timing is judged
 //! natively, against cyclictest, in tests/realtime/run_cli.rs. Lock-step rather
@@ -41,13 +42,24 @@ fn the_firmware_reaches_the_goal_over_vcan() {
 }
 
 fn closed_loop() {
-    closed_loop_with(true);
-    closed_loop_with(false);
+    // The twin process follows the lock-step firmware's clock, so however
+    // late user-mode Linux runs either process the robot moves by the
+    // simulated clock: it drives the route the twin in the firmware's
+    // process drives (measured: 15.8 m against 15.2, the twin's noise
+    // drawn over rounds of its own; within 10 %). Before it followed, a
+    // loaded host's stalls made the robot drive blind: 3 runs in 5 struck
+    // a curb, 12–22 m driven.
+    let separate = closed_loop_with(true);
+    let here = closed_loop_with(false);
+    assert!(
+        (separate - here).abs() <= 0.1 * here,
+        "driven {separate:.2} m with the twin a process, {here:.2} m with it in the firmware's"
+    );
 }
 
 /// The closed loop on scenario C; `separate`: the chassis twin a process
-/// of its own.
-fn closed_loop_with(separate: bool) {
+/// of its own. Returns the distance driven (m).
+fn closed_loop_with(separate: bool) -> f64 {
     println!(
         "the chassis twin {}",
         if separate {
@@ -58,18 +70,6 @@ fn closed_loop_with(separate: bool) {
     );
     let dir = tempfile::tempdir().unwrap();
     let config = cli::isolated_config(dir.path(), "vcan");
-    if separate {
-        // The twin process drives the robot in real time, and inside
-        // user-mode Linux's one CPU the firmware's ticks fall behind the
-        // wall clock at times (wake-up lateness p99 0.2–1.4 s measured):
-        // it then steers on poses that old, a stall of the guest the
-        // robot's, not the firmware's. Slowly, that costs little distance:
-        // at 1 m/s one CI run struck a curb of scenario C, at 0.5 m/s one
-        // run in 20 (21.5 m driven instead of 15.8); hence 0.3 m/s.
-        let mut toml = std::fs::read_to_string(&config).unwrap();
-        toml.push_str("[tracker]\ncruise_speed_m_s = 0.3\n");
-        std::fs::write(&config, toml).unwrap();
-    }
     let dump_path = dir.path().join("candump.log");
     let mut dump = Command::new("candump")
         .args(["-L", IFACE])
@@ -224,6 +224,7 @@ fn closed_loop_with(separate: bool) {
         gaps[gaps.len() - 1] * 1e3
     );
     assert!((rate - 50.0).abs() <= 10.0, "{rate} Hz");
+    s["tl_m"].as_f64().expect("the summary's tl_m")
 }
 
 /// A child process killed if the test ends early.
