@@ -330,6 +330,9 @@ impl SimBase {
 #[repr(C)]
 #[type_name("ridgeline::SimClock.v1")]
 pub struct SimClock {
+    /// The run that publishes it (its clock's epoch): a new run's
+    /// sequence starts again.
+    pub run: u64,
     pub seq: u64,
     /// The time to step to (ns, on the monotonic clock's scale: the
     /// simulated clock's 0 is where the firmware's run began).

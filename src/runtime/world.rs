@@ -246,7 +246,7 @@ pub struct Faults {
 enum Body<'a, B: CanBus> {
     /// The chassis twin in this process, on the simulated clock.
     Here(ChassisTwin<B, RobotDrive<'a>>),
-    /// The chassis twin process, in real time.
+    /// The chassis twin process, following the simulated clock.
     Process(ChassisProcess),
 }
 
@@ -388,8 +388,9 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
 
     /// Put the simulated clock's time 0 at `epoch_ns` on the monotonic
     /// clock, where the caller's steps start to keep to the wall clock
-    /// (only a chassis twin process, which moves the robot in real time,
-    /// needs it: its bases are re-stamped onto the simulated clock).
+    /// (only a chassis twin process needs it: the clock it follows is on
+    /// the monotonic clock's scale, and its bases are re-stamped back onto
+    /// the simulated clock).
     pub fn start_clock(&mut self, epoch_ns: u64) {
         if let Body::Process(p) = &mut self.body {
             p.epoch_ns = epoch_ns;
@@ -726,9 +727,11 @@ fn real_time() -> Result<Option<(u64, Duration)>> {
 const FOLLOW_WAIT: Duration = Duration::from_millis(20);
 
 /// Silence of the firmware's clock after which the chassis twin process
-/// runs on the wall clock again: a little longer than the protocol's 500 ms
-/// command timeout, so a firmware that ended or stalled that long finds the
-/// chassis stopped by its timeout, as the real one would be.
+/// runs on the wall clock again (catching up in rounds from the last time
+/// it followed): a little longer than the protocol's 500 ms command
+/// timeout, so a firmware that ended or stalled that long finds the chassis
+/// stopped by its timeout 500 ms after its last command, as the real one
+/// would be.
 const FOLLOW_SILENCE_NS: u64 = 600_000_000;
 
 /// The time of the chassis twin process's rounds: the lock-step firmware's
@@ -738,8 +741,9 @@ struct FollowClock {
     subscriber: Subscriber<Ipc, SimClock, ()>,
     /// Wakes when the firmware publishes its clock.
     listener: Listener<Ipc>,
-    /// The newest clock heard: its sequence number, its time, and when it
-    /// came (wall, ns); and whether a round has stepped to it.
+    /// The newest clock heard: its run and sequence number, its time, and
+    /// when it came (wall, ns); and whether a round has stepped to it.
+    run: u64,
     seq: u64,
     t_ns: u64,
     heard_ns: u64,
@@ -749,6 +753,21 @@ struct FollowClock {
 }
 
 impl FollowClock {
+    /// A round on the wall clock; one that fell behind it (after a
+    /// firmware's clock fell silent) catches up in rounds of
+    /// [`CHASSIS_ROUND`], taking the frames queued at the first, so the
+    /// chassis's command timeout stops the robot 500 ms after the last
+    /// command, as it would have on the wall clock.
+    fn wall_round(&self) -> (u64, Duration) {
+        let now = monotonic_ns();
+        let round = CHASSIS_ROUND.as_nanos() as u64;
+        if self.last_ns == 0 || now <= self.last_ns + round {
+            (now, CHASSIS_ROUND)
+        } else {
+            (self.last_ns + round, Duration::ZERO)
+        }
+    }
+
     /// The next round's time: waits up to [`FOLLOW_WAIT`] for the
     /// firmware's next time while following it.
     fn next(&mut self) -> Result<Option<(u64, Duration)>> {
@@ -765,15 +784,15 @@ impl FollowClock {
             .receive()
             .map_err(|e| anyhow!("cannot receive the firmware's clock: {e:?}"))?
         {
-            if m.seq > self.seq {
-                (self.seq, self.t_ns, self.taken) = (m.seq, m.now_ns, false);
+            if m.run != self.run || m.seq > self.seq {
+                (self.run, self.seq, self.t_ns, self.taken) = (m.run, m.seq, m.now_ns, false);
                 self.heard_ns = monotonic_ns();
             }
         }
         let following =
             self.seq > 0 && monotonic_ns().saturating_sub(self.heard_ns) < FOLLOW_SILENCE_NS;
         let round = if !following {
-            real_time()?
+            Some(self.wall_round())
         } else if self.taken {
             None
         } else {
@@ -861,6 +880,7 @@ impl<'a, B: CanBus> ChassisTwinProcess<'a, B> {
         let clock = FollowClock {
             subscriber: bus::subscriber::<_, SimClock>(&node, topic::SIM_CLOCK)?,
             listener: bus::listener(&node, topic::SIM_CLOCK)?,
+            run: 0,
             seq: 0,
             t_ns: 0,
             heard_ns: 0,
@@ -1041,7 +1061,11 @@ impl ChassisProcess {
         self.clock_seq += 1;
         let seq = self.clock_seq;
         publish_in_place(&self.clock, |m: &mut SimClock| {
-            *m = SimClock { seq, now_ns: t };
+            *m = SimClock {
+                run: self.epoch_ns,
+                seq,
+                now_ns: t,
+            };
             Ok::<_, std::convert::Infallible>(())
         })?;
         self.ticked

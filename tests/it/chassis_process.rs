@@ -11,8 +11,10 @@ use std::time::{Duration, Instant};
 
 use ridgeline::config::Config;
 use ridgeline::domain::ScenarioName;
-use ridgeline::runtime::bus::Domain;
+use ridgeline::runtime::bus::{self, Domain, topic};
 use ridgeline::runtime::clock::monotonic_ns;
+use ridgeline::runtime::messages::SimBase;
+use ridgeline::runtime::pipeline::Ipc;
 use ridgeline::runtime::run::{sim_metadata, start_and_goal};
 use ridgeline::runtime::world::{ChassisProcess, ChassisTwinProcess, LockstepWorld};
 use ridgeline::sim::scenario::{Scenario, generate};
@@ -115,6 +117,30 @@ fn the_lockstep_world_reports_the_robot_the_chassis_process_moves() {
             step < 0.05,
             "moved {step} m in one 20 ms step after a 400 ms stall"
         );
+        // The firmware sends its next command and falls silent (a stall
+        // past the twin's patience, or its end): the chassis stops by its
+        // 500 ms command timeout counted from that command's tick, as on the
+        // wall clock, not from when the twin took it up again.
+        let (node, _) = bus::node::<Ipc>("test-base", &domain).unwrap();
+        let bases = bus::subscriber::<_, SimBase>(&node, topic::SIM_BASE).unwrap();
+        firmware.command(0.5, 0.0).unwrap();
+        std::thread::sleep(Duration::from_millis(1500));
+        let mut newest = None;
+        while let Some(m) = bases.receive().unwrap() {
+            newest = Some(*m.payload());
+        }
+        let newest = newest.expect("the twin publishes on the wall clock again");
+        let coasted = (newest.position_m[0] - late.position_m[0])
+            .hypot(newest.position_m[1] - late.position_m[1]);
+        println!("coasted {coasted:.3} m after the last command");
+        assert!(
+            newest.v_m_s.abs() < 0.01,
+            "stopped by the command timeout: {newest:?}"
+        );
+        assert!(
+            coasted < 0.4,
+            "coasted {coasted} m after the last command at 0.5 m/s"
+        );
         assert!(world.failure().is_none());
         assert!(
             firmware.counters().frames > 0,
@@ -138,6 +164,55 @@ fn the_lockstep_world_reports_the_robot_the_chassis_process_moves() {
         ));
         let e = world.step(monotonic_ns() - epoch).unwrap_err().to_string();
         assert!(e.contains("has not been heard"), "{e}");
+    });
+}
+
+/// A run that ended before its commands reached the twin (another
+/// interface, a failure in its first tick) leaves the twin fit for the
+/// next, which it follows from its first tick: each run's clock is its own.
+#[test]
+fn the_chassis_process_follows_the_next_run_from_its_first_tick() {
+    let dir = tempfile::tempdir().unwrap();
+    let domain = Domain::isolated(dir.path());
+    let s = scenario(ScenarioName::C);
+    let config = Config::default();
+    let bus = MemoryBus::new();
+    let twin_bus = bus.endpoint();
+    with_twin(&s, ScenarioName::C, &domain, twin_bus, |_| {
+        let run = |ticks: u64, bus: MemoryBus, drive: bool| {
+            let heard =
+                ChassisProcess::connect(&domain, (ScenarioName::C, 1), Duration::from_secs(10))
+                    .unwrap();
+            let (mut world, links) = LockstepWorld::with_chassis_process(
+                &s.truth,
+                &config,
+                sim_metadata().unwrap(),
+                1,
+                heard,
+                bus,
+            )
+            .unwrap();
+            world.start_clock(monotonic_ns());
+            let mut firmware = Chassis::new(links.can, [1.0, 1.0]);
+            if drive {
+                firmware.enable_can_mode().unwrap();
+            }
+            let began = Instant::now();
+            for k in 1..=ticks {
+                if drive {
+                    firmware.command(0.5, 0.0).unwrap();
+                }
+                world.step(k * 20_000_000).unwrap();
+            }
+            began.elapsed()
+        };
+        // The first run's commands go nowhere (its own bus).
+        run(100, MemoryBus::new(), false);
+        let wall = run(75, bus, true);
+        assert!(
+            wall < Duration::from_millis(750),
+            "1.5 s simulated took {wall:?}: the twin did not follow the second run's clock"
+        );
     });
 }
 
