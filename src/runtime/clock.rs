@@ -1,73 +1,77 @@
 //! The control loop's clock: ticks on absolute deadlines of
 //! CLOCK_MONOTONIC (`clock_nanosleep` with TIMER_ABSTIME: no drift, unlike a
 //! relative sleep), the thread's timer slack at 1 ns, and the lateness of
-//! every wake-up in a fixed histogram (nothing allocated after creation).
+//! every wake-up in an HDR histogram (nothing allocated after creation).
 
 use std::time::Duration;
 
-/// Bucket upper bounds (µs) of the histograms: 1, 2, 5, 10, 20, 50, … 1 s.
-const BOUNDS_US: [f64; 19] = [
-    1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1e3, 2e3, 5e3, 1e4, 2e4, 5e4, 1e5, 2e5,
-    5e5, 1e6,
-];
+/// What the histograms hold: durations from 1 ns to 100 s (a longer one
+/// counts as 100 s), each within 0.1 % (3 significant digits). About
+/// 230 KB each, allocated when the histogram is made; recording allocates
+/// nothing.
+const LOWEST_NS: u64 = 1;
+const HIGHEST_NS: u64 = 100_000_000_000;
+const SIGNIFICANT_DIGITS: u8 = 3;
 
-/// A histogram of durations (µs) in fixed buckets, with the exact maximum.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// A histogram of durations (µs): real quantiles to 0.1 % (an HDR
+/// histogram, the `hdrhistogram` crate), and the exact maximum.
+#[derive(Clone, PartialEq)]
 pub struct Histogram {
-    counts: [u64; BOUNDS_US.len() + 1],
-    n: u64,
+    ns: hdrhistogram::Histogram<u64>,
     max_us: f64,
 }
 
+impl Default for Histogram {
+    fn default() -> Self {
+        Self {
+            ns: hdrhistogram::Histogram::new_with_bounds(LOWEST_NS, HIGHEST_NS, SIGNIFICANT_DIGITS)
+                .expect("constant, valid bounds"),
+            max_us: 0.0,
+        }
+    }
+}
+
+impl std::fmt::Debug for Histogram {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Histogram")
+            .field("count", &self.count())
+            .field("p50_us", &self.quantile_us(0.5))
+            .field("p99_us", &self.quantile_us(0.99))
+            .field("max_us", &self.max_us)
+            .finish()
+    }
+}
+
 impl Histogram {
+    /// Record a duration (µs); a NaN or an infinity counts as the longest.
     pub fn record(&mut self, us: f64) {
         let us = if us.is_finite() {
             us.max(0.0)
         } else {
             f64::MAX
         };
-        let k = BOUNDS_US.partition_point(|&b| b < us);
-        self.counts[k] += 1;
-        self.n += 1;
+        // `as` saturates: a huge value is HIGHEST_NS, recorded as such.
+        let ns = ((us * 1e3) as u64).clamp(LOWEST_NS, HIGHEST_NS);
+        self.ns.saturating_record(ns);
         self.max_us = self.max_us.max(us);
     }
 
     pub fn count(&self) -> u64 {
-        self.n
+        self.ns.len()
     }
 
     pub fn max_us(&self) -> f64 {
         self.max_us
     }
 
-    /// An upper bound of the `q` quantile (µs): the bound of the bucket it
-    /// falls in (the maximum for the last); 0 when empty.
+    /// The `q` quantile (µs), to within 0.1 % (never above the maximum);
+    /// 0 when empty.
     pub fn quantile_us(&self, q: f64) -> f64 {
-        if self.n == 0 {
+        if self.ns.is_empty() {
             return 0.0;
         }
-        let rank = ((q.clamp(0.0, 1.0) * self.n as f64).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (k, &c) in self.counts.iter().enumerate() {
-            seen += c;
-            if seen >= rank {
-                return BOUNDS_US
-                    .get(k)
-                    .copied()
-                    .unwrap_or(self.max_us)
-                    .min(self.max_us);
-            }
-        }
-        self.max_us
-    }
-
-    /// The bound `quantile_us` reports for a true quantile of `us`: the
-    /// upper bound of the bucket `us` falls in (infinite past the last).
-    pub fn bucket_bound_us(us: f64) -> f64 {
-        BOUNDS_US
-            .get(BOUNDS_US.partition_point(|&b| b < us))
-            .copied()
-            .unwrap_or(f64::INFINITY)
+        let ns = self.ns.value_at_quantile(q.clamp(0.0, 1.0));
+        (ns as f64 * 1e-3).min(self.max_us)
     }
 }
 
@@ -240,19 +244,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn quantiles_are_bucket_bounds_and_the_max_is_exact() {
+    fn quantiles_are_real_to_a_tenth_of_a_percent_and_the_max_is_exact() {
         let mut h = Histogram::default();
         assert_eq!(h.quantile_us(0.5), 0.0);
         for us in [0.5, 3.0, 3.0, 7.0, 15.0, 15.0, 15.0, 40.0, 900.0, 1234.5] {
             h.record(us);
         }
         assert_eq!(h.count(), 10);
-        assert_eq!(h.quantile_us(0.5), 20.0);
-        assert_eq!(h.quantile_us(0.1), 1.0);
+        let near = |got: f64, want: f64| (got - want).abs() <= 1e-3 * want;
+        assert!(near(h.quantile_us(0.5), 15.0), "{h:?}");
+        assert!(near(h.quantile_us(0.1), 0.5), "{h:?}");
+        assert!(near(h.quantile_us(0.8), 40.0), "{h:?}");
         assert_eq!(h.quantile_us(0.99), 1234.5);
         assert_eq!(h.max_us(), 1234.5);
+        // 1000 wake-ups, 1 to 1000 µs: the p99 is 990 µs, not a bucket's 1000.
+        let mut w = Histogram::default();
+        for us in 1..=1000 {
+            w.record(f64::from(us));
+        }
+        assert!(near(w.quantile_us(0.99), 990.0), "{w:?}");
+        // Nonsense and the huge count as the longest; nothing panics.
         h.record(f64::NAN);
-        assert_eq!(h.count(), 11);
+        h.record(1e300);
+        h.record(-5.0);
+        assert_eq!(h.count(), 13);
+        assert_eq!(h.max_us(), f64::MAX);
     }
 
     #[test]

@@ -104,8 +104,9 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     let p99 = s["wake_late_us"]["p99"].as_f64().unwrap();
     let misses = s["deadline_misses"].as_u64().unwrap();
     println!(
-        "priority {priority}: wake-up lateness p99 {p99} µs, {misses} deadlines missed (the floor in the same run: \
+        "priority {priority}: wake-up lateness p99 {p99} µs, {:.2}× the floor's, {misses} deadlines missed (the floor in the same run: \
          p50 {} µs, p99 {} µs, max {} µs, {} a period late, over {} wake-ups), tick p99 {} µs, cost map p99 {} ms",
+        p99 / floor.p99_us.max(1.0),
         floor.p50_us,
         floor.p99_us,
         floor.max_us,
@@ -157,7 +158,7 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         2.0 * floor.p99_us.max(1000.0)
     };
     assert!(
-        p99 <= ridgeline::runtime::clock::Histogram::bucket_bound_us(allowed_us),
+        p99 <= allowed_us,
         "the control loop's wake-up lateness p99 {p99} µs against the floor's {} µs in the same run",
         floor.p99_us
     );
