@@ -149,6 +149,11 @@ impl Health {
 /// real clocks drift by ~10 µs a frame.
 const OFFSET_CREEP_NS: i128 = 20_000;
 
+/// Ticks between refreshes of the control stage's p99s in the status (25:
+/// twice a second at 50 Hz): each walks its histogram's counts, some µs,
+/// which every tick need not pay.
+const QUANTILES_EVERY: u64 = 25;
+
 /// The least-delay offset between a device's clock and the firmware's,
 /// creeping up by [`OFFSET_CREEP_NS`] per message; restarted on a jump of
 /// a second (a restarted sensor or clock).
@@ -1412,9 +1417,11 @@ impl<B: CanBus> ControlStage<B> {
         m.poses = h.poses.load(Ordering::Relaxed);
         m.costmaps = h.costmaps.load(Ordering::Relaxed);
         m.plans = h.plans.load(Ordering::Relaxed);
-        m.tick_us_p99 = t.quantile_us(0.99) as f32;
+        if tick % QUANTILES_EVERY == 1 {
+            m.tick_us_p99 = t.quantile_us(0.99) as f32;
+            m.wake_late_us_p99 = self.wake_late.quantile_us(0.99) as f32;
+        }
         m.tick_us_max = t.max_us() as f32;
-        m.wake_late_us_p99 = self.wake_late.quantile_us(0.99) as f32;
         m.wake_late_us_max = self.wake_late.max_us() as f32;
         m.can_write_errors = self.can_write_errors;
         m.pose = [pose.x, pose.y, pose.yaw];
