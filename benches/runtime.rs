@@ -86,6 +86,7 @@ fn costmap(c: &mut Criterion) {
             let t = pose_t;
             publish_in_place(&pose_pub, |m: &mut Pose| {
                 *m = Pose {
+                    _pad: Default::default(),
                     seq: t,
                     stamp_ns: t,
                     position_m,

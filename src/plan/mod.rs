@@ -6,6 +6,7 @@ pub mod footprint;
 pub mod hybrid_astar;
 pub mod motion;
 pub mod reeds_shepp;
+pub mod replan;
 
 /// A planar pose in the world frame (docs/file-formats.md, conventions): metres, yaw in radians
 /// counter-clockwise from +x.

@@ -107,7 +107,17 @@ impl LidarFrame {
 }
 
 /// The base's pose in the world (docs/file-formats.md, conventions).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::Pose.v1")]
 pub struct Pose {
@@ -120,11 +130,13 @@ pub struct Pose {
     pub variance: [f64; 6],
     /// 1 when the INS says position and attitude are valid.
     pub valid: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 7],
 }
 
 /// The learned cost map of the rolling window: row-major, row `r` at
 /// y = origin_y + (r + ½)·res; +∞ lethal.
-#[derive(Debug, ZeroCopySend, PlacementDefault)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("ridgeline::CostMap.v1")]
 pub struct CostMap {
@@ -161,7 +173,17 @@ impl CostMap {
 }
 
 /// One pose of a path.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::PathPose.v1")]
 pub struct PathPose {
@@ -173,10 +195,12 @@ pub struct PathPose {
     pub cost: f32,
     /// +1 forward, −1 reverse.
     pub direction: i8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 3],
 }
 
 /// A planned path.
-#[derive(Debug, ZeroCopySend, PlacementDefault)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("ridgeline::Path.v1")]
 pub struct Path {
@@ -187,6 +211,8 @@ pub struct Path {
     /// 1 when it ends at the goal itself, 0 when at an intermediate goal
     /// on the rolling map's edge toward it.
     pub reaches_goal: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 3],
     pub len: u32,
     pub poses: [PathPose; PATH_MAX_POSES],
 }
@@ -207,7 +233,17 @@ impl Path {
 }
 
 /// Where to go (world frame).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::Goal.v1")]
 pub struct Goal {
@@ -218,7 +254,17 @@ pub struct Goal {
 }
 
 /// One wheel command as written to the chassis.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::WheelCommand.v1")]
 pub struct WheelCommand {
@@ -230,13 +276,17 @@ pub struct WheelCommand {
 
 /// The firmware's state, published by the control loop every tick.
 /// Ages are ms since the newest message of each kind, NaN for none yet.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::Status.v2")]
 pub struct Status {
     pub stamp_ns: u64,
     /// 0 standby, 1 autonomous, 2 teleop, 3 safe-stop, 4 fault.
     pub mode: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad0: [u8; 3],
     /// Why it is in safe-stop or fault: [`crate::runtime::supervisor::Reason::code`], 0 none.
     pub reason: u32,
     pub ticks: u64,
@@ -246,6 +296,8 @@ pub struct Status {
     pub lidar_age_ms: f32,
     pub costmap_age_ms: f32,
     pub path_age_ms: f32,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad1: [u8; 4],
     /// Messages so far: LiDAR frames, poses, cost maps, plans.
     pub lidar_frames: u64,
     pub poses: u64,
@@ -270,6 +322,8 @@ pub struct Status {
     /// 1 while a demonstration is recorded; poses written in it; complete
     /// demonstrations in the set.
     pub recording: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad2: [u8; 7],
     pub recorded_poses: u64,
     pub demos: u64,
     /// Why the last recording request failed, NUL-padded (empty: none).
@@ -292,7 +346,9 @@ impl Status {
 /// (`ridgeline chassis-twin`) drives it: the truth the simulation's INS and
 /// LiDAR twins in the firmware's process report. Only the simulation
 /// publishes it.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::SimBase.v1")]
 pub struct SimBase {
@@ -306,6 +362,8 @@ pub struct SimBase {
     pub omega_rad_s: f64,
     /// The scenario simulated (its letter) and its seed.
     pub scenario: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 7],
     pub seed: u64,
     /// Motion commands (0x111) taken so far.
     pub commands: u64,
@@ -326,7 +384,17 @@ impl SimBase {
 /// firmware publishes the time it steps to, and waits for the twin's base
 /// of that time, so the robot moves by the simulated clock however late
 /// either process runs. Only the simulation publishes it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::SimClock.v1")]
 pub struct SimClock {
@@ -357,7 +425,17 @@ zeroed_default!(Status, SimBase, RecordRequest);
 
 /// The operator's teleop command (`ridgeline teleop`, 50 Hz). The
 /// firmware drives by it while it comes fresh with its dead-man held.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::Teleop.v1")]
 pub struct Teleop {
@@ -368,10 +446,14 @@ pub struct Teleop {
     pub omega_rad_s: f64,
     /// 1: the dead-man is held (the keyboard's UI holds it while it runs).
     pub deadman: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 7],
 }
 
 /// Start or stop recording a demonstration (`r` in `ridgeline teleop`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::RecordRequest.v1")]
 pub struct RecordRequest {
@@ -380,6 +462,8 @@ pub struct RecordRequest {
     pub start: u8,
     /// The set to record into, NUL-padded (empty: `recording.set`).
     pub set: [u8; 64],
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 7],
 }
 
 impl RecordRequest {
@@ -389,13 +473,25 @@ impl RecordRequest {
 }
 
 /// An operator's request to the firmware.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("ridgeline::Request.v1")]
 pub struct Request {
     pub seq: u64,
     /// [`REQUEST_STOP`] or [`REQUEST_RESUME`].
     pub kind: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 7],
 }
 
 /// Stop: a safe stop, then standby.

@@ -95,6 +95,7 @@ pub fn stop(config: &Config, sim: bool) -> Result<&'static str> {
     let requests = publisher::<_, Request>(&node, topic::REQUEST)?;
     publish_in_place(&requests, |m: &mut Request| {
         *m = Request {
+            _pad: Default::default(),
             seq: unique_seq(),
             kind: REQUEST_STOP,
         };

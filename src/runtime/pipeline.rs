@@ -36,6 +36,7 @@ use crate::mapping::pose::{PoseTrack, StampedPose};
 use crate::mapping::updater::MapUpdater;
 use crate::plan::cost::CostWeights;
 use crate::plan::hybrid_astar::{PlanError, Planner};
+use crate::plan::replan::{self, Cut, NoTarget, Pricing, Route, Trigger};
 use crate::plan::{self, Pose};
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber, topic};
 use crate::runtime::clock::Histogram;
@@ -369,6 +370,7 @@ impl<S: ByteStream> InsDriver<S> {
             publish_in_place(&self.publisher, |m: &mut messages::Pose| {
                 let [sx, sy, sz] = p.position_std_m;
                 *m = messages::Pose {
+                    _pad: Default::default(),
                     seq,
                     stamp_ns: now,
                     position_m: p.position_m,
@@ -536,24 +538,6 @@ impl CostmapUpdater {
 // ---------------------------------------------------------------------------
 // Planner
 
-/// Why the planner planned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Trigger {
-    /// A new goal.
-    Goal,
-    /// The path crosses a lethal cell of a newer map.
-    Lethal,
-    /// The rest of the path costs `replan.costlier_ratio` times more.
-    Costlier,
-    /// The robot is `replan.stray_m` off its path.
-    Strayed,
-    /// Near the intermediate goal on the map's edge: on toward the goal.
-    Onward,
-    /// The last plan for this goal failed: try again.
-    Retry,
-}
-
 /// One plan the planner made.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct PlanEvent {
@@ -569,41 +553,6 @@ pub struct PlanEvent {
     pub reaches_goal: bool,
     /// The goal itself was refused ([`Health::goal_refused`]).
     pub goal_refused: bool,
-}
-
-/// Why the planner has nowhere to plan to, and whether it is the goal's
-/// own pose that is refused (in a lethal cell, colliding, not finite).
-struct NoTarget {
-    why: String,
-    goal_refused: bool,
-}
-
-impl From<String> for NoTarget {
-    fn from(why: String) -> Self {
-        Self {
-            why,
-            goal_refused: false,
-        }
-    }
-}
-
-impl From<&str> for NoTarget {
-    fn from(why: &str) -> Self {
-        why.to_string().into()
-    }
-}
-
-/// The route followed.
-struct Route {
-    plan_id: u64,
-    goal_seq: u64,
-    reaches_goal: bool,
-    /// Cut short before ground that turned lethal, no way around found yet.
-    truncated: bool,
-    poses: Vec<plan::PathPose>,
-    /// Cost from each pose to the end on the map it was planned on.
-    rest_cost: Vec<f64>,
-    planned_ns: u64,
 }
 
 /// The planner's thread: plans on a new goal, on a cost map that makes the
@@ -751,7 +700,13 @@ impl PlannerStage {
         let trigger = if std::mem::take(&mut self.goal_pending) {
             Some(Trigger::Goal)
         } else {
-            self.trigger(pose, map_came, now)
+            let moment = replan::Moment {
+                pose,
+                new_map: if map_came { self.pricing() } else { None },
+                now_ns: now,
+                last_plan_ns: self.last_plan_ns,
+            };
+            replan::trigger(&self.config.replan, self.route.as_ref(), &moment)
         };
         let mut event = None;
         if let Some(trigger) = trigger {
@@ -791,153 +746,27 @@ impl PlannerStage {
         Ok(())
     }
 
-    /// The rest of the route from the pose nearest the robot: its index and
-    /// the robot's distance from it.
-    fn nearest(route: &Route, pose: Pose) -> (usize, f64) {
-        route
-            .poses
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (i, (p.x - pose.x).hypot(p.y - pose.y)))
-            .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
+    /// The last map received, priced as the replanning policy prices routes.
+    fn pricing(&self) -> Option<Pricing<'_>> {
+        self.cost.as_ref().map(|cost| Pricing {
+            cost,
+            weights: self.weights,
+            c_max: self.config.costmap.c_max,
+        })
     }
 
-    /// Cost from pose `from` to the end of `poses` on the map (+∞: its
-    /// centre line crosses a lethal cell; off the map counts as c_max).
-    /// The footprint is not checked here: a check by the footprint's
-    /// inscribed circle fired on the planner's own fresh routes in
-    /// scenario B and made it replan back and forth.
-    fn rest_cost(&self, poses: &[plan::PathPose], from: usize) -> f64 {
-        let cost = self.cost.as_ref().expect("a map");
-        let c_max = self.config.costmap.c_max;
-        let mut total = 0.0;
-        for w in poses[from.min(poses.len())..].windows(2) {
-            let c = cost.at_world(w[1].x, w[1].y).copied().unwrap_or(c_max);
-            if c.is_infinite() {
-                return f64::INFINITY;
-            }
-            total += self
-                .weights
-                .step_cost((w[1].x - w[0].x).hypot(w[1].y - w[0].y), c);
-        }
-        total
-    }
-
-    /// [`rest_cost`](Self::rest_cost) from every pose, in one pass.
-    fn rest_costs(&self, poses: &[plan::PathPose]) -> Vec<f64> {
-        let mut rest = vec![0.0; poses.len()];
-        for i in (0..poses.len().saturating_sub(1)).rev() {
-            rest[i] = rest[i + 1] + self.rest_cost(&poses[i..i + 2], 0);
-        }
-        rest
-    }
-
-    fn trigger(&self, pose: Pose, map_came: bool, now: u64) -> Option<Trigger> {
-        let r = &self.config.replan;
-        let rested = self
-            .last_plan_ns
-            .is_none_or(|t| now.saturating_sub(t) as f64 * 1e-9 >= r.min_interval_s);
-        let Some(route) = self.route.as_ref() else {
-            return rested.then_some(Trigger::Retry);
-        };
-        let (i, off) = Self::nearest(route, pose);
-        if map_came {
-            let rest = self.rest_cost(&route.poses, i);
-            if rest.is_infinite() {
-                return Some(Trigger::Lethal);
-            }
-            if route.truncated {
-                return rested.then_some(Trigger::Retry);
-            }
-            if rested && rest > r.costlier_ratio * route.rest_cost[i].max(1e-9) {
-                return Some(Trigger::Costlier);
-            }
-        }
-        if !rested {
-            return None;
-        }
-        if off > r.stray_m {
-            return Some(Trigger::Strayed);
-        }
-        let end = route.poses[route.poses.len() - 1];
-        if !route.reaches_goal && (end.x - pose.x).hypot(end.y - pose.y) < r.intermediate_replan_m {
-            return Some(Trigger::Onward);
-        }
-        None
-    }
-
-    /// Where to plan to: the goal if it is on the map (`edge_margin_m`
-    /// inside its edge) — refused if the robot cannot stand there — else
-    /// the farthest pose on the line toward it inside the margin where the
-    /// robot can stand (an intermediate goal).
+    /// Where to plan to ([`replan::target`]), judged on the map about to be
+    /// planned on.
     fn target(&mut self, pose: Pose, goal: Goal) -> Result<(Pose, bool), NoTarget> {
         let (Some(planner), Some(cost)) = (self.planner.as_mut(), self.cost.as_ref()) else {
             return Err("no cost map yet".into());
         };
-        // Judge the poses on the map about to be planned on.
         planner.set_map(cost).map_err(|e| e.to_string())?;
-        let g = *planner.geometry();
-        let goal_pose = Pose::new(goal.x, goal.y, goal.yaw);
-        let margin = self.config.replan.edge_margin_m;
-        let [x0, y0] = g.origin_m();
-        let [w, h] = g.size_m();
-        let (lo, hi) = (
-            [x0 + margin, y0 + margin],
-            [x0 + w - margin, y0 + h - margin],
-        );
-        if lo[0] >= hi[0] || lo[1] >= hi[1] {
-            return Err(format!(
-                "replan.edge_margin_m = {margin} leaves nothing of a {w} m × {h} m map"
-            )
-            .into());
-        }
-        let inside = |x: f64, y: f64| x >= lo[0] && x <= hi[0] && y >= lo[1] && y <= hi[1];
-        if inside(goal.x, goal.y) {
-            return match planner.pose_error("goal", goal_pose) {
-                None => Ok((goal_pose, true)),
-                Some(e) => Err(NoTarget {
-                    why: e.to_string(),
-                    goal_refused: matches!(
-                        e,
-                        PlanError::InLethalCell { .. }
-                            | PlanError::FootprintCollision { .. }
-                            | PlanError::NotFinite { .. }
-                    ),
-                }),
-            };
-        }
-        // The line from the robot toward the goal, clipped to the margin's
-        // rectangle (Liang–Barsky): s in [0, 1] along it.
-        let (dx, dy) = (goal.x - pose.x, goal.y - pose.y);
-        let mut s_max = 1.0f64;
-        for (p, d, l, h) in [(pose.x, dx, lo[0], hi[0]), (pose.y, dy, lo[1], hi[1])] {
-            if d > 0.0 {
-                s_max = s_max.min((h - p) / d);
-            } else if d < 0.0 {
-                s_max = s_max.min((l - p) / d);
-            }
-        }
-        let length = dx.hypot(dy);
-        if !(s_max > 0.0 && length.is_finite()) {
-            return Err("the robot is outside its own map's margin".into());
-        }
-        let yaw = dy.atan2(dx);
-        // From there back toward the robot, one cell at a time (at most the
-        // map's diagonal), the farthest pose the robot can stand at.
-        let step = g.resolution_m() / length;
-        let mut s = s_max;
-        while s * length > 1.0 {
-            let p = Pose::new(pose.x + dx * s, pose.y + dy * s, yaw);
-            if planner.pose_error("intermediate goal", p).is_none() {
-                return Ok((p, false));
-            }
-            s -= step;
-        }
-        Err(format!(
-            "no pose toward the goal ({:.1}, {:.1}) on the map where the robot can stand",
-            goal.x, goal.y
-        )
-        .into())
+        let geometry = *planner.geometry();
+        let goal = Pose::new(goal.x, goal.y, goal.yaw);
+        replan::target(&self.config.replan, &geometry, pose, goal, |which, p| {
+            planner.pose_error(which, p)
+        })
     }
 
     fn plan(&mut self, trigger: Trigger, pose: Pose, goal: Goal, now: u64) -> Result<PlanEvent> {
@@ -987,21 +816,26 @@ impl PlannerStage {
         let mut error_text = [0u8; 96];
         match result {
             Ok(_) => {
-                let keep_current = trigger == Trigger::Costlier
+                let pricing = self.pricing().expect("planned on a map");
+                let keep = trigger == Trigger::Costlier
                     && self.route.as_ref().is_some_and(|r| {
-                        let (i, _) = Self::nearest(r, pose);
-                        let rest = self.rest_cost(&r.poses, i);
-                        let candidate = self.rest_cost(&self.candidate, 0);
-                        candidate > self.config.replan.adopt_fraction * rest
+                        replan::keep_current(
+                            &self.config.replan,
+                            r,
+                            pose,
+                            &self.candidate,
+                            &pricing,
+                        )
                     });
-                if keep_current {
+                if keep {
                     // The new route is not clearly better: keep the current
                     // one, its cost on this map the new baseline.
-                    let r = self.route.as_ref().expect("checked");
-                    let rest = self.rest_costs(&r.poses);
-                    self.route.as_mut().expect("checked").rest_cost = rest;
+                    let rest = self.route.as_ref().map(|r| pricing.rests(&r.poses));
+                    if let (Some(r), Some(rest)) = (self.route.as_mut(), rest) {
+                        r.rest_cost = rest;
+                    }
                 } else {
-                    self.adopt(goal.seq, event.reaches_goal, now);
+                    self.adopt(goal.seq, event.reaches_goal);
                     event.adopted = true;
                 }
             }
@@ -1037,51 +871,33 @@ impl PlannerStage {
         Ok(event)
     }
 
-    /// Cut the route short half a robot length and 0.5 m before its first
-    /// lethal pose ahead of the robot; withdraw it if nothing is left.
+    /// Cut a route that turned lethal short ([`replan::cut_short`]) half a
+    /// robot length and 0.5 m before the lethal ground; withdraw it if
+    /// nothing is left.
     fn cut_short(&mut self, pose: Pose) {
         self.plan_id += 1;
         let Some(mut route) = self.route.take() else {
             return;
         };
-        let (from, _) = Self::nearest(&route, pose);
-        let cost = self.cost.as_ref().expect("a map");
-        let lethal = route.poses[from..]
-            .iter()
-            .position(|p| cost.at_world(p.x, p.y).is_none_or(|c| c.is_infinite()));
-        let Some(lethal) = lethal.map(|i| from + i) else {
-            self.route = Some(route);
-            return;
-        };
         let back_m = 0.5 * self.config.robot.length_m + 0.5;
-        let mut end = lethal;
-        let mut gone = 0.0;
-        while end > from && gone < back_m {
-            let (a, b) = (route.poses[end - 1], route.poses[end]);
-            gone += (b.x - a.x).hypot(b.y - a.y);
-            end -= 1;
+        let pricing = self.pricing().expect("planned on a map");
+        match replan::cut_short(&mut route, pose, &pricing, back_m) {
+            Cut::Clear => self.route = Some(route),
+            Cut::Withdrawn => {}
+            Cut::Cut => {
+                route.plan_id = self.plan_id;
+                if self.record {
+                    self.routes.push(route.poses.clone());
+                }
+                self.route = Some(route);
+            }
         }
-        if end < from + 2 {
-            return; // withdrawn: the robot is already at the lethal ground
-        }
-        // From the robot's place on: the tracker must not go back for the rest.
-        route.poses.truncate(end + 1);
-        route.rest_cost.truncate(end + 1);
-        route.poses.drain(..from);
-        route.rest_cost.drain(..from);
-        route.plan_id = self.plan_id;
-        route.reaches_goal = false;
-        route.truncated = true;
-        if self.record {
-            self.routes.push(route.poses.clone());
-        }
-        self.route = Some(route);
     }
 
-    fn adopt(&mut self, goal_seq: u64, reaches_goal: bool, now: u64) {
+    fn adopt(&mut self, goal_seq: u64, reaches_goal: bool) {
         self.plan_id += 1;
         let poses = self.candidate.clone();
-        let rest_cost = self.rest_costs(&poses);
+        let rest_cost = self.pricing().expect("planned on a map").rests(&poses);
         if self.record {
             self.routes.push(poses.clone());
         }
@@ -1092,7 +908,6 @@ impl PlannerStage {
             truncated: false,
             poses,
             rest_cost,
-            planned_ns: now,
         });
     }
 
@@ -1121,6 +936,7 @@ impl PlannerStage {
                     .and_then(|c| c.at_world(p.x, p.y).copied())
                     .unwrap_or(c_max);
                 *d = messages::PathPose {
+                    _pad: Default::default(),
                     x: p.x,
                     y: p.y,
                     yaw: p.yaw,
@@ -1129,7 +945,6 @@ impl PlannerStage {
                 };
             }
             m.len = r.poses.len() as u32;
-            let _ = r.planned_ns;
             Ok(())
         })?;
         Ok(())

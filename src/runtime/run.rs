@@ -1206,6 +1206,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                     last_resume = Some(Instant::now());
                     publish_in_place(&requests, |m: &mut Request| {
                         *m = Request {
+                            _pad: Default::default(),
                             seq: st.ticks,
                             kind: REQUEST_RESUME,
                         };

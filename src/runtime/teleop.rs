@@ -216,6 +216,7 @@ impl Link {
         let seq = self.seq;
         publish_in_place(&self.commands, |t: &mut Teleop| {
             *t = Teleop {
+                _pad: Default::default(),
                 seq,
                 stamp_ns: monotonic_ns(),
                 v_m_s: v,

@@ -397,6 +397,15 @@ impl<'a, B: CanBus> LockstepWorld<'a, B> {
         }
     }
 
+    /// The time (monotonic ns) of the chassis twin process's newest base:
+    /// the simulated clock's time it stepped to while it follows it.
+    pub fn twin_stamp_ns(&self) -> Option<u64> {
+        match &self.body {
+            Body::Here(_) => None,
+            Body::Process(p) => Some(p.heard.stamp_ns),
+        }
+    }
+
     /// Whether a chassis twin process moves the robot (this process cannot
     /// press its E-stop).
     pub fn chassis_process(&self) -> bool {

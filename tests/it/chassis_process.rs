@@ -179,6 +179,9 @@ fn the_chassis_process_follows_the_next_run_from_its_first_tick() {
     let bus = MemoryBus::new();
     let twin_bus = bus.endpoint();
     with_twin(&s, ScenarioName::C, &domain, twin_bus, |_| {
+        // Each run paces its ticks to the wall clock, as the lock-step
+        // firmware with a chassis process does (a run that raced ahead would
+        // leave the twin at a time the next run's clock has not reached).
         let run = |ticks: u64, bus: MemoryBus, drive: bool| {
             let heard =
                 ChassisProcess::connect(&domain, (ScenarioName::C, 1), Duration::from_secs(10))
@@ -192,26 +195,38 @@ fn the_chassis_process_follows_the_next_run_from_its_first_tick() {
                 bus,
             )
             .unwrap();
-            world.start_clock(monotonic_ns());
+            let began = Instant::now();
+            let epoch = monotonic_ns();
+            world.start_clock(epoch);
             let mut firmware = Chassis::new(links.can, [1.0, 1.0]);
             if drive {
                 firmware.enable_can_mode().unwrap();
             }
-            let began = Instant::now();
+            // Ticks where the twin's newest base was not of the tick's time:
+            // a twin that follows this run's clock steps to each one
+            // exactly; one on the wall clock (after ignoring it) does not.
+            let mut not_followed = Vec::new();
             for k in 1..=ticks {
                 if drive {
                     firmware.command(0.5, 0.0).unwrap();
                 }
+                let due = Duration::from_millis(20 * k);
+                std::thread::sleep(due.saturating_sub(began.elapsed()));
                 world.step(k * 20_000_000).unwrap();
+                let t = world.twin_stamp_ns().map(|t| t.saturating_sub(epoch));
+                if t != Some(k * 20_000_000) {
+                    not_followed.push((k, t));
+                }
             }
-            began.elapsed()
+            not_followed
         };
         // The first run's commands go nowhere (its own bus).
         run(100, MemoryBus::new(), false);
-        let wall = run(75, bus, true);
+        let not_followed = run(75, bus, true);
         assert!(
-            wall < Duration::from_millis(750),
-            "1.5 s simulated took {wall:?}: the twin did not follow the second run's clock"
+            not_followed.is_empty(),
+            "the twin did not follow the second run's clock at these (tick, base time): \
+             {not_followed:?}"
         );
     });
 }

@@ -38,6 +38,7 @@ impl Operator {
         let seq = self.seq;
         publish_in_place(&self.teleop, |t: &mut Teleop| {
             *t = Teleop {
+                _pad: Default::default(),
                 seq,
                 stamp_ns: 0,
                 v_m_s: v,
