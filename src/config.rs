@@ -710,6 +710,34 @@ config_section! {
     }
 }
 
+config_section! {
+    /// The flight recorder (docs/runtime.md): every bus message and the
+    /// decimated LiDAR cloud into MCAP files. `ridgeline run --record FILE`
+    /// records one run whatever this says.
+    pub struct RecorderConfig in "recorder" {
+        /// Record every run of the firmware on the robot (`ridgeline run --config`)
+        /// into `folder` (the shipped systemd/ridgeline.toml turns it on).
+        pub enabled: bool = false, valid if |_| true, "true or false";
+        /// Where the service's recordings go: `flight-<UTC time>.mcap`, one per
+        /// rotation.
+        pub folder: String = "/var/lib/ridgeline/flight".into(), valid if |s| !s.is_empty(), "a path";
+        /// A new file when the current one holds this many MiB (compressed)…
+        pub max_file_mb: u64 = 1024, valid if |n| (1..=1_000_000).contains(n), "1 to 1000000";
+        /// …or is this old (s).
+        pub max_file_s: f64 = 3600.0, valid if |v| v.is_finite() && *v >= 10.0 && *v <= 86_400.0, "10 to 86400";
+        /// The folder's recordings are kept under this many MiB: the oldest of
+        /// the recorder's own files (`flight-*.mcap`) are removed first.
+        pub max_total_mb: u64 = 20_480, valid if |n| (1..=100_000_000).contains(n), "1 to 1e8";
+        /// LiDAR clouds recorded per second (0: none; the frames come at 10 Hz).
+        pub lidar_cloud_hz: f64 = 2.0, valid if |v| v.is_finite() && (0.0..=20.0).contains(v), "0 to 20";
+        /// Every this many points of a recorded cloud are kept.
+        pub lidar_cloud_stride: usize = 4, valid if |n| (1..=64).contains(n), "1 to 64";
+        /// Messages waiting for the writer hold at most this many MiB; what does
+        /// not fit is dropped and counted (the firmware never waits for it).
+        pub queue_mb: usize = 64, valid if |n| (1..=4096).contains(n), "1 to 4096";
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -733,6 +761,7 @@ pub struct Config {
     pub replan: ReplanConfig,
     pub runtime: RuntimeConfig,
     pub recording: RecordingConfig,
+    pub recorder: RecorderConfig,
 }
 
 impl Config {
@@ -781,6 +810,7 @@ impl Config {
         self.replan.validate(path)?;
         self.runtime.validate(path)?;
         self.recording.validate(path)?;
+        self.recorder.validate(path)?;
         let m = &self.mapping;
         let side = m.cells as f64 * m.resolution_m;
         let out_of_range = |key: &str, value: String, expected: String| ConfigError::OutOfRange {
@@ -892,6 +922,7 @@ impl Config {
         d.replan.write_documented(&mut out);
         d.runtime.write_documented(&mut out);
         d.recording.write_documented(&mut out);
+        d.recorder.write_documented(&mut out);
         out
     }
 

@@ -14,6 +14,7 @@ pub mod costmap;
 pub mod eval;
 pub mod goal;
 pub mod inspect;
+pub mod log;
 pub mod map;
 pub mod map_args;
 pub mod plan;
@@ -131,6 +132,8 @@ pub enum Commands {
     #[command(subcommand)]
     Inspect(inspect::Inspect),
     Run(run::Args),
+    #[command(subcommand)]
+    Log(log::Log),
     ChassisTwin(chassis_twin::Args),
     Teleop(teleop::Args),
     Goal(goal::Args),
@@ -159,6 +162,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         Commands::Inspect(inspect::Inspect::Lidar(a)) => complete(a, &ctx),
         Commands::Inspect(inspect::Inspect::Ins(a)) => complete(a, &ctx),
         Commands::Run(a) => complete(a, &ctx),
+        Commands::Log(log::Log::Info(a)) => complete(a, &ctx),
         Commands::ChassisTwin(a) => complete(a, &ctx),
         Commands::Teleop(a) => complete(a, &ctx),
         Commands::Goal(a) => complete(a, &ctx),

@@ -9,6 +9,7 @@ use super::{Context, Report, csr_text, fmt_wrote};
 use crate::config::Config;
 use crate::domain::ScenarioName;
 use crate::files::outputs::FileUse;
+use crate::runtime::flight::RecorderSummary;
 use crate::runtime::run::{self, RunSummary};
 use crate::runtime::stop;
 
@@ -65,6 +66,11 @@ pub struct Args {
     /// time) until Ctrl-C; exits 0.
     #[arg(long, requires = "sim", conflicts_with_all = ["lockstep", "goal"])]
     pub by_hand: bool,
+    /// Record the run into this MCAP file (the flight recorder: every bus
+    /// message, Foxglove's views, a decimated LiDAR cloud); on the robot
+    /// without it, [recorder] enabled records into its folder.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Stay in standby after a watchdog's safe stop (real time), instead of
     /// resuming once healthy as the simulation's operator does.
     #[arg(long, requires = "sim")]
@@ -79,7 +85,26 @@ pub struct Summary {
     pub run: Option<RunSummary>,
     /// `--by-hand`: driven by hand, no goal to reach.
     pub by_hand: bool,
+    /// `--record`: what the flight recorder kept.
+    pub recording: Option<RecorderSummary>,
     pub files: Vec<PathBuf>,
+}
+
+/// A recording asked to replace an existing file (`--force`): the old one
+/// goes before the run, as the recorder never writes over a file.
+fn replace_asked(ctx: &Context, record: Option<&std::path::Path>) -> Result<()> {
+    if let Some(path) = record
+        && ctx.force
+        && path.exists()
+    {
+        std::fs::remove_file(path).map_err(|e| {
+            anyhow::anyhow!(
+                "--force: cannot replace the recording {}: {e}",
+                path.display()
+            )
+        })?;
+    }
+    Ok(())
 }
 
 impl super::Command for Args {
@@ -89,7 +114,8 @@ impl super::Command for Args {
         Ok(f.input_opt("--reward", self.reward.as_deref())
             .output_opt("--summary", self.summary.as_deref())
             .output_opt("--png", self.png.as_deref())
-            .output_opt("--commands", self.commands.as_deref()))
+            .output_opt("--commands", self.commands.as_deref())
+            .output_opt("--record", self.record.as_deref()))
     }
 
     fn run(self, ctx: &Context) -> Result<Summary> {
@@ -110,9 +136,11 @@ impl super::Command for Args {
                      give --config FILE (see systemd/ridgeline.toml), or --sim for the simulation"
                 );
             }
-            run::run_robot(config)?;
+            replace_asked(ctx, self.record.as_deref())?;
+            run::run_robot(config, self.record.as_deref())?;
             return Ok(Summary {
                 run: None,
+                recording: None,
                 by_hand: false,
                 files: Vec::new(),
             });
@@ -153,7 +181,9 @@ impl super::Command for Args {
             },
             resume: !self.no_resume,
             by_hand: self.by_hand,
+            record: self.record.clone(),
         };
+        replace_asked(ctx, self.record.as_deref())?;
         crate::note!(
             "scenario {:?}: {} firmware on the simulated Ouster (UDP), SBG (serial) and chassis (CAN){}",
             self.scenario,
@@ -177,6 +207,7 @@ impl super::Command for Args {
             self.commands.as_deref(),
         )?;
         Ok(Summary {
+            recording: outcome.recording,
             run: Some(outcome.summary),
             by_hand: self.by_hand,
             files,
@@ -211,6 +242,9 @@ impl std::fmt::Display for Summary {
             s.deadline_misses,
             s.costmap_latency_ms.p99,
         )?;
+        if let Some(r) = &self.recording {
+            writeln!(f, "{r} (`ridgeline log info FILE`)")?;
+        }
         fmt_wrote(f, &self.files)
     }
 }

@@ -5,6 +5,7 @@
 pub mod csv;
 pub mod dem;
 pub mod demo;
+pub mod flight_log;
 pub mod npy;
 pub mod outputs;
 pub mod path;

@@ -5,6 +5,7 @@ pub mod bus;
 pub mod clock;
 pub mod console;
 pub mod control;
+pub mod flight;
 pub mod messages;
 pub mod ops;
 pub mod pipeline;

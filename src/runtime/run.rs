@@ -25,6 +25,7 @@ use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use crate::runtime::clock::{Histogram, Ticker};
 use crate::runtime::control::ControlLoop;
+use crate::runtime::flight::{FlightRecorder, RecorderSummary, Target};
 use crate::runtime::messages::{Goal, REQUEST_RESUME, Request, Status};
 use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
@@ -83,6 +84,8 @@ pub struct SimOptions {
     /// Real time: no goal; the operator drives (`ridgeline teleop`) until
     /// SIGINT or SIGTERM (or the timeout) ends the run.
     pub by_hand: bool,
+    /// Record the run's bus into this MCAP file (the flight recorder).
+    pub record: Option<PathBuf>,
 }
 
 impl SimOptions {
@@ -103,6 +106,7 @@ impl SimOptions {
             timeout_s: 90.0,
             resume: false,
             by_hand: false,
+            record: None,
         }
     }
 }
@@ -182,6 +186,8 @@ pub struct RunOutcome {
     pub cost: Option<Grid<f64>>,
     pub start: [f64; 3],
     pub goal: [f64; 3],
+    /// What the flight recorder kept (`record`).
+    pub recording: Option<RecorderSummary>,
 }
 
 /// The scenario's start (the start region's centre, facing the goal) and
@@ -298,6 +304,27 @@ fn judge(
 /// ([`stop::requested`]: the robot is brought to a stop first).
 pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
     let scenario = generate(options.scenario, options.seed, config);
+    // Recording from before the firmware's first message to after its last.
+    let recorder = options
+        .record
+        .as_ref()
+        .map(|path| FlightRecorder::start(&options.domain, config, Target::File(path.clone())))
+        .transpose()?;
+    let mut outcome = run_sim_recorded(&scenario, options, config);
+    if let Some(r) = recorder {
+        let recording = r.stop()?;
+        if let Ok(o) = outcome.as_mut() {
+            o.recording = Some(recording);
+        }
+    }
+    outcome
+}
+
+fn run_sim_recorded(
+    scenario: &Scenario,
+    options: &SimOptions,
+    config: &Config,
+) -> Result<RunOutcome> {
     if options.lockstep {
         // What killed lock-step runs left, and on every way out of this
         // one (an error, a panic, a second signal) what it leaves.
@@ -306,9 +333,9 @@ pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
             log::info!("removed the bus files of {dead} lock-step runs whose processes are gone");
         }
         let _files = PrivateFiles::new(&options.domain);
-        run_lockstep(&scenario, options, config)
+        run_lockstep(scenario, options, config)
     } else {
-        let outcome = run_realtime(&scenario, options, config);
+        let outcome = run_realtime(scenario, options, config);
         // The domain is shared (teleop, status): its management segment
         // goes with its last node.
         options.domain.remove_leftovers_if_idle();
@@ -671,6 +698,7 @@ fn drive_lockstep<B: CanBus>(
         cost: updater.updater().map(|u| u.cost().clone()),
         start: [start.x, start.y, start.yaw],
         goal,
+        recording: None,
     })
 }
 
@@ -1304,12 +1332,13 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
         cost: r.cost,
         start: [start.x, start.y, start.yaw],
         goal,
+        recording: None,
     })
 }
 
 /// `ridgeline run --config FILE`: the firmware on the robot's devices
 /// until SIGTERM (systemd's stop) or a thread fails.
-pub fn run_robot(config: &Config) -> Result<()> {
+pub fn run_robot(config: &Config, record: Option<&FsPath>) -> Result<()> {
     let rc = &config.runtime;
     let meta_text = std::fs::read_to_string(&rc.lidar_metadata).with_context(|| {
         format!(
@@ -1333,6 +1362,14 @@ pub fn run_robot(config: &Config) -> Result<()> {
     };
     let domain = domain(rc, false);
     ensure_alone(&domain)?;
+    // `--record FILE`, else the service's folder if [recorder] enabled.
+    let target = match record {
+        Some(path) => Some(Target::File(path.to_path_buf())),
+        None => config.recorder.enabled.then_some(Target::Folder),
+    };
+    let recorder = target
+        .map(|t| FlightRecorder::start(&domain, config, t))
+        .transpose()?;
     let bus_can = ridgeline_hal::socketcan_bus::SocketCanBus::open(&rc.can_interface).map_err(|e| {
         anyhow!(
             "runtime.can_interface = {:?}: {e} (is the interface up at 500 kbit/s? see systemd/README.md)",
@@ -1388,6 +1425,12 @@ pub fn run_robot(config: &Config) -> Result<()> {
         stop.store(true, Ordering::Relaxed);
         Ok(())
     })?;
+    if let Some(r) = recorder {
+        match r.stop() {
+            Ok(s) => log::info!("flight recorder: {s}"),
+            Err(e) => log::error!("flight recorder: {e:#}"),
+        }
+    }
     if let Some(e) = errors.get() {
         bail!("{e}");
     }

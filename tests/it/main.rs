@@ -18,6 +18,7 @@ mod cli;
 mod control_loop;
 mod eval;
 mod features_brute_force;
+mod flight;
 mod irl;
 mod layers;
 mod mapping;

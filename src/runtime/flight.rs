@@ -1,0 +1,823 @@
+//! The flight recorder (docs/runtime.md): every message on the firmware's
+//! bus, with its receive time, into an MCAP file ([`flight_log`]) — each
+//! bus message as its bytes for replay, and what Foxglove draws in
+//! Foxglove's schemas (the cost map as a `foxglove.Grid`, the pose as
+//! `foxglove.PoseInFrame` and a `world` → `base` `FrameTransform`, the plan
+//! as `foxglove.PosesInFrame`, a decimated LiDAR cloud as
+//! `foxglove.PointCloud`).
+//!
+//! Never in the firmware's way: it is one more subscriber on the bus (a
+//! publisher never waits for a subscriber); its taking thread copies what
+//! came into a queue bounded in bytes, and what does not fit is dropped and
+//! counted; a second thread encodes, compresses and writes.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow};
+use bytemuck::Pod;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ZeroCopySend;
+use serde::Serialize;
+
+use crate::config::{Config, RecorderConfig};
+use crate::files::flight_log::{ChannelSpec, FlightLogWriter, RecorderStats};
+use crate::runtime::bus::{self, Domain, topic};
+use crate::runtime::clock::monotonic_ns;
+use crate::runtime::messages::{
+    self, CostMap, Goal, LidarFrame, Path as PathMessage, Pose, RecordRequest, Request, SimBase,
+    Status, Teleop, WheelCommand,
+};
+use crate::runtime::pipeline::Ipc;
+
+/// Where the recorder writes.
+#[derive(Debug, Clone)]
+pub enum Target {
+    /// One file (`run --record FILE`): it must not exist.
+    File(PathBuf),
+    /// The service's folder: rotated and capped per the [recorder] section.
+    Folder,
+}
+
+/// How often the chunk under way is closed (what a killed firmware loses
+/// at most) and the counters written.
+const FLUSH_EVERY_NS: u64 = 1_000_000_000;
+
+/// How often the taking thread looks at the bus: every subscriber keeps
+/// two samples or more, and nothing but poses (64 kept) comes faster than
+/// 50 Hz.
+const TAKE_EVERY: Duration = Duration::from_millis(5);
+
+/// What a recording held when it ended.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecorderSummary {
+    pub files: Vec<PathBuf>,
+    pub stats: RecorderStats,
+}
+
+impl std::fmt::Display for RecorderSummary {
+    /// `recorded 6191 messages (0 dropped) into FILE`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let files: Vec<String> = self.files.iter().map(|p| p.display().to_string()).collect();
+        write!(
+            f,
+            "recorded {} messages ({} dropped) into {}",
+            self.stats.received - self.stats.dropped,
+            self.stats.dropped,
+            files.join(", ")
+        )
+    }
+}
+
+/// The running recorder: [`stop`](Self::stop) it to finish its file.
+pub struct FlightRecorder {
+    stop: Arc<AtomicBool>,
+    taker: Option<JoinHandle<Result<()>>>,
+    writer: Option<JoinHandle<Result<Vec<PathBuf>>>>,
+    stats: Arc<Mutex<RecorderStats>>,
+}
+
+/// A view the writer draws from a bus message, for Foxglove.
+#[derive(Debug, Clone, Copy)]
+enum View {
+    None,
+    Pose,
+    Grid,
+    Plan,
+    Cloud,
+}
+
+/// One message on its way to the writer.
+struct Item {
+    /// The bus topic (or `lidar/cloud`).
+    topic: &'static str,
+    spec: fn() -> ChannelSpec,
+    view: View,
+    log_ns: u64,
+    publish_ns: u64,
+    bytes: Vec<u8>,
+}
+
+/// The taking side of the queue.
+struct Queue {
+    tx: SyncSender<Item>,
+    queued_bytes: Arc<AtomicUsize>,
+    max_bytes: usize,
+    stats: Arc<Mutex<RecorderStats>>,
+}
+
+impl Queue {
+    fn put(&self, item: Item) {
+        let len = item.bytes.len();
+        let topic = item.topic;
+        let fits = self.queued_bytes.load(Ordering::Relaxed) + len <= self.max_bytes;
+        let sent = fits
+            && match self.tx.try_send(item) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
+            };
+        let mut s = self.stats.lock().unwrap_or_else(|p| p.into_inner());
+        s.received += 1;
+        if sent {
+            self.queued_bytes.fetch_add(len, Ordering::Relaxed);
+        } else {
+            s.dropped += 1;
+            *s.dropped_by_topic.entry(topic.to_string()).or_default() += 1;
+        }
+    }
+}
+
+/// A bus message the recorder takes: its stamp and the bytes it records
+/// (a fixed-size array's unused tail left out).
+trait Recorded: Pod + ZeroCopySend + std::fmt::Debug {
+    fn stamp_ns(&self) -> u64;
+    fn used(&self) -> &[u8] {
+        bytemuck::bytes_of(self)
+    }
+}
+
+/// The bytes of `m` up to `field` and then `n` elements of `T` from it.
+fn prefix_of<M: Pod>(m: &M, field: usize, n: usize, size: usize) -> &[u8] {
+    let all = bytemuck::bytes_of(m);
+    &all[..(field + n * size).min(all.len())]
+}
+
+impl Recorded for Pose {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+impl Recorded for CostMap {
+    fn stamp_ns(&self) -> u64 {
+        self.published_ns
+    }
+    fn used(&self) -> &[u8] {
+        let n = (self.rows as usize * self.cols as usize).min(messages::COSTMAP_MAX_CELLS);
+        prefix_of(self, std::mem::offset_of!(CostMap, cells), n, 4)
+    }
+}
+impl Recorded for PathMessage {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+    fn used(&self) -> &[u8] {
+        let n = self.poses().len();
+        let size = std::mem::size_of::<messages::PathPose>();
+        prefix_of(self, std::mem::offset_of!(PathMessage, poses), n, size)
+    }
+}
+impl Recorded for WheelCommand {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+impl Recorded for Status {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+impl Recorded for SimBase {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+impl Recorded for Teleop {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+/// Operator requests carry no stamp: their receive time stands.
+macro_rules! unstamped {
+    ($($t:ty),*) => {$(
+        impl Recorded for $t {
+            fn stamp_ns(&self) -> u64 {
+                0
+            }
+        }
+    )*};
+}
+unstamped!(Goal, Request, RecordRequest);
+
+/// One subscriber of the taking thread.
+type Tap = Box<dyn FnMut(&Queue) -> Result<()>>;
+
+/// The channel of topic `T` on `topic` as its bytes.
+fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
+    move || {
+        // SAFETY: only reads the name the message declares (`ridgeline::Pose.v1`);
+        // the layout promise is the message's own (`#[repr(C)]`, `Pod`).
+        let name = unsafe { <T as ZeroCopySend>::type_name() };
+        ChannelSpec::pod(&format!("/bus/{topic}"), name, std::mem::size_of::<T>())
+    }
+}
+
+macro_rules! tap {
+    ($node:expr, $t:ty, $topic:expr, $view:expr) => {{
+        let subscriber: Subscriber<Ipc, $t, ()> = bus::subscriber($node, $topic)?;
+        let tap: Tap = Box::new(move |q: &Queue| {
+            while let Some(s) = subscriber
+                .receive()
+                .map_err(|e| anyhow!("the flight recorder cannot receive {}: {e:?}", $topic))?
+            {
+                let m: &$t = s.payload();
+                q.put(Item {
+                    topic: $topic,
+                    spec: || pod_spec::<$t>($topic)(),
+                    view: $view,
+                    log_ns: monotonic_ns(),
+                    publish_ns: m.stamp_ns(),
+                    bytes: m.used().to_vec(),
+                });
+            }
+            Ok(())
+        });
+        tap
+    }};
+}
+
+/// The decimated cloud of a LiDAR frame: x, y, z (f32, the sensor's frame)
+/// of every `stride`-th point with a return.
+fn cloud(frame: &LidarFrame, stride: usize) -> Vec<u8> {
+    let n = (frame.rows as usize * frame.cols as usize).min(frame.xyz.len());
+    let mut out = Vec::with_capacity(n / stride.max(1) * 12);
+    for p in frame.xyz[..n].iter().step_by(stride.max(1)) {
+        if p.iter().all(|v| v.is_finite()) {
+            out.extend_from_slice(bytemuck::bytes_of(p));
+        }
+    }
+    out
+}
+
+impl FlightRecorder {
+    /// Start recording the bus of `domain` into `target`.
+    pub fn start(domain: &Domain, config: &Config, target: Target) -> Result<Self> {
+        let rc = config.recorder.clone();
+        let first = match &target {
+            Target::File(path) => path.clone(),
+            Target::Folder => {
+                std::fs::create_dir_all(&rc.folder).with_context(|| {
+                    format!(
+                        "cannot make the recorder's folder {} ([recorder] folder)",
+                        rc.folder
+                    )
+                })?;
+                next_file(Path::new(&rc.folder))
+            }
+        };
+        // The file is made here, so a name that exists is said at once.
+        let log = FlightLogWriter::create(&first)?;
+        let stats = Arc::new(Mutex::new(RecorderStats::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let queued_bytes = Arc::new(AtomicUsize::new(0));
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(16_384);
+        let queue = Queue {
+            tx,
+            queued_bytes: queued_bytes.clone(),
+            max_bytes: rc.queue_mb << 20,
+            stats: stats.clone(),
+        };
+        // The subscribers are made before the firmware publishes: its first
+        // messages are in the recording.
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
+        let taker = {
+            let (domain, stop, rc) = (domain.clone(), stop.clone(), rc.clone());
+            std::thread::Builder::new()
+                .name("flight-take".into())
+                .spawn(move || take(&domain, &rc, &queue, &stop, ready_tx))
+                .context("cannot start the flight recorder's thread")?
+        };
+        let writer = {
+            let stats = stats.clone();
+            std::thread::Builder::new()
+                .name("flight-write".into())
+                .spawn(move || write(log, rx, &queued_bytes, &stats, &rc, target))
+                .context("cannot start the flight recorder's writer")?
+        };
+        let recorder = Self {
+            stop,
+            taker: Some(taker),
+            writer: Some(writer),
+            stats,
+        };
+        match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                let _ = recorder.stop();
+                return Err(e);
+            }
+            Err(_) => {
+                let _ = recorder.stop();
+                anyhow::bail!("the flight recorder did not subscribe to the bus within 10 s");
+            }
+        }
+        log::info!("flight recorder: recording into {}", first.display());
+        Ok(recorder)
+    }
+
+    /// The counters so far.
+    pub fn stats(&self) -> RecorderStats {
+        self.stats.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Stop taking, write what is queued, finish the file.
+    pub fn stop(mut self) -> Result<RecorderSummary> {
+        self.stop.store(true, Ordering::Relaxed);
+        let taken = self.taker.take().map(|t| t.join());
+        let written = self.writer.take().map(|w| w.join());
+        let files = match written {
+            Some(Ok(r)) => r?,
+            Some(Err(_)) => anyhow::bail!("the flight recorder's writer panicked"),
+            None => Vec::new(),
+        };
+        match taken {
+            Some(Ok(r)) => r?,
+            Some(Err(_)) => anyhow::bail!("the flight recorder's thread panicked"),
+            None => {}
+        }
+        let stats = self.stats();
+        if stats.dropped > 0 {
+            log::warn!(
+                "flight recorder: {} of {} messages dropped (the writer fell behind): {:?}",
+                stats.dropped,
+                stats.received,
+                stats.dropped_by_topic
+            );
+        }
+        Ok(RecorderSummary { files, stats })
+    }
+}
+
+impl Drop for FlightRecorder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.taker.take() {
+            let _ = t.join();
+        }
+        if let Some(w) = self.writer.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+/// The taking thread: every topic's new messages into the queue.
+fn take(
+    domain: &Domain,
+    rc: &RecorderConfig,
+    queue: &Queue,
+    stop: &AtomicBool,
+    ready: std::sync::mpsc::Sender<Result<()>>,
+) -> Result<()> {
+    let made = (|| -> Result<_> {
+        let (node, _) = bus::node::<Ipc>("flight-recorder", domain)?;
+        let taps: Vec<Tap> = vec![
+            tap!(&node, Pose, topic::POSE, View::Pose),
+            tap!(&node, CostMap, topic::COSTMAP, View::Grid),
+            tap!(&node, PathMessage, topic::PATH, View::Plan),
+            tap!(&node, Goal, topic::GOAL, View::None),
+            tap!(&node, WheelCommand, topic::COMMAND, View::None),
+            tap!(&node, Status, topic::STATUS, View::None),
+            tap!(&node, Request, topic::REQUEST, View::None),
+            tap!(&node, Teleop, topic::TELEOP, View::None),
+            tap!(&node, RecordRequest, topic::RECORD, View::None),
+            tap!(&node, SimBase, topic::SIM_BASE, View::None),
+        ];
+        let frames: Option<Subscriber<Ipc, LidarFrame, ()>> = if rc.lidar_cloud_hz > 0.0 {
+            Some(bus::subscriber(&node, topic::LIDAR)?)
+        } else {
+            None
+        };
+        Ok((node, taps, frames))
+    })();
+    let (_node, mut taps, frames) = match made {
+        Ok(m) => {
+            let _ = ready.send(Ok(()));
+            m
+        }
+        Err(e) => {
+            let _ = ready.send(Err(anyhow!("{e:#}")));
+            return Err(e);
+        }
+    };
+    let cloud_every_ns = if rc.lidar_cloud_hz > 0.0 {
+        (1e9 / rc.lidar_cloud_hz) as u64
+    } else {
+        u64::MAX
+    };
+    let mut last_cloud_ns: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) {
+        for tap in &mut taps {
+            tap(queue)?;
+        }
+        if let Some(frames) = &frames {
+            while let Some(s) = frames
+                .receive()
+                .map_err(|e| anyhow!("the flight recorder cannot receive LiDAR frames: {e:?}"))?
+            {
+                let now = monotonic_ns();
+                if last_cloud_ns.is_some_and(|t| now.saturating_sub(t) < cloud_every_ns) {
+                    continue;
+                }
+                last_cloud_ns = Some(now);
+                let f: &LidarFrame = s.payload();
+                queue.put(Item {
+                    topic: "lidar/cloud",
+                    spec: || {
+                        ChannelSpec::foxglove::<foxglove::messages::PointCloud>("/lidar")
+                            .expect("Foxglove's schema")
+                    },
+                    view: View::Cloud,
+                    log_ns: now,
+                    publish_ns: f.received_ns,
+                    bytes: cloud(f, rc.lidar_cloud_stride),
+                });
+            }
+        }
+        std::thread::sleep(TAKE_EVERY);
+    }
+    // What came since the last look.
+    for tap in &mut taps {
+        tap(queue)?;
+    }
+    Ok(())
+}
+
+/// A file name for the next recording in `folder`: `flight-<UTC>.mcap`
+/// (a suffix if that exists already).
+fn next_file(folder: &Path) -> PathBuf {
+    let stamp = utc_stamp(std::time::SystemTime::now());
+    let mut path = folder.join(format!("flight-{stamp}.mcap"));
+    let mut n = 1;
+    while path.exists() {
+        path = folder.join(format!("flight-{stamp}-{n}.mcap"));
+        n += 1;
+    }
+    path
+}
+
+/// `YYYYMMDDTHHMMSSZ` of a time (UTC; the proleptic Gregorian calendar).
+fn utc_stamp(t: std::time::SystemTime) -> String {
+    let secs = t
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rest) = ((secs / 86_400) as i64, secs % 86_400);
+    // Days to a civil date (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z",
+        rest / 3600,
+        rest / 60 % 60,
+        rest % 60
+    )
+}
+
+/// The recorder's own files in `folder`, oldest first, with their sizes.
+fn own_files(folder: &Path) -> Vec<(PathBuf, u64)> {
+    let mut files: Vec<(PathBuf, u64)> = std::fs::read_dir(folder)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.starts_with("flight-") && name.ends_with(".mcap")
+        })
+        .filter_map(|e| Some((e.path(), e.metadata().ok()?.len())))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Keep the folder's recordings under `max_total_mb`: the oldest of the
+/// recorder's own files go first, never `current`.
+fn prune(folder: &Path, max_total_mb: u64, current: &Path) {
+    let files = own_files(folder);
+    let mut total: u64 = files.iter().map(|f| f.1).sum();
+    for (path, size) in files {
+        if total <= max_total_mb << 20 {
+            break;
+        }
+        if path == current {
+            continue;
+        }
+        match std::fs::remove_file(&path) {
+            Ok(()) => {
+                total -= size;
+                log::info!(
+                    "flight recorder: removed {} ({} MiB) to keep the folder under \
+                     [recorder] max_total_mb = {max_total_mb}",
+                    path.display(),
+                    size >> 20
+                );
+            }
+            Err(e) => log::warn!("flight recorder: cannot remove {}: {e}", path.display()),
+        }
+    }
+}
+
+fn timestamp(ns: u64) -> foxglove::messages::Timestamp {
+    foxglove::messages::Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+fn fox_pose(x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64) -> foxglove::messages::Pose {
+    let (sr, cr) = (0.5 * roll).sin_cos();
+    let (sp, cp) = (0.5 * pitch).sin_cos();
+    let (sy, cy) = (0.5 * yaw).sin_cos();
+    foxglove::messages::Pose {
+        position: Some(foxglove::messages::Vector3 { x, y, z }),
+        orientation: Some(foxglove::messages::Quaternion {
+            w: cr * cp * cy + sr * sp * sy,
+            x: sr * cp * cy - cr * sp * sy,
+            y: cr * sp * cy + sr * cp * sy,
+            z: cr * cp * sy - sr * sp * cy,
+        }),
+    }
+}
+
+/// Foxglove's views of one bus message: (topic, channel, encoded message).
+/// A Foxglove view of a message: its topic, its channel, its bytes.
+type Drawn = (&'static str, fn() -> ChannelSpec, Vec<u8>);
+
+fn views(item: &Item) -> Result<Vec<Drawn>> {
+    use foxglove::Encode;
+    use foxglove::messages as fx;
+    let encode = |m: &dyn Fn(&mut Vec<u8>) -> Result<()>| -> Result<Vec<u8>> {
+        let mut out = Vec::new();
+        m(&mut out)?;
+        Ok(out)
+    };
+    Ok(match item.view {
+        View::None => Vec::new(),
+        View::Pose => {
+            let p: Pose = bytemuck::pod_read_unaligned(&item.bytes);
+            if p.valid != 1 {
+                return Ok(Vec::new());
+            }
+            let [x, y, z] = p.position_m;
+            let [r, pi, ya] = p.rpy_rad;
+            let pose = fox_pose(x, y, z, r, pi, ya);
+            let in_frame = fx::PoseInFrame {
+                timestamp: Some(timestamp(item.publish_ns)),
+                frame_id: "world".into(),
+                pose: Some(pose),
+            };
+            let tf = fx::FrameTransform {
+                timestamp: Some(timestamp(item.publish_ns)),
+                parent_frame_id: "world".into(),
+                child_frame_id: "base".into(),
+                translation: pose.position,
+                rotation: pose.orientation,
+            };
+            vec![
+                (
+                    "/pose",
+                    (|| ChannelSpec::foxglove::<fx::PoseInFrame>("/pose").expect("schema"))
+                        as fn() -> ChannelSpec,
+                    encode(&|o| in_frame.encode(o).map_err(|e| anyhow!("{e}")))?,
+                ),
+                (
+                    "/tf",
+                    || ChannelSpec::foxglove::<fx::FrameTransform>("/tf").expect("schema"),
+                    encode(&|o| tf.encode(o).map_err(|e| anyhow!("{e}")))?,
+                ),
+            ]
+        }
+        View::Grid => {
+            let cells_at = std::mem::offset_of!(CostMap, cells);
+            let head: &[u8] = &item.bytes[..cells_at.min(item.bytes.len())];
+            let u32_at = |o: usize| u32::from_le_bytes(head[o..o + 4].try_into().expect("4"));
+            let f64_at = |o: usize| f64::from_le_bytes(head[o..o + 8].try_into().expect("8"));
+            let cols = u32_at(std::mem::offset_of!(CostMap, cols));
+            let res = f64_at(std::mem::offset_of!(CostMap, resolution_m));
+            let origin = std::mem::offset_of!(CostMap, origin_m);
+            let (ox, oy) = (f64_at(origin), f64_at(origin + 8));
+            let grid = fx::Grid {
+                timestamp: Some(timestamp(item.publish_ns)),
+                frame_id: "world".into(),
+                pose: Some(fox_pose(ox, oy, 0.0, 0.0, 0.0, 0.0)),
+                column_count: cols,
+                cell_size: Some(fx::Vector2 { x: res, y: res }),
+                row_stride: cols * 4,
+                cell_stride: 4,
+                fields: vec![fx::PackedElementField {
+                    name: "cost".into(),
+                    offset: 0,
+                    r#type: fx::packed_element_field::NumericType::Float32 as i32,
+                }],
+                data: item.bytes[cells_at.min(item.bytes.len())..].to_vec().into(),
+            };
+            vec![(
+                "/costmap",
+                || ChannelSpec::foxglove::<fx::Grid>("/costmap").expect("schema"),
+                encode(&|o| grid.encode(o).map_err(|e| anyhow!("{e}")))?,
+            )]
+        }
+        View::Plan => {
+            let at = std::mem::offset_of!(PathMessage, poses);
+            let size = std::mem::size_of::<messages::PathPose>();
+            let poses = item.bytes[at.min(item.bytes.len())..]
+                .chunks_exact(size)
+                .map(|b| {
+                    let p: messages::PathPose = bytemuck::pod_read_unaligned(b);
+                    fox_pose(p.x, p.y, 0.0, 0.0, 0.0, p.yaw)
+                })
+                .collect();
+            let plan = fx::PosesInFrame {
+                timestamp: Some(timestamp(item.publish_ns)),
+                frame_id: "world".into(),
+                poses,
+            };
+            vec![(
+                "/plan",
+                || ChannelSpec::foxglove::<fx::PosesInFrame>("/plan").expect("schema"),
+                encode(&|o| plan.encode(o).map_err(|e| anyhow!("{e}")))?,
+            )]
+        }
+        View::Cloud => Vec::new(),
+    })
+}
+
+/// The writing thread: the queue into the file, a chunk closed every
+/// second, rotation in the service's folder.
+fn write(
+    mut log: FlightLogWriter,
+    rx: Receiver<Item>,
+    queued_bytes: &AtomicUsize,
+    stats: &Mutex<RecorderStats>,
+    rc: &RecorderConfig,
+    target: Target,
+) -> Result<Vec<PathBuf>> {
+    use foxglove::Encode;
+    let mut files = Vec::new();
+    let mut channels: BTreeMap<String, u16> = BTreeMap::new();
+    let mut opened_ns = monotonic_ns();
+    let mut flushed_ns = opened_ns;
+    let mut last_log_ns = 0u64;
+    let stats_spec = ChannelSpec::stats();
+    let mut bytes_in_file: u64 = 0;
+    let mut closing = false;
+    loop {
+        let item = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(item) => Some(item),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+            // The taking thread ended (stopped) and all it took is written.
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                closing = true;
+                None
+            }
+        };
+        let got = item.is_some();
+        if let Some(item) = item {
+            queued_bytes.fetch_sub(item.bytes.len(), Ordering::Relaxed);
+            let mut put = |topic: &str,
+                           spec: fn() -> ChannelSpec,
+                           data: &[u8],
+                           log: &mut FlightLogWriter|
+             -> Result<()> {
+                let id = match channels.get(topic) {
+                    Some(&id) => id,
+                    None => {
+                        let id = log.channel(&spec())?;
+                        channels.insert(topic.to_string(), id);
+                        id
+                    }
+                };
+                bytes_in_file += data.len() as u64;
+                log.write(id, item.log_ns, item.publish_ns, data)
+            };
+            if let View::Cloud = item.view {
+                let cloud = foxglove::messages::PointCloud {
+                    timestamp: Some(timestamp(item.publish_ns)),
+                    frame_id: "lidar".into(),
+                    pose: Some(fox_pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+                    point_stride: 12,
+                    fields: ["x", "y", "z"]
+                        .iter()
+                        .enumerate()
+                        .map(|(i, n)| foxglove::messages::PackedElementField {
+                            name: (*n).into(),
+                            offset: 4 * i as u32,
+                            r#type: foxglove::messages::packed_element_field::NumericType::Float32
+                                as i32,
+                        })
+                        .collect(),
+                    data: item.bytes.clone().into(),
+                };
+                let mut out = Vec::new();
+                cloud
+                    .encode(&mut out)
+                    .map_err(|e| anyhow!("cannot encode a LiDAR cloud: {e}"))?;
+                put("/lidar", item.spec, &out, &mut log)?;
+            } else {
+                put(item.topic, item.spec, &item.bytes, &mut log)?;
+                for (topic, spec, data) in views(&item)? {
+                    put(topic, spec, &data, &mut log)?;
+                }
+            }
+        }
+        let now = monotonic_ns();
+        let done = closing && !got;
+        if now.saturating_sub(flushed_ns) >= FLUSH_EVERY_NS || done {
+            let s = stats.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            let id = match channels.get(&stats_spec.topic) {
+                Some(&id) => id,
+                None => {
+                    let id = log.channel(&stats_spec)?;
+                    channels.insert(stats_spec.topic.clone(), id);
+                    id
+                }
+            };
+            log.write(id, now, now, &serde_json::to_vec(&s)?)?;
+            log.flush()?;
+            flushed_ns = now;
+            if s.dropped > 0 && now.saturating_sub(last_log_ns) >= 10 * FLUSH_EVERY_NS {
+                log::warn!(
+                    "flight recorder: {} messages dropped so far (the writer is behind)",
+                    s.dropped
+                );
+                last_log_ns = now;
+            }
+        }
+        if done {
+            break;
+        }
+        let rotate = matches!(target, Target::Folder)
+            && (bytes_in_file >= rc.max_file_mb << 20
+                || now.saturating_sub(opened_ns) as f64 * 1e-9 >= rc.max_file_s);
+        if rotate {
+            let folder = PathBuf::from(&rc.folder);
+            let next = FlightLogWriter::create(&next_file(&folder))?;
+            let done = std::mem::replace(&mut log, next).finish()?;
+            log::info!(
+                "flight recorder: {} done; now {}",
+                done.display(),
+                log.path().display()
+            );
+            files.push(done);
+            channels.clear();
+            (opened_ns, bytes_in_file) = (now, 0);
+            prune(&folder, rc.max_total_mb, log.path());
+        }
+    }
+    let path = log.finish()?;
+    if let Target::Folder = target {
+        prune(Path::new(&rc.folder), rc.max_total_mb, &path);
+    }
+    files.push(path);
+    Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_stamps_are_civil_dates() {
+        let at = |s: u64| utc_stamp(std::time::UNIX_EPOCH + Duration::from_secs(s));
+        assert_eq!(at(0), "19700101T000000Z");
+        assert_eq!(at(951_782_400), "20000229T000000Z");
+        assert_eq!(at(1_798_761_599), "20261231T235959Z");
+    }
+
+    #[test]
+    fn pruning_removes_only_the_recorders_oldest_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let put = |name: &str, mb: usize| {
+            std::fs::write(dir.path().join(name), vec![0u8; mb << 20]).unwrap()
+        };
+        put("flight-20260101T000000Z.mcap", 2);
+        put("flight-20260102T000000Z.mcap", 2);
+        put("flight-20260103T000000Z.mcap", 2);
+        put("mine.mcap", 5);
+        let current = dir.path().join("flight-20260103T000000Z.mcap");
+        prune(dir.path(), 3, &current);
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(left.contains(&"mine.mcap".to_string()), "{left:?}");
+        assert!(
+            left.contains(&"flight-20260103T000000Z.mcap".to_string()),
+            "{left:?}"
+        );
+        assert!(
+            !left.contains(&"flight-20260101T000000Z.mcap".to_string()),
+            "{left:?}"
+        );
+        assert!(
+            !left.contains(&"flight-20260102T000000Z.mcap".to_string()),
+            "{left:?}"
+        );
+    }
+}

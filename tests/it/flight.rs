@@ -1,0 +1,244 @@
+//! The flight recorder, as a user runs it: `run --sim --record`, then
+//! `log info`, checked against an independent reader (Python's `mcap`
+//! package) and against what the firmware is configured to publish; and a
+//! firmware killed mid-recording.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ridgeline::config::Config;
+use ridgeline::runtime::messages::CostMap;
+
+fn ridgeline() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ridgeline"));
+    c.env("RUST_LOG", "warn");
+    c
+}
+
+/// `log info --json FILE`.
+fn log_info(file: &Path) -> serde_json::Value {
+    let out = ridgeline()
+        .args(["--json", "log", "info"])
+        .arg(file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The channels of `log info` by topic.
+fn channels(info: &serde_json::Value) -> std::collections::BTreeMap<String, serde_json::Value> {
+    info["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c["topic"].as_str().unwrap().to_string(), c.clone()))
+        .collect()
+}
+
+/// What Python's `mcap` package reads in `file`; None where it is not
+/// installed and the run does not require it (CI does).
+fn python_reader(file: &Path) -> Option<serde_json::Value> {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/mcap_counts.py");
+    let has = Command::new("python3")
+        .args(["-c", "import mcap.reader"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has {
+        assert!(
+            std::env::var_os("RIDGELINE_REQUIRE_MCAP").is_none(),
+            "RIDGELINE_REQUIRE_MCAP is set but Python's mcap package is missing \
+             (python3 -m pip install mcap)"
+        );
+        eprintln!("skipping the independent reader: python3 -m pip install mcap");
+        return None;
+    }
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(serde_json::from_slice(&out.stdout).unwrap())
+}
+
+#[test]
+fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.mcap");
+    let out = ridgeline()
+        .args([
+            "--json",
+            "run",
+            "--sim",
+            "--geometric",
+            "--lockstep",
+            "--scenario",
+            "A",
+            "--record",
+        ])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(run["recording"]["stats"]["dropped"], 0, "{run}");
+    let ticks = run["run"]["ticks"].as_u64().unwrap();
+    assert!(ticks > 500, "{run}");
+
+    let info = log_info(&file);
+    assert_eq!(info["complete"], true, "{info}");
+    let ch = channels(&info);
+    // Every stage's output, as its bytes, and Foxglove's views of them.
+    for (topic, schema) in [
+        ("/bus/ins/pose", "ridgeline::Pose.v1"),
+        ("/bus/costmap", "ridgeline::CostMap.v1"),
+        ("/bus/planner/path", "ridgeline::Path.v1"),
+        ("/bus/chassis/command", "ridgeline::WheelCommand.v1"),
+        ("/bus/status", "ridgeline::Status.v2"),
+        ("/bus/goal", "ridgeline::Goal.v1"),
+        ("/costmap", "foxglove.Grid"),
+        ("/pose", "foxglove.PoseInFrame"),
+        ("/tf", "foxglove.FrameTransform"),
+        ("/plan", "foxglove.PosesInFrame"),
+        ("/lidar", "foxglove.PointCloud"),
+        ("/recorder/stats", "ridgeline.RecorderStats"),
+    ] {
+        let c = ch
+            .get(topic)
+            .unwrap_or_else(|| panic!("no {topic} in {info}"));
+        assert_eq!(c["schema"], schema, "{topic}");
+        assert!(c["messages"].as_u64().unwrap() > 0, "{topic}");
+    }
+    // One wheel command per tick (the lock-step recorder keeps up; a tick
+    // or two at either end may fall outside its window).
+    let commands = ch["/bus/chassis/command"]["messages"].as_u64().unwrap();
+    assert!(
+        commands + 2 >= ticks && commands <= ticks,
+        "{commands} commands, {ticks} ticks"
+    );
+    // Each view as many as what it draws.
+    assert_eq!(ch["/costmap"]["messages"], ch["/bus/costmap"]["messages"]);
+    assert_eq!(ch["/plan"]["messages"], ch["/bus/planner/path"]["messages"]);
+    assert_eq!(ch["/tf"]["messages"], ch["/pose"]["messages"]);
+
+    // The recorded cost map is the firmware's: its bytes read back as the
+    // message, of the configured size.
+    let bytes = std::fs::read(&file).unwrap();
+    let stream = mcap::MessageStream::new(&bytes).unwrap();
+    let config = Config::default();
+    let mut maps = 0;
+    for m in stream {
+        let m = m.unwrap();
+        if m.channel.topic == "/bus/costmap" {
+            let at = std::mem::offset_of!(CostMap, cells);
+            let head = &m.data[..at];
+            let cols_at = std::mem::offset_of!(CostMap, cols);
+            let rows_at = std::mem::offset_of!(CostMap, rows);
+            let res_at = std::mem::offset_of!(CostMap, resolution_m);
+            let get = |o: usize| u32::from_le_bytes(head[o..o + 4].try_into().unwrap());
+            let (rows, cols) = (get(rows_at) as usize, get(cols_at) as usize);
+            let res = f64::from_le_bytes(head[res_at..res_at + 8].try_into().unwrap());
+            assert_eq!((rows, cols), (config.mapping.cells, config.mapping.cells));
+            assert_eq!(res, config.mapping.resolution_m);
+            assert_eq!(m.data.len(), at + 4 * rows * cols);
+            maps += 1;
+        }
+    }
+    assert_eq!(maps, ch["/bus/costmap"]["messages"].as_u64().unwrap());
+
+    // An independent reader sees the same channels, schemas and counts.
+    if let Some(py) = python_reader(&file) {
+        assert!(py["reader"].as_str().unwrap().starts_with("mcap "), "{py}");
+        let theirs = py["channels"].as_object().unwrap();
+        assert_eq!(theirs.len(), ch.len(), "{py}");
+        for (topic, c) in &ch {
+            let t = &theirs[topic];
+            assert_eq!(t["messages"], c["messages"], "{topic}");
+            assert_eq!(t["schema"], c["schema"], "{topic}");
+            assert_eq!(t["encoding"], c["encoding"], "{topic}");
+        }
+        assert_eq!(py["summary_messages"], info["messages"]);
+    }
+}
+
+#[test]
+fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("killed.mcap");
+    // A bus of its own: the killed firmware's leftovers are this test's.
+    let prefix = format!("tfk{}_", std::process::id());
+    let config = dir.path().join("bus.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[runtime]\nbus_prefix = \"{prefix}\"\nbus_root = \"{}/\"\n",
+            dir.path().display()
+        ),
+    )
+    .unwrap();
+    let mut child = ridgeline()
+        .arg("--config")
+        .arg(&config)
+        .args(["run", "--sim", "--geometric", "--scenario", "A", "--record"])
+        .arg(&file)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Real time: chunks close every second; let a few close.
+    let began = Instant::now();
+    while began.elapsed() < Duration::from_secs(60)
+        && std::fs::metadata(&file).map_or(0, |m| m.len()) < 2 << 20
+    {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    // SIGKILL: nothing of the process runs after it.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let info = log_info(&file);
+    assert_eq!(info["complete"], false, "{info}");
+    assert!(info["cut_short"].is_string(), "{info}");
+    let ch = channels(&info);
+    let poses = ch["/bus/ins/pose"]["messages"].as_u64().unwrap();
+    assert!(poses > 100, "{info}");
+    // The counters of the last closed chunk say nothing was dropped.
+    assert_eq!(info["stats"]["dropped"], 0, "{info}");
+    // The text says where it ends.
+    let out = ridgeline()
+        .args(["log", "info"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && text.contains("cut short"), "{text}");
+    remove_shm(&format!("rlsim_{prefix}"));
+}
+
+/// Remove what a killed firmware's bus left in /dev/shm.
+fn remove_shm(prefix: &str) {
+    for e in std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        if e.file_name().to_string_lossy().starts_with(prefix) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
