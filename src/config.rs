@@ -721,7 +721,8 @@ config_section! {
         /// Where the service's recordings go: `flight-<UTC time>.mcap`, one per
         /// rotation.
         pub folder: String = "/var/lib/ridgeline/flight".into(), valid if |s| !s.is_empty(), "a path";
-        /// A new file when the current one holds this many MiB (compressed)…
+        /// A new file when the current one holds this many MiB of messages (before
+        /// compression)…
         pub max_file_mb: u64 = 1024, valid if |n| (1..=1_000_000).contains(n), "1 to 1000000";
         /// …or is this old (s).
         pub max_file_s: f64 = 3600.0, valid if |v| v.is_finite() && *v >= 10.0 && *v <= 86_400.0, "10 to 86400";

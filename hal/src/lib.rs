@@ -20,6 +20,7 @@ pub mod sbg_twin;
 #[cfg(target_os = "linux")]
 pub mod socketcan_bus;
 pub mod stream;
+pub mod tap;
 pub mod udp;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};

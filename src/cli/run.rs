@@ -90,23 +90,6 @@ pub struct Summary {
     pub files: Vec<PathBuf>,
 }
 
-/// A recording asked to replace an existing file (`--force`): the old one
-/// goes before the run, as the recorder never writes over a file.
-fn replace_asked(ctx: &Context, record: Option<&std::path::Path>) -> Result<()> {
-    if let Some(path) = record
-        && ctx.force
-        && path.exists()
-    {
-        std::fs::remove_file(path).map_err(|e| {
-            anyhow::anyhow!(
-                "--force: cannot replace the recording {}: {e}",
-                path.display()
-            )
-        })?;
-    }
-    Ok(())
-}
-
 impl super::Command for Args {
     type Summary = Summary;
 
@@ -136,8 +119,8 @@ impl super::Command for Args {
                      give --config FILE (see systemd/ridgeline.toml), or --sim for the simulation"
                 );
             }
-            replace_asked(ctx, self.record.as_deref())?;
-            run::run_robot(config, self.record.as_deref())?;
+            let record = self.record.as_deref().map(|p| (p, ctx.force));
+            run::run_robot(config, record)?;
             return Ok(Summary {
                 run: None,
                 recording: None,
@@ -182,8 +165,8 @@ impl super::Command for Args {
             resume: !self.no_resume,
             by_hand: self.by_hand,
             record: self.record.clone(),
+            replace_recording: ctx.force,
         };
-        replace_asked(ctx, self.record.as_deref())?;
         crate::note!(
             "scenario {:?}: {} firmware on the simulated Ouster (UDP), SBG (serial) and chassis (CAN){}",
             self.scenario,

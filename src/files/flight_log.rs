@@ -245,45 +245,32 @@ pub fn info(path: &Path) -> Result<LogInfo> {
         return Err(not_mcap());
     }
     let complete = mcap::read::footer(&map).is_ok() && map.ends_with(mcap::MAGIC);
-    let stream =
-        mcap::MessageStream::new_with_options(&map, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let mut channels: BTreeMap<u16, ChannelInfo> = BTreeMap::new();
     let (mut messages, mut start, mut end) = (0u64, u64::MAX, 0u64);
     let mut stats = None;
-    let mut cut_short = None;
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                cut_short = Some(e.to_string());
-                break;
-            }
-        };
+    let mut cut_short = read_messages(&map, |c, header, data| {
         messages += 1;
-        start = start.min(m.log_time);
-        end = end.max(m.log_time);
-        let c = channels.entry(m.channel.id).or_insert_with(|| ChannelInfo {
-            topic: m.channel.topic.clone(),
-            schema: m
-                .channel
-                .schema
-                .as_ref()
-                .map_or(String::new(), |s| s.name.clone()),
-            encoding: m.channel.message_encoding.clone(),
-            messages: 0,
-            first_ns: m.log_time,
-            last_ns: m.log_time,
-        });
-        c.messages += 1;
-        c.first_ns = c.first_ns.min(m.log_time);
-        c.last_ns = c.last_ns.max(m.log_time);
-        if m.channel.topic == STATS_TOPIC
-            && let Ok(s) = serde_json::from_slice::<RecorderStats>(&m.data)
+        start = start.min(header.log_time);
+        end = end.max(header.log_time);
+        let info = channels
+            .entry(header.channel_id)
+            .or_insert_with(|| ChannelInfo {
+                topic: c.topic.clone(),
+                schema: c.schema.clone(),
+                encoding: c.encoding.clone(),
+                messages: 0,
+                first_ns: header.log_time,
+                last_ns: header.log_time,
+            });
+        info.messages += 1;
+        info.first_ns = info.first_ns.min(header.log_time);
+        info.last_ns = info.last_ns.max(header.log_time);
+        if c.topic == STATS_TOPIC
+            && let Ok(s) = serde_json::from_slice::<RecorderStats>(data)
         {
             stats = Some(s);
         }
-    }
+    });
     if !complete && cut_short.is_none() {
         cut_short = Some("it ends without its summary (the recorder did not finish)".into());
     }
@@ -300,6 +287,99 @@ pub fn info(path: &Path) -> Result<LogInfo> {
         stats,
         channels,
     })
+}
+
+/// A chunk claiming more than this uncompressed is corrupt (the recorder's
+/// are 4 MiB and one message): refused before anything is allocated for it.
+const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// A channel as [`read_messages`] hands it over.
+#[derive(Debug, Clone)]
+pub struct ChannelMeta {
+    pub topic: String,
+    pub schema: String,
+    pub encoding: String,
+}
+
+/// Every message of a mapped recording, in file order, to `each`, up to
+/// its end or the first record that cannot be read; returns what stopped
+/// it there (None: the data section read to its end). Memory is bounded
+/// by [`MAX_CHUNK_BYTES`] whatever the file says.
+pub fn read_messages(
+    file: &[u8],
+    mut each: impl FnMut(&ChannelMeta, &mcap::records::MessageHeader, &[u8]),
+) -> Option<String> {
+    use mcap::records::Record;
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, ChannelMeta> = BTreeMap::new();
+    let reader = match mcap::read::LinearReader::new_with_options(
+        file,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    ) {
+        Ok(r) => r,
+        Err(e) => return Some(e.to_string()),
+    };
+    // A record inside a chunk or at the top level.
+    let mut take = |r: Record<'_>| -> Option<String> {
+        match r {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let meta = ChannelMeta {
+                    topic: c.topic,
+                    schema: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
+                    encoding: c.message_encoding,
+                };
+                channels.insert(c.id, meta);
+            }
+            Record::Message { header, data } => match channels.get(&header.channel_id) {
+                Some(c) => each(c, &header, &data),
+                None => {
+                    return Some(format!(
+                        "a message on channel {} before that channel was declared",
+                        header.channel_id
+                    ));
+                }
+            },
+            _ => {}
+        }
+        None
+    };
+    for record in reader {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => return Some(e.to_string()),
+        };
+        if let Record::Chunk { header, data } = record {
+            if header.uncompressed_size > MAX_CHUNK_BYTES {
+                return Some(format!(
+                    "a chunk claims {} bytes uncompressed, more than any the recorder writes: \
+                     the file is corrupt there",
+                    header.uncompressed_size
+                ));
+            }
+            let inner = match mcap::read::ChunkReader::new(header, &data) {
+                Ok(r) => r,
+                Err(e) => return Some(e.to_string()),
+            };
+            for r in inner {
+                match r {
+                    Ok(r) => {
+                        if let Some(why) = take(r) {
+                            return Some(why);
+                        }
+                    }
+                    Err(e) => return Some(e.to_string()),
+                }
+            }
+        } else if let Record::DataEnd(_) = record {
+            return None;
+        } else if let Some(why) = take(record) {
+            return Some(why);
+        }
+    }
+    None
 }
 
 #[cfg(test)]
@@ -358,6 +438,23 @@ mod tests {
             assert!(!info.complete);
             assert!(info.messages == 0 || info.messages == 100, "{info:?}");
         }
+        // A chunk that claims a huge size is refused, not allocated.
+        let mut corrupt = full.clone();
+        let header_len = u64::from_le_bytes(corrupt[9..17].try_into().unwrap()) as usize;
+        let chunk = 17 + header_len;
+        assert_eq!(
+            corrupt[chunk], 0x06,
+            "the first record after the header is a chunk"
+        );
+        let size_at = chunk + 1 + 8 + 16;
+        corrupt[size_at..size_at + 8].copy_from_slice(&(u64::MAX / 2).to_le_bytes());
+        std::fs::write(&path, &corrupt).unwrap();
+        let info = super::info(&path).unwrap();
+        assert_eq!(info.messages, 0);
+        assert!(
+            info.cut_short.as_ref().unwrap().contains("corrupt"),
+            "{info:?}"
+        );
         std::fs::write(&path, b"not a recording").unwrap();
         let e = super::info(&path).unwrap_err().to_string();
         assert!(e.contains("not an MCAP recording"), "{e}");

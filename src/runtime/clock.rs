@@ -75,16 +75,8 @@ impl Histogram {
     }
 }
 
-/// Now on CLOCK_MONOTONIC (ns).
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid timespec to write; CLOCK_MONOTONIC exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// Now on CLOCK_MONOTONIC (ns): hal's, where device records are stamped too.
+pub use ridgeline_hal::clock::monotonic_ns;
 
 /// Sleep until `deadline_ns` on CLOCK_MONOTONIC (through signals).
 pub fn sleep_until_ns(deadline_ns: u64) {

@@ -26,7 +26,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
 use crate::config::{Config, RecorderConfig};
-use crate::files::flight_log::{ChannelSpec, FlightLogWriter, RecorderStats};
+use crate::files::flight_log::{ChannelSpec, FlightLogWriter, POD_ENCODING, RecorderStats};
 use crate::runtime::bus::{self, Domain, topic};
 use crate::runtime::clock::monotonic_ns;
 use crate::runtime::messages::{
@@ -34,12 +34,14 @@ use crate::runtime::messages::{
     Status, Teleop, WheelCommand,
 };
 use crate::runtime::pipeline::Ipc;
+use ridgeline_hal::tap::{Tap, TapKind, TapReader, tap};
 
 /// Where the recorder writes.
 #[derive(Debug, Clone)]
 pub enum Target {
-    /// One file (`run --record FILE`): it must not exist.
-    File(PathBuf),
+    /// One file (`run --record FILE`): it must not exist, unless
+    /// `replace` (`--force`).
+    File { path: PathBuf, replace: bool },
     /// The service's folder: rotated and capped per the [recorder] section.
     Folder,
 }
@@ -52,6 +54,54 @@ const FLUSH_EVERY_NS: u64 = 1_000_000_000;
 /// two samples or more, and nothing but poses (64 kept) comes faster than
 /// 50 Hz.
 const TAKE_EVERY: Duration = Duration::from_millis(5);
+
+/// The device taps the recorder drains: what the firmware's drivers wrap
+/// their devices in ([`Tapped`](ridgeline_hal::tap::Tapped)); all None
+/// when nothing records.
+#[derive(Debug, Default)]
+pub struct DeviceTaps {
+    /// Every Ouster UDP datagram.
+    pub lidar: Option<Tap>,
+    /// Every read of the INS's serial port.
+    pub ins: Option<Tap>,
+    /// Every chassis CAN frame received and sent.
+    pub can: Option<Tap>,
+}
+
+/// The taps' rings (allocated once at start): two seconds of an OS0-128's
+/// datagrams (16 MB/s), and far more than the INS (11 kB/s) and the
+/// chassis's frames (9 kB/s) send in that time.
+const LIDAR_TAP_BYTES: usize = 32 << 20;
+const SMALL_TAP_BYTES: usize = 1 << 20;
+
+/// A raw device channel: the bytes as the device gave them.
+fn device_spec(topic: &str, what: &str) -> ChannelSpec {
+    ChannelSpec {
+        topic: topic.into(),
+        schema_name: format!("ridgeline.raw.{what}"),
+        schema_encoding: POD_ENCODING.into(),
+        schema_data: Vec::new(),
+        message_encoding: POD_ENCODING.into(),
+    }
+}
+
+/// The channel of a device record.
+fn device_channel(kind: TapKind) -> (&'static str, fn() -> ChannelSpec) {
+    match kind {
+        TapKind::Datagram => ("/device/ouster/udp", || {
+            device_spec("/device/ouster/udp", "OusterDatagram")
+        }),
+        TapKind::Bytes => ("/device/sbg/serial", || {
+            device_spec("/device/sbg/serial", "SerialBytes")
+        }),
+        TapKind::CanRx => ("/device/can/rx", || {
+            device_spec("/device/can/rx", "CanFrame")
+        }),
+        TapKind::CanTx => ("/device/can/tx", || {
+            device_spec("/device/can/tx", "CanFrame")
+        }),
+    }
+}
 
 /// What a recording held when it ended.
 #[derive(Debug, Clone, Serialize)]
@@ -76,6 +126,7 @@ impl std::fmt::Display for RecorderSummary {
 
 /// The running recorder: [`stop`](Self::stop) it to finish its file.
 pub struct FlightRecorder {
+    taps: Option<DeviceTaps>,
     stop: Arc<AtomicBool>,
     taker: Option<JoinHandle<Result<()>>>,
     writer: Option<JoinHandle<Result<Vec<PathBuf>>>>,
@@ -112,6 +163,14 @@ struct Queue {
 }
 
 impl Queue {
+    /// `n` records lost before they reached the queue (a device's tap).
+    fn dropped(&self, topic: &str, n: u64) {
+        let mut s = self.stats.lock().unwrap_or_else(|p| p.into_inner());
+        s.received += n;
+        s.dropped += n;
+        *s.dropped_by_topic.entry(topic.to_string()).or_default() += n;
+    }
+
     fn put(&self, item: Item) {
         let len = item.bytes.len();
         let topic = item.topic;
@@ -191,7 +250,7 @@ impl Recorded for Teleop {
         self.stamp_ns
     }
 }
-/// Operator requests carry no stamp: their receive time stands.
+/// Operator requests carry no stamp (0): their receive time stands.
 macro_rules! unstamped {
     ($($t:ty),*) => {$(
         impl Recorded for $t {
@@ -204,7 +263,7 @@ macro_rules! unstamped {
 unstamped!(Goal, Request, RecordRequest);
 
 /// One subscriber of the taking thread.
-type Tap = Box<dyn FnMut(&Queue) -> Result<()>>;
+type BusTap = Box<dyn FnMut(&Queue) -> Result<()>>;
 
 /// The channel of topic `T` on `topic` as its bytes.
 fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
@@ -219,18 +278,20 @@ fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
 macro_rules! tap {
     ($node:expr, $t:ty, $topic:expr, $view:expr) => {{
         let subscriber: Subscriber<Ipc, $t, ()> = bus::subscriber($node, $topic)?;
-        let tap: Tap = Box::new(move |q: &Queue| {
+        let tap: BusTap = Box::new(move |q: &Queue| {
             while let Some(s) = subscriber
                 .receive()
                 .map_err(|e| anyhow!("the flight recorder cannot receive {}: {e:?}", $topic))?
             {
                 let m: &$t = s.payload();
+                let log_ns = monotonic_ns();
                 q.put(Item {
                     topic: $topic,
                     spec: || pod_spec::<$t>($topic)(),
                     view: $view,
-                    log_ns: monotonic_ns(),
-                    publish_ns: m.stamp_ns(),
+                    log_ns,
+                    // Unstamped (operator requests): when it was taken.
+                    publish_ns: Some(m.stamp_ns()).filter(|&t| t > 0).unwrap_or(log_ns),
                     bytes: m.used().to_vec(),
                 });
             }
@@ -258,15 +319,25 @@ impl FlightRecorder {
     pub fn start(domain: &Domain, config: &Config, target: Target) -> Result<Self> {
         let rc = config.recorder.clone();
         let first = match &target {
-            Target::File(path) => path.clone(),
+            Target::File { path, replace } => {
+                if *replace && path.exists() {
+                    std::fs::remove_file(path).with_context(|| {
+                        format!("--force: cannot replace the recording {}", path.display())
+                    })?;
+                }
+                path.clone()
+            }
             Target::Folder => {
-                std::fs::create_dir_all(&rc.folder).with_context(|| {
+                let folder = Path::new(&rc.folder);
+                std::fs::create_dir_all(folder).with_context(|| {
                     format!(
                         "cannot make the recorder's folder {} ([recorder] folder)",
                         rc.folder
                     )
                 })?;
-                next_file(Path::new(&rc.folder))
+                // What an earlier run that never finished (killed) left.
+                prune(folder, rc.max_total_mb, Path::new(""));
+                next_file(folder)
             }
         };
         // The file is made here, so a name that exists is said at once.
@@ -281,42 +352,78 @@ impl FlightRecorder {
             max_bytes: rc.queue_mb << 20,
             stats: stats.clone(),
         };
+        // A writer that fails (a full disk) ends, says so, and the taking
+        // thread stops taking: nothing lost that way is counted as dropped.
+        let failed = Arc::new(AtomicBool::new(false));
+        // The writer first: a taking thread that cannot start drops the
+        // queue, and the writer finishes the file.
+        let writer = {
+            let (stats, failed, rc) = (stats.clone(), failed.clone(), rc.clone());
+            std::thread::Builder::new()
+                .name("flight-write".into())
+                .spawn(move || {
+                    let written = write(log, rx, &queued_bytes, &stats, &rc, target);
+                    if let Err(e) = &written {
+                        log::error!("flight recorder: {e:#}; recording stopped");
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                    written
+                })
+                .context("cannot start the flight recorder's writer")?
+        };
+        let (lidar, lidar_reader) = tap(LIDAR_TAP_BYTES);
+        let (ins, ins_reader) = tap(SMALL_TAP_BYTES);
+        let (can, can_reader) = tap(SMALL_TAP_BYTES);
+        let readers = vec![lidar_reader, ins_reader, can_reader];
         // The subscribers are made before the firmware publishes: its first
         // messages are in the recording.
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
         let taker = {
-            let (domain, stop, rc) = (domain.clone(), stop.clone(), rc.clone());
+            let (domain, stop) = (domain.clone(), stop.clone());
             std::thread::Builder::new()
                 .name("flight-take".into())
-                .spawn(move || take(&domain, &rc, &queue, &stop, ready_tx))
+                .spawn(move || take(&domain, &rc, &queue, readers, &stop, &failed, ready_tx))
                 .context("cannot start the flight recorder's thread")?
         };
-        let writer = {
-            let stats = stats.clone();
-            std::thread::Builder::new()
-                .name("flight-write".into())
-                .spawn(move || write(log, rx, &queued_bytes, &stats, &rc, target))
-                .context("cannot start the flight recorder's writer")?
-        };
-        let recorder = Self {
+        let mut recorder = Self {
+            taps: Some(DeviceTaps {
+                lidar: Some(lidar),
+                ins: Some(ins),
+                can: Some(can),
+            }),
             stop,
             taker: Some(taker),
             writer: Some(writer),
             stats,
         };
-        match ready_rx.recv_timeout(Duration::from_secs(10)) {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => {
-                let _ = recorder.stop();
-                return Err(e);
-            }
+        let not_started = match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(())) => None,
+            Ok(Err(e)) => Some(e),
             Err(_) => {
-                let _ = recorder.stop();
-                anyhow::bail!("the flight recorder did not subscribe to the bus within 10 s");
+                // A thread stuck on the bus is left to end on its own.
+                recorder.stop.store(true, Ordering::Relaxed);
+                recorder.taker = None;
+                Some(anyhow!(
+                    "the flight recorder did not subscribe to the bus within 10 s"
+                ))
             }
+        };
+        if let Some(e) = not_started {
+            // The file this made holds nothing: it goes.
+            if let Ok(s) = recorder.stop() {
+                for f in s.files {
+                    let _ = std::fs::remove_file(f);
+                }
+            }
+            return Err(e);
         }
         log::info!("flight recorder: recording into {}", first.display());
         Ok(recorder)
+    }
+
+    /// The taps for the firmware's devices (once: later calls give none).
+    pub fn device_taps(&mut self) -> DeviceTaps {
+        self.taps.take().unwrap_or_default()
     }
 
     /// The counters so far.
@@ -369,12 +476,14 @@ fn take(
     domain: &Domain,
     rc: &RecorderConfig,
     queue: &Queue,
+    mut readers: Vec<TapReader>,
     stop: &AtomicBool,
+    failed: &AtomicBool,
     ready: std::sync::mpsc::Sender<Result<()>>,
 ) -> Result<()> {
     let made = (|| -> Result<_> {
         let (node, _) = bus::node::<Ipc>("flight-recorder", domain)?;
-        let taps: Vec<Tap> = vec![
+        let taps: Vec<BusTap> = vec![
             tap!(&node, Pose, topic::POSE, View::Pose),
             tap!(&node, CostMap, topic::COSTMAP, View::Grid),
             tap!(&node, PathMessage, topic::PATH, View::Plan),
@@ -409,7 +518,31 @@ fn take(
         u64::MAX
     };
     let mut last_cloud_ns: Option<u64> = None;
-    while !stop.load(Ordering::Relaxed) {
+    let mut tap_drops = vec![0u64; readers.len()];
+    let mut record = Vec::new();
+    // Every whole record of every device's ring.
+    let mut drain = |readers: &mut Vec<TapReader>| {
+        for (reader, seen) in readers.iter_mut().zip(&mut tap_drops) {
+            while let Some((kind, t_ns)) = reader.next(&mut record) {
+                let (topic, spec) = device_channel(kind);
+                queue.put(Item {
+                    topic,
+                    spec,
+                    view: View::None,
+                    log_ns: t_ns,
+                    publish_ns: t_ns,
+                    bytes: record.clone(),
+                });
+            }
+            let dropped = reader.dropped();
+            if dropped > *seen {
+                queue.dropped("device tap", dropped - *seen);
+                *seen = dropped;
+            }
+        }
+    };
+    while !stop.load(Ordering::Relaxed) && !failed.load(Ordering::Relaxed) {
+        drain(&mut readers);
         for tap in &mut taps {
             tap(queue)?;
         }
@@ -440,6 +573,7 @@ fn take(
         std::thread::sleep(TAKE_EVERY);
     }
     // What came since the last look.
+    drain(&mut readers);
     for tap in &mut taps {
         tap(queue)?;
     }
@@ -483,9 +617,11 @@ fn utc_stamp(t: std::time::SystemTime) -> String {
     )
 }
 
-/// The recorder's own files in `folder`, oldest first, with their sizes.
+/// The recorder's own files in `folder`, oldest first (by when they were
+/// last written, then by name: a robot whose clock booted wrong names
+/// files out of order), with their sizes.
 fn own_files(folder: &Path) -> Vec<(PathBuf, u64)> {
-    let mut files: Vec<(PathBuf, u64)> = std::fs::read_dir(folder)
+    let mut files: Vec<(std::time::SystemTime, PathBuf, u64)> = std::fs::read_dir(folder)
         .into_iter()
         .flatten()
         .flatten()
@@ -493,10 +629,13 @@ fn own_files(folder: &Path) -> Vec<(PathBuf, u64)> {
             let name = e.file_name().to_string_lossy().into_owned();
             name.starts_with("flight-") && name.ends_with(".mcap")
         })
-        .filter_map(|e| Some((e.path(), e.metadata().ok()?.len())))
+        .filter_map(|e| {
+            let m = e.metadata().ok()?;
+            Some((m.modified().ok()?, e.path(), m.len()))
+        })
         .collect();
     files.sort();
-    files
+    files.into_iter().map(|(_, p, n)| (p, n)).collect()
 }
 
 /// Keep the folder's recordings under `max_total_mb`: the oldest of the

@@ -25,7 +25,7 @@ use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use crate::runtime::clock::{Histogram, Ticker};
 use crate::runtime::control::ControlLoop;
-use crate::runtime::flight::{FlightRecorder, RecorderSummary, Target};
+use crate::runtime::flight::{DeviceTaps, FlightRecorder, RecorderSummary, Target};
 use crate::runtime::messages::{Goal, REQUEST_RESUME, Request, Status};
 use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
@@ -39,6 +39,7 @@ use crate::runtime::world::{
 use crate::runtime::{service, stop};
 use crate::sim::scenario::{Scenario, generate};
 use crate::terrain::Grid;
+use ridgeline_hal::tap::Tapped;
 
 /// A fault a test puts into the simulated hardware at a time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -86,6 +87,8 @@ pub struct SimOptions {
     pub by_hand: bool,
     /// Record the run's bus into this MCAP file (the flight recorder).
     pub record: Option<PathBuf>,
+    /// `--force`: `record` may replace an existing file.
+    pub replace_recording: bool,
 }
 
 impl SimOptions {
@@ -107,6 +110,7 @@ impl SimOptions {
             resume: false,
             by_hand: false,
             record: None,
+            replace_recording: false,
         }
     }
 }
@@ -304,27 +308,6 @@ fn judge(
 /// ([`stop::requested`]: the robot is brought to a stop first).
 pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
     let scenario = generate(options.scenario, options.seed, config);
-    // Recording from before the firmware's first message to after its last.
-    let recorder = options
-        .record
-        .as_ref()
-        .map(|path| FlightRecorder::start(&options.domain, config, Target::File(path.clone())))
-        .transpose()?;
-    let mut outcome = run_sim_recorded(&scenario, options, config);
-    if let Some(r) = recorder {
-        let recording = r.stop()?;
-        if let Ok(o) = outcome.as_mut() {
-            o.recording = Some(recording);
-        }
-    }
-    outcome
-}
-
-fn run_sim_recorded(
-    scenario: &Scenario,
-    options: &SimOptions,
-    config: &Config,
-) -> Result<RunOutcome> {
     if options.lockstep {
         // What killed lock-step runs left, and on every way out of this
         // one (an error, a panic, a second signal) what it leaves.
@@ -333,14 +316,59 @@ fn run_sim_recorded(
             log::info!("removed the bus files of {dead} lock-step runs whose processes are gone");
         }
         let _files = PrivateFiles::new(&options.domain);
-        run_lockstep(scenario, options, config)
+        // Lock-step's devices are the twins in this thread: no taps yet.
+        recorded(options, config, |_taps| {
+            run_lockstep(&scenario, options, config)
+        })
     } else {
-        let outcome = run_realtime(scenario, options, config);
+        // Refused before anything is recorded: a recording of another
+        // firmware's bus is not this run's.
+        ensure_alone(&options.domain)?;
+        let outcome = recorded(options, config, |taps| {
+            run_realtime(&scenario, options, config, taps)
+        });
         // The domain is shared (teleop, status): its management segment
         // goes with its last node.
         options.domain.remove_leftovers_if_idle();
         outcome
     }
+}
+
+/// `run` with the flight recorder on if `--record` asks: recording from
+/// before the firmware's first message to after its last. A recording that
+/// fails to finish is said, and the run's own outcome stands.
+fn recorded(
+    options: &SimOptions,
+    config: &Config,
+    run: impl FnOnce(DeviceTaps) -> Result<RunOutcome>,
+) -> Result<RunOutcome> {
+    let mut recorder = options
+        .record
+        .as_ref()
+        .map(|path| {
+            let target = Target::File {
+                path: path.clone(),
+                replace: options.replace_recording,
+            };
+            FlightRecorder::start(&options.domain, config, target)
+        })
+        .transpose()?;
+    let taps = recorder
+        .as_mut()
+        .map(|r| r.device_taps())
+        .unwrap_or_default();
+    let mut outcome = run(taps);
+    if let Some(r) = recorder {
+        match r.stop() {
+            Ok(recording) => {
+                if let Ok(o) = outcome.as_mut() {
+                    o.recording = Some(recording);
+                }
+            }
+            Err(e) => log::error!("flight recorder: {e:#}"),
+        }
+    }
+    outcome
 }
 
 /// A private domain's files, removed when dropped and if the process ends
@@ -883,8 +911,17 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
     ins_port: String,
     datum: Option<[f64; 3]>,
     chassis_bus: B,
+    taps: DeviceTaps,
 ) -> Result<()> {
     let spawn = |name: &str| std::thread::Builder::new().name(name.to_string());
+    // Each device through its tap: the flight recorder's copy (none
+    // without one).
+    let DeviceTaps {
+        lidar: lidar_tap,
+        ins: ins_tap,
+        can: can_tap,
+    } = taps;
+    let chassis_bus = Tapped::new(chassis_bus, can_tap);
     let sh = shared;
     let (config, domain) = (sh.config, sh.domain);
     let wait = Duration::from_millis(20);
@@ -897,6 +934,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                     config.runtime.lidar_socket_buffer_bytes,
                 )
                 .map_err(|e| anyhow!("the LiDAR's UDP port {lidar_addr}: {e}"))?;
+                let source = Tapped::new(source, lidar_tap);
                 let mut driver = LidarDriver::new(domain, meta, source, health)?;
                 sh.made();
                 while sh.running() {
@@ -913,6 +951,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let stream =
                     ridgeline_hal::stream::SerialStream::open(&ins_port, config.runtime.ins_baud)
                         .map_err(|e| anyhow!("the INS's serial port {ins_port}: {e}"))?;
+                let stream = Tapped::new(stream, ins_tap);
                 let mut driver = InsDriver::new(domain, stream, datum, health)?;
                 sh.made();
                 while sh.running() {
@@ -1029,7 +1068,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let mut recorder = sh.record.then(Recorder::default);
                 let mut ticker = Ticker::new(Duration::from_secs_f64(config.mpc.period_s));
                 let epoch = Monotonic.now_ns();
-                let mut tick_once = |control: &mut ControlStage<B>| -> Result<TickReport> {
+                let mut tick_once = |control: &mut ControlStage<Tapped<B>>| -> Result<TickReport> {
                     let tick = ticker.wait();
                     control.record_wake(tick.late_us, tick.missed);
                     let report = control.tick(&Monotonic)?;
@@ -1097,7 +1136,12 @@ pub fn latest_status<T: ZeroCopySend + std::fmt::Debug + Copy>(
     Ok(newest)
 }
 
-fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
+fn run_realtime(
+    scenario: &Scenario,
+    o: &SimOptions,
+    config: &Config,
+    taps: DeviceTaps,
+) -> Result<RunOutcome> {
     let meta = sim_metadata()?;
     let (start, goal) = start_and_goal(scenario, o.goal);
     // A free loopback port for the LiDAR: found by binding, then released
@@ -1147,7 +1191,7 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             shared: &'env Shared<'env>,
             scenario: &'env Scenario,
             o: &SimOptions,
-            (meta, start): (Metadata, Pose),
+            (meta, start, taps): (Metadata, Pose, DeviceTaps),
             (twin_bus, firmware_bus): (B, B),
         ) -> Result<()> {
             let config = shared.config;
@@ -1171,9 +1215,10 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
                 pty,
                 Some(SIM_DATUM),
                 firmware_bus,
+                taps,
             )
         }
-        let hw = (meta.clone(), start);
+        let hw = (meta.clone(), start, taps);
         match &o.can {
             None => {
                 let (can, twin_can) = memory_bus.take().expect("once");
@@ -1338,7 +1383,8 @@ fn run_realtime(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
 
 /// `ridgeline run --config FILE`: the firmware on the robot's devices
 /// until SIGTERM (systemd's stop) or a thread fails.
-pub fn run_robot(config: &Config, record: Option<&FsPath>) -> Result<()> {
+/// `record`: `--record FILE` and whether it may replace an existing file.
+pub fn run_robot(config: &Config, record: Option<(&FsPath, bool)>) -> Result<()> {
     let rc = &config.runtime;
     let meta_text = std::fs::read_to_string(&rc.lidar_metadata).with_context(|| {
         format!(
@@ -1362,14 +1408,29 @@ pub fn run_robot(config: &Config, record: Option<&FsPath>) -> Result<()> {
     };
     let domain = domain(rc, false);
     ensure_alone(&domain)?;
-    // `--record FILE`, else the service's folder if [recorder] enabled.
-    let target = match record {
-        Some(path) => Some(Target::File(path.to_path_buf())),
-        None => config.recorder.enabled.then_some(Target::Folder),
+    // `--record FILE` (a failure to start is the command's error), else the
+    // service's folder if [recorder] enabled: a recorder that cannot start
+    // there is logged, and the robot runs unrecorded.
+    let mut recorder = match record {
+        Some((path, replace)) => Some(FlightRecorder::start(
+            &domain,
+            config,
+            Target::File {
+                path: path.to_path_buf(),
+                replace,
+            },
+        )?),
+        None if config.recorder.enabled => {
+            match FlightRecorder::start(&domain, config, Target::Folder) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    log::error!("flight recorder: {e:#}; running without a recording");
+                    None
+                }
+            }
+        }
+        None => None,
     };
-    let recorder = target
-        .map(|t| FlightRecorder::start(&domain, config, t))
-        .transpose()?;
     let bus_can = ridgeline_hal::socketcan_bus::SocketCanBus::open(&rc.can_interface).map_err(|e| {
         anyhow!(
             "runtime.can_interface = {:?}: {e} (is the interface up at 500 kbit/s? see systemd/README.md)",
@@ -1410,6 +1471,10 @@ pub fn run_robot(config: &Config, record: Option<&FsPath>) -> Result<()> {
             rc.ins_port.clone(),
             datum,
             bus_can,
+            recorder
+                .as_mut()
+                .map(|r| r.device_taps())
+                .unwrap_or_default(),
         )?;
         wait_ready(&ready, &stop, &errors)?;
         service::notify_ready("running: standby, waiting for a goal")?;

@@ -217,6 +217,38 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
     let ch = channels(&info);
     let poses = ch["/bus/ins/pose"]["messages"].as_u64().unwrap();
     assert!(poses > 100, "{info}");
+    // Every device's raw input and output, at the hal boundary.
+    for topic in [
+        "/device/ouster/udp",
+        "/device/sbg/serial",
+        "/device/can/rx",
+        "/device/can/tx",
+    ] {
+        let n = ch.get(topic).map_or(0, |c| c["messages"].as_u64().unwrap());
+        assert!(n > 10, "{topic}: {n} in {info}");
+    }
+    // The CAN frames sent are the firmware's motion commands (0x111), as
+    // many as its wheel commands within a few at the cut.
+    let bytes = std::fs::read(&file).unwrap();
+    let (mut sent, mut motion, mut sizes) = (0u64, 0u64, std::collections::BTreeSet::new());
+    ridgeline::files::flight_log::read_messages(&bytes, |c, _, data| match c.topic.as_str() {
+        "/device/can/tx" => {
+            sent += 1;
+            let f = ridgeline_hal::tap::decode_frame(data).expect("a frame");
+            motion += u64::from(f.id() == 0x111);
+        }
+        "/device/ouster/udp" => {
+            sizes.insert(data.len());
+        }
+        _ => {}
+    });
+    let commands = ch["/bus/chassis/command"]["messages"].as_u64().unwrap();
+    assert!(
+        motion > 0 && motion.abs_diff(commands) <= 5,
+        "{motion} 0x111 of {sent}, {commands} commands"
+    );
+    // Every datagram is one whole packet of the sensor's profile.
+    assert_eq!(sizes.len(), 1, "{sizes:?}");
     // The counters of the last closed chunk say nothing was dropped.
     assert_eq!(info["stats"]["dropped"], 0, "{info}");
     // The text says where it ends.

@@ -88,3 +88,43 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
     assert!(known > 20_000, "{known} cells kept");
     options.domain.remove_leftovers();
 }
+
+/// The flight recorder's CAN tap in the control loop's hands: each frame
+/// sent and received is copied into its ring without an allocation.
+#[test]
+fn a_tapped_chassis_bus_records_without_allocating() {
+    use ridgeline_hal::can::{CanBus, CanFrame, MemoryBus};
+    use ridgeline_hal::tap::{TapKind, Tapped, tap};
+    let bus = MemoryBus::new();
+    let mut chassis = bus.endpoint();
+    let (t, mut reader) = tap(1 << 20);
+    let mut tapped = Tapped::new(bus, Some(t));
+    let frame = CanFrame::new(0x111, &[0, 100, 0, 0, 0, 0, 0, 0]).unwrap();
+    let reply = CanFrame::new(0x221, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap();
+    let wait = std::time::Duration::from_millis(10);
+    // Warm up.
+    tapped.send(&frame).unwrap();
+    chassis.receive(wait).unwrap();
+    let before = counting_alloc::allocations();
+    for _ in 0..500 {
+        tapped.send(&frame).unwrap();
+        chassis.receive(wait).unwrap();
+        chassis.send(&reply).unwrap();
+        tapped.receive(wait).unwrap();
+    }
+    assert_eq!(
+        counting_alloc::allocations() - before,
+        0,
+        "500 rounds allocated"
+    );
+    let mut out = Vec::new();
+    let (mut tx, mut rx) = (0, 0);
+    while let Some((kind, _)) = reader.next(&mut out) {
+        match kind {
+            TapKind::CanTx => tx += 1,
+            TapKind::CanRx => rx += 1,
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!((tx, rx), (501, 500));
+}
