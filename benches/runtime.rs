@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, criterion_group, criterion_main};
 use ridgeline::config::Config;
 use ridgeline::domain::ScenarioName;
+use ridgeline::files::flight_log::{ChannelSpec, FlightLogWriter};
 use ridgeline::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
+use ridgeline::runtime::flight::{FlightRecorder, Target};
 use ridgeline::runtime::messages::{LidarFrame, Pose};
 use ridgeline::runtime::pipeline::{CostmapUpdater, Health, Ipc, SimClock};
 use ridgeline::runtime::run::{Lockstep, SimOptions, start_and_goal};
@@ -23,7 +25,11 @@ use ridgeline_hal::geometry::Transform;
 use ridgeline_hal::ouster::{Metadata, sample};
 use ridgeline_hal::ouster_twin::TwinConfig;
 
-fn spread(name: &str, mut us: Vec<f64>) {
+/// Print p50/p99/max of `us`; returns the p99.
+fn spread(name: &str, mut us: Vec<f64>) -> f64 {
+    if us.is_empty() {
+        return f64::NAN; // filtered out
+    }
     us.sort_by(f64::total_cmp);
     let q = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
     eprintln!(
@@ -33,6 +39,28 @@ fn spread(name: &str, mut us: Vec<f64>) {
         q(0.99),
         us[us.len() - 1]
     );
+    q(0.99)
+}
+
+/// The flight recorder on `domain`'s bus, into a temporary file.
+fn recorder(domain: &Domain, config: &Config, dir: &std::path::Path) -> FlightRecorder {
+    let target = Target::File {
+        path: dir.join("bench.mcap"),
+        replace: true,
+    };
+    FlightRecorder::start(domain, config, target).unwrap()
+}
+
+/// Frames and ticks of the paced comparisons (30 s and 16 s each way).
+const PACED_FRAMES: usize = 300;
+const PACED_TICKS: usize = 800;
+
+/// The issue 19 target: recording on costs at most 1.1× the p99 off.
+fn ratio(name: &str, off: f64, on: f64) {
+    if off.is_nan() || on.is_nan() {
+        return;
+    }
+    eprintln!("{name}: p99 with recording / without = {:.2}", on / off);
 }
 
 fn costmap(c: &mut Criterion) {
@@ -124,7 +152,36 @@ fn costmap(c: &mut Criterion) {
             total
         })
     });
-    spread("lidar frame -> cost map published", all);
+    if spread("lidar frame -> cost map published", all).is_nan() {
+        return; // filtered out
+    }
+    // The flight recorder's cost: frames at the sensor's 10 Hz (the
+    // recorder has as much to do as on the robot), without it, then with it
+    // taking every frame, pose and cost map off the bus; one process.
+    let dir = tempfile::tempdir().unwrap();
+    let mut p99 = [0.0; 2];
+    let mut flight = None;
+    for (k, name) in ["paced, not recording", "paced, recording"]
+        .into_iter()
+        .enumerate()
+    {
+        if k == 1 {
+            flight = Some(recorder(&domain, &config, dir.path()));
+        }
+        let mut all = Vec::new();
+        for i in 0..PACED_FRAMES {
+            let due = Instant::now() + Duration::from_millis(100);
+            publish(i % frames.len(), &mut seq);
+            let t = Instant::now();
+            assert!(updater.poll(&clock).unwrap());
+            all.push(t.elapsed().as_secs_f64() * 1e6);
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
+        p99[k] = spread(&format!("cost map, {name}"), all);
+    }
+    let kept = flight.unwrap().stop().unwrap();
+    eprintln!("{kept}");
+    ratio("cost map", p99[0], p99[1]);
     drop((frame_pub, pose_pub, node, updater));
     domain.remove_leftovers();
 }
@@ -183,9 +240,117 @@ fn control_tick(c: &mut Criterion) {
             total
         })
     });
-    spread("control tick", all);
+    if spread("control tick", all).is_nan() {
+        return; // filtered out
+    }
+    // The flight recorder's cost: ticks at the loop's 50 Hz, without it,
+    // then with it taking every message off the bus; one process.
+    let dir = tempfile::tempdir().unwrap();
+    let mut p99 = [0.0; 2];
+    let mut flight = None;
+    for (i, name) in ["paced, not recording", "paced, recording"]
+        .into_iter()
+        .enumerate()
+    {
+        if i == 1 {
+            flight = Some(recorder(&options.domain, &config, dir.path()));
+        }
+        let mut all = Vec::new();
+        for _ in 0..PACED_TICKS {
+            let due = Instant::now() + Duration::from_millis(20);
+            if k > 1000 {
+                sim = None;
+                sim = Some(fresh(&mut k));
+            }
+            let s = sim.as_mut().unwrap();
+            step_untimed(s, &mut k);
+            let t = Instant::now();
+            s.control.tick(&s.clock).unwrap();
+            all.push(t.elapsed().as_secs_f64() * 1e6);
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
+        p99[i] = spread(&format!("control tick, {name}"), all);
+    }
+    let kept = flight.unwrap().stop().unwrap();
+    eprintln!("{kept}");
+    ratio("control tick", p99[0], p99[1]);
     drop(sim);
     options.domain.remove_leftovers();
+}
+
+/// The recorder's writer on one core: a second of an OS0-128's datagrams
+/// (RNG19, 1024 × 10 Hz: the twin's over scenario A), the INS's serial
+/// reads (100 Hz) and the chassis's frames (50 Hz out, 100 in) into a
+/// zstd-compressed MCAP file, timed; the issue 19 target: at least twice
+/// the devices' rate.
+fn flight_writer(c: &mut Criterion) {
+    let config = Config::default();
+    let scenario = generate(ScenarioName::A, 1, &config);
+    let meta = Metadata::parse(sample::OS0_128_1024X10_RNG19).unwrap();
+    let mut twin = ridgeline_hal::ouster_twin::OusterTwin::new(meta, TwinConfig::default());
+    let field = ridgeline::sim::lidar::height_field(&scenario.truth).unwrap();
+    let mounting = Transform::from_rpy(
+        config.mapping.sensor_position_m,
+        config.mapping.sensor_rpy_rad,
+    );
+    let datagrams = twin.record(&field, 0, 10, &mut |t| {
+        let x = 3.0 + 0.5 * t as f64 * 1e-9;
+        let p = ridgeline::plan::Pose::new(x, 10.0, 0.0);
+        let (position, rpy) = base_on_terrain(&scenario.truth, &config, p).unwrap();
+        Transform::from_rpy(position, rpy).compose(&mounting)
+    });
+    let serial = vec![0x5Au8; 110];
+    let frame = [0x11u8; 16];
+    let second: u64 = datagrams.iter().map(|d| d.1.len() as u64).sum::<u64>()
+        + 100 * serial.len() as u64
+        + 150 * frame.len() as u64;
+    let dir = tempfile::tempdir().unwrap();
+    let mut rates = Vec::new();
+    c.bench_function("flight writer: one second of the devices' data", |b| {
+        b.iter_custom(|iters| {
+            let path = dir.path().join("w.mcap");
+            let _ = std::fs::remove_file(&path);
+            let mut w = FlightLogWriter::create(&path).unwrap();
+            let spec = |t: &str| ChannelSpec::pod(t, "bench", 0);
+            let (udp, ins, can) = (
+                w.channel(&spec("/device/ouster/udp")).unwrap(),
+                w.channel(&spec("/device/sbg/serial")).unwrap(),
+                w.channel(&spec("/device/can/tx")).unwrap(),
+            );
+            let t = Instant::now();
+            for i in 0..iters {
+                let t0 = i * 1_000_000_000;
+                for (k, (_, d)) in datagrams.iter().enumerate() {
+                    let at = t0 + k as u64 * 1_000_000_000 / datagrams.len() as u64;
+                    w.write(udp, at, at, d).unwrap();
+                    if k % 64 == 0 {
+                        for j in 0..10 {
+                            w.write(ins, at + j, at + j, &serial).unwrap();
+                        }
+                        for j in 0..15 {
+                            w.write(can, at + j, at + j, &frame).unwrap();
+                        }
+                    }
+                }
+                w.flush().unwrap();
+            }
+            w.finish().unwrap();
+            let d = t.elapsed();
+            rates.push((second * iters) as f64 / d.as_secs_f64());
+            d
+        })
+    });
+    if rates.is_empty() {
+        return; // filtered out
+    }
+    rates.sort_by(f64::total_cmp);
+    let median = rates[rates.len() / 2];
+    eprintln!(
+        "flight writer: the devices send {:.1} MB/s; written at {:.1} MB/s median, {:.1}x their rate",
+        second as f64 * 1e-6,
+        median * 1e-6,
+        median / second as f64
+    );
 }
 
 criterion_group! {
@@ -193,6 +358,6 @@ criterion_group! {
     // Each timed call carries untimed simulation around it (ray casting,
     // planning): few samples, short measurement.
     config = Criterion::default().sample_size(10).measurement_time(Duration::from_secs(5));
-    targets = costmap, control_tick
+    targets = costmap, control_tick, flight_writer
 }
 criterion_main!(benches);
