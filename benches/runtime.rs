@@ -259,7 +259,7 @@ fn control_tick(c: &mut Criterion) {
         for _ in 0..PACED_TICKS {
             let due = Instant::now() + Duration::from_millis(20);
             if k > 1000 {
-                sim = None;
+                drop(sim.take());
                 sim = Some(fresh(&mut k));
             }
             let s = sim.as_mut().unwrap();
