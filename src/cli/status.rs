@@ -93,6 +93,25 @@ impl std::fmt::Display for Summary {
                 .as_deref()
                 .map_or(String::new(), |e| format!("; {e}"))
         )?;
+        match &r.recorder {
+            None => writeln!(f, "flight recorder: off")?,
+            Some(k) => writeln!(
+                f,
+                "flight recorder: {} {} ({} messages, {} dropped, {:.1} MiB){}",
+                if k.recording {
+                    "recording into"
+                } else {
+                    "stopped;"
+                },
+                k.file,
+                k.received - k.dropped.min(k.received),
+                k.dropped,
+                k.bytes as f64 / (1 << 20) as f64,
+                k.error
+                    .as_deref()
+                    .map_or(String::new(), |e| format!("; failed: {e}"))
+            )?,
+        }
         Ok(())
     }
 }

@@ -30,6 +30,8 @@ pub mod topic {
     pub const SIM_BASE: &str = "sim/base";
     /// The lock-step firmware's clock, which the chassis twin process follows.
     pub const SIM_CLOCK: &str = "sim/clock";
+    /// The flight recorder's state.
+    pub const RECORDER: &str = "recorder/status";
 
     /// Samples a subscriber of `topic` keeps (latest wins beyond): poses
     /// come at 100 Hz to an updater busy for milliseconds per frame, so it

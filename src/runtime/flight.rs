@@ -27,11 +27,11 @@ use serde::Serialize;
 
 use crate::config::{Config, RecorderConfig};
 use crate::files::flight_log::{ChannelSpec, FlightLogWriter, POD_ENCODING, RecorderStats};
-use crate::runtime::bus::{self, Domain, topic};
+use crate::runtime::bus::{self, Domain, publish_in_place, topic};
 use crate::runtime::clock::monotonic_ns;
 use crate::runtime::messages::{
-    self, CostMap, Goal, LidarFrame, Path as PathMessage, Pose, RecordRequest, Request, SimBase,
-    Status, Teleop, WheelCommand,
+    self, CostMap, Goal, LidarFrame, Path as PathMessage, Pose, RecordRequest, RecorderStatus,
+    Request, SimBase, Status, Teleop, WheelCommand,
 };
 use crate::runtime::pipeline::Ipc;
 use ridgeline_hal::tap::{Tap, TapKind, TapReader, tap};
@@ -125,6 +125,14 @@ impl std::fmt::Display for RecorderSummary {
 }
 
 /// The running recorder: [`stop`](Self::stop) it to finish its file.
+/// What the writer tells the taking thread, which publishes it.
+#[derive(Debug, Default)]
+struct WriterState {
+    file: PathBuf,
+    bytes: u64,
+    error: Option<String>,
+}
+
 pub struct FlightRecorder {
     taps: Option<DeviceTaps>,
     stop: Arc<AtomicBool>,
@@ -355,16 +363,22 @@ impl FlightRecorder {
         // A writer that fails (a full disk) ends, says so, and the taking
         // thread stops taking: nothing lost that way is counted as dropped.
         let failed = Arc::new(AtomicBool::new(false));
+        let state = Arc::new(Mutex::new(WriterState {
+            file: first.clone(),
+            ..WriterState::default()
+        }));
         // The writer first: a taking thread that cannot start drops the
         // queue, and the writer finishes the file.
         let writer = {
-            let (stats, failed, rc) = (stats.clone(), failed.clone(), rc.clone());
+            let (stats, failed, rc, state) =
+                (stats.clone(), failed.clone(), rc.clone(), state.clone());
             std::thread::Builder::new()
                 .name("flight-write".into())
                 .spawn(move || {
-                    let written = write(log, rx, &queued_bytes, &stats, &rc, target);
+                    let written = write(log, rx, &queued_bytes, &stats, &state, &rc, target);
                     if let Err(e) = &written {
                         log::error!("flight recorder: {e:#}; recording stopped");
+                        lock(&state).error = Some(format!("{e:#}"));
                         failed.store(true, Ordering::Relaxed);
                     }
                     written
@@ -382,7 +396,14 @@ impl FlightRecorder {
             let (domain, stop) = (domain.clone(), stop.clone());
             std::thread::Builder::new()
                 .name("flight-take".into())
-                .spawn(move || take(&domain, &rc, &queue, readers, &stop, &failed, ready_tx))
+                .spawn(move || {
+                    let ends = Ends {
+                        stop: &stop,
+                        failed: &failed,
+                        state: &state,
+                    };
+                    take(&domain, &rc, &queue, readers, ends, ready_tx)
+                })
                 .context("cannot start the flight recorder's thread")?
         };
         let mut recorder = Self {
@@ -471,16 +492,53 @@ impl Drop for FlightRecorder {
     }
 }
 
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// What ends the taking thread, and what it says on the bus meanwhile.
+struct Ends<'a> {
+    stop: &'a AtomicBool,
+    failed: &'a AtomicBool,
+    state: &'a Mutex<WriterState>,
+}
+
+/// Publish the recorder's state (`ridgeline status`).
+fn say(
+    publisher: &iceoryx2::port::publisher::Publisher<Ipc, RecorderStatus, ()>,
+    queue: &Queue,
+    state: &Mutex<WriterState>,
+    recording: bool,
+) -> Result<()> {
+    let s = lock(&queue.stats).clone();
+    let w = lock(state);
+    publish_in_place(publisher, |m: &mut RecorderStatus| {
+        m.stamp_ns = monotonic_ns();
+        m.received = s.received;
+        m.dropped = s.dropped;
+        m.bytes = w.bytes;
+        m.recording = u8::from(recording && w.error.is_none());
+        messages::put_text(&mut m.file, &w.file.display().to_string());
+        messages::put_text(&mut m.error, w.error.as_deref().unwrap_or(""));
+        Ok::<_, std::convert::Infallible>(())
+    })?;
+    Ok(())
+}
+
 /// The taking thread: every topic's new messages into the queue.
 fn take(
     domain: &Domain,
     rc: &RecorderConfig,
     queue: &Queue,
     mut readers: Vec<TapReader>,
-    stop: &AtomicBool,
-    failed: &AtomicBool,
+    ends: Ends<'_>,
     ready: std::sync::mpsc::Sender<Result<()>>,
 ) -> Result<()> {
+    let Ends {
+        stop,
+        failed,
+        state,
+    } = ends;
     let made = (|| -> Result<_> {
         let (node, _) = bus::node::<Ipc>("flight-recorder", domain)?;
         let taps: Vec<BusTap> = vec![
@@ -500,9 +558,10 @@ fn take(
         } else {
             None
         };
-        Ok((node, taps, frames))
+        let status = bus::publisher::<Ipc, RecorderStatus>(&node, topic::RECORDER)?;
+        Ok((node, taps, frames, status))
     })();
-    let (_node, mut taps, frames) = match made {
+    let (_node, mut taps, frames, status) = match made {
         Ok(m) => {
             let _ = ready.send(Ok(()));
             m
@@ -541,7 +600,13 @@ fn take(
             }
         }
     };
+    let mut said_ns = 0u64;
     while !stop.load(Ordering::Relaxed) && !failed.load(Ordering::Relaxed) {
+        let now = monotonic_ns();
+        if now.saturating_sub(said_ns) >= FLUSH_EVERY_NS {
+            say(&status, queue, state, true)?;
+            said_ns = now;
+        }
         drain(&mut readers);
         for tap in &mut taps {
             tap(queue)?;
@@ -577,6 +642,8 @@ fn take(
     for tap in &mut taps {
         tap(queue)?;
     }
+    // Stopped, or the writer failed (the error then in the status).
+    say(&status, queue, state, false)?;
     Ok(())
 }
 
@@ -794,6 +861,7 @@ fn write(
     rx: Receiver<Item>,
     queued_bytes: &AtomicUsize,
     stats: &Mutex<RecorderStats>,
+    state: &Mutex<WriterState>,
     rc: &RecorderConfig,
     target: Target,
 ) -> Result<Vec<PathBuf>> {
@@ -879,6 +947,7 @@ fn write(
             };
             log.write(id, now, now, &serde_json::to_vec(&s)?)?;
             log.flush()?;
+            lock(state).bytes = bytes_in_file;
             flushed_ns = now;
             if s.dropped > 0 && now.saturating_sub(last_log_ns) >= 10 * FLUSH_EVERY_NS {
                 log::warn!(
@@ -904,6 +973,10 @@ fn write(
                 log.path().display()
             );
             files.push(done);
+            *lock(state) = WriterState {
+                file: log.path().to_path_buf(),
+                ..WriterState::default()
+            };
             channels.clear();
             (opened_ns, bytes_in_file) = (now, 0);
             prune(&folder, rc.max_total_mb, log.path());

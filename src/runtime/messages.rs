@@ -409,6 +409,37 @@ pub struct SimClock {
 
 /// `Default` as all-zero bytes, for messages too large for derived
 /// `Default` (arrays beyond 32).
+/// The flight recorder's state, once a second (`ridgeline status`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable,
+)]
+#[repr(C)]
+#[type_name("ridgeline::RecorderStatus.v1")]
+pub struct RecorderStatus {
+    pub stamp_ns: u64,
+    /// Messages taken and, of those, dropped.
+    pub received: u64,
+    pub dropped: u64,
+    /// Bytes of messages written into the current file (before compression).
+    pub bytes: u64,
+    /// 1 while recording; 0 once it stopped (ended, or failed: `error`).
+    pub recording: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 7],
+    pub file: [u8; 160],
+    pub error: [u8; 160],
+}
+
+impl RecorderStatus {
+    pub fn file(&self) -> &str {
+        text_of(&self.file)
+    }
+
+    pub fn error(&self) -> &str {
+        text_of(&self.error)
+    }
+}
+
 macro_rules! zeroed_default {
     ($($t:ty),*) => {$(
         impl Default for $t {
@@ -421,7 +452,7 @@ macro_rules! zeroed_default {
     )*};
 }
 
-zeroed_default!(Status, SimBase, RecordRequest);
+zeroed_default!(Status, SimBase, RecordRequest, RecorderStatus);
 
 /// The operator's teleop command (`ridgeline teleop`, 50 Hz). The
 /// firmware drives by it while it comes fresh with its dead-man held.

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber, topic};
-use crate::runtime::messages::{Goal, REQUEST_STOP, Request, Status};
+use crate::runtime::messages::{Goal, REQUEST_STOP, RecorderStatus, Request, Status};
 use crate::runtime::pipeline::Ipc;
 use crate::runtime::run::{domain, latest_status};
 use crate::runtime::supervisor::{Mode, Reason};
@@ -114,6 +114,8 @@ pub fn stop(config: &Config, sim: bool) -> Result<&'static str> {
 #[derive(Debug, Serialize)]
 pub struct StatusReport {
     pub mode: &'static str,
+    /// The flight recorder, if one runs or ran on this bus.
+    pub recorder: Option<RecorderReport>,
     pub reason: Option<&'static str>,
     pub pose: [f64; 3],
     pub command: [f64; 2],
@@ -154,18 +156,41 @@ fn finite(v: f32) -> Option<f32> {
 }
 
 /// `ridgeline status`: two statuses a second apart, for rates.
+/// The flight recorder as `ridgeline status` reports it.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecorderReport {
+    pub recording: bool,
+    pub file: String,
+    pub received: u64,
+    pub dropped: u64,
+    /// Bytes of messages in the current file (before compression).
+    pub bytes: u64,
+    pub error: Option<String>,
+}
+
 pub fn status(config: &Config, sim: bool) -> Result<StatusReport> {
     let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("status", &domain)?;
     let sub = subscriber::<_, Status>(&node, topic::STATUS)?;
+    let recorder = subscriber::<_, RecorderStatus>(&node, topic::RECORDER)?;
     let first = wait_for(&sub, &domain, |_| true)?;
     let t0 = Instant::now();
     std::thread::sleep(Duration::from_secs(1));
     let last = wait_for(&sub, &domain, |_| true)?;
     let dt = t0.elapsed().as_secs_f64().max(1e-3);
     let rate = |a: u64, b: u64| b.saturating_sub(a) as f64 / dt;
+    // The recorder says its state once a second: heard in the second waited.
+    let recorder = latest_status(&recorder)?.map(|r| RecorderReport {
+        recording: r.recording == 1,
+        file: r.file().to_string(),
+        received: r.received,
+        dropped: r.dropped,
+        bytes: r.bytes,
+        error: Some(r.error().to_string()).filter(|e| !e.is_empty()),
+    });
     let report = StatusReport {
         mode: Mode::from_code(last.mode).map_or("unknown", Mode::name),
+        recorder,
         reason: Reason::from_code(last.reason).map(Reason::name),
         pose: last.pose,
         command: last.command,

@@ -207,7 +207,25 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
     {
         std::thread::sleep(Duration::from_millis(200));
     }
-    std::thread::sleep(Duration::from_millis(1500));
+    // `status` says what the recorder is doing.
+    let out = ridgeline()
+        .arg("--config")
+        .arg(&config)
+        .args(["--json", "status", "--sim"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let status: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = &status["recorder"];
+    assert_eq!(r["recording"], true, "{status}");
+    assert_eq!(r["file"], file.display().to_string(), "{status}");
+    assert!(r["received"].as_u64().unwrap() > 100, "{status}");
+    assert_eq!(r["dropped"], 0, "{status}");
+    std::thread::sleep(Duration::from_millis(500));
     // SIGKILL: nothing of the process runs after it.
     child.kill().unwrap();
     child.wait().unwrap();
