@@ -16,19 +16,20 @@ fn ridgeline() -> Command {
     c
 }
 
-/// `log info --json FILE`.
-fn log_info(file: &Path) -> serde_json::Value {
-    let out = ridgeline()
-        .args(["--json", "log", "info"])
-        .arg(file)
-        .output()
-        .unwrap();
+/// The JSON a command that succeeded printed.
+fn json_of(command: &mut Command) -> serde_json::Value {
+    let out = command.output().unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// `log info --json FILE`.
+fn log_info(file: &Path) -> serde_json::Value {
+    json_of(ridgeline().args(["--json", "log", "info"]).arg(file))
 }
 
 /// The channels of `log info` by topic.
@@ -76,26 +77,20 @@ fn python_reader(file: &Path) -> Option<serde_json::Value> {
 fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("run.mcap");
-    let out = ridgeline()
-        .args([
-            "--json",
-            "run",
-            "--sim",
-            "--geometric",
-            "--lockstep",
-            "--scenario",
-            "A",
-            "--record",
-        ])
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let run = json_of(
+        ridgeline()
+            .args([
+                "--json",
+                "run",
+                "--sim",
+                "--geometric",
+                "--lockstep",
+                "--scenario",
+                "A",
+            ])
+            .arg("--record")
+            .arg(&file),
     );
-    let run: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(run["recording"]["stats"]["dropped"], 0, "{run}");
     let ticks = run["run"]["ticks"].as_u64().unwrap();
     assert!(ticks > 500, "{run}");
@@ -208,18 +203,12 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
         std::thread::sleep(Duration::from_millis(200));
     }
     // `status` says what the recorder is doing.
-    let out = ridgeline()
-        .arg("--config")
-        .arg(&config)
-        .args(["--json", "status", "--sim"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let status = json_of(
+        ridgeline()
+            .arg("--config")
+            .arg(&config)
+            .args(["--json", "status", "--sim"]),
     );
-    let status: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let r = &status["recorder"];
     assert_eq!(r["recording"], true, "{status}");
     assert_eq!(r["file"], file.display().to_string(), "{status}");
