@@ -114,9 +114,20 @@ impl Tap {
         header[4] = kind as u8;
         header[8..].copy_from_slice(&t_ns.to_le_bytes());
         let (a, b) = chunk.as_mut_slices();
-        let mut src = header.iter().chain(bytes);
-        for d in a.iter_mut().chain(b.iter_mut()) {
-            *d = *src.next().expect("the chunk is the record's length");
+        // The record (header, then bytes) across the ring's two pieces.
+        let mut at = 0;
+        for d in [a, b] {
+            let mut filled = 0;
+            while filled < d.len() {
+                let (src, from) = if at < HEADER {
+                    (&header[..], at)
+                } else {
+                    (bytes, at - HEADER)
+                };
+                let n = (src.len() - from).min(d.len() - filled);
+                d[filled..filled + n].copy_from_slice(&src[from..from + n]);
+                (filled, at) = (filled + n, at + n);
+            }
         }
         chunk.commit_all();
         true

@@ -13,7 +13,91 @@ use crate::files::outputs::FileUse;
 #[derive(Debug, Clone, clap::Subcommand)]
 pub enum Log {
     Info(Info),
+    Export(Export),
 }
+
+/// What people plot, as CSV: the wheel commands, the INS's poses, or the
+/// control loop's timings and the watchdogs' ages, each row with its
+/// receive time and stamp (ns, the firmware's monotonic clock).
+#[derive(Debug, Clone, clap::Args)]
+pub struct Export {
+    /// The recording.
+    #[arg(value_name = "FILE.mcap")]
+    pub file: PathBuf,
+    /// Which: commands (/bus/chassis/command), poses (/bus/ins/pose) or
+    /// status (/bus/status).
+    #[arg(long, value_parser = parse_export)]
+    pub channel: crate::runtime::flight::Export,
+    /// The CSV written.
+    #[arg(long, value_name = "FILE.csv")]
+    pub out: PathBuf,
+}
+
+fn parse_export(s: &str) -> Result<crate::runtime::flight::Export, String> {
+    use crate::runtime::flight::Export;
+    Export::ALL
+        .into_iter()
+        .find(|e| e.name() == s || e.topic() == s)
+        .ok_or_else(|| {
+            let names: Vec<&str> = Export::ALL.iter().map(|e| e.name()).collect();
+            format!("not a channel to export: give one of {}", names.join(", "))
+        })
+}
+
+/// What `log export` wrote.
+#[derive(Debug, serde::Serialize)]
+pub struct Exported {
+    pub channel: crate::runtime::flight::Export,
+    #[serde(flatten)]
+    pub written: crate::runtime::flight::Exported,
+    pub files: Vec<PathBuf>,
+}
+
+impl super::Command for Export {
+    type Summary = Exported;
+
+    fn files(&self, f: FileUse, _config: &crate::config::Config) -> Result<FileUse> {
+        Ok(f.input("FILE", &self.file).output("--out", &self.out))
+    }
+
+    fn run(self, _ctx: &Context) -> Result<Exported> {
+        let written = crate::runtime::flight::export(&self.file, self.channel, &self.out)?;
+        Ok(Exported {
+            channel: self.channel,
+            written,
+            files: vec![self.out],
+        })
+    }
+}
+
+impl std::fmt::Display for Exported {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} rows of {} ({}){}{}",
+            self.written.rows,
+            self.channel.name(),
+            self.channel.topic(),
+            if self.written.skipped > 0 {
+                format!(
+                    ", {} messages of another size skipped",
+                    self.written.skipped
+                )
+            } else {
+                String::new()
+            },
+            self.written
+                .cut_short
+                .as_deref()
+                .map_or(String::new(), |w| format!(
+                    "; the recording is cut short: {w}"
+                ))
+        )?;
+        super::fmt_wrote(f, &self.files)
+    }
+}
+
+impl Report for Exported {}
 
 /// What a recording holds: its channels, their message counts and time
 /// spans, the recorder's drops, and whether it ends cleanly or was cut

@@ -163,6 +163,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         Commands::Inspect(inspect::Inspect::Ins(a)) => complete(a, &ctx),
         Commands::Run(a) => complete(a, &ctx),
         Commands::Log(log::Log::Info(a)) => complete(a, &ctx),
+        Commands::Log(log::Log::Export(a)) => complete(a, &ctx),
         Commands::ChassisTwin(a) => complete(a, &ctx),
         Commands::Teleop(a) => complete(a, &ctx),
         Commands::Goal(a) => complete(a, &ctx),

@@ -303,8 +303,10 @@ pub struct ChannelMeta {
 
 /// Every message of a mapped recording, in file order, to `each`, up to
 /// its end or the first record that cannot be read; returns what stopped
-/// it there (None: the data section read to its end). Memory is bounded
-/// by [`MAX_CHUNK_BYTES`] whatever the file says.
+/// it there (None: the data section read to its end). A chunk is
+/// decompressed only if it claims at most [`MAX_CHUNK_BYTES`], so memory
+/// stays within the file's own size (a record is copied whole) and that,
+/// whatever the file says.
 pub fn read_messages(
     file: &[u8],
     mut each: impl FnMut(&ChannelMeta, &mcap::records::MessageHeader, &[u8]),

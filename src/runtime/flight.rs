@@ -50,6 +50,13 @@ pub enum Target {
 /// at most) and the counters written.
 const FLUSH_EVERY_NS: u64 = 1_000_000_000;
 
+/// How often the recorder publishes its state (`ridgeline status` listens
+/// for a second).
+const STATUS_EVERY_NS: u64 = 250_000_000;
+
+/// The drop counters of the taps, in [`FlightRecorder::start`]'s order.
+const TAP_TOPICS: [&str; 3] = ["/device/ouster/udp", "/device/sbg/serial", "/device/can"];
+
 /// How often the taking thread looks at the bus: every subscriber keeps
 /// two samples or more, and nothing but poses (64 kept) comes faster than
 /// 50 Hz.
@@ -124,7 +131,6 @@ impl std::fmt::Display for RecorderSummary {
     }
 }
 
-/// The running recorder: [`stop`](Self::stop) it to finish its file.
 /// What the writer tells the taking thread, which publishes it.
 #[derive(Debug, Default)]
 struct WriterState {
@@ -133,6 +139,7 @@ struct WriterState {
     error: Option<String>,
 }
 
+/// The running recorder: [`stop`](Self::stop) it to finish its file.
 pub struct FlightRecorder {
     taps: Option<DeviceTaps>,
     stop: Arc<AtomicBool>,
@@ -421,21 +428,21 @@ impl FlightRecorder {
             Ok(Ok(())) => None,
             Ok(Err(e)) => Some(e),
             Err(_) => {
-                // A thread stuck on the bus is left to end on its own.
+                // A thread stuck on the bus is left to end on its own, and
+                // the writer, which waits for it, with it: neither is
+                // joined (the file may stay, empty).
                 recorder.stop.store(true, Ordering::Relaxed);
                 recorder.taker = None;
-                Some(anyhow!(
+                recorder.writer = None;
+                return Err(anyhow!(
                     "the flight recorder did not subscribe to the bus within 10 s"
-                ))
+                ));
             }
         };
         if let Some(e) = not_started {
             // The file this made holds nothing: it goes.
-            if let Ok(s) = recorder.stop() {
-                for f in s.files {
-                    let _ = std::fs::remove_file(f);
-                }
-            }
+            let _ = recorder.stop();
+            let _ = std::fs::remove_file(&first);
             return Err(e);
         }
         log::info!("flight recorder: recording into {}", first.display());
@@ -579,9 +586,10 @@ fn take(
     let mut last_cloud_ns: Option<u64> = None;
     let mut tap_drops = vec![0u64; readers.len()];
     let mut record = Vec::new();
-    // Every whole record of every device's ring.
-    let mut drain = |readers: &mut Vec<TapReader>| {
-        for (reader, seen) in readers.iter_mut().zip(&mut tap_drops) {
+    // One look at everything: every whole record of every device's ring,
+    // every topic's new messages, a LiDAR cloud when one is due.
+    let mut round = |readers: &mut Vec<TapReader>| -> Result<()> {
+        for ((reader, seen), device) in readers.iter_mut().zip(&mut tap_drops).zip(TAP_TOPICS) {
             while let Some((kind, t_ns)) = reader.next(&mut record) {
                 let (topic, spec) = device_channel(kind);
                 queue.put(Item {
@@ -595,19 +603,10 @@ fn take(
             }
             let dropped = reader.dropped();
             if dropped > *seen {
-                queue.dropped("device tap", dropped - *seen);
+                queue.dropped(device, dropped - *seen);
                 *seen = dropped;
             }
         }
-    };
-    let mut said_ns = 0u64;
-    while !stop.load(Ordering::Relaxed) && !failed.load(Ordering::Relaxed) {
-        let now = monotonic_ns();
-        if now.saturating_sub(said_ns) >= FLUSH_EVERY_NS {
-            say(&status, queue, state, true)?;
-            said_ns = now;
-        }
-        drain(&mut readers);
         for tap in &mut taps {
             tap(queue)?;
         }
@@ -635,15 +634,41 @@ fn take(
                 });
             }
         }
+        Ok(())
+    };
+    // A failure (the bus, or the writer) ends the recording, said in the
+    // log and in the status, which goes on being published until the
+    // firmware stops: the firmware runs on unrecorded.
+    let fail = |e: anyhow::Error| {
+        log::error!("flight recorder: {e:#}; recording stopped");
+        lock(state).error.get_or_insert_with(|| format!("{e:#}"));
+        failed.store(true, Ordering::Relaxed);
+    };
+    let mut said_ns = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let now = monotonic_ns();
+        if now.saturating_sub(said_ns) >= STATUS_EVERY_NS {
+            let recording = !failed.load(Ordering::Relaxed);
+            if let Err(e) = say(&status, queue, state, recording) {
+                log::warn!("flight recorder: cannot publish its status: {e:#}");
+            }
+            said_ns = now;
+        }
+        if !failed.load(Ordering::Relaxed)
+            && let Err(e) = round(&mut readers)
+        {
+            fail(e);
+        }
         std::thread::sleep(TAKE_EVERY);
     }
-    // What came since the last look.
-    drain(&mut readers);
-    for tap in &mut taps {
-        tap(queue)?;
+    // What came since the last look (nothing to take once failed: the
+    // writer is gone, and what is left is not the recorder's to count).
+    if !failed.load(Ordering::Relaxed)
+        && let Err(e) = round(&mut readers)
+    {
+        fail(e);
     }
-    // Stopped, or the writer failed (the error then in the status).
-    say(&status, queue, state, false)?;
+    let _ = say(&status, queue, state, false);
     Ok(())
 }
 
@@ -988,6 +1013,148 @@ fn write(
     }
     files.push(path);
     Ok(files)
+}
+
+/// What `ridgeline log export` writes as CSV.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Export {
+    /// `/bus/chassis/command`: the wheel commands.
+    Commands,
+    /// `/bus/ins/pose`: the INS's poses.
+    Poses,
+    /// `/bus/status`: the control loop's timings and the watchdogs' ages.
+    Status,
+}
+
+impl Export {
+    pub const ALL: [Self; 3] = [Self::Commands, Self::Poses, Self::Status];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Commands => "commands",
+            Self::Poses => "poses",
+            Self::Status => "status",
+        }
+    }
+
+    /// The recording's channel.
+    pub fn topic(self) -> &'static str {
+        match self {
+            Self::Commands => "/bus/chassis/command",
+            Self::Poses => "/bus/ins/pose",
+            Self::Status => "/bus/status",
+        }
+    }
+
+    /// The CSV's header: the receive time and stamp (ns), then the
+    /// message's fields.
+    pub fn header(self) -> &'static str {
+        match self {
+            Self::Commands => "log_ns,stamp_ns,tick,v_m_s,omega_rad_s",
+            Self::Poses => "log_ns,stamp_ns,seq,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad,valid",
+            Self::Status => {
+                "log_ns,stamp_ns,mode,reason,ticks,deadline_misses,tick_us_p99,tick_us_max,\
+                 wake_late_us_p99,wake_late_us_max,pose_age_ms,lidar_age_ms,costmap_age_ms,\
+                 path_age_ms,can_write_errors"
+            }
+        }
+    }
+
+    /// One row of a message's bytes; None: not this message's size.
+    fn row(self, log_ns: u64, data: &[u8]) -> Option<String> {
+        Some(match self {
+            Self::Commands => {
+                let m: WheelCommand = bytemuck::try_pod_read_unaligned(data).ok()?;
+                format!(
+                    "{log_ns},{},{},{},{}",
+                    m.stamp_ns, m.tick, m.v_m_s, m.omega_rad_s
+                )
+            }
+            Self::Poses => {
+                let m: Pose = bytemuck::try_pod_read_unaligned(data).ok()?;
+                let ([x, y, z], [r, p, w]) = (m.position_m, m.rpy_rad);
+                format!(
+                    "{log_ns},{},{},{x},{y},{z},{r},{p},{w},{}",
+                    m.stamp_ns, m.seq, m.valid
+                )
+            }
+            Self::Status => {
+                let m: Status = bytemuck::try_pod_read_unaligned(data).ok()?;
+                format!(
+                    "{log_ns},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    m.stamp_ns,
+                    m.mode,
+                    m.reason,
+                    m.ticks,
+                    m.deadline_misses,
+                    m.tick_us_p99,
+                    m.tick_us_max,
+                    m.wake_late_us_p99,
+                    m.wake_late_us_max,
+                    m.pose_age_ms,
+                    m.lidar_age_ms,
+                    m.costmap_age_ms,
+                    m.path_age_ms,
+                    m.can_write_errors
+                )
+            }
+        })
+    }
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct Exported {
+    pub rows: u64,
+    /// Messages of the channel that were not its message's size (another
+    /// version's, or damaged), skipped.
+    pub skipped: u64,
+    /// Where reading stopped early (a recording cut short), if it did.
+    pub cut_short: Option<String>,
+}
+
+/// Write `what` of the recording `file` to `out` as CSV (whole or not at
+/// all: a temporary renamed over it).
+pub fn export(file: &Path, what: Export, out: &Path) -> Result<Exported> {
+    let f = std::fs::File::open(file)
+        .with_context(|| format!("cannot open the recording {}", file.display()))?;
+    // SAFETY: the map is only read; a recording still being written grows
+    // at its end, past what was mapped.
+    let map = unsafe { memmap2::Mmap::map(&f) }
+        .with_context(|| format!("cannot map the recording {}", file.display()))?;
+    let (mut rows, mut skipped, mut cut_short) = (0u64, 0u64, None);
+    let mut failed = None;
+    crate::files::write_with(out, |w| {
+        writeln!(w, "{}", what.header())?;
+        cut_short = crate::files::flight_log::read_messages(&map, |c, header, data| {
+            if failed.is_some() || c.topic != what.topic() {
+                return;
+            }
+            match what.row(header.log_time, data) {
+                Some(row) => match writeln!(w, "{row}") {
+                    Ok(()) => rows += 1,
+                    Err(e) => failed = Some(e),
+                },
+                None => skipped += 1,
+            }
+        });
+        failed.take().map_or(Ok(()), Err)
+    })
+    .with_context(|| format!("cannot write {}", out.display()))?;
+    if rows == 0 && skipped == 0 {
+        log::warn!(
+            "{} holds no {} ({}): the CSV has its header only",
+            file.display(),
+            what.name(),
+            what.topic()
+        );
+    }
+    Ok(Exported {
+        rows,
+        skipped,
+        cut_short,
+    })
 }
 
 #[cfg(test)]

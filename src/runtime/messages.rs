@@ -407,9 +407,7 @@ pub struct SimClock {
     pub now_ns: u64,
 }
 
-/// `Default` as all-zero bytes, for messages too large for derived
-/// `Default` (arrays beyond 32).
-/// The flight recorder's state, once a second (`ridgeline status`).
+/// The flight recorder's state, four times a second (`ridgeline status`).
 #[derive(
     Debug, Clone, Copy, PartialEq, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable,
 )]
@@ -440,6 +438,8 @@ impl RecorderStatus {
     }
 }
 
+/// `Default` as all-zero bytes, for messages too large for derived
+/// `Default` (arrays beyond 32).
 macro_rules! zeroed_default {
     ($($t:ty),*) => {$(
         impl Default for $t {

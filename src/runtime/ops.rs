@@ -155,7 +155,6 @@ fn finite(v: f32) -> Option<f32> {
     v.is_finite().then_some(v)
 }
 
-/// `ridgeline status`: two statuses a second apart, for rates.
 /// The flight recorder as `ridgeline status` reports it.
 #[derive(Debug, Clone, Serialize)]
 pub struct RecorderReport {
@@ -168,6 +167,7 @@ pub struct RecorderReport {
     pub error: Option<String>,
 }
 
+/// `ridgeline status`: two statuses a second apart, for rates.
 pub fn status(config: &Config, sim: bool) -> Result<StatusReport> {
     let domain = domain(&config.runtime, sim);
     let (node, _) = bus::node::<Ipc>("status", &domain)?;

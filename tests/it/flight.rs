@@ -156,6 +156,74 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     }
     assert_eq!(maps, ch["/bus/costmap"]["messages"].as_u64().unwrap());
 
+    // What people plot, as CSV: a row per message, the values the run
+    // logged (its command log has the same ticks and speeds).
+    let csv = dir.path().join("commands.csv");
+    let exported = json_of(
+        ridgeline()
+            .args(["--json", "log", "export"])
+            .arg(&file)
+            .args(["--channel", "commands", "--out"])
+            .arg(&csv),
+    );
+    assert_eq!(
+        exported["rows"], ch["/bus/chassis/command"]["messages"],
+        "{exported}"
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("log_ns,stamp_ns,tick,v_m_s,omega_rad_s"));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len() as u64, commands);
+    assert!(rows.windows(2).all(|w| w[1][2] > w[0][2]), "ticks in order");
+    assert!(
+        rows.iter().any(|r| r[3] > 0.3),
+        "the robot was commanded to drive"
+    );
+    for (channel, columns) in [("poses", 10), ("status", 15)] {
+        let out = dir.path().join(format!("{channel}.csv"));
+        let e = json_of(
+            ridgeline()
+                .args(["--json", "log", "export"])
+                .arg(&file)
+                .args(["--channel", channel, "--out"])
+                .arg(&out),
+        );
+        assert!(e["rows"].as_u64().unwrap() > 100, "{e}");
+        assert_eq!(e["skipped"], 0, "{e}");
+        let text = std::fs::read_to_string(&out).unwrap();
+        assert!(
+            text.lines().all(|l| l.split(',').count() == columns),
+            "{channel}"
+        );
+    }
+    // The recording as input is not an output; a channel it cannot export
+    // is named.
+    let out = ridgeline()
+        .args(["log", "export"])
+        .arg(&file)
+        .args(["--channel", "commands", "--out"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert_eq!(
+        log_info(&file)["complete"],
+        true,
+        "the recording is untouched"
+    );
+    let out = ridgeline()
+        .args(["log", "export"])
+        .arg(&file)
+        .args(["--channel", "lidar", "--out"])
+        .arg(dir.path().join("x.csv"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("commands, poses, status"), "{e}");
+
     // An independent reader sees the same channels, schemas and counts.
     if let Some(py) = python_reader(&file) {
         assert!(py["reader"].as_str().unwrap().starts_with("mcap "), "{py}");
