@@ -51,6 +51,12 @@ fn recorder(domain: &Domain, config: &Config, dir: &std::path::Path) -> FlightRe
     FlightRecorder::start(domain, config, target).unwrap()
 }
 
+/// Whether this is `cargo bench` (which passes `--bench`), not `cargo
+/// test` running each benchmark once: the paced comparisons take a minute.
+fn benchmarking() -> bool {
+    std::env::args().any(|a| a == "--bench")
+}
+
 /// Frames and ticks of the paced comparisons (30 s and 16 s each way).
 const PACED_FRAMES: usize = 300;
 const PACED_TICKS: usize = 800;
@@ -152,8 +158,8 @@ fn costmap(c: &mut Criterion) {
             total
         })
     });
-    if spread("lidar frame -> cost map published", all).is_nan() {
-        return; // filtered out
+    if spread("lidar frame -> cost map published", all).is_nan() || !benchmarking() {
+        return; // filtered out, or `cargo test` checking the bench runs
     }
     // The flight recorder's cost: frames at the sensor's 10 Hz (the
     // recorder has as much to do as on the robot), without it, then with it
@@ -240,8 +246,8 @@ fn control_tick(c: &mut Criterion) {
             total
         })
     });
-    if spread("control tick", all).is_nan() {
-        return; // filtered out
+    if spread("control tick", all).is_nan() || !benchmarking() {
+        return; // filtered out, or `cargo test` checking the bench runs
     }
     // The flight recorder's cost: ticks at the loop's 50 Hz, without it,
     // then with it taking every message off the bus; one process.
