@@ -229,12 +229,7 @@ pub struct LogInfo {
 /// Read a recording through, up to where it ends or is cut short (a
 /// recorder killed mid-chunk): every message in a closed chunk counts.
 pub fn info(path: &Path) -> Result<LogInfo> {
-    let file = File::open(path)
-        .with_context(|| format!("cannot open the recording {}", path.display()))?;
-    // SAFETY: the map is only read; a recording still being written grows
-    // at its end, past what was mapped.
-    let map = unsafe { memmap2::Mmap::map(&file) }
-        .with_context(|| format!("cannot map the recording {}", path.display()))?;
+    let map = map(path)?;
     let not_mcap = || {
         anyhow!(
             "{} is not an MCAP recording (it does not begin with MCAP's magic bytes)",
@@ -287,6 +282,16 @@ pub fn info(path: &Path) -> Result<LogInfo> {
         stats,
         channels,
     })
+}
+
+/// A recording mapped for reading (not read into memory whole).
+pub fn map(path: &Path) -> Result<memmap2::Mmap> {
+    let file = File::open(path)
+        .with_context(|| format!("cannot open the recording {}", path.display()))?;
+    // SAFETY: the map is only read; a recording still being written grows
+    // at its end, past what was mapped.
+    unsafe { memmap2::Mmap::map(&file) }
+        .with_context(|| format!("cannot map the recording {}", path.display()))
 }
 
 /// A chunk claiming more than this uncompressed is corrupt (the recorder's

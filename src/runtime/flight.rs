@@ -1117,12 +1117,7 @@ pub struct Exported {
 /// Write `what` of the recording `file` to `out` as CSV (whole or not at
 /// all: a temporary renamed over it).
 pub fn export(file: &Path, what: Export, out: &Path) -> Result<Exported> {
-    let f = std::fs::File::open(file)
-        .with_context(|| format!("cannot open the recording {}", file.display()))?;
-    // SAFETY: the map is only read; a recording still being written grows
-    // at its end, past what was mapped.
-    let map = unsafe { memmap2::Mmap::map(&f) }
-        .with_context(|| format!("cannot map the recording {}", file.display()))?;
+    let map = crate::files::flight_log::map(file)?;
     let (mut rows, mut skipped, mut cut_short) = (0u64, 0u64, None);
     let mut failed = None;
     crate::files::write_with(out, |w| {
