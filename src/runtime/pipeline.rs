@@ -1042,6 +1042,22 @@ impl<B: CanBus> ControlStage<B> {
         &self.control
     }
 
+    /// Connect to every publisher on the bus now (iceoryx2 maps a
+    /// publisher's data segment at a subscriber's next receive): before
+    /// the first deadline, not inside a tick.
+    pub fn connect(&self) -> Result<()> {
+        let failed = |what: &str, e| anyhow!("cannot connect to the {what} publishers: {e:?}");
+        self.poses.has_samples().map_err(|e| failed("pose", e))?;
+        self.paths.has_samples().map_err(|e| failed("path", e))?;
+        self.requests
+            .has_samples()
+            .map_err(|e| failed("request", e))?;
+        self.teleops
+            .has_samples()
+            .map_err(|e| failed("teleop", e))?;
+        Ok(())
+    }
+
     /// The wake-up of this tick was `late_us` after its deadline, with
     /// `missed` deadlines skipped before it (the ticker's figures).
     pub fn record_wake(&mut self, late_us: f64, missed: u64) {

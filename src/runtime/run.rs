@@ -795,15 +795,27 @@ struct ThreadResults {
     cost: Option<Grid<f64>>,
 }
 
-/// Sets its flags when dropped: a scope left early (an error, a panic)
-/// stops every thread in it rather than waiting on them for ever.
-struct StopOnDrop<'a>(Vec<&'a AtomicBool>);
+/// Stops the firmware when dropped (the run ended, or a scope left early
+/// by an error or a panic: every thread in it stops rather than being
+/// waited on for ever), then, once its control loop has wound down, the
+/// simulated world it drives: the twins carry the robot through its
+/// safe stop as the hardware would.
+struct StopOnDrop<'a> {
+    firmware: &'a AtomicBool,
+    control_done: &'a AtomicBool,
+    world: Option<&'a AtomicBool>,
+}
 
 impl Drop for StopOnDrop<'_> {
     fn drop(&mut self) {
-        for f in &self.0 {
-            f.store(true, Ordering::Relaxed);
+        self.firmware.store(true, Ordering::Relaxed);
+        let Some(world) = self.world else { return };
+        // The safe stop's ticks and a second to spare, whatever happens.
+        let deadline = Instant::now() + Duration::from_secs_f64(SAFE_STOP_S + 1.0);
+        while !self.control_done.load(Ordering::Relaxed) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(2));
         }
+        world.store(true, Ordering::Relaxed);
     }
 }
 
@@ -894,8 +906,25 @@ impl Shared<'_> {
         !self.stop.load(Ordering::Relaxed)
     }
 
+    /// A stage other than the control loop goes on until the control loop
+    /// has wound down, not only until the firmware stops: the safe stop
+    /// ticks on fresh poses, and no publisher goes away under it (a
+    /// subscriber unmapping a publisher's segment took the control loop's
+    /// tick 10-15 ms, a missed deadline at times).
+    fn serving(&self) -> bool {
+        self.running() || !self.control_done.load(Ordering::Relaxed)
+    }
+
     fn made(&self) {
         self.ready.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Until every stage is made (each publisher exists), or the firmware
+    /// stops.
+    fn wait_all_made(&self) {
+        while self.running() && self.ready.load(Ordering::Relaxed) < FIRMWARE_THREADS {
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 }
 
@@ -937,7 +966,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let source = Tapped::new(source, lidar_tap);
                 let mut driver = LidarDriver::new(domain, meta, source, health)?;
                 sh.made();
-                while sh.running() {
+                while sh.serving() {
                     driver.poll(&Monotonic, wait)?;
                 }
                 Ok(())
@@ -954,7 +983,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let stream = Tapped::new(stream, ins_tap);
                 let mut driver = InsDriver::new(domain, stream, datum, health)?;
                 sh.made();
-                while sh.running() {
+                while sh.serving() {
                     driver.poll(&Monotonic, wait)?;
                 }
                 Ok(())
@@ -967,7 +996,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
             sh.guard("cost-map updater", || {
                 let mut updater = CostmapUpdater::new(domain, config, theta, &meta, health)?;
                 sh.made();
-                while sh.running() {
+                while sh.serving() {
                     if !updater.poll(&Monotonic)? {
                         std::thread::sleep(Duration::from_millis(1));
                     }
@@ -988,7 +1017,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                     PlannerStage::new(domain, config, Box::new(MonotonicClock::new()), health)?;
                 planner.record = sh.record;
                 sh.made();
-                while sh.running() {
+                while sh.serving() {
                     match planner.poll(&Monotonic)? {
                         Some(e) => log::info!(
                             "plan ({:?}): {} in {:.0} ms{}",
@@ -1021,7 +1050,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
             sh.guard("recorder", || {
                 let mut recorder = RecorderStage::new(domain, config, datum, health)?;
                 sh.made();
-                while sh.running() {
+                while sh.serving() {
                     if !recorder.poll()? {
                         std::thread::sleep(Duration::from_millis(5));
                     }
@@ -1042,7 +1071,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let mut status = StatusPublisher::new(domain, health)?;
                 sh.made();
                 // Until the control loop has wound down: its last statuses too.
-                while sh.running() || !sh.control_done.load(Ordering::Relaxed) {
+                while sh.serving() {
                     if !status.poll()? {
                         std::thread::sleep(Duration::from_millis(2));
                     }
@@ -1065,6 +1094,11 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                     ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
                 let mut control = ControlStage::new(domain, control_loop, health)?;
                 sh.made();
+                // The deadlines start once the graph is connected: mapping
+                // the publishers' segments (locked in memory, page by
+                // page) took a first tick 12-23 ms.
+                sh.wait_all_made();
+                control.connect()?;
                 let mut recorder = sh.record.then(Recorder::default);
                 let mut ticker = Ticker::new(Duration::from_secs_f64(config.mpc.period_s));
                 let epoch = Monotonic.now_ns();
@@ -1182,7 +1216,11 @@ fn run_realtime(
     let twin_can = firmware_can.endpoint();
     let mut memory_bus = Some((firmware_can, twin_can));
     let result: Result<()> = std::thread::scope(|s| {
-        let _stop_all = StopOnDrop(vec![&stop, &world.stop]);
+        let _stop_all = StopOnDrop {
+            firmware: &stop,
+            control_done: &shared.control_done,
+            world: Some(&world.stop),
+        };
         // The simulated hardware and the firmware, the chassis twin and the
         // firmware's CAN driver each on an end of one bus.
         fn spawn_both<'scope, 'env, B: CanBus + Send + 'env>(
@@ -1461,7 +1499,11 @@ pub fn run_robot(config: &Config, record: Option<(&FsPath, bool)>) -> Result<()>
         record: false,
     };
     std::thread::scope(|s| -> Result<()> {
-        let _stop_all = StopOnDrop(vec![&stop]);
+        let _stop_all = StopOnDrop {
+            firmware: &stop,
+            control_done: &shared.control_done,
+            world: None,
+        };
         spawn_firmware(
             s,
             &shared,

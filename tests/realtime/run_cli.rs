@@ -51,28 +51,49 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         priority > 0
     ));
     std::fs::write(&config, toml).unwrap();
-    let floor = cyclictest::Floor::start(20_000, priority);
-    let out = ridgeline(&[
-        "--config",
-        config.to_str().unwrap(),
-        "run",
-        "--sim",
-        "--scenario",
-        "C",
-        "--summary",
-        summary.to_str().unwrap(),
-        "--png",
-        png.to_str().unwrap(),
-        "--commands",
-        commands.to_str().unwrap(),
-        "--timeout",
-        "60",
-    ]);
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let out = String::from_utf8_lossy(&out.stdout).into_owned();
+    // A floor past 5 ms at p99 leaves nothing to judge: this shared VM is
+    // too noisy at that moment, and the run is measured again (at most
+    // three times), never judged on a whole period's allowance.
+    const NOISY_US: f64 = 5000.0;
+    let mut attempt = 0;
+    let (stderr, out, s, floor) = loop {
+        attempt += 1;
+        let floor = cyclictest::Floor::start(20_000, priority);
+        let out = ridgeline(&[
+            "--config",
+            config.to_str().unwrap(),
+            "run",
+            "--sim",
+            "--scenario",
+            "C",
+            "--summary",
+            summary.to_str().unwrap(),
+            "--png",
+            png.to_str().unwrap(),
+            "--commands",
+            commands.to_str().unwrap(),
+            "--timeout",
+            "60",
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        let out = String::from_utf8_lossy(&out.stdout).into_owned();
+        let floor = floor.finish(20_000);
+        let s: serde_json::Value = match std::fs::read_to_string(&summary) {
+            Ok(text) => serde_json::from_str(&text).unwrap(),
+            Err(e) => panic!("no run.json ({e}):\n{out}\n{stderr}"),
+        };
+        if floor.p99_us <= NOISY_US || attempt == 3 {
+            break (stderr, out, s, floor);
+        }
+        println!(
+            "attempt {attempt}: the floor's p99 is {} µs, past {NOISY_US} µs: the machine is too noisy to judge; measuring again",
+            floor.p99_us
+        );
+        for f in [&summary, &png, &commands] {
+            std::fs::remove_file(f).unwrap();
+        }
+    };
     println!("{stderr}");
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
     println!("{out}\nmodes {}\nplans {}", s["modes"], s["plan_events"]);
     assert!(out.starts_with("reached the goal"), "{out}");
     for key in [
@@ -100,7 +121,6 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
         (ticks / time - 50.0).abs() < 5.0,
         "{ticks} ticks in {time} s"
     );
-    let floor = floor.finish(20_000);
     let p99 = s["wake_late_us"]["p99"].as_f64().unwrap();
     let misses = s["deadline_misses"].as_u64().unwrap();
     println!(
@@ -143,13 +163,11 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
     // ms). At the normal priority it shares the cores with the firmware's
     // other threads: twice the floor, 1 ms at least. Its histogram reports
     // the bound of the 1-2-5 bucket the p99 falls in, so the allowance is
-    // rounded up alike (four times is at most ten). A floor whose p99 is
-    // past 5 ms leaves nothing to judge: the machine is too noisy, and
-    // the test says so rather than pass on a whole period's allowance.
+    // rounded up alike (four times is at most ten).
     assert!(
-        floor.p99_us <= 5000.0,
+        floor.p99_us <= NOISY_US,
         "the machine is too noisy to judge the control loop's timing: the floor's p99 is {} µs \
-         (priority {priority}); rerun on a quieter machine",
+         (priority {priority}) in each of {attempt} runs; rerun on a quieter machine",
         floor.p99_us
     );
     let allowed_us = if priority > 0 {
