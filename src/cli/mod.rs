@@ -18,6 +18,7 @@ pub mod log;
 pub mod map;
 pub mod map_args;
 pub mod plan;
+pub mod replay;
 pub mod run;
 pub mod scenario;
 pub mod status;
@@ -134,6 +135,7 @@ pub enum Commands {
     Run(run::Args),
     #[command(subcommand)]
     Log(log::Log),
+    Replay(replay::Args),
     ChassisTwin(chassis_twin::Args),
     Teleop(teleop::Args),
     Goal(goal::Args),
@@ -164,6 +166,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         Commands::Run(a) => complete(a, &ctx),
         Commands::Log(log::Log::Info(a)) => complete(a, &ctx),
         Commands::Log(log::Log::Export(a)) => complete(a, &ctx),
+        Commands::Replay(a) => complete(a, &ctx),
         Commands::ChassisTwin(a) => complete(a, &ctx),
         Commands::Teleop(a) => complete(a, &ctx),
         Commands::Goal(a) => complete(a, &ctx),

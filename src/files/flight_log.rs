@@ -11,7 +11,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use serde::Serialize;
 
 /// The message encoding of a bus message recorded as its bytes: the
@@ -90,6 +90,8 @@ pub struct FlightLogWriter {
     writer: mcap::Writer<BufWriter<File>>,
     channels: BTreeMap<String, u16>,
     sequence: u32,
+    /// Its metadata records, which a file that continues it repeats.
+    metadata: Vec<(String, BTreeMap<String, String>)>,
 }
 
 impl FlightLogWriter {
@@ -117,11 +119,35 @@ impl FlightLogWriter {
             writer,
             channels: BTreeMap::new(),
             sequence: 0,
+            metadata: Vec::new(),
         })
+    }
+
+    /// A new file at `path` that continues this recording (a rotation):
+    /// the same metadata records, channels declared again on first use.
+    pub fn create_next(&self, path: &Path) -> Result<Self> {
+        let mut next = Self::create(path)?;
+        for (name, entries) in &self.metadata {
+            next.metadata(name, entries.clone())?;
+        }
+        Ok(next)
     }
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// A metadata record: `name` with its entries (the configuration a run
+    /// used, [`CONFIG_METADATA`]).
+    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<()> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: name.to_string(),
+                metadata: entries.clone(),
+            })
+            .with_context(|| format!("cannot write to the recording {}", self.path.display()))?;
+        self.metadata.push((name.to_string(), entries));
+        Ok(())
     }
 
     /// The channel of `spec`, added on first use.
@@ -294,6 +320,30 @@ pub fn map(path: &Path) -> Result<memmap2::Mmap> {
         .with_context(|| format!("cannot map the recording {}", path.display()))
 }
 
+/// The metadata record of a recording that holds the firmware's
+/// configuration, as TOML under the key `toml`.
+pub const CONFIG_METADATA: &str = "ridgeline.config";
+
+/// The first metadata record named `name` of a mapped recording: None if
+/// it has none, an error saying why if the file cannot be read that far.
+pub fn read_metadata(file: &[u8], name: &str) -> Result<Option<BTreeMap<String, String>>> {
+    let reader = mcap::read::LinearReader::new_with_options(
+        file,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .context("not an MCAP file")?;
+    for record in reader {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == name => {
+                return Ok(Some(m.metadata));
+            }
+            Ok(_) => {}
+            Err(e) => bail!("it ends or breaks before its {name} record: {e}"),
+        }
+    }
+    Ok(None)
+}
+
 /// A chunk claiming more than this uncompressed is corrupt (the recorder's
 /// are 4 MiB and one message): refused before anything is allocated for it.
 const MAX_CHUNK_BYTES: u64 = 256 << 20;
@@ -395,6 +445,31 @@ mod tests {
 
     fn spec() -> ChannelSpec {
         ChannelSpec::pod("/bus/test", "ridgeline::Test.v1", 8)
+    }
+
+    #[test]
+    fn metadata_reads_back_and_a_continuing_file_repeats_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        let mut w = FlightLogWriter::create(&a).unwrap();
+        let entries = BTreeMap::from([("toml".to_string(), "[planner]\n".to_string())]);
+        w.metadata(CONFIG_METADATA, entries.clone()).unwrap();
+        let c = w.channel(&spec()).unwrap();
+        w.write(c, 1, 1, &[0; 8]).unwrap();
+        let next = w.create_next(&b).unwrap();
+        w.finish().unwrap();
+        next.finish().unwrap();
+        for path in [&a, &b] {
+            let file = std::fs::read(path).unwrap();
+            assert_eq!(
+                read_metadata(&file, CONFIG_METADATA).unwrap(),
+                Some(entries.clone())
+            );
+            assert_eq!(read_metadata(&file, "other").unwrap(), None);
+        }
+        // A file that breaks before its record says so.
+        let file = std::fs::read(&a).unwrap();
+        assert!(read_metadata(&file[..30], CONFIG_METADATA).is_err());
     }
 
     #[test]

@@ -29,6 +29,29 @@ pub enum Trigger {
     Retry,
 }
 
+impl Trigger {
+    const ALL: [Self; 6] = [
+        Self::Goal,
+        Self::Lethal,
+        Self::Costlier,
+        Self::Strayed,
+        Self::Onward,
+        Self::Retry,
+    ];
+
+    /// Its code in a message (1…6).
+    pub fn code(self) -> u8 {
+        Self::ALL
+            .iter()
+            .position(|&t| t == self)
+            .map_or(0, |i| i as u8 + 1)
+    }
+
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(code).checked_sub(1)?).copied()
+    }
+}
+
 /// The route followed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Route {
@@ -375,6 +398,15 @@ mod tests {
             now_ns: (now_s * 1e9) as u64,
             last_plan_ns: Some((last_s * 1e9) as u64),
         }
+    }
+
+    #[test]
+    fn trigger_codes_round_trip_and_zero_is_none() {
+        for t in Trigger::ALL {
+            assert_eq!(Trigger::from_code(t.code()), Some(t));
+        }
+        assert_eq!(Trigger::from_code(0), None);
+        assert_eq!(Trigger::from_code(7), None);
     }
 
     #[test]

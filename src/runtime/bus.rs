@@ -20,6 +20,8 @@ pub mod topic {
     pub const POSE: &str = "ins/pose";
     pub const COSTMAP: &str = "costmap";
     pub const PATH: &str = "planner/path";
+    /// Every plan the planner made, adopted or not.
+    pub const PLAN_EVENT: &str = "planner/event";
     pub const GOAL: &str = "goal";
     pub const COMMAND: &str = "chassis/command";
     pub const STATUS: &str = "status";
@@ -37,10 +39,14 @@ pub mod topic {
     /// come at 100 Hz to an updater busy for milliseconds per frame, so it
     /// keeps half a second of them, and as many of the simulation's base
     /// (up to 200 Hz: a third of a second); everything else, the newest
-    /// two.
+    /// two (the planner's events, sixteen).
     pub fn buffer(topic: &str) -> usize {
         if topic == POSE || topic == SIM_BASE {
             64
+        } else if topic == PLAN_EVENT {
+            // A burst of plans (a lethal map, then retries) reaches the
+            // recorder whole.
+            16
         } else {
             2
         }

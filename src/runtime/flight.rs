@@ -26,7 +26,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
 use crate::config::{Config, RecorderConfig};
-use crate::files::flight_log::{ChannelSpec, FlightLogWriter, POD_ENCODING, RecorderStats};
+use crate::files::flight_log::{self, ChannelSpec, FlightLogWriter, POD_ENCODING, RecorderStats};
 use crate::runtime::bus::{self, Domain, publish_in_place, topic};
 use crate::runtime::clock::monotonic_ns;
 use crate::runtime::messages::{
@@ -208,7 +208,7 @@ impl Queue {
 
 /// A bus message the recorder takes: its stamp and the bytes it records
 /// (a fixed-size array's unused tail left out).
-trait Recorded: Pod + ZeroCopySend + std::fmt::Debug {
+pub(crate) trait Recorded: Pod + ZeroCopySend + std::fmt::Debug {
     fn stamp_ns(&self) -> u64;
     fn used(&self) -> &[u8] {
         bytemuck::bytes_of(self)
@@ -243,6 +243,11 @@ impl Recorded for PathMessage {
         let n = self.poses().len();
         let size = std::mem::size_of::<messages::PathPose>();
         prefix_of(self, std::mem::offset_of!(PathMessage, poses), n, size)
+    }
+}
+impl Recorded for messages::PlanEvent {
+    fn stamp_ns(&self) -> u64 {
+        self.at_ns
     }
 }
 impl Recorded for WheelCommand {
@@ -280,13 +285,18 @@ unstamped!(Goal, Request, RecordRequest);
 /// One subscriber of the taking thread.
 type BusTap = Box<dyn FnMut(&Queue) -> Result<()>>;
 
+/// The recording's channel of a bus topic's messages, as their bytes.
+pub fn bus_channel(topic: &str) -> String {
+    format!("/bus/{topic}")
+}
+
 /// The channel of topic `T` on `topic` as its bytes.
 fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
     move || {
         // SAFETY: only reads the name the message declares (`ridgeline::Pose.v1`);
         // the layout promise is the message's own (`#[repr(C)]`, `Pod`).
         let name = unsafe { <T as ZeroCopySend>::type_name() };
-        ChannelSpec::pod(&format!("/bus/{topic}"), name, std::mem::size_of::<T>())
+        ChannelSpec::pod(&bus_channel(topic), name, std::mem::size_of::<T>())
     }
 }
 
@@ -356,7 +366,13 @@ impl FlightRecorder {
             }
         };
         // The file is made here, so a name that exists is said at once.
-        let log = FlightLogWriter::create(&first)?;
+        let mut log = FlightLogWriter::create(&first)?;
+        // The configuration the run uses: what a replay starts from.
+        let toml = toml::to_string(config).context("the configuration as TOML")?;
+        log.metadata(
+            flight_log::CONFIG_METADATA,
+            BTreeMap::from([("toml".to_string(), toml)]),
+        )?;
         let stats = Arc::new(Mutex::new(RecorderStats::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let queued_bytes = Arc::new(AtomicUsize::new(0));
@@ -552,6 +568,7 @@ fn take(
             tap!(&node, Pose, topic::POSE, View::Pose),
             tap!(&node, CostMap, topic::COSTMAP, View::Grid),
             tap!(&node, PathMessage, topic::PATH, View::Plan),
+            tap!(&node, messages::PlanEvent, topic::PLAN_EVENT, View::None),
             tap!(&node, Goal, topic::GOAL, View::None),
             tap!(&node, WheelCommand, topic::COMMAND, View::None),
             tap!(&node, Status, topic::STATUS, View::None),
@@ -990,7 +1007,7 @@ fn write(
                 || now.saturating_sub(opened_ns) as f64 * 1e-9 >= rc.max_file_s);
         if rotate {
             let folder = PathBuf::from(&rc.folder);
-            let next = FlightLogWriter::create(&next_file(&folder))?;
+            let next = log.create_next(&next_file(&folder))?;
             let done = std::mem::replace(&mut log, next).finish()?;
             log::info!(
                 "flight recorder: {} done; now {}",

@@ -202,12 +202,17 @@ pub struct PathPose {
 /// A planned path.
 #[derive(Debug, Clone, Copy, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
-#[type_name("ridgeline::Path.v1")]
+#[type_name("ridgeline::Path.v2")]
 pub struct Path {
     pub plan_id: u64,
     /// The goal it leads to (its `seq`).
     pub goal_seq: u64,
     pub stamp_ns: u64,
+    /// The inputs the planner had when it published this: the newest cost
+    /// map and valid pose it had taken (their `seq`; 0 none), so that a
+    /// replay feeds it the same ones.
+    pub costmap_seq: u64,
+    pub pose_seq: u64,
     /// 1 when it ends at the goal itself, 0 when at an intermediate goal
     /// on the rolling map's edge toward it.
     pub reaches_goal: u8,
@@ -215,6 +220,52 @@ pub struct Path {
     pub _pad: [u8; 3],
     pub len: u32,
     pub poses: [PathPose; PATH_MAX_POSES],
+}
+
+/// One plan the planner made, adopted or not (the planner's decisions,
+/// each with the inputs it was made on: what a replay of the planner
+/// repeats, and what an engineer reads to see why the robot replanned).
+#[derive(Debug, Clone, Copy, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+#[type_name("ridgeline::PlanEvent.v1")]
+pub struct PlanEvent {
+    /// Plans made so far, this one included.
+    pub seq: u64,
+    /// The planner's time when it planned (ns, monotonic).
+    pub at_ns: u64,
+    /// Its inputs, as in [`Path`].
+    pub costmap_seq: u64,
+    pub pose_seq: u64,
+    pub goal_seq: u64,
+    /// The route's `plan_id` after this plan.
+    pub plan_id: u64,
+    /// Where it planned to (m, m, rad): the goal or an intermediate goal.
+    pub target: [f64; 3],
+    /// How long the search took (µs of wall time: a measurement, which a
+    /// replay does not repeat).
+    pub plan_us: f64,
+    /// [`crate::plan::replan::Trigger::code`].
+    pub trigger: u8,
+    pub adopted: u8,
+    pub reaches_goal: u8,
+    pub goal_refused: u8,
+    /// 1 when the search ended at its time limit (`planner.time_limit_ms`):
+    /// a plan the machine's speed decided, which a replay cannot repeat.
+    pub time_limited: u8,
+    /// Explicit padding (zero): the message has no undefined bytes.
+    pub _pad: [u8; 3],
+    /// Why it failed (UTF-8, NUL-padded; empty: it found a path).
+    pub error: [u8; 96],
+}
+
+impl PlanEvent {
+    /// The message a replay compares: all but the measured search time.
+    pub fn replayable(&self) -> Self {
+        Self {
+            plan_us: 0.0,
+            ..*self
+        }
+    }
 }
 
 impl Path {
@@ -531,7 +582,8 @@ pub const REQUEST_STOP: u8 = 1;
 pub const REQUEST_RESUME: u8 = 2;
 
 /// The text of a fixed NUL-padded field ("?" if it is not UTF-8).
-fn text_of(field: &[u8]) -> &str {
+/// The text of a NUL-padded field ([`put_text`]'s).
+pub fn text_of(field: &[u8]) -> &str {
     let n = field.iter().position(|&b| b == 0).unwrap_or(field.len());
     std::str::from_utf8(&field[..n]).unwrap_or("?")
 }

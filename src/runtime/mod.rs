@@ -9,6 +9,7 @@ pub mod flight;
 pub mod messages;
 pub mod ops;
 pub mod pipeline;
+pub mod replay;
 pub mod run;
 pub mod service;
 pub mod stop;

@@ -570,12 +570,17 @@ pub struct PlannerStage {
     poses: Subscriber<Ipc, messages::Pose, ()>,
     goals: Subscriber<Ipc, Goal, ()>,
     publisher: Publisher<Ipc, Path, ()>,
+    event_publisher: Publisher<Ipc, messages::PlanEvent, ()>,
     _node: Node<Ipc>,
     config: Config,
     weights: CostWeights,
     planner: Option<Planner>,
     cost: Option<Grid<f64>>,
     pose: Option<Pose>,
+    /// The `seq` of the cost map in `cost` and of the pose in `pose`.
+    costmap_seq: u64,
+    pose_seq: u64,
+    plans_made: u64,
     goal: Option<Goal>,
     /// A new goal not planned for yet (it came before a map or a pose).
     goal_pending: bool,
@@ -611,12 +616,16 @@ impl PlannerStage {
             poses: subscriber(&node, topic::POSE)?,
             goals: subscriber(&node, topic::GOAL)?,
             publisher: publisher(&node, topic::PATH)?,
+            event_publisher: publisher(&node, topic::PLAN_EVENT)?,
             _node: node,
             config: config.clone(),
             weights: CostWeights::from_config(&config.planner),
             planner: None,
             cost: None,
             pose: None,
+            costmap_seq: 0,
+            pose_seq: 0,
+            plans_made: 0,
             goal: None,
             goal_pending: false,
             route: None,
@@ -672,6 +681,7 @@ impl PlannerStage {
         {
             if p.valid == 1 {
                 self.pose = Some(Pose::new(p.position_m[0], p.position_m[1], p.rpy_rad[2]));
+                self.pose_seq = p.seq;
             }
         }
         let mut newest = None;
@@ -686,7 +696,10 @@ impl PlannerStage {
         if let Some(m) = newest {
             // A map that does not fit is skipped (and said), not fatal.
             match self.take_map(&m) {
-                Ok(()) => map_came = true,
+                Ok(()) => {
+                    map_came = true;
+                    self.costmap_seq = m.seq;
+                }
                 Err(e) => log::warn!("cost map {} skipped: {e:#}", m.seq),
             }
         }
@@ -785,6 +798,7 @@ impl PlannerStage {
             reaches_goal: target.as_ref().is_ok_and(|t| t.1),
             goal_refused: false,
         };
+        let mut time_limited = false;
         let result = match target {
             Err(e) => {
                 // A new goal whose own pose is refused.
@@ -796,7 +810,10 @@ impl PlannerStage {
                 let cost = self.cost.as_ref().expect("a map");
                 planner
                     .plan(cost, pose, to, &*self.search_clock, &mut self.candidate)
-                    .map_err(|e: PlanError| anyhow!("{e}"))
+                    .map_err(|e: PlanError| {
+                        time_limited = matches!(e, PlanError::TimeLimit { .. });
+                        anyhow!("{e}")
+                    })
             }
         };
         let result = result.and_then(|r| {
@@ -865,6 +882,32 @@ impl PlannerStage {
         if let Ok(mut slot) = self.health.plan_error.lock() {
             *slot = error_text;
         }
+        self.plans_made += 1;
+        let (seq, plan_id) = (
+            self.plans_made,
+            self.route.as_ref().map_or(self.plan_id, |r| r.plan_id),
+        );
+        let (costmap_seq, pose_seq) = (self.costmap_seq, self.pose_seq);
+        publish_in_place(&self.event_publisher, |m: &mut messages::PlanEvent| {
+            *m = messages::PlanEvent {
+                seq,
+                at_ns: now,
+                costmap_seq,
+                pose_seq,
+                goal_seq: goal.seq,
+                plan_id,
+                target: event.target,
+                plan_us: elapsed_us,
+                trigger: trigger.code(),
+                adopted: u8::from(event.adopted),
+                reaches_goal: u8::from(event.reaches_goal),
+                goal_refused: u8::from(event.goal_refused),
+                time_limited: u8::from(time_limited),
+                _pad: [0; 3],
+                error: error_text,
+            };
+            Ok::<_, std::convert::Infallible>(())
+        })?;
         if self.record {
             self.events.push(event.clone());
         }
@@ -921,6 +964,8 @@ impl PlannerStage {
         publish_in_place(&self.publisher, |m: &mut Path| {
             m.plan_id = plan_id;
             m.stamp_ns = now;
+            m.costmap_seq = self.costmap_seq;
+            m.pose_seq = self.pose_seq;
             m.goal_seq = self.goal.map_or(0, |g| g.seq);
             m.len = 0;
             let Some(r) = route else {

@@ -102,7 +102,8 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     for (topic, schema) in [
         ("/bus/ins/pose", "ridgeline::Pose.v1"),
         ("/bus/costmap", "ridgeline::CostMap.v1"),
-        ("/bus/planner/path", "ridgeline::Path.v1"),
+        ("/bus/planner/path", "ridgeline::Path.v2"),
+        ("/bus/planner/event", "ridgeline::PlanEvent.v1"),
         ("/bus/chassis/command", "ridgeline::WheelCommand.v1"),
         ("/bus/status", "ridgeline::Status.v2"),
         ("/bus/goal", "ridgeline::Goal.v1"),
@@ -237,6 +238,63 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         }
         assert_eq!(py["summary_messages"], info["messages"]);
     }
+
+    // The planner replayed from the recording publishes what it published.
+    let replay = replay_planner(&file, None);
+    assert!(replay["steps"].as_u64().unwrap() > 5, "{replay}");
+    assert!(replay["outputs"].as_u64().unwrap() > 10, "{replay}");
+    assert_eq!(replay["identical"], replay["outputs"], "{replay}");
+    assert_eq!(replay["config"], "recorded", "{replay}");
+    // Under a changed key (the path's pose spacing) it differs, and says
+    // where first.
+    let bytes = std::fs::read(&file).unwrap();
+    let meta = ridgeline::files::flight_log::read_metadata(
+        &bytes,
+        ridgeline::files::flight_log::CONFIG_METADATA,
+    )
+    .unwrap()
+    .expect("the run's configuration is recorded");
+    let mut config: toml::Table = meta["toml"].parse().unwrap();
+    config["planner"]["path_step_m"] = toml::Value::Float(0.2);
+    let changed = dir.path().join("changed.toml");
+    std::fs::write(&changed, toml::to_string(&config).unwrap()).unwrap();
+    let out = ridgeline()
+        .arg("--config")
+        .arg(&changed)
+        .args(["replay", "--stage", "planner"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let (text, err) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert_eq!(out.status.code(), Some(1), "{text}{err}");
+    assert!(
+        text.contains("the first at t = ") && text.contains("path"),
+        "{text}"
+    );
+    assert!(err.contains("differs from the recording at t = "), "{err}");
+}
+
+/// `replay --stage planner FILE` as JSON, under `config` if given; the
+/// exit status is not judged here.
+fn replay_planner(file: &Path, config: Option<&Path>) -> serde_json::Value {
+    let mut c = ridgeline();
+    if let Some(config) = config {
+        c.arg("--config").arg(config);
+    }
+    let out = c
+        .args(["--json", "replay", "--stage", "planner"])
+        .arg(file)
+        .output()
+        .unwrap();
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "replay printed no summary ({e}): {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
 }
 
 #[test]
@@ -334,6 +392,13 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success() && text.contains("cut short"), "{text}");
+    // What was kept of a real-time run replays: the planner, given its
+    // recorded inputs at their recorded times, publishes what it did.
+    let replay = replay_planner(&file, None);
+    assert!(replay["outputs"].as_u64().unwrap() > 5, "{replay}");
+    assert_eq!(replay["identical"], replay["outputs"], "{replay}");
+    assert_eq!(replay["differences"], 0, "{replay}");
+    assert!(replay["cut_short"].is_string(), "{replay}");
     remove_shm(&format!("rlsim_{prefix}"));
 }
 

@@ -1,0 +1,108 @@
+//! `ridgeline replay`: a recorded stage fed its recorded inputs, its
+//! outputs compared with the recording's.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+
+use super::{Context, Report};
+use crate::files::outputs::FileUse;
+use crate::runtime::replay::{self, Replayed, Stage};
+
+/// Replay one stage of a flight recording: it is given, through its own
+/// code on a private bus, the inputs it had when recorded, at their times,
+/// and what it publishes is compared byte for byte with what it published
+/// then. The recording's own configuration is used unless --config gives
+/// another (to try a change against a field log). Exit status 1 when the
+/// replay differs; the first difference is said with its time.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The recording (`run --record`, or the service's [recorder]).
+    #[arg(value_name = "FILE.mcap")]
+    pub file: PathBuf,
+    /// Which stage: planner (cost maps, poses and goals in; paths and
+    /// plan events out).
+    #[arg(long, value_parser = parse_stage)]
+    pub stage: Stage,
+}
+
+fn parse_stage(s: &str) -> Result<Stage, String> {
+    Stage::ALL
+        .into_iter()
+        .find(|t| t.name() == s)
+        .ok_or_else(|| {
+            let names: Vec<&str> = Stage::ALL.iter().map(|t| t.name()).collect();
+            format!(
+                "not a stage a recording replays: give one of {}",
+                names.join(", ")
+            )
+        })
+}
+
+impl super::Command for Args {
+    type Summary = Replayed;
+
+    fn files(&self, f: FileUse, _config: &crate::config::Config) -> Result<FileUse> {
+        Ok(f.input("FILE", &self.file))
+    }
+
+    fn run(self, ctx: &Context) -> Result<Replayed> {
+        let (config, name) = match &ctx.config_path {
+            Some(p) => (ctx.config.clone(), p.display().to_string()),
+            None => (replay::recorded_config(&self.file)?, "recorded".to_string()),
+        };
+        replay::replay(&self.file, self.stage, &config, &name)
+    }
+}
+
+impl std::fmt::Display for Replayed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{}: {} of {} outputs identical over {} steps ({} configuration)",
+            self.stage.name(),
+            self.identical,
+            self.outputs,
+            self.steps,
+            self.config
+        )?;
+        if let Some(d) = &self.first_difference {
+            writeln!(
+                f,
+                "{} differences; the first at t = {:.3} s ({} ns): {}",
+                self.differences, d.t_s, d.at_ns, d.what
+            )?;
+        }
+        if self.time_limited > 0 {
+            writeln!(
+                f,
+                "{} recorded searches ended at their time limit (planner.time_limit_ms): the \
+                 machine's speed decided them, and a replay may differ there",
+                self.time_limited
+            )?;
+        }
+        if let Some(w) = &self.cut_short {
+            writeln!(f, "the recording is cut short: {w}")?;
+        }
+        Ok(())
+    }
+}
+
+impl Report for Replayed {
+    fn verdict(&self) -> Result<()> {
+        if self.outputs == 0 {
+            bail!(
+                "nothing was compared: the recording holds no output of the {}",
+                self.stage.name()
+            );
+        }
+        if let Some(d) = &self.first_difference {
+            bail!(
+                "the replay of the {} differs from the recording at t = {:.3} s",
+                self.stage.name(),
+                d.t_s
+            );
+        }
+        Ok(())
+    }
+}
