@@ -69,7 +69,7 @@ impl std::fmt::Display for Replayed {
         if let Some(d) = &self.first_difference {
             writeln!(
                 f,
-                "{} differences; the first at t = {:.3} s ({} ns): {}",
+                "{} differences; the first at t = {:.3} s after its first output ({} ns): {}",
                 self.differences, d.t_s, d.at_ns, d.what
             )?;
         }
@@ -80,6 +80,9 @@ impl std::fmt::Display for Replayed {
                  machine's speed decided them, and a replay may differ there",
                 self.time_limited
             )?;
+        }
+        for n in &self.notes {
+            writeln!(f, "note: {n}")?;
         }
         if let Some(w) = &self.cut_short {
             writeln!(f, "the recording is cut short: {w}")?;

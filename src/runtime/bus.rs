@@ -61,6 +61,33 @@ pub mod topic {
     }
 }
 
+/// A private domain's files, removed when dropped and if the process ends
+/// at once on a signal.
+pub struct PrivateFiles {
+    domain: Domain,
+    _on_exit: crate::runtime::stop::OnExit,
+}
+
+impl PrivateFiles {
+    pub fn new(domain: &Domain) -> Self {
+        let d = domain.clone();
+        Self {
+            domain: domain.clone(),
+            _on_exit: crate::runtime::stop::on_exit(move || d.remove_files()),
+        }
+    }
+
+    pub fn domain(&self) -> &Domain {
+        &self.domain
+    }
+}
+
+impl Drop for PrivateFiles {
+    fn drop(&mut self) {
+        self.domain.remove_files();
+    }
+}
+
 /// Which domain the services live in.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Domain {

@@ -293,10 +293,11 @@ pub fn bus_channel(topic: &str) -> String {
 /// The channel of topic `T` on `topic` as its bytes.
 fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
     move || {
-        // SAFETY: only reads the name the message declares (`ridgeline::Pose.v1`);
-        // the layout promise is the message's own (`#[repr(C)]`, `Pod`).
-        let name = unsafe { <T as ZeroCopySend>::type_name() };
-        ChannelSpec::pod(&bus_channel(topic), name, std::mem::size_of::<T>())
+        ChannelSpec::pod(
+            &bus_channel(topic),
+            messages::type_name::<T>(),
+            std::mem::size_of::<T>(),
+        )
     }
 }
 

@@ -17,6 +17,14 @@ pub const COSTMAP_MAX_CELLS: usize = MAPPING_MAX_CELLS * MAPPING_MAX_CELLS;
 /// Poses a path message holds at most (400 m at 0.1 m).
 pub const PATH_MAX_POSES: usize = 4096;
 
+/// The name a message type declares, with its layout version
+/// (`ridgeline::Pose.v1`): what a recording's channel schema says.
+pub fn type_name<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: only reads the name the type declares; the layout promise is
+    // the message's own (`#[repr(C)]`, `Pod`).
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
 /// What a message field was given that does not fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum MessageError {

@@ -10,7 +10,7 @@
 //! arrived when the stage ran: it gives it those, and steps it at the
 //! output's own time.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
@@ -25,7 +25,7 @@ use serde::Serialize;
 use crate::config::Config;
 use crate::files::flight_log;
 use crate::plan::replan::Trigger;
-use crate::runtime::bus::{self, Domain, publish_in_place, topic};
+use crate::runtime::bus::{self, Domain, PrivateFiles, publish_in_place, topic};
 use crate::runtime::flight::{Recorded, bus_channel};
 use crate::runtime::messages::{self, CostMap, Goal, PlanEvent};
 use crate::runtime::pipeline::{Health, Ipc, PlannerStage, SimClock};
@@ -51,9 +51,10 @@ impl Stage {
 /// Where a replay first parted from the recording.
 #[derive(Debug, Clone, Serialize)]
 pub struct Difference {
-    /// Seconds after the recording's first message.
+    /// Seconds after the stage's first recorded output.
     pub t_s: f64,
-    /// The stage's time (ns, the firmware's monotonic clock).
+    /// The stage's time (ns, the firmware's clock: monotonic, or a
+    /// lock-step run's simulated one).
     pub at_ns: u64,
     pub what: String,
 }
@@ -76,6 +77,9 @@ pub struct Replayed {
     /// speed decided them, and a replay (which has no time limit) may not
     /// repeat them.
     pub time_limited: u64,
+    /// What the recording lacks that the replay would need (outputs or
+    /// inputs the recorder dropped, a start mid-run), said once each.
+    pub notes: Vec<String>,
     /// Where the recording ends early (a firmware killed), if it does.
     pub cut_short: Option<String>,
 }
@@ -90,6 +94,8 @@ impl Replayed {
 /// says which it is, for the report).
 pub fn replay(file: &Path, stage: Stage, config: &Config, config_name: &str) -> Result<Replayed> {
     let map = flight_log::map(file)?;
+    // What replays killed before their end left on the bus.
+    Domain::remove_dead_private();
     match stage {
         Stage::Planner => replay_planner(&map, config, config_name),
     }
@@ -125,20 +131,6 @@ pub fn recorded_config(file: &Path) -> Result<Config> {
     .map_err(|e| anyhow!("{e}"))
 }
 
-/// A private bus for one replay, removed when dropped.
-fn private_domain() -> Domain {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static N: AtomicU64 = AtomicU64::new(0);
-    Domain {
-        prefix: format!(
-            "rlreplay{}_{}_",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ),
-        root_path: None,
-    }
-}
-
 /// Publish a recorded message (its used prefix; the rest zero).
 fn publish_bytes<T>(publisher: &Publisher<Ipc, T, ()>, bytes: &[u8]) -> Result<()>
 where
@@ -170,11 +162,12 @@ fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
     Some(m)
 }
 
-/// The planner's outputs of one step, as bytes a replay compares.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The planner's outputs of one step, as bytes a replay compares (a plan
+/// event is published before the path of the same step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Output {
-    Path,
     Event,
+    Path,
 }
 
 impl Output {
@@ -184,16 +177,39 @@ impl Output {
             Self::Event => "plan event",
         }
     }
+
+    fn describe(self, bytes: &[u8]) -> String {
+        match self {
+            Self::Event => describe_event(message::<PlanEvent>(bytes).as_deref()),
+            Self::Path => describe_path(message::<messages::Path>(bytes).as_deref()),
+        }
+    }
 }
 
-/// Cost maps kept for the outputs that name them (a path names the
-/// newest the planner had; the recorder may have taken a few newer before
-/// it took the path).
-const KEPT_COSTMAPS: usize = 16;
-/// Poses kept likewise (100 Hz: five seconds).
-const KEPT_POSES: usize = 512;
+/// Cost maps kept for the outputs that name them: a plan event names the
+/// map its search started on and is published when the search ends (a
+/// second at most by default: ten maps), and the reordering window below
+/// holds a few more.
+const KEPT_COSTMAPS: usize = 32;
+/// Poses kept likewise (100 Hz: ten seconds).
+const KEPT_POSES: usize = 1024;
 /// Goals a recording may hold (operator inputs: a bound on its memory).
 const MAX_GOALS: usize = 1 << 16;
+/// Recorded outputs held and put in their stage's time order before they
+/// are replayed: the recorder takes its topics in turn, so a path of the
+/// next step may be in the file before the plan event of this one.
+const WINDOW: usize = 8;
+/// Notes kept (the rest counted in the last).
+const MAX_NOTES: usize = 8;
+
+/// One recorded output: what it is, the inputs it names, its bytes.
+struct RecordedOutput {
+    kind: Output,
+    inputs: Inputs,
+    bytes: Vec<u8>,
+    /// A plan event's `seq` (its gaps are outputs the recorder dropped).
+    event_seq: Option<u64>,
+}
 
 fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Replayed> {
     let costmap_ch = bus_channel(topic::COSTMAP);
@@ -201,13 +217,29 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
     let goal_ch = bus_channel(topic::GOAL);
     let path_ch = bus_channel(topic::PATH);
     let event_ch = bus_channel(topic::PLAN_EVENT);
+    let expected = [
+        (&costmap_ch, messages::type_name::<CostMap>()),
+        (&pose_ch, messages::type_name::<messages::Pose>()),
+        (&goal_ch, messages::type_name::<Goal>()),
+        (&path_ch, messages::type_name::<messages::Path>()),
+        (&event_ch, messages::type_name::<PlanEvent>()),
+    ];
     // The goals first (the recorder may take a goal after the plan it
-    // started: its topics are taken in turn).
+    // started: its topics are taken in turn); and every channel's schema,
+    // which must be this version's.
     let mut goals: Vec<(u64, Vec<u8>)> = Vec::new();
-    let mut first_ns = None;
+    let mut wrong_schema = None;
     let mut too_many = false;
-    let stopped = flight_log::read_messages(file, |c, h, data| {
-        first_ns.get_or_insert(h.log_time);
+    let _ = flight_log::read_messages(file, |c, _, data| {
+        if let Some((_, want)) = expected.iter().find(|(ch, _)| **ch == c.topic)
+            && c.schema != *want
+            && wrong_schema.is_none()
+        {
+            wrong_schema = Some(format!(
+                "{} was recorded as {}; this version replays {want}",
+                c.topic, c.schema
+            ));
+        }
         if c.topic == goal_ch {
             if goals.len() >= MAX_GOALS {
                 too_many = true;
@@ -216,20 +248,22 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
             }
         }
     });
+    if let Some(w) = wrong_schema {
+        bail!("{w}: replay it with the version that recorded it");
+    }
     if too_many {
         bail!("the recording holds more than {MAX_GOALS} goals: not replayed");
     }
-    // (Where it stops, the second reading says.)
-    drop(stopped);
-    let first_ns = first_ns.context("the recording holds no messages")?;
     let mut r = Replayer::new(config, goals)?;
+    let mut window: BTreeMap<(u64, Output, u64), RecordedOutput> = BTreeMap::new();
+    let mut arrived = 0u64;
     let mut failure = None;
     let mut seen_outputs = false;
     let cut = flight_log::read_messages(file, |c, _, data| {
         if failure.is_some() {
             return;
         }
-        let step = if c.topic == costmap_ch {
+        let output = if c.topic == costmap_ch {
             if let Some(m) = message::<CostMap>(data) {
                 keep(&mut r.costmaps, KEPT_COSTMAPS, m.seq, data);
             }
@@ -240,35 +274,40 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
             }
             None
         } else if c.topic == path_ch {
-            message::<messages::Path>(data).map(|m| {
-                let inputs = Inputs {
+            message::<messages::Path>(data).map(|m| RecordedOutput {
+                kind: Output::Path,
+                inputs: Inputs {
                     at_ns: m.stamp_ns,
                     costmap_seq: m.costmap_seq,
                     pose_seq: m.pose_seq,
                     goal_seq: m.goal_seq,
-                };
-                (Output::Path, inputs, data.to_vec())
+                },
+                bytes: data.to_vec(),
+                event_seq: None,
             })
         } else if c.topic == event_ch {
-            message::<PlanEvent>(data).map(|m| {
-                let inputs = Inputs {
+            message::<PlanEvent>(data).map(|m| RecordedOutput {
+                kind: Output::Event,
+                inputs: Inputs {
                     at_ns: m.at_ns,
                     costmap_seq: m.costmap_seq,
                     pose_seq: m.pose_seq,
                     goal_seq: m.goal_seq,
-                };
-                if m.time_limited == 1 {
-                    r.report.time_limited += 1;
-                }
-                let bytes = bytemuck::bytes_of(&m.replayable()).to_vec();
-                (Output::Event, inputs, bytes)
+                },
+                bytes: bytemuck::bytes_of(&m.replayable()).to_vec(),
+                event_seq: Some(m.seq),
             })
         } else {
             None
         };
-        if let Some((kind, inputs, bytes)) = step {
+        if let Some(o) = output {
             seen_outputs = true;
-            if let Err(e) = r.compare(kind, inputs, &bytes, first_ns) {
+            arrived += 1;
+            window.insert((o.inputs.at_ns, o.kind, arrived), o);
+            if window.len() > WINDOW
+                && let Some((_, o)) = window.pop_first()
+                && let Err(e) = r.compare(o)
+            {
                 failure = Some(e);
             }
         }
@@ -278,13 +317,16 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
     }
     if !seen_outputs {
         bail!(
-            "the recording holds no {} or {}: nothing of the planner to replay (was it recorded \
-             before this version?)",
-            path_ch,
-            event_ch
+            "the recording holds no {path_ch} or {event_ch}: nothing of the planner to replay \
+             (was it recorded before this version?)"
         );
     }
-    r.finish_step(first_ns)?;
+    while let Some((_, o)) = window.pop_first() {
+        r.compare(o)?;
+    }
+    // A recording cut short may lack the last step's outputs: what the
+    // replay published there is not judged.
+    r.finish_step(cut.is_some())?;
     let mut report = r.report;
     report.config = config_name.to_string();
     report.cut_short = cut;
@@ -311,7 +353,7 @@ struct Inputs {
 /// The planner on a private bus, with the inputs it is given and what it
 /// published at the current step.
 struct Replayer {
-    // Field order is drop order: the stage and ports before the domain.
+    // Field order is drop order: the stage and ports, then the bus's files.
     planner: PlannerStage,
     costmap_pub: Publisher<Ipc, CostMap, ()>,
     pose_pub: Publisher<Ipc, messages::Pose, ()>,
@@ -319,12 +361,19 @@ struct Replayer {
     paths: Subscriber<Ipc, messages::Path, ()>,
     events: Subscriber<Ipc, PlanEvent, ()>,
     _node: iceoryx2::node::Node<Ipc>,
+    _bus: PrivateFiles,
     clock: SimClock,
     costmaps: VecDeque<(u64, Vec<u8>)>,
     poses: VecDeque<(u64, Vec<u8>)>,
     goals: Vec<(u64, Vec<u8>)>,
     goals_given: usize,
-    given: Option<Inputs>,
+    /// The inputs given so far (their `seq`).
+    costmap_given: u64,
+    pose_given: u64,
+    /// The current step's time, and the first step's.
+    step_ns: Option<u64>,
+    first_ns: Option<u64>,
+    last_event_seq: Option<u64>,
     /// The replayed outputs of the current step not yet compared.
     pending: VecDeque<(Output, Vec<u8>)>,
     /// Why the current step's inputs are not what the stage had.
@@ -334,7 +383,8 @@ struct Replayer {
 
 impl Replayer {
     fn new(config: &Config, goals: Vec<(u64, Vec<u8>)>) -> Result<Self> {
-        let domain = private_domain();
+        let bus = PrivateFiles::new(&Domain::private("replay"));
+        let domain = bus.domain().clone();
         // No time limit: a search ends at its node limit, as in lock-step.
         let search_clock = Box::new(ridgeline_hal::ManualClock::new(Duration::ZERO));
         let planner = PlannerStage::new(&domain, config, search_clock, Arc::new(Health::default()))
@@ -348,12 +398,17 @@ impl Replayer {
             paths: bus::subscriber(&node, topic::PATH)?,
             events: bus::subscriber(&node, topic::PLAN_EVENT)?,
             _node: node,
+            _bus: bus,
             clock: SimClock::default(),
             costmaps: VecDeque::with_capacity(KEPT_COSTMAPS),
             poses: VecDeque::with_capacity(KEPT_POSES),
             goals,
             goals_given: 0,
-            given: None,
+            costmap_given: 0,
+            pose_given: 0,
+            step_ns: None,
+            first_ns: None,
+            last_event_seq: None,
             pending: VecDeque::new(),
             missing: None,
             report: Replayed {
@@ -365,38 +420,48 @@ impl Replayer {
                 differences: 0,
                 first_difference: None,
                 time_limited: 0,
+                notes: Vec::new(),
                 cut_short: None,
             },
         })
     }
 
-    fn differ(&mut self, at_ns: u64, first_ns: u64, what: String) {
+    fn note(&mut self, text: String) {
+        if self.report.notes.len() < MAX_NOTES {
+            self.report.notes.push(text);
+        } else if self.report.notes.len() == MAX_NOTES {
+            self.report.notes.push("(more notes left out)".into());
+        }
+    }
+
+    fn differ(&mut self, at_ns: u64, what: String) {
         self.report.differences += 1;
         if self.report.first_difference.is_none() {
             let what = match &self.missing {
                 Some(m) => format!("{what} ({m})"),
                 None => what,
             };
+            let first = self.first_ns.unwrap_or(at_ns);
             self.report.first_difference = Some(Difference {
-                t_s: at_ns.saturating_sub(first_ns) as f64 * 1e-9,
+                t_s: at_ns.saturating_sub(first) as f64 * 1e-9,
                 at_ns,
                 what,
             });
         }
     }
 
-    /// The replayed outputs of the step that ended and were not recorded.
-    fn finish_step(&mut self, first_ns: u64) -> Result<()> {
+    /// The replayed outputs of the step that ended that the recording did
+    /// not have: differences, unless the recording ends there (`cut`).
+    fn finish_step(&mut self, cut: bool) -> Result<()> {
         self.drain()?;
-        let at = self.given.map_or(0, |g| g.at_ns);
+        let at = self.step_ns.unwrap_or(0);
         while let Some((kind, bytes)) = self.pending.pop_front() {
-            let what = match kind {
-                Output::Event => describe_event(message::<PlanEvent>(&bytes).as_deref()),
-                Output::Path => describe_path(message::<messages::Path>(&bytes).as_deref()),
-            };
+            if cut {
+                continue;
+            }
+            let what = kind.describe(&bytes);
             self.differ(
                 at,
-                first_ns,
                 format!(
                     "the replay published a {} the recording lacks: {what}",
                     kind.name()
@@ -426,101 +491,135 @@ impl Replayer {
         Ok(())
     }
 
-    /// Step the planner with what `inputs` names, at its time.
-    fn step(&mut self, inputs: Inputs, first_ns: u64) -> Result<()> {
-        self.finish_step(first_ns)?;
+    /// Give the planner what `inputs` names, then step it at its time.
+    fn step(&mut self, inputs: Inputs) -> Result<()> {
+        self.finish_step(false)?;
         self.missing = None;
-        let last = self.given;
-        while self.goals_given < self.goals.len()
-            && self.goals[self.goals_given].0 <= inputs.goal_seq
+        // The goals up to the one named, in their recorded order (a goal's
+        // seq need not grow: `ridgeline goal` numbers by the wall clock).
+        if let Some(k) = self.goals[self.goals_given..]
+            .iter()
+            .position(|(s, _)| *s == inputs.goal_seq)
         {
-            publish_bytes(&self.goal_pub, &self.goals[self.goals_given].1)?;
-            self.goals_given += 1;
+            for i in self.goals_given..=self.goals_given + k {
+                publish_bytes(&self.goal_pub, &self.goals[i].1)?;
+            }
+            self.goals_given += k + 1;
+        } else if inputs.goal_seq > 0
+            && !self.goals[..self.goals_given]
+                .iter()
+                .any(|(s, _)| *s == inputs.goal_seq)
+        {
+            self.missing = Some(format!("goal {} is not in the recording", inputs.goal_seq));
         }
-        if last.is_none_or(|l| l.costmap_seq != inputs.costmap_seq) && inputs.costmap_seq > 0 {
+        if inputs.costmap_seq != self.costmap_given && inputs.costmap_seq > 0 {
             match self.costmaps.iter().find(|(s, _)| *s == inputs.costmap_seq) {
-                Some((_, bytes)) => publish_bytes(&self.costmap_pub, bytes)?,
+                Some((_, bytes)) => {
+                    publish_bytes(&self.costmap_pub, bytes)?;
+                    self.costmap_given = inputs.costmap_seq;
+                }
                 None => {
                     self.missing = Some(format!(
-                        "cost map {} is not in the recording: the recorder dropped it",
+                        "cost map {} is not in the recording",
                         inputs.costmap_seq
                     ))
                 }
             }
         }
-        if last.is_none_or(|l| l.pose_seq != inputs.pose_seq) && inputs.pose_seq > 0 {
+        if inputs.pose_seq != self.pose_given && inputs.pose_seq > 0 {
             match self.poses.iter().find(|(s, _)| *s == inputs.pose_seq) {
-                Some((_, bytes)) => publish_bytes(&self.pose_pub, bytes)?,
+                Some((_, bytes)) => {
+                    publish_bytes(&self.pose_pub, bytes)?;
+                    self.pose_given = inputs.pose_seq;
+                }
                 None => {
-                    self.missing = Some(format!(
-                        "pose {} is not in the recording: the recorder dropped it",
-                        inputs.pose_seq
-                    ))
+                    self.missing = Some(format!("pose {} is not in the recording", inputs.pose_seq))
                 }
             }
         }
+        if let Some(m) = self.missing.clone() {
+            self.note(format!(
+                "{m} (the recorder dropped it, or the file starts after it)"
+            ));
+        }
         self.clock.set(inputs.at_ns);
         self.planner.poll(&self.clock)?;
-        self.given = Some(inputs);
+        self.step_ns = Some(inputs.at_ns);
+        self.first_ns.get_or_insert(inputs.at_ns);
         self.report.steps += 1;
         self.drain()
     }
 
-    /// One recorded output: step the planner if it is a new step's, then
-    /// compare it with the replay's output of its kind.
-    fn compare(
-        &mut self,
-        kind: Output,
-        inputs: Inputs,
-        recorded: &[u8],
-        first_ns: u64,
-    ) -> Result<()> {
-        if self.given.is_none_or(|g| g.at_ns != inputs.at_ns) {
-            self.step(inputs, first_ns)?;
-        }
-        self.report.outputs += 1;
-        let at = inputs.at_ns;
-        let Some(i) = self.pending.iter().position(|(k, _)| *k == kind) else {
-            let what = match kind {
-                Output::Event => describe_event(message::<PlanEvent>(recorded).as_deref()),
-                Output::Path => describe_path(message::<messages::Path>(recorded).as_deref()),
-            };
+    /// One recorded output, in its stage's time order: step the planner if
+    /// it is a new step's, then compare it with the replay's output of its
+    /// kind.
+    fn compare(&mut self, o: RecordedOutput) -> Result<()> {
+        let at = o.inputs.at_ns;
+        if self.step_ns.is_some_and(|s| at < s) {
+            // Further out of order than the window: it cannot be replayed
+            // at its time any more.
+            self.report.outputs += 1;
             self.differ(
                 at,
-                first_ns,
+                format!(
+                    "a recorded {} is out of order by more than {WINDOW} outputs: not replayed",
+                    o.kind.name()
+                ),
+            );
+            return Ok(());
+        }
+        if self.step_ns != Some(at) {
+            self.step(o.inputs)?;
+        }
+        if let Some(seq) = o.event_seq {
+            match self.last_event_seq {
+                None if seq != 1 => self.note(format!(
+                    "the recording starts mid-run, at plan {seq}: the planner's state before it \
+                     is not in the file, and a replay starts from a fresh planner"
+                )),
+                Some(last) if seq > last + 1 => self.note(format!(
+                    "plan events {}..{} are not in the recording (the recorder dropped them)",
+                    last + 1,
+                    seq - 1
+                )),
+                _ => {}
+            }
+            self.last_event_seq = Some(seq);
+        }
+        if o.kind == Output::Event
+            && message::<PlanEvent>(&o.bytes).is_some_and(|e| e.time_limited == 1)
+        {
+            self.report.time_limited += 1;
+        }
+        self.report.outputs += 1;
+        let Some(i) = self.pending.iter().position(|(k, _)| *k == o.kind) else {
+            let what = o.kind.describe(&o.bytes);
+            self.differ(
+                at,
                 format!(
                     "the replay published no {} where the recording has {what}",
-                    kind.name()
+                    o.kind.name()
                 ),
             );
             return Ok(());
         };
         let (_, replayed) = self.pending.remove(i).expect("found");
-        if replayed == recorded {
+        if replayed == o.bytes {
             self.report.identical += 1;
             return Ok(());
         }
-        let what = match kind {
-            Output::Event => {
-                let (a, b) = (
-                    message::<PlanEvent>(recorded),
-                    message::<PlanEvent>(&replayed),
-                );
-                format!(
-                    "plan event: recorded {}, replayed {}",
-                    describe_event(a.as_deref()),
-                    describe_event(b.as_deref())
-                )
-            }
-            Output::Path => {
-                let (a, b) = (
-                    message::<messages::Path>(recorded),
-                    message::<messages::Path>(&replayed),
-                );
-                path_difference(a.as_deref(), b.as_deref())
-            }
+        let what = match o.kind {
+            Output::Event => format!(
+                "plan event: recorded {}, replayed {}",
+                o.kind.describe(&o.bytes),
+                o.kind.describe(&replayed)
+            ),
+            Output::Path => path_difference(
+                message::<messages::Path>(&o.bytes).as_deref(),
+                message::<messages::Path>(&replayed).as_deref(),
+            ),
         };
-        self.differ(at, first_ns, what);
+        self.differ(at, what);
         Ok(())
     }
 }

@@ -315,7 +315,7 @@ pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
         if dead > 0 {
             log::info!("removed the bus files of {dead} lock-step runs whose processes are gone");
         }
-        let _files = PrivateFiles::new(&options.domain);
+        let _files = bus::PrivateFiles::new(&options.domain);
         // Lock-step's devices are the twins in this thread: no taps yet.
         recorded(options, config, |_taps| {
             run_lockstep(&scenario, options, config)
@@ -369,29 +369,6 @@ fn recorded(
         }
     }
     outcome
-}
-
-/// A private domain's files, removed when dropped and if the process ends
-/// at once on a signal.
-struct PrivateFiles {
-    domain: Domain,
-    _on_exit: stop::OnExit,
-}
-
-impl PrivateFiles {
-    fn new(domain: &Domain) -> Self {
-        let d = domain.clone();
-        Self {
-            domain: domain.clone(),
-            _on_exit: stop::on_exit(move || d.remove_files()),
-        }
-    }
-}
-
-impl Drop for PrivateFiles {
-    fn drop(&mut self) {
-        self.domain.remove_files();
-    }
 }
 
 /// The firmware's stages and the simulated hardware, stepped in one
@@ -809,13 +786,17 @@ struct StopOnDrop<'a> {
 impl Drop for StopOnDrop<'_> {
     fn drop(&mut self) {
         self.firmware.store(true, Ordering::Relaxed);
-        let Some(world) = self.world else { return };
-        // The safe stop's ticks and a second to spare, whatever happens.
+        // The safe stop's ticks and a second to spare, whatever happens:
+        // a control thread that was never started (a spawn failed) or that
+        // hangs does not keep the other stages serving for ever.
         let deadline = Instant::now() + Duration::from_secs_f64(SAFE_STOP_S + 1.0);
         while !self.control_done.load(Ordering::Relaxed) && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(2));
         }
-        world.store(true, Ordering::Relaxed);
+        self.control_done.store(true, Ordering::Relaxed);
+        if let Some(world) = self.world {
+            world.store(true, Ordering::Relaxed);
+        }
     }
 }
 
@@ -1365,8 +1346,9 @@ fn run_realtime(
                 break;
             }
         }
+        // The firmware stops now, the twins once it has wound down
+        // (`StopOnDrop`).
         stop.store(true, Ordering::Relaxed);
-        world.stop.store(true, Ordering::Relaxed);
         Ok(())
     });
     result?;

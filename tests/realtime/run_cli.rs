@@ -89,8 +89,9 @@ fn run_sim_reaches_the_goal_in_real_time_and_writes_its_files() {
             "attempt {attempt}: the floor's p99 is {} µs, past {NOISY_US} µs: the machine is too noisy to judge; measuring again",
             floor.p99_us
         );
+        // (This attempt's own files: the next writes them anew.)
         for f in [&summary, &png, &commands] {
-            std::fs::remove_file(f).unwrap();
+            let _ = std::fs::remove_file(f);
         }
     };
     println!("{stderr}");
