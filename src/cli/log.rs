@@ -24,8 +24,8 @@ pub struct Export {
     /// The recording.
     #[arg(value_name = "FILE.mcap")]
     pub file: PathBuf,
-    /// Which: commands (/bus/chassis/command), poses (/bus/ins/pose) or
-    /// status (/bus/status).
+    /// Which: commands (/bus/chassis/command), poses (/bus/ins/pose),
+    /// status (/bus/status) or plans (/bus/planner/event).
     #[arg(long, value_parser = parse_export)]
     pub channel: crate::runtime::flight::Export,
     /// The CSV written.

@@ -50,6 +50,18 @@ impl Trigger {
     pub fn from_code(code: u8) -> Option<Self> {
         Self::ALL.get(usize::from(code).checked_sub(1)?).copied()
     }
+
+    /// Its name in logs and CSV.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Goal => "goal",
+            Self::Lethal => "lethal",
+            Self::Costlier => "costlier",
+            Self::Strayed => "strayed",
+            Self::Onward => "onward",
+            Self::Retry => "retry",
+        }
+    }
 }
 
 /// The route followed.

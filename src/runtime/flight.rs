@@ -1043,16 +1043,20 @@ pub enum Export {
     Poses,
     /// `/bus/status`: the control loop's timings and the watchdogs' ages.
     Status,
+    /// `/bus/planner/event`: every plan made, why, how long it took and
+    /// what came of it.
+    Plans,
 }
 
 impl Export {
-    pub const ALL: [Self; 3] = [Self::Commands, Self::Poses, Self::Status];
+    pub const ALL: [Self; 4] = [Self::Commands, Self::Poses, Self::Status, Self::Plans];
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Commands => "commands",
             Self::Poses => "poses",
             Self::Status => "status",
+            Self::Plans => "plans",
         }
     }
 
@@ -1062,6 +1066,7 @@ impl Export {
             Self::Commands => "/bus/chassis/command",
             Self::Poses => "/bus/ins/pose",
             Self::Status => "/bus/status",
+            Self::Plans => "/bus/planner/event",
         }
     }
 
@@ -1075,6 +1080,11 @@ impl Export {
                 "log_ns,stamp_ns,mode,reason,ticks,deadline_misses,tick_us_p99,tick_us_max,\
                  wake_late_us_p99,wake_late_us_max,pose_age_ms,lidar_age_ms,costmap_age_ms,\
                  path_age_ms,can_write_errors"
+            }
+            Self::Plans => {
+                "log_ns,stamp_ns,seq,trigger,adopted,reaches_goal,goal_refused,time_limited,\
+                 plan_ms,costmap_seq,pose_seq,goal_seq,plan_id,target_x_m,target_y_m,\
+                 target_yaw_rad,error"
             }
         }
     }
@@ -1115,6 +1125,28 @@ impl Export {
                     m.costmap_age_ms,
                     m.path_age_ms,
                     m.can_write_errors
+                )
+            }
+            Self::Plans => {
+                let m: messages::PlanEvent = bytemuck::try_pod_read_unaligned(data).ok()?;
+                let trigger =
+                    crate::plan::replan::Trigger::from_code(m.trigger).map_or("?", |t| t.name());
+                let [x, y, yaw] = m.target;
+                // The error in quotes, its own quotes doubled (RFC 4180).
+                let error = messages::text_of(&m.error).replace('"', "\"\"");
+                format!(
+                    "{log_ns},{},{},{trigger},{},{},{},{},{},{},{},{},{},{x},{y},{yaw},\"{error}\"",
+                    m.at_ns,
+                    m.seq,
+                    m.adopted,
+                    m.reaches_goal,
+                    m.goal_refused,
+                    m.time_limited,
+                    m.plan_us * 1e-3,
+                    m.costmap_seq,
+                    m.pose_seq,
+                    m.goal_seq,
+                    m.plan_id
                 )
             }
         })

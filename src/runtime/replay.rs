@@ -628,7 +628,7 @@ fn describe_event(e: Option<&PlanEvent>) -> String {
     let Some(e) = e else {
         return "an unreadable plan event".into();
     };
-    let trigger = Trigger::from_code(e.trigger).map_or("?".to_string(), |t| format!("{t:?}"));
+    let trigger = Trigger::from_code(e.trigger).map_or("?", Trigger::name);
     let error = messages::text_of(&e.error);
     format!(
         "plan {} ({trigger}) to ({:.2}, {:.2}, {:.2}){}{}",

@@ -200,6 +200,29 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
             "{channel}"
         );
     }
+    // The plans: one row per plan event, each with its trigger, outcome
+    // and the inputs it was made on.
+    let plans_csv = dir.path().join("plans.csv");
+    let e = json_of(
+        ridgeline()
+            .args(["--json", "log", "export"])
+            .arg(&file)
+            .args(["--channel", "plans", "--out"])
+            .arg(&plans_csv),
+    );
+    assert_eq!(e["rows"], ch["/bus/planner/event"]["messages"], "{e}");
+    let text = std::fs::read_to_string(&plans_csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[3], "trigger");
+    let first: Vec<&str> = lines.next().expect("a plan").split(',').collect();
+    assert_eq!(first[2], "1", "the first plan: {first:?}");
+    assert_eq!(first[3], "goal", "planned for the goal: {first:?}");
+    assert_eq!(first[4], "1", "and adopted: {first:?}");
+    assert!(
+        first[9].parse::<u64>().unwrap() > 0,
+        "on a cost map: {first:?}"
+    );
     // The recording as input is not an output; a channel it cannot export
     // is named.
     let out = ridgeline()
@@ -223,7 +246,7 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(e.contains("commands, poses, status"), "{e}");
+    assert!(e.contains("commands, poses, status, plans"), "{e}");
 
     // An independent reader sees the same channels, schemas and counts.
     if let Some(py) = python_reader(&file) {
