@@ -268,6 +268,14 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     assert!(replay["outputs"].as_u64().unwrap() > 10, "{replay}");
     assert_eq!(replay["identical"], replay["outputs"], "{replay}");
     assert_eq!(replay["config"], "recorded", "{replay}");
+    // The recorder takes its topics in turn, so a step's plan event may
+    // come after the next step's path: the same recording with every plan
+    // event moved past the path that follows it replays identically too.
+    let shuffled = dir.path().join("shuffled.mcap");
+    shuffle_events(&file, &shuffled);
+    let replay = replay_planner(&shuffled, None);
+    assert_eq!(replay["identical"], replay["outputs"], "{replay}");
+    assert!(replay["outputs"].as_u64().unwrap() > 10, "{replay}");
     // Under a changed key (the path's pose spacing) it differs, and says
     // where first.
     let bytes = std::fs::read(&file).unwrap();
@@ -298,6 +306,41 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         "{text}"
     );
     assert!(err.contains("differs from the recording at t = "), "{err}");
+}
+
+/// `from`'s bus channels and configuration into `to`, each plan event
+/// written after the next path rather than before it.
+fn shuffle_events(from: &Path, to: &Path) {
+    use ridgeline::files::flight_log::{self, ChannelSpec, FlightLogWriter};
+    let bytes = std::fs::read(from).unwrap();
+    let mut w = FlightLogWriter::create(to).unwrap();
+    let meta = flight_log::read_metadata(&bytes, flight_log::CONFIG_METADATA)
+        .unwrap()
+        .unwrap();
+    w.metadata(flight_log::CONFIG_METADATA, meta).unwrap();
+    let mut held: Option<(u16, u64, u64, Vec<u8>)> = None;
+    let mut moved = 0;
+    flight_log::read_messages(&bytes, |c, h, data| {
+        if !c.topic.starts_with("/bus/") {
+            return;
+        }
+        let id = w
+            .channel(&ChannelSpec::pod(&c.topic, &c.schema, data.len()))
+            .unwrap();
+        if c.topic == "/bus/planner/event" {
+            held = Some((id, h.log_time, h.publish_time, data.to_vec()));
+            return;
+        }
+        w.write(id, h.log_time, h.publish_time, data).unwrap();
+        if c.topic == "/bus/planner/path"
+            && let Some((id, log, publish, data)) = held.take()
+        {
+            w.write(id, log, publish, &data).unwrap();
+            moved += 1;
+        }
+    });
+    assert!(moved > 0, "no plan event was moved");
+    w.finish().unwrap();
 }
 
 /// `replay --stage planner FILE` as JSON, under `config` if given; the
