@@ -191,8 +191,9 @@ impl Output {
 /// second at most by default: ten maps), and the reordering window below
 /// holds a few more.
 const KEPT_COSTMAPS: usize = 32;
-/// Poses kept likewise (100 Hz: ten seconds).
-const KEPT_POSES: usize = 1024;
+/// Poses kept likewise (100 Hz: eighty seconds, for outputs held in the
+/// window while the LiDAR is silent and no new ones come).
+const KEPT_POSES: usize = 8192;
 /// Goals a recording may hold (operator inputs: a bound on its memory).
 const MAX_GOALS: usize = 1 << 16;
 /// Recorded outputs held and put in their stage's time order before they
@@ -321,12 +322,16 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
              (was it recorded before this version?)"
         );
     }
+    // A recording cut short may lack outputs of the steps still in the
+    // window (the recorder's turns: a step's event after the next path):
+    // what the replay publishes there and the file lacks is not judged.
+    if cut.is_some() {
+        r.lenient_from = window.keys().next().map(|k| k.0).or(r.step_ns);
+    }
     while let Some((_, o)) = window.pop_first() {
         r.compare(o)?;
     }
-    // A recording cut short may lack the last step's outputs: what the
-    // replay published there is not judged.
-    r.finish_step(cut.is_some())?;
+    r.finish_step()?;
     let mut report = r.report;
     report.config = config_name.to_string();
     report.cut_short = cut;
@@ -378,6 +383,9 @@ struct Replayer {
     pending: VecDeque<(Output, Vec<u8>)>,
     /// Why the current step's inputs are not what the stage had.
     missing: Option<String>,
+    /// From this step time on, the recording may lack outputs (it is cut
+    /// short): the replay's extra ones are not differences.
+    lenient_from: Option<u64>,
     report: Replayed,
 }
 
@@ -411,6 +419,7 @@ impl Replayer {
             last_event_seq: None,
             pending: VecDeque::new(),
             missing: None,
+            lenient_from: None,
             report: Replayed {
                 stage: Stage::Planner,
                 config: String::new(),
@@ -451,12 +460,13 @@ impl Replayer {
     }
 
     /// The replayed outputs of the step that ended that the recording did
-    /// not have: differences, unless the recording ends there (`cut`).
-    fn finish_step(&mut self, cut: bool) -> Result<()> {
+    /// not have: differences, unless the recording may lack them there.
+    fn finish_step(&mut self) -> Result<()> {
         self.drain()?;
         let at = self.step_ns.unwrap_or(0);
+        let lenient = self.lenient_from.is_some_and(|t| at >= t);
         while let Some((kind, bytes)) = self.pending.pop_front() {
-            if cut {
+            if lenient {
                 continue;
             }
             let what = kind.describe(&bytes);
@@ -493,24 +503,33 @@ impl Replayer {
 
     /// Give the planner what `inputs` names, then step it at its time.
     fn step(&mut self, inputs: Inputs) -> Result<()> {
-        self.finish_step(false)?;
+        self.finish_step()?;
         self.missing = None;
         // The goals up to the one named, in their recorded order (a goal's
-        // seq need not grow: `ridgeline goal` numbers by the wall clock).
-        if let Some(k) = self.goals[self.goals_given..]
-            .iter()
-            .position(|(s, _)| *s == inputs.goal_seq)
-        {
-            for i in self.goals_given..=self.goals_given + k {
-                publish_bytes(&self.goal_pub, &self.goals[i].1)?;
-            }
-            self.goals_given += k + 1;
-        } else if inputs.goal_seq > 0
-            && !self.goals[..self.goals_given]
+        // seq need not grow: `ridgeline goal` numbers by the wall clock,
+        // and sends each goal again for a while). The goal given last is
+        // not looked for again further on.
+        let last_given = self.goals_given.checked_sub(1).map(|i| self.goals[i].0);
+        if last_given != Some(inputs.goal_seq) && inputs.goal_seq > 0 {
+            match self.goals[self.goals_given..]
                 .iter()
-                .any(|(s, _)| *s == inputs.goal_seq)
-        {
-            self.missing = Some(format!("goal {} is not in the recording", inputs.goal_seq));
+                .position(|(s, _)| *s == inputs.goal_seq)
+            {
+                Some(k) => {
+                    for i in self.goals_given..=self.goals_given + k {
+                        publish_bytes(&self.goal_pub, &self.goals[i].1)?;
+                    }
+                    self.goals_given += k + 1;
+                }
+                None if !self.goals[..self.goals_given]
+                    .iter()
+                    .any(|(s, _)| *s == inputs.goal_seq) =>
+                {
+                    self.missing =
+                        Some(format!("goal {} is not in the recording", inputs.goal_seq));
+                }
+                None => {}
+            }
         }
         if inputs.costmap_seq != self.costmap_given && inputs.costmap_seq > 0 {
             match self.costmaps.iter().find(|(s, _)| *s == inputs.costmap_seq) {
@@ -555,6 +574,21 @@ impl Replayer {
     /// kind.
     fn compare(&mut self, o: RecordedOutput) -> Result<()> {
         let at = o.inputs.at_ns;
+        if let Some(seq) = o.event_seq {
+            match self.last_event_seq {
+                None if seq != 1 => self.note(format!(
+                    "the recording starts mid-run, at plan {seq}: the planner's state before it \
+                     is not in the file, and a replay starts from a fresh planner"
+                )),
+                Some(last) if seq > last + 1 => self.note(format!(
+                    "plan events {}..{} are not in the recording (the recorder dropped them)",
+                    last + 1,
+                    seq - 1
+                )),
+                _ => {}
+            }
+            self.last_event_seq = Some(seq);
+        }
         if self.step_ns.is_some_and(|s| at < s) {
             // Further out of order than the window: it cannot be replayed
             // at its time any more.
@@ -570,21 +604,6 @@ impl Replayer {
         }
         if self.step_ns != Some(at) {
             self.step(o.inputs)?;
-        }
-        if let Some(seq) = o.event_seq {
-            match self.last_event_seq {
-                None if seq != 1 => self.note(format!(
-                    "the recording starts mid-run, at plan {seq}: the planner's state before it \
-                     is not in the file, and a replay starts from a fresh planner"
-                )),
-                Some(last) if seq > last + 1 => self.note(format!(
-                    "plan events {}..{} are not in the recording (the recorder dropped them)",
-                    last + 1,
-                    seq - 1
-                )),
-                _ => {}
-            }
-            self.last_event_seq = Some(seq);
         }
         if o.kind == Output::Event
             && message::<PlanEvent>(&o.bytes).is_some_and(|e| e.time_limited == 1)

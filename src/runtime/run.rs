@@ -780,20 +780,24 @@ struct ThreadResults {
 struct StopOnDrop<'a> {
     firmware: &'a AtomicBool,
     control_done: &'a AtomicBool,
+    control_started: &'a AtomicBool,
     world: Option<&'a AtomicBool>,
 }
 
 impl Drop for StopOnDrop<'_> {
     fn drop(&mut self) {
         self.firmware.store(true, Ordering::Relaxed);
-        // The safe stop's ticks and a second to spare, whatever happens:
-        // a control thread that was never started (a spawn failed) or that
-        // hangs does not keep the other stages serving for ever.
-        let deadline = Instant::now() + Duration::from_secs_f64(SAFE_STOP_S + 1.0);
-        while !self.control_done.load(Ordering::Relaxed) && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(2));
+        if self.control_started.load(Ordering::Relaxed) {
+            // Its safe stop is bounded by its ticks; the scope waits for
+            // the thread in any case.
+            while !self.control_done.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        } else {
+            // Never spawned (a spawn failed): nothing winds down, and the
+            // other stages must not serve for ever.
+            self.control_done.store(true, Ordering::Relaxed);
         }
-        self.control_done.store(true, Ordering::Relaxed);
         if let Some(world) = self.world {
             world.store(true, Ordering::Relaxed);
         }
@@ -855,6 +859,8 @@ struct Shared<'env> {
     ready: &'env AtomicUsize,
     /// The control loop has ended (the status thread may too).
     control_done: AtomicBool,
+    /// The control thread was spawned (it sets `control_done` when it ends).
+    control_started: AtomicBool,
     /// Keep the simulation's records (commands, plans); off on the robot.
     record: bool,
 }
@@ -1133,6 +1139,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
             // However the loop ended (an error before it ran, too).
             sh.control_done.store(true, Ordering::Relaxed);
         })?;
+        sh.control_started.store(true, Ordering::Relaxed);
     }
     Ok(())
 }
@@ -1180,6 +1187,7 @@ fn run_realtime(
         results: &results,
         ready: &ready,
         control_done: AtomicBool::new(false),
+        control_started: AtomicBool::new(false),
         record: true,
     };
     let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
@@ -1200,6 +1208,7 @@ fn run_realtime(
         let _stop_all = StopOnDrop {
             firmware: &stop,
             control_done: &shared.control_done,
+            control_started: &shared.control_started,
             world: Some(&world.stop),
         };
         // The simulated hardware and the firmware, the chassis twin and the
@@ -1478,12 +1487,14 @@ pub fn run_robot(config: &Config, record: Option<(&FsPath, bool)>) -> Result<()>
         results: &results,
         ready: &ready,
         control_done: AtomicBool::new(false),
+        control_started: AtomicBool::new(false),
         record: false,
     };
     std::thread::scope(|s| -> Result<()> {
         let _stop_all = StopOnDrop {
             firmware: &stop,
             control_done: &shared.control_done,
+            control_started: &shared.control_started,
             world: None,
         };
         spawn_firmware(

@@ -328,6 +328,10 @@ fn shuffle_events(from: &Path, to: &Path) {
             .channel(&ChannelSpec::pod(&c.topic, &c.schema, data.len()))
             .unwrap();
         if c.topic == "/bus/planner/event" {
+            // (Two events with no path between: the first is written.)
+            if let Some((id, log, publish, data)) = held.take() {
+                w.write(id, log, publish, &data).unwrap();
+            }
             held = Some((id, h.log_time, h.publish_time, data.to_vec()));
             return;
         }
@@ -339,6 +343,9 @@ fn shuffle_events(from: &Path, to: &Path) {
             moved += 1;
         }
     });
+    if let Some((id, log, publish, data)) = held {
+        w.write(id, log, publish, &data).unwrap();
+    }
     assert!(moved > 0, "no plan event was moved");
     w.finish().unwrap();
 }
