@@ -883,10 +883,7 @@ impl PlannerStage {
             *slot = error_text;
         }
         self.plans_made += 1;
-        let (seq, plan_id) = (
-            self.plans_made,
-            self.route.as_ref().map_or(self.plan_id, |r| r.plan_id),
-        );
+        let (seq, plan_id) = (self.plans_made, self.current_plan_id());
         let (costmap_seq, pose_seq) = (self.costmap_seq, self.pose_seq);
         publish_in_place(&self.event_publisher, |m: &mut messages::PlanEvent| {
             *m = messages::PlanEvent {
@@ -954,13 +951,15 @@ impl PlannerStage {
         });
     }
 
+    /// The id of the route followed, or of its withdrawal.
+    fn current_plan_id(&self) -> u64 {
+        self.route.as_ref().map_or(self.plan_id, |r| r.plan_id)
+    }
+
     fn publish(&self, now: u64) -> Result<()> {
         let cost = self.cost.as_ref();
         let c_max = self.config.costmap.c_max;
-        let (plan_id, route) = match &self.route {
-            Some(r) => (r.plan_id, Some(r)),
-            None => (self.plan_id, None),
-        };
+        let (plan_id, route) = (self.current_plan_id(), self.route.as_ref());
         publish_in_place(&self.publisher, |m: &mut Path| {
             m.plan_id = plan_id;
             m.stamp_ns = now;

@@ -84,12 +84,6 @@ pub struct Replayed {
     pub cut_short: Option<String>,
 }
 
-impl Replayed {
-    pub fn identical(&self) -> bool {
-        self.differences == 0 && self.outputs > 0
-    }
-}
-
 /// Replay `stage` of the recording `file` under `config` (`config_name`
 /// says which it is, for the report).
 pub fn replay(file: &Path, stage: Stage, config: &Config, config_name: &str) -> Result<Replayed> {
@@ -346,6 +340,30 @@ fn keep(kept: &mut VecDeque<(u64, Vec<u8>)>, n: usize, seq: u64, bytes: &[u8]) {
     kept.push_back((seq, bytes.to_vec()));
 }
 
+/// Publish the kept message `seq` unless it is the one `given` last (or
+/// none, 0); returns `seq` if it is not kept.
+fn give<T>(
+    kept: &VecDeque<(u64, Vec<u8>)>,
+    seq: u64,
+    given: &mut u64,
+    publisher: &Publisher<Ipc, T, ()>,
+) -> Result<Option<u64>>
+where
+    T: Pod + ZeroCopySend + PlacementDefault + std::fmt::Debug + 'static,
+{
+    if seq == *given || seq == 0 {
+        return Ok(None);
+    }
+    match kept.iter().find(|(s, _)| *s == seq) {
+        Some((_, bytes)) => {
+            publish_bytes(publisher, bytes)?;
+            *given = seq;
+            Ok(None)
+        }
+        None => Ok(Some(seq)),
+    }
+}
+
 /// What one recorded output says the stage had when it made it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Inputs {
@@ -531,30 +549,21 @@ impl Replayer {
                 None => {}
             }
         }
-        if inputs.costmap_seq != self.costmap_given && inputs.costmap_seq > 0 {
-            match self.costmaps.iter().find(|(s, _)| *s == inputs.costmap_seq) {
-                Some((_, bytes)) => {
-                    publish_bytes(&self.costmap_pub, bytes)?;
-                    self.costmap_given = inputs.costmap_seq;
-                }
-                None => {
-                    self.missing = Some(format!(
-                        "cost map {} is not in the recording",
-                        inputs.costmap_seq
-                    ))
-                }
-            }
+        if let Some(m) = give(
+            &self.costmaps,
+            inputs.costmap_seq,
+            &mut self.costmap_given,
+            &self.costmap_pub,
+        )? {
+            self.missing = Some(format!("cost map {m} is not in the recording"));
         }
-        if inputs.pose_seq != self.pose_given && inputs.pose_seq > 0 {
-            match self.poses.iter().find(|(s, _)| *s == inputs.pose_seq) {
-                Some((_, bytes)) => {
-                    publish_bytes(&self.pose_pub, bytes)?;
-                    self.pose_given = inputs.pose_seq;
-                }
-                None => {
-                    self.missing = Some(format!("pose {} is not in the recording", inputs.pose_seq))
-                }
-            }
+        if let Some(m) = give(
+            &self.poses,
+            inputs.pose_seq,
+            &mut self.pose_given,
+            &self.pose_pub,
+        )? {
+            self.missing = Some(format!("pose {m} is not in the recording"));
         }
         if let Some(m) = self.missing.clone() {
             self.note(format!(
