@@ -48,7 +48,7 @@ fn recorder(domain: &Domain, config: &Config, dir: &std::path::Path) -> FlightRe
         path: dir.join("bench.mcap"),
         replace: true,
     };
-    FlightRecorder::start(domain, config, target).unwrap()
+    FlightRecorder::start(domain, config, &Default::default(), target).unwrap()
 }
 
 /// Whether this is `cargo bench` (which passes `--bench`), not `cargo

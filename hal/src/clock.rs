@@ -61,6 +61,41 @@ impl Clock for ManualClock {
     }
 }
 
+/// The firmware's one time type: monotonic nanoseconds, given to every
+/// stage by its runner. [`Monotonic`] on the robot and in real-time
+/// simulation; [`SimClock`] in lock-step and replay, where the runner sets
+/// it.
+pub trait Now {
+    fn now_ns(&self) -> u64;
+}
+
+/// CLOCK_MONOTONIC ([`monotonic_ns`]): the robot's.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Monotonic;
+
+impl Now for Monotonic {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+/// A clock that moves only when its runner sets it (lock-step simulation,
+/// replay); its clones read the same time, from any thread.
+#[derive(Debug, Clone, Default)]
+pub struct SimClock(std::sync::Arc<std::sync::atomic::AtomicU64>);
+
+impl SimClock {
+    pub fn set(&self, ns: u64) {
+        self.0.store(ns, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+impl Now for SimClock {
+    fn now_ns(&self) -> u64 {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
 /// Now on CLOCK_MONOTONIC (ns): the firmware's clock, on which every
 /// stamp on its bus and in its recordings is.
 pub fn monotonic_ns() -> u64 {

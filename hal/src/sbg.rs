@@ -469,6 +469,15 @@ impl<S: crate::stream::ByteStream> SbgReader<S> {
         self.parser.counters()
     }
 
+    /// The stream read from.
+    pub fn stream(&self) -> &S {
+        &self.stream
+    }
+
+    pub fn stream_mut(&mut self) -> &mut S {
+        &mut self.stream
+    }
+
     /// The next log, reading the stream as needed, each read waiting at
     /// most `timeout`. Stream errors (timeout, closed) are returned as they come.
     pub fn next_log(

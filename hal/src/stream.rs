@@ -80,6 +80,14 @@ pub trait ByteStream {
     /// Read at least one byte into `buf`, waiting at most `timeout`;
     /// `Err` of kind [`StreamErrorKind::Timeout`] if none came.
     fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, StreamError>;
+
+    /// When the last read's bytes were received (ns, the firmware's
+    /// clock), where the stream stamps them ([`Tapped`](crate::tap::Tapped),
+    /// a recording's replay); a driver takes its time from here, so a
+    /// replay repeats it.
+    fn received_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// The baud rates a serial port is opened at: from 50, the lowest rate

@@ -1,7 +1,7 @@
 //! A copy of everything a device delivers and is sent, for the flight
 //! recorder: [`Tapped`] wraps a [`DatagramSource`], a [`ByteStream`] or a
 //! [`CanBus`] and pushes each datagram, chunk of bytes or CAN frame,
-//! stamped on CLOCK_MONOTONIC, into a lock-free single-producer ring
+//! stamped on the firmware's clock (CLOCK_MONOTONIC on the robot), into a lock-free single-producer ring
 //! allocated once ([`tap`]); the recorder's thread drains it with a
 //! [`TapReader`]. The device's thread never waits and never allocates: a
 //! record that does not fit the ring is dropped and counted.
@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use crate::can::{CanBus, CanError, CanFrame};
-use crate::clock::monotonic_ns;
+use crate::clock::{Monotonic, Now};
 use crate::stream::{ByteStream, StreamError};
 use crate::udp::DatagramSource;
 
@@ -169,46 +169,74 @@ impl TapReader {
     }
 }
 
-/// A device with its [`Tap`] (None: as the device alone).
+/// A device with its [`Tap`] (None: as the device alone), stamping what it
+/// receives on the firmware's clock `C`: the stamp the tap records is the
+/// time the driver takes ([`DatagramSource::received_ns`],
+/// [`ByteStream::received_ns`]), so a replay of the recording repeats it.
 #[derive(Debug)]
-pub struct Tapped<T> {
+pub struct Tapped<T, C: Now = Monotonic> {
     pub inner: T,
     tap: Option<Tap>,
+    clock: C,
+    received_ns: Option<u64>,
 }
 
 impl<T> Tapped<T> {
+    /// `inner` on the monotonic clock.
     pub fn new(inner: T, tap: Option<Tap>) -> Self {
-        Self { inner, tap }
-    }
-
-    fn put(&mut self, kind: TapKind, bytes: &[u8]) {
-        if let Some(t) = &mut self.tap {
-            t.put(kind, monotonic_ns(), bytes);
-        }
+        Self::with_clock(inner, tap, Monotonic)
     }
 }
 
-impl<T: DatagramSource> DatagramSource for Tapped<T> {
+impl<T, C: Now> Tapped<T, C> {
+    pub fn with_clock(inner: T, tap: Option<Tap>, clock: C) -> Self {
+        Self {
+            inner,
+            tap,
+            clock,
+            received_ns: None,
+        }
+    }
+
+    /// Stamp `bytes` now, and record them.
+    fn put(&mut self, kind: TapKind, bytes: &[u8]) -> u64 {
+        let now = self.clock.now_ns();
+        if let Some(t) = &mut self.tap {
+            t.put(kind, now, bytes);
+        }
+        now
+    }
+}
+
+impl<T: DatagramSource, C: Now> DatagramSource for Tapped<T, C> {
     fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, StreamError> {
         let n = self.inner.recv(buf, timeout)?;
-        self.put(TapKind::Datagram, &buf[..n]);
+        self.received_ns = Some(self.put(TapKind::Datagram, &buf[..n]));
         Ok(n)
     }
 
     fn kernel_drops(&self) -> Option<u64> {
         self.inner.kernel_drops()
     }
-}
 
-impl<T: ByteStream> ByteStream for Tapped<T> {
-    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, StreamError> {
-        let n = self.inner.read(buf, timeout)?;
-        self.put(TapKind::Bytes, &buf[..n]);
-        Ok(n)
+    fn received_ns(&self) -> Option<u64> {
+        self.received_ns
     }
 }
 
-impl<T: CanBus> CanBus for Tapped<T> {
+impl<T: ByteStream, C: Now> ByteStream for Tapped<T, C> {
+    fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, StreamError> {
+        let n = self.inner.read(buf, timeout)?;
+        self.received_ns = Some(self.put(TapKind::Bytes, &buf[..n]));
+        Ok(n)
+    }
+
+    fn received_ns(&self) -> Option<u64> {
+        self.received_ns
+    }
+}
+
+impl<T: CanBus, C: Now> CanBus for Tapped<T, C> {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
         self.inner.send(frame)?;
         self.put(TapKind::CanTx, &encode_frame(frame));
@@ -217,7 +245,7 @@ impl<T: CanBus> CanBus for Tapped<T> {
 
     fn receive(&mut self, timeout: Duration) -> Result<CanFrame, CanError> {
         let f = self.inner.receive(timeout)?;
-        self.put(TapKind::CanRx, &encode_frame(&f));
+        self.received_ns = Some(self.put(TapKind::CanRx, &encode_frame(&f)));
         Ok(f)
     }
 }

@@ -20,6 +20,14 @@ pub trait DatagramSource {
     fn kernel_drops(&self) -> Option<u64> {
         None
     }
+
+    /// When the last datagram was received (ns, the firmware's clock),
+    /// where the source stamps what it receives ([`Tapped`](crate::tap::Tapped),
+    /// a recording's replay); a driver takes its time from here, so a
+    /// replay repeats it.
+    fn received_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// A UDP socket.

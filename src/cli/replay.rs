@@ -20,10 +20,20 @@ pub struct Args {
     /// The recording (`run --record`, or the service's [recorder]).
     #[arg(value_name = "FILE.mcap")]
     pub file: PathBuf,
-    /// Which stage: planner (cost maps, poses and goals in; paths and
-    /// plan events out).
+    /// Which stage: lidar (the Ouster's datagrams in; frames out), ins
+    /// (the SBG's serial bytes in; poses out), costmap (frames and poses
+    /// in; cost maps out), planner (cost maps, poses and goals in; paths
+    /// and plan events out).
     #[arg(long, value_parser = parse_stage)]
     pub stage: Stage,
+    /// The cost-map updater on this reward (`ridgeline train`'s file)
+    /// instead of the recorded one.
+    #[arg(long, value_name = "FILE", conflicts_with = "geometric")]
+    pub reward: Option<PathBuf>,
+    /// The cost-map updater on the geometric cost instead of the recorded
+    /// reward.
+    #[arg(long)]
+    pub geometric: bool,
 }
 
 fn parse_stage(s: &str) -> Result<Stage, String> {
@@ -43,15 +53,33 @@ impl super::Command for Args {
     type Summary = Replayed;
 
     fn files(&self, f: FileUse, _config: &crate::config::Config) -> Result<FileUse> {
-        Ok(f.input("FILE", &self.file))
+        Ok(f.input("FILE", &self.file)
+            .input_opt("--reward", self.reward.as_deref()))
     }
 
     fn run(self, ctx: &Context) -> Result<Replayed> {
-        let (config, name) = match &ctx.config_path {
+        if (self.reward.is_some() || self.geometric) && self.stage != Stage::Costmap {
+            bail!(
+                "--reward and --geometric change the cost-map updater: give them with --stage costmap"
+            );
+        }
+        let (config, config_name) = match &ctx.config_path {
             Some(p) => (ctx.config.clone(), p.display().to_string()),
             None => (replay::recorded_config(&self.file)?, "recorded".to_string()),
         };
-        replay::replay(&self.file, self.stage, &config, &name)
+        let theta = if self.geometric {
+            Some(None)
+        } else if let Some(path) = &self.reward {
+            Some(Some(crate::reward::Reward::load_for(path, &config)?.theta))
+        } else {
+            None
+        };
+        let under = replay::Under {
+            config,
+            config_name,
+            theta,
+        };
+        replay::replay(&self.file, self.stage, &under)
     }
 }
 

@@ -46,6 +46,62 @@ pub enum Target {
     Folder,
 }
 
+/// What the firmware was given besides its configuration, which a replay
+/// of its drivers and cost-map updater needs: recorded as the metadata
+/// record [`RUN_METADATA`], so a recording is whole without the files the
+/// run read.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunInputs {
+    /// The learned reward's θ (None: the geometric cost).
+    pub theta: Option<Vec<f64>>,
+    /// The INS's ENU datum (lat°, lon°, h m); None: its first valid fix.
+    pub ins_datum: Option<[f64; 3]>,
+    /// The LiDAR's metadata, its JSON as the sensor gives it (empty: not
+    /// recorded).
+    pub lidar_metadata: String,
+}
+
+/// The metadata record of [`RunInputs`]: `theta` and `ins_datum` as JSON
+/// (`null` for none), `lidar_metadata` as the sensor's JSON.
+pub const RUN_METADATA: &str = "ridgeline.run";
+
+impl RunInputs {
+    fn entries(&self) -> Result<BTreeMap<String, String>> {
+        Ok(BTreeMap::from([
+            ("theta".into(), serde_json::to_string(&self.theta)?),
+            ("ins_datum".into(), serde_json::to_string(&self.ins_datum)?),
+            ("lidar_metadata".into(), self.lidar_metadata.clone()),
+        ]))
+    }
+
+    /// The inputs a mapped recording holds (None: recorded before this
+    /// version, or not by ridgeline).
+    pub fn read(file: &[u8]) -> Result<Option<Self>> {
+        let Some(m) = flight_log::read_metadata(file, RUN_METADATA)? else {
+            return Ok(None);
+        };
+        let get = |key: &str| {
+            m.get(key)
+                .with_context(|| format!("its {RUN_METADATA} record has no `{key}` entry"))
+        };
+        let json = |key: &str| -> Result<serde_json::Value> {
+            serde_json::from_str(get(key)?)
+                .with_context(|| format!("its {RUN_METADATA} record's `{key}` is not JSON"))
+        };
+        let theta: Option<Vec<f64>> =
+            serde_json::from_value(json("theta")?).with_context(|| {
+                format!("its {RUN_METADATA} record's `theta` is not a list of numbers")
+            })?;
+        let ins_datum: Option<[f64; 3]> = serde_json::from_value(json("ins_datum")?)
+            .with_context(|| format!("its {RUN_METADATA} record's `ins_datum` is not 3 numbers"))?;
+        Ok(Some(Self {
+            theta,
+            ins_datum,
+            lidar_metadata: get("lidar_metadata")?.clone(),
+        }))
+    }
+}
+
 /// How often the chunk under way is closed (what a killed firmware loses
 /// at most) and the counters written.
 const FLUSH_EVERY_NS: u64 = 1_000_000_000;
@@ -90,6 +146,11 @@ fn device_spec(topic: &str, what: &str) -> ChannelSpec {
         schema_data: Vec::new(),
         message_encoding: POD_ENCODING.into(),
     }
+}
+
+/// The recording's channel of a device's records.
+pub(crate) fn device_topic(kind: TapKind) -> &'static str {
+    device_channel(kind).0
 }
 
 /// The channel of a device record.
@@ -329,7 +390,7 @@ macro_rules! tap {
 
 /// The decimated cloud of a LiDAR frame: x, y, z (f32, the sensor's frame)
 /// of every `stride`-th point with a return.
-fn cloud(frame: &LidarFrame, stride: usize) -> Vec<u8> {
+pub(crate) fn cloud(frame: &LidarFrame, stride: usize) -> Vec<u8> {
     let n = (frame.rows as usize * frame.cols as usize).min(frame.xyz.len());
     let mut out = Vec::with_capacity(n / stride.max(1) * 12);
     for p in frame.xyz[..n].iter().step_by(stride.max(1)) {
@@ -340,9 +401,46 @@ fn cloud(frame: &LidarFrame, stride: usize) -> Vec<u8> {
     out
 }
 
+/// A LiDAR cloud (points of [`cloud`]) of a frame received at
+/// `received_ns`, as the recording's `/lidar` channel holds it.
+pub(crate) fn cloud_message(received_ns: u64, points: &[u8]) -> Result<Vec<u8>> {
+    use foxglove::Encode;
+    let cloud = foxglove::messages::PointCloud {
+        timestamp: Some(timestamp(received_ns)),
+        frame_id: "lidar".into(),
+        pose: Some(fox_pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+        point_stride: 12,
+        fields: ["x", "y", "z"]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| foxglove::messages::PackedElementField {
+                name: (*n).into(),
+                offset: 4 * i as u32,
+                r#type: foxglove::messages::packed_element_field::NumericType::Float32 as i32,
+            })
+            .collect(),
+        data: points.to_vec().into(),
+    };
+    let mut out = Vec::new();
+    cloud
+        .encode(&mut out)
+        .map_err(|e| anyhow!("cannot encode a LiDAR cloud: {e}"))?;
+    Ok(out)
+}
+
+/// The recording's channel of a LiDAR cloud.
+pub(crate) const CLOUD_CHANNEL: &str = "/lidar";
+
 impl FlightRecorder {
     /// Start recording the bus of `domain` into `target`.
-    pub fn start(domain: &Domain, config: &Config, target: Target) -> Result<Self> {
+    /// `inputs`: what the firmware is given besides `config`, recorded for
+    /// its replay.
+    pub fn start(
+        domain: &Domain,
+        config: &Config,
+        inputs: &RunInputs,
+        target: Target,
+    ) -> Result<Self> {
         let rc = config.recorder.clone();
         let first = match &target {
             Target::File { path, replace } => {
@@ -374,6 +472,7 @@ impl FlightRecorder {
             flight_log::CONFIG_METADATA,
             BTreeMap::from([("toml".to_string(), toml)]),
         )?;
+        log.metadata(RUN_METADATA, inputs.entries()?)?;
         let stats = Arc::new(Mutex::new(RecorderStats::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let queued_bytes = Arc::new(AtomicUsize::new(0));
@@ -642,7 +741,7 @@ fn take(
                 queue.put(Item {
                     topic: "lidar/cloud",
                     spec: || {
-                        ChannelSpec::foxglove::<foxglove::messages::PointCloud>("/lidar")
+                        ChannelSpec::foxglove::<foxglove::messages::PointCloud>(CLOUD_CHANNEL)
                             .expect("Foxglove's schema")
                     },
                     view: View::Cloud,
@@ -908,7 +1007,6 @@ fn write(
     rc: &RecorderConfig,
     target: Target,
 ) -> Result<Vec<PathBuf>> {
-    use foxglove::Encode;
     let mut files = Vec::new();
     let mut channels: BTreeMap<String, u16> = BTreeMap::new();
     let mut opened_ns = monotonic_ns();
@@ -947,28 +1045,8 @@ fn write(
                 log.write(id, item.log_ns, item.publish_ns, data)
             };
             if let View::Cloud = item.view {
-                let cloud = foxglove::messages::PointCloud {
-                    timestamp: Some(timestamp(item.publish_ns)),
-                    frame_id: "lidar".into(),
-                    pose: Some(fox_pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
-                    point_stride: 12,
-                    fields: ["x", "y", "z"]
-                        .iter()
-                        .enumerate()
-                        .map(|(i, n)| foxglove::messages::PackedElementField {
-                            name: (*n).into(),
-                            offset: 4 * i as u32,
-                            r#type: foxglove::messages::packed_element_field::NumericType::Float32
-                                as i32,
-                        })
-                        .collect(),
-                    data: item.bytes.clone().into(),
-                };
-                let mut out = Vec::new();
-                cloud
-                    .encode(&mut out)
-                    .map_err(|e| anyhow!("cannot encode a LiDAR cloud: {e}"))?;
-                put("/lidar", item.spec, &out, &mut log)?;
+                let out = cloud_message(item.publish_ns, &item.bytes)?;
+                put(CLOUD_CHANNEL, item.spec, &out, &mut log)?;
             } else {
                 put(item.topic, item.spec, &item.bytes, &mut log)?;
                 for (topic, spec, data) in views(&item)? {

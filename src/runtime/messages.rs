@@ -146,13 +146,16 @@ pub struct Pose {
 /// y = origin_y + (r + ½)·res; +∞ lethal.
 #[derive(Debug, Clone, Copy, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
-#[type_name("ridgeline::CostMap.v1")]
+#[type_name("ridgeline::CostMap.v2")]
 pub struct CostMap {
     pub seq: u64,
     /// The LiDAR frame it was made from (its `seq`) and when that frame
     /// was received (ns, monotonic): the latency of the map.
     pub frame_seq: u64,
     pub frame_received_ns: u64,
+    /// The newest pose the updater had taken when it mapped the frame (its
+    /// `seq`, 0 none): with `frame_seq`, what a replay gives it.
+    pub pose_seq: u64,
     pub published_ns: u64,
     pub rows: u32,
     pub cols: u32,

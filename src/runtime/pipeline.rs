@@ -51,36 +51,7 @@ use crate::terrain::{Grid, GridGeometry};
 /// The bus between processes.
 pub type Ipc = ipc::Service;
 
-/// The firmware's clock (ns).
-pub trait Now {
-    fn now_ns(&self) -> u64;
-}
-
-/// CLOCK_MONOTONIC: the robot's.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Monotonic;
-
-impl Now for Monotonic {
-    fn now_ns(&self) -> u64 {
-        crate::runtime::clock::monotonic_ns()
-    }
-}
-
-/// A clock that moves only when told (the lock-step simulation's).
-#[derive(Debug, Clone, Default)]
-pub struct SimClock(Arc<AtomicU64>);
-
-impl SimClock {
-    pub fn set(&self, ns: u64) {
-        self.0.store(ns, Ordering::Relaxed);
-    }
-}
-
-impl Now for SimClock {
-    fn now_ns(&self) -> u64 {
-        self.0.load(Ordering::Relaxed)
-    }
-}
+pub use ridgeline_hal::clock::{Monotonic, Now, SimClock};
 
 /// When each stage last did its work and how often, shared by the threads
 /// of one process (the control loop's watchdogs and the status read it).
@@ -210,6 +181,11 @@ impl<D: DatagramSource> LidarDriver<D> {
         self.source.kernel_drops()
     }
 
+    /// The datagrams' source (a replay gives it the recorded ones).
+    pub fn source_mut(&mut self) -> &mut D {
+        &mut self.source
+    }
+
     /// Take the datagrams that come within `wait` (and then those already
     /// there), publishing each frame as soon as its last packet is in.
     /// Returns the frames published. A bad packet is counted and skipped;
@@ -224,13 +200,16 @@ impl<D: DatagramSource> LidarDriver<D> {
                 Err(e) => bail!("the LiDAR's datagrams stopped: {e}"),
             };
             timeout = Duration::ZERO;
+            // The datagram's receive time: its tap's stamp, which a replay
+            // of the recording repeats.
+            let received_ns = self.source.received_ns().unwrap_or_else(|| clock.now_ns());
             // A packet of the next frame hands over one that missed packets.
             let mut out = Emitter {
                 publisher: &self.publisher,
                 seq: &mut self.seq,
                 offset_ns: &mut self.offset_ns,
                 health: &self.health,
-                clock,
+                received_ns,
             };
             if let Ok(Some(frame)) = self.assembler.push(&self.packet[..n]) {
                 out.emit(frame)?;
@@ -253,29 +232,30 @@ struct Emitter<'a> {
     seq: &'a mut u64,
     offset_ns: &'a mut Option<i128>,
     health: &'a Health,
-    clock: &'a dyn Now,
+    /// When the datagram that completed the frame was received.
+    received_ns: u64,
 }
 
 impl Emitter<'_> {
     fn emit(&mut self, frame: &Frame) -> Result<()> {
         *self.seq += 1;
-        publish_frame(self.publisher, frame, *self.seq, self.offset_ns, self.clock)?;
+        let now = self.received_ns;
+        publish_frame(self.publisher, frame, *self.seq, self.offset_ns, now)?;
         let h = self.health;
-        Health::mark(&h.lidar_ns, &h.lidar_frames, self.clock.now_ns());
+        Health::mark(&h.lidar_ns, &h.lidar_frames, now);
         Ok(())
     }
 }
 
-/// One frame onto the bus, its column times re-based onto the firmware's
-/// clock.
+/// One frame, handed over at `now` (ns), onto the bus, its column times
+/// re-based onto the firmware's clock.
 fn publish_frame(
     publisher: &Publisher<Ipc, LidarFrame, ()>,
     frame: &Frame,
     seq: u64,
     offset_ns: &mut Option<i128>,
-    clock: &dyn Now,
+    now: u64,
 ) -> Result<()> {
-    let now = clock.now_ns();
     if let Some(last) = frame
         .column_valid
         .iter()
@@ -341,6 +321,11 @@ impl<S: ByteStream> InsDriver<S> {
         self.reader.counters()
     }
 
+    /// The byte stream (a replay gives it the recorded reads).
+    pub fn stream_mut(&mut self) -> &mut S {
+        self.reader.stream_mut()
+    }
+
     /// Read the logs that come within `wait` (then those already there);
     /// each completed pose goes on the bus, valid or not (the INS's status
     /// says). Returns the poses published.
@@ -365,7 +350,14 @@ impl<S: ByteStream> InsDriver<S> {
             self.last_time_us = Some(p.time_us);
             self.ins_time_us += u64::from(step);
             let ins_ns = self.ins_time_us as i128 * 1000;
-            let offset = track_offset(&mut self.offset_ns, clock.now_ns() as i128 - ins_ns);
+            // The bytes' receive time: their tap's stamp, which a replay of
+            // the recording repeats.
+            let received_ns = self
+                .reader
+                .stream()
+                .received_ns()
+                .unwrap_or_else(|| clock.now_ns());
+            let offset = track_offset(&mut self.offset_ns, received_ns as i128 - ins_ns);
             let now = (ins_ns + offset).clamp(0, u64::MAX as i128) as u64;
             publish_in_place(&self.publisher, |m: &mut messages::Pose| {
                 let [sx, sy, sz] = p.position_std_m;
@@ -404,6 +396,8 @@ pub struct CostmapUpdater {
     updater: Option<MapUpdater>,
     frame: Frame,
     seq: u64,
+    /// The newest pose taken (its `seq`).
+    pose_seq: u64,
     /// LiDAR frame received → cost map published (µs, the firmware's clock).
     latency: Histogram,
     /// Frame taken → cost map published (µs, wall clock): the updater's own work.
@@ -438,6 +432,7 @@ impl CostmapUpdater {
             updater: None,
             frame: Frame::new(meta.pixels_per_column, meta.columns_per_frame),
             seq: 0,
+            pose_seq: 0,
             latency: Histogram::default(),
             work: Histogram::default(),
             health,
@@ -469,6 +464,7 @@ impl CostmapUpdater {
             .receive()
             .map_err(|e| anyhow!("cannot receive poses: {e:?}"))?
         {
+            self.pose_seq = p.seq;
             if p.valid == 1 {
                 // An out-of-order or non-finite pose is refused by the track.
                 let _ = self.track.push(StampedPose {
@@ -518,12 +514,13 @@ impl CostmapUpdater {
             d.absorb(updater.dem());
         }
         self.seq += 1;
-        let seq = self.seq;
+        let (seq, pose_seq) = (self.seq, self.pose_seq);
         let now = clock.now_ns();
         publish_in_place(&self.publisher, |m: &mut CostMap| {
             m.seq = seq;
             m.frame_seq = frame_seq;
             m.frame_received_ns = received_ns;
+            m.pose_seq = pose_seq;
             m.published_ns = now;
             m.fill(updater.cost())
         })?;

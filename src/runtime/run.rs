@@ -25,7 +25,7 @@ use crate::plan::Pose;
 use crate::runtime::bus::{self, Domain, publish_in_place, publisher, topic};
 use crate::runtime::clock::{Histogram, Ticker};
 use crate::runtime::control::ControlLoop;
-use crate::runtime::flight::{DeviceTaps, FlightRecorder, RecorderSummary, Target};
+use crate::runtime::flight::{DeviceTaps, FlightRecorder, RecorderSummary, RunInputs, Target};
 use crate::runtime::messages::{Goal, REQUEST_RESUME, Request, Status};
 use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
@@ -261,6 +261,11 @@ pub fn publish_goal(
 /// halved), so that the twin's ray casting and the firmware fit on two
 /// cores together. The robot's own mode comes from its sensor's metadata.
 pub fn sim_metadata() -> Result<Metadata> {
+    Metadata::parse(&sim_metadata_json()?).context("the simulated OS0-128's metadata")
+}
+
+/// [`sim_metadata`] as the sensor would give it (JSON).
+pub fn sim_metadata_json() -> Result<String> {
     let mut v: serde_json::Value =
         serde_json::from_str(sample::OS0_128_1024X10_RNG19).context("the built-in metadata")?;
     let format = &mut v["lidar_data_format"];
@@ -272,7 +277,7 @@ pub fn sim_metadata() -> Result<Metadata> {
         }
     }
     v["config_params"]["lidar_mode"] = "512x10".into();
-    Metadata::parse(&v.to_string()).context("the simulated OS0-128's metadata")
+    Ok(v.to_string())
 }
 
 /// How the driven trajectory went on the true surface.
@@ -350,7 +355,12 @@ fn recorded(
                 path: path.clone(),
                 replace: options.replace_recording,
             };
-            FlightRecorder::start(&options.domain, config, target)
+            let inputs = RunInputs {
+                theta: options.theta.clone(),
+                ins_datum: Some(SIM_DATUM),
+                lidar_metadata: sim_metadata_json()?,
+            };
+            FlightRecorder::start(&options.domain, config, &inputs, target)
         })
         .transpose()?;
     let taps = recorder
@@ -906,6 +916,14 @@ impl Shared<'_> {
         self.ready.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// This stage is made; then until every stage is (each publisher and
+    /// subscriber exists: no stage misses another's first messages, so a
+    /// cost map's poses are all the INS sent, as a replay gives them).
+    fn start_together(&self) {
+        self.made();
+        self.wait_all_made();
+    }
+
     /// Until every stage is made (each publisher exists), or the firmware
     /// stops.
     fn wait_all_made(&self) {
@@ -952,7 +970,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 .map_err(|e| anyhow!("the LiDAR's UDP port {lidar_addr}: {e}"))?;
                 let source = Tapped::new(source, lidar_tap);
                 let mut driver = LidarDriver::new(domain, meta, source, health)?;
-                sh.made();
+                sh.start_together();
                 while sh.serving() {
                     driver.poll(&Monotonic, wait)?;
                 }
@@ -969,7 +987,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                         .map_err(|e| anyhow!("the INS's serial port {ins_port}: {e}"))?;
                 let stream = Tapped::new(stream, ins_tap);
                 let mut driver = InsDriver::new(domain, stream, datum, health)?;
-                sh.made();
+                sh.start_together();
                 while sh.serving() {
                     driver.poll(&Monotonic, wait)?;
                 }
@@ -982,7 +1000,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
         spawn("costmap").spawn_scoped(scope, move || {
             sh.guard("cost-map updater", || {
                 let mut updater = CostmapUpdater::new(domain, config, theta, &meta, health)?;
-                sh.made();
+                sh.start_together();
                 while sh.serving() {
                     if !updater.poll(&Monotonic)? {
                         std::thread::sleep(Duration::from_millis(1));
@@ -1003,7 +1021,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let mut planner =
                     PlannerStage::new(domain, config, Box::new(MonotonicClock::new()), health)?;
                 planner.record = sh.record;
-                sh.made();
+                sh.start_together();
                 while sh.serving() {
                     match planner.poll(&Monotonic)? {
                         Some(e) => log::info!(
@@ -1036,7 +1054,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
         spawn("recorder").spawn_scoped(scope, move || {
             sh.guard("recorder", || {
                 let mut recorder = RecorderStage::new(domain, config, datum, health)?;
-                sh.made();
+                sh.start_together();
                 while sh.serving() {
                     if !recorder.poll()? {
                         std::thread::sleep(Duration::from_millis(5));
@@ -1056,7 +1074,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
         spawn("status").spawn_scoped(scope, move || {
             sh.guard("status", || {
                 let mut status = StatusPublisher::new(domain, health)?;
-                sh.made();
+                sh.start_together();
                 // Until the control loop has wound down: its last statuses too.
                 while sh.serving() {
                     if !status.poll()? {
@@ -1080,11 +1098,10 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let control_loop =
                     ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
                 let mut control = ControlStage::new(domain, control_loop, health)?;
-                sh.made();
                 // The deadlines start once the graph is connected: mapping
                 // the publishers' segments (locked in memory, page by
                 // page) took a first tick 12-23 ms.
-                sh.wait_all_made();
+                sh.start_together();
                 control.connect()?;
                 let mut recorder = sh.record.then(Recorder::default);
                 let mut ticker = Ticker::new(Duration::from_secs_f64(config.mpc.period_s));
@@ -1435,6 +1452,11 @@ pub fn run_robot(config: &Config, record: Option<(&FsPath, bool)>) -> Result<()>
     } else {
         Some(crate::reward::Reward::load_for(FsPath::new(&rc.reward), config)?.theta)
     };
+    let inputs = RunInputs {
+        theta: theta.clone(),
+        ins_datum: datum,
+        lidar_metadata: meta_text.clone(),
+    };
     let domain = domain(rc, false);
     ensure_alone(&domain)?;
     // `--record FILE` (a failure to start is the command's error), else the
@@ -1444,13 +1466,14 @@ pub fn run_robot(config: &Config, record: Option<(&FsPath, bool)>) -> Result<()>
         Some((path, replace)) => Some(FlightRecorder::start(
             &domain,
             config,
+            &inputs,
             Target::File {
                 path: path.to_path_buf(),
                 replace,
             },
         )?),
         None if config.recorder.enabled => {
-            match FlightRecorder::start(&domain, config, Target::Folder) {
+            match FlightRecorder::start(&domain, config, &inputs, Target::Folder) {
                 Ok(r) => Some(r),
                 Err(e) => {
                     log::error!("flight recorder: {e:#}; running without a recording");

@@ -101,7 +101,7 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     // Every stage's output, as its bytes, and Foxglove's views of them.
     for (topic, schema) in [
         ("/bus/ins/pose", "ridgeline::Pose.v1"),
-        ("/bus/costmap", "ridgeline::CostMap.v1"),
+        ("/bus/costmap", "ridgeline::CostMap.v2"),
         ("/bus/planner/path", "ridgeline::Path.v2"),
         ("/bus/planner/event", "ridgeline::PlanEvent.v1"),
         ("/bus/chassis/command", "ridgeline::WheelCommand.v1"),

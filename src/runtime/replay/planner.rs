@@ -1,17 +1,7 @@
-//! Replay (docs/runtime.md, Replay): one stage of the firmware fed, through
-//! its own code on a private bus, the inputs a flight recording says it
-//! had, at the times it had them; what it publishes is compared byte for
-//! byte with what it published when recorded, and the first difference is
-//! reported with its time.
-//!
-//! A stage's outputs name the inputs they were made from (a path and a
-//! plan event carry the `seq` of the cost map and the pose the planner
-//! held), so a replay does not guess which of the recorded inputs had
-//! arrived when the stage ran: it gives it those, and steps it at the
-//! output's own time.
+//! The planner's replay: the cost maps, poses and goals its paths and plan
+//! events name, given at their times; those outputs compared.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -20,141 +10,15 @@ use bytemuck::Pod;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
-use serde::Serialize;
 
+use super::{Judge, Stage, check_schemas, message, publish_bytes};
 use crate::config::Config;
 use crate::files::flight_log;
 use crate::plan::replan::Trigger;
-use crate::runtime::bus::{self, Domain, PrivateFiles, publish_in_place, topic};
+use crate::runtime::bus::{self, Domain, PrivateFiles, topic};
 use crate::runtime::flight::{Recorded, bus_channel};
 use crate::runtime::messages::{self, CostMap, Goal, PlanEvent};
 use crate::runtime::pipeline::{Health, Ipc, PlannerStage, SimClock};
-
-/// The stages a recording can replay.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Stage {
-    /// Cost maps, poses and goals in; paths and plan events out.
-    Planner,
-}
-
-impl Stage {
-    pub const ALL: [Self; 1] = [Self::Planner];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Planner => "planner",
-        }
-    }
-}
-
-/// Where a replay first parted from the recording.
-#[derive(Debug, Clone, Serialize)]
-pub struct Difference {
-    /// Seconds after the stage's first recorded output.
-    pub t_s: f64,
-    /// The stage's time (ns, the firmware's clock: monotonic, or a
-    /// lock-step run's simulated one).
-    pub at_ns: u64,
-    pub what: String,
-}
-
-/// What a replay found.
-#[derive(Debug, Clone, Serialize)]
-pub struct Replayed {
-    pub stage: Stage,
-    /// The configuration replayed under: "recorded" or the file given.
-    pub config: String,
-    /// Times the stage was stepped.
-    pub steps: u64,
-    /// Recorded outputs compared, and how many were identical.
-    pub outputs: u64,
-    pub identical: u64,
-    /// Outputs that differ, and outputs only one side published.
-    pub differences: u64,
-    pub first_difference: Option<Difference>,
-    /// Recorded searches that ended at their time limit: the machine's
-    /// speed decided them, and a replay (which has no time limit) may not
-    /// repeat them.
-    pub time_limited: u64,
-    /// What the recording lacks that the replay would need (outputs or
-    /// inputs the recorder dropped, a start mid-run), said once each.
-    pub notes: Vec<String>,
-    /// Where the recording ends early (a firmware killed), if it does.
-    pub cut_short: Option<String>,
-}
-
-/// Replay `stage` of the recording `file` under `config` (`config_name`
-/// says which it is, for the report).
-pub fn replay(file: &Path, stage: Stage, config: &Config, config_name: &str) -> Result<Replayed> {
-    let map = flight_log::map(file)?;
-    // What replays killed before their end left on the bus.
-    Domain::remove_dead_private();
-    match stage {
-        Stage::Planner => replay_planner(&map, config, config_name),
-    }
-}
-
-/// The configuration a recording was made with.
-pub fn recorded_config(file: &Path) -> Result<Config> {
-    let map = flight_log::map(file)?;
-    let meta = flight_log::read_metadata(&map, flight_log::CONFIG_METADATA)
-        .with_context(|| {
-            format!(
-                "{}: its configuration cannot be read: give the run's with --config",
-                file.display()
-            )
-        })?
-        .with_context(|| {
-            format!(
-                "{} holds no configuration (recorded before this version, or not by ridgeline): \
-                 give the run's with --config",
-                file.display()
-            )
-        })?;
-    let toml = meta.get("toml").with_context(|| {
-        format!(
-            "{}: its configuration record has no `toml` entry",
-            file.display()
-        )
-    })?;
-    Config::parse(
-        toml,
-        &format!("{} (its recorded configuration)", file.display()),
-    )
-    .map_err(|e| anyhow!("{e}"))
-}
-
-/// Publish a recorded message (its used prefix; the rest zero).
-fn publish_bytes<T>(publisher: &Publisher<Ipc, T, ()>, bytes: &[u8]) -> Result<()>
-where
-    T: Pod + ZeroCopySend + PlacementDefault + std::fmt::Debug + 'static,
-{
-    if bytes.len() > std::mem::size_of::<T>() {
-        bail!(
-            "a recorded message of {} bytes is larger than its type's {}",
-            bytes.len(),
-            std::mem::size_of::<T>()
-        );
-    }
-    publish_in_place(publisher, |m: &mut T| {
-        let all = bytemuck::bytes_of_mut(m);
-        all[..bytes.len()].copy_from_slice(bytes);
-        all[bytes.len()..].fill(0);
-        Ok::<_, std::convert::Infallible>(())
-    })?;
-    Ok(())
-}
-
-/// A recorded message as its type, if its bytes are a prefix of it.
-fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
-    if bytes.len() > std::mem::size_of::<T>() {
-        return None;
-    }
-    let mut m: Box<T> = bytemuck::zeroed_box();
-    bytemuck::bytes_of_mut(&mut *m)[..bytes.len()].copy_from_slice(bytes);
-    Some(m)
-}
 
 /// The planner's outputs of one step, as bytes a replay compares (a plan
 /// event is published before the path of the same step).
@@ -194,8 +58,6 @@ const MAX_GOALS: usize = 1 << 16;
 /// are replayed: the recorder takes its topics in turn, so a path of the
 /// next step may be in the file before the plan event of this one.
 const WINDOW: usize = 8;
-/// Notes kept (the rest counted in the last).
-const MAX_NOTES: usize = 8;
 
 /// One recorded output: what it is, the inputs it names, its bytes.
 struct RecordedOutput {
@@ -206,35 +68,27 @@ struct RecordedOutput {
     event_seq: Option<u64>,
 }
 
-fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Replayed> {
+pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
     let costmap_ch = bus_channel(topic::COSTMAP);
     let pose_ch = bus_channel(topic::POSE);
     let goal_ch = bus_channel(topic::GOAL);
     let path_ch = bus_channel(topic::PATH);
     let event_ch = bus_channel(topic::PLAN_EVENT);
-    let expected = [
-        (&costmap_ch, messages::type_name::<CostMap>()),
-        (&pose_ch, messages::type_name::<messages::Pose>()),
-        (&goal_ch, messages::type_name::<Goal>()),
-        (&path_ch, messages::type_name::<messages::Path>()),
-        (&event_ch, messages::type_name::<PlanEvent>()),
-    ];
+    check_schemas(
+        file,
+        &[
+            (&costmap_ch, messages::type_name::<CostMap>()),
+            (&pose_ch, messages::type_name::<messages::Pose>()),
+            (&goal_ch, messages::type_name::<Goal>()),
+            (&path_ch, messages::type_name::<messages::Path>()),
+            (&event_ch, messages::type_name::<PlanEvent>()),
+        ],
+    )?;
     // The goals first (the recorder may take a goal after the plan it
-    // started: its topics are taken in turn); and every channel's schema,
-    // which must be this version's.
+    // started: its topics are taken in turn).
     let mut goals: Vec<(u64, Vec<u8>)> = Vec::new();
-    let mut wrong_schema = None;
     let mut too_many = false;
     let _ = flight_log::read_messages(file, |c, _, data| {
-        if let Some((_, want)) = expected.iter().find(|(ch, _)| **ch == c.topic)
-            && c.schema != *want
-            && wrong_schema.is_none()
-        {
-            wrong_schema = Some(format!(
-                "{} was recorded as {}; this version replays {want}",
-                c.topic, c.schema
-            ));
-        }
         if c.topic == goal_ch {
             if goals.len() >= MAX_GOALS {
                 too_many = true;
@@ -243,9 +97,6 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
             }
         }
     });
-    if let Some(w) = wrong_schema {
-        bail!("{w}: replay it with the version that recorded it");
-    }
     if too_many {
         bail!("the recording holds more than {MAX_GOALS} goals: not replayed");
     }
@@ -326,8 +177,7 @@ fn replay_planner(file: &[u8], config: &Config, config_name: &str) -> Result<Rep
         r.compare(o)?;
     }
     r.finish_step()?;
-    let mut report = r.report;
-    report.config = config_name.to_string();
+    let mut report = r.judge.report;
     report.cut_short = cut;
     Ok(report)
 }
@@ -393,9 +243,8 @@ struct Replayer {
     /// The inputs given so far (their `seq`).
     costmap_given: u64,
     pose_given: u64,
-    /// The current step's time, and the first step's.
+    /// The current step's time.
     step_ns: Option<u64>,
-    first_ns: Option<u64>,
     last_event_seq: Option<u64>,
     /// The replayed outputs of the current step not yet compared.
     pending: VecDeque<(Output, Vec<u8>)>,
@@ -404,7 +253,7 @@ struct Replayer {
     /// From this step time on, the recording may lack outputs (it is cut
     /// short): the replay's extra ones are not differences.
     lenient_from: Option<u64>,
-    report: Replayed,
+    judge: Judge,
 }
 
 impl Replayer {
@@ -433,48 +282,25 @@ impl Replayer {
             costmap_given: 0,
             pose_given: 0,
             step_ns: None,
-            first_ns: None,
             last_event_seq: None,
             pending: VecDeque::new(),
             missing: None,
             lenient_from: None,
-            report: Replayed {
-                stage: Stage::Planner,
-                config: String::new(),
-                steps: 0,
-                outputs: 0,
-                identical: 0,
-                differences: 0,
-                first_difference: None,
-                time_limited: 0,
-                notes: Vec::new(),
-                cut_short: None,
-            },
+            judge: Judge::new(Stage::Planner),
         })
     }
 
     fn note(&mut self, text: String) {
-        if self.report.notes.len() < MAX_NOTES {
-            self.report.notes.push(text);
-        } else if self.report.notes.len() == MAX_NOTES {
-            self.report.notes.push("(more notes left out)".into());
-        }
+        self.judge.note(text);
     }
 
+    /// A difference, with why the step's inputs were not all there.
     fn differ(&mut self, at_ns: u64, what: String) {
-        self.report.differences += 1;
-        if self.report.first_difference.is_none() {
-            let what = match &self.missing {
-                Some(m) => format!("{what} ({m})"),
-                None => what,
-            };
-            let first = self.first_ns.unwrap_or(at_ns);
-            self.report.first_difference = Some(Difference {
-                t_s: at_ns.saturating_sub(first) as f64 * 1e-9,
-                at_ns,
-                what,
-            });
-        }
+        let what = match &self.missing {
+            Some(m) => format!("{what} ({m})"),
+            None => what,
+        };
+        self.judge.differ(at_ns, what);
     }
 
     /// The replayed outputs of the step that ended that the recording did
@@ -573,8 +399,8 @@ impl Replayer {
         self.clock.set(inputs.at_ns);
         self.planner.poll(&self.clock)?;
         self.step_ns = Some(inputs.at_ns);
-        self.first_ns.get_or_insert(inputs.at_ns);
-        self.report.steps += 1;
+        self.judge.first_ns.get_or_insert(inputs.at_ns);
+        self.judge.report.steps += 1;
         self.drain()
     }
 
@@ -601,7 +427,7 @@ impl Replayer {
         if self.step_ns.is_some_and(|s| at < s) {
             // Further out of order than the window: it cannot be replayed
             // at its time any more.
-            self.report.outputs += 1;
+            self.judge.output(at);
             self.differ(
                 at,
                 format!(
@@ -617,9 +443,9 @@ impl Replayer {
         if o.kind == Output::Event
             && message::<PlanEvent>(&o.bytes).is_some_and(|e| e.time_limited == 1)
         {
-            self.report.time_limited += 1;
+            self.judge.report.time_limited += 1;
         }
-        self.report.outputs += 1;
+        self.judge.output(at);
         let Some(i) = self.pending.iter().position(|(k, _)| *k == o.kind) else {
             let what = o.kind.describe(&o.bytes);
             self.differ(
@@ -633,7 +459,7 @@ impl Replayer {
         };
         let (_, replayed) = self.pending.remove(i).expect("found");
         if replayed == o.bytes {
-            self.report.identical += 1;
+            self.judge.same();
             return Ok(());
         }
         let what = match o.kind {
