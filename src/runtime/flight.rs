@@ -1285,6 +1285,38 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_recordings_run_inputs_read_back_as_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let inputs = RunInputs {
+            theta: Some(vec![0.1, -2.5e-17, 3.0]),
+            ins_datum: Some([48.1, 11.5, 520.25]),
+            lidar_metadata: "{\"a\": 1}".into(),
+        };
+        let mut w = FlightLogWriter::create(&path).unwrap();
+        w.metadata(RUN_METADATA, inputs.entries().unwrap()).unwrap();
+        w.finish().unwrap();
+        let file = std::fs::read(&path).unwrap();
+        assert_eq!(RunInputs::read(&file).unwrap(), Some(inputs));
+        // None for the geometric cost and a first-fix datum.
+        let none = RunInputs::default();
+        let mut w = FlightLogWriter::create(&dir.path().join("n.mcap")).unwrap();
+        w.metadata(RUN_METADATA, none.entries().unwrap()).unwrap();
+        w.finish().unwrap();
+        let file = std::fs::read(dir.path().join("n.mcap")).unwrap();
+        assert_eq!(RunInputs::read(&file).unwrap(), Some(none));
+        // A wrong entry is named.
+        let mut w = FlightLogWriter::create(&dir.path().join("w.mcap")).unwrap();
+        let mut bad = RunInputs::default().entries().unwrap();
+        bad.insert("theta".into(), "[1, \"x\"]".into());
+        w.metadata(RUN_METADATA, bad).unwrap();
+        w.finish().unwrap();
+        let file = std::fs::read(dir.path().join("w.mcap")).unwrap();
+        let e = format!("{:#}", RunInputs::read(&file).unwrap_err());
+        assert!(e.contains("`theta`"), "{e}");
+    }
+
+    #[test]
     fn utc_stamps_are_civil_dates() {
         let at = |s: u64| utc_stamp(std::time::UNIX_EPOCH + Duration::from_secs(s));
         assert_eq!(at(0), "19700101T000000Z");

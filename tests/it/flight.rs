@@ -262,6 +262,19 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         assert_eq!(py["summary_messages"], info["messages"]);
     }
 
+    // A lock-step run records no device bytes: its drivers cannot be
+    // replayed, and the replay says why.
+    let out = ridgeline()
+        .args(["replay", "--stage", "ins"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("were not recorded"),
+        "{e}"
+    );
+
     // The planner replayed from the recording publishes what it published.
     let replay = replay_planner(&file, None);
     assert!(replay["steps"].as_u64().unwrap() > 5, "{replay}");
@@ -353,12 +366,18 @@ fn shuffle_events(from: &Path, to: &Path) {
 /// `replay --stage planner FILE` as JSON, under `config` if given; the
 /// exit status is not judged here.
 fn replay_planner(file: &Path, config: Option<&Path>) -> serde_json::Value {
+    replay_stage(file, "planner", config)
+}
+
+/// `replay --stage STAGE FILE` as JSON, under `config` if given; the exit
+/// status is not judged here.
+fn replay_stage(file: &Path, stage: &str, config: Option<&Path>) -> serde_json::Value {
     let mut c = ridgeline();
     if let Some(config) = config {
         c.arg("--config").arg(config);
     }
     let out = c
-        .args(["--json", "replay", "--stage", "planner"])
+        .args(["--json", "replay", "--stage", stage])
         .arg(file)
         .output()
         .unwrap();
@@ -467,11 +486,51 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
     assert!(out.status.success() && text.contains("cut short"), "{text}");
     // What was kept of a real-time run replays: the planner, given its
     // recorded inputs at their recorded times, publishes what it did.
-    let replay = replay_planner(&file, None);
-    assert!(replay["outputs"].as_u64().unwrap() > 5, "{replay}");
-    assert_eq!(replay["identical"], replay["outputs"], "{replay}");
-    assert_eq!(replay["differences"], 0, "{replay}");
-    assert!(replay["cut_short"].is_string(), "{replay}");
+    // So do the other stages: each driver from its device's recorded
+    // bytes, the updater from the frames the LiDAR driver rebuilds and
+    // the recorded poses.
+    for (stage, at_least) in [("planner", 5), ("ins", 100), ("lidar", 5), ("costmap", 5)] {
+        let replay = replay_stage(&file, stage, None);
+        assert!(
+            replay["outputs"].as_u64().unwrap() > at_least,
+            "{stage}: {replay}"
+        );
+        assert_eq!(replay["identical"], replay["outputs"], "{stage}: {replay}");
+        assert_eq!(replay["differences"], 0, "{stage}: {replay}");
+        assert!(replay["cut_short"].is_string(), "{stage}: {replay}");
+        if stage != "planner" {
+            assert!(
+                replay["steps"].as_u64().unwrap() > at_least,
+                "{stage}: {replay}"
+            );
+        }
+    }
+    // The updater under a changed key (the cost of unknown cells) makes other
+    // maps, and says where first.
+    let bytes = std::fs::read(&file).unwrap();
+    let meta = ridgeline::files::flight_log::read_metadata(
+        &bytes,
+        ridgeline::files::flight_log::CONFIG_METADATA,
+    )
+    .unwrap()
+    .expect("the run's configuration is recorded");
+    let mut changed: toml::Table = meta["toml"].parse().unwrap();
+    changed["costmap"]["unknown_cost"] = toml::Value::Float(7.5);
+    let changed_path = dir.path().join("changed.toml");
+    std::fs::write(&changed_path, toml::to_string(&changed).unwrap()).unwrap();
+    let out = ridgeline()
+        .arg("--config")
+        .arg(&changed_path)
+        .args(["replay", "--stage", "costmap"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("the first at t = 0.000 s") && text.contains("cells differ"),
+        "{text}"
+    );
     remove_shm(&format!("rlsim_{prefix}"));
 }
 

@@ -65,6 +65,10 @@ struct Replayer {
     pose_given: u64,
     waiting: VecDeque<RecordedMap>,
     last_map: Option<u64>,
+    /// The file is cut short: maps at its end whose frame it lost are
+    /// counted in `lost`, not judged.
+    cut_short: bool,
+    lost: u64,
     judge: Judge,
 }
 
@@ -112,6 +116,8 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
         pose_given: 0,
         waiting: VecDeque::new(),
         last_map: None,
+        cut_short: false,
+        lost: 0,
         judge: Judge::new(Stage::Costmap),
     };
     let mut failure = None;
@@ -164,7 +170,9 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
     if let Some(e) = failure {
         return Err(e);
     }
+    r.cut_short = cut.is_some();
     r.settle(true)?;
+    r.judge.lost_at_end(r.lost, "cost maps");
     if r.judge.report.outputs == 0 {
         r.judge
             .note("the recording holds no cost map: nothing of the updater to judge".into());
@@ -192,6 +200,10 @@ impl Replayer {
     /// map's time, and compare.
     fn step(&mut self, m: RecordedMap) -> Result<()> {
         let at = m.published_ns;
+        if self.cut_short && m.frame_seq > self.newest_frame {
+            self.lost += 1;
+            return Ok(());
+        }
         self.judge.output(at);
         self.judge.report.steps += 1;
         match self.last_map {

@@ -193,7 +193,10 @@ pub(super) fn replay_ins(file: &[u8], inputs: &RunInputs) -> Result<super::Repla
     if let Some(e) = failure {
         return Err(e);
     }
-    pairs.finish(&mut |x| settle(&mut judge, &mut unrecorded, x));
+    let lost = pairs.finish(cut.is_some(), &mut |x| {
+        settle(&mut judge, &mut unrecorded, x)
+    });
+    judge.lost_at_end(lost, "poses");
     if unrecorded > 0 {
         judge.note(format!(
             "{unrecorded} poses the replay made are not in the recording (the recorder dropped \
@@ -443,8 +446,10 @@ pub(super) fn replay_lidar(
     if let Some(e) = failure {
         return Err(e);
     }
-    named.finish(&mut |p| settle_named(&mut judge, p));
-    clouds.finish(&mut |p| settle_cloud(&mut judge, p));
+    let lost = named.finish(cut.is_some(), &mut |p| settle_named(&mut judge, p));
+    judge.lost_at_end(lost, "cost maps' frames");
+    let lost = clouds.finish(cut.is_some(), &mut |p| settle_cloud(&mut judge, p));
+    judge.lost_at_end(lost, "clouds");
     let counters = lidar.driver.counters();
     if lidar.datagrams > 0 && judge.report.outputs == 0 {
         judge.note(
@@ -456,4 +461,34 @@ pub(super) fn replay_lidar(
     log::debug!("replayed LiDAR driver: {counters:?}");
     judge.report.cut_short = cut;
     Ok(judge.report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recorded_device_gives_each_record_once_with_its_stamp() {
+        let mut d = RecordedDevice::default();
+        let mut buf = [0u8; 4];
+        let timeout = Duration::ZERO;
+        // Nothing given: a timeout, and no receive time yet.
+        let e = ByteStream::read(&mut d, &mut buf, timeout).unwrap_err();
+        assert_eq!(e.kind, StreamErrorKind::Timeout);
+        assert_eq!(ByteStream::received_ns(&d), None);
+        // A read larger than the buffer comes in pieces, each stamped.
+        d.give(&[1, 2, 3, 4, 5, 6], 42);
+        assert_eq!(ByteStream::read(&mut d, &mut buf, timeout).unwrap(), 4);
+        assert_eq!(buf, [1, 2, 3, 4]);
+        assert_eq!(ByteStream::read(&mut d, &mut buf, timeout).unwrap(), 2);
+        assert_eq!(buf[..2], [5, 6]);
+        assert_eq!(ByteStream::received_ns(&d), Some(42));
+        assert!(ByteStream::read(&mut d, &mut buf, timeout).is_err());
+        // A datagram is cut to the buffer, as a socket cuts it, and given
+        // once.
+        d.give(&[9, 8, 7, 6, 5], 43);
+        assert_eq!(d.recv(&mut buf, timeout).unwrap(), 4);
+        assert_eq!(DatagramSource::received_ns(&d), Some(43));
+        assert!(d.recv(&mut buf, timeout).is_err());
+    }
 }

@@ -273,6 +273,17 @@ impl Judge {
         }
     }
 
+    /// Recorded outputs at the end of a cut-short file whose inputs it
+    /// lost, said.
+    fn lost_at_end(&mut self, n: u64, what: &str) {
+        if n > 0 {
+            self.note(format!(
+                "{n} recorded {what} at the end have lost their inputs with the file's end: not \
+                 judged"
+            ));
+        }
+    }
+
     fn differ(&mut self, at_ns: u64, what: String) {
         log::debug!("replay differs at {at_ns} ns: {what}");
         self.report.differences += 1;
@@ -365,8 +376,16 @@ impl<R, P> Pairs<R, P> {
         }
     }
 
-    /// What is left unpaired at the end, in key order.
-    fn finish(&mut self, out: &mut impl FnMut(Paired<R, P>)) {
+    /// What is left unpaired at the end, in key order. In a file `cut`
+    /// short, the recorded outputs past the replay's last have lost their
+    /// inputs with the file's end: they are not judged, only counted
+    /// (returned).
+    fn finish(&mut self, cut: bool, out: &mut impl FnMut(Paired<R, P>)) -> u64 {
+        let mut lost = 0;
+        if cut {
+            let past = self.replayed_max.map_or(0, |m| m + 1);
+            lost = self.recorded.split_off(&past).len() as u64;
+        }
         let recorded = std::mem::take(&mut self.recorded).into_iter();
         let replayed = std::mem::take(&mut self.replayed).into_iter();
         let mut left: Vec<Paired<R, P>> = recorded
@@ -377,6 +396,7 @@ impl<R, P> Pairs<R, P> {
             Paired::Both(k, ..) | Paired::RecordedOnly(k, _) | Paired::ReplayedOnly(k, _) => *k,
         });
         left.into_iter().for_each(out);
+        lost
     }
 }
 
@@ -395,7 +415,7 @@ mod tests {
                 pairs.replayed(k, k * 100, &mut out);
             }
         }
-        pairs.finish(&mut out);
+        pairs.finish(false, &mut out);
         got
     }
 
@@ -427,6 +447,19 @@ mod tests {
                 Both(6, 60, 600),
             ]
         );
+    }
+
+    #[test]
+    fn a_cut_short_file_leaves_its_last_outputs_unjudged() {
+        let mut pairs: Pairs<u64, u64> = Pairs::new(8);
+        let mut got = Vec::new();
+        let mut out = |p| got.push(p);
+        pairs.replayed(1, 100, &mut out);
+        pairs.recorded(1, 10, &mut out);
+        pairs.recorded(2, 20, &mut out);
+        pairs.recorded(3, 30, &mut out);
+        assert_eq!(pairs.finish(true, &mut out), 2);
+        assert_eq!(got, vec![Paired::Both(1, 10, 100)]);
     }
 
     #[test]
