@@ -27,13 +27,22 @@ pub enum TapKind {
     CanRx = 3,
     /// A CAN frame sent.
     CanTx = 4,
+    /// A stage's record of one step: what it took and what it decided
+    /// (the control loop's tick), for a replay.
+    Step = 5,
 }
 
 impl TapKind {
     fn of(b: u8) -> Option<Self> {
-        [Self::Datagram, Self::Bytes, Self::CanRx, Self::CanTx]
-            .into_iter()
-            .find(|k| *k as u8 == b)
+        [
+            Self::Datagram,
+            Self::Bytes,
+            Self::CanRx,
+            Self::CanTx,
+            Self::Step,
+        ]
+        .into_iter()
+        .find(|k| *k as u8 == b)
     }
 }
 

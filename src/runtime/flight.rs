@@ -30,8 +30,8 @@ use crate::files::flight_log::{self, ChannelSpec, FlightLogWriter, POD_ENCODING,
 use crate::runtime::bus::{self, Domain, publish_in_place, topic};
 use crate::runtime::clock::monotonic_ns;
 use crate::runtime::messages::{
-    self, CostMap, Goal, LidarFrame, Path as PathMessage, Pose, RecordRequest, RecorderStatus,
-    Request, SimBase, Status, Teleop, WheelCommand,
+    self, ControlTick, CostMap, Goal, LidarFrame, Path as PathMessage, Pose, RecordRequest,
+    RecorderStatus, Request, SimBase, Status, Teleop, WheelCommand,
 };
 use crate::runtime::pipeline::Ipc;
 use ridgeline_hal::tap::{Tap, TapKind, TapReader, tap};
@@ -111,7 +111,12 @@ const FLUSH_EVERY_NS: u64 = 1_000_000_000;
 const STATUS_EVERY_NS: u64 = 250_000_000;
 
 /// The drop counters of the taps, in [`FlightRecorder::start`]'s order.
-const TAP_TOPICS: [&str; 3] = ["/device/ouster/udp", "/device/sbg/serial", "/device/can"];
+const TAP_TOPICS: [&str; 4] = [
+    "/device/ouster/udp",
+    "/device/sbg/serial",
+    "/device/can",
+    CONTROL_TICK_CHANNEL,
+];
 
 /// How often the taking thread looks at the bus: every subscriber keeps
 /// two samples or more, and nothing but poses (64 kept) comes faster than
@@ -129,11 +134,14 @@ pub struct DeviceTaps {
     pub ins: Option<Tap>,
     /// Every chassis CAN frame received and sent.
     pub can: Option<Tap>,
+    /// The control loop's record of every tick ([`ControlTick`]).
+    pub control: Option<Tap>,
 }
 
 /// The taps' rings (allocated once at start): two seconds of an OS0-128's
-/// datagrams (16 MB/s), and far more than the INS (11 kB/s) and the
-/// chassis's frames (9 kB/s) send in that time.
+/// datagrams (16 MB/s), and far more than the INS (11 kB/s), the
+/// chassis's frames (9 kB/s) and the control loop's tick records (6 kB/s)
+/// send in that time.
 const LIDAR_TAP_BYTES: usize = 32 << 20;
 const SMALL_TAP_BYTES: usize = 1 << 20;
 
@@ -168,8 +176,18 @@ fn device_channel(kind: TapKind) -> (&'static str, fn() -> ChannelSpec) {
         TapKind::CanTx => ("/device/can/tx", || {
             device_spec("/device/can/tx", "CanFrame")
         }),
+        TapKind::Step => (CONTROL_TICK_CHANNEL, || {
+            ChannelSpec::pod(
+                CONTROL_TICK_CHANNEL,
+                messages::type_name::<ControlTick>(),
+                std::mem::size_of::<ControlTick>(),
+            )
+        }),
     }
 }
+
+/// The recording's channel of the control loop's tick records.
+pub(crate) const CONTROL_TICK_CHANNEL: &str = "/stage/control/tick";
 
 /// What a recording held when it ended.
 #[derive(Debug, Clone, Serialize)]
@@ -511,7 +529,8 @@ impl FlightRecorder {
         let (lidar, lidar_reader) = tap(LIDAR_TAP_BYTES);
         let (ins, ins_reader) = tap(SMALL_TAP_BYTES);
         let (can, can_reader) = tap(SMALL_TAP_BYTES);
-        let readers = vec![lidar_reader, ins_reader, can_reader];
+        let (control, control_reader) = tap(SMALL_TAP_BYTES);
+        let readers = vec![lidar_reader, ins_reader, can_reader, control_reader];
         // The subscribers are made before the firmware publishes: its first
         // messages are in the recording.
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
@@ -534,6 +553,7 @@ impl FlightRecorder {
                 lidar: Some(lidar),
                 ins: Some(ins),
                 can: Some(can),
+                control: Some(control),
             }),
             stop,
             taker: Some(taker),

@@ -336,6 +336,55 @@ pub struct WheelCommand {
     pub omega_rad_s: f64,
 }
 
+/// The control loop's record of one tick: what it took (the newest pose,
+/// the path that came, how many requests, teleop commands and chassis
+/// frames so far, the watchdogs' stamps) and what it decided. Not a bus
+/// message: written through an allocation-free tap (the control loop
+/// publishes nothing itself) for the flight recorder, so that a replay
+/// gives each tick exactly its inputs.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
+#[repr(C)]
+#[type_name("ridgeline::ControlTick.v1")]
+pub struct ControlTick {
+    /// Ticks so far, this one counted; its time (ns, the firmware's clock).
+    pub tick: u64,
+    pub now_ns: u64,
+    /// The newest pose taken, valid or not (its `seq`; 0 none).
+    pub pose_seq: u64,
+    /// The path that came this tick (its plan id and stamp; 0 none).
+    pub path_plan_id: u64,
+    pub path_stamp_ns: u64,
+    /// Operator requests, teleop commands and chassis frames taken so far.
+    pub requests: u64,
+    pub teleops: u64,
+    pub can_rx: u64,
+    /// The watchdogs' stamps it read: the newest LiDAR frame and cost map
+    /// (ns; 0 none).
+    pub lidar_ns: u64,
+    pub costmap_ns: u64,
+    /// What it decided: the command written (m/s, rad/s), the reason code
+    /// ([`crate::runtime::supervisor::Reason::code`], 0 none), the mode.
+    pub command: [f64; 2],
+    pub reason: u32,
+    pub mode: u8,
+    /// 1: the process was stopping (every tick a stop).
+    pub winding_down: u8,
+    /// 1: the command's write failed.
+    pub write_failed: u8,
+    /// 1: the goal followed was reached.
+    pub arrived: u8,
+}
+
 /// The firmware's state, published by the control loop every tick.
 /// Ages are ms since the newest message of each kind, NaN for none yet.
 #[derive(

@@ -27,6 +27,7 @@ use ridgeline_hal::ins::PoseSource;
 use ridgeline_hal::ouster::{Frame, FrameAssembler, Metadata};
 use ridgeline_hal::sbg::SbgReader;
 use ridgeline_hal::stream::{ByteStream, StreamErrorKind};
+use ridgeline_hal::tap::{Tap, TapKind};
 use ridgeline_hal::udp::DatagramSource;
 
 use crate::config::Config;
@@ -42,8 +43,8 @@ use crate::runtime::bus::{self, Domain, publish_in_place, publisher, subscriber,
 use crate::runtime::clock::Histogram;
 use crate::runtime::control::ControlLoop;
 use crate::runtime::messages::{
-    self, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME, REQUEST_STOP,
-    RecordRequest, Request, Status, Teleop, WheelCommand,
+    self, ControlTick, CostMap, Goal, LidarFrame, PATH_MAX_POSES, Path, REQUEST_RESUME,
+    REQUEST_STOP, RecordRequest, Request, Status, Teleop, WheelCommand,
 };
 use crate::runtime::supervisor::{Decision, Inputs, Mode, Reason};
 use crate::terrain::{Grid, GridGeometry};
@@ -1038,6 +1039,13 @@ pub struct ControlStage<B: CanBus> {
     /// Until when the new goal is offered (ns), and how long an offer lasts.
     offer_until_ns: Option<u64>,
     offer_ns: u64,
+    /// What the ticks took, for their record: the newest pose's seq, the
+    /// requests and teleop commands so far.
+    pose_seq: u64,
+    requests_taken: u64,
+    teleops_taken: u64,
+    /// Where each tick's record goes (the flight recorder's), if recorded.
+    tick_tap: Option<Tap>,
 }
 
 impl<B: CanBus> ControlStage<B> {
@@ -1076,7 +1084,17 @@ impl<B: CanBus> ControlStage<B> {
             winding_down: false,
             offer_until_ns: None,
             offer_ns,
+            pose_seq: 0,
+            requests_taken: 0,
+            teleops_taken: 0,
+            tick_tap: None,
         })
+    }
+
+    /// Write each tick's [`ControlTick`] record into `tap` (the flight
+    /// recorder's: a ring allocated once, never waited for).
+    pub fn record_ticks(&mut self, tap: Option<Tap>) {
+        self.tick_tap = tap;
     }
 
     pub fn control(&self) -> &ControlLoop<B> {
@@ -1127,6 +1145,7 @@ impl<B: CanBus> ControlStage<B> {
             .receive()
             .map_err(|e| anyhow!("cannot receive poses: {e:?}"))?
         {
+            self.pose_seq = p.seq;
             if p.valid == 1 {
                 self.pose = Some((
                     p.stamp_ns,
@@ -1140,6 +1159,7 @@ impl<B: CanBus> ControlStage<B> {
             .receive()
             .map_err(|e| anyhow!("cannot receive requests: {e:?}"))?
         {
+            self.requests_taken += 1;
             stop |= r.kind == REQUEST_STOP;
             resume |= r.kind == REQUEST_RESUME;
         }
@@ -1148,6 +1168,7 @@ impl<B: CanBus> ControlStage<B> {
             .receive()
             .map_err(|e| anyhow!("cannot receive teleop commands: {e:?}"))?
         {
+            self.teleops_taken += 1;
             self.teleop = Some((now, *t));
         }
         // Fresh, finite, the dead-man held: the operator drives.
@@ -1165,6 +1186,7 @@ impl<B: CanBus> ControlStage<B> {
             .map_or(0.0, |m| m.v_m_s);
         let mut new_goal = false;
         let mut newest = None;
+        let mut path_taken = (0, 0);
         while let Some(s) = self
             .paths
             .receive()
@@ -1173,6 +1195,7 @@ impl<B: CanBus> ControlStage<B> {
             newest = Some(s);
         }
         if let Some(p) = newest {
+            path_taken = (p.plan_id, p.stamp_ns);
             if p.plan_id != self.plan_id {
                 self.plan_id = p.plan_id;
                 self.path.clear();
@@ -1217,10 +1240,14 @@ impl<B: CanBus> ControlStage<B> {
         let pose = self.pose.map_or(Pose::new(0.0, 0.0, 0.0), |p| p.1);
         let arrived = self.reaches_goal && self.control.reached(pose, speed);
         let h = &self.health;
+        let (lidar_ns, costmap_ns) = (
+            h.lidar_ns.load(Ordering::Relaxed),
+            h.costmap_ns.load(Ordering::Relaxed),
+        );
         let inputs = Inputs {
             pose_age_ms: self.pose.and_then(|p| Health::age_ms(p.0, now)),
-            lidar_age_ms: Health::age_ms(h.lidar_ns.load(Ordering::Relaxed), now),
-            costmap_age_ms: Health::age_ms(h.costmap_ns.load(Ordering::Relaxed), now),
+            lidar_age_ms: Health::age_ms(lidar_ns, now),
+            costmap_age_ms: Health::age_ms(costmap_ns, now),
             path_age_ms: self
                 .path_stamp_ns
                 .and_then(|t| Health::age_ms(t.max(1), now)),
@@ -1249,6 +1276,28 @@ impl<B: CanBus> ControlStage<B> {
             self.can_write_errors += 1;
         }
         self.publish(now, &inputs, &decision, pose)?;
+        if let Some(tap) = &mut self.tick_tap {
+            let record = ControlTick {
+                tick: self.control.ticks(),
+                now_ns: now,
+                pose_seq: self.pose_seq,
+                path_plan_id: path_taken.0,
+                path_stamp_ns: path_taken.1,
+                requests: self.requests_taken,
+                teleops: self.teleops_taken,
+                can_rx: self.control.chassis().counters().frames,
+                lidar_ns,
+                costmap_ns,
+                command: decision.command,
+                reason: decision.reason.map_or(0, |r| r.code()),
+                mode: decision.mode.code(),
+                winding_down: u8::from(self.winding_down),
+                write_failed: u8::from(self.control.last_write_error().is_some()),
+                arrived: u8::from(arrived),
+            };
+            // A full ring drops the record and counts it.
+            tap.put(TapKind::Step, now, bytemuck::bytes_of(&record));
+        }
         Ok(TickReport {
             decision,
             pose,

@@ -954,6 +954,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
         lidar: lidar_tap,
         ins: ins_tap,
         can: can_tap,
+        control: control_tap,
     } = taps;
     let chassis_bus = Tapped::new(chassis_bus, can_tap);
     let sh = shared;
@@ -1098,6 +1099,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
                 let control_loop =
                     ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
                 let mut control = ControlStage::new(domain, control_loop, health)?;
+                control.record_ticks(control_tap);
                 // The deadlines start once the graph is connected: mapping
                 // the publishers' segments (locked in memory, page by
                 // page) took a first tick 12-23 ms.

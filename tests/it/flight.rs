@@ -274,6 +274,16 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         !out.status.success() && e.contains("were not recorded"),
         "{e}"
     );
+    let out = ridgeline()
+        .args(["replay", "--stage", "control"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("ticks were not recorded"),
+        "{e}"
+    );
 
     // The planner replayed from the recording publishes what it published.
     let replay = replay_planner(&file, None);
@@ -291,7 +301,23 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     assert!(replay["outputs"].as_u64().unwrap() > 10, "{replay}");
     // Under a changed key (the path's pose spacing) it differs, and says
     // where first.
-    let bytes = std::fs::read(&file).unwrap();
+    let (code, text, err) = replay_changed(&file, "planner", ("planner", "path_step_m", 0.2));
+    assert_eq!(code, Some(1), "{text}{err}");
+    assert!(
+        text.contains("the first at t = ") && text.contains("path"),
+        "{text}"
+    );
+    assert!(err.contains("differs from the recording at t = "), "{err}");
+}
+
+/// `replay --stage STAGE FILE` under the recorded configuration with
+/// `[section] key = value`: its exit status, output and error.
+fn replay_changed(
+    file: &Path,
+    stage: &str,
+    (section, key, value): (&str, &str, f64),
+) -> (Option<i32>, String, String) {
+    let bytes = std::fs::read(file).unwrap();
     let meta = ridgeline::files::flight_log::read_metadata(
         &bytes,
         ridgeline::files::flight_log::CONFIG_METADATA,
@@ -299,26 +325,22 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     .unwrap()
     .expect("the run's configuration is recorded");
     let mut config: toml::Table = meta["toml"].parse().unwrap();
-    config["planner"]["path_step_m"] = toml::Value::Float(0.2);
+    config[section][key] = toml::Value::Float(value);
+    let dir = tempfile::tempdir().unwrap();
     let changed = dir.path().join("changed.toml");
     std::fs::write(&changed, toml::to_string(&config).unwrap()).unwrap();
     let out = ridgeline()
         .arg("--config")
         .arg(&changed)
-        .args(["replay", "--stage", "planner"])
-        .arg(&file)
+        .args(["replay", "--stage", stage])
+        .arg(file)
         .output()
         .unwrap();
-    let (text, err) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-    );
-    assert_eq!(out.status.code(), Some(1), "{text}{err}");
-    assert!(
-        text.contains("the first at t = ") && text.contains("path"),
-        "{text}"
-    );
-    assert!(err.contains("differs from the recording at t = "), "{err}");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 /// `from`'s bus channels and configuration into `to`, each plan event
@@ -489,7 +511,15 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
     // So do the other stages: each driver from its device's recorded
     // bytes, the updater from the frames the LiDAR driver rebuilds and
     // the recorded poses.
-    for (stage, at_least) in [("planner", 5), ("ins", 100), ("lidar", 5), ("costmap", 5)] {
+    // The control loop from its tick records, the inputs they name and
+    // the chassis's recorded frames: its decisions and frames sent.
+    for (stage, at_least) in [
+        ("planner", 5),
+        ("ins", 100),
+        ("lidar", 5),
+        ("costmap", 5),
+        ("control", 100),
+    ] {
         let replay = replay_stage(&file, stage, None);
         assert!(
             replay["outputs"].as_u64().unwrap() > at_least,
@@ -507,28 +537,17 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
     }
     // The updater under a changed key (the cost of unknown cells) makes other
     // maps, and says where first.
-    let bytes = std::fs::read(&file).unwrap();
-    let meta = ridgeline::files::flight_log::read_metadata(
-        &bytes,
-        ridgeline::files::flight_log::CONFIG_METADATA,
-    )
-    .unwrap()
-    .expect("the run's configuration is recorded");
-    let mut changed: toml::Table = meta["toml"].parse().unwrap();
-    changed["costmap"]["unknown_cost"] = toml::Value::Float(7.5);
-    let changed_path = dir.path().join("changed.toml");
-    std::fs::write(&changed_path, toml::to_string(&changed).unwrap()).unwrap();
-    let out = ridgeline()
-        .arg("--config")
-        .arg(&changed_path)
-        .args(["replay", "--stage", "costmap"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(1), "{text}");
+    let (code, text, _) = replay_changed(&file, "costmap", ("costmap", "unknown_cost", 7.5));
+    assert_eq!(code, Some(1), "{text}");
     assert!(
         text.contains("the first at t = 0.000 s") && text.contains("cells differ"),
+        "{text}"
+    );
+    // The control loop under a weaker cross-track weight steers otherwise.
+    let (code, text, _) = replay_changed(&file, "control", ("mpc", "q_cross", 5.0));
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("the first at t = ") && text.contains("command ("),
         "{text}"
     );
     remove_shm(&format!("rlsim_{prefix}"));

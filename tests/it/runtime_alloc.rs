@@ -30,6 +30,9 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
     let (start, goal) = start_and_goal(&scenario, None);
     let mut sim = Lockstep::new(&scenario, &options, &config, start).unwrap();
     sim.goal(1, goal).unwrap();
+    // Each tick's record goes to a tap, as when the flight recorder runs.
+    let (tick_tap, mut tick_records) = ridgeline_hal::tap::tap(1 << 20);
+    sim.control.record_ticks(Some(tick_tap));
     let dt_ns = (config.mpc.period_s * 1e9).round() as u64;
     let (mut control_allocs, mut update_allocs) = (0usize, 0usize);
     let (mut ticks, mut maps) = (0u32, 0u32);
@@ -75,6 +78,14 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
         "replans happened meanwhile"
     );
     assert_eq!(control_allocs, 0, "allocations in {ticks} control ticks");
+    // And every tick was recorded.
+    let mut record = Vec::new();
+    let mut records = 0;
+    while let Some((kind, _)) = tick_records.next(&mut record) {
+        assert_eq!(kind, ridgeline_hal::tap::TapKind::Step);
+        records += 1;
+    }
+    assert_eq!(records, 1300, "tick records");
     // iceoryx2 0.10 allocates one small shared state per loaned sample
     // (ChunkMutSharedState, an Arc): the cost map's loan is the update's
     // only allocation.

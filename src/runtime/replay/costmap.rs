@@ -12,9 +12,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use ridgeline_hal::ouster::Frame;
 
 use super::drivers::{LidarReplay, lidar_metadata};
-use super::{Judge, Stage, check_schemas, message, publish_bytes};
+use super::{Judge, Stage, check_schemas, message, publish_bytes, read_each};
 use crate::config::Config;
-use crate::files::flight_log;
 use crate::runtime::bus::{self, Domain, PrivateFiles, publish_in_place, topic};
 use crate::runtime::flight::{Recorded, RunInputs, bus_channel};
 use crate::runtime::messages::{self, CostMap, LidarFrame, Pose};
@@ -120,12 +119,8 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
         lost: 0,
         judge: Judge::new(Stage::Costmap),
     };
-    let mut failure = None;
-    let cut = flight_log::read_messages(file, |c, h, data| {
-        if failure.is_some() {
-            return;
-        }
-        let done = if LidarReplay::is_input(&c.topic) {
+    let cut = read_each(file, |c, h, data| {
+        if LidarReplay::is_input(&c.topic) {
             let (frames, newest) = (&mut r.frames, &mut r.newest_frame);
             lidar
                 .give(data, h.log_time, |f| {
@@ -162,14 +157,8 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
             r.settle(false)
         } else {
             Ok(())
-        };
-        if let Err(e) = done {
-            failure = Some(e);
         }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+    })?;
     r.cut_short = cut.is_some();
     r.settle(true)?;
     r.judge.lost_at_end(r.lost, "cost maps");

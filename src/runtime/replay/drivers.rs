@@ -15,7 +15,7 @@ use ridgeline_hal::stream::{ByteStream, StreamError, StreamErrorKind};
 use ridgeline_hal::tap::TapKind;
 use ridgeline_hal::udp::DatagramSource;
 
-use super::{Judge, Paired, Pairs, Stage, check_schemas, message};
+use super::{Judge, Paired, Pairs, Stage, check_schemas, message, read_each};
 use crate::config::Config;
 use crate::files::flight_log;
 use crate::runtime::bus::{self, Domain, PrivateFiles, topic};
@@ -137,7 +137,6 @@ pub(super) fn replay_ins(file: &[u8], inputs: &RunInputs) -> Result<super::Repla
     let mut judge = Judge::new(Stage::Ins);
     let mut pairs: Pairs<Out, Out> = Pairs::new(PAIRS_WAITING);
     let mut unrecorded = 0u64;
-    let mut failure = None;
     let settle = |judge: &mut Judge, unrecorded: &mut u64, p: Paired<Out, Out>| match p {
         Paired::Both(seq, r, p) => {
             judge.output(r.at_ns);
@@ -157,28 +156,18 @@ pub(super) fn replay_ins(file: &[u8], inputs: &RunInputs) -> Result<super::Repla
         }
         Paired::ReplayedOnly(..) => *unrecorded += 1,
     };
-    let cut = flight_log::read_messages(file, |c, h, data| {
-        if failure.is_some() {
-            return;
-        }
+    let cut = read_each(file, |c, h, data| {
         if c.topic == serial {
             driver.stream_mut().give(data, h.log_time);
             clock.set(h.log_time);
             judge.report.steps += 1;
-            let taken = driver
-                .poll(&clock, Duration::ZERO)
-                .and_then(|_| drain(&poses, "poses"));
-            match taken {
-                Ok(made) => {
-                    for p in made {
-                        let out = Out {
-                            at_ns: p.stamp_ns,
-                            bytes: p.used().to_vec(),
-                        };
-                        pairs.replayed(p.seq, out, &mut |x| settle(&mut judge, &mut unrecorded, x));
-                    }
-                }
-                Err(e) => failure = Some(e),
+            driver.poll(&clock, Duration::ZERO)?;
+            for p in drain(&poses, "poses")? {
+                let out = Out {
+                    at_ns: p.stamp_ns,
+                    bytes: p.used().to_vec(),
+                };
+                pairs.replayed(p.seq, out, &mut |x| settle(&mut judge, &mut unrecorded, x));
             }
         } else if c.topic == pose_ch
             && let Some(p) = message::<Pose>(data)
@@ -189,10 +178,8 @@ pub(super) fn replay_ins(file: &[u8], inputs: &RunInputs) -> Result<super::Repla
             };
             pairs.recorded(p.seq, out, &mut |x| settle(&mut judge, &mut unrecorded, x));
         }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+        Ok(())
+    })?;
     let lost = pairs.finish(cut.is_some(), &mut |x| {
         settle(&mut judge, &mut unrecorded, x)
     });
@@ -341,7 +328,6 @@ pub(super) fn replay_lidar(
     // By frame seq (what cost maps name) and by receive time (clouds).
     let mut named: Pairs<Named, u64> = Pairs::new(PAIRS_WAITING);
     let mut clouds: Pairs<Vec<u8>, Vec<u8>> = Pairs::new(CLOUDS_WAITING);
-    let mut failure = None;
     fn settle_named(judge: &mut Judge, p: Paired<Named, u64>) {
         match p {
             Paired::Both(
@@ -414,21 +400,15 @@ pub(super) fn replay_lidar(
             Paired::ReplayedOnly(..) => {}
         }
     }
-    let cut = flight_log::read_messages(file, |c, h, data| {
-        if failure.is_some() {
-            return;
-        }
+    let cut = read_each(file, |c, h, data| {
         if LidarReplay::is_input(&c.topic) {
             judge.report.steps += 1;
-            let given = lidar.give(data, h.log_time, |f| {
+            lidar.give(data, h.log_time, |f| {
                 named.replayed(f.seq, f.received_ns, &mut |p| settle_named(&mut judge, p));
                 let encoded = cloud_message(f.received_ns, &cloud(f, stride))?;
                 clouds.replayed(f.received_ns, encoded, &mut |p| settle_cloud(&mut judge, p));
                 Ok(())
-            });
-            if let Err(e) = given {
-                failure = Some(e);
-            }
+            })?;
         } else if c.topic == costmap_ch
             && let Some(m) = message::<CostMap>(data)
         {
@@ -442,10 +422,8 @@ pub(super) fn replay_lidar(
                 settle_cloud(&mut judge, p)
             });
         }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+        Ok(())
+    })?;
     let lost = named.finish(cut.is_some(), &mut |p| settle_named(&mut judge, p));
     judge.lost_at_end(lost, "cost maps' frames");
     let lost = clouds.finish(cut.is_some(), &mut |p| settle_cloud(&mut judge, p));

@@ -12,6 +12,7 @@
 //! The drivers are fed the device's bytes as recorded at the hal boundary,
 //! each with its receive stamp, which is the time a driver takes.
 
+mod control;
 mod costmap;
 mod drivers;
 mod planner;
@@ -44,10 +45,19 @@ pub enum Stage {
     Costmap,
     /// Cost maps, poses and goals in; paths and plan events out.
     Planner,
+    /// Its tick records, and the poses, paths, operator inputs and chassis
+    /// frames they name, in; its decisions and the CAN frames it sends out.
+    Control,
 }
 
 impl Stage {
-    pub const ALL: [Self; 4] = [Self::Lidar, Self::Ins, Self::Costmap, Self::Planner];
+    pub const ALL: [Self; 5] = [
+        Self::Lidar,
+        Self::Ins,
+        Self::Costmap,
+        Self::Planner,
+        Self::Control,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -55,6 +65,7 @@ impl Stage {
             Self::Ins => "ins",
             Self::Costmap => "costmap",
             Self::Planner => "planner",
+            Self::Control => "control",
         }
     }
 }
@@ -113,6 +124,7 @@ pub fn replay(file: &Path, stage: Stage, under: &Under) -> Result<Replayed> {
     Domain::remove_dead_private();
     let mut report = match stage {
         Stage::Planner => planner::replay(&map, &under.config)?,
+        Stage::Control => control::replay(&map, &under.config)?,
         Stage::Lidar => drivers::replay_lidar(&map, &under.config, &recorded_inputs(&map, file)?)?,
         Stage::Ins => drivers::replay_ins(&map, &recorded_inputs(&map, file)?)?,
         Stage::Costmap => {
@@ -201,6 +213,27 @@ fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
     let mut m: Box<T> = bytemuck::zeroed_box();
     bytemuck::bytes_of_mut(&mut *m)[..bytes.len()].copy_from_slice(bytes);
     Some(m)
+}
+
+/// Every message of a mapped recording, in file order, to `each`, until
+/// the first error `each` returns (the replay's: returned) or the end;
+/// returns where the file ends early, if it does ([`flight_log::read_messages`]).
+fn read_each(
+    file: &[u8],
+    mut each: impl FnMut(&flight_log::ChannelMeta, &mcap::records::MessageHeader, &[u8]) -> Result<()>,
+) -> Result<Option<String>> {
+    let mut failure = None;
+    let cut = flight_log::read_messages(file, |c, h, data| {
+        if failure.is_none()
+            && let Err(e) = each(c, h, data)
+        {
+            failure = Some(e);
+        }
+    });
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(cut),
+    }
 }
 
 /// Every channel of `expected` (topic, schema) that the recording holds

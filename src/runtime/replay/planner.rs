@@ -11,7 +11,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
 
-use super::{Judge, Stage, check_schemas, message, publish_bytes};
+use super::{Judge, Stage, check_schemas, message, publish_bytes, read_each};
 use crate::config::Config;
 use crate::files::flight_log;
 use crate::plan::replan::Trigger;
@@ -103,12 +103,8 @@ pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
     let mut r = Replayer::new(config, goals)?;
     let mut window: BTreeMap<(u64, Output, u64), RecordedOutput> = BTreeMap::new();
     let mut arrived = 0u64;
-    let mut failure = None;
     let mut seen_outputs = false;
-    let cut = flight_log::read_messages(file, |c, _, data| {
-        if failure.is_some() {
-            return;
-        }
+    let cut = read_each(file, |c, _, data| {
         let output = if c.topic == costmap_ch {
             if let Some(m) = message::<CostMap>(data) {
                 keep(&mut r.costmaps, KEPT_COSTMAPS, m.seq, data);
@@ -152,15 +148,12 @@ pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
             window.insert((o.inputs.at_ns, o.kind, arrived), o);
             if window.len() > WINDOW
                 && let Some((_, o)) = window.pop_first()
-                && let Err(e) = r.compare(o)
             {
-                failure = Some(e);
+                r.compare(o)?;
             }
         }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+        Ok(())
+    })?;
     if !seen_outputs {
         bail!(
             "the recording holds no {path_ch} or {event_ch}: nothing of the planner to replay \

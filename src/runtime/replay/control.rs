@@ -1,0 +1,492 @@
+//! The control loop's replay: at each recorded tick (its
+//! [`ControlTick`] record), the loop is given what the record says it took
+//! (the poses up to the one named, the path that came, the requests,
+//! teleop commands and chassis frames since the last tick, the watchdogs'
+//! stamps), ticked at the tick's time, and its own record (its decision:
+//! mode, reason, command) and the CAN frames it writes are compared with
+//! the recorded ones.
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::port::publisher::Publisher;
+use ridgeline_hal::agilex::Chassis;
+use ridgeline_hal::can::{CanBus, CanError, CanErrorKind, CanFrame, NO_FRAME_IN_TIME};
+use ridgeline_hal::tap::{TapKind, TapReader, decode_frame, encode_frame, tap};
+
+use super::{Judge, Paired, Pairs, Stage, check_schemas, message, publish_bytes, read_each};
+use crate::config::Config;
+use crate::runtime::bus::{self, Domain, PrivateFiles, topic};
+use crate::runtime::control::ControlLoop;
+use crate::runtime::flight::{CONTROL_TICK_CHANNEL, bus_channel, device_topic};
+use crate::runtime::messages::{self, ControlTick, Path, Pose, Request, Teleop};
+use crate::runtime::pipeline::{ControlStage, Health, Ipc, SimClock};
+use crate::runtime::supervisor::{Mode, Reason};
+
+/// Recorded inputs kept for the ticks that name them: poses (100 Hz:
+/// eighty seconds), paths (a tick takes the newest, within milliseconds
+/// of its publishing), teleop commands (20 Hz: three minutes).
+const KEPT_POSES: usize = 8192;
+const KEPT_PATHS: usize = 64;
+const KEPT_TELEOPS: usize = 4096;
+/// Operator requests a recording may hold (a bound on its memory).
+const MAX_REQUESTS: usize = 1 << 16;
+/// Chassis frames received and not yet given (a tick's come within
+/// milliseconds of it).
+const KEPT_FRAMES: usize = 4096;
+/// Recorded ticks waiting for their inputs.
+const WAITING_TICKS: usize = 64;
+/// Recorded and replayed CAN frames sent, waiting for their pair.
+const SENT_WAITING: usize = 4096;
+
+/// The chassis's bus as the recording has it: the frames received, given
+/// to the loop as its ticks took them; the frames it sends, kept for the
+/// comparison; a write fails where the recorded one did.
+#[derive(Debug, Default)]
+struct Can {
+    rx: VecDeque<CanFrame>,
+    sent: Vec<CanFrame>,
+    fail_send: bool,
+}
+
+#[derive(Debug, Clone, Default)]
+struct RecordedCan(Rc<RefCell<Can>>);
+
+impl CanBus for RecordedCan {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        let mut c = self.0.borrow_mut();
+        if c.fail_send {
+            return Err(CanError::new(
+                CanErrorKind::QueueFull,
+                "the recorded write failed",
+            ));
+        }
+        c.sent.push(*frame);
+        Ok(())
+    }
+
+    fn receive(&mut self, _timeout: Duration) -> Result<CanFrame, CanError> {
+        self.0
+            .borrow_mut()
+            .rx
+            .pop_front()
+            .ok_or_else(|| CanError::new(CanErrorKind::Timeout, NO_FRAME_IN_TIME))
+    }
+}
+
+struct Replayer {
+    // Field order is drop order: the stage and ports, then the bus.
+    stage: ControlStage<RecordedCan>,
+    pose_pub: Publisher<Ipc, Pose, ()>,
+    path_pub: Publisher<Ipc, Path, ()>,
+    request_pub: Publisher<Ipc, Request, ()>,
+    teleop_pub: Publisher<Ipc, Teleop, ()>,
+    _node: iceoryx2::node::Node<Ipc>,
+    _bus: PrivateFiles,
+    health: Arc<Health>,
+    clock: SimClock,
+    can: RecordedCan,
+    /// The replayed ticks' own records.
+    ticks: TapReader,
+    record: Vec<u8>,
+    poses: VecDeque<(u64, Vec<u8>)>,
+    newest_pose: u64,
+    paths: VecDeque<((u64, u64), Vec<u8>)>,
+    requests: Vec<Vec<u8>>,
+    teleops: VecDeque<(u64, Vec<u8>)>,
+    teleops_seen: u64,
+    frames: VecDeque<(u64, CanFrame)>,
+    frames_seen: u64,
+    /// What was given so far.
+    pose_given: u64,
+    requests_given: u64,
+    teleops_given: u64,
+    frames_given: u64,
+    waiting: VecDeque<ControlTick>,
+    last_tick: Option<u64>,
+    sent: Pairs<(u64, Vec<u8>), Vec<u8>>,
+    recorded_sent: u64,
+    replayed_sent: u64,
+    cut_short: bool,
+    lost: u64,
+    judge: Judge,
+}
+
+pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
+    let pose_ch = bus_channel(topic::POSE);
+    let path_ch = bus_channel(topic::PATH);
+    let request_ch = bus_channel(topic::REQUEST);
+    let teleop_ch = bus_channel(topic::TELEOP);
+    let (rx_ch, tx_ch) = (device_topic(TapKind::CanRx), device_topic(TapKind::CanTx));
+    check_schemas(
+        file,
+        &[
+            (&pose_ch, messages::type_name::<Pose>()),
+            (&path_ch, messages::type_name::<Path>()),
+            (&request_ch, messages::type_name::<Request>()),
+            (&teleop_ch, messages::type_name::<Teleop>()),
+            (CONTROL_TICK_CHANNEL, messages::type_name::<ControlTick>()),
+        ],
+    )?;
+    let mut r = Replayer::new(config)?;
+    let mut holds_ticks = false;
+    let cut = read_each(file, |c, h, data| {
+        let topic = c.topic.as_str();
+        if topic == CONTROL_TICK_CHANNEL {
+            holds_ticks = true;
+            match message::<ControlTick>(data) {
+                Some(t) => {
+                    r.waiting.push_back(*t);
+                    r.settle(false)
+                }
+                None => Err(anyhow!("a control tick record of {} bytes", data.len())),
+            }
+        } else if topic == rx_ch {
+            match decode_frame(data) {
+                Some(f) => {
+                    r.frames_seen += 1;
+                    if r.frames.len() == KEPT_FRAMES {
+                        r.frames.pop_front();
+                    }
+                    r.frames.push_back((r.frames_seen, f));
+                    r.settle(false)
+                }
+                None => Err(anyhow!("a recorded CAN frame of {} bytes", data.len())),
+            }
+        } else if topic == tx_ch {
+            r.recorded_sent += 1;
+            let (key, at) = (r.recorded_sent, h.log_time);
+            let judge = &mut r.judge;
+            r.sent
+                .recorded(key, (at, data.to_vec()), &mut |p| settle_sent(judge, p));
+            Ok(())
+        } else if topic == pose_ch
+            && let Some(p) = message::<Pose>(data)
+        {
+            keep(&mut r.poses, KEPT_POSES, p.seq, data);
+            r.newest_pose = r.newest_pose.max(p.seq);
+            r.settle(false)
+        } else if topic == path_ch
+            && let Some(p) = message::<Path>(data)
+        {
+            if r.paths.len() == KEPT_PATHS {
+                r.paths.pop_front();
+            }
+            r.paths.push_back(((p.plan_id, p.stamp_ns), data.to_vec()));
+            r.settle(false)
+        } else if topic == request_ch {
+            if r.requests.len() >= MAX_REQUESTS {
+                Err(anyhow!(
+                    "the recording holds more than {MAX_REQUESTS} operator requests: not replayed"
+                ))
+            } else {
+                r.requests.push(data.to_vec());
+                r.settle(false)
+            }
+        } else if topic == teleop_ch {
+            r.teleops_seen += 1;
+            let n = r.teleops_seen;
+            keep(&mut r.teleops, KEPT_TELEOPS, n, data);
+            r.settle(false)
+        } else {
+            Ok(())
+        }
+    })?;
+    if !holds_ticks {
+        bail!(
+            "the recording holds no {CONTROL_TICK_CHANNEL} records: the control loop's ticks were \
+             not recorded (a lock-step run, or a recording before this version), so it cannot be \
+             replayed"
+        );
+    }
+    r.cut_short = cut.is_some();
+    r.settle(true)?;
+    r.drain_sent();
+    let judge = &mut r.judge;
+    let lost = r.sent.finish(r.cut_short, &mut |p| settle_sent(judge, p));
+    r.judge.lost_at_end(r.lost + lost, "ticks and frames sent");
+    r.judge.report.cut_short = cut;
+    Ok(r.judge.report)
+}
+
+/// Keep `bytes` as `key`, the newest `n`.
+fn keep(kept: &mut VecDeque<(u64, Vec<u8>)>, n: usize, key: u64, bytes: &[u8]) {
+    if kept.len() == n {
+        kept.pop_front();
+    }
+    kept.push_back((key, bytes.to_vec()));
+}
+
+/// A recorded and a replayed CAN frame sent, by their order.
+fn settle_sent(judge: &mut Judge, p: Paired<(u64, Vec<u8>), Vec<u8>>) {
+    let describe = |b: &[u8]| {
+        decode_frame(b).map_or("an unreadable frame".into(), |f| {
+            format!("0x{:03x} {:02x?}", f.id(), f.data())
+        })
+    };
+    match p {
+        Paired::Both(n, (at, recorded), replayed) => {
+            judge.output(at);
+            if recorded == replayed {
+                judge.same();
+            } else {
+                judge.differ(
+                    at,
+                    format!(
+                        "CAN frame sent {n}: recorded {}, replayed {}",
+                        describe(&recorded),
+                        describe(&replayed)
+                    ),
+                );
+            }
+        }
+        Paired::RecordedOnly(n, (at, recorded)) => {
+            judge.output(at);
+            judge.differ(
+                at,
+                format!(
+                    "the replay sent no CAN frame {n}; the recording has {}",
+                    describe(&recorded)
+                ),
+            );
+        }
+        Paired::ReplayedOnly(n, replayed) => {
+            let at = judge.first_ns.unwrap_or(0);
+            judge.differ(
+                at,
+                format!(
+                    "the replay sent CAN frame {n}, {}, which the recording lacks",
+                    describe(&replayed)
+                ),
+            );
+        }
+    }
+}
+
+impl Replayer {
+    fn new(config: &Config) -> Result<Self> {
+        let bus = PrivateFiles::new(&Domain::private("replay"));
+        let domain = bus.domain().clone();
+        let can = RecordedCan::default();
+        let chassis = Chassis::new(
+            can.clone(),
+            [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
+        );
+        let control = ControlLoop::new(config, chassis)
+            .map_err(|e| anyhow!("the control loop to replay: {e}"))?;
+        let health = Arc::new(Health::default());
+        let mut stage = ControlStage::new(&domain, control, health.clone())
+            .context("the control loop to replay")?;
+        let (tick_tap, ticks) = tap(1 << 16);
+        stage.record_ticks(Some(tick_tap));
+        let (node, _) = bus::node::<Ipc>("replay", &domain)?;
+        let mut r = Self {
+            stage,
+            pose_pub: bus::publisher(&node, topic::POSE)?,
+            path_pub: bus::publisher(&node, topic::PATH)?,
+            request_pub: bus::publisher(&node, topic::REQUEST)?,
+            teleop_pub: bus::publisher(&node, topic::TELEOP)?,
+            _node: node,
+            _bus: bus,
+            health,
+            clock: SimClock::default(),
+            can,
+            ticks,
+            record: Vec::new(),
+            poses: VecDeque::with_capacity(KEPT_POSES),
+            newest_pose: 0,
+            paths: VecDeque::with_capacity(KEPT_PATHS),
+            requests: Vec::new(),
+            teleops: VecDeque::new(),
+            teleops_seen: 0,
+            frames: VecDeque::new(),
+            frames_seen: 0,
+            pose_given: 0,
+            requests_given: 0,
+            teleops_given: 0,
+            frames_given: 0,
+            waiting: VecDeque::new(),
+            last_tick: None,
+            sent: Pairs::new(SENT_WAITING),
+            recorded_sent: 0,
+            replayed_sent: 0,
+            cut_short: false,
+            lost: 0,
+            judge: Judge::new(Stage::Control),
+        };
+        // The frame the loop sent when made (CAN command mode).
+        r.drain_sent();
+        Ok(r)
+    }
+
+    /// Whether tick `t`'s inputs have all come.
+    fn ready(&self, t: &ControlTick) -> bool {
+        t.pose_seq <= self.newest_pose
+            && t.requests <= self.requests.len() as u64
+            && t.teleops <= self.teleops_seen
+            && t.can_rx <= self.frames_seen
+            && (t.path_plan_id == 0 || self.path(t).is_some())
+    }
+
+    fn path(&self, t: &ControlTick) -> Option<&Vec<u8>> {
+        let key = (t.path_plan_id, t.path_stamp_ns);
+        self.paths
+            .iter()
+            .rev()
+            .find(|(k, _)| *k == key)
+            .map(|p| &p.1)
+    }
+
+    /// Tick at every waiting record whose inputs have come (all of them at
+    /// the `end`, or when too many wait).
+    fn settle(&mut self, end: bool) -> Result<()> {
+        while let Some(t) = self.waiting.front() {
+            if !(self.ready(t) || end || self.waiting.len() > WAITING_TICKS) {
+                break;
+            }
+            let t = self.waiting.pop_front().expect("front");
+            self.step(t)?;
+        }
+        Ok(())
+    }
+
+    /// The frames the replayed loop sent, into their pairing.
+    fn drain_sent(&mut self) {
+        let sent = std::mem::take(&mut self.can.0.borrow_mut().sent);
+        for f in sent {
+            self.replayed_sent += 1;
+            let judge = &mut self.judge;
+            self.sent
+                .replayed(self.replayed_sent, encode_frame(&f).to_vec(), &mut |p| {
+                    settle_sent(judge, p)
+                });
+        }
+    }
+
+    /// Give the loop what the recorded tick `t` took, tick it at its time,
+    /// and compare its record and what it sent.
+    fn step(&mut self, t: ControlTick) -> Result<()> {
+        let at = t.now_ns;
+        if self.cut_short && !self.ready(&t) {
+            self.lost += 1;
+            return Ok(());
+        }
+        self.judge.output(at);
+        self.judge.report.steps += 1;
+        match self.last_tick {
+            None if t.tick != 1 => self.judge.note(format!(
+                "the recording starts mid-run, at tick {}: the loop's state before it is not in \
+                 the file, and a replay starts from a fresh loop",
+                t.tick
+            )),
+            Some(last) if t.tick > last + 1 => self.judge.note(format!(
+                "ticks {}..{} are not in the recording (the recorder dropped them)",
+                last + 1,
+                t.tick - 1
+            )),
+            _ => {}
+        }
+        self.last_tick = Some(t.tick);
+        let mut missing = Vec::new();
+        // The poses since the last tick, in order: the loop's subscriber
+        // keeps what it kept then.
+        let from = self.poses.partition_point(|(s, _)| *s <= self.pose_given);
+        for (seq, bytes) in self.poses.range(from..) {
+            if *seq > t.pose_seq {
+                break;
+            }
+            publish_bytes(&self.pose_pub, bytes)?;
+        }
+        if t.pose_seq > self.pose_given && !self.poses.iter().any(|(s, _)| *s == t.pose_seq) {
+            missing.push(format!("pose {}", t.pose_seq));
+        }
+        self.pose_given = self.pose_given.max(t.pose_seq);
+        if t.path_plan_id != 0 {
+            match self.path(&t) {
+                Some(bytes) => publish_bytes(&self.path_pub, bytes)?,
+                None => missing.push(format!("path {}", t.path_plan_id)),
+            }
+        }
+        let requests = t.requests.min(self.requests.len() as u64);
+        for r in &self.requests[self.requests_given.min(requests) as usize..requests as usize] {
+            publish_bytes(&self.request_pub, r)?;
+        }
+        self.requests_given = self.requests_given.max(requests);
+        for (n, bytes) in &self.teleops {
+            if *n > self.teleops_given && *n <= t.teleops {
+                publish_bytes(&self.teleop_pub, bytes)?;
+            }
+        }
+        self.teleops_given = self.teleops_given.max(t.teleops);
+        {
+            let mut can = self.can.0.borrow_mut();
+            for (n, f) in &self.frames {
+                if *n > self.frames_given && *n <= t.can_rx {
+                    can.rx.push_back(*f);
+                }
+            }
+            can.fail_send = t.write_failed == 1;
+        }
+        self.frames_given = self.frames_given.max(t.can_rx);
+        self.health.lidar_ns.store(t.lidar_ns, Ordering::Relaxed);
+        self.health
+            .costmap_ns
+            .store(t.costmap_ns, Ordering::Relaxed);
+        if t.winding_down == 1 {
+            self.stage.wind_down();
+        }
+        self.clock.set(at);
+        self.stage.tick(&self.clock)?;
+        self.can.0.borrow_mut().rx.clear();
+        let replayed = match self.ticks.next(&mut self.record) {
+            Some(_) => message::<ControlTick>(&self.record).map(|b| *b),
+            None => None,
+        };
+        match replayed {
+            Some(mine) if bytemuck::bytes_of(&mine) == bytemuck::bytes_of(&t) => self.judge.same(),
+            Some(mine) => {
+                let mut what = tick_difference(&t, &mine);
+                if !missing.is_empty() {
+                    what = format!(
+                        "{what} ({} not in the recording: the recorder dropped it)",
+                        missing.join(", ")
+                    );
+                }
+                self.judge.differ(at, what);
+            }
+            None => self
+                .judge
+                .differ(at, format!("tick {}: the replay made no record", t.tick)),
+        }
+        self.drain_sent();
+        Ok(())
+    }
+}
+
+/// How a recorded and a replayed tick differ: the decision first.
+fn tick_difference(a: &ControlTick, b: &ControlTick) -> String {
+    let decision = |t: &ControlTick| {
+        let mode = Mode::from_code(t.mode).map_or("?", |m| m.name());
+        let reason =
+            Reason::from_code(t.reason).map_or(String::new(), |r| format!(" ({})", r.name()));
+        format!(
+            "{mode}{reason}, command ({:.4} m/s, {:.4} rad/s){}",
+            t.command[0],
+            t.command[1],
+            if t.arrived == 1 { ", arrived" } else { "" }
+        )
+    };
+    let (da, db) = (decision(a), decision(b));
+    if da != db || a.command != b.command {
+        return format!("tick {}: recorded {da}, replayed {db}", a.tick);
+    }
+    format!(
+        "tick {}: its record differs: recorded {a:?}, replayed {b:?}",
+        a.tick
+    )
+}
