@@ -23,7 +23,8 @@ pub struct Args {
     /// Which stage: lidar (the Ouster's datagrams in; frames out), ins
     /// (the SBG's serial bytes in; poses out), costmap (frames and poses
     /// in; cost maps out), planner (cost maps, poses and goals in; paths
-    /// and plan events out).
+    /// and plan events out), control (its tick records and what they name
+    /// in; its decisions, commands and CAN frames out).
     #[arg(long, value_parser = parse_stage)]
     pub stage: Stage,
     /// The cost-map updater on this reward (`ridgeline train`'s file)
@@ -34,6 +35,11 @@ pub struct Args {
     /// reward.
     #[arg(long)]
     pub geometric: bool,
+    /// Write a new recording: the source's channels, with the replayed
+    /// stage's outputs in place of the recorded ones (the other stages'
+    /// are as recorded). An existing file is replaced only with --force.
+    #[arg(long, value_name = "NEW.mcap")]
+    pub out: Option<PathBuf>,
 }
 
 fn parse_stage(s: &str) -> Result<Stage, String> {
@@ -54,7 +60,8 @@ impl super::Command for Args {
 
     fn files(&self, f: FileUse, _config: &crate::config::Config) -> Result<FileUse> {
         Ok(f.input("FILE", &self.file)
-            .input_opt("--reward", self.reward.as_deref()))
+            .input_opt("--reward", self.reward.as_deref())
+            .output_opt("--out", self.out.as_deref()))
     }
 
     fn run(self, ctx: &Context) -> Result<Replayed> {
@@ -78,6 +85,10 @@ impl super::Command for Args {
             config,
             config_name,
             theta,
+            out: self.out.map(|path| replay::OutFile {
+                path,
+                replace: ctx.force,
+            }),
         };
         replay::replay(&self.file, self.stage, &under)
     }
@@ -114,6 +125,16 @@ impl std::fmt::Display for Replayed {
         }
         if let Some(w) = &self.cut_short {
             writeln!(f, "the recording is cut short: {w}")?;
+        }
+        if let Some(w) = &self.written {
+            writeln!(
+                f,
+                "wrote {}: {} messages as recorded, {} of the replay in place of {} recorded",
+                w.file.display(),
+                w.copied,
+                w.replayed,
+                w.left_out
+            )?;
         }
         Ok(())
     }

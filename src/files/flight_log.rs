@@ -150,6 +150,11 @@ impl FlightLogWriter {
         Ok(())
     }
 
+    /// The channel on `topic`, if it has been added.
+    pub fn channel_id(&self, topic: &str) -> Option<u16> {
+        self.channels.get(topic).copied()
+    }
+
     /// The channel of `spec`, added on first use.
     pub fn channel(&mut self, spec: &ChannelSpec) -> Result<u16> {
         if let Some(&id) = self.channels.get(&spec.topic) {
@@ -354,6 +359,22 @@ pub struct ChannelMeta {
     pub topic: String,
     pub schema: String,
     pub encoding: String,
+    /// The schema's encoding and data (a Foxglove schema's descriptor).
+    pub schema_encoding: String,
+    pub schema_data: Vec<u8>,
+}
+
+impl ChannelMeta {
+    /// The channel declared again in another recording.
+    pub fn spec(&self) -> ChannelSpec {
+        ChannelSpec {
+            topic: self.topic.clone(),
+            schema_name: self.schema.clone(),
+            schema_encoding: self.schema_encoding.clone(),
+            schema_data: self.schema_data.clone(),
+            message_encoding: self.encoding.clone(),
+        }
+    }
 }
 
 /// Every message of a mapped recording, in file order, to `each`, up to
@@ -367,7 +388,7 @@ pub fn read_messages(
     mut each: impl FnMut(&ChannelMeta, &mcap::records::MessageHeader, &[u8]),
 ) -> Option<String> {
     use mcap::records::Record;
-    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
     let mut channels: BTreeMap<u16, ChannelMeta> = BTreeMap::new();
     let reader = match mcap::read::LinearReader::new_with_options(
         file,
@@ -379,14 +400,18 @@ pub fn read_messages(
     // A record inside a chunk or at the top level.
     let mut take = |r: Record<'_>| -> Option<String> {
         match r {
-            Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
+            Record::Schema { header, data } => {
+                schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
             }
             Record::Channel(c) => {
+                let (schema, schema_encoding, schema_data) =
+                    schemas.get(&c.schema_id).cloned().unwrap_or_default();
                 let meta = ChannelMeta {
                     topic: c.topic,
-                    schema: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
+                    schema,
                     encoding: c.message_encoding,
+                    schema_encoding,
+                    schema_data,
                 };
                 channels.insert(c.id, meta);
             }

@@ -102,6 +102,25 @@ impl RunInputs {
     }
 }
 
+/// The records a replay starts from: the configuration a run used
+/// ([`flight_log::CONFIG_METADATA`]) and what it was given besides
+/// ([`RUN_METADATA`]).
+pub(crate) fn write_run_records(
+    log: &mut FlightLogWriter,
+    config: &Config,
+    inputs: Option<&RunInputs>,
+) -> Result<()> {
+    let toml = toml::to_string(config).context("the configuration as TOML")?;
+    log.metadata(
+        flight_log::CONFIG_METADATA,
+        BTreeMap::from([("toml".to_string(), toml)]),
+    )?;
+    if let Some(inputs) = inputs {
+        log.metadata(RUN_METADATA, inputs.entries()?)?;
+    }
+    Ok(())
+}
+
 /// How often the chunk under way is closed (what a killed firmware loses
 /// at most) and the counters written.
 const FLUSH_EVERY_NS: u64 = 1_000_000_000;
@@ -162,7 +181,7 @@ pub(crate) fn device_topic(kind: TapKind) -> &'static str {
 }
 
 /// The channel of a device record.
-fn device_channel(kind: TapKind) -> (&'static str, fn() -> ChannelSpec) {
+pub(crate) fn device_channel(kind: TapKind) -> (&'static str, fn() -> ChannelSpec) {
     match kind {
         TapKind::Datagram => ("/device/ouster/udp", || {
             device_spec("/device/ouster/udp", "OusterDatagram")
@@ -235,6 +254,59 @@ enum View {
     Grid,
     Plan,
     Cloud,
+}
+
+/// Foxglove's channels of the views.
+const POSE_VIEW: &str = "/pose";
+const TF_VIEW: &str = "/tf";
+const GRID_VIEW: &str = "/costmap";
+const PLAN_VIEW: &str = "/plan";
+
+/// The view drawn of a bus topic's messages.
+fn view_of(topic: &str) -> View {
+    match topic {
+        topic::POSE => View::Pose,
+        topic::COSTMAP => View::Grid,
+        topic::PATH => View::Plan,
+        _ => View::None,
+    }
+}
+
+/// The recording's channels a bus topic's messages are written on: their
+/// bytes, and their views.
+pub(crate) fn channels_of(topic: &str) -> Vec<String> {
+    let views: &[&str] = match view_of(topic) {
+        View::None => &[],
+        View::Pose => &[POSE_VIEW, TF_VIEW],
+        View::Grid => &[GRID_VIEW],
+        View::Plan => &[PLAN_VIEW],
+        View::Cloud => &[CLOUD_CHANNEL],
+    };
+    std::iter::once(bus_channel(topic))
+        .chain(views.iter().map(|v| v.to_string()))
+        .collect()
+}
+
+/// What the recorder writes of a message `m` published on `topic` (its
+/// bytes, then its views), each with its channel: what a replay's new
+/// recording holds of the replayed stage's outputs.
+pub(crate) fn bus_records<T: Recorded>(
+    topic: &'static str,
+    m: &T,
+) -> Result<Vec<(ChannelSpec, Vec<u8>)>> {
+    let item = Item {
+        topic,
+        spec: ChannelSpec::stats,
+        view: view_of(topic),
+        log_ns: m.stamp_ns(),
+        publish_ns: m.stamp_ns(),
+        bytes: m.used().to_vec(),
+    };
+    let mut out = vec![(pod_spec::<T>(topic)(), item.bytes.clone())];
+    for (_, spec, data) in views(&item)? {
+        out.push((spec(), data));
+    }
+    Ok(out)
 }
 
 /// One message on its way to the writer.
@@ -381,7 +453,7 @@ fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
 }
 
 macro_rules! tap {
-    ($node:expr, $t:ty, $topic:expr, $view:expr) => {{
+    ($node:expr, $t:ty, $topic:expr) => {{
         let subscriber: Subscriber<Ipc, $t, ()> = bus::subscriber($node, $topic)?;
         let tap: BusTap = Box::new(move |q: &Queue| {
             while let Some(s) = subscriber
@@ -393,7 +465,7 @@ macro_rules! tap {
                 q.put(Item {
                     topic: $topic,
                     spec: || pod_spec::<$t>($topic)(),
-                    view: $view,
+                    view: view_of($topic),
                     log_ns,
                     // Unstamped (operator requests): when it was taken.
                     publish_ns: Some(m.stamp_ns()).filter(|&t| t > 0).unwrap_or(log_ns),
@@ -484,13 +556,7 @@ impl FlightRecorder {
         };
         // The file is made here, so a name that exists is said at once.
         let mut log = FlightLogWriter::create(&first)?;
-        // The configuration the run uses: what a replay starts from.
-        let toml = toml::to_string(config).context("the configuration as TOML")?;
-        log.metadata(
-            flight_log::CONFIG_METADATA,
-            BTreeMap::from([("toml".to_string(), toml)]),
-        )?;
-        log.metadata(RUN_METADATA, inputs.entries()?)?;
+        write_run_records(&mut log, config, Some(inputs))?;
         let stats = Arc::new(Mutex::new(RecorderStats::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let queued_bytes = Arc::new(AtomicUsize::new(0));
@@ -685,17 +751,17 @@ fn take(
     let made = (|| -> Result<_> {
         let (node, _) = bus::node::<Ipc>("flight-recorder", domain)?;
         let taps: Vec<BusTap> = vec![
-            tap!(&node, Pose, topic::POSE, View::Pose),
-            tap!(&node, CostMap, topic::COSTMAP, View::Grid),
-            tap!(&node, PathMessage, topic::PATH, View::Plan),
-            tap!(&node, messages::PlanEvent, topic::PLAN_EVENT, View::None),
-            tap!(&node, Goal, topic::GOAL, View::None),
-            tap!(&node, WheelCommand, topic::COMMAND, View::None),
-            tap!(&node, Status, topic::STATUS, View::None),
-            tap!(&node, Request, topic::REQUEST, View::None),
-            tap!(&node, Teleop, topic::TELEOP, View::None),
-            tap!(&node, RecordRequest, topic::RECORD, View::None),
-            tap!(&node, SimBase, topic::SIM_BASE, View::None),
+            tap!(&node, Pose, topic::POSE),
+            tap!(&node, CostMap, topic::COSTMAP),
+            tap!(&node, PathMessage, topic::PATH),
+            tap!(&node, messages::PlanEvent, topic::PLAN_EVENT),
+            tap!(&node, Goal, topic::GOAL),
+            tap!(&node, WheelCommand, topic::COMMAND),
+            tap!(&node, Status, topic::STATUS),
+            tap!(&node, Request, topic::REQUEST),
+            tap!(&node, Teleop, topic::TELEOP),
+            tap!(&node, RecordRequest, topic::RECORD),
+            tap!(&node, SimBase, topic::SIM_BASE),
         ];
         let frames: Option<Subscriber<Ipc, LidarFrame, ()>> = if rc.lidar_cloud_hz > 0.0 {
             Some(bus::subscriber(&node, topic::LIDAR)?)
@@ -949,14 +1015,14 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
             };
             vec![
                 (
-                    "/pose",
-                    (|| ChannelSpec::foxglove::<fx::PoseInFrame>("/pose").expect("schema"))
+                    POSE_VIEW,
+                    (|| ChannelSpec::foxglove::<fx::PoseInFrame>(POSE_VIEW).expect("schema"))
                         as fn() -> ChannelSpec,
                     encode(&|o| in_frame.encode(o).map_err(|e| anyhow!("{e}")))?,
                 ),
                 (
-                    "/tf",
-                    || ChannelSpec::foxglove::<fx::FrameTransform>("/tf").expect("schema"),
+                    TF_VIEW,
+                    || ChannelSpec::foxglove::<fx::FrameTransform>(TF_VIEW).expect("schema"),
                     encode(&|o| tf.encode(o).map_err(|e| anyhow!("{e}")))?,
                 ),
             ]
@@ -986,8 +1052,8 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
                 data: item.bytes[cells_at.min(item.bytes.len())..].to_vec().into(),
             };
             vec![(
-                "/costmap",
-                || ChannelSpec::foxglove::<fx::Grid>("/costmap").expect("schema"),
+                GRID_VIEW,
+                || ChannelSpec::foxglove::<fx::Grid>(GRID_VIEW).expect("schema"),
                 encode(&|o| grid.encode(o).map_err(|e| anyhow!("{e}")))?,
             )]
         }
@@ -1007,8 +1073,8 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
                 poses,
             };
             vec![(
-                "/plan",
-                || ChannelSpec::foxglove::<fx::PosesInFrame>("/plan").expect("schema"),
+                PLAN_VIEW,
+                || ChannelSpec::foxglove::<fx::PosesInFrame>(PLAN_VIEW).expect("schema"),
                 encode(&|o| plan.encode(o).map_err(|e| anyhow!("{e}")))?,
             )]
         }

@@ -308,6 +308,102 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         "{text}"
     );
     assert!(err.contains("differs from the recording at t = "), "{err}");
+
+    // The same inputs through the changed key into a new recording
+    // (--out): the planner's outputs are the replay's, every other channel
+    // as recorded, and it replays identically under the configuration it
+    // holds, and differs under the original.
+    let new = dir.path().join("new.mcap");
+    let changed = ("planner", "path_step_m", 0.2);
+    let (code, text, err) = replay_changed_with(
+        &file,
+        "planner",
+        changed,
+        &["--out".as_ref(), new.as_os_str()],
+    );
+    assert_eq!(code, Some(1), "{text}{err}");
+    assert!(text.contains(&format!("wrote {}", new.display())), "{text}");
+    let new_info = log_info(&new);
+    assert_eq!(new_info["complete"], true, "{new_info}");
+    let new_ch = channels(&new_info);
+    assert_eq!(
+        new_ch.keys().collect::<Vec<_>>(),
+        ch.keys().collect::<Vec<_>>(),
+        "the same channels"
+    );
+    for (topic, c) in &ch {
+        if !["/bus/planner/path", "/bus/planner/event", "/plan"].contains(&topic.as_str()) {
+            assert_eq!(new_ch[topic]["messages"], c["messages"], "{topic}");
+        }
+    }
+    let again = replay_planner(&new, None);
+    assert_eq!(again["identical"], again["outputs"], "{again}");
+    assert!(again["outputs"].as_u64().unwrap() > 10, "{again}");
+    let original = recorded_key(&file, "planner", "path_step_m");
+    assert_ne!(original, 0.2);
+    let (code, text, _) = replay_changed(&new, "planner", ("planner", "path_step_m", original));
+    assert_eq!(
+        code,
+        Some(1),
+        "the new recording's paths are the replay's: {text}"
+    );
+    // An existing --out is replaced only with --force; refused, it is
+    // left as it was, and nothing is left beside it.
+    let before = std::fs::read(&new).unwrap();
+    let (code, _, err) = replay_changed_with(
+        &file,
+        "planner",
+        changed,
+        &["--out".as_ref(), new.as_os_str()],
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("exists") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(&new).unwrap(), before);
+    let (code, text, err) = replay_changed_with(
+        &file,
+        "planner",
+        ("planner", "path_step_m", original),
+        &["--force".as_ref(), "--out".as_ref(), new.as_os_str()],
+    );
+    assert_eq!(code, Some(0), "{text}{err}");
+    assert_eq!(replay_planner(&new, None)["config"], "recorded");
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    // The LiDAR driver's frames are not recorded: nothing to put in their
+    // place.
+    let out = ridgeline()
+        .args(["replay", "--stage", "lidar", "--out"])
+        .arg(dir.path().join("lidar.mcap"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("--out: the LiDAR"),
+        "{e}"
+    );
+    assert!(!dir.path().join("lidar.mcap").exists());
+}
+
+/// `[section] key` of the configuration `file` was recorded with.
+fn recorded_key(file: &Path, section: &str, key: &str) -> f64 {
+    recorded_config(file)[section][key].as_float().unwrap()
+}
+
+/// The configuration `file` was recorded with.
+fn recorded_config(file: &Path) -> toml::Table {
+    let bytes = std::fs::read(file).unwrap();
+    let meta = ridgeline::files::flight_log::read_metadata(
+        &bytes,
+        ridgeline::files::flight_log::CONFIG_METADATA,
+    )
+    .unwrap()
+    .expect("the run's configuration is recorded");
+    meta["toml"].parse().unwrap()
 }
 
 /// `replay --stage STAGE FILE` under the recorded configuration with
@@ -317,14 +413,17 @@ fn replay_changed(
     stage: &str,
     (section, key, value): (&str, &str, f64),
 ) -> (Option<i32>, String, String) {
-    let bytes = std::fs::read(file).unwrap();
-    let meta = ridgeline::files::flight_log::read_metadata(
-        &bytes,
-        ridgeline::files::flight_log::CONFIG_METADATA,
-    )
-    .unwrap()
-    .expect("the run's configuration is recorded");
-    let mut config: toml::Table = meta["toml"].parse().unwrap();
+    replay_changed_with(file, stage, (section, key, value), &[])
+}
+
+/// [`replay_changed`] with more arguments.
+fn replay_changed_with(
+    file: &Path,
+    stage: &str,
+    (section, key, value): (&str, &str, f64),
+    more: &[&std::ffi::OsStr],
+) -> (Option<i32>, String, String) {
+    let mut config = recorded_config(file);
     config[section][key] = toml::Value::Float(value);
     let dir = tempfile::tempdir().unwrap();
     let changed = dir.path().join("changed.toml");
@@ -334,6 +433,7 @@ fn replay_changed(
         .arg(&changed)
         .args(["replay", "--stage", stage])
         .arg(file)
+        .args(more)
         .output()
         .unwrap();
     (

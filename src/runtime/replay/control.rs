@@ -15,6 +15,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use ridgeline_hal::agilex::Chassis;
 use ridgeline_hal::can::{CanBus, CanError, CanErrorKind, CanFrame, NO_FRAME_IN_TIME};
 use ridgeline_hal::tap::{TapKind, TapReader, decode_frame, encode_frame, tap};
@@ -25,7 +26,7 @@ use crate::runtime::bus::{self, Domain, PrivateFiles, topic};
 use crate::runtime::control::ControlLoop;
 use crate::runtime::flight::{CONTROL_TICK_CHANNEL, bus_channel, device_topic};
 use crate::runtime::messages::{self, ControlTick, Path, Pose, Request, Teleop};
-use crate::runtime::pipeline::{ControlStage, Health, Ipc, SimClock};
+use crate::runtime::pipeline::{ControlStage, Health, Ipc, SimClock, StatusPublisher};
 use crate::runtime::supervisor::{Mode, Reason};
 
 /// Recorded inputs kept for the ticks that name them: poses (100 Hz:
@@ -79,6 +80,14 @@ impl CanBus for RecordedCan {
     }
 }
 
+/// The status stage of a replay's recording (`--out`): on the firmware,
+/// it samples the loop's status on its own thread; here, after every tick.
+struct Published {
+    stage: StatusPublisher,
+    commands: Subscriber<Ipc, messages::WheelCommand, ()>,
+    statuses: Subscriber<Ipc, messages::Status, ()>,
+}
+
 struct Replayer {
     // Field order is drop order: the stage and ports, then the bus.
     stage: ControlStage<RecordedCan>,
@@ -86,6 +95,10 @@ struct Replayer {
     path_pub: Publisher<Ipc, Path, ()>,
     request_pub: Publisher<Ipc, Request, ()>,
     teleop_pub: Publisher<Ipc, Teleop, ()>,
+    /// The status stage that puts the loop's status and command on the
+    /// bus after each of its ticks, with what it publishes taken for the
+    /// replay's recording (with `--out` only).
+    published: Option<Published>,
     _node: iceoryx2::node::Node<Ipc>,
     _bus: PrivateFiles,
     health: Arc<Health>,
@@ -109,15 +122,19 @@ struct Replayer {
     frames_given: u64,
     waiting: VecDeque<ControlTick>,
     last_tick: Option<u64>,
-    sent: Pairs<(u64, Vec<u8>), Vec<u8>>,
+    sent: Pairs<(u64, Vec<u8>), (u64, Vec<u8>)>,
     recorded_sent: u64,
     replayed_sent: u64,
     cut_short: bool,
     lost: u64,
+    /// The time of the last tick stepped.
+    last_ns: u64,
     judge: Judge,
+    /// The replay's recording.
+    out: super::Out,
 }
 
-pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
+pub(super) fn replay(file: &[u8], config: &Config, out: &super::Out) -> Result<super::Replayed> {
     let pose_ch = bus_channel(topic::POSE);
     let path_ch = bus_channel(topic::PATH);
     let request_ch = bus_channel(topic::REQUEST);
@@ -133,9 +150,9 @@ pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
             (CONTROL_TICK_CHANNEL, messages::type_name::<ControlTick>()),
         ],
     )?;
-    let mut r = Replayer::new(config)?;
+    let mut r = Replayer::new(config, out.clone())?;
     let mut holds_ticks = false;
-    let cut = read_each(file, |c, h, data| {
+    let cut = read_each(file, out, |c, h, data| {
         let topic = c.topic.as_str();
         if topic == CONTROL_TICK_CHANNEL {
             holds_ticks = true;
@@ -206,7 +223,7 @@ pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
     }
     r.cut_short = cut.is_some();
     r.settle(true)?;
-    r.drain_sent();
+    r.drain_sent(r.last_ns)?;
     let judge = &mut r.judge;
     let lost = r.sent.finish(r.cut_short, &mut |p| settle_sent(judge, p));
     r.judge.lost_at_end(r.lost + lost, "ticks and frames sent");
@@ -223,14 +240,14 @@ fn keep(kept: &mut VecDeque<(u64, Vec<u8>)>, n: usize, key: u64, bytes: &[u8]) {
 }
 
 /// A recorded and a replayed CAN frame sent, by their order.
-fn settle_sent(judge: &mut Judge, p: Paired<(u64, Vec<u8>), Vec<u8>>) {
+fn settle_sent(judge: &mut Judge, p: Paired<(u64, Vec<u8>), (u64, Vec<u8>)>) {
     let describe = |b: &[u8]| {
         decode_frame(b).map_or("an unreadable frame".into(), |f| {
             format!("0x{:03x} {:02x?}", f.id(), f.data())
         })
     };
     match p {
-        Paired::Both(n, (at, recorded), replayed) => {
+        Paired::Both(n, (at, recorded), (_, replayed)) => {
             judge.output(at);
             if recorded == replayed {
                 judge.same();
@@ -255,8 +272,7 @@ fn settle_sent(judge: &mut Judge, p: Paired<(u64, Vec<u8>), Vec<u8>>) {
                 ),
             );
         }
-        Paired::ReplayedOnly(n, replayed) => {
-            let at = judge.first_ns.unwrap_or(0);
+        Paired::ReplayedOnly(n, (at, replayed)) => {
             judge.differ(
                 at,
                 format!(
@@ -269,7 +285,7 @@ fn settle_sent(judge: &mut Judge, p: Paired<(u64, Vec<u8>), Vec<u8>>) {
 }
 
 impl Replayer {
-    fn new(config: &Config) -> Result<Self> {
+    fn new(config: &Config, out: super::Out) -> Result<Self> {
         let bus = PrivateFiles::new(&Domain::private("replay"));
         let domain = bus.domain().clone();
         let can = RecordedCan::default();
@@ -285,7 +301,16 @@ impl Replayer {
         let (tick_tap, ticks) = tap(1 << 16);
         stage.record_ticks(Some(tick_tap));
         let (node, _) = bus::node::<Ipc>("replay", &domain)?;
-        let mut r = Self {
+        let published = if out.is_on() {
+            Some(Published {
+                stage: StatusPublisher::new(&domain, health.clone())?,
+                commands: bus::subscriber(&node, topic::COMMAND)?,
+                statuses: bus::subscriber(&node, topic::STATUS)?,
+            })
+        } else {
+            None
+        };
+        Ok(Self {
             stage,
             pose_pub: bus::publisher(&node, topic::POSE)?,
             path_pub: bus::publisher(&node, topic::PATH)?,
@@ -318,10 +343,10 @@ impl Replayer {
             cut_short: false,
             lost: 0,
             judge: Judge::new(Stage::Control),
-        };
-        // The frame the loop sent when made (CAN command mode).
-        r.drain_sent();
-        Ok(r)
+            out,
+            published,
+            last_ns: 0,
+        })
     }
 
     /// Whether tick `t`'s inputs have all come.
@@ -355,24 +380,57 @@ impl Replayer {
         Ok(())
     }
 
-    /// The frames the replayed loop sent, into their pairing.
-    fn drain_sent(&mut self) {
+    /// The frames the replayed loop sent by its tick at `at_ns` (the
+    /// first tick's: also the one it sent when made, in CAN command mode),
+    /// into their pairing.
+    fn drain_sent(&mut self, at_ns: u64) -> Result<()> {
         let sent = std::mem::take(&mut self.can.0.borrow_mut().sent);
         for f in sent {
             self.replayed_sent += 1;
+            let bytes = encode_frame(&f).to_vec();
+            self.out.device(TapKind::CanTx, at_ns, &bytes)?;
             let judge = &mut self.judge;
             self.sent
-                .replayed(self.replayed_sent, encode_frame(&f).to_vec(), &mut |p| {
+                .replayed(self.replayed_sent, (at_ns, bytes), &mut |p| {
                     settle_sent(judge, p)
                 });
         }
+        Ok(())
+    }
+
+    /// The loop's bus messages and its tick record, into the replay's
+    /// recording.
+    fn write_out(&mut self, at_ns: u64) -> Result<()> {
+        if let Some(Published {
+            stage,
+            commands,
+            statuses,
+        }) = &mut self.published
+        {
+            stage.poll()?;
+            while let Some(s) = commands
+                .receive()
+                .map_err(|e| anyhow!("the replay cannot receive wheel commands: {e:?}"))?
+            {
+                self.out.bus(topic::COMMAND, s.payload())?;
+            }
+            while let Some(s) = statuses
+                .receive()
+                .map_err(|e| anyhow!("the replay cannot receive statuses: {e:?}"))?
+            {
+                self.out.bus(topic::STATUS, s.payload())?;
+            }
+        }
+        self.out.device(TapKind::Step, at_ns, &self.record)
     }
 
     /// Give the loop what the recorded tick `t` took, tick it at its time,
     /// and compare its record and what it sent.
     fn step(&mut self, t: ControlTick) -> Result<()> {
         let at = t.now_ns;
-        if self.cut_short && !self.ready(&t) {
+        // Once one tick has lost its inputs with the file's end, the later
+        // ones follow a loop state the replay did not reach.
+        if self.cut_short && (self.lost > 0 || !self.ready(&t)) {
             self.lost += 1;
             return Ok(());
         }
@@ -441,12 +499,16 @@ impl Replayer {
             self.stage.wind_down();
         }
         self.clock.set(at);
+        self.last_ns = at;
         self.stage.tick(&self.clock)?;
         self.can.0.borrow_mut().rx.clear();
         let replayed = match self.ticks.next(&mut self.record) {
             Some(_) => message::<ControlTick>(&self.record).map(|b| *b),
             None => None,
         };
+        if replayed.is_some() {
+            self.write_out(at)?;
+        }
         match replayed {
             Some(mine) if bytemuck::bytes_of(&mine) == bytemuck::bytes_of(&t) => self.judge.same(),
             Some(mine) => {
@@ -463,7 +525,7 @@ impl Replayer {
                 .judge
                 .differ(at, format!("tick {}: the replay made no record", t.tick)),
         }
-        self.drain_sent();
+        self.drain_sent(at)?;
         Ok(())
     }
 }

@@ -69,9 +69,15 @@ struct Replayer {
     cut_short: bool,
     lost: u64,
     judge: Judge,
+    out: super::Out,
 }
 
-pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result<super::Replayed> {
+pub(super) fn replay(
+    file: &[u8],
+    config: &Config,
+    inputs: &RunInputs,
+    out: &super::Out,
+) -> Result<super::Replayed> {
     let costmap_ch = bus_channel(topic::COSTMAP);
     let pose_ch = bus_channel(topic::POSE);
     check_schemas(
@@ -118,8 +124,9 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
         cut_short: false,
         lost: 0,
         judge: Judge::new(Stage::Costmap),
+        out: out.clone(),
     };
-    let cut = read_each(file, |c, h, data| {
+    let cut = read_each(file, out, |c, h, data| {
         if LidarReplay::is_input(&c.topic) {
             let (frames, newest) = (&mut r.frames, &mut r.newest_frame);
             lidar
@@ -240,6 +247,7 @@ impl Replayer {
             .receive()
             .map_err(|e| anyhow!("the replay cannot receive cost maps: {e:?}"))?
         {
+            self.out.bus(topic::COSTMAP, s.payload())?;
             made = Some(s.payload().used().to_vec());
         }
         match made {

@@ -116,7 +116,11 @@ struct Out {
 
 /// Replay the INS driver: every recorded serial read into it, its poses
 /// compared with the recorded ones by `seq`.
-pub(super) fn replay_ins(file: &[u8], inputs: &RunInputs) -> Result<super::Replayed> {
+pub(super) fn replay_ins(
+    file: &[u8],
+    inputs: &RunInputs,
+    out: &super::Out,
+) -> Result<super::Replayed> {
     let serial = device_topic(TapKind::Bytes);
     let pose_ch = bus_channel(topic::POSE);
     check_schemas(file, &[(&pose_ch, messages::type_name::<Pose>())])?;
@@ -156,13 +160,14 @@ pub(super) fn replay_ins(file: &[u8], inputs: &RunInputs) -> Result<super::Repla
         }
         Paired::ReplayedOnly(..) => *unrecorded += 1,
     };
-    let cut = read_each(file, |c, h, data| {
+    let cut = read_each(file, out, |c, h, data| {
         if c.topic == serial {
             driver.stream_mut().give(data, h.log_time);
             clock.set(h.log_time);
             judge.report.steps += 1;
             driver.poll(&clock, Duration::ZERO)?;
             for p in drain(&poses, "poses")? {
+                out.bus(topic::POSE, &p)?;
                 let out = Out {
                     at_ns: p.stamp_ns,
                     bytes: p.used().to_vec(),
@@ -400,7 +405,7 @@ pub(super) fn replay_lidar(
             Paired::ReplayedOnly(..) => {}
         }
     }
-    let cut = read_each(file, |c, h, data| {
+    let cut = read_each(file, &super::Out::default(), |c, h, data| {
         if LidarReplay::is_input(&c.topic) {
             judge.report.steps += 1;
             lidar.give(data, h.log_time, |f| {

@@ -15,7 +15,11 @@
 mod control;
 mod costmap;
 mod drivers;
+mod out;
 mod planner;
+
+use out::Out;
+pub use out::{OutFile, REPLAY_METADATA, Written};
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -104,6 +108,8 @@ pub struct Replayed {
     pub notes: Vec<String>,
     /// Where the recording ends early (a firmware killed), if it does.
     pub cut_short: Option<String>,
+    /// The replay's recording (`--out`), if one was asked for.
+    pub written: Option<Written>,
 }
 
 /// What a replay runs under.
@@ -115,6 +121,8 @@ pub struct Under {
     /// The reward's θ for the cost-map updater: Some(None) the geometric
     /// cost, None the recorded one.
     pub theta: Option<Option<Vec<f64>>>,
+    /// A new recording of the replay (`--out`), if asked for.
+    pub out: Option<OutFile>,
 }
 
 /// Replay `stage` of the recording `file` under `under`.
@@ -122,19 +130,26 @@ pub fn replay(file: &Path, stage: Stage, under: &Under) -> Result<Replayed> {
     let map = flight_log::map(file)?;
     // What replays killed before their end left on the bus.
     Domain::remove_dead_private();
-    let mut report = match stage {
-        Stage::Planner => planner::replay(&map, &under.config)?,
-        Stage::Control => control::replay(&map, &under.config)?,
-        Stage::Lidar => drivers::replay_lidar(&map, &under.config, &recorded_inputs(&map, file)?)?,
-        Stage::Ins => drivers::replay_ins(&map, &recorded_inputs(&map, file)?)?,
+    let out = match &under.out {
+        Some(o) => Out::create(o, file, &map, stage, under)?,
+        None => Out::default(),
+    };
+    let replayed = (|| match stage {
+        Stage::Planner => planner::replay(&map, &under.config, &out),
+        Stage::Control => control::replay(&map, &under.config, &out),
+        Stage::Lidar => drivers::replay_lidar(&map, &under.config, &recorded_inputs(&map, file)?),
+        Stage::Ins => drivers::replay_ins(&map, &recorded_inputs(&map, file)?, &out),
         Stage::Costmap => {
             let mut inputs = recorded_inputs(&map, file)?;
             if let Some(theta) = &under.theta {
                 inputs.theta = theta.clone();
             }
-            costmap::replay(&map, &under.config, &inputs)?
+            costmap::replay(&map, &under.config, &inputs, &out)
         }
-    };
+    })();
+    let written = out.finish(replayed.is_ok());
+    let mut report = replayed?;
+    report.written = written?;
     report.config = under.config_name.clone();
     Ok(report)
 }
@@ -218,14 +233,17 @@ fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
 /// Every message of a mapped recording, in file order, to `each`, until
 /// the first error `each` returns (the replay's: returned) or the end;
 /// returns where the file ends early, if it does ([`flight_log::read_messages`]).
+/// Each message is copied to `out` (what it does not replace) before
+/// `each` sees it.
 fn read_each(
     file: &[u8],
+    out: &Out,
     mut each: impl FnMut(&flight_log::ChannelMeta, &mcap::records::MessageHeader, &[u8]) -> Result<()>,
 ) -> Result<Option<String>> {
     let mut failure = None;
     let cut = flight_log::read_messages(file, |c, h, data| {
         if failure.is_none()
-            && let Err(e) = each(c, h, data)
+            && let Err(e) = out.copy(c, h, data).and_then(|()| each(c, h, data))
         {
             failure = Some(e);
         }
@@ -283,6 +301,7 @@ impl Judge {
                 time_limited: 0,
                 notes: Vec::new(),
                 cut_short: None,
+                written: None,
             },
             first_ns: None,
         }

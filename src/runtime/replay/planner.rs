@@ -68,7 +68,7 @@ struct RecordedOutput {
     event_seq: Option<u64>,
 }
 
-pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
+pub(super) fn replay(file: &[u8], config: &Config, out: &super::Out) -> Result<super::Replayed> {
     let costmap_ch = bus_channel(topic::COSTMAP);
     let pose_ch = bus_channel(topic::POSE);
     let goal_ch = bus_channel(topic::GOAL);
@@ -100,11 +100,11 @@ pub(super) fn replay(file: &[u8], config: &Config) -> Result<super::Replayed> {
     if too_many {
         bail!("the recording holds more than {MAX_GOALS} goals: not replayed");
     }
-    let mut r = Replayer::new(config, goals)?;
+    let mut r = Replayer::new(config, goals, out.clone())?;
     let mut window: BTreeMap<(u64, Output, u64), RecordedOutput> = BTreeMap::new();
     let mut arrived = 0u64;
     let mut seen_outputs = false;
-    let cut = read_each(file, |c, _, data| {
+    let cut = read_each(file, out, |c, _, data| {
         let output = if c.topic == costmap_ch {
             if let Some(m) = message::<CostMap>(data) {
                 keep(&mut r.costmaps, KEPT_COSTMAPS, m.seq, data);
@@ -247,10 +247,11 @@ struct Replayer {
     /// short): the replay's extra ones are not differences.
     lenient_from: Option<u64>,
     judge: Judge,
+    out: super::Out,
 }
 
 impl Replayer {
-    fn new(config: &Config, goals: Vec<(u64, Vec<u8>)>) -> Result<Self> {
+    fn new(config: &Config, goals: Vec<(u64, Vec<u8>)>, out: super::Out) -> Result<Self> {
         let bus = PrivateFiles::new(&Domain::private("replay"));
         let domain = bus.domain().clone();
         // No time limit: a search ends at its node limit, as in lock-step.
@@ -280,6 +281,7 @@ impl Replayer {
             missing: None,
             lenient_from: None,
             judge: Judge::new(Stage::Planner),
+            out,
         })
     }
 
@@ -324,6 +326,7 @@ impl Replayer {
             .receive()
             .map_err(|e| anyhow!("the replay cannot receive plan events: {e:?}"))?
         {
+            self.out.bus(topic::PLAN_EVENT, s.payload())?;
             let bytes = bytemuck::bytes_of(&s.payload().replayable()).to_vec();
             self.pending.push_back((Output::Event, bytes));
         }
@@ -332,6 +335,7 @@ impl Replayer {
             .receive()
             .map_err(|e| anyhow!("the replay cannot receive paths: {e:?}"))?
         {
+            self.out.bus(topic::PATH, s.payload())?;
             self.pending
                 .push_back((Output::Path, s.payload().used().to_vec()));
         }
