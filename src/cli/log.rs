@@ -14,7 +14,72 @@ use crate::files::outputs::FileUse;
 pub enum Log {
     Info(Info),
     Export(Export),
+    Recover(Recover),
 }
+
+/// Make a recording whole: every message the files hold (a file cut short,
+/// by a firmware killed or a power cut, read up to its last closed chunk),
+/// in order, into one new recording with its index and summary. Given a
+/// rotated run's files in order (the service's folder), they are joined
+/// into one, which replays from the run's start.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Recover {
+    /// The recording, or a run's files in the order they were recorded.
+    #[arg(value_name = "FILE.mcap", required = true)]
+    pub files: Vec<PathBuf>,
+    /// The new recording (an existing file is replaced only with --force).
+    #[arg(long, value_name = "NEW.mcap")]
+    pub out: PathBuf,
+}
+
+/// What `log recover` wrote.
+#[derive(Debug, serde::Serialize)]
+pub struct RecoveredSummary {
+    pub read: Vec<flight_log::Recovered>,
+    pub messages: u64,
+    pub files: Vec<PathBuf>,
+}
+
+impl super::Command for Recover {
+    type Summary = RecoveredSummary;
+
+    fn files(&self, f: FileUse, _config: &crate::config::Config) -> Result<FileUse> {
+        Ok(self
+            .files
+            .iter()
+            .fold(f, |f, p| f.input("FILE", p))
+            .output("--out", &self.out))
+    }
+
+    fn run(self, ctx: &Context) -> Result<RecoveredSummary> {
+        let read = flight_log::recover(&self.files, &self.out, ctx.force)?;
+        Ok(RecoveredSummary {
+            messages: read.iter().map(|r| r.messages).sum(),
+            read,
+            files: vec![self.out],
+        })
+    }
+}
+
+impl std::fmt::Display for RecoveredSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for r in &self.read {
+            writeln!(
+                f,
+                "{}: {} messages{}",
+                r.file.display(),
+                r.messages,
+                r.cut_short
+                    .as_deref()
+                    .map_or(" (complete)".to_string(), |w| format!("; cut short: {w}"))
+            )?;
+        }
+        writeln!(f, "{} messages in all", self.messages)?;
+        super::fmt_wrote(f, &self.files)
+    }
+}
+
+impl Report for RecoveredSummary {}
 
 /// What people plot, as CSV: the wheel commands, the INS's poses, or the
 /// control loop's timings and the watchdogs' ages, each row with its
@@ -157,11 +222,22 @@ impl std::fmt::Display for LogInfo {
             )?,
             None => writeln!(f, "recorder: no counters in the file")?,
         }
+        if let Some(part) = &self.part {
+            let get = |k: &str| part.get(k).map_or("?", |v| v.as_str());
+            writeln!(
+                f,
+                "starts: mid-run, part {} of a rotated recording (follows {}; `log recover` \
+                 joins a run's parts)",
+                get("part"),
+                get("follows")
+            )?;
+        }
         match &self.cut_short {
             None => writeln!(f, "ends: complete (summary and index)"),
             Some(why) => writeln!(
                 f,
-                "ends: cut short, read up to its last whole chunk ({why})"
+                "ends: cut short, read up to its last whole chunk ({why}; `log recover` makes \
+                 it whole)"
             ),
         }
     }

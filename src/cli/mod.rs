@@ -166,6 +166,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         Commands::Run(a) => complete(a, &ctx),
         Commands::Log(log::Log::Info(a)) => complete(a, &ctx),
         Commands::Log(log::Log::Export(a)) => complete(a, &ctx),
+        Commands::Log(log::Log::Recover(a)) => complete(a, &ctx),
         Commands::Replay(a) => complete(a, &ctx),
         Commands::ChassisTwin(a) => complete(a, &ctx),
         Commands::Teleop(a) => complete(a, &ctx),

@@ -87,6 +87,9 @@ pub struct RecorderStats {
 /// exist.
 pub struct FlightLogWriter {
     path: PathBuf,
+    /// Where it goes once whole ([`Self::create_in_place_of`]), and
+    /// whether it may replace a file there.
+    target: Option<(PathBuf, bool)>,
     writer: mcap::Writer<BufWriter<File>>,
     channels: BTreeMap<String, u16>,
     sequence: u32,
@@ -116,6 +119,7 @@ impl FlightLogWriter {
             .with_context(|| format!("cannot start the recording {}", path.display()))?;
         Ok(Self {
             path: path.to_path_buf(),
+            target: None,
             writer,
             channels: BTreeMap::new(),
             sequence: 0,
@@ -123,13 +127,58 @@ impl FlightLogWriter {
         })
     }
 
+    /// A recording that becomes `target` when it is whole
+    /// ([`Self::finish`]): written beside it under a hidden name of this
+    /// process's, so a command that fails leaves `target` as it was (and
+    /// [`Self::abandon`] removes what it wrote). An existing `target` is
+    /// refused unless `replace` (the user asked: `--force`).
+    pub fn create_in_place_of(target: &Path, replace: bool) -> Result<Self> {
+        refuse_existing(target, replace)?;
+        let name = target.file_name().map_or_else(
+            || "recording.mcap".into(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        let partial = target.with_file_name(format!(".{name}.{}.partial", std::process::id()));
+        let mut log = Self::create(&partial)?;
+        log.target = Some((target.to_path_buf(), replace));
+        Ok(log)
+    }
+
+    /// A recording of [`Self::create_in_place_of`] given up: what it wrote
+    /// is removed.
+    pub fn abandon(self) {
+        let path = self.path.clone();
+        drop(self);
+        let _ = std::fs::remove_file(path);
+    }
+
     /// A new file at `path` that continues this recording (a rotation):
-    /// the same metadata records, channels declared again on first use.
+    /// the same metadata records, a [`PART_METADATA`] record saying which
+    /// part of the run it is, channels declared again on first use.
     pub fn create_next(&self, path: &Path) -> Result<Self> {
         let mut next = Self::create(path)?;
         for (name, entries) in &self.metadata {
-            next.metadata(name, entries.clone())?;
+            if name != PART_METADATA {
+                next.metadata(name, entries.clone())?;
+            }
         }
+        let part = self
+            .metadata
+            .iter()
+            .find(|(n, _)| n == PART_METADATA)
+            .and_then(|(_, e)| e.get("part")?.parse::<u64>().ok())
+            .unwrap_or(1);
+        let follows = self
+            .path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        next.metadata(
+            PART_METADATA,
+            BTreeMap::from([
+                ("part".to_string(), (part + 1).to_string()),
+                ("follows".to_string(), follows),
+            ]),
+        )?;
         Ok(next)
     }
 
@@ -223,7 +272,181 @@ impl FlightLogWriter {
             .map_err(|e| anyhow!("cannot finish the recording {}: {e}", self.path.display()))?;
         file.sync_all()
             .with_context(|| format!("cannot finish the recording {}", self.path.display()))?;
-        Ok(self.path)
+        let Some((target, replace)) = self.target else {
+            return Ok(self.path);
+        };
+        let placed = refuse_existing(&target, replace).and_then(|()| {
+            std::fs::rename(&self.path, &target).with_context(|| {
+                format!(
+                    "cannot rename {} to {}",
+                    self.path.display(),
+                    target.display()
+                )
+            })
+        });
+        if let Err(e) = placed {
+            let _ = std::fs::remove_file(&self.path);
+            return Err(e);
+        }
+        Ok(target)
+    }
+}
+
+/// An existing `path` is replaced only when the user asked (`--force`).
+fn refuse_existing(path: &Path, replace: bool) -> Result<()> {
+    if !replace && path.exists() {
+        bail!(
+            "{} exists: give another name, or --force to replace it",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The metadata record of a rotated recording's later files: `part` (2,
+/// 3, …) and the file it `follows`. Such a file starts mid-run.
+pub const PART_METADATA: &str = "ridgeline.part";
+
+/// The metadata record of a recording `log recover` made of one cut
+/// short: `cut_short`, where and why the last file it read ended early.
+pub const RECOVERED_METADATA: &str = "ridgeline.recovered";
+
+/// Where a mapped recording's messages end early: where reading stops
+/// (`read` of [`read_messages`]), or where the file `log recover` made
+/// it of was cut.
+pub fn cut_short(file: &[u8], read: Option<String>) -> Option<String> {
+    read.or_else(|| {
+        let recovered = read_metadata(file, RECOVERED_METADATA).ok().flatten()?;
+        Some(format!(
+            "recovered (`log recover`) from a recording cut short: {}",
+            recovered.get("cut_short").map_or("?", |w| w.as_str())
+        ))
+    })
+}
+
+/// Every metadata record of a mapped recording, in file order (those
+/// before where it breaks, if it does).
+pub fn read_all_metadata(file: &[u8]) -> Result<Vec<(String, BTreeMap<String, String>)>> {
+    let reader = mcap::read::LinearReader::new_with_options(
+        file,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .context("not an MCAP file")?;
+    let mut out = Vec::new();
+    for record in reader {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) => out.push((m.name, m.metadata)),
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(out)
+}
+
+/// One recording read into [`recover`]'s new one.
+#[derive(Debug, Clone, Serialize)]
+pub struct Recovered {
+    pub file: PathBuf,
+    pub messages: u64,
+    /// Where it ends early (what was wrong there), if it does.
+    pub cut_short: Option<String>,
+}
+
+/// Every message `inputs` hold (each read up to its last closed chunk),
+/// in order, into one new complete recording `out` with its index and
+/// summary, the first file's metadata records at its head: a recording
+/// cut short made whole, or a rotated run's parts joined into one file.
+/// The parts must be of one run (one configuration), in their order.
+pub fn recover(inputs: &[PathBuf], out: &Path, replace: bool) -> Result<Vec<Recovered>> {
+    if inputs.is_empty() {
+        bail!("give the recordings to recover");
+    }
+    let maps = inputs.iter().map(|p| map(p)).collect::<Result<Vec<_>>>()?;
+    let config_of = |m: &[u8]| read_metadata(m, CONFIG_METADATA).ok().flatten();
+    let first_config = config_of(&maps[0]);
+    for (p, m) in inputs.iter().zip(&maps).skip(1) {
+        if config_of(m) != first_config {
+            bail!(
+                "{} is not a part of the run {} records (its configuration differs): recover                  each run on its own",
+                p.display(),
+                inputs[0].display()
+            );
+        }
+    }
+    let mut log = FlightLogWriter::create_in_place_of(out, replace)?;
+    let written = (|| -> Result<Vec<Recovered>> {
+        for (name, entries) in read_all_metadata(&maps[0])? {
+            log.metadata(&name, entries)?;
+        }
+        let mut report = Vec::new();
+        let mut last_start: Option<(u64, &Path)> = None;
+        for (path, m) in inputs.iter().zip(&maps) {
+            let mut messages = 0u64;
+            let mut first = None;
+            let mut failure = None;
+            let cut = read_messages(m, |c, h, data| {
+                if failure.is_some() {
+                    return;
+                }
+                first.get_or_insert(h.log_time);
+                let put = match log.channel_id(&c.topic) {
+                    Some(id) => Ok(id),
+                    None => log.channel(&c.spec()),
+                }
+                .and_then(|id| log.write(id, h.log_time, h.publish_time, data));
+                match put {
+                    Ok(()) => messages += 1,
+                    Err(e) => failure = Some(e),
+                }
+            });
+            if let Some(e) = failure {
+                return Err(e);
+            }
+            if let (Some(t), Some((before, prev))) = (first, last_start)
+                && t < before
+            {
+                bail!(
+                    "{} begins before {}: give a run's parts in the order they were recorded",
+                    path.display(),
+                    prev.display()
+                );
+            }
+            if let Some(t) = first {
+                last_start = Some((t, path));
+            }
+            if let Some(before) = report.last().and_then(|r: &Recovered| r.cut_short.as_ref()) {
+                bail!(
+                    "{} is cut short ({before}), so {} does not continue it (a rotated run's \
+                     parts are cut only at its last): recover each on its own",
+                    report.last().map_or(path, |r| &r.file).display(),
+                    path.display()
+                );
+            }
+            report.push(Recovered {
+                file: path.clone(),
+                messages,
+                cut_short: ends_early(m, cut),
+            });
+        }
+        // What ends early stays said: a replay does not judge the outputs
+        // whose inputs went with the cut.
+        if let Some(why) = report.last().and_then(|r| r.cut_short.clone()) {
+            log.metadata(
+                RECOVERED_METADATA,
+                BTreeMap::from([("cut_short".into(), why)]),
+            )?;
+        }
+        Ok(report)
+    })();
+    match written {
+        Ok(report) => {
+            log.finish()?;
+            Ok(report)
+        }
+        Err(e) => {
+            log.abandon();
+            Err(e)
+        }
     }
 }
 
@@ -254,6 +477,9 @@ pub struct LogInfo {
     pub cut_short: Option<String>,
     /// The recorder's last counters in the file.
     pub stats: Option<RecorderStats>,
+    /// A rotated recording's later file: its part number and the file it
+    /// follows ([`PART_METADATA`]).
+    pub part: Option<BTreeMap<String, String>>,
     pub channels: Vec<ChannelInfo>,
 }
 
@@ -270,7 +496,6 @@ pub fn info(path: &Path) -> Result<LogInfo> {
     if map.len() < 8 || &map[..8] != mcap::MAGIC {
         return Err(not_mcap());
     }
-    let complete = mcap::read::footer(&map).is_ok() && map.ends_with(mcap::MAGIC);
     let mut channels: BTreeMap<u16, ChannelInfo> = BTreeMap::new();
     let (mut messages, mut start, mut end) = (0u64, u64::MAX, 0u64);
     let mut stats = None;
@@ -297,9 +522,7 @@ pub fn info(path: &Path) -> Result<LogInfo> {
             stats = Some(s);
         }
     });
-    if !complete && cut_short.is_none() {
-        cut_short = Some("it ends without its summary (the recorder did not finish)".into());
-    }
+    cut_short = ends_early(&map, cut_short);
     let mut channels: Vec<ChannelInfo> = channels.into_values().collect();
     channels.sort_by(|a, b| a.topic.cmp(&b.topic));
     Ok(LogInfo {
@@ -308,10 +531,20 @@ pub fn info(path: &Path) -> Result<LogInfo> {
         messages,
         start_ns: if messages == 0 { 0 } else { start },
         end_ns: end,
-        complete: complete && cut_short.is_none(),
+        complete: cut_short.is_none(),
         cut_short,
         stats,
+        part: read_metadata(&map, PART_METADATA).ok().flatten(),
         channels,
+    })
+}
+
+/// Where a mapped recording ends early: where reading it stopped
+/// (`cut`), or, read through, that it has no summary.
+fn ends_early(file: &[u8], cut: Option<String>) -> Option<String> {
+    let complete = mcap::read::footer(file).is_ok() && file.ends_with(mcap::MAGIC);
+    cut.or_else(|| {
+        (!complete).then(|| "it ends without its summary (the recorder did not finish)".into())
     })
 }
 
@@ -495,6 +728,116 @@ mod tests {
         // A file that breaks before its record says so.
         let file = std::fs::read(&a).unwrap();
         assert!(read_metadata(&file[..30], CONFIG_METADATA).is_err());
+    }
+
+    /// A rotated run's parts, `n` messages each at times 10·i: a, b, c.
+    fn rotated(dir: &Path, n: u64) -> Vec<PathBuf> {
+        let paths: Vec<PathBuf> = ["a", "b", "c"]
+            .iter()
+            .map(|p| dir.join(format!("{p}.mcap")))
+            .collect();
+        let mut w = FlightLogWriter::create(&paths[0]).unwrap();
+        w.metadata(
+            CONFIG_METADATA,
+            BTreeMap::from([("toml".into(), "x = 1\n".into())]),
+        )
+        .unwrap();
+        let mut t = 0;
+        for (i, next) in paths.iter().enumerate() {
+            if i > 0 {
+                let n = w.create_next(next).unwrap();
+                std::mem::replace(&mut w, n).finish().unwrap();
+            }
+            let c = w.channel(&spec()).unwrap();
+            for _ in 0..n {
+                t += 10;
+                w.write(c, t, t, &t.to_le_bytes()).unwrap();
+            }
+        }
+        w.finish().unwrap();
+        paths
+    }
+
+    #[test]
+    fn a_rotated_runs_later_files_say_which_part_they_are() {
+        let dir = tempfile::tempdir().unwrap();
+        let paths = rotated(dir.path(), 3);
+        let part = |p: &Path| read_metadata(&std::fs::read(p).unwrap(), PART_METADATA).unwrap();
+        assert_eq!(part(&paths[0]), None);
+        let b = part(&paths[1]).unwrap();
+        assert_eq!((b["part"].as_str(), b["follows"].as_str()), ("2", "a.mcap"));
+        let c = part(&paths[2]).unwrap();
+        assert_eq!((c["part"].as_str(), c["follows"].as_str()), ("3", "b.mcap"));
+        assert_eq!(info(&paths[2]).unwrap().part, Some(c));
+    }
+
+    #[test]
+    fn recover_joins_a_runs_parts_and_makes_a_cut_file_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut paths = rotated(dir.path(), 40);
+        // The last part cut short after its chunk (a firmware killed before
+        // it finished): what its closed chunks hold is kept.
+        let last = std::fs::read(&paths[2]).unwrap();
+        std::fs::write(&paths[2], &last[..last.len() / 2]).unwrap();
+        let out = dir.path().join("run.mcap");
+        let read = recover(&paths, &out, false).unwrap();
+        assert_eq!(
+            read.iter().map(|r| r.messages).collect::<Vec<_>>(),
+            [40, 40, 40]
+        );
+        assert!(read[0].cut_short.is_none() && read[2].cut_short.is_some());
+        let joined = info(&out).unwrap();
+        assert!(joined.complete, "{:?}", joined.cut_short);
+        assert_eq!(
+            (joined.messages, joined.start_ns, joined.end_ns),
+            (120, 10, 1200)
+        );
+        // The first part's records; it is not a later part.
+        let file = std::fs::read(&out).unwrap();
+        assert!(read_metadata(&file, CONFIG_METADATA).unwrap().is_some());
+        assert_eq!(joined.part, None);
+        // The messages in order, as they were.
+        let mut times = Vec::new();
+        read_messages(&file, |_, h, data| {
+            assert_eq!(data, h.log_time.to_le_bytes());
+            times.push(h.log_time);
+        });
+        assert!(times.windows(2).all(|w| w[0] < w[1]));
+
+        // An existing output is refused, untouched; replaced when asked.
+        let before = std::fs::read(&out).unwrap();
+        let e = recover(&paths[..1], &out, false).unwrap_err();
+        assert!(format!("{e:#}").contains("--force"), "{e:#}");
+        assert_eq!(std::fs::read(&out).unwrap(), before);
+        recover(&paths[..1], &out, true).unwrap();
+        assert_eq!(info(&out).unwrap().messages, 40);
+        // Parts out of order, or of another run, are refused and leave
+        // nothing.
+        paths.swap(0, 1);
+        let e = recover(&paths[..2], &dir.path().join("x.mcap"), false).unwrap_err();
+        assert!(format!("{e:#}").contains("in the order"), "{e:#}");
+        let other = dir.path().join("other.mcap");
+        let mut w = FlightLogWriter::create(&other).unwrap();
+        w.metadata(
+            CONFIG_METADATA,
+            BTreeMap::from([("toml".into(), "x = 2\n".into())]),
+        )
+        .unwrap();
+        w.finish().unwrap();
+        let e = recover(
+            &[paths[1].clone(), other],
+            &dir.path().join("x.mcap"),
+            false,
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("configuration differs"), "{e:#}");
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(".") || n == "x.mcap")
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
     }
 
     #[test]

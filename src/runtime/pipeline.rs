@@ -421,6 +421,16 @@ impl CostmapUpdater {
             .mapping
             .validate("the configuration")
             .context("the cost-map updater")?;
+        let states = config.features.bins * config.features.bins;
+        if let Some(theta) = &theta
+            && theta.len() != states
+        {
+            bail!(
+                "the cost-map updater: the reward holds {} weights; [features] bins = {} needs                  k² = {states}: give a reward learned on these features",
+                theta.len(),
+                config.features.bins
+            );
+        }
         let (node, _) = bus::node::<Ipc>("costmap", domain)?;
         Ok(Self {
             frames: subscriber(&node, topic::LIDAR)?,
@@ -1225,7 +1235,7 @@ impl<B: CanBus> ControlStage<B> {
                     // starts the robot by itself on a later replan.
                     if self.goal_seq != self.started_goal_seq {
                         self.started_goal_seq = self.goal_seq;
-                        self.offer_until_ns = Some(now + self.offer_ns);
+                        self.offer_until_ns = Some(now.saturating_add(self.offer_ns));
                     }
                 } else {
                     self.control.stop_following();

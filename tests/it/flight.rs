@@ -650,7 +650,81 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
         text.contains("the first at t = ") && text.contains("command ("),
         "{text}"
     );
+    // `log recover` makes what was kept whole: every message kept, in a
+    // complete file that replays as the cut one does (the outputs whose
+    // inputs went with the cut still not judged).
+    let whole = dir.path().join("whole.mcap");
+    let recovered = json_of(
+        ridgeline()
+            .args(["--json", "log", "recover"])
+            .arg(&file)
+            .arg("--out")
+            .arg(&whole),
+    );
+    assert_eq!(recovered["messages"], info["messages"], "{recovered}");
+    assert!(recovered["read"][0]["cut_short"].is_string(), "{recovered}");
+    let whole_info = log_info(&whole);
+    assert_eq!(whole_info["complete"], true, "{whole_info}");
+    assert_eq!(whole_info["messages"], info["messages"]);
+    assert_eq!(channels(&whole_info), ch);
+    let replay = replay_stage(&whole, "control", None);
+    assert!(replay["outputs"].as_u64().unwrap() > 100, "{replay}");
+    assert_eq!(replay["identical"], replay["outputs"], "{replay}");
+    assert!(
+        replay["cut_short"].as_str().unwrap().contains("recovered"),
+        "{replay}"
+    );
+    // A rotated run's later part starts mid-run: its drivers, updater and
+    // control loop are refused, saying how to join the run.
+    let part = dir.path().join("part2.mcap");
+    as_part_two(&whole, &part);
+    let out = ridgeline()
+        .args(["replay", "--stage", "ins"])
+        .arg(&part)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && e.contains("part 2 of a rotated recording")
+            && e.contains("log recover"),
+        "{e}"
+    );
+    let text = String::from_utf8_lossy(
+        &ridgeline()
+            .args(["log", "info"])
+            .arg(&part)
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .into_owned();
+    assert!(text.contains("starts: mid-run, part 2"), "{text}");
     remove_shm(&format!("rlsim_{prefix}"));
+}
+
+/// `from` as the second file of a rotated recording would be: its records,
+/// a part record, its messages.
+fn as_part_two(from: &Path, to: &Path) {
+    use ridgeline::files::flight_log::{self, FlightLogWriter};
+    let bytes = std::fs::read(from).unwrap();
+    let mut w = FlightLogWriter::create(to).unwrap();
+    for (name, entries) in flight_log::read_all_metadata(&bytes).unwrap() {
+        w.metadata(&name, entries).unwrap();
+    }
+    w.metadata(
+        flight_log::PART_METADATA,
+        [("part", "2"), ("follows", "part1.mcap")]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
+    )
+    .unwrap();
+    flight_log::read_messages(&bytes, |c, h, data| {
+        let id = w.channel(&c.spec()).unwrap();
+        w.write(id, h.log_time, h.publish_time, data).unwrap();
+    });
+    w.finish().unwrap();
 }
 
 /// Remove what a killed firmware's bus left in /dev/shm.

@@ -442,7 +442,7 @@ impl Replayer {
                  the file, and a replay starts from a fresh loop",
                 t.tick
             )),
-            Some(last) if t.tick > last + 1 => self.judge.note(format!(
+            Some(last) if t.tick > last.saturating_add(1) => self.judge.note(format!(
                 "ticks {}..{} are not in the recording (the recorder dropped them)",
                 last + 1,
                 t.tick - 1

@@ -208,7 +208,7 @@ impl Replayer {
                  in the file, and a replay starts from an empty one",
                 m.seq
             )),
-            Some(last) if m.seq > last + 1 => self.judge.note(format!(
+            Some(last) if m.seq > last.saturating_add(1) => self.judge.note(format!(
                 "cost maps {}..{} are not in the recording (the recorder dropped them): their \
                  frames are not in the replay's map",
                 last + 1,
@@ -273,7 +273,7 @@ impl Replayer {
         if upto <= self.pose_given {
             return Ok(());
         }
-        let mut expected = self.pose_given + 1;
+        let mut expected = self.pose_given.saturating_add(1);
         let mut given = 0;
         let mut lacking = 0u64;
         let from = self.poses.partition_point(|(s, _)| *s <= self.pose_given);
@@ -282,14 +282,14 @@ impl Replayer {
                 break;
             }
             lacking += seq.saturating_sub(expected);
-            expected = seq + 1;
+            expected = seq.saturating_add(1);
             publish_bytes(&self.pose_pub, bytes)?;
             given += 1;
             if given % POSES_PER_LOOK == 0 {
                 self.updater.poll(&self.clock)?;
             }
         }
-        lacking += (upto + 1).saturating_sub(expected);
+        lacking += upto.saturating_add(1).saturating_sub(expected);
         if lacking > 0 {
             self.judge.note(format!(
                 "{lacking} poses up to pose {upto} are not in the recording (the recorder \
@@ -347,5 +347,36 @@ fn map_difference(recorded: &[u8], replayed: &[u8]) -> String {
             b.cells[i]
         ),
         None => format!("cost map {}: its header differs", a.seq),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ridgeline_hal::ouster::Metadata;
+
+    /// A reward of another feature binning than the configuration's is
+    /// refused with why, not indexed out of its bounds.
+    #[test]
+    fn a_reward_of_other_features_is_refused() {
+        let config = Config::default();
+        let meta = Metadata::parse(&crate::runtime::run::sim_metadata_json().unwrap()).unwrap();
+        let bus = PrivateFiles::new(&Domain::private("replay-test"));
+        let k = config.features.bins;
+        let made = |theta: Vec<f64>| {
+            CostmapUpdater::new(
+                bus.domain(),
+                &config,
+                Some(theta),
+                &meta,
+                Arc::new(Health::default()),
+            )
+        };
+        let e = made(vec![0.0; (k + 1) * (k + 1)]).err().expect("refused");
+        assert!(
+            format!("{e:#}").contains(&format!("bins = {k} needs k² = {}", k * k)),
+            "{e:#}"
+        );
+        assert!(made(vec![0.0; k * k]).is_ok());
     }
 }

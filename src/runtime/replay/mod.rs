@@ -130,6 +130,22 @@ pub fn replay(file: &Path, stage: Stage, under: &Under) -> Result<Replayed> {
     let map = flight_log::map(file)?;
     // What replays killed before their end left on the bus.
     Domain::remove_dead_private();
+    if stage != Stage::Planner
+        // (Written at its head: a file that breaks later has it.)
+        && let Some(part) = flight_log::read_metadata(&map, flight_log::PART_METADATA)
+            .ok()
+            .flatten()
+    {
+        let get = |k: &str| part.get(k).cloned().unwrap_or_else(|| "?".into());
+        bail!(
+            "{} is part {} of a rotated recording (it follows {}): it starts mid-run, and the              {}'s state and counters before it are in the files before it. Join the run's files              from its first: `ridgeline log recover FIRST.mcap … {} --out run.mcap`, and replay              that",
+            file.display(),
+            get("part"),
+            get("follows"),
+            stage.name(),
+            file.display()
+        );
+    }
     let out = match &under.out {
         Some(o) => Out::create(o, file, &map, stage, under)?,
         None => Out::default(),
@@ -141,13 +157,15 @@ pub fn replay(file: &Path, stage: Stage, under: &Under) -> Result<Replayed> {
         Stage::Ins => drivers::replay_ins(&map, &recorded_inputs(&map, file)?, &out),
         Stage::Costmap => {
             let mut inputs = recorded_inputs(&map, file)?;
-            if let Some(theta) = &under.theta {
-                inputs.theta = theta.clone();
+            match &under.theta {
+                Some(theta) => inputs.theta = theta.clone(),
+                None if inputs.theta.is_some() => same_features(file, &under.config)?,
+                None => {}
             }
             costmap::replay(&map, &under.config, &inputs, &out)
         }
     })();
-    let written = out.finish(replayed.is_ok());
+    let written = out.finish(replayed.as_ref().ok().map(|r| r.cut_short.as_deref()));
     let mut report = replayed?;
     report.written = written?;
     report.config = under.config_name.clone();
@@ -182,6 +200,18 @@ pub fn recorded_config(file: &Path) -> Result<Config> {
         &format!("{} (its recorded configuration)", file.display()),
     )
     .map_err(|e| anyhow!("{e}"))
+}
+
+/// The recorded reward was learned on the recorded `[features]`: under
+/// other ones its weights mean other states.
+fn same_features(file: &Path, config: &Config) -> Result<()> {
+    let recorded = recorded_config(file)?;
+    if recorded.features != config.features {
+        bail!(
+            "the configuration given changes [features], on which the recorded reward was              learned: give a reward learned on the new features with --reward FILE, or              --geometric"
+        );
+    }
+    Ok(())
 }
 
 /// What the firmware was given besides its configuration (the LiDAR's
@@ -232,7 +262,7 @@ fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
 
 /// Every message of a mapped recording, in file order, to `each`, until
 /// the first error `each` returns (the replay's: returned) or the end;
-/// returns where the file ends early, if it does ([`flight_log::read_messages`]).
+/// returns where the file ends early, if it does ([`flight_log::cut_short`]).
 /// Each message is copied to `out` (what it does not replace) before
 /// `each` sees it.
 fn read_each(
@@ -250,7 +280,7 @@ fn read_each(
     });
     match failure {
         Some(e) => Err(e),
-        None => Ok(cut),
+        None => Ok(flight_log::cut_short(file, cut)),
     }
 }
 
@@ -435,7 +465,7 @@ impl<R, P> Pairs<R, P> {
     fn finish(&mut self, cut: bool, out: &mut impl FnMut(Paired<R, P>)) -> u64 {
         let mut lost = 0;
         if cut {
-            let past = self.replayed_max.map_or(0, |m| m + 1);
+            let past = self.replayed_max.map_or(0, |m| m.saturating_add(1));
             lost = self.recorded.split_off(&past).len() as u64;
         }
         let recorded = std::mem::take(&mut self.recorded).into_iter();

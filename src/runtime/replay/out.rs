@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 
 use super::{Stage, Under};
-use crate::files::flight_log::{ChannelMeta, FlightLogWriter};
+use crate::files::flight_log::{ChannelMeta, FlightLogWriter, RECOVERED_METADATA};
 use crate::runtime::bus::topic;
 use crate::runtime::flight::{
     self, CLOUD_CHANNEL, CONTROL_TICK_CHANNEL, Recorded, RunInputs, channels_of, device_topic,
@@ -71,7 +71,6 @@ impl Stage {
 }
 
 struct Inner {
-    out: OutFile,
     log: Option<FlightLogWriter>,
     replaced: BTreeSet<String>,
     written: Written,
@@ -105,12 +104,10 @@ impl Out {
         if let (Some(inputs), Some(theta)) = (&mut inputs, &under.theta) {
             inputs.theta = theta.clone();
         }
-        refuse_existing(out)?;
-        // Written beside it and renamed when whole: a replay that fails
-        // leaves the file given (with --force, the one it would replace)
-        // as it was.
-        let partial = partial_path(&out.path);
-        let mut log = FlightLogWriter::create(&partial)?;
+        // A replay that fails leaves the file given (with --force, the one
+        // it would replace) as it was.
+        let mut log = FlightLogWriter::create_in_place_of(&out.path, out.replace)
+            .map_err(|e| anyhow::anyhow!("--out: {e:#}"))?;
         let made = (|| -> Result<()> {
             flight::write_run_records(&mut log, &under.config, inputs.as_ref())?;
             log.metadata(
@@ -126,12 +123,10 @@ impl Out {
             )
         })();
         if let Err(e) = made {
-            drop(log);
-            let _ = std::fs::remove_file(&partial);
+            log.abandon();
             return Err(e);
         }
         Ok(Self(Some(Rc::new(RefCell::new(Inner {
-            out: out.clone(),
             log: Some(log),
             replaced: stage.output_channels().into_iter().collect(),
             written: Written {
@@ -215,65 +210,32 @@ impl Out {
     }
 
     /// The recording finished (its index and summary written) and put in
-    /// place, or, when the replay failed (`ok` false) or finishing fails,
-    /// removed: a file this made and could not complete is not left
-    /// behind.
-    pub(super) fn finish(self, ok: bool) -> Result<Option<Written>> {
+    /// place, after a replay that ended (`ended`: where its source was cut
+    /// short, if it was; said in the new file too), or removed after one
+    /// that failed (None), or when finishing fails: a file this made and
+    /// could not complete is not left behind.
+    pub(super) fn finish(self, ended: Option<Option<&str>>) -> Result<Option<Written>> {
         let Some(inner) = self.0 else {
             return Ok(None);
         };
         let mut inner = inner.borrow_mut();
-        let Some(log) = inner.log.take() else {
+        let Some(mut log) = inner.log.take() else {
             return Ok(None);
         };
-        let partial = log.path().to_path_buf();
-        let finished = if ok {
-            log.finish()
-                .and_then(|_| refuse_existing(&inner.out))
-                .and_then(|()| {
-                    std::fs::rename(&partial, &inner.out.path).with_context(|| {
-                        format!(
-                            "cannot rename {} to {}",
-                            partial.display(),
-                            inner.out.path.display()
-                        )
-                    })
-                })
-        } else {
-            drop(log);
-            Ok(())
+        let Some(cut) = ended else {
+            log.abandon();
+            return Ok(None);
         };
-        match finished {
-            Ok(()) if ok => Ok(Some(inner.written.clone())),
-            Ok(()) => {
-                let _ = std::fs::remove_file(&partial);
-                Ok(None)
-            }
-            Err(e) => {
-                let _ = std::fs::remove_file(&partial);
-                Err(e)
-            }
+        if let Some(why) = cut
+            && let Err(e) = log.metadata(
+                RECOVERED_METADATA,
+                [("cut_short".to_string(), why.to_string())].into(),
+            )
+        {
+            log.abandon();
+            return Err(e);
         }
+        log.finish()?;
+        Ok(Some(inner.written.clone()))
     }
-}
-
-/// An existing `--out` is replaced only when the user asked (`--force`).
-fn refuse_existing(out: &OutFile) -> Result<()> {
-    if !out.replace && out.path.exists() {
-        bail!(
-            "--out {} exists: give another name, or --force to replace it",
-            out.path.display()
-        );
-    }
-    Ok(())
-}
-
-/// The file a recording is written into before it is whole: hidden, beside
-/// it, named by this process (`create_new`: never one that exists).
-fn partial_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map_or_else(
-        || "replay.mcap".into(),
-        |n| n.to_string_lossy().into_owned(),
-    );
-    path.with_file_name(format!(".{name}.{}.partial", std::process::id()))
 }

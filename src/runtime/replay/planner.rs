@@ -412,7 +412,7 @@ impl Replayer {
                     "the recording starts mid-run, at plan {seq}: the planner's state before it \
                      is not in the file, and a replay starts from a fresh planner"
                 )),
-                Some(last) if seq > last + 1 => self.note(format!(
+                Some(last) if seq > last.saturating_add(1) => self.note(format!(
                     "plan events {}..{} are not in the recording (the recorder dropped them)",
                     last + 1,
                     seq - 1
