@@ -322,8 +322,8 @@ pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
         }
         let _files = bus::PrivateFiles::new(&options.domain);
         // Lock-step's devices are the twins in this thread: no taps yet.
-        recorded(options, config, |_taps| {
-            run_lockstep(&scenario, options, config)
+        recorded(options, config, |taps| {
+            run_lockstep(&scenario, options, config, taps)
         })
     } else {
         // Refused before anything is recorded: a recording of another
@@ -387,11 +387,11 @@ fn recorded(
 /// loop run, in that order.
 pub struct Lockstep<'a, B: CanBus = MemoryBus> {
     pub world: LockstepWorld<'a, B>,
-    pub lidar: LidarDriver<crate::runtime::world::PacketQueue>,
-    pub ins: InsDriver<crate::runtime::world::ByteQueue>,
+    pub lidar: LidarDriver<Tapped<crate::runtime::world::PacketQueue, SimClock>>,
+    pub ins: InsDriver<Tapped<crate::runtime::world::ByteQueue, SimClock>>,
     pub updater: CostmapUpdater,
     pub planner: PlannerStage,
-    pub control: ControlStage<B>,
+    pub control: ControlStage<Tapped<B, SimClock>>,
     pub status: StatusPublisher,
     pub recorder: RecorderStage,
     pub clock: SimClock,
@@ -413,11 +413,24 @@ impl<'a> Lockstep<'a> {
         config: &Config,
         start: Pose,
     ) -> Result<Self> {
+        Self::recorded(scenario, o, config, start, DeviceTaps::default())
+    }
+
+    /// [`new`](Lockstep::new), every device's bytes and the control loop's
+    /// ticks recorded into `taps` (the flight recorder's), as the threads
+    /// record them: a lock-step recording replays every stage.
+    pub fn recorded(
+        scenario: &'a Scenario,
+        o: &SimOptions,
+        config: &Config,
+        start: Pose,
+        taps: DeviceTaps,
+    ) -> Result<Self> {
         let meta = sim_metadata()?;
         let (world, links) =
             LockstepWorld::new(&scenario.truth, config, meta.clone(), start, o.seed)?;
         let can = Some(links.can.fault_injector());
-        Self::assemble(world, links, can, meta, o, config)
+        Self::assemble(world, links, can, meta, o, config, taps)
     }
 }
 
@@ -430,6 +443,7 @@ impl<'a> Lockstep<'a, ridgeline_hal::socketcan_bus::SocketCanBus> {
         config: &Config,
         start: Pose,
         iface: &str,
+        taps: DeviceTaps,
     ) -> Result<Self> {
         // A chassis twin process on the bus would be a second chassis.
         let twins = domain(&config.runtime, true).live_nodes(CHASSIS_NODE)?;
@@ -447,7 +461,7 @@ impl<'a> Lockstep<'a, ridgeline_hal::socketcan_bus::SocketCanBus> {
         let meta = sim_metadata()?;
         let (world, links) =
             LockstepWorld::on_bus(&scenario.truth, config, meta.clone(), start, o.seed, buses)?;
-        Self::assemble(world, links, None, meta, o, config)
+        Self::assemble(world, links, None, meta, o, config, taps)
     }
 }
 
@@ -461,6 +475,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
         config: &Config,
         bus: B,
         chassis_domain: &Domain,
+        taps: DeviceTaps,
     ) -> Result<Self> {
         let meta = sim_metadata()?;
         log::info!(
@@ -480,7 +495,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
             chassis,
             bus,
         )?;
-        Self::assemble(world, links, None, meta, o, config)
+        Self::assemble(world, links, None, meta, o, config, taps)
     }
 }
 
@@ -492,11 +507,25 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
         meta: Metadata,
         o: &SimOptions,
         config: &Config,
+        taps: DeviceTaps,
     ) -> Result<Self> {
         let health = Arc::new(Health::default());
         let domain = &o.domain;
-        let lidar = LidarDriver::new(domain, meta.clone(), links.lidar, health.clone())?;
-        let ins = InsDriver::new(domain, links.ins, Some(SIM_DATUM), health.clone())?;
+        // The devices stamp what they give on the simulated clock, through
+        // the recorder's taps (none: nothing recorded).
+        let clock = SimClock::default();
+        let lidar = LidarDriver::new(
+            domain,
+            meta.clone(),
+            Tapped::with_clock(links.lidar, taps.lidar, clock.clone()),
+            health.clone(),
+        )?;
+        let ins = InsDriver::new(
+            domain,
+            Tapped::with_clock(links.ins, taps.ins, clock.clone()),
+            Some(SIM_DATUM),
+            health.clone(),
+        )?;
         let updater = CostmapUpdater::new(domain, config, o.theta.clone(), &meta, health.clone())?;
         let mut planner = PlannerStage::new(
             domain,
@@ -506,12 +535,13 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
         )?;
         planner.record = true;
         let chassis = Chassis::new(
-            links.can,
+            Tapped::with_clock(links.can, taps.can, clock.clone()),
             [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
         );
         let control_loop =
             ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
-        let control = ControlStage::new(domain, control_loop, health.clone())?;
+        let mut control = ControlStage::new(domain, control_loop, health.clone())?;
+        control.record_ticks(taps.control);
         let status = StatusPublisher::new(domain, health.clone())?;
         let recorder = RecorderStage::new(domain, config, Some(SIM_DATUM), health.clone())?;
         let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
@@ -525,7 +555,7 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
             control,
             status,
             recorder,
-            clock: SimClock::default(),
+            clock,
             health,
             can,
             goals,
@@ -572,11 +602,16 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
     }
 }
 
-fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<RunOutcome> {
+fn run_lockstep(
+    scenario: &Scenario,
+    o: &SimOptions,
+    config: &Config,
+    taps: DeviceTaps,
+) -> Result<RunOutcome> {
     let (start, goal) = start_and_goal(scenario, o.goal);
     match &o.can {
         None => {
-            let sim = Lockstep::new(scenario, o, config, start)?;
+            let sim = Lockstep::recorded(scenario, o, config, start, taps)?;
             drive_lockstep(sim, scenario, o, config, (start, goal), false)
         }
         // The chassis twin is a process of its own: it follows the
@@ -586,13 +621,14 @@ fn run_lockstep(scenario: &Scenario, o: &SimOptions, config: &Config) -> Result<
             let bus = ridgeline_hal::socketcan_bus::SocketCanBus::open(iface)
                 .map_err(|e| anyhow!("{iface} for the firmware: {e}"))?;
             let chassis_domain = domain(&config.runtime, true);
-            let sim = Lockstep::with_chassis_process(scenario, o, config, bus, &chassis_domain)?;
+            let sim =
+                Lockstep::with_chassis_process(scenario, o, config, bus, &chassis_domain, taps)?;
             drive_lockstep(sim, scenario, o, config, (start, goal), true)
         }
         // On a real interface the ticks are paced to the wall clock: the
         // bus and whoever listens on it see the loop's 50 Hz.
         Some(iface) => {
-            let sim = Lockstep::on_can(scenario, o, config, start, iface)?;
+            let sim = Lockstep::on_can(scenario, o, config, start, iface, taps)?;
             drive_lockstep(sim, scenario, o, config, (start, goal), true)
         }
     }

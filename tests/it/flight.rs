@@ -262,29 +262,17 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         assert_eq!(py["summary_messages"], info["messages"]);
     }
 
-    // A lock-step run records no device bytes: its drivers cannot be
-    // replayed, and the replay says why.
-    let out = ridgeline()
-        .args(["replay", "--stage", "ins"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && e.contains("were not recorded"),
-        "{e}"
-    );
-    let out = ridgeline()
-        .args(["replay", "--stage", "control"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && e.contains("ticks were not recorded"),
-        "{e}"
-    );
-
+    // A lock-step run's devices are tapped as the threads' are (on its
+    // simulated clock): every stage replays identically.
+    for stage in ["lidar", "ins", "costmap", "control"] {
+        let replay = replay_stage(&file, stage, None);
+        assert!(
+            replay["outputs"].as_u64().unwrap() > 100,
+            "{stage}: {replay}"
+        );
+        assert_eq!(replay["identical"], replay["outputs"], "{stage}: {replay}");
+        assert!(replay["cut_short"].is_null(), "{stage}: {replay}");
+    }
     // The planner replayed from the recording publishes what it published.
     let replay = replay_planner(&file, None);
     assert!(replay["steps"].as_u64().unwrap() > 5, "{replay}");

@@ -10,7 +10,9 @@
 //! runs itself inside (docs/testing.md). There it proves what user-mode
 //! Linux can prove: the bytes and ids on the bus, the protocol's CAN mode
 //! and its 500 ms command timeout, the closed loop reaching its goal by
-//! the same route either way, and a coarse rate. Not timing: its one CPU goes through ptrace, wake-ups come
+//! the same route either way, and a coarse rate; and the run with the
+//! twin in the firmware's process is recorded (`--record`) and replayed
+//! outside user-mode Linux, every stage bit for bit. Not timing: its one CPU goes through ptrace, wake-ups come
 //! late by up to seconds (p99 2 s measured), and bounds on single gaps
 //! failed there on some hosts every time; the loop's timing is judged
 //! natively, against cyclictest, in tests/realtime/run_cli.rs. Lock-step rather
@@ -28,9 +30,17 @@ use ridgeline_hal::can::parse_candump;
 
 const IFACE: &str = "vcan0";
 
+/// The recording of the closed loop with the twin in the firmware's
+/// process: a path both this process and the one inside user-mode Linux
+/// see (the host's file system).
+fn recording() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("vcan-closed-loop.mcap")
+}
+
 #[test]
 fn the_firmware_reaches_the_goal_over_vcan() {
     let _one = crate::common::cli::one_at_a_time();
+    let _ = std::fs::remove_file(recording());
     uml::on_vcan(
         module_path!(),
         "the_firmware_reaches_the_goal_over_vcan",
@@ -39,6 +49,36 @@ fn the_firmware_reaches_the_goal_over_vcan() {
         Duration::from_secs(420),
         closed_loop,
     );
+    // The recording made on the real CAN bus (inside user-mode Linux on
+    // these machines) replays here, outside it, stage by stage, bit for
+    // bit: the control loop from its tick records and the chassis's
+    // frames as vcan carried them. (Inside, the test ends with its run.)
+    if std::env::var_os("RIDGELINE_IN_UML").is_some() {
+        return;
+    }
+    let file = recording();
+    assert!(file.exists(), "the closed loop left no recording");
+    let ridgeline = env!("CARGO_BIN_EXE_ridgeline");
+    for stage in ["lidar", "ins", "costmap", "planner", "control"] {
+        let out = Command::new(ridgeline)
+            .args(["--json", "replay", "--stage", stage])
+            .arg(&file)
+            .output()
+            .unwrap();
+        let replay: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+            panic!(
+                "{stage}: no summary ({e}): {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+        println!("replayed outside: {replay}");
+        assert!(
+            replay["outputs"].as_u64().unwrap() > 100,
+            "{stage}: {replay}"
+        );
+        assert_eq!(replay["identical"], replay["outputs"], "{stage}: {replay}");
+        assert!(out.status.success(), "{stage}: {replay}");
+    }
 }
 
 fn closed_loop() {
@@ -100,6 +140,12 @@ fn closed_loop_with(separate: bool) -> f64 {
             IFACE,
         ])
         .args(separate.then_some("--chassis-process"))
+        .args(
+            (!separate)
+                .then(|| ["--record".into(), recording().into_os_string()])
+                .into_iter()
+                .flatten(),
+        )
         .args(["--timeout", "120", "--summary", summary.to_str().unwrap()])
         .env("RUST_LOG", "warn")
         .output()

@@ -217,8 +217,7 @@ pub(super) fn replay(file: &[u8], config: &Config, out: &super::Out) -> Result<s
     if !holds_ticks {
         bail!(
             "the recording holds no {CONTROL_TICK_CHANNEL} records: the control loop's ticks were \
-             not recorded (a lock-step run, or a recording before this version), so it cannot be \
-             replayed"
+             not recorded (a recording before this version), so it cannot be replayed"
         );
     }
     r.cut_short = cut.is_some();

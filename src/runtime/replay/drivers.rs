@@ -127,7 +127,7 @@ pub(super) fn replay_ins(
     if !holds(file, serial) {
         bail!(
             "the recording holds no {serial} records: the INS's bytes were not recorded (a \
-             lock-step run records none), so its driver cannot be replayed"
+             recording before this version), so its driver cannot be replayed"
         );
     }
     let bus = PrivateFiles::new(&Domain::private("replay"));
@@ -259,7 +259,7 @@ impl LidarReplay {
         if !holds(file, udp) {
             bail!(
                 "the recording holds no {udp} records: the LiDAR's datagrams were not recorded \
-                 (a lock-step run records none), so its driver cannot be replayed"
+                 (a recording before this version), so its driver cannot be replayed"
             );
         }
         let meta = lidar_metadata(inputs)?;
