@@ -7,12 +7,13 @@ use anyhow::{Result, bail};
 
 use super::{Context, Report};
 use crate::files::outputs::FileUse;
-use crate::runtime::replay::{self, Replayed, Stage};
+use crate::runtime::replay::{self, GraphReplayed, Replayed, Stage};
 
-/// Replay one stage of a flight recording: it is given, through its own
-/// code on a private bus, the inputs it had when recorded, at their times,
-/// and what it publishes is compared byte for byte with what it published
-/// then. The recording's own configuration is used unless --config gives
+/// Replay a flight recording: one stage (--stage), given through its own
+/// code on a private bus the inputs it had when recorded, at their times,
+/// or the whole graph from the devices' records in lock-step at the
+/// recorded ticks (no --stage); what each stage publishes is compared byte
+/// for byte with what it published then. The recording's own configuration is used unless --config gives
 /// another (to try a change against a field log). Exit status 1 when the
 /// replay differs; the first difference is said with its time.
 #[derive(Debug, Clone, clap::Args)]
@@ -25,8 +26,9 @@ pub struct Args {
     /// in; cost maps out), planner (cost maps, poses and goals in; paths
     /// and plan events out), control (its tick records and what they name
     /// in; its decisions, commands and CAN frames out).
+    /// Left out: the whole graph.
     #[arg(long, value_parser = parse_stage)]
-    pub stage: Stage,
+    pub stage: Option<Stage>,
     /// The cost-map updater on this reward (`ridgeline train`'s file)
     /// instead of the recorded one.
     #[arg(long, value_name = "FILE", conflicts_with = "geometric")]
@@ -55,8 +57,16 @@ fn parse_stage(s: &str) -> Result<Stage, String> {
         })
 }
 
+/// What a replay found: of one stage, or of the whole graph.
+#[derive(Debug, serde::Serialize)]
+#[serde(untagged)]
+pub enum Summary {
+    Stage(Replayed),
+    Graph(GraphReplayed),
+}
+
 impl super::Command for Args {
-    type Summary = Replayed;
+    type Summary = Summary;
 
     fn files(&self, f: FileUse, _config: &crate::config::Config) -> Result<FileUse> {
         Ok(f.input("FILE", &self.file)
@@ -64,10 +74,13 @@ impl super::Command for Args {
             .output_opt("--out", self.out.as_deref()))
     }
 
-    fn run(self, ctx: &Context) -> Result<Replayed> {
-        if (self.reward.is_some() || self.geometric) && self.stage != Stage::Costmap {
+    fn run(self, ctx: &Context) -> Result<Summary> {
+        if (self.reward.is_some() || self.geometric)
+            && !matches!(self.stage, None | Some(Stage::Costmap))
+        {
             bail!(
-                "--reward and --geometric change the cost-map updater: give them with --stage costmap"
+                "--reward and --geometric change the cost-map updater: give them with --stage \
+                 costmap, or without --stage (the whole graph)"
             );
         }
         let (config, config_name) = match &ctx.config_path {
@@ -90,7 +103,106 @@ impl super::Command for Args {
                 replace: ctx.force,
             }),
         };
-        replay::replay(&self.file, self.stage, &under)
+        Ok(match self.stage {
+            Some(stage) => Summary::Stage(replay::replay(&self.file, stage, &under)?),
+            None => Summary::Graph(replay::replay_graph(&self.file, &under)?),
+        })
+    }
+}
+
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Stage(r) => r.fmt(f),
+            Self::Graph(g) => g.fmt(f),
+        }
+    }
+}
+
+impl Report for Summary {
+    fn verdict(&self) -> Result<()> {
+        match self {
+            Self::Stage(r) => r.verdict(),
+            Self::Graph(g) => g.verdict(),
+        }
+    }
+}
+
+impl std::fmt::Display for GraphReplayed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "the whole graph over {} ticks, in lock-step at the recorded times ({} \
+             configuration):",
+            self.ticks, self.config
+        )?;
+        for s in &self.stages {
+            write!(
+                f,
+                "  {:<8} {} of {} outputs identical",
+                s.stage.name(),
+                s.identical,
+                s.outputs
+            )?;
+            match &s.first_difference {
+                Some(d) => writeln!(f, "; first differs at t = {:.3} s: {}", d.t_s, d.what)?,
+                None => writeln!(f)?,
+            }
+            for n in &s.notes {
+                writeln!(f, "           note: {n}")?;
+            }
+        }
+        let c = &self.commands;
+        match c.first_t_s {
+            None => writeln!(f, "wheel commands: all {} identical", c.ticks)?,
+            Some(t) => writeln!(
+                f,
+                "wheel commands: {} of {} ticks differ, from t = {t:.3} s; |Δv| median {:.4}, \
+                 p95 {:.4}, max {:.4} m/s; |Δω| median {:.4}, p95 {:.4}, max {:.4} rad/s",
+                c.differ,
+                c.ticks,
+                c.p50_dv_m_s,
+                c.p95_dv_m_s,
+                c.max_dv_m_s,
+                c.p50_domega_rad_s,
+                c.p95_domega_rad_s,
+                c.max_domega_rad_s
+            )?,
+        }
+        if let Some((stage, d)) = &self.first_cause {
+            writeln!(
+                f,
+                "first cause: the {} parted first, at {} ns ({}); the stages after it were \
+                 given other inputs",
+                stage.name(),
+                d.at_ns,
+                d.what
+            )?;
+        }
+        for n in &self.notes {
+            writeln!(f, "note: {n}")?;
+        }
+        if let Some(w) = &self.cut_short {
+            writeln!(f, "the recording is cut short: {w}")?;
+        }
+        Ok(())
+    }
+}
+
+impl Report for GraphReplayed {
+    fn verdict(&self) -> Result<()> {
+        if self.ticks == 0 {
+            bail!("nothing was replayed: the recording holds no control tick");
+        }
+        if let Some((stage, d)) = &self.first_cause {
+            bail!(
+                "the whole graph's replay differs from the recording: the {} first, at t = \
+                 {:.3} s",
+                stage.name(),
+                d.t_s
+            );
+        }
+        Ok(())
     }
 }
 

@@ -273,6 +273,46 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
         assert_eq!(replay["identical"], replay["outputs"], "{stage}: {replay}");
         assert!(replay["cut_short"].is_null(), "{stage}: {replay}");
     }
+    // The whole graph from the devices' records, in lock-step at the
+    // recorded ticks: every stage and every wheel command bit for bit.
+    let whole = json_of(ridgeline().args(["--json", "replay"]).arg(&file));
+    assert_eq!(whole["commands"]["ticks"], ticks, "{whole}");
+    assert_eq!(whole["commands"]["differ"], 0, "{whole}");
+    assert!(whole["first_cause"].is_null(), "{whole}");
+    let stages: Vec<&str> = whole["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            assert!(s["outputs"].as_u64().unwrap() > 100, "{s}");
+            assert_eq!(s["identical"], s["outputs"], "{s}");
+            s["stage"].as_str().unwrap()
+        })
+        .collect();
+    assert_eq!(stages, ["ins", "costmap", "planner", "control"]);
+    // Under a changed planner key it parts at the planner first, and the
+    // commands drift from there.
+    let changed = recorded_config(&file);
+    let mut changed = changed;
+    changed["planner"]["path_step_m"] = toml::Value::Float(0.2);
+    let changed_path = dir.path().join("wider.toml");
+    std::fs::write(&changed_path, toml::to_string(&changed).unwrap()).unwrap();
+    let out = ridgeline()
+        .arg("--config")
+        .arg(&changed_path)
+        .args(["--json", "replay"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let whole: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(whole["first_cause"][0], "planner", "{whole}");
+    assert!(whole["commands"]["differ"].as_u64().unwrap() > 0, "{whole}");
+    assert_eq!(
+        whole["stages"][1]["differences"], 0,
+        "the updater's inputs are unchanged: {whole}"
+    );
+
     // The planner replayed from the recording publishes what it published.
     let replay = replay_planner(&file, None);
     assert!(replay["steps"].as_u64().unwrap() > 5, "{replay}");
@@ -638,6 +678,27 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
         text.contains("the first at t = ") && text.contains("command ("),
         "{text}"
     );
+    // The whole graph in lock-step at the recorded times: a real-time run
+    // does not repeat (its stages ran when their threads did), and the
+    // report says how far the commands drift and which stage parted first.
+    let out = ridgeline()
+        .args(["--json", "replay"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let whole: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        whole["commands"]["ticks"].as_u64().unwrap() > 100,
+        "{whole}"
+    );
+    assert_eq!(
+        whole["stages"][0]["differences"], 0,
+        "the INS driver repeats: {whole}"
+    );
+    if !whole["first_cause"].is_null() {
+        assert_eq!(out.status.code(), Some(1), "{whole}");
+        assert!(whole["first_cause"][1]["what"].is_string(), "{whole}");
+    }
     // `log recover` makes what was kept whole: every message kept, in a
     // complete file that replays as the cut one does (the outputs whose
     // inputs went with the cut still not judged).

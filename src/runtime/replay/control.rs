@@ -49,14 +49,110 @@ const SENT_WAITING: usize = 4096;
 /// to the loop as its ticks took them; the frames it sends, kept for the
 /// comparison; a write fails where the recorded one did.
 #[derive(Debug, Default)]
-struct Can {
-    rx: VecDeque<CanFrame>,
-    sent: Vec<CanFrame>,
-    fail_send: bool,
+pub(super) struct Can {
+    pub(super) rx: VecDeque<CanFrame>,
+    pub(super) sent: Vec<CanFrame>,
+    pub(super) fail_send: bool,
 }
 
 #[derive(Debug, Clone, Default)]
-struct RecordedCan(Rc<RefCell<Can>>);
+pub(super) struct RecordedCan(pub(super) Rc<RefCell<Can>>);
+
+/// What a control tick takes besides the bus's poses and paths, as the
+/// recording holds it: the operator's requests and teleop commands, and
+/// the chassis's CAN frames, each given to the loop as the tick's counters
+/// say it had taken them.
+pub(super) struct TickInputs {
+    request_pub: Publisher<Ipc, Request, ()>,
+    teleop_pub: Publisher<Ipc, Teleop, ()>,
+    pub(super) can: RecordedCan,
+    requests: Vec<Vec<u8>>,
+    requests_given: u64,
+    teleops: VecDeque<(u64, Vec<u8>)>,
+    teleops_seen: u64,
+    teleops_given: u64,
+    frames: VecDeque<(u64, CanFrame)>,
+    pub(super) frames_seen: u64,
+    frames_given: u64,
+}
+
+impl TickInputs {
+    pub(super) fn new(node: &iceoryx2::node::Node<Ipc>, can: RecordedCan) -> Result<Self> {
+        Ok(Self {
+            request_pub: bus::publisher(node, topic::REQUEST)?,
+            teleop_pub: bus::publisher(node, topic::TELEOP)?,
+            can,
+            requests: Vec::new(),
+            requests_given: 0,
+            teleops: VecDeque::new(),
+            teleops_seen: 0,
+            teleops_given: 0,
+            frames: VecDeque::new(),
+            frames_seen: 0,
+            frames_given: 0,
+        })
+    }
+
+    /// A recorded message, if it is one of these (its channel `topic`).
+    pub(super) fn take(&mut self, topic: &str, data: &[u8]) -> Result<bool> {
+        if topic == device_topic(TapKind::CanRx) {
+            let f = decode_frame(data)
+                .ok_or_else(|| anyhow!("a recorded CAN frame of {} bytes", data.len()))?;
+            self.frames_seen += 1;
+            if self.frames.len() == KEPT_FRAMES {
+                self.frames.pop_front();
+            }
+            self.frames.push_back((self.frames_seen, f));
+        } else if topic == bus_channel(topic::REQUEST) {
+            if self.requests.len() >= MAX_REQUESTS {
+                bail!(
+                    "the recording holds more than {MAX_REQUESTS} operator requests: not replayed"
+                );
+            }
+            self.requests.push(data.to_vec());
+        } else if topic == bus_channel(topic::TELEOP) {
+            self.teleops_seen += 1;
+            let n = self.teleops_seen;
+            keep(&mut self.teleops, KEPT_TELEOPS, n, data);
+        } else {
+            return Ok(false);
+        }
+        Ok(true)
+    }
+
+    /// Whether all that tick `t` had taken has been read.
+    pub(super) fn ready(&self, t: &ControlTick) -> bool {
+        t.requests <= self.requests.len() as u64
+            && t.teleops <= self.teleops_seen
+            && t.can_rx <= self.frames_seen
+    }
+
+    /// Give the loop what tick `t` took since the last: the requests and
+    /// teleop commands on the bus, the chassis's frames on its CAN bus
+    /// (and a write that fails where the recorded one failed).
+    pub(super) fn give(&mut self, t: &ControlTick) -> Result<()> {
+        let requests = t.requests.min(self.requests.len() as u64);
+        for r in &self.requests[self.requests_given.min(requests) as usize..requests as usize] {
+            publish_bytes(&self.request_pub, r)?;
+        }
+        self.requests_given = self.requests_given.max(requests);
+        for (n, bytes) in &self.teleops {
+            if *n > self.teleops_given && *n <= t.teleops {
+                publish_bytes(&self.teleop_pub, bytes)?;
+            }
+        }
+        self.teleops_given = self.teleops_given.max(t.teleops);
+        let mut can = self.can.0.borrow_mut();
+        for (n, f) in &self.frames {
+            if *n > self.frames_given && *n <= t.can_rx {
+                can.rx.push_back(*f);
+            }
+        }
+        can.fail_send = t.write_failed == 1;
+        self.frames_given = self.frames_given.max(t.can_rx);
+        Ok(())
+    }
+}
 
 impl CanBus for RecordedCan {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
@@ -93,8 +189,7 @@ struct Replayer {
     stage: ControlStage<RecordedCan>,
     pose_pub: Publisher<Ipc, Pose, ()>,
     path_pub: Publisher<Ipc, Path, ()>,
-    request_pub: Publisher<Ipc, Request, ()>,
-    teleop_pub: Publisher<Ipc, Teleop, ()>,
+    inputs: TickInputs,
     /// The status stage that puts the loop's status and command on the
     /// bus after each of its ticks, with what it publishes taken for the
     /// replay's recording (with `--out` only).
@@ -103,23 +198,14 @@ struct Replayer {
     _bus: PrivateFiles,
     health: Arc<Health>,
     clock: SimClock,
-    can: RecordedCan,
     /// The replayed ticks' own records.
     ticks: TapReader,
     record: Vec<u8>,
     poses: VecDeque<(u64, Vec<u8>)>,
     newest_pose: u64,
     paths: VecDeque<((u64, u64), Vec<u8>)>,
-    requests: Vec<Vec<u8>>,
-    teleops: VecDeque<(u64, Vec<u8>)>,
-    teleops_seen: u64,
-    frames: VecDeque<(u64, CanFrame)>,
-    frames_seen: u64,
     /// What was given so far.
     pose_given: u64,
-    requests_given: u64,
-    teleops_given: u64,
-    frames_given: u64,
     waiting: VecDeque<ControlTick>,
     last_tick: Option<u64>,
     sent: Pairs<(u64, Vec<u8>), (u64, Vec<u8>)>,
@@ -139,7 +225,7 @@ pub(super) fn replay(file: &[u8], config: &Config, out: &super::Out) -> Result<s
     let path_ch = bus_channel(topic::PATH);
     let request_ch = bus_channel(topic::REQUEST);
     let teleop_ch = bus_channel(topic::TELEOP);
-    let (rx_ch, tx_ch) = (device_topic(TapKind::CanRx), device_topic(TapKind::CanTx));
+    let tx_ch = device_topic(TapKind::CanTx);
     check_schemas(
         file,
         &[
@@ -163,18 +249,6 @@ pub(super) fn replay(file: &[u8], config: &Config, out: &super::Out) -> Result<s
                 }
                 None => Err(anyhow!("a control tick record of {} bytes", data.len())),
             }
-        } else if topic == rx_ch {
-            match decode_frame(data) {
-                Some(f) => {
-                    r.frames_seen += 1;
-                    if r.frames.len() == KEPT_FRAMES {
-                        r.frames.pop_front();
-                    }
-                    r.frames.push_back((r.frames_seen, f));
-                    r.settle(false)
-                }
-                None => Err(anyhow!("a recorded CAN frame of {} bytes", data.len())),
-            }
         } else if topic == tx_ch {
             r.recorded_sent += 1;
             let (key, at) = (r.recorded_sent, h.log_time);
@@ -196,19 +270,7 @@ pub(super) fn replay(file: &[u8], config: &Config, out: &super::Out) -> Result<s
             }
             r.paths.push_back(((p.plan_id, p.stamp_ns), data.to_vec()));
             r.settle(false)
-        } else if topic == request_ch {
-            if r.requests.len() >= MAX_REQUESTS {
-                Err(anyhow!(
-                    "the recording holds more than {MAX_REQUESTS} operator requests: not replayed"
-                ))
-            } else {
-                r.requests.push(data.to_vec());
-                r.settle(false)
-            }
-        } else if topic == teleop_ch {
-            r.teleops_seen += 1;
-            let n = r.teleops_seen;
-            keep(&mut r.teleops, KEPT_TELEOPS, n, data);
+        } else if r.inputs.take(topic, data)? {
             r.settle(false)
         } else {
             Ok(())
@@ -313,27 +375,17 @@ impl Replayer {
             stage,
             pose_pub: bus::publisher(&node, topic::POSE)?,
             path_pub: bus::publisher(&node, topic::PATH)?,
-            request_pub: bus::publisher(&node, topic::REQUEST)?,
-            teleop_pub: bus::publisher(&node, topic::TELEOP)?,
+            inputs: TickInputs::new(&node, can)?,
             _node: node,
             _bus: bus,
             health,
             clock: SimClock::default(),
-            can,
             ticks,
             record: Vec::new(),
             poses: VecDeque::with_capacity(KEPT_POSES),
             newest_pose: 0,
             paths: VecDeque::with_capacity(KEPT_PATHS),
-            requests: Vec::new(),
-            teleops: VecDeque::new(),
-            teleops_seen: 0,
-            frames: VecDeque::new(),
-            frames_seen: 0,
             pose_given: 0,
-            requests_given: 0,
-            teleops_given: 0,
-            frames_given: 0,
             waiting: VecDeque::new(),
             last_tick: None,
             sent: Pairs::new(SENT_WAITING),
@@ -351,9 +403,7 @@ impl Replayer {
     /// Whether tick `t`'s inputs have all come.
     fn ready(&self, t: &ControlTick) -> bool {
         t.pose_seq <= self.newest_pose
-            && t.requests <= self.requests.len() as u64
-            && t.teleops <= self.teleops_seen
-            && t.can_rx <= self.frames_seen
+            && self.inputs.ready(t)
             && (t.path_plan_id == 0 || self.path(t).is_some())
     }
 
@@ -383,7 +433,7 @@ impl Replayer {
     /// first tick's: also the one it sent when made, in CAN command mode),
     /// into their pairing.
     fn drain_sent(&mut self, at_ns: u64) -> Result<()> {
-        let sent = std::mem::take(&mut self.can.0.borrow_mut().sent);
+        let sent = std::mem::take(&mut self.inputs.can.0.borrow_mut().sent);
         for f in sent {
             self.replayed_sent += 1;
             let bytes = encode_frame(&f).to_vec();
@@ -469,27 +519,7 @@ impl Replayer {
                 None => missing.push(format!("path {}", t.path_plan_id)),
             }
         }
-        let requests = t.requests.min(self.requests.len() as u64);
-        for r in &self.requests[self.requests_given.min(requests) as usize..requests as usize] {
-            publish_bytes(&self.request_pub, r)?;
-        }
-        self.requests_given = self.requests_given.max(requests);
-        for (n, bytes) in &self.teleops {
-            if *n > self.teleops_given && *n <= t.teleops {
-                publish_bytes(&self.teleop_pub, bytes)?;
-            }
-        }
-        self.teleops_given = self.teleops_given.max(t.teleops);
-        {
-            let mut can = self.can.0.borrow_mut();
-            for (n, f) in &self.frames {
-                if *n > self.frames_given && *n <= t.can_rx {
-                    can.rx.push_back(*f);
-                }
-            }
-            can.fail_send = t.write_failed == 1;
-        }
-        self.frames_given = self.frames_given.max(t.can_rx);
+        self.inputs.give(&t)?;
         self.health.lidar_ns.store(t.lidar_ns, Ordering::Relaxed);
         self.health
             .costmap_ns
@@ -500,7 +530,7 @@ impl Replayer {
         self.clock.set(at);
         self.last_ns = at;
         self.stage.tick(&self.clock)?;
-        self.can.0.borrow_mut().rx.clear();
+        self.inputs.can.0.borrow_mut().rx.clear();
         let replayed = match self.ticks.next(&mut self.record) {
             Some(_) => message::<ControlTick>(&self.record).map(|b| *b),
             None => None,
@@ -530,7 +560,7 @@ impl Replayer {
 }
 
 /// How a recorded and a replayed tick differ: the decision first.
-fn tick_difference(a: &ControlTick, b: &ControlTick) -> String {
+pub(super) fn tick_difference(a: &ControlTick, b: &ControlTick) -> String {
     let decision = |t: &ControlTick| {
         let mode = Mode::from_code(t.mode).map_or("?", |m| m.name());
         let reason =
@@ -546,8 +576,31 @@ fn tick_difference(a: &ControlTick, b: &ControlTick) -> String {
     if da != db || a.command != b.command {
         return format!("tick {}: recorded {da}, replayed {db}", a.tick);
     }
+    let fields = [
+        ("time", a.now_ns, b.now_ns),
+        ("pose", a.pose_seq, b.pose_seq),
+        ("path plan", a.path_plan_id, b.path_plan_id),
+        ("path stamp", a.path_stamp_ns, b.path_stamp_ns),
+        ("requests", a.requests, b.requests),
+        ("teleop commands", a.teleops, b.teleops),
+        ("chassis frames", a.can_rx, b.can_rx),
+        ("LiDAR watchdog stamp", a.lidar_ns, b.lidar_ns),
+        ("cost-map watchdog stamp", a.costmap_ns, b.costmap_ns),
+    ];
+    let apart: Vec<String> = fields
+        .iter()
+        .filter(|(_, x, y)| x != y)
+        .map(|(name, x, y)| format!("{name} recorded {x}, replayed {y}"))
+        .collect();
+    if apart.is_empty() {
+        return format!(
+            "tick {}: its record differs: recorded {a:?}, replayed {b:?}",
+            a.tick
+        );
+    }
     format!(
-        "tick {}: its record differs: recorded {a:?}, replayed {b:?}",
-        a.tick
+        "tick {}: the same decision ({da}) on other inputs: {}",
+        a.tick,
+        apart.join("; ")
     )
 }

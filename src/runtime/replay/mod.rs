@@ -15,9 +15,11 @@
 mod control;
 mod costmap;
 mod drivers;
+mod graph;
 mod out;
 mod planner;
 
+pub use graph::{Drift, GraphReplayed};
 use out::Out;
 pub use out::{OutFile, REPLAY_METADATA, Written};
 
@@ -125,26 +127,60 @@ pub struct Under {
     pub out: Option<OutFile>,
 }
 
+/// Replay the whole graph of the recording `file` under `under`, from its
+/// devices' records, in lock-step at the recorded ticks' times.
+pub fn replay_graph(file: &Path, under: &Under) -> Result<GraphReplayed> {
+    if under.out.is_some() {
+        bail!("--out writes one stage's replay: give --stage (the whole graph's is not built yet)");
+    }
+    let map = flight_log::map(file)?;
+    // What replays killed before their end left on the bus.
+    Domain::remove_dead_private();
+    refuse_part(file, &map, "whole graph")?;
+    let mut inputs = recorded_inputs(&map, file)?;
+    match &under.theta {
+        Some(theta) => inputs.theta = theta.clone(),
+        None if inputs.theta.is_some() => same_features(file, &under.config)?,
+        None => {}
+    }
+    let mut report = graph::replay(&map, &under.config, &inputs)?;
+    report.config = under.config_name.clone();
+    for s in &mut report.stages {
+        s.config = under.config_name.clone();
+    }
+    Ok(report)
+}
+
+/// A rotated recording's later file starts mid-run: a replay of what needs
+/// the stages' earlier state (`what`) is refused, saying how to join the
+/// run.
+fn refuse_part(file: &Path, map: &[u8], what: &str) -> Result<()> {
+    // (Written at its head: a file that breaks later has it.)
+    let Some(part) = flight_log::read_metadata(map, flight_log::PART_METADATA)
+        .ok()
+        .flatten()
+    else {
+        return Ok(());
+    };
+    let get = |k: &str| part.get(k).cloned().unwrap_or_else(|| "?".into());
+    bail!(
+        "{} is part {} of a rotated recording (it follows {}): it starts mid-run, and the \
+         {what}'s state and counters before it are in the files before it. Join the run's files \
+         from its first: `ridgeline log recover FIRST.mcap … {} --out run.mcap`, and replay that",
+        file.display(),
+        get("part"),
+        get("follows"),
+        file.display()
+    )
+}
+
 /// Replay `stage` of the recording `file` under `under`.
 pub fn replay(file: &Path, stage: Stage, under: &Under) -> Result<Replayed> {
     let map = flight_log::map(file)?;
     // What replays killed before their end left on the bus.
     Domain::remove_dead_private();
-    if stage != Stage::Planner
-        // (Written at its head: a file that breaks later has it.)
-        && let Some(part) = flight_log::read_metadata(&map, flight_log::PART_METADATA)
-            .ok()
-            .flatten()
-    {
-        let get = |k: &str| part.get(k).cloned().unwrap_or_else(|| "?".into());
-        bail!(
-            "{} is part {} of a rotated recording (it follows {}): it starts mid-run, and the              {}'s state and counters before it are in the files before it. Join the run's files              from its first: `ridgeline log recover FIRST.mcap … {} --out run.mcap`, and replay              that",
-            file.display(),
-            get("part"),
-            get("follows"),
-            stage.name(),
-            file.display()
-        );
+    if stage != Stage::Planner {
+        refuse_part(file, &map, stage.name())?;
     }
     let out = match &under.out {
         Some(o) => Out::create(o, file, &map, stage, under)?,
