@@ -48,7 +48,7 @@ fn recorder(domain: &Domain, config: &Config, dir: &std::path::Path) -> FlightRe
         path: dir.join("bench.mcap"),
         replace: true,
     };
-    FlightRecorder::start(domain, config, &Default::default(), target).unwrap()
+    FlightRecorder::start(domain, config, &Default::default(), target, false).unwrap()
 }
 
 /// Whether this is `cargo bench` (which passes `--bench`), not `cargo
@@ -207,10 +207,10 @@ fn control_tick(c: &mut Criterion) {
         *k += 1;
         sim.clock.set(now);
         sim.world.step(now).unwrap();
-        sim.lidar.poll(&sim.clock, Duration::ZERO).unwrap();
-        sim.ins.poll(&sim.clock, Duration::ZERO).unwrap();
-        sim.updater.poll(&sim.clock).unwrap();
-        sim.planner.poll(&sim.clock).unwrap();
+        sim.stages.lidar.poll(&sim.clock, Duration::ZERO).unwrap();
+        sim.stages.ins.poll(&sim.clock, Duration::ZERO).unwrap();
+        sim.stages.updater.poll(&sim.clock).unwrap();
+        sim.stages.planner.poll(&sim.clock).unwrap();
     };
     // A drive into autonomy, two seconds on; made again when it nears the
     // goal (about 24 s in), so every tick timed is one that drives.
@@ -220,7 +220,7 @@ fn control_tick(c: &mut Criterion) {
         *k = 0;
         for _ in 0..100 {
             step_untimed(&mut sim, k);
-            sim.control.tick(&sim.clock).unwrap();
+            sim.stages.control.tick(&sim.clock).unwrap();
         }
         sim
     };
@@ -238,7 +238,7 @@ fn control_tick(c: &mut Criterion) {
                 let s = sim.as_mut().unwrap();
                 step_untimed(s, &mut k);
                 let t = Instant::now();
-                s.control.tick(&s.clock).unwrap();
+                s.stages.control.tick(&s.clock).unwrap();
                 let d = t.elapsed();
                 all.push(d.as_secs_f64() * 1e6);
                 total += d;
@@ -271,7 +271,7 @@ fn control_tick(c: &mut Criterion) {
             let s = sim.as_mut().unwrap();
             step_untimed(s, &mut k);
             let t = Instant::now();
-            s.control.tick(&s.clock).unwrap();
+            s.stages.control.tick(&s.clock).unwrap();
             all.push(t.elapsed().as_secs_f64() * 1e6);
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
         }

@@ -261,34 +261,58 @@ impl FlightLogWriter {
             .map_err(|e| anyhow!("cannot write to the recording {}: {e}", self.path.display()))
     }
 
-    /// End the recording: its index and summary.
+    /// End the recording: its index and summary. One of
+    /// [`Self::create_in_place_of`] is then put in place (and on any
+    /// failure removed): without `replace`, by a hard link, which fails if
+    /// the target has come to exist meanwhile, so nothing is ever replaced
+    /// that the user did not ask to.
     pub fn finish(mut self) -> Result<PathBuf> {
-        self.writer
-            .finish()
-            .map_err(|e| anyhow!("cannot finish the recording {}: {e}", self.path.display()))?;
-        let file = self.writer.into_inner();
-        let file = file
-            .into_inner()
-            .map_err(|e| anyhow!("cannot finish the recording {}: {e}", self.path.display()))?;
-        file.sync_all()
-            .with_context(|| format!("cannot finish the recording {}", self.path.display()))?;
-        let Some((target, replace)) = self.target else {
-            return Ok(self.path);
+        let path = self.path.clone();
+        let target = self.target.take();
+        let finished = (|| -> Result<()> {
+            self.writer
+                .finish()
+                .map_err(|e| anyhow!("cannot finish the recording {}: {e}", path.display()))?;
+            let file = self
+                .writer
+                .into_inner()
+                .into_inner()
+                .map_err(|e| anyhow!("cannot finish the recording {}: {e}", path.display()))?;
+            file.sync_all()
+                .with_context(|| format!("cannot finish the recording {}", path.display()))
+        })();
+        let Some((target, replace)) = target else {
+            return finished.map(|()| path);
         };
-        let placed = refuse_existing(&target, replace).and_then(|()| {
-            std::fs::rename(&self.path, &target).with_context(|| {
-                format!(
-                    "cannot rename {} to {}",
-                    self.path.display(),
+        let placed = finished.and_then(|()| {
+            if replace {
+                std::fs::rename(&path, &target)
+            } else {
+                std::fs::hard_link(&path, &target).and_then(|()| std::fs::remove_file(&path))
+            }
+            .map_err(|e| match e.kind() {
+                std::io::ErrorKind::AlreadyExists => {
+                    anyhow!(
+                        "{}",
+                        refuse_existing(&target, false)
+                            .err()
+                            .map_or(String::new(), |e| e.to_string())
+                    )
+                }
+                _ => anyhow!(
+                    "cannot put {} in place as {}: {e}",
+                    path.display(),
                     target.display()
-                )
+                ),
             })
         });
-        if let Err(e) = placed {
-            let _ = std::fs::remove_file(&self.path);
-            return Err(e);
+        match placed {
+            Ok(()) => Ok(target),
+            Err(e) => {
+                let _ = std::fs::remove_file(&path);
+                Err(e)
+            }
         }
-        Ok(target)
     }
 }
 
@@ -367,9 +391,32 @@ pub fn recover(inputs: &[PathBuf], out: &Path, replace: bool) -> Result<Vec<Reco
     for (p, m) in inputs.iter().zip(&maps).skip(1) {
         if config_of(m) != first_config {
             bail!(
-                "{} is not a part of the run {} records (its configuration differs): recover                  each run on its own",
+                "{} is not a part of the run {} records (its configuration differs): recover each run on its own",
                 p.display(),
                 inputs[0].display()
+            );
+        }
+    }
+    // Each file after the first is the next part of the same run.
+    let part_of = |m: &[u8]| read_metadata(m, PART_METADATA).ok().flatten();
+    let number = |p: &Option<BTreeMap<String, String>>| {
+        p.as_ref().map_or(Some(1), |p| {
+            p.get("part").and_then(|n| n.parse::<u64>().ok())
+        })
+    };
+    for w in inputs.iter().zip(&maps).collect::<Vec<_>>().windows(2) {
+        let ((prev, prev_map), (next, next_map)) = (w[0], w[1]);
+        let part = part_of(next_map);
+        let name = prev.file_name().map(|n| n.to_string_lossy().into_owned());
+        let follows = part.as_ref().and_then(|p| p.get("follows").cloned());
+        let expected = number(&part_of(prev_map)).map(|n| n + 1);
+        if part.is_none() || follows != name || number(&part) != expected {
+            bail!(
+                "{} is not the part of a rotated run that follows {} (its {PART_METADATA} record \
+                 says {}): give one run's files, in the order they were recorded",
+                next.display(),
+                prev.display(),
+                part.map_or("nothing: it starts a run".into(), |p| format!("{p:?}"))
             );
         }
     }
@@ -811,8 +858,14 @@ mod tests {
         assert_eq!(std::fs::read(&out).unwrap(), before);
         recover(&paths[..1], &out, true).unwrap();
         assert_eq!(info(&out).unwrap().messages, 40);
-        // Parts out of order, or of another run, are refused and leave
-        // nothing.
+        // Parts out of order, with one left out, or of another run, are
+        // refused and leave nothing.
+        let gap = recover(
+            &[paths[0].clone(), paths[2].clone()],
+            &dir.path().join("x.mcap"),
+            false,
+        );
+        assert!(format!("{:#}", gap.unwrap_err()).contains("follows"));
         paths.swap(0, 1);
         let e = recover(&paths[..2], &dir.path().join("x.mcap"), false).unwrap_err();
         assert!(format!("{e:#}").contains("in the order"), "{e:#}");

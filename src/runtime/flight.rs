@@ -34,6 +34,7 @@ use crate::runtime::messages::{
     RecorderStatus, Request, SimBase, Status, Teleop, WheelCommand,
 };
 use crate::runtime::pipeline::Ipc;
+use ridgeline_hal::clock::{Now, SimClock};
 use ridgeline_hal::tap::{Tap, TapKind, TapReader, tap};
 
 /// Where the recorder writes.
@@ -155,6 +156,9 @@ pub struct DeviceTaps {
     pub can: Option<Tap>,
     /// The control loop's record of every tick ([`ControlTick`]).
     pub control: Option<Tap>,
+    /// A lock-step run's simulated clock, which the recorder logs by
+    /// (None: the monotonic clock): what the run must tick.
+    pub clock: Option<SimClock>,
 }
 
 /// The taps' rings (allocated once at start): two seconds of an OS0-128's
@@ -453,15 +457,16 @@ fn pod_spec<T: ZeroCopySend>(topic: &'static str) -> impl Fn() -> ChannelSpec {
 }
 
 macro_rules! tap {
-    ($node:expr, $t:ty, $topic:expr) => {{
+    ($node:expr, $now:expr, $t:ty, $topic:expr) => {{
         let subscriber: Subscriber<Ipc, $t, ()> = bus::subscriber($node, $topic)?;
+        let now = $now.clone();
         let tap: BusTap = Box::new(move |q: &Queue| {
             while let Some(s) = subscriber
                 .receive()
                 .map_err(|e| anyhow!("the flight recorder cannot receive {}: {e:?}", $topic))?
             {
                 let m: &$t = s.payload();
-                let log_ns = monotonic_ns();
+                let log_ns = now();
                 q.put(Item {
                     topic: $topic,
                     spec: || pod_spec::<$t>($topic)(),
@@ -525,12 +530,17 @@ impl FlightRecorder {
     /// Start recording the bus of `domain` into `target`.
     /// `inputs`: what the firmware is given besides `config`, recorded for
     /// its replay.
+    /// `simulated`: a lock-step run, whose messages and device records are
+    /// logged on its simulated clock ([`DeviceTaps::clock`]), so that the
+    /// file has one timeline.
     pub fn start(
         domain: &Domain,
         config: &Config,
         inputs: &RunInputs,
         target: Target,
+        simulated: bool,
     ) -> Result<Self> {
+        let log_clock = simulated.then(SimClock::default);
         let rc = config.recorder.clone();
         let first = match &target {
             Target::File { path, replace } => {
@@ -577,12 +587,18 @@ impl FlightRecorder {
         // The writer first: a taking thread that cannot start drops the
         // queue, and the writer finishes the file.
         let writer = {
-            let (stats, failed, rc, state) =
-                (stats.clone(), failed.clone(), rc.clone(), state.clone());
+            let (stats, failed, rc, state, clock) = (
+                stats.clone(),
+                failed.clone(),
+                rc.clone(),
+                state.clone(),
+                log_clock.clone(),
+            );
             std::thread::Builder::new()
                 .name("flight-write".into())
                 .spawn(move || {
-                    let written = write(log, rx, &queued_bytes, &stats, &state, &rc, target);
+                    let written =
+                        write(log, rx, &queued_bytes, &stats, &state, &rc, (target, clock));
                     if let Err(e) = &written {
                         log::error!("flight recorder: {e:#}; recording stopped");
                         lock(&state).error = Some(format!("{e:#}"));
@@ -601,7 +617,7 @@ impl FlightRecorder {
         // messages are in the recording.
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
         let taker = {
-            let (domain, stop) = (domain.clone(), stop.clone());
+            let (domain, stop, clock) = (domain.clone(), stop.clone(), log_clock.clone());
             std::thread::Builder::new()
                 .name("flight-take".into())
                 .spawn(move || {
@@ -610,7 +626,7 @@ impl FlightRecorder {
                         failed: &failed,
                         state: &state,
                     };
-                    take(&domain, &rc, &queue, readers, ends, ready_tx)
+                    take(&domain, &rc, &queue, readers, ends, ready_tx, clock)
                 })
                 .context("cannot start the flight recorder's thread")?
         };
@@ -620,6 +636,7 @@ impl FlightRecorder {
                 ins: Some(ins),
                 can: Some(can),
                 control: Some(control),
+                clock: log_clock,
             }),
             stop,
             taker: Some(taker),
@@ -742,7 +759,9 @@ fn take(
     mut readers: Vec<TapReader>,
     ends: Ends<'_>,
     ready: std::sync::mpsc::Sender<Result<()>>,
+    clock: Option<SimClock>,
 ) -> Result<()> {
+    let log_now = move || clock.as_ref().map_or_else(monotonic_ns, |c| c.now_ns());
     let Ends {
         stop,
         failed,
@@ -751,17 +770,17 @@ fn take(
     let made = (|| -> Result<_> {
         let (node, _) = bus::node::<Ipc>("flight-recorder", domain)?;
         let taps: Vec<BusTap> = vec![
-            tap!(&node, Pose, topic::POSE),
-            tap!(&node, CostMap, topic::COSTMAP),
-            tap!(&node, PathMessage, topic::PATH),
-            tap!(&node, messages::PlanEvent, topic::PLAN_EVENT),
-            tap!(&node, Goal, topic::GOAL),
-            tap!(&node, WheelCommand, topic::COMMAND),
-            tap!(&node, Status, topic::STATUS),
-            tap!(&node, Request, topic::REQUEST),
-            tap!(&node, Teleop, topic::TELEOP),
-            tap!(&node, RecordRequest, topic::RECORD),
-            tap!(&node, SimBase, topic::SIM_BASE),
+            tap!(&node, log_now, Pose, topic::POSE),
+            tap!(&node, log_now, CostMap, topic::COSTMAP),
+            tap!(&node, log_now, PathMessage, topic::PATH),
+            tap!(&node, log_now, messages::PlanEvent, topic::PLAN_EVENT),
+            tap!(&node, log_now, Goal, topic::GOAL),
+            tap!(&node, log_now, WheelCommand, topic::COMMAND),
+            tap!(&node, log_now, Status, topic::STATUS),
+            tap!(&node, log_now, Request, topic::REQUEST),
+            tap!(&node, log_now, Teleop, topic::TELEOP),
+            tap!(&node, log_now, RecordRequest, topic::RECORD),
+            tap!(&node, log_now, SimBase, topic::SIM_BASE),
         ];
         let frames: Option<Subscriber<Ipc, LidarFrame, ()>> = if rc.lidar_cloud_hz > 0.0 {
             Some(bus::subscriber(&node, topic::LIDAR)?)
@@ -818,7 +837,7 @@ fn take(
                 .receive()
                 .map_err(|e| anyhow!("the flight recorder cannot receive LiDAR frames: {e:?}"))?
             {
-                let now = monotonic_ns();
+                let now = log_now();
                 if last_cloud_ns.is_some_and(|t| now.saturating_sub(t) < cloud_every_ns) {
                     continue;
                 }
@@ -1091,7 +1110,7 @@ fn write(
     stats: &Mutex<RecorderStats>,
     state: &Mutex<WriterState>,
     rc: &RecorderConfig,
-    target: Target,
+    (target, clock): (Target, Option<SimClock>),
 ) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     let mut channels: BTreeMap<String, u16> = BTreeMap::new();
@@ -1152,7 +1171,8 @@ fn write(
                     id
                 }
             };
-            log.write(id, now, now, &serde_json::to_vec(&s)?)?;
+            let at = clock.as_ref().map_or(now, |c| c.now_ns());
+            log.write(id, at, at, &serde_json::to_vec(&s)?)?;
             log.flush()?;
             lock(state).bytes = bytes_in_file;
             flushed_ns = now;

@@ -12,6 +12,7 @@ pub mod pipeline;
 pub mod replay;
 pub mod run;
 pub mod service;
+pub mod stages;
 pub mod stop;
 pub mod supervisor;
 pub mod teleop;

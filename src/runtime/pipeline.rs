@@ -426,7 +426,7 @@ impl CostmapUpdater {
             && theta.len() != states
         {
             bail!(
-                "the cost-map updater: the reward holds {} weights; [features] bins = {} needs                  k² = {states}: give a reward learned on these features",
+                "the cost-map updater: the reward holds {} weights; [features] bins = {} needs k² = {states}: give a reward learned on these features",
                 theta.len(),
                 config.features.bins
             );

@@ -13,10 +13,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::ZeroCopySend;
+use ridgeline_hal::MonotonicClock;
 use ridgeline_hal::agilex::Chassis;
 use ridgeline_hal::can::{CanBus, CanErrorKind, FaultInjector, MemoryBus};
 use ridgeline_hal::ouster::{Metadata, sample};
-use ridgeline_hal::{ManualClock, MonotonicClock};
 use serde::Serialize;
 
 use crate::config::Config;
@@ -31,6 +31,7 @@ use crate::runtime::pipeline::{
     ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, Monotonic, Now, PlanEvent,
     PlannerStage, RecorderStage, SimClock, StatusPublisher, TickReport,
 };
+use crate::runtime::stages::{Devices, Given, Stages};
 use crate::runtime::supervisor::{Mode, Reason};
 use crate::runtime::world::{
     BaseSample, CHASSIS_NODE, ChassisProcess, ChassisTwinProcess, ChassisTwinSummary,
@@ -321,7 +322,8 @@ pub fn run_sim(options: &SimOptions, config: &Config) -> Result<RunOutcome> {
             log::info!("removed the bus files of {dead} lock-step runs whose processes are gone");
         }
         let _files = bus::PrivateFiles::new(&options.domain);
-        // Lock-step's devices are the twins in this thread: no taps yet.
+        // Lock-step's devices are the twins in this thread, tapped on its
+        // simulated clock.
         recorded(options, config, |taps| {
             run_lockstep(&scenario, options, config, taps)
         })
@@ -360,7 +362,7 @@ fn recorded(
                 ins_datum: Some(SIM_DATUM),
                 lidar_metadata: sim_metadata_json()?,
             };
-            FlightRecorder::start(&options.domain, config, &inputs, target)
+            FlightRecorder::start(&options.domain, config, &inputs, target, options.lockstep)
         })
         .transpose()?;
     let taps = recorder
@@ -387,15 +389,16 @@ fn recorded(
 /// loop run, in that order.
 pub struct Lockstep<'a, B: CanBus = MemoryBus> {
     pub world: LockstepWorld<'a, B>,
-    pub lidar: LidarDriver<Tapped<crate::runtime::world::PacketQueue, SimClock>>,
-    pub ins: InsDriver<Tapped<crate::runtime::world::ByteQueue, SimClock>>,
-    pub updater: CostmapUpdater,
-    pub planner: PlannerStage,
-    pub control: ControlStage<Tapped<B, SimClock>>,
+    /// The firmware's stages, on the twins' devices (each through the
+    /// recorder's tap, stamped on the simulated clock).
+    pub stages: Stages<
+        Tapped<crate::runtime::world::PacketQueue, SimClock>,
+        Tapped<crate::runtime::world::ByteQueue, SimClock>,
+        Tapped<B, SimClock>,
+    >,
     pub status: StatusPublisher,
     pub recorder: RecorderStage,
     pub clock: SimClock,
-    pub health: Arc<Health>,
     /// An in-memory bus's fault injector (a real interface has none).
     can: Option<FaultInjector>,
     goals: iceoryx2::port::publisher::Publisher<Ipc, Goal, ()>,
@@ -509,54 +512,36 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
         config: &Config,
         taps: DeviceTaps,
     ) -> Result<Self> {
-        let health = Arc::new(Health::default());
         let domain = &o.domain;
         // The devices stamp what they give on the simulated clock, through
         // the recorder's taps (none: nothing recorded).
-        let clock = SimClock::default();
-        let lidar = LidarDriver::new(
-            domain,
-            meta.clone(),
-            Tapped::with_clock(links.lidar, taps.lidar, clock.clone()),
-            health.clone(),
-        )?;
-        let ins = InsDriver::new(
-            domain,
-            Tapped::with_clock(links.ins, taps.ins, clock.clone()),
-            Some(SIM_DATUM),
-            health.clone(),
-        )?;
-        let updater = CostmapUpdater::new(domain, config, o.theta.clone(), &meta, health.clone())?;
-        let mut planner = PlannerStage::new(
+        let clock = taps.clock.clone().unwrap_or_default();
+        let stages = Stages::new(
             domain,
             config,
-            Box::new(ManualClock::new(Duration::ZERO)),
-            health.clone(),
+            Devices {
+                lidar: Tapped::with_clock(links.lidar, taps.lidar, clock.clone()),
+                ins: Tapped::with_clock(links.ins, taps.ins, clock.clone()),
+                can: Tapped::with_clock(links.can, taps.can, clock.clone()),
+            },
+            Given {
+                theta: o.theta.clone(),
+                lidar: &meta,
+                ins_datum: Some(SIM_DATUM),
+            },
+            taps.control,
         )?;
-        planner.record = true;
-        let chassis = Chassis::new(
-            Tapped::with_clock(links.can, taps.can, clock.clone()),
-            [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
-        );
-        let control_loop =
-            ControlLoop::new(config, chassis).map_err(|e| anyhow!("the chassis: {e}"))?;
-        let mut control = ControlStage::new(domain, control_loop, health.clone())?;
-        control.record_ticks(taps.control);
+        let health = stages.health.clone();
         let status = StatusPublisher::new(domain, health.clone())?;
         let recorder = RecorderStage::new(domain, config, Some(SIM_DATUM), health.clone())?;
         let (node, _) = bus::node::<Ipc>("run-sim", domain)?;
         let goals = publisher::<_, Goal>(&node, topic::GOAL)?;
         Ok(Self {
             world,
-            lidar,
-            ins,
-            updater,
-            planner,
-            control,
+            stages,
             status,
             recorder,
             clock,
-            health,
             can,
             goals,
             _node: node,
@@ -590,12 +575,8 @@ impl<'a, B: CanBus> Lockstep<'a, B> {
         self.ticks += 1;
         self.clock.set(now);
         self.world.step(now)?;
-        self.lidar.poll(&self.clock, Duration::ZERO)?;
-        self.ins.poll(&self.clock, Duration::ZERO)?;
-        self.updater.poll(&self.clock)?;
-        self.planner.poll(&self.clock)?;
-        let report = self.control.tick(&self.clock)?;
-        self.control.record_wake(0.0, 0);
+        let report = self.stages.step(&self.clock)?;
+        self.stages.control.record_wake(0.0, 0);
         self.recorder.poll()?;
         self.status.poll()?;
         Ok(report)
@@ -665,7 +646,7 @@ fn drive_lockstep<B: CanBus>(
             && let Some(signal) = stop::requested()
         {
             log::warn!("{}: a safe stop at t = {t_s:.1} s", signal.name());
-            sim.control.wind_down();
+            sim.stages.control.wind_down();
             interrupted = Some((signal, k));
         }
         if let Some((at, fault)) = o.fault
@@ -678,7 +659,8 @@ fn drive_lockstep<B: CanBus>(
             crate::runtime::clock::sleep_until_ns(deadline);
             let late_ns = crate::runtime::clock::monotonic_ns().saturating_sub(deadline);
             // A tick a whole period late is a missed deadline (caught up).
-            sim.control
+            sim.stages
+                .control
                 .record_wake(late_ns as f64 * 1e-3, u64::from(late_ns >= period_ns));
         }
         let report = sim.step()?;
@@ -686,7 +668,7 @@ fn drive_lockstep<B: CanBus>(
         if o.progress && k % 50 == 0 {
             progress(t_s, &report, sim.world.base().map_or(0.0, |b| b.v));
         }
-        if sim.control.reached_goal() == 1 {
+        if sim.stages.control.reached_goal() == 1 {
             reached = true;
             end = "reached".into();
             break;
@@ -695,7 +677,7 @@ fn drive_lockstep<B: CanBus>(
             end = format!("the robot stopped: {f}");
             break;
         }
-        if let Some(why) = goal_refused(&sim.health, 1) {
+        if let Some(why) = goal_refused(&sim.stages.health, 1) {
             end = why;
             break;
         }
@@ -707,14 +689,14 @@ fn drive_lockstep<B: CanBus>(
             }
         }
     }
-    let Lockstep {
-        world,
+    let Lockstep { world, stages, .. } = sim;
+    let Stages {
         updater,
         planner,
         control,
         health,
         ..
-    } = sim;
+    } = stages;
     let (tl, csr, lethal) = judge(scenario, config, &world.driven);
     let h = &health;
     let summary = RunSummary {
@@ -991,6 +973,7 @@ fn spawn_firmware<'scope, 'env, B: CanBus + Send + 'env>(
         ins: ins_tap,
         can: can_tap,
         control: control_tap,
+        clock: _,
     } = taps;
     let chassis_bus = Tapped::new(chassis_bus, can_tap);
     let sh = shared;
@@ -1509,9 +1492,10 @@ pub fn run_robot(config: &Config, record: Option<(&FsPath, bool)>) -> Result<()>
                 path: path.to_path_buf(),
                 replace,
             },
+            false,
         )?),
         None if config.recorder.enabled => {
-            match FlightRecorder::start(&domain, config, &inputs, Target::Folder) {
+            match FlightRecorder::start(&domain, config, &inputs, Target::Folder, false) {
                 Ok(r) => Some(r),
                 Err(e) => {
                     log::error!("flight recorder: {e:#}; running without a recording");

@@ -32,7 +32,7 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
     sim.goal(1, goal).unwrap();
     // Each tick's record goes to a tap, as when the flight recorder runs.
     let (tick_tap, mut tick_records) = ridgeline_hal::tap::tap(1 << 20);
-    sim.control.record_ticks(Some(tick_tap));
+    sim.stages.control.record_ticks(Some(tick_tap));
     let dt_ns = (config.mpc.period_s * 1e9).round() as u64;
     let (mut control_allocs, mut update_allocs) = (0usize, 0usize);
     let (mut ticks, mut maps) = (0u32, 0u32);
@@ -40,25 +40,25 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
         let now = k * dt_ns;
         sim.clock.set(now);
         sim.world.step(now).unwrap();
-        sim.lidar.poll(&sim.clock, Duration::ZERO).unwrap();
-        sim.ins.poll(&sim.clock, Duration::ZERO).unwrap();
+        sim.stages.lidar.poll(&sim.clock, Duration::ZERO).unwrap();
+        sim.stages.ins.poll(&sim.clock, Duration::ZERO).unwrap();
         if k == 99 {
             // A recording starts: from now on each update also keeps what
             // its map saw in the drive's DEM (allocated here, at the start).
             let drive = DriveDem::around([start.x, start.y], 200.0, config.mapping.resolution_m);
-            *sim.health.drive.lock().unwrap() = Some(drive.unwrap());
+            *sim.stages.health.drive.lock().unwrap() = Some(drive.unwrap());
         }
         let before = allocations();
-        let published = sim.updater.poll(&sim.clock).unwrap();
+        let published = sim.stages.updater.poll(&sim.clock).unwrap();
         // The first 100 ticks are start-up: the map is made at the first
         // pose, the first route adopted.
         if k >= 100 && published {
             update_allocs += allocations() - before;
             maps += 1;
         }
-        sim.planner.poll(&sim.clock).unwrap();
+        sim.stages.planner.poll(&sim.clock).unwrap();
         let before = allocations();
-        let report = sim.control.tick(&sim.clock).unwrap();
+        let report = sim.stages.control.tick(&sim.clock).unwrap();
         if k >= 100 {
             control_allocs += allocations() - before;
             ticks += 1;
@@ -74,7 +74,7 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
     println!("{ticks} control ticks, {maps} cost maps measured");
     assert!(ticks >= 1000 && maps >= 200, "{ticks} ticks, {maps} maps");
     assert!(
-        sim.planner.plan_times().count() >= 2,
+        sim.stages.planner.plan_times().count() >= 2,
         "replans happened meanwhile"
     );
     assert_eq!(control_allocs, 0, "allocations in {ticks} control ticks");
@@ -93,7 +93,7 @@ fn the_control_tick_and_the_cost_map_update_allocate_nothing() {
         update_allocs, maps as usize,
         "allocations in {maps} cost-map updates beyond the bus's one per map"
     );
-    let kept = sim.health.drive.lock().unwrap().take().unwrap();
+    let kept = sim.stages.health.drive.lock().unwrap().take().unwrap();
     let dem = kept.snapshot().expect("the recording kept the maps");
     let known = dem.data().iter().filter(|h| h.is_finite()).count();
     assert!(known > 20_000, "{known} cells kept");

@@ -14,13 +14,11 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::hash::Hasher;
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use ridgeline_hal::ManualClock;
 use ridgeline_hal::tap::{TapKind, TapReader, decode_frame, encode_frame, tap};
 use serde::Serialize;
 
@@ -30,17 +28,14 @@ use super::{Difference, Judge, Paired, Pairs, Replayed, Stage, check_schemas, me
 use crate::config::Config;
 use crate::files::flight_log;
 use crate::runtime::bus::{self, Domain, PrivateFiles, topic};
-use crate::runtime::control::ControlLoop;
 use crate::runtime::flight::{
     CONTROL_TICK_CHANNEL, Recorded, RunInputs, bus_channel, device_topic,
 };
 use crate::runtime::messages::{
     self, ControlTick, CostMap, Goal, Path, PlanEvent, Pose, Request, Teleop,
 };
-use crate::runtime::pipeline::{
-    ControlStage, CostmapUpdater, Health, InsDriver, Ipc, LidarDriver, PlannerStage, SimClock,
-};
-use ridgeline_hal::agilex::Chassis;
+use crate::runtime::pipeline::{Ipc, SimClock};
+use crate::runtime::stages::{Devices, Given, Stages};
 
 /// Outputs of a kind waiting for their pair (a few seconds of any).
 const WAITING: usize = 4096;
@@ -129,16 +124,24 @@ fn hash_of(parts: &[&[u8]]) -> u64 {
     h.finish()
 }
 
+/// What a pairing counts besides the judge's verdicts.
+#[derive(Default)]
+struct Counts {
+    /// Replayed outputs the recording lacks (dropped by the recorder, or
+    /// made past its end).
+    unrecorded: u64,
+    /// Outputs alike but for their own time (their stage ran at another
+    /// time: a real-time recording's threads): not differences, but for
+    /// a lock-step recording, which repeats its times; the first of them.
+    retimed: u64,
+    first_retimed: Option<(u64, String)>,
+}
+
 /// The judging of one stage's outputs of one kind, paired by a key.
 struct Kind {
     name: &'static str,
     pairs: Pairs<Out, Out>,
-    /// Replayed outputs the recording lacks (dropped by the recorder, or
-    /// made past its end): counted.
-    unrecorded: u64,
-    /// Outputs alike but for their own time (their stage ran at another
-    /// time: a real-time recording's threads): counted, not differences.
-    retimed: u64,
+    counts: Counts,
 }
 
 impl Kind {
@@ -146,27 +149,27 @@ impl Kind {
         Self {
             name,
             pairs: Pairs::new(WAITING),
-            unrecorded: 0,
-            retimed: 0,
+            counts: Counts::default(),
         }
     }
 
-    fn settle(name: &str, judge: &mut Judge, counts: (&mut u64, &mut u64), p: Paired<Out, Out>) {
-        let (unrecorded, retimed) = counts;
+    fn settle(name: &str, judge: &mut Judge, counts: &mut Counts, p: Paired<Out, Out>) {
         match p {
             Paired::Both(key, r, p) => {
                 judge.output(r.at_ns);
                 if r.hash == p.hash {
                     judge.same();
-                } else if r.content == p.content {
-                    *retimed += 1;
+                    return;
+                }
+                // When the first of the two was made: a stage that ran
+                // earlier here parted there.
+                let at = r.at_ns.min(p.at_ns);
+                let what = format!("{name} {key}: recorded {}, replayed {}", r.what, p.what);
+                if r.content == p.content {
+                    counts.retimed += 1;
+                    counts.first_retimed.get_or_insert((at, what));
                 } else {
-                    // When the first of the two was made: a stage that ran
-                    // earlier here parted there.
-                    judge.differ(
-                        r.at_ns.min(p.at_ns),
-                        format!("{name} {key}: recorded {}, replayed {}", r.what, p.what),
-                    );
+                    judge.differ(at, what);
                 }
             }
             Paired::RecordedOnly(key, r) => {
@@ -176,42 +179,51 @@ impl Kind {
                     format!("{name} {key}: the replay made none; recorded {}", r.what),
                 );
             }
-            Paired::ReplayedOnly(..) => *unrecorded += 1,
+            Paired::ReplayedOnly(..) => counts.unrecorded += 1,
         }
     }
 
     fn recorded(&mut self, judge: &mut Judge, key: u64, o: Out) {
-        let (name, u, t) = (self.name, &mut self.unrecorded, &mut self.retimed);
-        self.pairs.recorded(key, o, &mut |p| {
-            Self::settle(name, judge, (&mut *u, &mut *t), p)
-        });
+        let (name, counts) = (self.name, &mut self.counts);
+        self.pairs
+            .recorded(key, o, &mut |p| Self::settle(name, judge, counts, p));
     }
 
     fn replayed(&mut self, judge: &mut Judge, key: u64, o: Out) {
-        let (name, u, t) = (self.name, &mut self.unrecorded, &mut self.retimed);
-        self.pairs.replayed(key, o, &mut |p| {
-            Self::settle(name, judge, (&mut *u, &mut *t), p)
-        });
+        let (name, counts) = (self.name, &mut self.counts);
+        self.pairs
+            .replayed(key, o, &mut |p| Self::settle(name, judge, counts, p));
     }
 
-    fn finish(&mut self, judge: &mut Judge, cut: bool) {
-        let (name, u, t) = (self.name, &mut self.unrecorded, &mut self.retimed);
-        let lost = self.pairs.finish(cut, &mut |p| {
-            Self::settle(name, judge, (&mut *u, &mut *t), p)
-        });
+    /// `simulated`: a lock-step recording, whose outputs made at another
+    /// time than recorded are differences.
+    fn finish(&mut self, judge: &mut Judge, cut: bool, simulated: bool) {
+        let (name, counts) = (self.name, &mut self.counts);
+        let lost = self
+            .pairs
+            .finish(cut, &mut |p| Self::settle(name, judge, counts, p));
         judge.lost_at_end(lost, name);
-        if self.retimed > 0 {
+        let c = &mut self.counts;
+        if simulated && let Some((at, what)) = c.first_retimed.take() {
+            judge.differ(
+                at,
+                format!(
+                    "{what}, and {} more made at other times (a lock-step run repeats its times)",
+                    c.retimed - 1
+                ),
+            );
+        } else if c.retimed > 0 {
             judge.note(format!(
                 "{} {}s alike but made at other times (the stage ran when its thread did, not \
                  at the ticks): not differences",
-                self.retimed, self.name
+                c.retimed, self.name
             ));
         }
-        if self.unrecorded > 0 {
+        if c.unrecorded > 0 {
             judge.note(format!(
                 "{} {}s the replay made are not in the recording (the recorder dropped them, \
                  or the file ends before them)",
-                self.unrecorded, self.name
+                c.unrecorded, self.name
             ));
         }
     }
@@ -229,6 +241,13 @@ fn describe_map(m: &CostMap) -> String {
         "of frame {} and pose {}, published at {} ns",
         m.frame_seq, m.pose_seq, m.published_ns
     )
+}
+
+/// A path's key: its plan and the cost map it was published on (a plan's
+/// path is published again on each new map), which grow together and name
+/// it whatever the recorder missed.
+fn path_key(p: &Path) -> u64 {
+    (p.plan_id << 32) | (p.costmap_seq & 0xffff_ffff)
 }
 
 fn describe_path(p: &Path) -> String {
@@ -255,11 +274,7 @@ fn describe_frame(b: &[u8]) -> String {
 
 struct Graph {
     // Field order is drop order: the stages and ports, then the bus.
-    lidar: LidarDriver<RecordedDevice>,
-    ins: InsDriver<RecordedDevice>,
-    updater: CostmapUpdater,
-    planner: PlannerStage,
-    control: ControlStage<RecordedCan>,
+    stages: Stages<RecordedDevice, RecordedDevice, RecordedCan>,
     goal_pub: Publisher<Ipc, Goal, ()>,
     inputs: TickInputs,
     poses_sub: Subscriber<Ipc, Pose, ()>,
@@ -287,8 +302,6 @@ struct Graph {
     paths: Kind,
     events: Kind,
     sent: Kind,
-    paths_recorded: u64,
-    paths_replayed: u64,
     sent_recorded: u64,
     sent_replayed: u64,
     first_tick_ns: Option<u64>,
@@ -389,12 +402,14 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
         if topic == udp {
             if g.datagrams.len() >= MAX_HELD {
                 g.run_ticks(true)?;
+                g.give_oldest()?;
             }
             g.newest_udp = g.newest_udp.max(h.log_time);
             g.datagrams.push_back((h.log_time, data.to_vec()));
         } else if topic == serial {
             if g.serial.len() >= MAX_HELD {
                 g.run_ticks(true)?;
+                g.give_oldest()?;
             }
             g.newest_serial = g.newest_serial.max(h.log_time);
             g.serial.push_back((h.log_time, data.to_vec()));
@@ -426,15 +441,13 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
         } else if topic == path_ch
             && let Some(p) = message::<Path>(data)
         {
-            g.paths_recorded += 1;
             let o = timed(
                 p.stamp_ns,
                 p.used(),
                 std::mem::offset_of!(Path, stamp_ns),
                 describe_path(&p),
             );
-            let key = g.paths_recorded;
-            g.paths.recorded(&mut g.judges[PLANNER], key, o);
+            g.paths.recorded(&mut g.judges[PLANNER], path_key(&p), o);
         } else if topic == event_ch
             && let Some(e) = message::<PlanEvent>(data)
         {
@@ -462,51 +475,27 @@ impl Graph {
         let meta = lidar_metadata(inputs)?;
         let bus = PrivateFiles::new(&Domain::private("replay-graph"));
         let domain = bus.domain().clone();
-        let health = Arc::new(Health::default());
-        let lidar = LidarDriver::new(
-            &domain,
-            meta.clone(),
-            RecordedDevice::default(),
-            health.clone(),
-        )
-        .context("the LiDAR driver to replay")?;
-        let ins = InsDriver::new(
-            &domain,
-            RecordedDevice::default(),
-            inputs.ins_datum,
-            health.clone(),
-        )
-        .context("the INS driver to replay")?;
-        let updater =
-            CostmapUpdater::new(&domain, config, inputs.theta.clone(), &meta, health.clone())
-                .context("the cost-map updater to replay")?;
-        // No time limit: a search ends at its node limit, as in lock-step.
-        let mut planner = PlannerStage::new(
+        let can = RecordedCan::default();
+        let (tick_tap, ticks) = tap(1 << 16);
+        let stages = Stages::new(
             &domain,
             config,
-            Box::new(ManualClock::new(Duration::ZERO)),
-            health.clone(),
+            Devices {
+                lidar: RecordedDevice::default(),
+                ins: RecordedDevice::default(),
+                can: can.clone(),
+            },
+            Given {
+                theta: inputs.theta.clone(),
+                lidar: &meta,
+                ins_datum: inputs.ins_datum,
+            },
+            Some(tick_tap),
         )
-        .context("the planner to replay")?;
-        planner.record = true;
-        let can = RecordedCan::default();
-        let chassis = Chassis::new(
-            can.clone(),
-            [config.mpc.v_max_m_s, config.mpc.omega_max_rad_s],
-        );
-        let control_loop = ControlLoop::new(config, chassis)
-            .map_err(|e| anyhow!("the control loop to replay: {e}"))?;
-        let mut control = ControlStage::new(&domain, control_loop, health.clone())
-            .context("the control loop to replay")?;
-        let (tick_tap, ticks) = tap(1 << 16);
-        control.record_ticks(Some(tick_tap));
+        .context("the graph to replay")?;
         let (node, _) = bus::node::<Ipc>("replay", &domain)?;
         Ok(Self {
-            lidar,
-            ins,
-            updater,
-            planner,
-            control,
+            stages,
             goal_pub: bus::publisher(&node, topic::GOAL)?,
             inputs: TickInputs::new(&node, can)?,
             poses_sub: bus::subscriber(&node, topic::POSE)?,
@@ -530,8 +519,6 @@ impl Graph {
             paths: Kind::new("path"),
             events: Kind::new("plan event"),
             sent: Kind::new("CAN frame sent"),
-            paths_recorded: 0,
-            paths_replayed: 0,
             sent_recorded: 0,
             sent_replayed: 0,
             first_tick_ns: None,
@@ -599,13 +586,11 @@ impl Graph {
         }
         self.inputs.give(&t)?;
         if t.winding_down == 1 {
-            self.control.wind_down();
+            self.stages.control.wind_down();
         }
         // The stages after the drivers, in the firmware's order.
         self.clock.set(at);
-        self.updater.poll(&self.clock)?;
-        self.planner.poll(&self.clock)?;
-        self.control.tick(&self.clock)?;
+        self.stages.step_after_drivers(&self.clock)?;
         self.inputs.can.0.borrow_mut().rx.clear();
         self.drain()?;
         // The tick itself and the command it wrote.
@@ -654,23 +639,37 @@ impl Graph {
         Ok(())
     }
 
-    /// The drivers: every device record stamped up to `at`, in order.
+    /// Records held with no tick to take them (before the first, after the
+    /// last): the oldest half given to the drivers now, so what is held
+    /// stays bounded.
+    fn give_oldest(&mut self) -> Result<()> {
+        let oldest = |q: &VecDeque<(u64, Vec<u8>)>| q.get(q.len() / 2).map(|r| r.0);
+        if let Some(at) = oldest(&self.datagrams).max(oldest(&self.serial)) {
+            self.give_devices(at)?;
+        }
+        Ok(())
+    }
+
+    /// The drivers: every device record stamped up to `at`, in order (what
+    /// they publish taken after each, as a subscriber keeps only a few).
     fn give_devices(&mut self, at: u64) -> Result<()> {
         while let Some((stamp, _)) = self.datagrams.front()
             && *stamp <= at
         {
             let (stamp, bytes) = self.datagrams.pop_front().expect("front");
-            self.lidar.source_mut().give(&bytes, stamp);
+            self.stages.lidar.source_mut().give(&bytes, stamp);
             self.clock.set(stamp);
-            self.lidar.poll(&self.clock, Duration::ZERO)?;
+            self.stages.lidar.poll(&self.clock, Duration::ZERO)?;
+            self.drain()?;
         }
         while let Some((stamp, _)) = self.serial.front()
             && *stamp <= at
         {
             let (stamp, bytes) = self.serial.pop_front().expect("front");
-            self.ins.stream_mut().give(&bytes, stamp);
+            self.stages.ins.stream_mut().give(&bytes, stamp);
             self.clock.set(stamp);
-            self.ins.poll(&self.clock, Duration::ZERO)?;
+            self.stages.ins.poll(&self.clock, Duration::ZERO)?;
+            self.drain()?;
         }
         Ok(())
     }
@@ -714,21 +713,23 @@ impl Graph {
         }
         while let Some(s) = self.paths_sub.receive().map_err(|e| failed("paths", e))? {
             let p = s.payload();
-            self.paths_replayed += 1;
             let o = timed(
                 p.stamp_ns,
                 p.used(),
                 std::mem::offset_of!(Path, stamp_ns),
                 describe_path(p),
             );
-            let key = self.paths_replayed;
-            self.paths.replayed(&mut self.judges[PLANNER], key, o);
+            self.paths
+                .replayed(&mut self.judges[PLANNER], path_key(p), o);
         }
         Ok(())
     }
 
     fn finish(mut self, cut: Option<String>) -> Result<GraphReplayed> {
         let cut_short = self.cut_short;
+        // A lock-step run's ticks are at k·period from 0 on its simulated
+        // clock; a real-time run's on the monotonic one.
+        let simulated = self.first_tick_ns == Some(0);
         let quantiles = |v: &mut Vec<f32>| -> (f64, f64) {
             if v.is_empty() {
                 return (0.0, 0.0);
@@ -739,11 +740,16 @@ impl Graph {
         };
         (self.drift.p50_dv_m_s, self.drift.p95_dv_m_s) = quantiles(&mut self.apart.0);
         (self.drift.p50_domega_rad_s, self.drift.p95_domega_rad_s) = quantiles(&mut self.apart.1);
-        self.poses.finish(&mut self.judges[INS], cut_short);
-        self.maps.finish(&mut self.judges[COSTMAP], cut_short);
-        self.events.finish(&mut self.judges[PLANNER], cut_short);
-        self.paths.finish(&mut self.judges[PLANNER], cut_short);
-        self.sent.finish(&mut self.judges[CONTROL], cut_short);
+        self.poses
+            .finish(&mut self.judges[INS], cut_short, simulated);
+        self.maps
+            .finish(&mut self.judges[COSTMAP], cut_short, simulated);
+        self.events
+            .finish(&mut self.judges[PLANNER], cut_short, simulated);
+        self.paths
+            .finish(&mut self.judges[PLANNER], cut_short, simulated);
+        self.sent
+            .finish(&mut self.judges[CONTROL], cut_short, simulated);
         self.judges[CONTROL].lost_at_end(self.lost_ticks, "ticks");
         let stages: Vec<Replayed> = self
             .judges

@@ -244,7 +244,7 @@ fn same_features(file: &Path, config: &Config) -> Result<()> {
     let recorded = recorded_config(file)?;
     if recorded.features != config.features {
         bail!(
-            "the configuration given changes [features], on which the recorded reward was              learned: give a reward learned on the new features with --reward FILE, or              --geometric"
+            "the configuration given changes [features], on which the recorded reward was learned: give a reward learned on the new features with --reward FILE, or --geometric"
         );
     }
     Ok(())
@@ -405,7 +405,13 @@ impl Judge {
     fn differ(&mut self, at_ns: u64, what: String) {
         log::debug!("replay differs at {at_ns} ns: {what}");
         self.report.differences += 1;
-        if self.report.first_difference.is_none() {
+        // The earliest (pairs may settle out of time order).
+        if self
+            .report
+            .first_difference
+            .as_ref()
+            .is_none_or(|d| at_ns < d.at_ns)
+        {
             let first = self.first_ns.unwrap_or(at_ns);
             self.report.first_difference = Some(Difference {
                 t_s: at_ns.saturating_sub(first) as f64 * 1e-9,
