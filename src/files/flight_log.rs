@@ -342,7 +342,7 @@ pub fn cut_short(file: &[u8], read: Option<String>) -> Option<String> {
     read.or_else(|| {
         let recovered = read_metadata(file, RECOVERED_METADATA).ok().flatten()?;
         Some(format!(
-            "recovered (`log recover`) from a recording cut short: {}",
+            "made (by `log recover` or `replay --out`) of a recording cut short: {}",
             recovered.get("cut_short").map_or("?", |w| w.as_str())
         ))
     })
@@ -775,6 +775,38 @@ mod tests {
         // A file that breaks before its record says so.
         let file = std::fs::read(&a).unwrap();
         assert!(read_metadata(&file[..30], CONFIG_METADATA).is_err());
+    }
+
+    #[test]
+    fn a_recording_in_place_of_a_file_never_replaces_one_unasked() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("new.mcap");
+        let w = FlightLogWriter::create_in_place_of(&target, false).unwrap();
+        // Made meanwhile by someone else: kept, and the new one given up.
+        std::fs::write(&target, b"theirs").unwrap();
+        let e = w.finish().unwrap_err();
+        assert!(format!("{e:#}").contains("--force"), "{e:#}");
+        assert_eq!(std::fs::read(&target).unwrap(), b"theirs");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no partial left"
+        );
+        // Asked to replace it: replaced once whole.
+        let w = FlightLogWriter::create_in_place_of(&target, true).unwrap();
+        assert_eq!(
+            std::fs::read(&target).unwrap(),
+            b"theirs",
+            "not before it is whole"
+        );
+        w.finish().unwrap();
+        assert!(info(&target).unwrap().complete);
+        // Given up: what it wrote goes, the target stays.
+        FlightLogWriter::create_in_place_of(&target, true)
+            .unwrap()
+            .abandon();
+        assert!(info(&target).unwrap().complete);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 
     /// A rotated run's parts, `n` messages each at times 10·i: a, b, c.

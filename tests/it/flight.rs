@@ -671,12 +671,32 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
         text.contains("the first at t = 0.000 s") && text.contains("cells differ"),
         "{text}"
     );
-    // The control loop under a weaker cross-track weight steers otherwise.
-    let (code, text, _) = replay_changed(&file, "control", ("mpc", "q_cross", 5.0));
+    // The control loop under a weaker cross-track weight steers otherwise;
+    // kept as a new recording (--out), its ticks, frames sent and commands
+    // are the replay's, and it replays identically under what it holds.
+    let steered = dir.path().join("steered.mcap");
+    let (code, text, _) = replay_changed_with(
+        &file,
+        "control",
+        ("mpc", "q_cross", 5.0),
+        &["--out".as_ref(), steered.as_os_str()],
+    );
     assert_eq!(code, Some(1), "{text}");
     assert!(
         text.contains("the first at t = ") && text.contains("command ("),
         "{text}"
+    );
+    let again = replay_stage(&steered, "control", None);
+    assert!(again["outputs"].as_u64().unwrap() > 100, "{again}");
+    assert_eq!(again["identical"], again["outputs"], "{again}");
+    let steered_ch = channels(&log_info(&steered));
+    let ticks = steered_ch["/stage/control/tick"]["messages"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(steered_ch["/bus/chassis/command"]["messages"], ticks);
+    assert_eq!(
+        steered_ch["/device/ouster/udp"]["messages"],
+        ch["/device/ouster/udp"]["messages"]
     );
     // The whole graph in lock-step at the recorded times: a real-time run
     // does not repeat (its stages ran when their threads did), and the
@@ -720,7 +740,10 @@ fn a_firmware_killed_mid_recording_leaves_what_it_had_closed() {
     assert!(replay["outputs"].as_u64().unwrap() > 100, "{replay}");
     assert_eq!(replay["identical"], replay["outputs"], "{replay}");
     assert!(
-        replay["cut_short"].as_str().unwrap().contains("recovered"),
+        replay["cut_short"]
+            .as_str()
+            .unwrap()
+            .contains("log recover"),
         "{replay}"
     );
     // A rotated run's later part starts mid-run: its drivers, updater and

@@ -110,6 +110,16 @@ impl Out {
             .map_err(|e| anyhow::anyhow!("--out: {e:#}"))?;
         let made = (|| -> Result<()> {
             flight::write_run_records(&mut log, &under.config, inputs.as_ref())?;
+            // A later part of a rotated run stays one (it starts mid-run).
+            if let Some(part) = crate::files::flight_log::read_metadata(
+                map,
+                crate::files::flight_log::PART_METADATA,
+            )
+            .ok()
+            .flatten()
+            {
+                log.metadata(crate::files::flight_log::PART_METADATA, part)?;
+            }
             log.metadata(
                 REPLAY_METADATA,
                 [
