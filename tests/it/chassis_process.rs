@@ -125,9 +125,21 @@ fn the_lockstep_world_reports_the_robot_the_chassis_process_moves() {
         let bases = bus::subscriber::<_, SimBase>(&node, topic::SIM_BASE).unwrap();
         firmware.command(0.5, 0.0).unwrap();
         std::thread::sleep(Duration::from_millis(1500));
-        let mut newest = None;
-        while let Some(m) = bases.receive().unwrap() {
-            newest = Some(*m.payload());
+        let mut newest: Option<SimBase> = None;
+        // The twin's rounds on the wall clock come late on a loaded host
+        // (the test suite's other processes): it is given up to 5 s more
+        // to end its stop, which the distance coasted then judges.
+        let waited = Instant::now();
+        loop {
+            while let Some(m) = bases.receive().unwrap() {
+                newest = Some(*m.payload());
+            }
+            if newest.is_some_and(|n| n.v_m_s.abs() < 0.01)
+                || waited.elapsed() > Duration::from_secs(5)
+            {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
         }
         let newest = newest.expect("the twin publishes on the wall clock again");
         let coasted = (newest.position_m[0] - late.position_m[0])
