@@ -24,7 +24,7 @@ use serde::Serialize;
 
 use super::control::{RecordedCan, TickInputs};
 use super::drivers::{RecordedDevice, lidar_metadata};
-use super::{Difference, Judge, Paired, Pairs, Replayed, Stage, check_schemas, message};
+use super::{Difference, Judge, Paired, Pairs, Replayed, SchemaCheck, Stage, message};
 use crate::config::Config;
 use crate::files::flight_log;
 use crate::runtime::bus::{self, Domain, PrivateFiles, topic};
@@ -330,30 +330,30 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
         ch(topic::PLAN_EVENT),
     );
     let (goal_ch, request_ch, teleop_ch) = (ch(topic::GOAL), ch(topic::REQUEST), ch(topic::TELEOP));
-    check_schemas(
-        file,
-        &[
-            (&pose_ch, messages::type_name::<Pose>()),
-            (&map_ch, messages::type_name::<CostMap>()),
-            (&path_ch, messages::type_name::<Path>()),
-            (&event_ch, messages::type_name::<PlanEvent>()),
-            (&goal_ch, messages::type_name::<Goal>()),
-            (&request_ch, messages::type_name::<Request>()),
-            (&teleop_ch, messages::type_name::<Teleop>()),
-            (CONTROL_TICK_CHANNEL, messages::type_name::<ControlTick>()),
-        ],
-    )?;
+    let expected = [
+        (pose_ch.as_str(), messages::type_name::<Pose>()),
+        (&map_ch, messages::type_name::<CostMap>()),
+        (&path_ch, messages::type_name::<Path>()),
+        (&event_ch, messages::type_name::<PlanEvent>()),
+        (&goal_ch, messages::type_name::<Goal>()),
+        (&request_ch, messages::type_name::<Request>()),
+        (&teleop_ch, messages::type_name::<Teleop>()),
+        (CONTROL_TICK_CHANNEL, messages::type_name::<ControlTick>()),
+    ];
+    let mut schemas = SchemaCheck::new(&expected);
     let (udp, serial) = (
         device_topic(TapKind::Datagram),
         device_topic(TapKind::Bytes),
     );
     let tx_ch = device_topic(TapKind::CanTx);
-    // The goals first, each with the time of the first plan made for it.
+    // The goals first, each with the time of the first plan made for it
+    // (and the schemas, in the same pass).
     let mut goals: BTreeMap<u64, Vec<u8>> = BTreeMap::new();
     let mut planned: BTreeMap<u64, u64> = BTreeMap::new();
     let mut held = [false; 3];
     let mut too_many = false;
     let _ = flight_log::read_messages(file, |c, _, data| {
+        schemas.see(c);
         let topic = c.topic.as_str();
         held[0] |= topic == udp;
         held[1] |= topic == serial;
@@ -373,6 +373,7 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
             *at = (*at).min(e.at_ns);
         }
     });
+    schemas.result()?;
     if too_many {
         bail!("the recording holds more than {MAX_GOALS} goals: not replayed");
     }
@@ -399,20 +400,8 @@ pub(super) fn replay(file: &[u8], config: &Config, inputs: &RunInputs) -> Result
     g.notes = notes;
     let cut = super::read_each(file, &super::Out::default(), |c, h, data| {
         let topic = c.topic.as_str();
-        if topic == udp {
-            if g.datagrams.len() >= MAX_HELD {
-                g.run_ticks(true)?;
-                g.give_oldest()?;
-            }
-            g.newest_udp = g.newest_udp.max(h.log_time);
-            g.datagrams.push_back((h.log_time, data.to_vec()));
-        } else if topic == serial {
-            if g.serial.len() >= MAX_HELD {
-                g.run_ticks(true)?;
-                g.give_oldest()?;
-            }
-            g.newest_serial = g.newest_serial.max(h.log_time);
-            g.serial.push_back((h.log_time, data.to_vec()));
+        if topic == udp || topic == serial {
+            g.hold(topic == serial, h.log_time, data)?;
         } else if topic == tx_ch {
             g.sent_recorded += 1;
             let o = out(h.log_time, data, describe_frame(data));
@@ -636,6 +625,28 @@ impl Graph {
             let key = self.sent_replayed;
             self.sent.replayed(&mut self.judges[CONTROL], key, o);
         }
+        Ok(())
+    }
+
+    /// A device record (the INS's bytes if `serial`, else a LiDAR
+    /// datagram) held for the tick that takes it.
+    fn hold(&mut self, serial: bool, stamp: u64, data: &[u8]) -> Result<()> {
+        let held = if serial {
+            self.serial.len()
+        } else {
+            self.datagrams.len()
+        };
+        if held >= MAX_HELD {
+            self.run_ticks(true)?;
+            self.give_oldest()?;
+        }
+        let (queue, newest) = if serial {
+            (&mut self.serial, &mut self.newest_serial)
+        } else {
+            (&mut self.datagrams, &mut self.newest_udp)
+        };
+        *newest = (*newest).max(stamp);
+        queue.push_back((stamp, data.to_vec()));
         Ok(())
     }
 

@@ -323,21 +323,43 @@ fn read_each(
 /// Every channel of `expected` (topic, schema) that the recording holds
 /// must be of this version's schema.
 fn check_schemas(file: &[u8], expected: &[(&str, &str)]) -> Result<()> {
-    let mut wrong = None;
-    let _ = flight_log::read_messages(file, |c, _, _| {
-        if wrong.is_none()
-            && let Some((_, want)) = expected.iter().find(|(t, _)| *t == c.topic)
+    let mut check = SchemaCheck::new(expected);
+    let _ = flight_log::read_messages(file, |c, _, _| check.see(c));
+    check.result()
+}
+
+/// [`check_schemas`] within a pass over the file that reads it anyway.
+struct SchemaCheck<'a> {
+    expected: &'a [(&'a str, &'a str)],
+    wrong: Option<String>,
+}
+
+impl<'a> SchemaCheck<'a> {
+    fn new(expected: &'a [(&'a str, &'a str)]) -> Self {
+        Self {
+            expected,
+            wrong: None,
+        }
+    }
+
+    /// A message of channel `c` read.
+    fn see(&mut self, c: &flight_log::ChannelMeta) {
+        if self.wrong.is_none()
+            && let Some((_, want)) = self.expected.iter().find(|(t, _)| *t == c.topic)
             && c.schema != *want
         {
-            wrong = Some(format!(
+            self.wrong = Some(format!(
                 "{} was recorded as {}; this version replays {want}",
                 c.topic, c.schema
             ));
         }
-    });
-    match wrong {
-        Some(w) => bail!("{w}: replay it with the version that recorded it"),
-        None => Ok(()),
+    }
+
+    fn result(self) -> Result<()> {
+        match self.wrong {
+            Some(w) => bail!("{w}: replay it with the version that recorded it"),
+            None => Ok(()),
+        }
     }
 }
 
