@@ -336,10 +336,11 @@ pub const PART_METADATA: &str = "ridgeline.part";
 pub const RECOVERED_METADATA: &str = "ridgeline.recovered";
 
 /// Where a mapped recording's messages end early: where reading stops
-/// (`read` of [`read_messages`]), or where the file `log recover` made
-/// it of was cut.
+/// (`read` of [`read_messages`]), or that it has no summary (a firmware
+/// killed just after a chunk it closed: it reads through), or where the
+/// file `log recover` made it of was cut.
 pub fn cut_short(file: &[u8], read: Option<String>) -> Option<String> {
-    read.or_else(|| {
+    ends_early(file, read).or_else(|| {
         let recovered = read_metadata(file, RECOVERED_METADATA).ok().flatten()?;
         Some(format!(
             "made (by `log recover` or `replay --out`) of a recording cut short: {}",
@@ -807,6 +808,22 @@ mod tests {
             .abandon();
         assert!(info(&target).unwrap().complete);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_file_killed_just_after_a_chunk_it_closed_is_cut_short() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("killed.mcap");
+        let mut w = FlightLogWriter::create(&path).unwrap();
+        let c = w.channel(&spec()).unwrap();
+        w.write(c, 1, 1, &[0; 8]).unwrap();
+        w.flush().unwrap();
+        // The process ends here (SIGKILL): what was flushed is the file.
+        let file = std::fs::read(&path).unwrap();
+        drop(w);
+        let read = read_messages(&file, |_, _, _| {});
+        assert!(read.is_none(), "it reads through: {read:?}");
+        assert!(cut_short(&file, read).is_some());
     }
 
     /// A rotated run's parts, `n` messages each at times 10·i: a, b, c.
