@@ -1,16 +1,25 @@
-//! `ridgeline view`: the firmware's map, plan and state served to Foxglove.
+//! `ridgeline view`: the firmware's map, plan and state, or a recording,
+//! served to Foxglove.
+
+use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 
 use super::{Context, Report};
 use crate::runtime::view::ViewSummary;
 
-/// Serve the running firmware's bus to Foxglove over its WebSocket
-/// protocol (Foxglove: Open connection → Foxglove WebSocket →
-/// ws://HOST:PORT), until Ctrl-C or SIGTERM. A process of its own that only
-/// subscribes: it never slows the firmware and takes no commands.
+/// Serve the running firmware's bus, or a recording, to Foxglove over its
+/// WebSocket protocol (Foxglove: Open connection → Foxglove WebSocket →
+/// ws://HOST:PORT), until Ctrl-C or SIGTERM. Live, a process of its own
+/// that only subscribes: it never slows the firmware and takes no
+/// commands. A recording starts paused; Foxglove's playback controls play,
+/// pause, seek and set the speed.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
+    /// A recording (`run --record`, the service's flight recorder) to
+    /// serve instead of the live bus.
+    #[arg(value_name = "FILE.mcap", conflicts_with = "sim")]
+    pub file: Option<PathBuf>,
     /// The real-time simulation's firmware (`run --sim`), not the robot's.
     #[arg(long)]
     pub sim: bool,
@@ -40,17 +49,35 @@ impl super::Command for Args {
         }
         crate::runtime::stop::install()?;
         crate::runtime::stop::cooperate();
-        let summary = crate::runtime::view::serve_live(
-            &config,
-            self.sim,
-            |address| {
-                crate::note!(
-                    "serving the firmware's bus on {address} (Foxglove: Open connection, Foxglove \
-                     WebSocket); Ctrl-C ends"
-                )
-            },
-            || crate::runtime::stop::requested().is_some(),
-        )?;
+        let stop = || crate::runtime::stop::requested().is_some();
+        let summary = match &self.file {
+            Some(file) => crate::runtime::view::serve_file(
+                &config,
+                file,
+                |address, r| {
+                    crate::note!(
+                        "serving {} ({:.1} s, {} channels) on {address} (Foxglove: Open \
+                         connection, Foxglove WebSocket), paused at its start: play, pause, \
+                         seek and speed are Foxglove's; Ctrl-C ends",
+                        file.display(),
+                        (r.end_ns - r.start_ns) as f64 * 1e-9,
+                        r.channels
+                    )
+                },
+                stop,
+            )?,
+            None => crate::runtime::view::serve_live(
+                &config,
+                self.sim,
+                |address| {
+                    crate::note!(
+                        "serving the firmware's bus on {address} (Foxglove: Open connection, \
+                         Foxglove WebSocket); Ctrl-C ends"
+                    )
+                },
+                stop,
+            )?,
+        };
         Ok(Summary(summary))
     }
 }
@@ -62,9 +89,14 @@ pub struct Summary(pub ViewSummary);
 
 impl std::fmt::Display for Summary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "served on {}:", self.0.address)?;
-        for (channel, n) in &self.0.served {
-            writeln!(f, "  {channel:<14} {n}")?;
+        let s = &self.0;
+        writeln!(
+            f,
+            "served on {} to {} client(s) ({} disconnected):",
+            s.address, s.clients.connected, s.clients.disconnected
+        )?;
+        for (channel, c) in &s.served {
+            writeln!(f, "  {channel:<14} {:>7}  from {}", c.messages, c.from)?;
         }
         Ok(())
     }

@@ -425,6 +425,11 @@ impl Recorded for Teleop {
         self.stamp_ns
     }
 }
+impl Recorded for messages::RecorderStatus {
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
 impl Recorded for messages::Heartbeat {
     fn stamp_ns(&self) -> u64 {
         self.stamp_ns

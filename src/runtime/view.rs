@@ -1,43 +1,71 @@
-//! `ridgeline view`: the firmware's bus served to Foxglove over its
-//! WebSocket protocol (the `foxglove` SDK's server), from a process of its
-//! own that only subscribes: it publishes nothing on the firmware's bus and
-//! takes no commands from a client (no client publishing, no services), so
-//! a slow, stopped or killed viewer costs the firmware nothing but the
-//! samples its subscribers hold (latest wins).
+//! `ridgeline view`: the firmware's bus, or a recording, served to
+//! Foxglove over its WebSocket protocol (the `foxglove` SDK's server).
 //!
-//! The channels are the flight recorder's Foxglove views of the same
-//! messages (`/pose`, `/tf`, `/costmap`, `/plan`, `/lidar`: one format,
-//! made in one place, `flight::bus_records`), and JSON channels for what
-//! Foxglove plots or shows as state (`/status`, `/command`, `/plan_event`,
-//! `/demos`, `/recorder`).
+//! Live, it is a process of its own that only subscribes: it publishes
+//! nothing on the firmware's bus and takes no commands from a client (no
+//! client publishing, no services), so a slow, stopped or killed viewer
+//! costs the firmware nothing but the samples its subscribers hold (latest
+//! wins). From a recording, a client's play, pause, seek and speed drive
+//! the playback (Foxglove's playback controls); nothing else is taken.
+//!
+//! The channels are the flight recorder's Foxglove views of the messages
+//! (`/pose`, `/tf`, `/costmap`, `/plan`, `/lidar`: one format, made in one
+//! place, `flight::bus_records`; a recording holds them as served), and JSON
+//! channels for what Foxglove plots or shows as state ([`JSON_VIEWS`]:
+//! `/status`, `/command`, `/plan_event`, `/demos`, `/recorder`).
+//!
+//! Each client's queue holds `[view] client_queue` messages: a slow client
+//! loses its oldest. The server's time goes to every client each
+//! [`TIME_EVERY_MS`] on its control queue, of the same length: a client
+//! that reads nothing for `client_queue` of those is disconnected.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
-use std::time::Duration;
+use std::path::Path as FilePath;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow, bail};
-use foxglove::{Context, RawChannel, WebSocketServer};
+use anyhow::{Context as _, Result, anyhow, bail};
+use foxglove::websocket::{
+    Capability, PlaybackCommand, PlaybackControlRequest, PlaybackState, PlaybackStatus,
+    ServerListener,
+};
+use foxglove::{Context, RawChannel, WebSocketServer, WebSocketServerHandle};
 use iceoryx2::port::subscriber::Subscriber;
 use serde::Serialize;
 
 use crate::config::{Config, ViewConfig};
-use crate::files::flight_log::ChannelSpec;
+use crate::files::flight_log::{self, ChannelSpec, POD_ENCODING};
 use crate::plan::replan::Trigger;
 use crate::runtime::bus::{self, topic};
 use crate::runtime::flight::{self, CLOUD_CHANNEL, Recorded};
 use crate::runtime::messages::{
-    CostMap, DemoStatus, LidarFrame, Path, PlanEvent, Pose, RecorderStatus, Status, WheelCommand,
-    text_of,
+    self, CostMap, DemoStatus, LidarFrame, Path, PlanEvent, Pose, RecorderStatus, Status,
+    WheelCommand, text_of,
 };
 use crate::runtime::pipeline::Ipc;
+use crate::runtime::replay::message;
 use crate::runtime::supervisor::{Mode, Reason};
 
-/// The channels a viewer serves, each made when its first message comes,
-/// with the messages served on each.
+/// How often the server's time goes to the clients (ms): Foxglove's clock
+/// of the data, and the pace at which a client that reads nothing fills
+/// its control queue and is disconnected.
+pub const TIME_EVERY_MS: u64 = 100;
+
+/// One served channel: where its messages come from (a bus topic, or a
+/// recording's channel) and how many were served.
+#[derive(Debug, Clone, Serialize)]
+pub struct ServedChannel {
+    pub from: String,
+    pub messages: u64,
+}
+
+/// The channels a viewer serves, each advertised when made, with the
+/// messages served on each.
 pub struct Served {
     ctx: Arc<Context>,
     channels: BTreeMap<String, Arc<RawChannel>>,
-    counts: BTreeMap<String, u64>,
+    counts: BTreeMap<String, ServedChannel>,
 }
 
 impl Served {
@@ -68,65 +96,153 @@ impl Served {
         Ok(&self.channels[&spec.topic])
     }
 
-    /// One message on the channel `spec`, at `log_ns` (the firmware's
-    /// clock, as the recordings' log times).
-    pub fn log(&mut self, spec: &ChannelSpec, log_ns: u64, data: &[u8]) -> Result<()> {
+    /// One message from `from` on the channel `spec`, at `log_ns` (the
+    /// firmware's clock, as the recordings' log times).
+    pub fn log(&mut self, spec: &ChannelSpec, from: &str, log_ns: u64, data: &[u8]) -> Result<()> {
         let channel = self.channel(spec)?;
         channel.log_with_meta(data, foxglove::PartialMetadata::with_log_time(log_ns));
-        *self.counts.entry(spec.topic.clone()).or_default() += 1;
+        self.counts
+            .entry(spec.topic.clone())
+            .or_insert_with(|| ServedChannel {
+                from: from.into(),
+                messages: 0,
+            })
+            .messages += 1;
         Ok(())
     }
 
-    /// A message's Foxglove views (the recorder's; not its bytes, which
-    /// Foxglove cannot read).
-    fn views<T: Recorded>(&mut self, topic: &'static str, m: &T) -> Result<()> {
+    /// A bus message, live: its JSON view, or its Foxglove views (the
+    /// recorder's; not its bytes, which Foxglove cannot read).
+    fn bus<T: Recorded>(&mut self, topic: &'static str, m: &T) -> Result<()> {
+        // An unstamped message (the recorder of demonstrations' state) at
+        // the time it came.
+        let at = match m.stamp_ns() {
+            0 => crate::runtime::clock::monotonic_ns(),
+            t => t,
+        };
+        if let Some(j) = json_view(topic) {
+            return self.json(j, topic, at, m.used());
+        }
         for (spec, data) in flight::bus_records(topic, m)?.into_iter().skip(1) {
-            self.log(&spec, m.stamp_ns(), &data)?;
+            self.log(&spec, topic, at, &data)?;
         }
         Ok(())
     }
 
-    /// `value` as JSON on the JSON channel `channel`.
-    fn json(&mut self, channel: &str, log_ns: u64, value: &impl Serialize) -> Result<()> {
-        let name = JSON_CHANNELS
-            .iter()
-            .find(|(c, _)| *c == channel)
-            .map_or("ridgeline.Json", |(_, n)| n);
-        let spec = json_spec(channel, name);
-        let data = serde_json::to_vec(value).map_err(|e| anyhow!("{channel} as JSON: {e}"))?;
-        self.log(&spec, log_ns, &data)
+    /// A message of `j`'s type (its bytes) as JSON on `j`'s channel.
+    fn json(&mut self, j: &JsonView, from: &str, log_ns: u64, bytes: &[u8]) -> Result<()> {
+        let value = (j.of)(bytes).ok_or_else(|| {
+            anyhow!(
+                "a {} message of {} bytes is larger than its type",
+                j.topic,
+                bytes.len()
+            )
+        })?;
+        let data = serde_json::to_vec(&value).map_err(|e| anyhow!("{} as JSON: {e}", j.channel))?;
+        self.log(&json_spec(j), from, log_ns, &data)
     }
 
     /// Messages served so far, per channel.
-    pub fn counts(&self) -> &BTreeMap<String, u64> {
+    pub fn counts(&self) -> &BTreeMap<String, ServedChannel> {
         &self.counts
     }
 }
 
 /// A JSON channel (Foxglove shows its fields and plots its numbers).
-fn json_spec(channel: &str, name: &str) -> ChannelSpec {
+fn json_spec(j: &JsonView) -> ChannelSpec {
     ChannelSpec {
-        topic: channel.into(),
-        schema_name: name.into(),
+        topic: j.channel.into(),
+        schema_name: j.schema.into(),
         schema_encoding: "jsonschema".into(),
         schema_data: br#"{"type":"object"}"#.to_vec(),
         message_encoding: "json".into(),
     }
 }
 
-/// The viewer's JSON channels, with their schemas' names.
+/// A bus topic the viewer serves as JSON (Foxglove cannot read the bus's
+/// bytes): its channel, its schema's name, the topic, the type its
+/// messages must be (a recording's schema name), and how one message (its
+/// recorded bytes, a prefix of the type) reads.
+pub struct JsonView {
+    pub channel: &'static str,
+    schema: &'static str,
+    pub topic: &'static str,
+    type_name: fn() -> &'static str,
+    of: fn(&[u8]) -> Option<serde_json::Value>,
+}
+
+/// The viewer's JSON channels.
 pub const STATUS_CHANNEL: &str = "/status";
 pub const COMMAND_CHANNEL: &str = "/command";
 pub const PLAN_EVENT_CHANNEL: &str = "/plan_event";
 pub const DEMOS_CHANNEL: &str = "/demos";
 pub const RECORDER_CHANNEL: &str = "/recorder";
-const JSON_CHANNELS: [(&str, &str); 5] = [
-    (STATUS_CHANNEL, "ridgeline.Status"),
-    (COMMAND_CHANNEL, "ridgeline.WheelCommand"),
-    (PLAN_EVENT_CHANNEL, "ridgeline.PlanEvent"),
-    (DEMOS_CHANNEL, "ridgeline.DemoStatus"),
-    (RECORDER_CHANNEL, "ridgeline.RecorderStatus"),
+pub const JSON_VIEWS: [JsonView; 5] = [
+    JsonView {
+        channel: STATUS_CHANNEL,
+        schema: "ridgeline.Status",
+        topic: topic::STATUS,
+        type_name: messages::type_name::<Status>,
+        of: |b| message::<Status>(b).map(|s| status_json(&s)),
+    },
+    JsonView {
+        channel: COMMAND_CHANNEL,
+        schema: "ridgeline.WheelCommand",
+        topic: topic::COMMAND,
+        type_name: messages::type_name::<WheelCommand>,
+        of: |b| {
+            message::<WheelCommand>(b).map(|c| {
+                serde_json::json!({"tick": c.tick, "v_m_s": c.v_m_s, "omega_rad_s": c.omega_rad_s})
+            })
+        },
+    },
+    JsonView {
+        channel: PLAN_EVENT_CHANNEL,
+        schema: "ridgeline.PlanEvent",
+        topic: topic::PLAN_EVENT,
+        type_name: messages::type_name::<PlanEvent>,
+        of: |b| message::<PlanEvent>(b).map(|e| plan_event_json(&e)),
+    },
+    JsonView {
+        channel: DEMOS_CHANNEL,
+        schema: "ridgeline.DemoStatus",
+        topic: topic::DEMOS,
+        type_name: messages::type_name::<DemoStatus>,
+        of: |b| {
+            message::<DemoStatus>(b).map(|d| {
+                serde_json::json!({
+                    "recording": d.recording == 1,
+                    "recorded_poses": d.recorded_poses,
+                    "demos": d.demos,
+                    "error": Some(text_of(&d.error)).filter(|t| !t.is_empty()),
+                })
+            })
+        },
+    },
+    JsonView {
+        channel: RECORDER_CHANNEL,
+        schema: "ridgeline.RecorderStatus",
+        topic: topic::RECORDER,
+        type_name: messages::type_name::<RecorderStatus>,
+        of: |b| {
+            message::<RecorderStatus>(b).map(|r| {
+                serde_json::json!({
+                    "recording": r.recording == 1,
+                    "file": r.file(),
+                    "received": r.received,
+                    "dropped": r.dropped,
+                    "bytes": r.bytes,
+                    "error": Some(r.error()).filter(|t| !t.is_empty()),
+                })
+            })
+        },
+    },
 ];
+
+/// The JSON view of a bus topic's messages, if it has one.
+fn json_view(topic: &str) -> Option<&'static JsonView> {
+    JSON_VIEWS.iter().find(|j| j.topic == topic)
+}
 
 /// A NaN (an age never measured) as null.
 fn finite(v: f32) -> Option<f32> {
@@ -192,6 +308,221 @@ fn plan_event_json(e: &PlanEvent) -> serde_json::Value {
 /// The viewer's node on the bus (one viewer per bus).
 const VIEW_NODE: &str = "view";
 
+/// Playback speeds a client may ask for (× real time); others are clamped.
+const SPEEDS: std::ops::RangeInclusive<f32> = 0.01..=100.0;
+
+/// Where a recording's playback is, shared by the server's listener (a
+/// client's requests) and the playing loop.
+#[derive(Debug, Clone)]
+struct Playing {
+    playing: bool,
+    speed: f32,
+    /// The playback's time (ns, the recording's log times).
+    at_ns: u64,
+    ended: bool,
+    /// A seek asked for and not yet made.
+    seek: Option<u64>,
+    /// Set by each request; the loop takes it.
+    changed: bool,
+}
+
+impl Playing {
+    fn state(&self, did_seek: bool) -> PlaybackState {
+        PlaybackState {
+            status: if self.ended {
+                PlaybackStatus::Ended
+            } else if self.playing {
+                PlaybackStatus::Playing
+            } else {
+                PlaybackStatus::Paused
+            },
+            current_time: self.at_ns,
+            playback_speed: self.speed,
+            did_seek,
+            request_id: None,
+        }
+    }
+}
+
+/// The server's listener: clients counted as they come and go, and a
+/// recording's playback requests.
+struct Listener {
+    connected: AtomicU64,
+    disconnected: AtomicU64,
+    /// With a recording: its time range and where its playback is.
+    playback: Option<((u64, u64), Mutex<Playing>)>,
+}
+
+impl Listener {
+    fn new(range: Option<(u64, u64)>) -> Self {
+        Self {
+            connected: AtomicU64::new(0),
+            disconnected: AtomicU64::new(0),
+            playback: range.map(|r| {
+                let p = Playing {
+                    playing: false,
+                    speed: 1.0,
+                    at_ns: r.0,
+                    ended: false,
+                    seek: None,
+                    changed: false,
+                };
+                (r, Mutex::new(p))
+            }),
+        }
+    }
+
+    fn clients(&self) -> Clients {
+        Clients {
+            connected: self.connected.load(Ordering::Relaxed),
+            disconnected: self.disconnected.load(Ordering::Relaxed),
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl ServerListener for Listener {
+    fn on_client_connect(&self) {
+        let n = self.connected.fetch_add(1, Ordering::Relaxed) + 1;
+        log::info!("a client connected ({n} so far)");
+    }
+
+    fn on_client_disconnect(&self) {
+        let n = self.disconnected.fetch_add(1, Ordering::Relaxed) + 1;
+        log::info!("a client disconnected ({n} so far)");
+    }
+
+    fn on_playback_control_request(&self, r: PlaybackControlRequest) -> Option<PlaybackState> {
+        let ((start, end), playing) = self.playback.as_ref()?;
+        let mut p = lock(playing);
+        if r.playback_speed.is_finite() && r.playback_speed > 0.0 {
+            p.speed = r.playback_speed.clamp(*SPEEDS.start(), *SPEEDS.end());
+        }
+        let play = r.playback_command == PlaybackCommand::Play;
+        // Play at the end starts again from the start.
+        let seek = r
+            .seek_time
+            .or_else(|| (play && p.ended).then_some(*start))
+            .map(|t| t.clamp(*start, *end));
+        if let Some(t) = seek {
+            p.seek = Some(t);
+            p.at_ns = t;
+            p.ended = false;
+        }
+        p.playing = play && !p.ended;
+        p.changed = true;
+        Some(p.state(r.seek_time.is_some()))
+    }
+}
+
+/// Clients that came, and that went (the SDK disconnects a client whose
+/// control queue is full: one that reads nothing).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Clients {
+    pub connected: u64,
+    pub disconnected: u64,
+}
+
+/// What a viewer served, when it ends.
+#[derive(Debug, Clone, Serialize)]
+pub struct ViewSummary {
+    pub address: String,
+    /// The recording served (None: the live bus).
+    pub file: Option<std::path::PathBuf>,
+    /// Messages served per channel, with where they came from.
+    pub served: BTreeMap<String, ServedChannel>,
+    pub clients: Clients,
+}
+
+/// A viewer's server, listening.
+struct Server {
+    handle: WebSocketServerHandle,
+    listener: Arc<Listener>,
+    address: String,
+    /// Kept for the server's network thread.
+    _runtime: tokio::runtime::Runtime,
+}
+
+impl Server {
+    /// The WebSocket server on `v.bind`:`v.port` (port 0: any free one),
+    /// its clients' queues bounded by `v.client_queue`, on one network
+    /// thread behind the firmware's (a niceness of 10); with playback
+    /// controls over `range` for a recording.
+    fn start(ctx: &Arc<Context>, v: &ViewConfig, range: Option<(u64, u64)>) -> Result<Self> {
+        // SAFETY: nice(2) on this process.
+        if unsafe { libc::nice(10) } == -1 {
+            log::warn!("the viewer runs at the firmware's niceness: nice(10) was refused");
+        }
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("view-ws")
+            .enable_all()
+            .build()
+            .map_err(|e| anyhow!("cannot start the viewer's network thread: {e}"))?;
+        let listener = Arc::new(Listener::new(range));
+        let mut server = WebSocketServer::new()
+            .name("ridgeline")
+            .bind(v.bind.clone(), v.port)
+            .context(ctx)
+            .capabilities([Capability::Time])
+            .listener(listener.clone())
+            .message_backlog_size(v.client_queue)
+            .tokio_runtime(runtime.handle());
+        if let Some((start, end)) = range {
+            server = server.playback_time_range(start, end);
+        }
+        let handle = server.start_blocking().map_err(|e| {
+            anyhow!(
+                "cannot serve on {}:{}: {e} (another viewer or program has the port? give --port)",
+                v.bind,
+                v.port
+            )
+        })?;
+        let host = match v.bind.parse::<std::net::IpAddr>() {
+            Ok(std::net::IpAddr::V6(ip)) => format!("[{ip}]"),
+            _ => v.bind.clone(),
+        };
+        let address = format!("ws://{host}:{}", handle.port());
+        Ok(Self {
+            handle,
+            listener,
+            address,
+            _runtime: runtime,
+        })
+    }
+
+    fn summary(self, file: Option<&FilePath>, served: &Served) -> ViewSummary {
+        let clients = self.listener.clients();
+        drop(self.handle.stop());
+        ViewSummary {
+            address: self.address,
+            file: file.map(FilePath::to_path_buf),
+            served: served.counts().clone(),
+            clients,
+        }
+    }
+}
+
+/// The server's time sent at most each [`TIME_EVERY_MS`].
+struct Ticker {
+    last: Option<Instant>,
+}
+
+impl Ticker {
+    fn tick(&mut self, handle: &WebSocketServerHandle, now_ns: u64) {
+        if self
+            .last
+            .is_none_or(|t| t.elapsed() >= Duration::from_millis(TIME_EVERY_MS))
+        {
+            handle.broadcast_time(now_ns);
+            self.last = Some(Instant::now());
+        }
+    }
+}
+
 /// The subscribers of the live view.
 struct Live {
     poses: Subscriber<Ipc, Pose, ()>,
@@ -204,37 +535,6 @@ struct Live {
     recorder: Subscriber<Ipc, RecorderStatus, ()>,
     /// None: clouds off, or the LiDAR's topic admits no more subscribers.
     frames: Option<Subscriber<Ipc, LidarFrame, ()>>,
-}
-
-/// What a viewer served, when it ends.
-#[derive(Debug, Clone, Serialize)]
-pub struct ViewSummary {
-    pub address: String,
-    /// Messages served per channel.
-    pub served: BTreeMap<String, u64>,
-}
-
-/// The WebSocket server on `v.bind`:`v.port` (port 0: any free one), its
-/// clients' queues bounded by `v.client_queue`, on `runtime`.
-fn server(
-    ctx: &Arc<Context>,
-    v: &ViewConfig,
-    runtime: &tokio::runtime::Runtime,
-) -> Result<foxglove::WebSocketServerHandle> {
-    WebSocketServer::new()
-        .name("ridgeline")
-        .bind(v.bind.clone(), v.port)
-        .context(ctx)
-        .message_backlog_size(v.client_queue)
-        .tokio_runtime(runtime.handle())
-        .start_blocking()
-        .map_err(|e| {
-            anyhow!(
-                "cannot serve on {}:{}: {e} (another viewer or program has the port? give --port)",
-                v.bind,
-                v.port
-            )
-        })
 }
 
 /// `ridgeline view [--sim]`: the firmware's bus of `config` (the
@@ -259,24 +559,8 @@ pub fn serve_live(
             domain.prefix
         );
     }
-    // Behind the firmware's threads: a niceness of 10, one worker thread.
-    // SAFETY: nice(2) on this process.
-    if unsafe { libc::nice(10) } == -1 {
-        log::warn!("the viewer runs at the firmware's niceness: nice(10) was refused");
-    }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .thread_name("view-ws")
-        .enable_all()
-        .build()
-        .map_err(|e| anyhow!("cannot start the viewer's network thread: {e}"))?;
     let ctx = Context::new();
-    let handle = server(&ctx, v, &runtime)?;
-    let host = match v.bind.parse::<std::net::IpAddr>() {
-        Ok(std::net::IpAddr::V6(ip)) => format!("[{ip}]"),
-        _ => v.bind.clone(),
-    };
-    let address = format!("ws://{host}:{}", handle.port());
+    let server = Server::start(&ctx, v, None)?;
     let (node, _) = bus::node::<Ipc>(VIEW_NODE, &domain)?;
     let frames = if v.lidar_cloud_hz > 0.0 {
         match bus::subscriber(&node, topic::LIDAR) {
@@ -306,16 +590,17 @@ pub fn serve_live(
     for spec in flight::view_specs()? {
         served.channel(&spec)?;
     }
-    for (channel, name) in JSON_CHANNELS {
-        served.channel(&json_spec(channel, name))?;
+    for j in &JSON_VIEWS {
+        served.channel(&json_spec(j))?;
     }
-    started(&address);
+    started(&server.address);
     let cloud_every_ns = if v.lidar_cloud_hz > 0.0 {
         (1e9 / v.lidar_cloud_hz) as u64
     } else {
         u64::MAX
     };
     let mut last_cloud: Option<u64> = None;
+    let mut ticker = Ticker { last: None };
     while !stop() {
         let any = take(
             &live,
@@ -324,20 +609,35 @@ pub fn serve_live(
             cloud_every_ns,
             &mut last_cloud,
         )?;
+        ticker.tick(&server.handle, crate::runtime::clock::monotonic_ns());
         if !any {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-    drop(handle.stop());
+    let summary = server.summary(None, &served);
     // The firmware may be gone: what its bus left is removed once no
     // process uses it (the firmware's own end left it to the viewer).
     drop(live);
     drop(node);
     domain.remove_leftovers_if_idle();
-    Ok(ViewSummary {
-        address,
-        served: served.counts().clone(),
-    })
+    Ok(summary)
+}
+
+/// Every message of `sub` since the last look, served. Whether any came.
+fn drain<T: Recorded>(
+    sub: &Subscriber<Ipc, T, ()>,
+    topic: &'static str,
+    out: &mut Served,
+) -> Result<bool> {
+    let mut any = false;
+    while let Some(s) = sub
+        .receive()
+        .map_err(|e| anyhow!("the viewer cannot receive {topic}: {e:?}"))?
+    {
+        out.bus(topic, s.payload())?;
+        any = true;
+    }
+    Ok(any)
 }
 
 /// Everything that came since the last look, served. Whether anything
@@ -349,75 +649,19 @@ fn take(
     cloud_every_ns: u64,
     last_cloud: &mut Option<u64>,
 ) -> Result<bool> {
-    let failed = |what: &str, e| anyhow!("the viewer cannot receive {what}: {e:?}");
-    let mut any = false;
-    while let Some(s) = live.poses.receive().map_err(|e| failed("poses", e))? {
-        out.views(topic::POSE, s.payload())?;
-        any = true;
-    }
-    while let Some(s) = live.maps.receive().map_err(|e| failed("cost maps", e))? {
-        out.views(topic::COSTMAP, s.payload())?;
-        any = true;
-    }
-    while let Some(s) = live.paths.receive().map_err(|e| failed("paths", e))? {
-        out.views(topic::PATH, s.payload())?;
-        any = true;
-    }
-    while let Some(s) = live
-        .events
-        .receive()
-        .map_err(|e| failed("plan events", e))?
-    {
-        let e = s.payload();
-        out.json(PLAN_EVENT_CHANNEL, e.at_ns, &plan_event_json(e))?;
-        any = true;
-    }
-    while let Some(s) = live.statuses.receive().map_err(|e| failed("statuses", e))? {
-        let st = s.payload();
-        out.json(STATUS_CHANNEL, st.stamp_ns, &status_json(st))?;
-        any = true;
-    }
-    while let Some(s) = live.commands.receive().map_err(|e| failed("commands", e))? {
-        let c = s.payload();
-        let value =
-            serde_json::json!({"tick": c.tick, "v_m_s": c.v_m_s, "omega_rad_s": c.omega_rad_s});
-        out.json(COMMAND_CHANNEL, c.stamp_ns, &value)?;
-        any = true;
-    }
-    while let Some(s) = live
-        .demos
-        .receive()
-        .map_err(|e| failed("the recorder's state", e))?
-    {
-        let d = s.payload();
-        let value = serde_json::json!({
-            "recording": d.recording == 1,
-            "recorded_poses": d.recorded_poses,
-            "demos": d.demos,
-            "error": Some(text_of(&d.error)).filter(|t| !t.is_empty()),
-        });
-        out.json(DEMOS_CHANNEL, crate::runtime::clock::monotonic_ns(), &value)?;
-        any = true;
-    }
-    while let Some(s) = live
-        .recorder
-        .receive()
-        .map_err(|e| failed("the flight recorder's state", e))?
-    {
-        let r = s.payload();
-        let value = serde_json::json!({
-            "recording": r.recording == 1,
-            "file": r.file(),
-            "received": r.received,
-            "dropped": r.dropped,
-            "bytes": r.bytes,
-            "error": Some(r.error()).filter(|t| !t.is_empty()),
-        });
-        out.json(RECORDER_CHANNEL, r.stamp_ns, &value)?;
-        any = true;
-    }
+    let mut any = drain(&live.poses, topic::POSE, out)?;
+    any |= drain(&live.maps, topic::COSTMAP, out)?;
+    any |= drain(&live.paths, topic::PATH, out)?;
+    any |= drain(&live.events, topic::PLAN_EVENT, out)?;
+    any |= drain(&live.statuses, topic::STATUS, out)?;
+    any |= drain(&live.commands, topic::COMMAND, out)?;
+    any |= drain(&live.demos, topic::DEMOS, out)?;
+    any |= drain(&live.recorder, topic::RECORDER, out)?;
     if let Some(frames) = &live.frames {
-        while let Some(s) = frames.receive().map_err(|e| failed("LiDAR frames", e))? {
+        while let Some(s) = frames
+            .receive()
+            .map_err(|e| anyhow!("the viewer cannot receive LiDAR frames: {e:?}"))?
+        {
             any = true;
             let f = s.payload();
             if last_cloud.is_some_and(|t| f.received_ns.saturating_sub(t) < cloud_every_ns) {
@@ -429,13 +673,238 @@ fn take(
             // The frame tree's base → lidar with each cloud (a client that
             // came late has it with the next one).
             let mount = flight::lidar_mount_tf(mapping, f.received_ns)?;
-            out.log(&flight::tf_spec()?, f.received_ns, &mount)?;
-            out.log(
-                &spec,
-                f.received_ns,
-                &flight::cloud_message(f.received_ns, &points)?,
-            )?;
+            out.log(&flight::tf_spec()?, topic::LIDAR, f.received_ns, &mount)?;
+            let cloud = flight::cloud_message(f.received_ns, &points)?;
+            out.log(&spec, topic::LIDAR, f.received_ns, &cloud)?;
         }
     }
     Ok(any)
+}
+
+/// How a recording's channel is served.
+enum FromFile {
+    /// As it is (Foxglove's schemas, JSON).
+    Verbatim(ChannelSpec),
+    /// A bus message's bytes, as its JSON view.
+    Json(&'static JsonView),
+}
+
+/// What a recording holds to serve: its time range and channels.
+pub struct Recording {
+    pub start_ns: u64,
+    pub end_ns: u64,
+    pub channels: usize,
+}
+
+/// The longest pause between two served messages of a playback (ms): the
+/// loop looks at the client's requests at least this often.
+const PLAY_STEP_MS: u64 = 20;
+
+/// `ridgeline view FILE.mcap`: the recording's channels served as the live
+/// view serves them, paused at its start until a client plays, seeks or
+/// changes the speed (Foxglove's playback controls), until `stop` says so;
+/// `started` is told the address and what the recording holds.
+pub fn serve_file(
+    config: &Config,
+    file: &FilePath,
+    started: impl FnOnce(&str, &Recording),
+    stop: impl Fn() -> bool,
+) -> Result<ViewSummary> {
+    let map = flight_log::map(file)?;
+    if map.len() < 8 || &map[..8] != mcap::MAGIC {
+        bail!(
+            "{} is not an MCAP recording (it does not begin with MCAP's magic bytes)",
+            file.display()
+        );
+    }
+    let recover = format!(
+        "`ridgeline log recover {} --out WHOLE.mcap` writes what it holds into a whole \
+         recording: view that",
+        file.display()
+    );
+    let summary = match mcap::Summary::read(&map) {
+        Ok(Some(s)) => s,
+        Ok(None) => bail!(
+            "{} has no index (its recorder did not finish): {recover}",
+            file.display()
+        ),
+        Err(e) => bail!(
+            "{}: its index cannot be read ({e}): {recover}",
+            file.display()
+        ),
+    };
+    let ctx = Context::new();
+    let mut served = Served::new(ctx.clone());
+    let mut sources: BTreeMap<u16, FromFile> = BTreeMap::new();
+    for (id, c) in &summary.channels {
+        let Some(schema) = &c.schema else { continue };
+        let source = match c.message_encoding.as_str() {
+            "protobuf" | "json" => FromFile::Verbatim(ChannelSpec {
+                topic: c.topic.clone(),
+                schema_name: schema.name.clone(),
+                schema_encoding: schema.encoding.clone(),
+                schema_data: schema.data.to_vec(),
+                message_encoding: c.message_encoding.clone(),
+            }),
+            POD_ENCODING => {
+                let Some(j) = JSON_VIEWS
+                    .iter()
+                    .find(|j| flight::bus_channel(j.topic) == c.topic)
+                else {
+                    continue;
+                };
+                if schema.name != (j.type_name)() {
+                    log::warn!(
+                        "{}: its {} is of the type {}, not this version's {}: not served",
+                        file.display(),
+                        c.topic,
+                        schema.name,
+                        (j.type_name)()
+                    );
+                    continue;
+                }
+                FromFile::Json(j)
+            }
+            _ => continue,
+        };
+        match &source {
+            FromFile::Verbatim(spec) => served.channel(spec)?,
+            FromFile::Json(j) => served.channel(&json_spec(j))?,
+        };
+        sources.insert(*id, source);
+    }
+    let range = summary
+        .chunk_indexes
+        .iter()
+        .fold(None, |r: Option<(u64, u64)>, c| {
+            let (a, b) = (c.message_start_time, c.message_end_time);
+            Some(r.map_or((a, b), |(s, e)| (s.min(a), e.max(b))))
+        })
+        .ok_or_else(|| anyhow!("{} holds no messages", file.display()))?;
+    let server = Server::start(&ctx, &config.view, Some(range))?;
+    started(
+        &server.address,
+        &Recording {
+            start_ns: range.0,
+            end_ns: range.1,
+            channels: sources.len(),
+        },
+    );
+    let topics: std::collections::BTreeSet<String> = sources
+        .keys()
+        .filter_map(|id| summary.channels.get(id).map(|c| c.topic.clone()))
+        .collect();
+    let reader_at = |t: u64| {
+        mcap::sans_io::indexed_reader::IndexedReader::new_with_options(
+            &summary,
+            mcap::sans_io::indexed_reader::IndexedReaderOptions::new()
+                .starting_at(t)
+                .include_topics(topics.clone()),
+        )
+        .map_err(|e| anyhow!("{}: cannot read it from {t} ns: {e}", file.display()))
+    };
+    let Some((_, playing)) = &server.listener.playback else {
+        bail!("the viewer's server has no playback");
+    };
+    let mut reader = reader_at(range.0)?;
+    // The next message, read ahead: (channel, log time, bytes).
+    let mut next: Option<(u16, u64, Vec<u8>)> = None;
+    // The playback's clock: `from_ns` of the recording at `since` of the
+    // wall's, at `speed`.
+    let (mut from_ns, mut since, mut speed, mut play) = (range.0, Instant::now(), 1.0f64, false);
+    let mut ticker = Ticker { last: None };
+    while !stop() {
+        let now_ns = |from_ns: u64, since: Instant, speed: f64, play: bool| -> u64 {
+            if play {
+                from_ns + (since.elapsed().as_secs_f64() * speed * 1e9) as u64
+            } else {
+                from_ns
+            }
+        };
+        // A client's request: a seek, a speed, play or pause.
+        let asked = {
+            let mut p = lock(playing);
+            let asked = p.changed.then(|| (p.seek.take(), p.speed, p.playing));
+            p.changed = false;
+            asked
+        };
+        if let Some((seek, s, on)) = asked {
+            from_ns = now_ns(from_ns, since, speed, play);
+            if let Some(t) = seek {
+                reader = reader_at(t)?;
+                next = None;
+                from_ns = t;
+                ticker.last = None;
+            }
+            (since, speed, play) = (Instant::now(), f64::from(s), on);
+        }
+        let at = now_ns(from_ns, since, speed, play).min(range.1);
+        ticker.tick(&server.handle, at);
+        lock(playing).at_ns = at;
+        if !play {
+            std::thread::sleep(Duration::from_millis(PLAY_STEP_MS));
+            continue;
+        }
+        if next.is_none() {
+            next = read_next(&mut reader, &map).with_context(|| file.display().to_string())?;
+        }
+        let Some((channel, log_ns, data)) = &next else {
+            // The end: said to every client.
+            let state = {
+                let mut p = lock(playing);
+                (p.playing, p.ended, p.at_ns) = (false, true, range.1);
+                p.state(false)
+            };
+            server.handle.broadcast_time(range.1);
+            server.handle.broadcast_playback_state(state);
+            (from_ns, play) = (range.1, false);
+            continue;
+        };
+        if *log_ns > at {
+            let wait_ns = ((*log_ns - at) as f64 / speed) as u64;
+            std::thread::sleep(
+                Duration::from_nanos(wait_ns).min(Duration::from_millis(PLAY_STEP_MS)),
+            );
+            continue;
+        }
+        let from = summary
+            .channels
+            .get(channel)
+            .map_or("", |c| c.topic.as_str());
+        match sources.get(channel) {
+            Some(FromFile::Verbatim(spec)) => served.log(spec, from, *log_ns, data)?,
+            Some(FromFile::Json(j)) => served.json(j, from, *log_ns, data)?,
+            None => {}
+        }
+        next = None;
+    }
+    Ok(server.summary(Some(file), &served))
+}
+
+/// The next message of a recording's indexed reader, its chunks read from
+/// the mapped `file`: (channel, log time, bytes), or None at the end.
+fn read_next(
+    reader: &mut mcap::sans_io::indexed_reader::IndexedReader,
+    file: &[u8],
+) -> Result<Option<(u16, u64, Vec<u8>)>> {
+    use mcap::sans_io::indexed_reader::IndexedReadEvent;
+    loop {
+        let Some(event) = reader.next_event() else {
+            return Ok(None);
+        };
+        match event.map_err(|e| anyhow!("a chunk cannot be read: {e}"))? {
+            IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                let chunk = usize::try_from(offset)
+                    .ok()
+                    .and_then(|o| file.get(o..o.checked_add(length)?))
+                    .ok_or_else(|| anyhow!("its index names a chunk at {offset} past its end"))?;
+                reader
+                    .insert_chunk_record_data(offset, chunk)
+                    .map_err(|e| anyhow!("the chunk at {offset} cannot be read: {e}"))?;
+            }
+            IndexedReadEvent::Message { header, data } => {
+                return Ok(Some((header.channel_id, header.log_time, data.to_vec())));
+            }
+        }
+    }
 }

@@ -7,10 +7,17 @@ what the checks need decoded from the messages themselves (the cost map's
 grid size, the poses, the modes, the LiDAR clouds' points), with its own
 small protobuf reader (no Ridgeline or Foxglove code).
 
-usage: foxglove_client.py ws://HOST:PORT SECONDS [--stall]
+usage: foxglove_client.py ws://HOST:PORT SECONDS [--stall | --play SPEED]
 
 --stall: subscribe to every channel, then read nothing for SECONDS (a
-client that never reads), and print what it was advertised.
+client that never reads), then read what is left: whether the server
+disconnected it, and what it said.
+
+--play SPEED: against a recording (`ridgeline view FILE.mcap`): play it
+through at SPEED with Foxglove's playback control, counting the messages
+per channel, then seek to its middle and play to the end again: the
+playback states, and the messages after the seek with their earliest log
+time. SECONDS bounds the whole.
 """
 
 import asyncio
@@ -111,7 +118,117 @@ async def stall(url, seconds):
         subs = [{"id": i + 1, "channelId": c["id"]} for i, c in enumerate(channels)]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
         await asyncio.sleep(seconds)
-        return {"stalled": True, "channels": len(channels)}
+        # Then read what is left, until the server closes (or 10 s).
+        said, frames, closed = [], 0, False
+        try:
+            while True:
+                frame = await asyncio.wait_for(ws.recv(), timeout=10)
+                frames += 1
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg.get("op") == "status":
+                        said.append(msg.get("message", ""))
+        except websockets.ConnectionClosed:
+            closed = True
+        except asyncio.TimeoutError:
+            pass
+        return {"stalled": True, "channels": len(channels), "closed": closed, "said": said,
+                "frames_after": frames}
+
+
+async def drain(ws, by_sub, counts, quiet):
+    """Count the messages that come until none has for QUIET seconds;
+    their log times."""
+    times = []
+    loop = asyncio.get_running_loop()
+    until = loop.time() + quiet
+    while loop.time() < until:
+        try:
+            frame = await asyncio.wait_for(ws.recv(), timeout=until - loop.time())
+        except asyncio.TimeoutError:
+            break
+        if isinstance(frame, bytes) and frame[0] == 1:
+            until = loop.time() + quiet
+            sub, log_time = struct.unpack_from("<IQ", frame, 1)
+            topic = by_sub.get(sub)
+            if topic is not None:
+                counts[topic] = counts.get(topic, 0) + 1
+                times.append(log_time)
+    return times
+
+
+def playback_request(play, speed, seek, request_id):
+    """A PlaybackControlRequest (client binary opcode 3)."""
+    rid = request_id.encode()
+    return (bytes([3, 0 if play else 1]) + struct.pack("<f", speed)
+            + bytes([0 if seek is None else 1]) + struct.pack("<Q", seek or 0)
+            + struct.pack("<I", len(rid)) + rid)
+
+
+def playback_state(frame):
+    """A PlaybackState (server binary opcode 5)."""
+    status, current, speed, did_seek, n = struct.unpack_from("<BQfBI", frame, 1)
+    rid = frame[19:19 + n].decode()
+    names = ["playing", "paused", "buffering", "ended"]
+    return {"status": names[status] if status < 4 else status, "current": current,
+            "speed": round(speed, 3), "did_seek": bool(did_seek), "request_id": rid or None}
+
+
+async def play(url, seconds, speed):
+    """Play a recording through, then from its middle to its end again."""
+    out = {"states": [], "passes": []}
+    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+        loop = asyncio.get_running_loop()
+        end = loop.time() + seconds
+        by_sub, info = {}, {}
+        counts, first_log = {}, None
+        passes = [None, "middle"]
+        while loop.time() < end:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), timeout=max(0.05, end - loop.time()))
+            except asyncio.TimeoutError:
+                break
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "serverInfo":
+                    info = msg
+                    out["capabilities"] = msg.get("capabilities", [])
+                elif msg.get("op") == "advertise":
+                    subs = []
+                    for c in msg["channels"]:
+                        by_sub[len(by_sub) + 1] = c["topic"]
+                        subs.append({"id": len(by_sub), "channelId": c["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    await ws.send(playback_request(True, speed, None, "first"))
+                continue
+            if frame[0] == 5:
+                state = playback_state(frame)
+                out["states"].append(state)
+                if state["status"] == "ended":
+                    # The data comes on its own queue: what was sent
+                    # before the end may come after its state.
+                    late = await drain(ws, by_sub, counts, 0.5)
+                    first_log = min([t for t in [first_log] + late if t is not None], default=None)
+                    out["passes"].append({"seek": passes[0], "messages": counts,
+                                          "first_log_ns": first_log})
+                    passes.pop(0)
+                    if not passes:
+                        break
+                    t = lambda k: info[k]["sec"] * 10**9 + info[k]["nsec"]
+                    mid = (t("dataStartTime") + t("dataEndTime")) // 2
+                    passes[0] = mid
+                    counts, first_log = {}, None
+                    await ws.send(playback_request(True, speed, mid, "seek"))
+                continue
+            if frame[0] != 1:
+                continue
+            sub, log_time = struct.unpack_from("<IQ", frame, 1)
+            topic = by_sub.get(sub)
+            if topic is None:
+                continue
+            counts[topic] = counts.get(topic, 0) + 1
+            first_log = log_time if first_log is None else min(first_log, log_time)
+    return out
 
 
 async def listen(url, seconds):
@@ -184,9 +301,14 @@ async def listen(url, seconds):
 
 
 def main():
-    url, seconds = sys.argv[1], float(sys.argv[2])
-    run = stall if "--stall" in sys.argv[3:] else listen
-    print(json.dumps(asyncio.run(run(url, seconds))))
+    url, seconds, rest = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
+    if "--stall" in rest:
+        result = stall(url, seconds)
+    elif "--play" in rest:
+        result = play(url, seconds, float(rest[rest.index("--play") + 1]))
+    else:
+        result = listen(url, seconds)
+    print(json.dumps(asyncio.run(result)))
 
 
 if __name__ == "__main__":

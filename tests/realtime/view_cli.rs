@@ -62,6 +62,29 @@ fn peak_rss_mb(pid: u32) -> f64 {
     kb / 1024.0
 }
 
+/// Where a viewer serves, from the line of its stderr that says so after
+/// `before` (read in a thread: a viewer that hangs silently fails the test
+/// in 20 s rather than hanging it).
+fn listening(view: &mut std::process::Child, before: &str) -> String {
+    let stderr = view.stderr.take().unwrap();
+    let (said, heard) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = said.send(line);
+        }
+    });
+    loop {
+        let line = heard
+            .recv_timeout(Duration::from_secs(20))
+            .expect("the viewer says where it serves within 20 s");
+        if let Some(rest) = line.split(before).nth(1)
+            && let Some(url) = rest.split_whitespace().find(|w| w.starts_with("ws://"))
+        {
+            break url.to_string();
+        }
+    }
+}
+
 /// A TCP port free on loopback now.
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -89,23 +112,7 @@ fn a_foxglove_client_watches_the_firmware_live() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Where it serves, from its first lines (read in a thread: a viewer
-    // that hangs silently fails the test in 20 s rather than hanging it).
-    let stderr = view.stderr.take().unwrap();
-    let (said, heard) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = said.send(line);
-        }
-    });
-    let address = loop {
-        let line = heard
-            .recv_timeout(Duration::from_secs(20))
-            .expect("the viewer says where it serves within 20 s");
-        if let Some(rest) = line.split("serving the firmware's bus on ").nth(1) {
-            break rest.split_whitespace().next().unwrap().to_string();
-        }
-    };
+    let address = listening(&mut view, "serving the firmware's bus on ");
     // A second viewer on the bus is refused, naming the one that serves
     // (bounded: one that served instead is killed, and the test fails).
     let mut second = ridgeline()
@@ -151,10 +158,12 @@ fn a_foxglove_client_watches_the_firmware_live() {
     std::thread::sleep(Duration::from_millis(500));
     let cpu_before = cpu_s(view.id());
     let ran = Instant::now();
+    let recording = dir.path().join("run.mcap");
     let run = ridgeline()
         .arg("--config")
         .arg(&config)
-        .args(["run", "--sim", "--geometric", "--timeout", "12"])
+        .args(["run", "--sim", "--geometric", "--timeout", "12", "--record"])
+        .arg(&recording)
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
@@ -171,6 +180,7 @@ fn a_foxglove_client_watches_the_firmware_live() {
         "{}",
         String::from_utf8_lossy(&stalled.stderr)
     );
+    let stalled: serde_json::Value = serde_json::from_slice(&stalled.stdout).unwrap();
     // What the viewer cost: its CPU over the run, and its memory at its
     // peak with a client that never read (each client's queue is bounded:
     // [view] client_queue messages, 41 MB at most).
@@ -188,6 +198,19 @@ fn a_foxglove_client_watches_the_firmware_live() {
     assert!(ended.status.success(), "{:?}", ended.status);
     let served: serde_json::Value = serde_json::from_slice(&ended.stdout).unwrap();
     let runs = String::from_utf8_lossy(&run.stderr);
+    // The client that never read was disconnected by the viewer, told why
+    // (its queue of the server's time filled): both clients counted.
+    assert_eq!(stalled["closed"], true, "{stalled}");
+    assert!(
+        stalled["said"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m.as_str().unwrap().contains("backlog")),
+        "{stalled}"
+    );
+    assert_eq!(served["clients"]["connected"], 2, "{served}");
+    assert_eq!(served["clients"]["disconnected"], 2, "{served}");
     // It takes no commands: no client publishing, no services.
     let capabilities = seen["capabilities"].as_array().unwrap();
     assert!(
@@ -210,7 +233,7 @@ fn a_foxglove_client_watches_the_firmware_live() {
         assert_eq!(channels[topic]["schema"], schema, "{topic}: {seen}\n{runs}");
         let n = seen["messages"][topic].as_u64().unwrap_or(0);
         assert!(n > 0, "{topic}: no message in {seen}");
-        let sent = served["served"][topic].as_u64().unwrap();
+        let sent = served["served"][topic]["messages"].as_u64().unwrap();
         assert!(sent >= n, "{topic}: served {sent}, the client saw {n}");
     }
     // The layout shipped for Foxglove (docs/foxglove-layout.json) names
@@ -285,4 +308,117 @@ fn a_foxglove_client_watches_the_firmware_live() {
         "{clouds:?}"
     );
     assert!(clouds.len() <= 2 * 16 + 2, "{} clouds", clouds.len());
+
+    // The run's recording, served: played through at 8× by Foxglove's
+    // playback control, every channel the viewer serves of it came whole
+    // (its count is `log info`'s of the channel it comes from); then a
+    // seek to its middle plays from there.
+    let info = ridgeline()
+        .args(["--json", "log", "info"])
+        .arg(&recording)
+        .output()
+        .unwrap();
+    assert!(
+        info.status.success(),
+        "{}",
+        String::from_utf8_lossy(&info.stderr)
+    );
+    let info: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    let recorded = |topic: &str| {
+        info["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["topic"] == topic)
+            .map_or(0, |c| c["messages"].as_u64().unwrap())
+    };
+    let mut view = ridgeline()
+        .arg("--config")
+        .arg(&config)
+        .args(["--json", "view", "--port", "0"])
+        .arg(&recording)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let address = listening(&mut view, "on ");
+    let played = Command::new("python3")
+        .arg(script)
+        .arg(&address)
+        .arg("30")
+        .args(["--play", "8"])
+        .output()
+        .unwrap();
+    assert!(
+        played.status.success(),
+        "{}",
+        String::from_utf8_lossy(&played.stderr)
+    );
+    let played: serde_json::Value = serde_json::from_slice(&played.stdout).unwrap();
+    // SAFETY: kill(2) on the child's pid.
+    unsafe { libc::kill(view.id() as i32, libc::SIGINT) };
+    let ended = view.wait_with_output().unwrap();
+    assert!(ended.status.success(), "{:?}", ended.status);
+    let served: serde_json::Value = serde_json::from_slice(&ended.stdout).unwrap();
+    assert!(
+        played["capabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "playbackControl"),
+        "{played}"
+    );
+    let passes = played["passes"].as_array().unwrap();
+    assert_eq!(passes.len(), 2, "{played}");
+    let whole = &passes[0]["messages"];
+    for channel in [
+        "/pose", "/tf", "/costmap", "/plan", "/lidar", "/status", "/command",
+    ] {
+        let from = served["served"][channel]["from"].as_str().unwrap();
+        let n = recorded(from);
+        assert!(n > 0, "{from} recorded: {info}");
+        assert_eq!(whole[channel], n, "{channel} from {from}: {played}");
+    }
+    // Every served channel accounted for.
+    for (channel, s) in served["served"].as_object().unwrap() {
+        let n = recorded(s["from"].as_str().unwrap());
+        assert_eq!(
+            whole[channel].as_u64().unwrap_or(0),
+            n,
+            "{channel}: {played}"
+        );
+    }
+    // From the middle: only what was logged from there on, about half.
+    let middle = &passes[1];
+    let seek = middle["seek"].as_u64().unwrap();
+    assert!(middle["first_log_ns"].as_u64().unwrap() >= seek, "{middle}");
+    let (all, half) = (
+        whole["/pose"].as_u64().unwrap(),
+        middle["messages"]["/pose"].as_u64().unwrap(),
+    );
+    assert!(
+        (all / 2).abs_diff(half) <= all / 10,
+        "{half} poses after the middle of {all}"
+    );
+    let states: Vec<(&str, bool)> = played["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                s["status"].as_str().unwrap(),
+                s["did_seek"].as_bool().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        states,
+        [
+            ("playing", false),
+            ("ended", false),
+            ("playing", true),
+            ("ended", false)
+        ],
+        "{played}"
+    );
 }

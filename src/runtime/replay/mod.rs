@@ -291,7 +291,7 @@ where
 }
 
 /// A recorded message as its type, if its bytes are a prefix of it.
-fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
+pub(crate) fn message<T: Pod>(bytes: &[u8]) -> Option<Box<T>> {
     if bytes.len() > std::mem::size_of::<T>() {
         return None;
     }
