@@ -257,6 +257,8 @@ enum View {
     Pose,
     Grid,
     Plan,
+    /// Where a plan goes: the goal or an intermediate goal.
+    Target,
     Cloud,
 }
 
@@ -265,6 +267,7 @@ const POSE_VIEW: &str = "/pose";
 const TF_VIEW: &str = "/tf";
 const GRID_VIEW: &str = "/costmap";
 const PLAN_VIEW: &str = "/plan";
+const TARGET_VIEW: &str = "/target";
 
 /// The view drawn of a bus topic's messages.
 fn view_of(topic: &str) -> View {
@@ -272,6 +275,7 @@ fn view_of(topic: &str) -> View {
         topic::POSE => View::Pose,
         topic::COSTMAP => View::Grid,
         topic::PATH => View::Plan,
+        topic::PLAN_EVENT => View::Target,
         _ => View::None,
     }
 }
@@ -284,6 +288,7 @@ pub(crate) fn channels_of(topic: &str) -> Vec<String> {
         View::Pose => &[POSE_VIEW, TF_VIEW],
         View::Grid => &[GRID_VIEW],
         View::Plan => &[PLAN_VIEW],
+        View::Target => &[TARGET_VIEW],
         View::Cloud => &[CLOUD_CHANNEL],
     };
     std::iter::once(bus_channel(topic))
@@ -554,9 +559,78 @@ pub(crate) fn lidar_mount_tf(m: &crate::config::MappingConfig, stamp_ns: u64) ->
     Ok(out)
 }
 
-/// The recording's channel of the frame tree's transforms.
-pub(crate) fn tf_spec() -> Result<ChannelSpec> {
-    ChannelSpec::foxglove::<foxglove::messages::FrameTransform>(TF_VIEW)
+/// The LiDAR's mounting's channel (`/tf_static`, as in ROS: a transform
+/// that does not move; sent again with each cloud, for a client that came
+/// late).
+pub(crate) const MOUNT_CHANNEL: &str = "/tf_static";
+
+/// The robot's outline's channel: a scene in the frame `base`.
+pub(crate) const FOOTPRINT_CHANNEL: &str = "/footprint";
+
+/// The driven track's channel: the poses it went through, in `world`.
+pub(crate) const TRACK_CHANNEL: &str = "/track";
+
+/// The robot's footprint (`[robot] length_m` × `width_m`, a flat box
+/// 5 cm high on the ground) in the frame `base`, at `stamp_ns`, as a
+/// Foxglove scene.
+pub(crate) fn footprint_message(r: &crate::config::RobotConfig, stamp_ns: u64) -> Result<Vec<u8>> {
+    use foxglove::Encode;
+    use foxglove::messages as fx;
+    let scene = fx::SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![fx::SceneEntity {
+            timestamp: Some(timestamp(stamp_ns)),
+            frame_id: "base".into(),
+            id: "footprint".into(),
+            frame_locked: true,
+            cubes: vec![fx::CubePrimitive {
+                pose: Some(fox_pose(0.0, 0.0, 0.025, 0.0, 0.0, 0.0)),
+                size: Some(fx::Vector3 {
+                    x: r.length_m,
+                    y: r.width_m,
+                    z: 0.05,
+                }),
+                color: Some(fx::Color {
+                    r: 0.1,
+                    g: 0.6,
+                    b: 1.0,
+                    a: 0.5,
+                }),
+            }],
+            ..Default::default()
+        }],
+    };
+    let mut out = Vec::new();
+    scene
+        .encode(&mut out)
+        .map_err(|e| anyhow!("cannot encode the footprint: {e}"))?;
+    Ok(out)
+}
+
+/// The driven track (x, y, yaw of the poses it went through) at
+/// `stamp_ns`, as Foxglove poses in `world`.
+pub(crate) fn track_message(track: &[[f64; 3]], stamp_ns: u64) -> Result<Vec<u8>> {
+    use foxglove::Encode;
+    let poses = fox_poses(track.iter().map(|&[x, y, yaw]| (x, y, yaw)), stamp_ns);
+    let mut out = Vec::new();
+    poses
+        .encode(&mut out)
+        .map_err(|e| anyhow!("cannot encode the track: {e}"))?;
+    Ok(out)
+}
+
+/// Planar poses (x, y, yaw) as Foxglove's poses in `world`.
+fn fox_poses(
+    poses: impl Iterator<Item = (f64, f64, f64)>,
+    stamp_ns: u64,
+) -> foxglove::messages::PosesInFrame {
+    foxglove::messages::PosesInFrame {
+        timestamp: Some(timestamp(stamp_ns)),
+        frame_id: "world".into(),
+        poses: poses
+            .map(|(x, y, yaw)| fox_pose(x, y, 0.0, 0.0, 0.0, yaw))
+            .collect(),
+    }
 }
 
 /// The recording's channel of a LiDAR cloud.
@@ -1045,6 +1119,7 @@ pub(crate) fn view_specs() -> Result<Vec<ChannelSpec>> {
         ChannelSpec::foxglove::<fx::FrameTransform>(TF_VIEW)?,
         ChannelSpec::foxglove::<fx::Grid>(GRID_VIEW)?,
         ChannelSpec::foxglove::<fx::PosesInFrame>(PLAN_VIEW)?,
+        ChannelSpec::foxglove::<fx::PoseInFrame>(TARGET_VIEW)?,
         ChannelSpec::foxglove::<fx::PointCloud>(CLOUD_CHANNEL)?,
     ])
 }
@@ -1134,18 +1209,33 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
                 .chunks_exact(size)
                 .map(|b| {
                     let p: messages::PathPose = bytemuck::pod_read_unaligned(b);
-                    fox_pose(p.x, p.y, 0.0, 0.0, 0.0, p.yaw)
-                })
-                .collect();
-            let plan = fx::PosesInFrame {
-                timestamp: Some(timestamp(item.publish_ns)),
-                frame_id: "world".into(),
-                poses,
-            };
+                    (p.x, p.y, p.yaw)
+                });
+            let plan = fox_poses(poses, item.publish_ns);
             vec![(
                 PLAN_VIEW,
                 || ChannelSpec::foxglove::<fx::PosesInFrame>(PLAN_VIEW).expect("schema"),
                 encode(&|o| plan.encode(o).map_err(|e| anyhow!("{e}")))?,
+            )]
+        }
+        View::Target => {
+            let Some(e) = bytemuck::try_pod_read_unaligned::<messages::PlanEvent>(&item.bytes).ok()
+            else {
+                return Ok(Vec::new());
+            };
+            let [x, y, yaw] = e.target;
+            if !(x.is_finite() && y.is_finite() && yaw.is_finite()) {
+                return Ok(Vec::new());
+            }
+            let target = fx::PoseInFrame {
+                timestamp: Some(timestamp(item.publish_ns)),
+                frame_id: "world".into(),
+                pose: Some(fox_pose(x, y, 0.0, 0.0, 0.0, yaw)),
+            };
+            vec![(
+                TARGET_VIEW,
+                || ChannelSpec::foxglove::<fx::PoseInFrame>(TARGET_VIEW).expect("schema"),
+                encode(&|o| target.encode(o).map_err(|e| anyhow!("{e}")))?,
             )]
         }
         View::Cloud => Vec::new(),

@@ -57,6 +57,8 @@ pub const TIME_EVERY_MS: u64 = 100;
 #[derive(Debug, Clone, Serialize)]
 pub struct ServedChannel {
     pub from: String,
+    /// Drawn by the viewer from `from` (not a message of its own).
+    pub drawn: bool,
     pub messages: u64,
 }
 
@@ -99,20 +101,37 @@ impl Served {
     /// One message from `from` on the channel `spec`, at `log_ns` (the
     /// firmware's clock, as the recordings' log times).
     pub fn log(&mut self, spec: &ChannelSpec, from: &str, log_ns: u64, data: &[u8]) -> Result<()> {
+        self.served(spec, (from, false), log_ns, data)
+    }
+
+    /// One message the viewer drew from `from`'s.
+    fn drawn(&mut self, spec: &ChannelSpec, from: &str, log_ns: u64, data: &[u8]) -> Result<()> {
+        self.served(spec, (from, true), log_ns, data)
+    }
+
+    fn served(
+        &mut self,
+        spec: &ChannelSpec,
+        (from, drawn): (&str, bool),
+        log_ns: u64,
+        data: &[u8],
+    ) -> Result<()> {
         let channel = self.channel(spec)?;
         channel.log_with_meta(data, foxglove::PartialMetadata::with_log_time(log_ns));
         self.counts
             .entry(spec.topic.clone())
             .or_insert_with(|| ServedChannel {
                 from: from.into(),
+                drawn,
                 messages: 0,
             })
             .messages += 1;
         Ok(())
     }
 
-    /// A bus message, live: its JSON view, or its Foxglove views (the
-    /// recorder's; not its bytes, which Foxglove cannot read).
+    /// A bus message, live: its JSON view and its Foxglove views (the
+    /// recorder's), as it has them; not its bytes, which Foxglove cannot
+    /// read.
     fn bus<T: Recorded>(&mut self, topic: &'static str, m: &T) -> Result<()> {
         // An unstamped message (the recorder of demonstrations' state) at
         // the time it came.
@@ -121,7 +140,7 @@ impl Served {
             t => t,
         };
         if let Some(j) = json_view(topic) {
-            return self.json(j, topic, at, m.used());
+            self.json(j, topic, at, m.used())?;
         }
         for (spec, data) in flight::bus_records(topic, m)?.into_iter().skip(1) {
             self.log(&spec, topic, at, &data)?;
@@ -145,6 +164,97 @@ impl Served {
     /// Messages served so far, per channel.
     pub fn counts(&self) -> &BTreeMap<String, ServedChannel> {
         &self.counts
+    }
+}
+
+/// Points the driven track keeps (its oldest go first), and how far apart.
+const TRACK_POINTS: usize = 2000;
+const TRACK_STEP_M: f64 = 0.2;
+
+/// How often (ns of the data's time) the outline and the track are sent.
+const DRAW_EVERY_NS: u64 = 1_000_000_000;
+
+/// What the viewer draws itself, live and from a recording alike: the
+/// robot's outline in `base` and the driven track, from the poses; the
+/// LiDAR's mounting (base → lidar), with each cloud.
+struct Decor {
+    robot: crate::config::RobotConfig,
+    mapping: crate::config::MappingConfig,
+    track: std::collections::VecDeque<[f64; 3]>,
+    drawn_ns: Option<u64>,
+}
+
+impl Decor {
+    fn new(config: &Config) -> Self {
+        Self {
+            robot: config.robot.clone(),
+            mapping: config.mapping.clone(),
+            track: std::collections::VecDeque::with_capacity(TRACK_POINTS),
+            drawn_ns: None,
+        }
+    }
+
+    /// The channels it draws on.
+    fn specs() -> Result<[ChannelSpec; 3]> {
+        use foxglove::messages as fx;
+        Ok([
+            ChannelSpec::foxglove::<fx::SceneUpdate>(flight::FOOTPRINT_CHANNEL)?,
+            ChannelSpec::foxglove::<fx::PosesInFrame>(flight::TRACK_CHANNEL)?,
+            ChannelSpec::foxglove::<fx::FrameTransform>(flight::MOUNT_CHANNEL)?,
+        ])
+    }
+
+    /// A pose (from `from`, at `at`: its stamp live, its log time
+    /// recorded): a point of the track if it moved, and the outline and
+    /// track drawn each [`DRAW_EVERY_NS`].
+    fn pose(&mut self, p: &Pose, (from, at): (&str, u64), out: &mut Served) -> Result<()> {
+        let ([x, y, _], yaw) = (p.position_m, p.rpy_rad[2]);
+        if p.valid != 1 || !(x.is_finite() && y.is_finite() && yaw.is_finite()) {
+            return Ok(());
+        }
+        if self
+            .track
+            .back()
+            .is_none_or(|l| (l[0] - x).hypot(l[1] - y) >= TRACK_STEP_M)
+        {
+            if self.track.len() == TRACK_POINTS {
+                self.track.pop_front();
+            }
+            self.track.push_back([x, y, yaw]);
+        }
+        if self
+            .drawn_ns
+            .is_some_and(|t| at >= t && at - t < DRAW_EVERY_NS)
+        {
+            return Ok(());
+        }
+        self.drawn_ns = Some(at);
+        let [footprint, track, _] = Self::specs()?;
+        out.drawn(
+            &footprint,
+            from,
+            at,
+            &flight::footprint_message(&self.robot, at)?,
+        )?;
+        let points = self.track.make_contiguous();
+        out.drawn(&track, from, at, &flight::track_message(points, at)?)
+    }
+
+    /// A cloud came at `at_ns` (from `from`): the mounting with it.
+    fn cloud(&mut self, at_ns: u64, from: &str, out: &mut Served) -> Result<()> {
+        let [_, _, mount] = Self::specs()?;
+        out.drawn(
+            &mount,
+            from,
+            at_ns,
+            &flight::lidar_mount_tf(&self.mapping, at_ns)?,
+        )
+    }
+
+    /// A seek: the track starts again.
+    fn reset(&mut self) {
+        self.track.clear();
+        self.drawn_ns = None;
     }
 }
 
@@ -593,6 +703,10 @@ pub fn serve_live(
     for j in &JSON_VIEWS {
         served.channel(&json_spec(j))?;
     }
+    for spec in Decor::specs()? {
+        served.channel(&spec)?;
+    }
+    let mut decor = Decor::new(config);
     started(&server.address);
     let cloud_every_ns = if v.lidar_cloud_hz > 0.0 {
         (1e9 / v.lidar_cloud_hz) as u64
@@ -605,7 +719,7 @@ pub fn serve_live(
         let any = take(
             &live,
             &mut served,
-            (v, &config.mapping),
+            (v, &mut decor),
             cloud_every_ns,
             &mut last_cloud,
         )?;
@@ -645,11 +759,20 @@ fn drain<T: Recorded>(
 fn take(
     live: &Live,
     out: &mut Served,
-    (v, mapping): (&ViewConfig, &crate::config::MappingConfig),
+    (v, decor): (&ViewConfig, &mut Decor),
     cloud_every_ns: u64,
     last_cloud: &mut Option<u64>,
 ) -> Result<bool> {
-    let mut any = drain(&live.poses, topic::POSE, out)?;
+    let mut any = false;
+    while let Some(s) = live
+        .poses
+        .receive()
+        .map_err(|e| anyhow!("the viewer cannot receive poses: {e:?}"))?
+    {
+        out.bus(topic::POSE, s.payload())?;
+        decor.pose(s.payload(), (topic::POSE, s.payload().stamp_ns), out)?;
+        any = true;
+    }
     any |= drain(&live.maps, topic::COSTMAP, out)?;
     any |= drain(&live.paths, topic::PATH, out)?;
     any |= drain(&live.events, topic::PLAN_EVENT, out)?;
@@ -670,12 +793,9 @@ fn take(
             *last_cloud = Some(f.received_ns);
             let points = flight::cloud(f, v.lidar_cloud_stride);
             let spec = ChannelSpec::foxglove::<foxglove::messages::PointCloud>(CLOUD_CHANNEL)?;
-            // The frame tree's base → lidar with each cloud (a client that
-            // came late has it with the next one).
-            let mount = flight::lidar_mount_tf(mapping, f.received_ns)?;
-            out.log(&flight::tf_spec()?, topic::LIDAR, f.received_ns, &mount)?;
             let cloud = flight::cloud_message(f.received_ns, &points)?;
             out.log(&spec, topic::LIDAR, f.received_ns, &cloud)?;
+            decor.cloud(f.received_ns, topic::LIDAR, out)?;
         }
     }
     Ok(any)
@@ -687,6 +807,8 @@ enum FromFile {
     Verbatim(ChannelSpec),
     /// A bus message's bytes, as its JSON view.
     Json(&'static JsonView),
+    /// The poses' bytes, which the viewer draws from ([`Decor`]).
+    Poses,
 }
 
 /// What a recording holds to serve: its time range and channels.
@@ -746,6 +868,17 @@ pub fn serve_file(
                 schema_data: schema.data.to_vec(),
                 message_encoding: c.message_encoding.clone(),
             }),
+            POD_ENCODING if c.topic == flight::bus_channel(topic::POSE) => {
+                if schema.name != messages::type_name::<Pose>() {
+                    log::warn!(
+                        "{}: its poses are of the type {}, not this version's: no track drawn",
+                        file.display(),
+                        schema.name
+                    );
+                    continue;
+                }
+                FromFile::Poses
+            }
             POD_ENCODING => {
                 let Some(j) = JSON_VIEWS
                     .iter()
@@ -768,11 +901,26 @@ pub fn serve_file(
             _ => continue,
         };
         match &source {
-            FromFile::Verbatim(spec) => served.channel(spec)?,
-            FromFile::Json(j) => served.channel(&json_spec(j))?,
-        };
+            FromFile::Verbatim(spec) => {
+                served.channel(spec)?;
+            }
+            FromFile::Json(j) => {
+                served.channel(&json_spec(j))?;
+            }
+            FromFile::Poses => {}
+        }
         sources.insert(*id, source);
     }
+    for spec in Decor::specs()? {
+        served.channel(&spec)?;
+    }
+    // Drawn as the recorded run's robot was.
+    let mut decor = Decor::new(
+        &crate::runtime::replay::recorded_config(file).unwrap_or_else(|e| {
+            log::warn!("{e:#}: the outline and the LiDAR's mounting are this configuration's");
+            config.clone()
+        }),
+    );
     let range = summary
         .chunk_indexes
         .iter()
@@ -833,6 +981,7 @@ pub fn serve_file(
             if let Some(t) = seek {
                 reader = reader_at(t)?;
                 next = None;
+                decor.reset();
                 from_ns = t;
                 ticker.last = None;
             }
@@ -872,8 +1021,18 @@ pub fn serve_file(
             .get(channel)
             .map_or("", |c| c.topic.as_str());
         match sources.get(channel) {
-            Some(FromFile::Verbatim(spec)) => served.log(spec, from, *log_ns, data)?,
+            Some(FromFile::Verbatim(spec)) => {
+                served.log(spec, from, *log_ns, data)?;
+                if spec.topic == CLOUD_CHANNEL {
+                    decor.cloud(*log_ns, from, &mut served)?;
+                }
+            }
             Some(FromFile::Json(j)) => served.json(j, from, *log_ns, data)?,
+            Some(FromFile::Poses) => {
+                if let Some(p) = message::<Pose>(data) {
+                    decor.pose(&p, (from, *log_ns), &mut served)?;
+                }
+            }
             None => {}
         }
         next = None;

@@ -282,7 +282,10 @@ async def listen(url, seconds):
                 seen["poses"].append(pose_xy(payload))
             elif topic == "/lidar":
                 seen["clouds"].append(cloud_points(payload))
-            elif topic == "/tf":
+            elif topic == "/track":
+                # foxglove.PosesInFrame: poses (3), repeated.
+                seen["track"] = sum(1 for n, _, _ in fields(payload) if n == 3)
+            elif seen["channels"][topic]["schema"] == "foxglove.FrameTransform":
                 # foxglove.FrameTransform: parent (2), child (3).
                 link = [(field(payload, n) or b"").decode() for n in (2, 3)]
                 if link not in seen["frames"]:

@@ -226,7 +226,11 @@ fn a_foxglove_client_watches_the_firmware_live() {
         ("/pose", "foxglove.PoseInFrame"),
         ("/tf", "foxglove.FrameTransform"),
         ("/plan", "foxglove.PosesInFrame"),
+        ("/target", "foxglove.PoseInFrame"),
         ("/lidar", "foxglove.PointCloud"),
+        ("/tf_static", "foxglove.FrameTransform"),
+        ("/footprint", "foxglove.SceneUpdate"),
+        ("/track", "foxglove.PosesInFrame"),
         ("/status", "ridgeline.Status"),
         ("/command", "ridgeline.WheelCommand"),
     ] {
@@ -266,6 +270,8 @@ fn a_foxglove_client_watches_the_firmware_live() {
             );
         }
     }
+    // The driven track: a point each 0.2 m of the more than 3 m driven.
+    assert!(seen["track"].as_u64().unwrap() > 10, "{}", seen["track"]);
     // The frame tree: world → base (the pose), base → lidar (the clouds').
     let frames = seen["frames"].as_array().unwrap();
     for link in [["world", "base"], ["base", "lidar"]] {
@@ -372,16 +378,22 @@ fn a_foxglove_client_watches_the_firmware_live() {
     assert_eq!(passes.len(), 2, "{played}");
     let whole = &passes[0]["messages"];
     for channel in [
-        "/pose", "/tf", "/costmap", "/plan", "/lidar", "/status", "/command",
+        "/pose", "/tf", "/costmap", "/plan", "/target", "/lidar", "/status", "/command",
     ] {
         let from = served["served"][channel]["from"].as_str().unwrap();
         let n = recorded(from);
         assert!(n > 0, "{from} recorded: {info}");
         assert_eq!(whole[channel], n, "{channel} from {from}: {played}");
     }
-    // Every served channel accounted for.
+    // Every served channel accounted for; what the viewer draws (the
+    // outline, the track, the LiDAR's mounting) drawn from the recording.
     for (channel, s) in served["served"].as_object().unwrap() {
         let n = recorded(s["from"].as_str().unwrap());
+        if s["drawn"] == true {
+            let drawn = whole[channel].as_u64().unwrap_or(0);
+            assert!(n > 0 && drawn > 0, "{channel}: {played}");
+            continue;
+        }
         assert_eq!(
             whole[channel].as_u64().unwrap_or(0),
             n,
