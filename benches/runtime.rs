@@ -196,12 +196,18 @@ fn costmap(c: &mut Criterion) {
 }
 
 fn control_tick(c: &mut Criterion) {
-    let config = Config::default();
+    let mut config = Config::default();
+    // A bus of its own that `ridgeline view --config` can name (the
+    // robot's kind of domain, under a prefix of this run's).
+    config.runtime.bus_prefix = format!("benchctl{}_", std::process::id());
     let scenario = generate(ScenarioName::A, 1, &config);
     let options = SimOptions {
         theta: None,
         timeout_s: 600.0,
-        ..SimOptions::lockstep(ScenarioName::A, Domain::private("benchctl"))
+        ..SimOptions::lockstep(
+            ScenarioName::A,
+            ridgeline::runtime::run::domain(&config.runtime, false),
+        )
     };
     let (start, goal) = start_and_goal(&scenario, None);
     let dt_ns = (config.mpc.period_s * 1e9).round() as u64;
@@ -253,16 +259,41 @@ fn control_tick(c: &mut Criterion) {
         return; // filtered out, or `cargo test` checking the bench runs
     }
     // The flight recorder's cost: ticks at the loop's 50 Hz, without it,
-    // then with it taking every message off the bus; one process.
+    // then with it taking every message off the bus; one process. Then a
+    // viewer's (issue 20): `ridgeline view` attached to the bus, with a
+    // Foxglove client reading everything, then the viewer stopped under
+    // SIGSTOP (its subscribers' queues full, unread).
     let dir = tempfile::tempdir().unwrap();
-    let mut p99 = [0.0; 2];
+    let file = dir.path().join("view.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "[runtime]\nbus_prefix = \"{}\"\n",
+            config.runtime.bus_prefix
+        ),
+    )
+    .unwrap();
+    let mut p99 = [0.0; 4];
     let mut flight = None;
-    for (i, name) in ["paced, not recording", "paced, recording"]
-        .into_iter()
-        .enumerate()
+    let mut viewer = None;
+    for (i, name) in [
+        "paced, not recording",
+        "paced, recording",
+        "paced, a viewer attached",
+        "paced, the viewer stopped",
+    ]
+    .into_iter()
+    .enumerate()
     {
-        if i == 1 {
-            flight = Some(recorder(&options.domain, &config, dir.path()));
+        match i {
+            1 => flight = Some(recorder(&options.domain, &config, dir.path())),
+            2 => {
+                let kept = flight.take().unwrap().stop().unwrap();
+                eprintln!("{kept}");
+                viewer = Some(Viewer::attach(&file));
+            }
+            3 => viewer.as_ref().unwrap().signal(libc::SIGSTOP),
+            _ => {}
         }
         let mut all = Vec::new();
         for _ in 0..PACED_TICKS {
@@ -280,11 +311,93 @@ fn control_tick(c: &mut Criterion) {
         }
         p99[i] = spread(&format!("control tick, {name}"), all);
     }
-    let kept = flight.unwrap().stop().unwrap();
-    eprintln!("{kept}");
+    if let Some(v) = viewer {
+        v.end();
+    }
     ratio("control tick", p99[0], p99[1]);
+    eprintln!(
+        "control tick: p99 with a viewer attached / none = {:.2}, with it stopped / none = {:.2}",
+        p99[2] / p99[0],
+        p99[3] / p99[0]
+    );
     drop(sim);
     options.domain.remove_leftovers();
+}
+
+/// `ridgeline view` on the bus of the configuration `file`, and a
+/// Foxglove client of it that reads every channel (the tests' Python
+/// client, if this machine has its `websockets`).
+struct Viewer {
+    view: std::process::Child,
+    client: Option<std::process::Child>,
+}
+
+impl Viewer {
+    fn attach(file: &std::path::Path) -> Self {
+        use std::io::BufRead;
+        let mut view = std::process::Command::new(env!("CARGO_BIN_EXE_ridgeline"))
+            .arg("--config")
+            .arg(file)
+            .args(["--json", "view", "--port", "0"])
+            .stderr(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = std::io::BufReader::new(view.stderr.take().unwrap());
+        let mut lines = stderr.lines().map_while(Result::ok);
+        let address = lines
+            .find_map(|l| {
+                l.split_whitespace()
+                    .find(|w| w.starts_with("ws://"))
+                    .map(str::to_string)
+            })
+            .expect("the viewer says where it serves");
+        // Its log, drained so the viewer never blocks on it.
+        std::thread::spawn(move || lines.for_each(drop));
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/foxglove_client.py");
+        // The client stands for Foxglove on a laptop: on this machine it
+        // runs behind everything (nice 19), the viewer at its own nice 10.
+        let client = std::process::Command::new("nice")
+            .args(["-n", "19", "python3", script, &address, "40"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .ok();
+        eprintln!(
+            "viewer on {address}{}",
+            if client.is_some() {
+                ", a client reading"
+            } else {
+                ", no client (python3?)"
+            }
+        );
+        std::thread::sleep(Duration::from_millis(500));
+        Self { view, client }
+    }
+
+    fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on the child's pid.
+        unsafe { libc::kill(self.view.id() as i32, signal) };
+    }
+
+    /// Ended: what it served, said (so a viewer that served nothing shows).
+    fn end(mut self) {
+        self.signal(libc::SIGCONT);
+        self.signal(libc::SIGINT);
+        if let Some(mut c) = self.client.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let out = self.view.wait_with_output().unwrap();
+        let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        let served: u64 = summary["served"].as_object().map_or(0, |m| {
+            m.values().filter_map(|c| c["messages"].as_u64()).sum()
+        });
+        eprintln!(
+            "the viewer served {served} messages to {} client(s)",
+            summary["clients"]["connected"]
+        );
+    }
 }
 
 /// The recorder's writer on one core: a second of an OS0-128's datagrams
