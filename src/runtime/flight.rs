@@ -391,8 +391,9 @@ impl Recorded for CostMap {
         self.published_ns
     }
     fn used(&self) -> &[u8] {
-        let n = (self.rows as usize * self.cols as usize).min(messages::COSTMAP_MAX_CELLS);
-        prefix_of(self, std::mem::offset_of!(CostMap, cells), n, 4)
+        let n = self.used_cells().len();
+        let size = std::mem::size_of::<messages::MapCell>();
+        prefix_of(self, std::mem::offset_of!(CostMap, cells), n, size)
     }
 }
 impl Recorded for PathMessage {
@@ -604,6 +605,58 @@ pub(crate) fn footprint_message(r: &crate::config::RobotConfig, stamp_ns: u64) -
     scene
         .encode(&mut out)
         .map_err(|e| anyhow!("cannot encode the footprint: {e}"))?;
+    Ok(out)
+}
+
+/// The terrain's channel: the features of the rolling map's elevation.
+pub(crate) const TERRAIN_CHANNEL: &str = "/terrain";
+
+/// The features of the rolling map (slope γ in rad, roughness ω, the
+/// largest step to a neighbour in m; NaN unknown) at `stamp_ns`, as a
+/// Foxglove grid in `world`.
+pub(crate) fn terrain_message(
+    f: &crate::terrain::features::FeatureMaps,
+    stamp_ns: u64,
+) -> Result<Vec<u8>> {
+    use foxglove::Encode;
+    use foxglove::messages as fx;
+    let g = f.slope_rad.geometry();
+    let layers = [
+        ("slope_rad", &f.slope_rad),
+        ("roughness", &f.roughness),
+        ("step_m", &f.step_m),
+    ];
+    let cell = 4 * layers.len();
+    let mut data = Vec::with_capacity(g.len() * cell);
+    for i in 0..g.len() {
+        for (_, layer) in &layers {
+            data.extend_from_slice(&(layer.data()[i] as f32).to_le_bytes());
+        }
+    }
+    let [ox, oy] = g.origin_m();
+    let res = g.resolution_m();
+    let grid = fx::Grid {
+        timestamp: Some(timestamp(stamp_ns)),
+        frame_id: "world".into(),
+        pose: Some(fox_pose(ox, oy, 0.0, 0.0, 0.0, 0.0)),
+        column_count: g.cols() as u32,
+        cell_size: Some(fx::Vector2 { x: res, y: res }),
+        row_stride: (g.cols() * cell) as u32,
+        cell_stride: cell as u32,
+        fields: layers
+            .iter()
+            .enumerate()
+            .map(|(i, (name, _))| fx::PackedElementField {
+                name: (*name).into(),
+                offset: 4 * i as u32,
+                r#type: fx::packed_element_field::NumericType::Float32 as i32,
+            })
+            .collect(),
+        data: data.into(),
+    };
+    let mut out = Vec::new();
+    grid.encode(&mut out)
+        .map_err(|e| anyhow!("cannot encode the terrain's features: {e}"))?;
     Ok(out)
 }
 
@@ -1174,6 +1227,7 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
         }
         View::Grid => {
             let cells_at = std::mem::offset_of!(CostMap, cells);
+            const CELL: usize = std::mem::size_of::<messages::MapCell>();
             let head: &[u8] = &item.bytes[..cells_at.min(item.bytes.len())];
             let u32_at = |o: usize| u32::from_le_bytes(head[o..o + 4].try_into().expect("4"));
             let f64_at = |o: usize| f64::from_le_bytes(head[o..o + 8].try_into().expect("8"));
@@ -1187,13 +1241,20 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
                 pose: Some(fox_pose(ox, oy, 0.0, 0.0, 0.0, 0.0)),
                 column_count: cols,
                 cell_size: Some(fx::Vector2 { x: res, y: res }),
-                row_stride: cols * 4,
-                cell_stride: 4,
-                fields: vec![fx::PackedElementField {
-                    name: "cost".into(),
-                    offset: 0,
-                    r#type: fx::packed_element_field::NumericType::Float32 as i32,
-                }],
+                row_stride: cols * CELL as u32,
+                cell_stride: CELL as u32,
+                fields: vec![
+                    fx::PackedElementField {
+                        name: "cost".into(),
+                        offset: std::mem::offset_of!(messages::MapCell, cost) as u32,
+                        r#type: fx::packed_element_field::NumericType::Float32 as i32,
+                    },
+                    fx::PackedElementField {
+                        name: "elevation".into(),
+                        offset: std::mem::offset_of!(messages::MapCell, elevation_m) as u32,
+                        r#type: fx::packed_element_field::NumericType::Float32 as i32,
+                    },
+                ],
                 data: item.bytes[cells_at.min(item.bytes.len())..].to_vec().into(),
             };
             vec![(

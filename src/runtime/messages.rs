@@ -36,6 +36,8 @@ pub enum MessageError {
     MapTooLarge { rows: usize, cols: usize },
     #[error("a path of {0} poses exceeds the message's {PATH_MAX_POSES}")]
     PathTooLong(usize),
+    #[error("the elevation map is not on the cost map's grid")]
+    ElevationElsewhere,
 }
 
 /// One LiDAR frame: XYZ in the sensor frame (m, NaN for no return),
@@ -142,11 +144,32 @@ pub struct Pose {
     pub _pad: [u8; 7],
 }
 
-/// The learned cost map of the rolling window: row-major, row `r` at
-/// y = origin_y + (r + ½)·res; +∞ lethal.
+/// One cell of the rolling map: the learned cost (+∞ lethal, NaN unknown)
+/// and the elevation map's height (m, NaN unobserved), which the viewer
+/// and the recordings show and the features are made of.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    PlacementDefault,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
+#[repr(C)]
+#[type_name("ridgeline::MapCell.v1")]
+pub struct MapCell {
+    pub cost: f32,
+    pub elevation_m: f32,
+}
+
+/// The learned cost map of the rolling window, with its elevation:
+/// row-major, row `r` at y = origin_y + (r + ½)·res.
 #[derive(Debug, Clone, Copy, ZeroCopySend, PlacementDefault, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
-#[type_name("ridgeline::CostMap.v2")]
+#[type_name("ridgeline::CostMap.v3")]
 pub struct CostMap {
     pub seq: u64,
     /// The LiDAR frame it was made from (its `seq`) and when that frame
@@ -161,25 +184,43 @@ pub struct CostMap {
     pub cols: u32,
     pub resolution_m: f64,
     pub origin_m: [f64; 2],
-    pub cells: [f32; COSTMAP_MAX_CELLS],
+    pub cells: [MapCell; COSTMAP_MAX_CELLS],
 }
 
 impl CostMap {
-    /// Copy a cost grid in (f32: the planner's precision is far coarser).
-    pub fn fill(&mut self, cost: &crate::terrain::Grid<f64>) -> Result<(), MessageError> {
+    /// Copy a cost grid and the elevation map it was made from in (f32:
+    /// the planner's precision is far coarser).
+    pub fn fill(
+        &mut self,
+        cost: &crate::terrain::Grid<f64>,
+        dem: &crate::terrain::Grid<f64>,
+    ) -> Result<(), MessageError> {
         let g = cost.geometry();
         let (rows, cols) = (g.rows(), g.cols());
         if rows * cols > COSTMAP_MAX_CELLS {
             return Err(MessageError::MapTooLarge { rows, cols });
         }
+        if dem.geometry() != g {
+            return Err(MessageError::ElevationElsewhere);
+        }
         self.rows = rows as u32;
         self.cols = cols as u32;
         self.resolution_m = g.resolution_m();
         self.origin_m = g.origin_m();
-        for (d, &c) in self.cells[..rows * cols].iter_mut().zip(cost.data()) {
-            *d = c as f32;
+        let cells = cost.data().iter().zip(dem.data());
+        for (d, (&c, &z)) in self.cells[..rows * cols].iter_mut().zip(cells) {
+            *d = MapCell {
+                cost: c as f32,
+                elevation_m: z as f32,
+            };
         }
         Ok(())
+    }
+
+    /// The cells in use.
+    pub fn used_cells(&self) -> &[MapCell] {
+        let n = (self.rows as usize * self.cols as usize).min(COSTMAP_MAX_CELLS);
+        &self.cells[..n]
     }
 }
 

@@ -516,7 +516,7 @@ impl CostmapUpdater {
             m.frame_received_ns = received_ns;
             m.pose_seq = pose_seq;
             m.published_ns = now;
-            m.fill(updater.cost())
+            m.fill(updater.cost(), updater.dem())
         })?;
         self.latency
             .record(now.saturating_sub(received_ns) as f64 * 1e-3);
@@ -737,8 +737,8 @@ impl PlannerStage {
         }
         let cost = self.cost.as_mut().expect("made above");
         cost.move_to(geometry).expect("same shape");
-        for (d, &c) in cost.data_mut().iter_mut().zip(&m.cells[..rows * cols]) {
-            *d = f64::from(c);
+        for (d, c) in cost.data_mut().iter_mut().zip(&m.cells[..rows * cols]) {
+            *d = f64::from(c.cost);
         }
         self.planner
             .as_mut()

@@ -104,6 +104,11 @@ impl Served {
         self.served(spec, (from, false), log_ns, data)
     }
 
+    /// Whether a client subscribes to the channel `spec` (made if not yet).
+    fn wanted(&mut self, spec: &ChannelSpec) -> Result<bool> {
+        Ok(self.channel(spec)?.has_sinks())
+    }
+
     /// One message the viewer drew from `from`'s.
     fn drawn(&mut self, spec: &ChannelSpec, from: &str, log_ns: u64, data: &[u8]) -> Result<()> {
         self.served(spec, (from, true), log_ns, data)
@@ -180,8 +185,10 @@ const DRAW_EVERY_NS: u64 = 1_000_000_000;
 struct Decor {
     robot: crate::config::RobotConfig,
     mapping: crate::config::MappingConfig,
+    features: crate::terrain::features::FeatureParams,
     track: std::collections::VecDeque<[f64; 3]>,
     drawn_ns: Option<u64>,
+    terrain_ns: Option<u64>,
 }
 
 impl Decor {
@@ -189,19 +196,56 @@ impl Decor {
         Self {
             robot: config.robot.clone(),
             mapping: config.mapping.clone(),
+            features: config.feature_params(),
             track: std::collections::VecDeque::with_capacity(TRACK_POINTS),
             drawn_ns: None,
+            terrain_ns: None,
         }
     }
 
     /// The channels it draws on.
-    fn specs() -> Result<[ChannelSpec; 3]> {
+    fn specs() -> Result<[ChannelSpec; 4]> {
         use foxglove::messages as fx;
         Ok([
             ChannelSpec::foxglove::<fx::SceneUpdate>(flight::FOOTPRINT_CHANNEL)?,
             ChannelSpec::foxglove::<fx::PosesInFrame>(flight::TRACK_CHANNEL)?,
             ChannelSpec::foxglove::<fx::FrameTransform>(flight::MOUNT_CHANNEL)?,
+            ChannelSpec::foxglove::<fx::Grid>(flight::TERRAIN_CHANNEL)?,
         ])
+    }
+
+    /// Whether the terrain's features are to be drawn of a map at `at`:
+    /// only on request (a client subscribes to `/terrain`), each
+    /// [`DRAW_EVERY_NS`] at most.
+    fn terrain_due(&mut self, at: u64, out: &mut Served) -> Result<bool> {
+        let [.., spec] = Self::specs()?;
+        Ok(out.wanted(&spec)?
+            && self
+                .terrain_ns
+                .is_none_or(|t| at < t || at - t >= DRAW_EVERY_NS))
+    }
+
+    /// The terrain's features (the method's slope, roughness and step:
+    /// eq. 3–4, the configuration's `[features]`) of a map's elevation,
+    /// from `from` at `at`, if due ([`Self::terrain_due`]).
+    fn terrain(&mut self, m: &CostMap, (from, at): (&str, u64), out: &mut Served) -> Result<()> {
+        if !self.terrain_due(at, out)? {
+            return Ok(());
+        }
+        self.terrain_ns = Some(at);
+        let g = crate::terrain::GridGeometry::new(
+            m.rows as usize,
+            m.cols as usize,
+            m.resolution_m,
+            m.origin_m,
+        )
+        .map_err(|e| anyhow!("a cost map's grid: {e}"))?;
+        let heights = m.used_cells().iter().map(|c| f64::from(c.elevation_m));
+        let dem = crate::terrain::Grid::from_vec(g, heights.collect())
+            .map_err(|e| anyhow!("a cost map's elevation: {e}"))?;
+        let f = crate::terrain::features::compute_features(&dem, &self.features);
+        let [.., spec] = Self::specs()?;
+        out.drawn(&spec, from, at, &flight::terrain_message(&f, at)?)
     }
 
     /// A pose (from `from`, at `at`: its stamp live, its log time
@@ -229,7 +273,7 @@ impl Decor {
             return Ok(());
         }
         self.drawn_ns = Some(at);
-        let [footprint, track, _] = Self::specs()?;
+        let [footprint, track, ..] = Self::specs()?;
         out.drawn(
             &footprint,
             from,
@@ -242,7 +286,7 @@ impl Decor {
 
     /// A cloud came at `at_ns` (from `from`): the mounting with it.
     fn cloud(&mut self, at_ns: u64, from: &str, out: &mut Served) -> Result<()> {
-        let [_, _, mount] = Self::specs()?;
+        let [_, _, mount, _] = Self::specs()?;
         out.drawn(
             &mount,
             from,
@@ -255,6 +299,7 @@ impl Decor {
     fn reset(&mut self) {
         self.track.clear();
         self.drawn_ns = None;
+        self.terrain_ns = None;
     }
 }
 
@@ -773,7 +818,16 @@ fn take(
         decor.pose(s.payload(), (topic::POSE, s.payload().stamp_ns), out)?;
         any = true;
     }
-    any |= drain(&live.maps, topic::COSTMAP, out)?;
+    while let Some(s) = live
+        .maps
+        .receive()
+        .map_err(|e| anyhow!("the viewer cannot receive cost maps: {e:?}"))?
+    {
+        out.bus(topic::COSTMAP, s.payload())?;
+        let at = s.payload().published_ns;
+        decor.terrain(s.payload(), (topic::COSTMAP, at), out)?;
+        any = true;
+    }
     any |= drain(&live.paths, topic::PATH, out)?;
     any |= drain(&live.events, topic::PLAN_EVENT, out)?;
     any |= drain(&live.statuses, topic::STATUS, out)?;
@@ -809,6 +863,9 @@ enum FromFile {
     Json(&'static JsonView),
     /// The poses' bytes, which the viewer draws from ([`Decor`]).
     Poses,
+    /// The cost maps' bytes, whose elevation the terrain's features are
+    /// drawn from, on request.
+    Maps,
 }
 
 /// What a recording holds to serve: its time range and channels.
@@ -879,6 +936,18 @@ pub fn serve_file(
                 }
                 FromFile::Poses
             }
+            POD_ENCODING if c.topic == flight::bus_channel(topic::COSTMAP) => {
+                if schema.name != messages::type_name::<CostMap>() {
+                    log::warn!(
+                        "{}: its cost maps are of the type {}, not this version's: no terrain \
+                         drawn",
+                        file.display(),
+                        schema.name
+                    );
+                    continue;
+                }
+                FromFile::Maps
+            }
             POD_ENCODING => {
                 let Some(j) = JSON_VIEWS
                     .iter()
@@ -907,7 +976,7 @@ pub fn serve_file(
             FromFile::Json(j) => {
                 served.channel(&json_spec(j))?;
             }
-            FromFile::Poses => {}
+            FromFile::Poses | FromFile::Maps => {}
         }
         sources.insert(*id, source);
     }
@@ -1031,6 +1100,13 @@ pub fn serve_file(
             Some(FromFile::Poses) => {
                 if let Some(p) = message::<Pose>(data) {
                     decor.pose(&p, (from, *log_ns), &mut served)?;
+                }
+            }
+            Some(FromFile::Maps) => {
+                if decor.terrain_due(*log_ns, &mut served)?
+                    && let Some(m) = message::<CostMap>(data)
+                {
+                    decor.terrain(&m, (from, *log_ns), &mut served)?;
                 }
             }
             None => {}

@@ -76,15 +76,18 @@ def fixed32(v):
 
 
 def grid(payload):
-    """foxglove.Grid: columns (4), cell size (5: x 1, y 2), row stride (6), data (9)."""
+    """foxglove.Grid: columns (4), cell size (5: x 1, y 2), row stride (6),
+    fields (8: name 1), data (9)."""
     cell = field(payload, 5) or b""
     columns = fixed32(field(payload, 4))
     stride = fixed32(field(payload, 6))
     data = field(payload, 9) or b""
+    names = [(field(v, 1) or b"").decode() for n, _, v in fields(payload) if n == 8]
     return {
         "columns": columns,
         "rows": len(data) // stride if stride else 0,
         "cell_m": [double(field(cell, 1)), double(field(cell, 2))],
+        "fields": names,
     }
 
 
@@ -282,6 +285,8 @@ async def listen(url, seconds):
                 seen["poses"].append(pose_xy(payload))
             elif topic == "/lidar":
                 seen["clouds"].append(cloud_points(payload))
+            elif topic == "/terrain":
+                seen["terrain"] = grid(payload)
             elif topic == "/track":
                 # foxglove.PosesInFrame: poses (3), repeated.
                 seen["track"] = sum(1 for n, _, _ in fields(payload) if n == 3)

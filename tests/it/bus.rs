@@ -55,7 +55,7 @@ fn a_cost_map_goes_between_threads_in_place() {
         s.spawn(|| {
             let reached = publish_in_place(&publ, |m: &mut CostMap| {
                 m.seq = 7;
-                m.fill(&cost)
+                m.fill(&cost, &scenario.dem)
             })
             .unwrap();
             assert_eq!(reached, 1);
@@ -64,8 +64,10 @@ fn a_cost_map_goes_between_threads_in_place() {
     let got = receive(&sub);
     assert_eq!((got.seq, got.rows, got.cols), (7, 200, 200));
     assert_eq!(got.origin_m, [0.0, 0.0]);
-    for (a, b) in got.cells[..200 * 200].iter().zip(cost.data()) {
-        assert_eq!(a.to_bits(), (*b as f32).to_bits());
+    let expected = cost.data().iter().zip(scenario.dem.data());
+    for (a, (c, z)) in got.cells[..200 * 200].iter().zip(expected) {
+        assert_eq!(a.cost.to_bits(), (*c as f32).to_bits());
+        assert_eq!(a.elevation_m.to_bits(), (*z as f32).to_bits());
     }
     remove_shm(&domain);
 }

@@ -90,7 +90,7 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
     // Every stage's output, as its bytes, and Foxglove's views of them.
     for (topic, schema) in [
         ("/bus/ins/pose", "ridgeline::Pose.v1"),
-        ("/bus/costmap", "ridgeline::CostMap.v2"),
+        ("/bus/costmap", "ridgeline::CostMap.v3"),
         ("/bus/planner/path", "ridgeline::Path.v2"),
         ("/bus/planner/event", "ridgeline::PlanEvent.v1"),
         ("/bus/chassis/command", "ridgeline::WheelCommand.v1"),
@@ -140,7 +140,8 @@ fn a_recorded_run_holds_every_stages_messages_and_another_reader_agrees() {
             let res = f64::from_le_bytes(head[res_at..res_at + 8].try_into().unwrap());
             assert_eq!((rows, cols), (config.mapping.cells, config.mapping.cells));
             assert_eq!(res, config.mapping.resolution_m);
-            assert_eq!(m.data.len(), at + 4 * rows * cols);
+            let cell = std::mem::size_of::<ridgeline::runtime::messages::MapCell>();
+            assert_eq!(m.data.len(), at + cell * rows * cols);
             maps += 1;
         }
     }

@@ -230,6 +230,7 @@ fn a_foxglove_client_watches_the_firmware_live() {
         ("/lidar", "foxglove.PointCloud"),
         ("/tf_static", "foxglove.FrameTransform"),
         ("/footprint", "foxglove.SceneUpdate"),
+        ("/terrain", "foxglove.Grid"),
         ("/track", "foxglove.PosesInFrame"),
         ("/status", "ridgeline.Status"),
         ("/command", "ridgeline.WheelCommand"),
@@ -286,6 +287,15 @@ fn a_foxglove_client_watches_the_firmware_live() {
     assert_eq!(g["columns"], c.mapping.cells, "{g}");
     assert_eq!(g["rows"], c.mapping.cells, "{g}");
     assert_eq!(g["cell_m"][0], c.mapping.resolution_m, "{g}");
+    assert_eq!(g["fields"], serde_json::json!(["cost", "elevation"]), "{g}");
+    // The terrain's features of it, drawn since a client asked.
+    let t = &seen["terrain"];
+    assert_eq!(t["columns"], c.mapping.cells, "{t}");
+    assert_eq!(
+        t["fields"],
+        serde_json::json!(["slope_rad", "roughness", "step_m"]),
+        "{t}"
+    );
     // Standby, then autonomous once the goal's path came.
     let modes: Vec<&str> = seen["modes"]
         .as_array()

@@ -335,8 +335,9 @@ fn map_difference(recorded: &[u8], replayed: &[u8]) -> String {
         );
     }
     let n = (a.rows as usize * a.cols as usize).min(a.cells.len());
+    let bits = |c: &messages::MapCell| [c.cost.to_bits(), c.elevation_m.to_bits()];
     let differ: Vec<usize> = (0..n)
-        .filter(|&i| a.cells[i].to_bits() != b.cells[i].to_bits())
+        .filter(|&i| bits(&a.cells[i]) != bits(&b.cells[i]))
         .collect();
     match differ.first() {
         Some(&i) => format!(
@@ -346,8 +347,8 @@ fn map_difference(recorded: &[u8], replayed: &[u8]) -> String {
             differ.len(),
             i / a.cols.max(1) as usize,
             i % a.cols.max(1) as usize,
-            a.cells[i],
-            b.cells[i]
+            a.cells[i].cost,
+            b.cells[i].cost
         ),
         None => format!("cost map {}: its header differs", a.seq),
     }
