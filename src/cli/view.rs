@@ -96,7 +96,8 @@ impl std::fmt::Display for Summary {
             s.address, s.clients.connected, s.clients.disconnected
         )?;
         for (channel, c) in &s.served {
-            writeln!(f, "  {channel:<14} {:>7}  from {}", c.messages, c.from)?;
+            let how = if c.drawn { "drawn from" } else { "from" };
+            writeln!(f, "  {channel:<14} {:>7}  {how} {}", c.messages, c.from)?;
         }
         Ok(())
     }

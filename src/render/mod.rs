@@ -30,6 +30,19 @@ const COST: [Rgb; 6] = [
 ];
 const LETHAL: Rgb = [200, 20, 30];
 const UNKNOWN: Rgb = [150, 150, 150];
+
+/// The colour of a cell's cost, for the pictures and for Foxglove's map
+/// alike: unknown grey, lethal (+∞) red, otherwise the cost ramp from 0 to
+/// `c_max` (violet to yellow).
+pub fn cost_colour(cost: f64, unknown: bool, c_max: f64) -> Rgb {
+    if unknown {
+        UNKNOWN
+    } else if cost.is_infinite() {
+        LETHAL
+    } else {
+        ramp(&COST, cost / c_max)
+    }
+}
 const DEMO_COLOURS: [Rgb; 4] = [[20, 60, 200], [0, 150, 220], [120, 40, 180], [0, 90, 140]];
 const START: Rgb = [0, 170, 60];
 const GOAL: Rgb = [230, 110, 0];
@@ -439,14 +452,7 @@ fn costmap_picture(
             return OUTSIDE;
         }
         let c = Cell::new(row as usize, col as usize);
-        let v = cost[c];
-        if unknown[c] {
-            UNKNOWN
-        } else if v.is_infinite() {
-            LETHAL
-        } else {
-            ramp(&COST, v / c_max)
-        }
+        cost_colour(cost[c], unknown[c], c_max)
     });
     if outside {
         // The map's own edge inside the wider view.

@@ -1227,35 +1227,60 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
         }
         View::Grid => {
             let cells_at = std::mem::offset_of!(CostMap, cells);
-            const CELL: usize = std::mem::size_of::<messages::MapCell>();
             let head: &[u8] = &item.bytes[..cells_at.min(item.bytes.len())];
             let u32_at = |o: usize| u32::from_le_bytes(head[o..o + 4].try_into().expect("4"));
             let f64_at = |o: usize| f64::from_le_bytes(head[o..o + 8].try_into().expect("8"));
             let cols = u32_at(std::mem::offset_of!(CostMap, cols));
             let res = f64_at(std::mem::offset_of!(CostMap, resolution_m));
+            let c_max = f64_at(std::mem::offset_of!(CostMap, c_max));
             let origin = std::mem::offset_of!(CostMap, origin_m);
             let (ox, oy) = (f64_at(origin), f64_at(origin + 8));
+            // Each cell: its cost and elevation (the bus's), then the cost's
+            // colour (unobserved grey, lethal red: `render::cost_colour`),
+            // which Foxglove shows as it is (fields red, green, blue, alpha).
+            const CELL: usize = std::mem::size_of::<messages::MapCell>();
+            let cells = &item.bytes[cells_at.min(item.bytes.len())..];
+            let mut data = Vec::with_capacity(cells.len() / CELL * (CELL + 4));
+            for c in cells.chunks_exact(CELL) {
+                let cell: messages::MapCell = bytemuck::pod_read_unaligned(c);
+                let unknown = cell.elevation_m.is_nan();
+                let [r, g, b] = crate::render::cost_colour(f64::from(cell.cost), unknown, c_max);
+                data.extend_from_slice(c);
+                data.extend_from_slice(&[r, g, b, if unknown { 90 } else { 255 }]);
+            }
+            let field = |name: &str, offset: usize, t: fx::packed_element_field::NumericType| {
+                fx::PackedElementField {
+                    name: name.into(),
+                    offset: offset as u32,
+                    r#type: t as i32,
+                }
+            };
+            use fx::packed_element_field::NumericType::{Float32, Uint8};
             let grid = fx::Grid {
                 timestamp: Some(timestamp(item.publish_ns)),
                 frame_id: "world".into(),
                 pose: Some(fox_pose(ox, oy, 0.0, 0.0, 0.0, 0.0)),
                 column_count: cols,
                 cell_size: Some(fx::Vector2 { x: res, y: res }),
-                row_stride: cols * CELL as u32,
-                cell_stride: CELL as u32,
+                row_stride: cols * (CELL + 4) as u32,
+                cell_stride: (CELL + 4) as u32,
                 fields: vec![
-                    fx::PackedElementField {
-                        name: "cost".into(),
-                        offset: std::mem::offset_of!(messages::MapCell, cost) as u32,
-                        r#type: fx::packed_element_field::NumericType::Float32 as i32,
-                    },
-                    fx::PackedElementField {
-                        name: "elevation".into(),
-                        offset: std::mem::offset_of!(messages::MapCell, elevation_m) as u32,
-                        r#type: fx::packed_element_field::NumericType::Float32 as i32,
-                    },
+                    field(
+                        "cost",
+                        std::mem::offset_of!(messages::MapCell, cost),
+                        Float32,
+                    ),
+                    field(
+                        "elevation",
+                        std::mem::offset_of!(messages::MapCell, elevation_m),
+                        Float32,
+                    ),
+                    field("red", CELL, Uint8),
+                    field("green", CELL + 1, Uint8),
+                    field("blue", CELL + 2, Uint8),
+                    field("alpha", CELL + 3, Uint8),
                 ],
-                data: item.bytes[cells_at.min(item.bytes.len())..].to_vec().into(),
+                data: data.into(),
             };
             vec![(
                 GRID_VIEW,

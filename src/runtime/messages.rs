@@ -184,6 +184,9 @@ pub struct CostMap {
     pub cols: u32,
     pub resolution_m: f64,
     pub origin_m: [f64; 2],
+    /// The cost scale's top, `[costmap] c_max` (a cost above it is lethal):
+    /// what a picture of the map colours to.
+    pub c_max: f64,
     pub cells: [MapCell; COSTMAP_MAX_CELLS],
 }
 
@@ -194,6 +197,7 @@ impl CostMap {
         &mut self,
         cost: &crate::terrain::Grid<f64>,
         dem: &crate::terrain::Grid<f64>,
+        c_max: f64,
     ) -> Result<(), MessageError> {
         let g = cost.geometry();
         let (rows, cols) = (g.rows(), g.cols());
@@ -207,6 +211,7 @@ impl CostMap {
         self.cols = cols as u32;
         self.resolution_m = g.resolution_m();
         self.origin_m = g.origin_m();
+        self.c_max = c_max;
         let cells = cost.data().iter().zip(dem.data());
         for (d, (&c, &z)) in self.cells[..rows * cols].iter_mut().zip(cells) {
             *d = MapCell {

@@ -509,6 +509,7 @@ impl CostmapUpdater {
         }
         self.seq += 1;
         let (seq, pose_seq) = (self.seq, self.pose_seq);
+        let c_max = self.config.costmap.c_max;
         let now = clock.now_ns();
         publish_in_place(&self.publisher, |m: &mut CostMap| {
             m.seq = seq;
@@ -516,7 +517,7 @@ impl CostmapUpdater {
             m.frame_received_ns = received_ns;
             m.pose_seq = pose_seq;
             m.published_ns = now;
-            m.fill(updater.cost(), updater.dem())
+            m.fill(updater.cost(), updater.dem(), c_max)
         })?;
         self.latency
             .record(now.saturating_sub(received_ns) as f64 * 1e-3);

@@ -55,7 +55,7 @@ fn a_cost_map_goes_between_threads_in_place() {
         s.spawn(|| {
             let reached = publish_in_place(&publ, |m: &mut CostMap| {
                 m.seq = 7;
-                m.fill(&cost, &scenario.dem)
+                m.fill(&cost, &scenario.dem, config.costmap.c_max)
             })
             .unwrap();
             assert_eq!(reached, 1);

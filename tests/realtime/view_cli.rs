@@ -287,7 +287,13 @@ fn a_foxglove_client_watches_the_firmware_live() {
     assert_eq!(g["columns"], c.mapping.cells, "{g}");
     assert_eq!(g["rows"], c.mapping.cells, "{g}");
     assert_eq!(g["cell_m"][0], c.mapping.resolution_m, "{g}");
-    assert_eq!(g["fields"], serde_json::json!(["cost", "elevation"]), "{g}");
+    // Cost and elevation, and the cost's colour (lethal and unobserved
+    // distinct) as Foxglove's RGBA fields.
+    assert_eq!(
+        g["fields"],
+        serde_json::json!(["cost", "elevation", "red", "green", "blue", "alpha"]),
+        "{g}"
+    );
     // The terrain's features of it, drawn since a client asked.
     let t = &seen["terrain"];
     assert_eq!(t["columns"], c.mapping.cells, "{t}");
