@@ -357,21 +357,28 @@ impl Viewer {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/foxglove_client.py");
         // The client stands for Foxglove on a laptop: on this machine it
         // runs behind everything (nice 19), the viewer at its own nice 10.
-        let client = std::process::Command::new("nice")
+        let mut client = std::process::Command::new("nice")
             .args(["-n", "19", "python3", script, &address, "40"])
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
             .spawn()
             .ok();
+        std::thread::sleep(Duration::from_millis(1000));
+        // A client that ended already never read (no websockets?).
+        if client
+            .as_mut()
+            .is_some_and(|c| !matches!(c.try_wait(), Ok(None)))
+        {
+            client = None;
+        }
         eprintln!(
             "viewer on {address}{}",
             if client.is_some() {
                 ", a client reading"
             } else {
-                ", no client (python3?)"
+                ", no client (python3 with websockets?)"
             }
         );
-        std::thread::sleep(Duration::from_millis(500));
         Self { view, client }
     }
 

@@ -60,7 +60,7 @@ impl super::Command for Args {
                          connection, Foxglove WebSocket), paused at its start: play, pause, \
                          seek and speed are Foxglove's; Ctrl-C ends",
                         file.display(),
-                        (r.end_ns - r.start_ns) as f64 * 1e-9,
+                        r.end_ns.saturating_sub(r.start_ns) as f64 * 1e-9,
                         r.channels
                     )
                 },

@@ -632,7 +632,7 @@ pub fn read_metadata(file: &[u8], name: &str) -> Result<Option<BTreeMap<String, 
 
 /// A chunk claiming more than this uncompressed is corrupt (the recorder's
 /// are 4 MiB and one message): refused before anything is allocated for it.
-const MAX_CHUNK_BYTES: u64 = 256 << 20;
+pub(crate) const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
 /// A channel as [`read_messages`] hands it over.
 #[derive(Debug, Clone)]

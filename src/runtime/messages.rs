@@ -144,9 +144,10 @@ pub struct Pose {
     pub _pad: [u8; 7],
 }
 
-/// One cell of the rolling map: the learned cost (+∞ lethal, NaN unknown)
-/// and the elevation map's height (m, NaN unobserved), which the viewer
-/// and the recordings show and the features are made of.
+/// One cell of the rolling map: the learned cost (+∞ lethal; a cell of
+/// unknown features costs `[costmap] unknown_cost`) and the elevation
+/// map's height (m, NaN unobserved), which the viewer and the recordings
+/// show and the features are made of.
 #[derive(
     Debug,
     Clone,

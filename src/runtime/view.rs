@@ -25,7 +25,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context as _, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use foxglove::websocket::{
     Capability, PlaybackCommand, PlaybackControlRequest, PlaybackState, PlaybackStatus,
     ServerListener,
@@ -181,48 +181,78 @@ const DRAW_EVERY_NS: u64 = 1_000_000_000;
 
 /// What the viewer draws itself, live and from a recording alike: the
 /// robot's outline in `base` and the driven track, from the poses; the
-/// LiDAR's mounting (base → lidar), with each cloud.
+/// LiDAR's mounting (base → lidar), with each cloud; the terrain's
+/// features, from the maps' elevation, on request.
 struct Decor {
     robot: crate::config::RobotConfig,
     mapping: crate::config::MappingConfig,
     features: crate::terrain::features::FeatureParams,
+    specs: DecorSpecs,
     track: std::collections::VecDeque<[f64; 3]>,
     drawn_ns: Option<u64>,
     terrain_ns: Option<u64>,
+    /// The wall's time of the last terrain: a fast playback draws it no
+    /// more often than live.
+    terrain_wall: Option<Instant>,
+}
+
+/// The channels [`Decor`] draws on.
+struct DecorSpecs {
+    footprint: ChannelSpec,
+    track: ChannelSpec,
+    mount: ChannelSpec,
+    terrain: ChannelSpec,
+}
+
+impl DecorSpecs {
+    fn new() -> Result<Self> {
+        use foxglove::messages as fx;
+        Ok(Self {
+            footprint: ChannelSpec::foxglove::<fx::SceneUpdate>(flight::FOOTPRINT_CHANNEL)?,
+            track: ChannelSpec::foxglove::<fx::PosesInFrame>(flight::TRACK_CHANNEL)?,
+            mount: ChannelSpec::foxglove::<fx::FrameTransform>(flight::MOUNT_CHANNEL)?,
+            terrain: ChannelSpec::foxglove::<fx::Grid>(flight::TERRAIN_CHANNEL)?,
+        })
+    }
+
+    fn all(&self) -> [&ChannelSpec; 4] {
+        [&self.footprint, &self.track, &self.mount, &self.terrain]
+    }
+}
+
+/// Whether a drawing last made at `last` (ns of the data's time) is due
+/// again at `at`: [`DRAW_EVERY_NS`] later, or at once after a jump back.
+fn due(last: Option<u64>, at: u64) -> bool {
+    last.is_none_or(|t| at < t || at - t >= DRAW_EVERY_NS)
 }
 
 impl Decor {
-    fn new(config: &Config) -> Self {
-        Self {
+    /// Drawn as `config`'s robot; its channels advertised on `out`.
+    fn new(config: &Config, out: &mut Served) -> Result<Self> {
+        let specs = DecorSpecs::new()?;
+        for spec in specs.all() {
+            out.channel(spec)?;
+        }
+        Ok(Self {
             robot: config.robot.clone(),
             mapping: config.mapping.clone(),
             features: config.feature_params(),
+            specs,
             track: std::collections::VecDeque::with_capacity(TRACK_POINTS),
             drawn_ns: None,
             terrain_ns: None,
-        }
-    }
-
-    /// The channels it draws on.
-    fn specs() -> Result<[ChannelSpec; 4]> {
-        use foxglove::messages as fx;
-        Ok([
-            ChannelSpec::foxglove::<fx::SceneUpdate>(flight::FOOTPRINT_CHANNEL)?,
-            ChannelSpec::foxglove::<fx::PosesInFrame>(flight::TRACK_CHANNEL)?,
-            ChannelSpec::foxglove::<fx::FrameTransform>(flight::MOUNT_CHANNEL)?,
-            ChannelSpec::foxglove::<fx::Grid>(flight::TERRAIN_CHANNEL)?,
-        ])
+            terrain_wall: None,
+        })
     }
 
     /// Whether the terrain's features are to be drawn of a map at `at`:
     /// only on request (a client subscribes to `/terrain`), each
-    /// [`DRAW_EVERY_NS`] at most.
+    /// [`DRAW_EVERY_NS`] of the data's time and of the wall's at most.
     fn terrain_due(&mut self, at: u64, out: &mut Served) -> Result<bool> {
-        let [.., spec] = Self::specs()?;
-        Ok(out.wanted(&spec)?
-            && self
-                .terrain_ns
-                .is_none_or(|t| at < t || at - t >= DRAW_EVERY_NS))
+        let wall_due = self
+            .terrain_wall
+            .is_none_or(|t| t.elapsed() >= Duration::from_nanos(DRAW_EVERY_NS));
+        Ok(wall_due && due(self.terrain_ns, at) && out.wanted(&self.specs.terrain)?)
     }
 
     /// The terrain's features (the method's slope, roughness and step:
@@ -233,19 +263,28 @@ impl Decor {
             return Ok(());
         }
         self.terrain_ns = Some(at);
+        self.terrain_wall = Some(Instant::now());
         let g = crate::terrain::GridGeometry::new(
             m.rows as usize,
             m.cols as usize,
             m.resolution_m,
             m.origin_m,
         )
-        .map_err(|e| anyhow!("a cost map's grid: {e}"))?;
-        let heights = m.used_cells().iter().map(|c| f64::from(c.elevation_m));
-        let dem = crate::terrain::Grid::from_vec(g, heights.collect())
-            .map_err(|e| anyhow!("a cost map's elevation: {e}"))?;
+        .map_err(|e| anyhow!("a cost map of {from} has no grid: {e}"))?;
+        let heights: Vec<f64> = m
+            .used_cells()
+            .iter()
+            .map(|c| f64::from(c.elevation_m))
+            .collect();
+        let dem = crate::terrain::Grid::from_vec(g, heights)
+            .map_err(|e| anyhow!("a cost map of {from} does not fill its grid: {e}"))?;
         let f = crate::terrain::features::compute_features(&dem, &self.features);
-        let [.., spec] = Self::specs()?;
-        out.drawn(&spec, from, at, &flight::terrain_message(&f, at)?)
+        out.drawn(
+            &self.specs.terrain,
+            from,
+            at,
+            &flight::terrain_message(&f, at)?,
+        )
     }
 
     /// A pose (from `from`, at `at`: its stamp live, its log time
@@ -266,33 +305,20 @@ impl Decor {
             }
             self.track.push_back([x, y, yaw]);
         }
-        if self
-            .drawn_ns
-            .is_some_and(|t| at >= t && at - t < DRAW_EVERY_NS)
-        {
+        if !due(self.drawn_ns, at) {
             return Ok(());
         }
         self.drawn_ns = Some(at);
-        let [footprint, track, ..] = Self::specs()?;
-        out.drawn(
-            &footprint,
-            from,
-            at,
-            &flight::footprint_message(&self.robot, at)?,
-        )?;
-        let points = self.track.make_contiguous();
-        out.drawn(&track, from, at, &flight::track_message(points, at)?)
+        let outline = flight::footprint_message(&self.robot, at)?;
+        out.drawn(&self.specs.footprint, from, at, &outline)?;
+        let track = flight::track_message(self.track.make_contiguous(), at)?;
+        out.drawn(&self.specs.track, from, at, &track)
     }
 
     /// A cloud came at `at_ns` (from `from`): the mounting with it.
     fn cloud(&mut self, at_ns: u64, from: &str, out: &mut Served) -> Result<()> {
-        let [_, _, mount, _] = Self::specs()?;
-        out.drawn(
-            &mount,
-            from,
-            at_ns,
-            &flight::lidar_mount_tf(&self.mapping, at_ns)?,
-        )
+        let mount = flight::lidar_mount_tf(&self.mapping, at_ns)?;
+        out.drawn(&self.specs.mount, from, at_ns, &mount)
     }
 
     /// A seek: the track starts again.
@@ -569,7 +595,7 @@ impl ServerListener for Listener {
         }
         p.playing = play && !p.ended;
         p.changed = true;
-        Some(p.state(r.seek_time.is_some()))
+        Some(p.state(seek.is_some()))
     }
 }
 
@@ -748,10 +774,7 @@ pub fn serve_live(
     for j in &JSON_VIEWS {
         served.channel(&json_spec(j))?;
     }
-    for spec in Decor::specs()? {
-        served.channel(&spec)?;
-    }
-    let mut decor = Decor::new(config);
+    let mut decor = Decor::new(config, &mut served)?;
     started(&server.address);
     let cloud_every_ns = if v.lidar_cloud_hz > 0.0 {
         (1e9 / v.lidar_cloud_hz) as u64
@@ -980,31 +1003,21 @@ pub fn serve_file(
         }
         sources.insert(*id, source);
     }
-    for spec in Decor::specs()? {
-        served.channel(&spec)?;
-    }
     // Drawn as the recorded run's robot was.
-    let mut decor = Decor::new(
-        &crate::runtime::replay::recorded_config(file).unwrap_or_else(|e| {
-            log::warn!("{e:#}: the outline and the LiDAR's mounting are this configuration's");
-            config.clone()
-        }),
-    );
-    let range = summary
-        .chunk_indexes
-        .iter()
-        .fold(None, |r: Option<(u64, u64)>, c| {
-            let (a, b) = (c.message_start_time, c.message_end_time);
-            Some(r.map_or((a, b), |(s, e)| (s.min(a), e.max(b))))
-        })
-        .ok_or_else(|| anyhow!("{} holds no messages", file.display()))?;
+    let recorded = crate::runtime::replay::recorded_config(file).unwrap_or_else(|e| {
+        log::warn!("{e:#}: the outline and the LiDAR's mounting are this configuration's");
+        config.clone()
+    });
+    let mut decor = Decor::new(&recorded, &mut served)?;
+    let range =
+        playable_range(&summary).map_err(|e| anyhow!("{}: {e}: {recover}", file.display()))?;
     let server = Server::start(&ctx, &config.view, Some(range))?;
     started(
         &server.address,
         &Recording {
             start_ns: range.0,
             end_ns: range.1,
-            channels: sources.len(),
+            channels: served.channels.len(),
         },
     );
     let topics: std::collections::BTreeSet<String> = sources
@@ -1012,13 +1025,12 @@ pub fn serve_file(
         .filter_map(|id| summary.channels.get(id).map(|c| c.topic.clone()))
         .collect();
     let reader_at = |t: u64| {
-        mcap::sans_io::indexed_reader::IndexedReader::new_with_options(
-            &summary,
-            mcap::sans_io::indexed_reader::IndexedReaderOptions::new()
-                .starting_at(t)
-                .include_topics(topics.clone()),
-        )
-        .map_err(|e| anyhow!("{}: cannot read it from {t} ns: {e}", file.display()))
+        let mut options = mcap::sans_io::indexed_reader::IndexedReaderOptions::new()
+            .starting_at(t)
+            .include_topics(topics.clone());
+        options.record_length_limit = Some(flight_log::MAX_CHUNK_BYTES as usize);
+        mcap::sans_io::indexed_reader::IndexedReader::new_with_options(&summary, options)
+            .map_err(|e| anyhow!("{}: cannot read it from {t} ns: {e}", file.display()))
     };
     let Some((_, playing)) = &server.listener.playback else {
         bail!("the viewer's server has no playback");
@@ -1030,10 +1042,11 @@ pub fn serve_file(
     // wall's, at `speed`.
     let (mut from_ns, mut since, mut speed, mut play) = (range.0, Instant::now(), 1.0f64, false);
     let mut ticker = Ticker { last: None };
+    let mut skipped = 0u64;
     while !stop() {
         let now_ns = |from_ns: u64, since: Instant, speed: f64, play: bool| -> u64 {
             if play {
-                from_ns + (since.elapsed().as_secs_f64() * speed * 1e9) as u64
+                from_ns.saturating_add((since.elapsed().as_secs_f64() * speed * 1e9) as u64)
             } else {
                 from_ns
             }
@@ -1056,20 +1069,34 @@ pub fn serve_file(
             }
             (since, speed, play) = (Instant::now(), f64::from(s), on);
         }
-        let at = now_ns(from_ns, since, speed, play).min(range.1);
-        ticker.tick(&server.handle, at);
-        lock(playing).at_ns = at;
+        let at = now_ns(from_ns, since, speed, play);
+        ticker.tick(&server.handle, at.min(range.1));
+        lock(playing).at_ns = at.min(range.1);
         if !play {
             std::thread::sleep(Duration::from_millis(PLAY_STEP_MS));
             continue;
         }
         if next.is_none() {
-            next = read_next(&mut reader, &map).with_context(|| file.display().to_string())?;
+            next = match read_next(&mut reader, &map) {
+                Ok(n) => n,
+                // What is left cannot be read: the playback ends there.
+                Err(e) => {
+                    log::error!(
+                        "{}: {e:#}; the playback ends here: {recover}",
+                        file.display()
+                    );
+                    None
+                }
+            };
         }
         let Some((channel, log_ns, data)) = &next else {
-            // The end: said to every client.
+            // The end, said to every client; unless a client asked for
+            // something since this turn began (its request stands).
             let state = {
                 let mut p = lock(playing);
+                if p.changed {
+                    continue;
+                }
                 (p.playing, p.ended, p.at_ns) = (false, true, range.1);
                 p.state(false)
             };
@@ -1089,31 +1116,94 @@ pub fn serve_file(
             .channels
             .get(channel)
             .map_or("", |c| c.topic.as_str());
-        match sources.get(channel) {
-            Some(FromFile::Verbatim(spec)) => {
-                served.log(spec, from, *log_ns, data)?;
+        let log_ns = *log_ns;
+        let shown = match sources.get(channel) {
+            Some(FromFile::Verbatim(spec)) => served.log(spec, from, log_ns, data).and_then(|()| {
                 if spec.topic == CLOUD_CHANNEL {
-                    decor.cloud(*log_ns, from, &mut served)?;
+                    decor.cloud(log_ns, from, &mut served)
+                } else {
+                    Ok(())
                 }
+            }),
+            Some(FromFile::Json(j)) => served.json(j, from, log_ns, data),
+            Some(FromFile::Poses) => match message::<Pose>(data) {
+                Some(p) => decor.pose(&p, (from, log_ns), &mut served),
+                None => Err(anyhow!(
+                    "a pose of {} bytes, larger than its type",
+                    data.len()
+                )),
+            },
+            Some(FromFile::Maps) => match decor.terrain_due(log_ns, &mut served) {
+                Ok(true) => match message::<CostMap>(data) {
+                    Some(m) => decor.terrain(&m, (from, log_ns), &mut served),
+                    None => Err(anyhow!(
+                        "a cost map of {} bytes, larger than its type",
+                        data.len()
+                    )),
+                },
+                other => other.map(drop),
+            },
+            None => Ok(()),
+        };
+        // A message that cannot be shown is left out, said (the first few).
+        if let Err(e) = shown {
+            skipped += 1;
+            if skipped <= 5 {
+                log::warn!(
+                    "{}: a message on {from} at {log_ns} ns left out: {e:#}",
+                    file.display()
+                );
             }
-            Some(FromFile::Json(j)) => served.json(j, from, *log_ns, data)?,
-            Some(FromFile::Poses) => {
-                if let Some(p) = message::<Pose>(data) {
-                    decor.pose(&p, (from, *log_ns), &mut served)?;
-                }
-            }
-            Some(FromFile::Maps) => {
-                if decor.terrain_due(*log_ns, &mut served)?
-                    && let Some(m) = message::<CostMap>(data)
-                {
-                    decor.terrain(&m, (from, *log_ns), &mut served)?;
-                }
-            }
-            None => {}
         }
         next = None;
     }
+    if skipped > 0 {
+        log::warn!("{}: {skipped} messages left out in all", file.display());
+    }
     Ok(server.summary(Some(file), &served))
+}
+
+/// Most bytes of chunks a playback may hold at once: the indexed reader
+/// holds every chunk whose time range covers the time it reads.
+const PLAYBACK_MAX_BYTES: u64 = 1 << 30;
+
+/// The time range of a recording's messages, by its index (ns): refused
+/// if the index holds no chunk, a chunk whose range ends before it starts,
+/// or chunks overlapping so much in time that playing them would hold more
+/// than [`PLAYBACK_MAX_BYTES`] at once (the recorder's follow each other).
+fn playable_range(summary: &mcap::Summary) -> Result<(u64, u64)> {
+    let mut events = Vec::with_capacity(2 * summary.chunk_indexes.len());
+    for c in &summary.chunk_indexes {
+        let (a, b) = (c.message_start_time, c.message_end_time);
+        if a > b {
+            bail!("its index names a chunk that ends ({b} ns) before it starts ({a} ns)");
+        }
+        let size = c.uncompressed_size.min(flight_log::MAX_CHUNK_BYTES);
+        events.push((a, false, size));
+        events.push((b, true, size));
+    }
+    // Starts before ends at one time: chunks that touch count as overlapping.
+    events.sort_unstable();
+    let mut held = 0u64;
+    for &(_, end, size) in &events {
+        if end {
+            held = held.saturating_sub(size);
+        } else {
+            held = held.saturating_add(size);
+            if held > PLAYBACK_MAX_BYTES {
+                bail!(
+                    "its chunks overlap in time so that playing them would hold more than \
+                     {} MiB at once",
+                    PLAYBACK_MAX_BYTES >> 20
+                );
+            }
+        }
+    }
+    let start = events.iter().map(|e| e.0).min();
+    let end = events.iter().map(|e| e.0).max();
+    start
+        .zip(end)
+        .ok_or_else(|| anyhow!("it holds no messages"))
 }
 
 /// The next message of a recording's indexed reader, its chunks read from
@@ -1141,5 +1231,117 @@ fn read_next(
                 return Ok(Some((header.channel_id, header.log_time, data.to_vec())));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk(start: u64, end: u64, mib: u64) -> mcap::records::ChunkIndex {
+        mcap::records::ChunkIndex {
+            message_start_time: start,
+            message_end_time: end,
+            chunk_start_offset: 0,
+            chunk_length: 0,
+            message_index_offsets: BTreeMap::new(),
+            message_index_length: 0,
+            compression: "zstd".into(),
+            compressed_size: 0,
+            uncompressed_size: mib << 20,
+        }
+    }
+
+    fn summary(chunks: Vec<mcap::records::ChunkIndex>) -> mcap::Summary {
+        mcap::Summary {
+            chunk_indexes: chunks,
+            ..Default::default()
+        }
+    }
+
+    fn request(play: bool, speed: f32, seek: Option<u64>) -> PlaybackControlRequest {
+        PlaybackControlRequest {
+            playback_command: if play {
+                PlaybackCommand::Play
+            } else {
+                PlaybackCommand::Pause
+            },
+            playback_speed: speed,
+            seek_time: seek,
+            request_id: "r".into(),
+        }
+    }
+
+    #[test]
+    fn a_recordings_range_is_its_chunks_and_a_hostile_index_is_refused() {
+        // The recorder's: one after another, touching.
+        let s = summary(vec![chunk(10, 20, 4), chunk(20, 35, 4), chunk(36, 50, 4)]);
+        assert_eq!(playable_range(&s).unwrap(), (10, 50));
+        let e = playable_range(&summary(vec![])).unwrap_err().to_string();
+        assert!(e.contains("no messages"), "{e}");
+        let e = playable_range(&summary(vec![chunk(9, 3, 1)]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ends (3 ns) before it starts (9 ns)"), "{e}");
+        // Five of 256 MiB over the same time: more than a GiB at once.
+        let many = summary((0..5).map(|i| chunk(i, 100, 256)).collect());
+        let e = playable_range(&many).unwrap_err().to_string();
+        assert!(e.contains("overlap"), "{e}");
+        // A chunk that claims more than any the recorder writes counts at
+        // the cap (the reader refuses it when it comes).
+        assert!(playable_range(&summary(vec![chunk(0, 1, 1 << 20)])).is_ok());
+    }
+
+    #[test]
+    fn drawings_are_due_each_second_of_data_or_after_a_jump_back() {
+        assert!(due(None, 5));
+        assert!(!due(Some(1_000), 1_000 + DRAW_EVERY_NS - 1));
+        assert!(due(Some(1_000), 1_000 + DRAW_EVERY_NS));
+        assert!(due(Some(1_000), 999));
+    }
+
+    #[test]
+    fn playback_requests_play_pause_seek_and_clamp() {
+        let l = Listener::new(Some((100, 1_000)));
+        let (_, playing) = l.playback.as_ref().unwrap();
+        // Play at 2x: playing, no seek.
+        let s = l
+            .on_playback_control_request(request(true, 2.0, None))
+            .unwrap();
+        assert_eq!(
+            (s.status, s.playback_speed, s.did_seek),
+            (PlaybackStatus::Playing, 2.0, false)
+        );
+        // A seek past the end is clamped to it; a NaN speed keeps the last.
+        let s = l
+            .on_playback_control_request(request(false, f32::NAN, Some(5_000)))
+            .unwrap();
+        assert_eq!(
+            (s.status, s.current_time, s.did_seek),
+            (PlaybackStatus::Paused, 1_000, true)
+        );
+        assert_eq!(s.playback_speed, 2.0);
+        assert_eq!(lock(playing).seek, Some(1_000));
+        // A huge speed is clamped.
+        let s = l
+            .on_playback_control_request(request(true, 1e9, None))
+            .unwrap();
+        assert_eq!(s.playback_speed, *SPEEDS.end());
+        // Play at the end starts again from the start: a seek, said so.
+        lock(playing).ended = true;
+        let s = l
+            .on_playback_control_request(request(true, 1.0, None))
+            .unwrap();
+        assert_eq!(
+            (s.status, s.current_time, s.did_seek),
+            (PlaybackStatus::Playing, 100, true)
+        );
+        assert!(lock(playing).changed);
+        // Live, there is no playback to control.
+        assert!(
+            Listener::new(None)
+                .on_playback_control_request(request(true, 1.0, None))
+                .is_none()
+        );
     }
 }

@@ -183,7 +183,7 @@ async def play(url, seconds, speed):
     async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
         loop = asyncio.get_running_loop()
         end = loop.time() + seconds
-        by_sub, info = {}, {}
+        by_sub, info, asked = {}, {}, loop.time()
         counts, first_log = {}, None
         passes = [None, "middle"]
         while loop.time() < end:
@@ -203,17 +203,19 @@ async def play(url, seconds, speed):
                         subs.append({"id": len(by_sub), "channelId": c["id"]})
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                     await ws.send(playback_request(True, speed, None, "first"))
+                    asked = loop.time()
                 continue
             if frame[0] == 5:
                 state = playback_state(frame)
                 out["states"].append(state)
                 if state["status"] == "ended":
+                    wall_s = loop.time() - asked
                     # The data comes on its own queue: what was sent
                     # before the end may come after its state.
                     late = await drain(ws, by_sub, counts, 0.5)
                     first_log = min([t for t in [first_log] + late if t is not None], default=None)
                     out["passes"].append({"seek": passes[0], "messages": counts,
-                                          "first_log_ns": first_log})
+                                          "first_log_ns": first_log, "wall_s": wall_s})
                     passes.pop(0)
                     if not passes:
                         break
@@ -222,6 +224,7 @@ async def play(url, seconds, speed):
                     passes[0] = mid
                     counts, first_log = {}, None
                     await ws.send(playback_request(True, speed, mid, "seek"))
+                    asked = loop.time()
                 continue
             if frame[0] != 1:
                 continue

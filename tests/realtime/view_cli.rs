@@ -392,6 +392,15 @@ fn a_foxglove_client_watches_the_firmware_live() {
     );
     let passes = played["passes"].as_array().unwrap();
     assert_eq!(passes.len(), 2, "{played}");
+    // At 8x: the recording's length over 8 (a server that sent it all at
+    // once, or at 1x, fails).
+    let length_s =
+        (info["end_ns"].as_u64().unwrap() - info["start_ns"].as_u64().unwrap()) as f64 * 1e-9;
+    let wall_s = passes[0]["wall_s"].as_f64().unwrap();
+    assert!(
+        wall_s > 0.8 * length_s / 8.0 && wall_s < length_s / 2.0,
+        "{length_s:.1} s played in {wall_s:.2} s at 8x"
+    );
     let whole = &passes[0]["messages"];
     for channel in [
         "/pose", "/tf", "/costmap", "/plan", "/target", "/lidar", "/status", "/command",

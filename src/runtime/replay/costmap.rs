@@ -341,14 +341,16 @@ fn map_difference(recorded: &[u8], replayed: &[u8]) -> String {
         .collect();
     match differ.first() {
         Some(&i) => format!(
-            "cost map {}: {} of {n} cells differ; the first, row {} column {}, recorded {}, \
-             replayed {}",
+            "cost map {}: {} of {n} cells differ; the first, row {} column {}, recorded cost {} \
+             at {} m, replayed cost {} at {} m",
             a.seq,
             differ.len(),
             i / a.cols.max(1) as usize,
             i % a.cols.max(1) as usize,
             a.cells[i].cost,
-            b.cells[i].cost
+            a.cells[i].elevation_m,
+            b.cells[i].cost,
+            b.cells[i].elevation_m
         ),
         None => format!("cost map {}: its header differs", a.seq),
     }
