@@ -191,6 +191,17 @@ fn a_foxglove_client_watches_the_firmware_live() {
         cpu * 100.0
     );
     assert!(peak_mb < 200.0, "peak RSS {peak_mb:.0} MB");
+    // The firmware restarts: the viewer, still attached, serves the new
+    // run's poses (3 s at 100 Hz, checked below).
+    let again = ridgeline()
+        .arg("--config")
+        .arg(&config)
+        .args(["run", "--sim", "--geometric", "--timeout", "3"])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let second_run = String::from_utf8_lossy(&again.stderr);
+    assert!(second_run.contains("autonomous"), "{second_run}");
     // The viewer ends on SIGINT and says what it served.
     // SAFETY: kill(2) on the child's pid.
     unsafe { libc::kill(view.id() as i32, libc::SIGINT) };
@@ -211,6 +222,14 @@ fn a_foxglove_client_watches_the_firmware_live() {
     );
     assert_eq!(served["clients"]["connected"], 2, "{served}");
     assert_eq!(served["clients"]["disconnected"], 2, "{served}");
+    // The second run's poses came too: more than the first run's, which
+    // the client saw, by most of 3 s of them.
+    let poses = served["served"]["/pose"]["messages"].as_u64().unwrap();
+    let first = seen["messages"]["/pose"].as_u64().unwrap();
+    assert!(
+        poses > first + 200,
+        "{poses} poses served, {first} of the first run"
+    );
     // It takes no commands: no client publishing, no services.
     let capabilities = seen["capabilities"].as_array().unwrap();
     assert!(
