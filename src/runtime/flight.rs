@@ -1236,7 +1236,9 @@ fn views(item: &Item) -> Result<Vec<Drawn>> {
             let origin = std::mem::offset_of!(CostMap, origin_m);
             let (ox, oy) = (f64_at(origin), f64_at(origin + 8));
             // Each cell: its cost and elevation (the bus's), then the cost's
-            // colour (unobserved grey, lethal red: `render::cost_colour`),
+            // colour (`render::cost_colour`: lethal red; grey where the
+            // ground was never seen, NaN elevation: the map does not say
+            // which seen cells had too few heights for their features),
             // which Foxglove shows as it is (fields red, green, blue, alpha).
             const CELL: usize = std::mem::size_of::<messages::MapCell>();
             let cells = &item.bytes[cells_at.min(item.bytes.len())..];

@@ -1089,19 +1089,19 @@ pub fn serve_file(
                 }
             };
         }
-        let Some((channel, log_ns, data)) = &next else {
-            // The end, said to every client; unless a client asked for
-            // something since this turn began (its request stands).
-            let state = {
-                let mut p = lock(playing);
-                if p.changed {
-                    continue;
-                }
-                (p.playing, p.ended, p.at_ns) = (false, true, range.1);
-                p.state(false)
-            };
+        // The end (a message logged past the index's end is past it too).
+        let Some((channel, log_ns, data)) = next.as_ref().filter(|n| n.1 <= range.1) else {
+            // Said to every client, under the lock, so no request slips
+            // between; unless a client asked for something since this
+            // turn began (its request stands).
+            let mut p = lock(playing);
+            if p.changed {
+                continue;
+            }
+            (p.playing, p.ended, p.at_ns) = (false, true, range.1);
             server.handle.broadcast_time(range.1);
-            server.handle.broadcast_playback_state(state);
+            server.handle.broadcast_playback_state(p.state(false));
+            drop(p);
             (from_ns, play) = (range.1, false);
             continue;
         };
@@ -1168,8 +1168,9 @@ pub fn serve_file(
 const PLAYBACK_MAX_BYTES: u64 = 1 << 30;
 
 /// The time range of a recording's messages, by its index (ns): refused
-/// if the index holds no chunk, a chunk whose range ends before it starts,
-/// or chunks overlapping so much in time that playing them would hold more
+/// if the index holds no chunk, a chunk whose range ends before it starts
+/// or that claims more than [`flight_log::MAX_CHUNK_BYTES`], or chunks
+/// overlapping so much in time that playing them would hold more
 /// than [`PLAYBACK_MAX_BYTES`] at once (the recorder's follow each other).
 fn playable_range(summary: &mcap::Summary) -> Result<(u64, u64)> {
     let mut events = Vec::with_capacity(2 * summary.chunk_indexes.len());
@@ -1178,7 +1179,14 @@ fn playable_range(summary: &mcap::Summary) -> Result<(u64, u64)> {
         if a > b {
             bail!("its index names a chunk that ends ({b} ns) before it starts ({a} ns)");
         }
-        let size = c.uncompressed_size.min(flight_log::MAX_CHUNK_BYTES);
+        let size = c.uncompressed_size;
+        if size > flight_log::MAX_CHUNK_BYTES {
+            bail!(
+                "its index names a chunk of {size} bytes, more than any the recorder writes ({} \
+                 MiB)",
+                flight_log::MAX_CHUNK_BYTES >> 20
+            );
+        }
         events.push((a, false, size));
         events.push((b, true, size));
     }
@@ -1287,9 +1295,11 @@ mod tests {
         let many = summary((0..5).map(|i| chunk(i, 100, 256)).collect());
         let e = playable_range(&many).unwrap_err().to_string();
         assert!(e.contains("overlap"), "{e}");
-        // A chunk that claims more than any the recorder writes counts at
-        // the cap (the reader refuses it when it comes).
-        assert!(playable_range(&summary(vec![chunk(0, 1, 1 << 20)])).is_ok());
+        // A chunk that claims more than any the recorder writes.
+        let e = playable_range(&summary(vec![chunk(0, 1, 1 << 20)]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("more than any the recorder writes"), "{e}");
     }
 
     #[test]

@@ -222,14 +222,6 @@ fn a_foxglove_client_watches_the_firmware_live() {
     );
     assert_eq!(served["clients"]["connected"], 2, "{served}");
     assert_eq!(served["clients"]["disconnected"], 2, "{served}");
-    // The second run's poses came too: more than the first run's, which
-    // the client saw, by most of 3 s of them.
-    let poses = served["served"]["/pose"]["messages"].as_u64().unwrap();
-    let first = seen["messages"]["/pose"].as_u64().unwrap();
-    assert!(
-        poses > first + 200,
-        "{poses} poses served, {first} of the first run"
-    );
     // It takes no commands: no client publishing, no services.
     let capabilities = seen["capabilities"].as_array().unwrap();
     assert!(
@@ -373,6 +365,14 @@ fn a_foxglove_client_watches_the_firmware_live() {
             .find(|c| c["topic"] == topic)
             .map_or(0, |c| c["messages"].as_u64().unwrap())
     };
+    // The restarted firmware's poses were served too: more than the first
+    // run recorded, by most of 3 s of them.
+    let poses = served["served"]["/pose"]["messages"].as_u64().unwrap();
+    let first = recorded("/pose");
+    assert!(
+        poses > first + 200,
+        "{poses} poses served, {first} in the first run"
+    );
     let mut view = ridgeline()
         .arg("--config")
         .arg(&config)
