@@ -209,16 +209,93 @@ pub struct Terrain {
     pub demonstrations: Option<Vec<Cell>>,
 }
 
-/// The judge of a fair pair: a planner loaded with the true terrain's
-/// geometric cost map, unknown ground lethal; [`Planner::fits`] asks it.
-fn pair_judge(truth: &GroundTruth, config: &Config) -> Option<Planner> {
-    let res = truth.features.slope_rad.geometry().resolution_m();
-    let mut model = CostModel::from_config(config, res, None);
-    model.unknown_cost = f64::INFINITY;
-    let cost = model.cost_map(&truth.features);
-    let mut planner = Planner::new(*cost.geometry(), config).ok()?;
-    planner.set_map(&cost).ok()?;
-    Some(planner)
+/// The judge of a fair pair: the true terrain's geometric cost map,
+/// unknown ground lethal, in a planner ([`Planner::fits`]: the robot stands
+/// clear at both ends) and as its regions ([`TravelRegions::joined`]: the
+/// ends are not cut apart).
+struct PairJudge {
+    planner: Planner,
+    regions: TravelRegions,
+}
+
+impl PairJudge {
+    fn new(truth: &GroundTruth, config: &Config) -> Option<Self> {
+        let res = truth.features.slope_rad.geometry().resolution_m();
+        let mut model = CostModel::from_config(config, res, None);
+        model.unknown_cost = f64::INFINITY;
+        let cost = model.cost_map(&truth.features);
+        let mut planner = Planner::new(*cost.geometry(), config).ok()?;
+        planner.set_map(&cost).ok()?;
+        let regions = TravelRegions::new(&cost, &config.robot);
+        Some(Self { planner, regions })
+    }
+
+    /// A fair pair: the robot fits at both ends, on one region.
+    fn fair(&mut self, start: Pose, goal: Pose) -> bool {
+        self.regions.joined(start, goal) && self.planner.fits(start, goal)
+    }
+}
+
+/// The regions of a cost map the robot can travel within: 8-connected
+/// cells farther than half the robot's width from every lethal cell (and
+/// from the map's edge, beyond which is lethal). At a cell nearer, the
+/// robot covers a lethal cell whatever its heading, so two poses in
+/// different regions are joined by no path: a necessary condition of a
+/// fair pair (one region may still hold a passage wide enough for the
+/// robot's width and too tight for its length).
+pub struct TravelRegions {
+    geometry: crate::terrain::GridGeometry,
+    /// Each cell's region (0: the robot cannot stand there).
+    label: Vec<u32>,
+}
+
+impl TravelRegions {
+    pub fn new(cost: &Grid<f64>, robot: &crate::config::RobotConfig) -> Self {
+        let g = *cost.geometry();
+        let mut field = crate::plan::footprint::LethalField::new(g);
+        field.update(cost, true);
+        let clear = (0.5 * robot.width_m / g.resolution_m()) as f32;
+        let (rows, cols) = (g.rows(), g.cols());
+        // A cell's distance to the edge (the outside is lethal), in cells.
+        let edge = |i: usize| {
+            let (r, c) = (i / cols, i % cols);
+            (r.min(rows - 1 - r).min(c).min(cols - 1 - c) + 1) as f32
+        };
+        let open = |i: usize| field.distance_cells(i) >= clear && edge(i) >= clear;
+        let mut label = vec![0u32; g.len()];
+        let mut stack = Vec::new();
+        let mut next = 0u32;
+        for seed in 0..g.len() {
+            if label[seed] != 0 || !open(seed) {
+                continue;
+            }
+            next += 1;
+            label[seed] = next;
+            stack.push(seed);
+            while let Some(i) = stack.pop() {
+                for n in g.neighbours8(g.cell_at(i)) {
+                    let j = g.index(n).expect("a neighbour is on the grid");
+                    if label[j] == 0 && open(j) {
+                        label[j] = next;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        Self { geometry: g, label }
+    }
+
+    /// Whether `a` and `b` lie on one region.
+    pub fn joined(&self, a: Pose, b: Pose) -> bool {
+        let region = |p: Pose| {
+            self.geometry
+                .cell_of(p.x, p.y)
+                .and_then(|c| self.geometry.index(c))
+                .map_or(0, |i| self.label[i])
+        };
+        let r = region(a);
+        r != 0 && r == region(b)
+    }
 }
 
 impl Terrain {
@@ -231,8 +308,8 @@ impl Terrain {
         config: &Config,
     ) -> Self {
         let truth = ground_truth(&s.truth, config);
-        let pairs = match pair_judge(&truth, config) {
-            Some(mut judge) => query_pairs(s, trials, seed, |a, b| judge.fits(a, b)),
+        let pairs = match PairJudge::new(&truth, config) {
+            Some(mut judge) => query_pairs(s, trials, seed, |a, b| judge.fair(a, b)),
             None => Vec::new(),
         };
         Self {
@@ -244,14 +321,15 @@ impl Terrain {
         }
     }
 
-    /// A user's DEM, taken as the true surface, with `trials` pairs drawn
-    /// uniformly among cells where the robot fits, at least
-    /// `eval.test_dem_min_distance_m` apart, headings uniform.
+    /// A user's DEM, taken as the true surface, with `trials` fair pairs
+    /// ([`PairJudge`]: the robot fits at both ends, on one region it can
+    /// travel) drawn uniformly, at least `eval.test_dem_min_distance_m`
+    /// apart, headings uniform.
     pub fn user_dem(name: &str, dem: Grid<f64>, trials: usize, seed: u64, config: &Config) -> Self {
         let truth = ground_truth(&dem, config);
         let g = *dem.geometry();
         let mut pairs = Vec::new();
-        if let Some(mut judge) = pair_judge(&truth, config) {
+        if let Some(mut judge) = PairJudge::new(&truth, config) {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0de5_7de3);
             let [w, h] = g.size_m();
             let [x0, y0] = g.origin_m();
@@ -268,7 +346,7 @@ impl Terrain {
                     break;
                 }
                 let (a, b) = (pose(&mut rng), pose(&mut rng));
-                if (a.x - b.x).hypot(a.y - b.y) >= min_d && judge.fits(a, b) {
+                if (a.x - b.x).hypot(a.y - b.y) >= min_d && judge.fair(a, b) {
                     pairs.push((a, b));
                 }
             }
@@ -526,9 +604,13 @@ pub enum EvalError {
         source: crate::plan::hybrid_astar::PlanError,
     },
     #[error(
-        "terrain {0}: no start/goal pair where the robot fits on known, passable ground; is it all lethal or unknown, or smaller than eval.test_dem_min_distance_m?"
+        "terrain {terrain}: {found} fair start/goal pairs of the {wanted} asked for (a pair is fair where the robot fits at both ends, on known, passable ground that joins them, at least eval.test_dem_min_distance_m apart): is the DEM mostly lethal or unknown, or cut apart by ridges? Ask for fewer --trials, a smaller [eval] test_dem_min_distance_m, or give another DEM"
     )]
-    NoPairs(String),
+    TooFewPairs {
+        terrain: String,
+        found: usize,
+        wanted: usize,
+    },
     #[error("learning on scenario A: {0}")]
     Learn(#[from] LearnError),
 }
@@ -599,8 +681,12 @@ pub fn evaluate(
         let name = unique_name(&name, all.iter().map(|t| t.name.as_str()));
         all.push(Terrain::user_dem(&name, dem, settings.trials, seed, config));
     }
-    if let Some(t) = all.iter().find(|t| t.pairs.is_empty()) {
-        return Err(EvalError::NoPairs(t.name.clone()));
+    if let Some(t) = all.iter().find(|t| t.pairs.len() < settings.trials) {
+        return Err(EvalError::TooFewPairs {
+            terrain: t.name.clone(),
+            found: t.pairs.len(),
+            wanted: settings.trials,
+        });
     }
     let methods = Method::ALL.len() as u64;
     let pairs_run: usize = all.iter().map(|t| t.pairs.len().min(settings.trials)).sum();
@@ -671,8 +757,12 @@ pub fn evaluate(
             config,
         );
         a_terrain.name = "A (curve)".to_string();
-        if a_terrain.pairs.is_empty() {
-            return Err(EvalError::NoPairs(a_terrain.name));
+        if a_terrain.pairs.len() < settings.curve_trials {
+            return Err(EvalError::TooFewPairs {
+                terrain: a_terrain.name,
+                found: a_terrain.pairs.len(),
+                wanted: settings.curve_trials,
+            });
         }
         for &n in &settings.curve_demos {
             let mut models = Vec::new();
@@ -742,6 +832,63 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 10 × 6 m map cut at x = 5 m by a lethal wall with a gap at
+    /// y ∈ [2, 2 + gap_m).
+    fn walled(gap_m: f64) -> Grid<f64> {
+        let g = crate::terrain::GridGeometry::new(60, 100, 0.1, [0.0, 0.0]).unwrap();
+        let mut cost = Grid::filled(g, 1.0);
+        for r in 0..60 {
+            let y = (r as f64 + 0.5) * 0.1;
+            if !(2.0..2.0 + gap_m).contains(&y) {
+                cost[Cell::new(r, 50)] = f64::INFINITY;
+            }
+        }
+        cost
+    }
+
+    #[test]
+    fn travel_regions_part_what_a_wall_cuts_and_join_through_a_gap_the_robot_clears() {
+        let robot = Config::default().robot; // 0.70 m wide
+        let (west, east) = (Pose::new(2.0, 3.0, 0.0), Pose::new(8.0, 3.0, 0.0));
+        let north = Pose::new(2.0, 5.0, 1.0);
+        let shut = TravelRegions::new(&walled(0.0), &robot);
+        assert!(!shut.joined(west, east), "a whole wall");
+        assert!(shut.joined(west, north), "one side");
+        // A gap narrower than the robot is no passage; a wide one is.
+        assert!(!TravelRegions::new(&walled(0.5), &robot).joined(west, east));
+        assert!(TravelRegions::new(&walled(1.5), &robot).joined(west, east));
+        // Beside a lethal cell, or off the map, the robot stands nowhere.
+        assert!(!shut.joined(Pose::new(5.1, 3.0, 0.0), west));
+        assert!(!shut.joined(Pose::new(-1.0, 3.0, 0.0), west));
+        assert!(!shut.joined(Pose::new(0.1, 3.0, 0.0), west), "by the edge");
+    }
+
+    #[test]
+    fn a_user_dems_pairs_are_joined_and_too_few_are_refused_with_the_count() {
+        // Two plateaus parted by a 1 m-high ridge along x = 10 m: every
+        // pair (8 m apart at least) stays on one side.
+        let config = Config::default();
+        let g = crate::terrain::GridGeometry::new(150, 200, 0.1, [0.0, 0.0]).unwrap();
+        let mut dem = Grid::filled(g, 0.0);
+        for r in 0..150 {
+            for c in 98..103 {
+                dem[Cell::new(r, c)] = 1.0;
+            }
+        }
+        let t = Terrain::user_dem("ridge", dem, 6, 3, &config);
+        assert_eq!(t.pairs.len(), 6, "fair pairs on each side");
+        for (a, b) in &t.pairs {
+            assert_eq!(a.x < 10.0, b.x < 10.0, "{a:?} and {b:?} across the ridge");
+        }
+        let e = EvalError::TooFewPairs {
+            terrain: "ridge".into(),
+            found: 2,
+            wanted: 6,
+        }
+        .to_string();
+        assert!(e.contains("2 fair start/goal pairs of the 6"), "{e}");
+    }
 
     #[test]
     fn user_dems_get_names_of_their_own() {
