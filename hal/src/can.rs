@@ -304,7 +304,9 @@ pub fn parse_candump(line: &str) -> Result<(f64, String, CanFrame), CandumpError
         line: line.chars().take(120).collect(),
         why,
     };
-    let mut parts = line.split_whitespace();
+    // candump writes ASCII: a Unicode space (U+00A0 after the data, found
+    // by the property test) is no separator but a character of the frame.
+    let mut parts = line.split_ascii_whitespace();
     let stamp = parts.next().ok_or_else(|| err("empty line"))?;
     let stamp = stamp
         .strip_prefix('(')

@@ -182,3 +182,13 @@ mod captures {
         assert_eq!(r.next_datagram(&mut Vec::new()).unwrap(), None);
     }
 }
+
+/// Found by `non_ascii_data_is_refused`: a Unicode space after the data was
+/// taken for a separator, so "AA\u{a0}" read as the frame AA.
+#[test]
+fn a_unicode_space_in_a_frame_is_refused() {
+    for c in ['\u{a0}', '\u{2003}', '\u{3000}'] {
+        let line = format!("(1.000000) can0 000#AA{c}");
+        assert!(parse_candump(&line).is_err(), "{line:?}");
+    }
+}
