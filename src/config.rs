@@ -523,8 +523,11 @@ config_section! {
     pub struct EvalConfig in "eval" {
         /// Trials (start/goal pairs, each with fresh sensor and robot noise) per scenario.
         pub trials: usize = 30, valid if |n| (1..=10_000).contains(n), "1 ≤ n ≤ 10000";
-        /// Demonstrations on scenario A that every method learns from.
+        /// Demonstrations on scenario A that every method learns from, per set.
         pub demos: usize = 20, valid if |n| (1..=1000).contains(n), "1 ≤ n ≤ 1000";
+        /// Independent demonstration sets (demonstrator seeds); every learning method
+        /// learns from each, and every trial runs with each set's model.
+        pub sets: usize = 10, valid if |n| (1..=1000).contains(n), "1 ≤ n ≤ 1000";
         /// Numbers of demonstrations of the learning curve (fig6.png).
         pub curve_demos: Vec<usize> = vec![1, 5, 10, 15, 20, 25, 30],
             valid if |v| !v.is_empty() && v.iter().all(|n| (1..=1000).contains(n)), "1 to 1000 each, at least one";

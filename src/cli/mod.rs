@@ -160,7 +160,10 @@ pub fn execute(cli: Cli) -> Result<()> {
         Commands::Train(a) => complete(a, &ctx),
         Commands::Plan(a) => complete(a, &ctx),
         Commands::Track(a) => complete(a, &ctx),
-        Commands::Eval(a) => complete(a, &ctx),
+        Commands::Eval(a) => match a.then.clone() {
+            Some(eval::Then::Merge(m)) => complete(m, &ctx),
+            None => complete(a, &ctx),
+        },
         Commands::Map(a) => complete(a, &ctx),
         Commands::Inspect(inspect::Inspect::Can(a)) => complete(a, &ctx),
         Commands::Inspect(inspect::Inspect::Lidar(a)) => complete(a, &ctx),

@@ -1,28 +1,39 @@
-//! The paper's comparison (§5, Tables 3–4, Figs. 6–8): the method and two
-//! baselines learn from the same demonstrations on scenario A, each builds
-//! cost maps with eq. 15–16, the same Hybrid A* plans on them, the same MPC
-//! drives the plans on the simulated robot over the true terrain, and each
-//! trial is judged against the ground truth.
+//! The paper's comparison (§5, Tables 3–4, Figs. 6–8), made fair and
+//! powered: the method, two learned baselines and the plain geometric cost
+//! each build cost maps with eq. 15–16, the same Hybrid A* plans on them,
+//! the same MPC drives the plans on the simulated robot over the true
+//! terrain, and each trial is judged against the ground truth.
 //!
-//! The protocol, per scenario: `eval.trials` start/goal pairs drawn around
-//! the scenario's regions (both poses clear on the true terrain), and for
-//! each trial fresh sensor noise (a new DEM of the same terrain, hence new
-//! features and cost maps for every method) and fresh robot noise. The
-//! rewards are learned once, on scenario A, and reused everywhere.
+//! The protocol: `sets` independent demonstration sets are drawn on
+//! scenario A (a demonstrator seed each), and every learning method learns
+//! once from each. Per terrain, `trials` fair start/goal pairs, and for each
+//! trial fresh sensor noise (a new DEM of the same terrain, hence new
+//! features) and fresh robot noise, shared by every set, method and
+//! setting: the comparisons are paired. Every method runs in two
+//! [`Setting`]s: deployed (the robot's geometric limits lethal in every
+//! map) and learned only (the limits off, the paper's setting).
 //!
-//! Metrics per method: SR over all trials; PT over the trials that
-//! planned; TL, CSR and MHD over the successful trials (a method is not
-//! credited with the short, smooth paths of runs that failed). CSR is
-//! measured on the noise-free surface's features; MHD (eq. 19, on A only)
-//! from the planned path to the union of the demonstrations' cells.
+//! Metrics per arm (setting and method): SR over all trials; PT over the
+//! trials that planned; TL, CSR and MHD over the successful trials (a
+//! method is not credited with the short, smooth paths of runs that
+//! failed). CSR is measured on the noise-free surface's features; MHD
+//! (eq. 19, on A only) from the planned path to the cells of the set's own
+//! demonstrations. Each figure carries a 95 % interval ([`stats`]).
+//!
+//! Trials run on every core (rayon); each trial is a function of its
+//! inputs alone, so the records are those of a serial run, planning times
+//! aside. A run can be cut into shards ([`Shard`]) and merged.
 
 pub mod report;
+pub mod stats;
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::baselines::{self, N_FEATURES, cell_features, cost_factor, feature_grid};
 use crate::config::Config;
@@ -38,10 +49,10 @@ use crate::sim::risk::{GroundTruth, ground_truth};
 use crate::sim::scenario::{Scenario, query_pairs, sensed};
 use crate::sim::trial::{TrialOutcome, run_trial};
 use crate::terrain::features::{FeatureMaps, compute_features};
-use crate::terrain::{Cell, Grid};
+use crate::terrain::{Cell, Grid, GridGeometry};
 use ridgeline_hal::Now;
 
-/// The three methods compared.
+/// The methods compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Method {
     /// The method: MCE IRL over feature states (eq. 11–15).
@@ -50,6 +61,9 @@ pub enum Method {
     Mpl,
     /// Maximum-entropy IOC on the cell grid.
     Ioc,
+    /// No learning: the paper's geometric cost γ + ω (eq. 15 with R⁻¹ = 1),
+    /// what a user has without demonstrations.
+    Geometric,
 }
 
 impl Serialize for Method {
@@ -58,20 +72,101 @@ impl Serialize for Method {
     }
 }
 
+impl<'de> Deserialize<'de> for Method {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == name)
+            .ok_or_else(|| serde::de::Error::custom(format!("no method {name:?}")))
+    }
+}
+
 impl Method {
-    pub const ALL: [Method; 3] = [Method::Ours, Method::Mpl, Method::Ioc];
+    pub const ALL: [Method; 4] = [Method::Ours, Method::Mpl, Method::Ioc, Method::Geometric];
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Ours => "ours",
             Self::Mpl => "MPL",
             Self::Ioc => "IOC",
+            Self::Geometric => "geometric",
         }
+    }
+
+    /// Whether it learns from demonstrations (the geometric cost does not:
+    /// one run serves every set).
+    pub fn learns(self) -> bool {
+        self != Self::Geometric
     }
 
     /// Its colour in the figures.
     pub fn colour(self) -> crate::render::Rgb {
         crate::render::METHOD_COLOURS[self as usize]
+    }
+}
+
+/// Where a cost map's safety comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Setting {
+    /// As the firmware ships: the robot's geometric limits (slope above its
+    /// tip-over limit, a step above its clearance) lethal in every map.
+    Deployed,
+    /// The limits off (the paper's setting): the learned cost alone keeps
+    /// the robot safe.
+    LearnedOnly,
+}
+
+impl Serialize for Setting {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl Setting {
+    pub const ALL: [Setting; 2] = [Setting::Deployed, Setting::LearnedOnly];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Deployed => "deployed",
+            Self::LearnedOnly => "learned_only",
+        }
+    }
+
+    /// How the table names it.
+    pub fn title(self) -> &'static str {
+        match self {
+            Self::Deployed => "Deployed (the geometric limits on)",
+            Self::LearnedOnly => "Learned only (the geometric limits off)",
+        }
+    }
+
+    /// The configuration of this setting: `[costmap] lethal_slope` and
+    /// `lethal_step` on (deployed) or off (learned only).
+    pub fn config(self, config: &Config) -> Config {
+        let on = self == Self::Deployed;
+        let mut c = config.clone();
+        c.costmap.lethal_slope = on;
+        c.costmap.lethal_step = on;
+        c
+    }
+}
+
+/// One arm of the comparison: a method in a setting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Arm {
+    pub setting: Setting,
+    pub method: Method,
+}
+
+impl Arm {
+    /// Every arm, settings outer, in [`Setting::ALL`] × [`Method::ALL`] order.
+    pub fn all() -> impl Iterator<Item = Arm> {
+        Setting::ALL.into_iter().flat_map(|setting| {
+            Method::ALL
+                .into_iter()
+                .map(move |method| Arm { setting, method })
+        })
     }
 }
 
@@ -85,11 +180,13 @@ pub enum Learned {
     },
     /// A baseline's cost weights over [`cell_features`].
     Baseline { w: [f64; N_FEATURES] },
+    /// Nothing: the geometric cost.
+    Geometric,
 }
 
 impl Learned {
-    /// The method's cost map (eq. 15, 16 with the same lethal limits) of
-    /// these features.
+    /// The method's cost map (eq. 15, 16 with the configuration's lethal
+    /// limits) of these features.
     pub fn cost_map(&self, features: &FeatureMaps, config: &Config) -> Grid<f64> {
         let res = features.slope_rad.geometry().resolution_m();
         match self {
@@ -101,21 +198,25 @@ impl Learned {
                 CostModel::from_config(config, res, None)
                     .cost_map_with(features, |g, r| cost_factor(w, &cell_features(g, r, &bins)))
             }
+            Self::Geometric => CostModel::from_config(config, res, None).cost_map(features),
         }
     }
 
-    /// The learned parameters, for the record: θ, or w.
+    /// The learned parameters, for the record: θ, or w (none for the geometric cost).
     pub fn parameters(&self) -> Vec<f64> {
         match self {
             Self::Ours { theta, .. } => theta.clone(),
             Self::Baseline { w } => w.to_vec(),
+            Self::Geometric => Vec::new(),
         }
     }
 }
 
-/// How a method's training went.
-#[derive(Debug, Clone, Serialize)]
+/// How a method's training on one demonstration set went.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainingRecord {
+    /// The demonstration set (0-based).
+    pub set: usize,
     pub method: Method,
     /// Demonstrations learned from (those the training DEM holds).
     pub demos: usize,
@@ -132,7 +233,8 @@ pub struct TrainingRecord {
 }
 
 /// Train `method` on demonstrations driven over `dem` (the training DEM);
-/// ours through [`crate::irl::learn`], the learning step `ridgeline train` ships.
+/// ours through [`crate::irl::learn`], the learning step `ridgeline train`
+/// ships. The record's `set` is 0: the caller names it.
 pub fn learn(
     method: Method,
     dem: &Grid<f64>,
@@ -181,8 +283,10 @@ pub fn learn(
                 t.objective,
             )
         }
+        Method::Geometric => (Learned::Geometric, 0, 0, true, Vec::new(), Vec::new()),
     };
     let record = TrainingRecord {
+        set: 0,
         method,
         demos,
         seconds: t0.elapsed().as_secs_f64(),
@@ -204,9 +308,9 @@ pub struct Terrain {
     pub surface: Grid<f64>,
     pub truth: GroundTruth,
     pub pairs: Vec<(Pose, Pose)>,
-    /// The cells the demonstrations pass (ζ_E of eq. 19), where MHD is
-    /// measured (scenario A).
-    pub demonstrations: Option<Vec<Cell>>,
+    /// Per demonstration set, the cells its demonstrations pass (ζ_E of
+    /// eq. 19), where MHD is measured (scenario A).
+    pub demonstrations: Option<Vec<Vec<Cell>>>,
 }
 
 /// The judge of a fair pair: the true terrain's geometric cost map,
@@ -304,7 +408,7 @@ impl Terrain {
         s: &Scenario,
         trials: usize,
         seed: u64,
-        demonstrations: Option<Vec<Cell>>,
+        demonstrations: Option<Vec<Vec<Cell>>>,
         config: &Config,
     ) -> Self {
         let truth = ground_truth(&s.truth, config);
@@ -361,16 +465,18 @@ impl Terrain {
     }
 }
 
-/// One trial of one method, as results.json records it.
-#[derive(Debug, Clone, Serialize)]
+/// One trial of one arm, as results.json records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialRecord {
+    /// The demonstration set the method learned from (0-based).
+    pub set: usize,
     pub trial: usize,
     /// x, y (m), yaw (rad).
     pub start: [f64; 3],
     pub goal: [f64; 3],
     pub success: bool,
     /// `success`, the planner's status, `untrackable`, the run's failure kind, `entered_lethal`.
-    pub outcome: &'static str,
+    pub outcome: String,
     pub detail: String,
     pub planning_ms: Option<f64>,
     pub length_m: Option<f64>,
@@ -388,9 +494,10 @@ pub struct Drawn {
     pub driven: bool,
 }
 
-/// The first trial of a terrain, kept for its picture.
+/// The first trial of a terrain in one setting (set 0), kept for its picture.
 #[derive(Debug, Clone)]
 pub struct Example {
+    pub setting: Setting,
     /// Ours' cost map of the trial's DEM.
     pub cost: Grid<f64>,
     pub unknown: Grid<bool>,
@@ -399,37 +506,52 @@ pub struct Example {
     pub drawn: Vec<Drawn>,
 }
 
-/// Every trial of a terrain, per method (in [`Method::ALL`] order).
+/// Every trial of a terrain, per arm.
 pub struct TerrainResult {
     pub name: String,
-    pub trials: Vec<(Method, Vec<TrialRecord>)>,
-    pub example: Option<Example>,
+    /// Whether MHD applies (the terrain the demonstrations were driven on).
+    pub with_demonstrations: bool,
+    /// Per arm, in the order the arms ran ([`Arm::all`] for the main
+    /// comparison), its records in (set, trial) order.
+    pub arms: Vec<(Arm, Vec<TrialRecord>)>,
+    /// Trial 0's pictures, one per setting (none in a shard without trial 0).
+    pub examples: Vec<Example>,
 }
 
-/// A seed for trial `trial` of the terrain named `terrain`, mixed from the
-/// run's seed (FNV-1a of the name, SplitMix64's finaliser), so that
-/// neighbouring trials share nothing and a terrain's trials do not depend
+/// A seed for item `index` of what `label` names, mixed from the run's
+/// seed (FNV-1a of the label, SplitMix64's finaliser), so that
+/// neighbouring items share nothing and a terrain's trials do not depend
 /// on which other terrains run.
-pub fn trial_seed(seed: u64, terrain: &str, trial: usize) -> u64 {
-    let name = terrain.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+pub fn mix_seed(seed: u64, label: &str, index: usize) -> u64 {
+    let name = label.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
     });
     let mut z = seed
         .wrapping_add(name)
-        .wrapping_add((trial as u64) << 40)
+        .wrapping_add((index as u64) << 40)
         .wrapping_add(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
 }
 
+/// The demonstrator's seed of demonstration set `set`: set 0 is the run's
+/// seed itself (the single set of earlier evaluations), the others mixed from it.
+pub fn set_seed(seed: u64, set: usize) -> u64 {
+    if set == 0 {
+        seed
+    } else {
+        mix_seed(seed, "demonstration set", set)
+    }
+}
+
 /// The trial's record from its outcome.
 fn record(
-    trial: usize,
+    (set, trial): (usize, usize),
     (start, goal): (Pose, Pose),
     outcome: &TrialOutcome,
     demonstrations: Option<&[Cell]>,
-    geometry: &crate::terrain::GridGeometry,
+    geometry: &GridGeometry,
 ) -> TrialRecord {
     let mhd_m = demonstrations.and_then(|demos| {
         if outcome.path.is_empty() || outcome.planning_ms.is_none() {
@@ -439,11 +561,12 @@ fn record(
         mhd(points, demos, geometry).ok().flatten()
     });
     TrialRecord {
+        set,
         trial,
         start: [start.x, start.y, start.yaw],
         goal: [goal.x, goal.y, goal.yaw],
         success: outcome.success(),
-        outcome: outcome.verdict.kind(),
+        outcome: outcome.verdict.kind().to_string(),
         detail: outcome.verdict.to_string(),
         planning_ms: outcome.planning_ms,
         length_m: outcome.length_m,
@@ -452,79 +575,162 @@ fn record(
     }
 }
 
-/// Run every trial of `terrain` for every learned method, each method with
-/// its own planner (so that none pays another's set-up); `drive` false
-/// plans only (the learning curve). `progress` is called once per trial
-/// and method.
+/// What runs on each trial of a terrain.
+pub struct Runs<'a> {
+    /// Per demonstration set, each method's model in [`Method::ALL`] order.
+    pub models: &'a [Vec<Learned>],
+    /// The settings each method runs in.
+    pub settings: &'a [Setting],
+    /// False: plan only (the learning curve).
+    pub drive: bool,
+}
+
+impl Runs<'_> {
+    /// Plans (and drives) per trial: one per set of each learning method,
+    /// one of the geometric cost, in each setting.
+    pub fn per_trial(&self) -> u64 {
+        let per_setting: usize = Method::ALL
+            .iter()
+            .map(|m| if m.learns() { self.models.len() } else { 1 })
+            .sum();
+        (per_setting * self.settings.len()) as u64
+    }
+}
+
+/// Run trials `trials` of `terrain`: for each, one sensed DEM and one robot
+/// noise, and every set's model of every method in every setting on them.
+/// Trials run in parallel on the current rayon pool, each with a planner of
+/// its worker's; a trial's records depend on its inputs alone. `tick` is
+/// called once per plan.
 #[allow(clippy::too_many_arguments)]
-pub fn run_terrain(
+pub fn run_trials(
     terrain: &Terrain,
-    learned: &[(Method, Learned)],
-    trials: usize,
-    drive: bool,
+    trials: &[usize],
+    runs: &Runs<'_>,
     config: &Config,
     seed: u64,
-    clock: &dyn Now,
-    progress: &mut dyn FnMut(),
+    clock: &(dyn Now + Sync),
+    tick: &(dyn Fn() + Sync),
 ) -> Result<TerrainResult, crate::plan::hybrid_astar::PlanError> {
     let geometry = *terrain.surface.geometry();
-    let mut planners = learned
+    let configs: Vec<Config> = runs.settings.iter().map(|s| s.config(config)).collect();
+    let arms: Vec<Arm> = runs
+        .settings
         .iter()
-        .map(|_| Planner::new(geometry, config))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut per_method: Vec<(Method, Vec<TrialRecord>)> =
-        learned.iter().map(|(m, _)| (*m, Vec::new())).collect();
-    let mut example = None;
-    for (t, &(start, goal)) in terrain.pairs.iter().take(trials).enumerate() {
-        let s = trial_seed(seed, &terrain.name, t);
-        let dem = sensed(&terrain.surface, s, config);
-        let features = compute_features(&dem, &config.feature_params());
+        .flat_map(|&setting| Method::ALL.map(|method| Arm { setting, method }))
+        .collect();
+    let per_trial = trials
+        .par_iter()
+        .map_init(
+            || Planner::new(geometry, config),
+            |planner, &t| {
+                let planner = planner.as_mut().map_err(|e| e.clone())?;
+                Ok(one_trial(
+                    terrain, t, runs, &configs, planner, seed, clock, tick,
+                ))
+            },
+        )
+        .collect::<Result<Vec<_>, crate::plan::hybrid_astar::PlanError>>()?;
+    let mut records: Vec<Vec<TrialRecord>> = vec![Vec::new(); arms.len()];
+    let mut examples = Vec::new();
+    for (rows, ex) in per_trial {
+        for (arm, r) in rows {
+            records[arm].push(r);
+        }
+        examples.extend(ex);
+    }
+    for r in &mut records {
+        r.sort_by_key(|r| (r.set, r.trial));
+    }
+    Ok(TerrainResult {
+        name: terrain.name.clone(),
+        with_demonstrations: terrain.demonstrations.is_some(),
+        arms: arms.into_iter().zip(records).collect(),
+        examples,
+    })
+}
+
+/// One trial: (arm index, record) rows and, for trial 0, its pictures.
+#[allow(clippy::too_many_arguments)]
+fn one_trial(
+    terrain: &Terrain,
+    t: usize,
+    runs: &Runs<'_>,
+    configs: &[Config],
+    planner: &mut Planner,
+    seed: u64,
+    clock: &(dyn Now + Sync),
+    tick: &(dyn Fn() + Sync),
+) -> (Vec<(usize, TrialRecord)>, Vec<Example>) {
+    let geometry = *terrain.surface.geometry();
+    let (start, goal) = terrain.pairs[t];
+    let s = mix_seed(seed, &terrain.name, t);
+    let dem = sensed(&terrain.surface, s, &configs[0]);
+    let features = compute_features(&dem, &configs[0].feature_params());
+    let demos_of = |set: usize| {
+        terrain
+            .demonstrations
+            .as_ref()
+            .and_then(|d| d.get(set))
+            .map(Vec::as_slice)
+    };
+    let sets = runs.models.len();
+    let mut rows = Vec::new();
+    let mut examples = Vec::new();
+    for (k, (&setting, cfg)) in runs.settings.iter().zip(configs).enumerate() {
         let mut drawn = Vec::new();
         let mut ours_cost = None;
-        let runs = learned.iter().zip(per_method.iter_mut()).zip(&mut planners);
-        for (((method, model), (_, records)), planner) in runs {
-            let cost = model.cost_map(&features, config);
-            let outcome = if drive {
-                run_trial(
-                    planner,
-                    &cost,
-                    &terrain.surface,
-                    &terrain.truth,
-                    start,
-                    goal,
-                    config,
-                    s,
-                    clock,
-                )
-            } else {
-                crate::sim::trial::plan_only(planner, &cost, &terrain.truth, start, goal, clock)
-            };
-            records.push(record(
-                t,
-                (start, goal),
-                &outcome,
-                terrain.demonstrations.as_deref(),
-                &geometry,
-            ));
-            if t == 0 {
-                let driven = outcome.run.is_some();
-                let points = match &outcome.run {
-                    Some(run) => run.trace(),
-                    None => crate::plan::trace(&outcome.path),
+        for (mi, &method) in Method::ALL.iter().enumerate() {
+            let arm = k * Method::ALL.len() + mi;
+            let learned_sets = if method.learns() { sets } else { 1 };
+            for set in 0..learned_sets {
+                let cost = runs.models[set][mi].cost_map(&features, cfg);
+                let outcome = if runs.drive {
+                    run_trial(
+                        planner,
+                        &cost,
+                        &terrain.surface,
+                        &terrain.truth,
+                        start,
+                        goal,
+                        cfg,
+                        s,
+                        clock,
+                    )
+                } else {
+                    crate::sim::trial::plan_only(planner, &cost, &terrain.truth, start, goal, clock)
                 };
-                drawn.push(Drawn {
-                    method: *method,
-                    points,
-                    driven,
-                });
-                if *method == Method::Ours {
-                    ours_cost = Some(cost);
+                // The geometric cost learned nothing: its one run stands for every set.
+                let record_sets = if method.learns() {
+                    set..set + 1
+                } else {
+                    0..sets
+                };
+                for rs in record_sets {
+                    let r = record((rs, t), (start, goal), &outcome, demos_of(rs), &geometry);
+                    rows.push((arm, r));
                 }
+                if t == 0 && set == 0 {
+                    let driven = outcome.run.is_some();
+                    let points = match &outcome.run {
+                        Some(run) => run.trace(),
+                        None => crate::plan::trace(&outcome.path),
+                    };
+                    drawn.push(Drawn {
+                        method,
+                        points,
+                        driven,
+                    });
+                    if method == Method::Ours {
+                        ours_cost = Some(cost);
+                    }
+                }
+                tick();
             }
-            progress();
         }
         if let Some(cost) = ours_cost {
-            example = Some(Example {
+            examples.push(Example {
+                setting,
                 cost,
                 unknown: features.slope_rad.map(|v| v.is_nan()),
                 start,
@@ -533,39 +739,99 @@ pub fn run_terrain(
             });
         }
     }
-    Ok(TerrainResult {
-        name: terrain.name.clone(),
-        trials: per_method,
-        example,
-    })
+    (rows, examples)
 }
 
 /// The cells the drives pass, each drive on its own (ζ_E of MHD); drives
 /// that leave the grid add nothing.
-pub fn demonstration_cells(
-    drives: &[Vec<DemoPose>],
-    geometry: &crate::terrain::GridGeometry,
-) -> Vec<Cell> {
+pub fn demonstration_cells(drives: &[Vec<DemoPose>], geometry: &GridGeometry) -> Vec<Cell> {
     let on_grid = drives.iter().filter(|d| cell_path(d, geometry).is_ok());
     cells_of(on_grid.map(|d| d.iter().map(|p| [p.x, p.y])), geometry).unwrap_or_default()
 }
 
+/// One of `count` independent parts of an evaluation: it runs the trials
+/// whose number is `index − 1` modulo `count` (trial 0, the pictures and
+/// the learning curve are shard 1's); every shard learns every set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 1 to `count`.
+    pub index: usize,
+    pub count: usize,
+}
+
+/// Most shards a run is cut into.
+pub const MAX_SHARDS: usize = 10_000;
+
+impl Shard {
+    /// Whether trial `t` is this shard's.
+    pub fn holds(&self, t: usize) -> bool {
+        t % self.count == self.index - 1
+    }
+
+    /// Whether the learning curve and the pictures are this shard's.
+    pub fn holds_first(&self) -> bool {
+        self.index == 1
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+
+    /// `I/N`, 1 ≤ I ≤ N ≤ [`MAX_SHARDS`].
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?} is not a shard: give I/N, 1 ≤ I ≤ N ≤ {MAX_SHARDS}, e.g. 2/3");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (
+            i.trim().parse::<usize>().map_err(|_| bad())?,
+            n.trim().parse::<usize>().map_err(|_| bad())?,
+        );
+        if !(1..=MAX_SHARDS).contains(&count) || !(1..=count).contains(&index) {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
 /// What to evaluate.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalSettings {
     pub seed: u64,
     pub scenarios: Vec<crate::domain::ScenarioName>,
     pub trials: usize,
+    /// Independent demonstration sets, each learned from by every method.
+    pub sets: usize,
     pub demos: usize,
     /// Demonstration counts of the learning curve (empty: no curve).
     pub curve_demos: Vec<usize>,
     pub curve_trials: usize,
     /// Names of the user DEMs evaluated after the scenarios.
     pub test_dems: Vec<String>,
+    /// The part of the run this is (`None`: all of it).
+    pub shard: Option<Shard>,
+}
+
+impl EvalSettings {
+    /// The trials this run (or shard) runs, of `0..trials`.
+    pub fn own_trials(&self) -> Vec<usize> {
+        (0..self.trials)
+            .filter(|&t| self.shard.is_none_or(|s| s.holds(t)))
+            .collect()
+    }
+
+    /// Whether this run draws the learning curve.
+    pub fn runs_curve(&self) -> bool {
+        !self.curve_demos.is_empty() && self.shard.is_none_or(|s| s.holds_first())
+    }
 }
 
 /// One point of the learning curve (fig6.png).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CurvePoint {
     pub demos: usize,
     pub method: Method,
@@ -579,18 +845,13 @@ pub struct CurvePoint {
 /// Everything an evaluation produced.
 pub struct Evaluation {
     pub settings: EvalSettings,
-    /// Each method's training on A with `demos` demonstrations.
+    /// The configuration it ran with (as given: the planner's lifted time
+    /// limit is the evaluation's own).
+    pub config: Config,
+    /// Each learning method's training on A, per set (set outer).
     pub training: Vec<TrainingRecord>,
     pub terrains: Vec<TerrainResult>,
     pub curve: Vec<CurvePoint>,
-    /// Names of the terrains with demonstrations (where MHD applies).
-    pub with_demonstrations: Vec<String>,
-}
-
-impl Evaluation {
-    pub fn has_demonstrations(&self, terrain: &str) -> bool {
-        self.with_demonstrations.iter().any(|t| t == terrain)
-    }
 }
 
 /// Why an evaluation could not run.
@@ -611,13 +872,15 @@ pub enum EvalError {
         found: usize,
         wanted: usize,
     },
-    #[error("learning on scenario A: {0}")]
-    Learn(#[from] LearnError),
+    #[error("learning on scenario A, set {set}: {source}")]
+    Learn { set: usize, source: LearnError },
+    #[error("cannot start {jobs} worker threads: {reason}")]
+    Threads { jobs: usize, reason: String },
 }
 
 /// Keys of results.json beside the terrains, and the scenarios' names: a
 /// user DEM may not take them.
-const RESERVED: [&str; 6] = ["A", "B", "C", "training", "learning_curve", "settings"];
+const RESERVED: [&str; 3] = ["A", "B", "C"];
 
 /// `stem`, or `stem-2`, `stem-3`, … if a terrain already has it or it is
 /// reserved: every terrain's column, JSON key and picture are its own.
@@ -632,20 +895,56 @@ fn unique_name<'a>(stem: &str, taken: impl Iterator<Item = &'a str> + Clone) -> 
         .expect("some suffix is free")
 }
 
-/// Progress: (work done, work total, what is running).
-pub type Progress<'a> = &'a mut dyn FnMut(u64, u64, &str);
+/// Progress: (work done, work total, what is running); called from any worker.
+pub type Progress<'a> = &'a (dyn Fn(u64, u64, &str) + Sync);
 
-/// The whole comparison: learn on A, run every terrain's trials, and the
-/// learning curve. Plans are limited by `planner.max_nodes` only (the
-/// wall-clock `planner.time_limit_ms` is lifted), so that the outcome of a
-/// trial does not depend on the machine's load. Scenario terrains are those of seed 1 (the scenarios
-/// `ridgeline scenario` makes); `settings.seed` draws the demonstrations,
-/// the trials' poses and every noise. `test_dems` are user DEMs (name, DEM).
+/// Work done, shared by the workers.
+struct Counter<'a> {
+    done: AtomicU64,
+    total: u64,
+    progress: Progress<'a>,
+}
+
+impl Counter<'_> {
+    fn step(&self, what: &str) {
+        let done = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+        (self.progress)(done, self.total, what);
+    }
+}
+
+/// The whole comparison on `jobs` worker threads (0: one per core): draw
+/// the demonstration sets on A, learn from each, run every terrain's
+/// trials in both settings, and the learning curve (set 0). Plans are
+/// limited by `planner.max_nodes` only (the wall-clock
+/// `planner.time_limit_ms` is lifted), so that the outcome of a trial does
+/// not depend on the machine's load. Scenario terrains are those of seed 1
+/// (the scenarios `ridgeline scenario` makes); `settings.seed` draws the
+/// demonstrations, the trials' poses and every noise. `test_dems` are user
+/// DEMs (name, DEM).
 pub fn evaluate(
     settings: &EvalSettings,
     test_dems: Vec<(String, Grid<f64>)>,
     config: &Config,
-    clock: &dyn Now,
+    jobs: usize,
+    clock: &(dyn Now + Sync),
+    progress: Progress<'_>,
+) -> Result<Evaluation, EvalError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .map_err(|e| EvalError::Threads {
+            jobs,
+            reason: e.to_string(),
+        })?;
+    pool.install(|| evaluate_here(settings, test_dems, config, clock, progress))
+}
+
+/// [`evaluate`] on the current rayon pool.
+fn evaluate_here(
+    settings: &EvalSettings,
+    test_dems: Vec<(String, Grid<f64>)>,
+    given: &Config,
+    clock: &(dyn Now + Sync),
     progress: Progress<'_>,
 ) -> Result<Evaluation, EvalError> {
     use crate::domain::ScenarioName;
@@ -656,20 +955,37 @@ pub fn evaluate(
     let config = &Config {
         planner: crate::config::PlannerConfig {
             time_limit_ms: 3.6e6,
-            ..config.planner.clone()
+            ..given.planner.clone()
         },
-        ..config.clone()
+        ..given.clone()
     };
     let seed = settings.seed;
+    let sets = settings.sets;
     let curve_max = settings.curve_demos.iter().copied().max().unwrap_or(0);
     let a = generate(ScenarioName::A, 1, config);
-    let all_drives = scenario_demonstrations(&a, config, settings.demos.max(curve_max), seed)?;
-    let drives = &all_drives[..settings.demos];
+    // Set 0 also holds the learning curve's demonstrations, drawn in every
+    // shard so that its first `demos` are the same everywhere.
+    let all_drives: Vec<Vec<Vec<DemoPose>>> = (0..sets)
+        .into_par_iter()
+        .map(|k| {
+            let n = if k == 0 {
+                settings.demos.max(curve_max)
+            } else {
+                settings.demos
+            };
+            scenario_demonstrations(&a, config, n, set_seed(seed, k))
+        })
+        .collect::<Result<_, _>>()?;
+    let drives: Vec<&[Vec<DemoPose>]> = all_drives.iter().map(|d| &d[..settings.demos]).collect();
     // Every terrain and its pairs first: a bad user DEM fails before any training.
     let mut all: Vec<Terrain> = Vec::new();
     for &name in &settings.scenarios {
-        let demos =
-            (name == ScenarioName::A).then(|| demonstration_cells(drives, a.dem.geometry()));
+        let demos = (name == ScenarioName::A).then(|| {
+            drives
+                .iter()
+                .map(|d| demonstration_cells(d, a.dem.geometry()))
+                .collect()
+        });
         let s = if name == ScenarioName::A {
             a.clone()
         } else {
@@ -688,145 +1004,311 @@ pub fn evaluate(
             wanted: settings.trials,
         });
     }
-    let methods = Method::ALL.len() as u64;
-    let pairs_run: usize = all.iter().map(|t| t.pairs.len().min(settings.trials)).sum();
-    let total = methods // main training
-        + pairs_run as u64 * methods
-        + settings.curve_demos.len() as u64 * methods * (1 + settings.curve_trials as u64);
-    let mut done = 0u64;
-    let mut training = Vec::new();
-    let mut learned = Vec::new();
-    for m in Method::ALL {
-        progress(done, total, &format!("training {} on A", m.name()));
-        let (l, r) = learn(m, &a.dem, drives, config)?;
-        log::info!(
-            "{} trained on A in {:.1} s ({} iterations, {})",
-            m.name(),
-            r.seconds,
-            r.iterations,
-            if r.converged { "converged" } else { "cap" }
-        );
-        training.push(r);
-        learned.push((m, l));
-        done += 1;
-    }
-    let mut terrains = Vec::new();
-    let mut with_demonstrations = Vec::new();
-    for terrain in &all {
-        if terrain.pairs.len() < settings.trials {
-            log::warn!(
-                "terrain {}: only {} of {} start/goal pairs found where the robot fits",
-                terrain.name,
-                terrain.pairs.len(),
-                settings.trials
+    let learning: Vec<Method> = Method::ALL.into_iter().filter(|m| m.learns()).collect();
+    let own = settings.own_trials();
+    let main_runs = (settings.sets * learning.len() + 1) as u64 * Setting::ALL.len() as u64;
+    let curve_runs = if settings.runs_curve() {
+        settings.curve_demos.len() as u64
+            * (learning.len() as u64 + (learning.len() as u64 + 1) * settings.curve_trials as u64)
+    } else {
+        0
+    };
+    let counter = Counter {
+        done: AtomicU64::new(0),
+        total: (sets * learning.len()) as u64
+            + own.len() as u64 * all.len() as u64 * main_runs
+            + curve_runs,
+        progress,
+    };
+    (counter.progress)(0, counter.total, "training on A");
+    // Every (set, method) learns on its own worker.
+    let jobs: Vec<(usize, Method)> = (0..sets)
+        .flat_map(|k| learning.iter().map(move |&m| (k, m)))
+        .collect();
+    let trained = jobs
+        .par_iter()
+        .map(|&(k, m)| {
+            let (l, mut r) = learn(m, &a.dem, drives[k], config)
+                .map_err(|source| EvalError::Learn { set: k, source })?;
+            r.set = k;
+            log::info!(
+                "{} trained on A, set {k}, in {:.1} s ({} iterations, {})",
+                m.name(),
+                r.seconds,
+                r.iterations,
+                if r.converged { "converged" } else { "cap" }
             );
-        }
-        if terrain.demonstrations.is_some() {
-            with_demonstrations.push(terrain.name.clone());
-        }
+            counter.step(&format!("training {} on A, set {k}", m.name()));
+            Ok((l, r))
+        })
+        .collect::<Result<Vec<_>, EvalError>>()?;
+    let mut models: Vec<Vec<Learned>> = vec![Vec::new(); sets];
+    let mut training = Vec::new();
+    for ((k, _), (l, r)) in jobs.iter().zip(trained) {
+        models[*k].push(l);
+        training.push(r);
+    }
+    for m in &mut models {
+        m.push(Learned::Geometric);
+    }
+    let runs = Runs {
+        models: &models,
+        settings: &Setting::ALL,
+        drive: true,
+    };
+    let mut terrains = Vec::new();
+    for terrain in &all {
         let label = format!("trials on {}", terrain.name);
-        let mut step = || {
-            done += 1;
-            progress(done, total, &label);
-        };
-        let result = run_terrain(
-            terrain,
-            &learned,
-            settings.trials,
-            true,
-            config,
-            seed,
-            clock,
-            &mut step,
-        )
-        .map_err(|source| EvalError::Planner {
-            terrain: terrain.name.clone(),
-            source,
-        })?;
+        let tick = || counter.step(&label);
+        let result =
+            run_trials(terrain, &own, &runs, config, seed, clock, &tick).map_err(|source| {
+                EvalError::Planner {
+                    terrain: terrain.name.clone(),
+                    source,
+                }
+            })?;
         terrains.push(result);
     }
-    // The learning curve on A: plan only, MHD against every demonstration drawn.
-    let mut curve = Vec::new();
-    if !settings.curve_demos.is_empty() {
-        let reference = demonstration_cells(&all_drives, a.dem.geometry());
-        let mut a_terrain = Terrain::scenario(
+    let curve = if settings.runs_curve() {
+        learning_curve(
+            settings,
             &a,
-            settings.curve_trials,
-            seed ^ 0xc0de,
-            Some(reference),
+            &all_drives[0],
+            &training,
+            &models[0],
             config,
-        );
-        a_terrain.name = "A (curve)".to_string();
-        if a_terrain.pairs.len() < settings.curve_trials {
-            return Err(EvalError::TooFewPairs {
-                terrain: a_terrain.name,
-                found: a_terrain.pairs.len(),
-                wanted: settings.curve_trials,
-            });
-        }
-        for &n in &settings.curve_demos {
-            let mut models = Vec::new();
-            let mut seconds = Vec::new();
-            for m in Method::ALL {
-                progress(
-                    done,
-                    total,
-                    &format!("learning curve: {} with {n} demonstrations", m.name()),
-                );
-                let (l, r) = if n == settings.demos {
-                    let i = training
-                        .iter()
-                        .position(|t| t.method == m)
-                        .expect("trained");
-                    (learned[i].1.clone(), training[i].clone())
-                } else {
-                    learn(m, &a.dem, &all_drives[..n], config)?
-                };
-                seconds.push(r.seconds);
-                models.push((m, l));
-                done += 1;
-            }
-            let label = format!("learning curve: trials with {n} demonstrations");
-            let mut step = || {
-                done += 1;
-                progress(done, total, &label);
-            };
-            let r = run_terrain(
-                &a_terrain,
-                &models,
-                settings.curve_trials,
-                false,
-                config,
-                seed,
-                clock,
-                &mut step,
-            )
-            .map_err(|source| EvalError::Planner {
-                terrain: a_terrain.name.clone(),
-                source,
-            })?;
-            for ((m, records), s) in r.trials.iter().zip(seconds) {
-                let ok = || records.iter().filter(|t| t.success);
-                curve.push(CurvePoint {
-                    demos: n,
-                    method: *m,
-                    csr: report::Stat::of(ok().filter_map(|t| t.csr)),
-                    mhd_m: report::Stat::of(ok().filter_map(|t| t.mhd_m)),
-                    planned: ok().count(),
-                    trials: records.len(),
-                    training_s: s,
-                });
-            }
-        }
-    }
-    progress(total, total, "done");
+            clock,
+            &counter,
+        )?
+    } else {
+        Vec::new()
+    };
+    progress(counter.total, counter.total, "done");
     Ok(Evaluation {
         settings: settings.clone(),
+        config: given.clone(),
         training,
         terrains,
         curve,
-        with_demonstrations,
     })
+}
+
+/// The learning curve on A (set 0, deployed): for each count, every method
+/// learns from that many demonstrations and plans `curve_trials` pairs
+/// (planned, not driven); MHD against every demonstration drawn.
+#[allow(clippy::too_many_arguments)]
+fn learning_curve(
+    settings: &EvalSettings,
+    a: &Scenario,
+    all_drives: &[Vec<DemoPose>],
+    training: &[TrainingRecord],
+    set0: &[Learned],
+    config: &Config,
+    clock: &(dyn Now + Sync),
+    counter: &Counter<'_>,
+) -> Result<Vec<CurvePoint>, EvalError> {
+    let seed = settings.seed;
+    let reference = demonstration_cells(all_drives, a.dem.geometry());
+    let mut a_terrain = Terrain::scenario(
+        a,
+        settings.curve_trials,
+        seed ^ 0xc0de,
+        Some(vec![reference]),
+        config,
+    );
+    a_terrain.name = "A (curve)".to_string();
+    if a_terrain.pairs.len() < settings.curve_trials {
+        return Err(EvalError::TooFewPairs {
+            terrain: a_terrain.name,
+            found: a_terrain.pairs.len(),
+            wanted: settings.curve_trials,
+        });
+    }
+    let trials: Vec<usize> = (0..settings.curve_trials).collect();
+    let mut curve = Vec::new();
+    for &n in &settings.curve_demos {
+        // Each learning method's model of n demonstrations (the main
+        // training's where n is its count), in Method::ALL order.
+        let learnt = Method::ALL
+            .par_iter()
+            .enumerate()
+            .map(|(mi, &m)| {
+                if !m.learns() {
+                    return Ok((set0[mi].clone(), 0.0));
+                }
+                let r = if n == settings.demos {
+                    let t = training.iter().find(|t| t.set == 0 && t.method == m);
+                    Ok((set0[mi].clone(), t.map_or(0.0, |t| t.seconds)))
+                } else {
+                    learn(m, &a.dem, &all_drives[..n], config)
+                        .map(|(l, r)| (l, r.seconds))
+                        .map_err(|source| EvalError::Learn { set: 0, source })
+                };
+                counter.step(&format!(
+                    "learning curve: {} with {n} demonstrations",
+                    m.name()
+                ));
+                r
+            })
+            .collect::<Result<Vec<_>, EvalError>>()?;
+        let (models, seconds): (Vec<Learned>, Vec<f64>) = learnt.into_iter().unzip();
+        let label = format!("learning curve: trials with {n} demonstrations");
+        let tick = || counter.step(&label);
+        let models = [models];
+        let runs = Runs {
+            models: &models,
+            settings: &[Setting::Deployed],
+            drive: false,
+        };
+        let r = run_trials(&a_terrain, &trials, &runs, config, seed, clock, &tick).map_err(
+            |source| EvalError::Planner {
+                terrain: a_terrain.name.clone(),
+                source,
+            },
+        )?;
+        for ((arm, records), s) in r.arms.iter().zip(seconds) {
+            let key = format!("curve/{n}/{}", arm.method.name());
+            let ok = |f: fn(&TrialRecord) -> Option<f64>| {
+                report::Stat::of(
+                    records,
+                    1,
+                    &trials,
+                    |r| if r.success { f(r) } else { None },
+                    mix_seed(seed, &key, 0),
+                )
+            };
+            curve.push(CurvePoint {
+                demos: n,
+                method: arm.method,
+                csr: ok(|r| r.csr),
+                mhd_m: ok(|r| r.mhd_m),
+                planned: records.iter().filter(|t| t.success).count(),
+                trials: records.len(),
+                training_s: s,
+            });
+        }
+    }
+    Ok(curve)
+}
+
+/// Why shards cannot be merged.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MergeError {
+    #[error("{part} is a whole run, not a shard: merge the outputs of `eval --shard I/N`")]
+    NotAShard { part: String },
+    #[error(
+        "{part} is shard {shard} but {first} is of {count} shards: merge the shards of one run"
+    )]
+    OtherCount {
+        part: String,
+        shard: Shard,
+        first: String,
+        count: usize,
+    },
+    #[error("{part} and {other} are both shard {shard}: give each shard once")]
+    Twice {
+        part: String,
+        other: String,
+        shard: Shard,
+    },
+    #[error("shard {missing} of {count} is missing: give all {count} shards' folders")]
+    Missing { missing: usize, count: usize },
+    #[error(
+        "{part} ran with other {what} than {first}: merge the shards of one run (one command, one configuration, one build)"
+    )]
+    Differs {
+        part: String,
+        first: String,
+        what: &'static str,
+    },
+}
+
+/// The shards of one run (each named by where it came from), merged into
+/// the evaluation the run would have been unsharded.
+pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeError> {
+    let shard = |p: &(String, Evaluation)| {
+        p.1.settings
+            .shard
+            .ok_or_else(|| MergeError::NotAShard { part: p.0.clone() })
+    };
+    for p in &parts {
+        shard(p)?;
+    }
+    parts.sort_by_key(|p| p.1.settings.shard.map(|s| s.index));
+    let count = shard(&parts[0])?.count;
+    for w in parts.windows(2) {
+        if shard(&w[0])? == shard(&w[1])? {
+            return Err(MergeError::Twice {
+                part: w[1].0.clone(),
+                other: w[0].0.clone(),
+                shard: shard(&w[1])?,
+            });
+        }
+    }
+    for p in &parts {
+        let s = shard(p)?;
+        if s.count != count {
+            return Err(MergeError::OtherCount {
+                part: p.0.clone(),
+                shard: s,
+                first: parts[0].0.clone(),
+                count,
+            });
+        }
+    }
+    if let Some(missing) = (1..=count).find(|&i| {
+        parts
+            .iter()
+            .all(|p| p.1.settings.shard.map(|s| s.index) != Some(i))
+    }) {
+        return Err(MergeError::Missing { missing, count });
+    }
+    let mut parts = parts.into_iter();
+    let (first_name, mut merged) = parts.next().expect("shard 1 is there");
+    for (name, p) in parts {
+        let differs = |what| MergeError::Differs {
+            part: name.clone(),
+            first: first_name.clone(),
+            what,
+        };
+        let unsharded = |s: &EvalSettings| EvalSettings {
+            shard: None,
+            ..s.clone()
+        };
+        if unsharded(&p.settings) != unsharded(&merged.settings) {
+            return Err(differs("settings"));
+        }
+        if p.config != merged.config {
+            return Err(differs("configuration"));
+        }
+        let learned = |t: &[TrainingRecord]| -> Vec<(usize, Method, Vec<f64>)> {
+            t.iter()
+                .map(|r| (r.set, r.method, r.parameters.clone()))
+                .collect()
+        };
+        if learned(&p.training) != learned(&merged.training) {
+            return Err(differs("learned parameters"));
+        }
+        let names =
+            |e: &Evaluation| -> Vec<String> { e.terrains.iter().map(|t| t.name.clone()).collect() };
+        if names(&p) != names(&merged) {
+            return Err(differs("terrains"));
+        }
+        for (into, from) in merged.terrains.iter_mut().zip(p.terrains) {
+            let arms = |t: &TerrainResult| -> Vec<Arm> { t.arms.iter().map(|a| a.0).collect() };
+            if arms(into) != arms(&from) {
+                return Err(differs("methods or settings"));
+            }
+            for ((_, records), (_, more)) in into.arms.iter_mut().zip(from.arms) {
+                records.extend(more);
+                records.sort_by_key(|r| (r.set, r.trial));
+            }
+            into.examples.extend(from.examples);
+        }
+        merged.curve.extend(p.curve);
+    }
+    merged.settings.shard = None;
+    Ok(merged)
 }
 
 #[cfg(test)]
@@ -898,7 +1380,11 @@ mod tests {
         assert_eq!(name("flat"), "flat-3");
         assert_eq!(name("A"), "A-2");
         assert_eq!(name("C"), "C-2", "a scenario's name, though C is not run");
-        assert_eq!(name("training"), "training-2");
+        assert_eq!(
+            name("training"),
+            "training",
+            "results.json keeps terrains apart"
+        );
     }
 
     /// Before the one learning step, the evaluation learned θ = NaN
@@ -924,10 +1410,10 @@ mod tests {
     }
 
     #[test]
-    fn trial_seeds_follow_the_terrain_not_its_position() {
-        assert_eq!(trial_seed(1, "B", 3), trial_seed(1, "B", 3));
-        assert_ne!(trial_seed(1, "B", 3), trial_seed(1, "C", 3));
-        assert_ne!(trial_seed(1, "B", 3), trial_seed(1, "B", 4));
-        assert_ne!(trial_seed(1, "B", 3), trial_seed(2, "B", 3));
+    fn mix_seeds_follow_the_terrain_not_its_position() {
+        assert_eq!(mix_seed(1, "B", 3), mix_seed(1, "B", 3));
+        assert_ne!(mix_seed(1, "B", 3), mix_seed(1, "C", 3));
+        assert_ne!(mix_seed(1, "B", 3), mix_seed(1, "B", 4));
+        assert_ne!(mix_seed(1, "B", 3), mix_seed(2, "B", 3));
     }
 }

@@ -1,41 +1,75 @@
-//! The evaluation's outputs: per-method summaries of the trial records,
-//! the paper's Table 4 as Markdown, results.json, and the figures.
+//! The evaluation's outputs: per-arm summaries of the trial records with
+//! their intervals, the paired differences between methods, table.md,
+//! results.json (and reading it back, to merge shards), and the figures.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use super::{Evaluation, Method, TrialRecord};
+use super::stats::{Interval, Statistic, Table, bootstrap};
+use super::{
+    Arm, CurvePoint, EvalSettings, Evaluation, Method, Setting, TerrainResult, TrainingRecord,
+    TrialRecord, mix_seed,
+};
 use crate::render::{METHOD_COLOURS, Panel, PathMark, PngError, Series, figure_png, plan_png};
 
-/// Mean and best (lowest) of a metric over the trials it applies to.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// A metric over an arm's trials: the mean with its 95 % interval (over
+/// sets and trials, [`bootstrap`]), the best (lowest) trial, and the number
+/// of trials it was taken over.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stat {
     pub mean: Option<f64>,
+    pub low: Option<f64>,
+    pub high: Option<f64>,
     pub best: Option<f64>,
-    /// Trials it was taken over.
     pub n: usize,
 }
 
+/// `records` as a sets × trials table of `value` (only finite values;
+/// a record of a set or trial outside the shape is left out).
+pub fn table_of(
+    records: &[TrialRecord],
+    sets: usize,
+    trials: &[usize],
+    value: impl Fn(&TrialRecord) -> Option<f64>,
+) -> Table {
+    let mut values = vec![None; sets * trials.len()];
+    for r in records {
+        if let (true, Ok(t)) = (r.set < sets, trials.binary_search(&r.trial)) {
+            values[r.set * trials.len() + t] = value(r).filter(|v| v.is_finite());
+        }
+    }
+    Table::new(sets, trials.len(), values)
+}
+
 impl Stat {
-    pub fn of(values: impl IntoIterator<Item = f64>) -> Self {
-        let v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
-        let n = v.len();
+    /// `value` of the records (`trials` sorted), its interval drawn from `seed`.
+    pub fn of(
+        records: &[TrialRecord],
+        sets: usize,
+        trials: &[usize],
+        value: impl Fn(&TrialRecord) -> Option<f64>,
+        seed: u64,
+    ) -> Self {
+        let table = table_of(records, sets, trials, value);
+        let interval = bootstrap(&table, None, Statistic::Mean, seed);
         Self {
-            mean: (n > 0).then(|| v.iter().sum::<f64>() / n as f64),
-            best: v.iter().copied().reduce(f64::min),
-            n,
+            mean: interval.map(|i| i.estimate),
+            low: interval.and_then(|i| i.low),
+            high: interval.and_then(|i| i.high),
+            best: table.values.iter().flatten().copied().reduce(f64::min),
+            n: table.count(),
         }
     }
 }
 
-/// One method on one terrain: the table's numbers and how each trial ended.
+/// One arm on one terrain: the table's numbers and how each trial ended.
 #[derive(Debug, Clone, Serialize)]
 pub struct MethodSummary {
-    /// SR (%) over all trials.
-    pub sr_percent: f64,
+    /// SR (%) over all trials (its `best` is none).
+    pub sr_percent: Stat,
     pub successes: usize,
     pub trial_count: usize,
     /// PT over the trials that planned; TL, CSR, MHD over successful trials.
@@ -45,67 +79,290 @@ pub struct MethodSummary {
     /// Only where demonstrations exist (scenario A).
     pub mhd_m: Option<Stat>,
     /// Trials per outcome (`success`, `unreachable`, `strike`, …).
-    pub outcomes: BTreeMap<&'static str, usize>,
+    pub outcomes: BTreeMap<String, usize>,
     pub trials: Vec<TrialRecord>,
 }
 
-/// The summary of a method's trial records.
-pub fn summarize(trials: &[TrialRecord], with_mhd: bool) -> MethodSummary {
-    let ok = || trials.iter().filter(|t| t.success);
-    let successes = ok().count();
+/// What a trial record holds of a metric; a success's metric only, but PT wherever it planned.
+type Metric = fn(&TrialRecord) -> Option<f64>;
+
+const SR: Metric = |r| Some(if r.success { 100.0 } else { 0.0 });
+const PT: Metric = |r| r.planning_ms;
+const TL: Metric = |r| r.length_m.filter(|_| r.success);
+const CSR: Metric = |r| r.csr.filter(|_| r.success);
+const MHD: Metric = |r| r.mhd_m.filter(|_| r.success);
+
+/// The trials the records hold, sorted (0..trials for a whole run).
+fn trial_ids(records: &[TrialRecord]) -> Vec<usize> {
+    let mut t: Vec<usize> = records.iter().map(|r| r.trial).collect();
+    t.sort_unstable();
+    t.dedup();
+    t
+}
+
+/// The bootstrap seed of one figure, from the run's seed and what it is.
+fn seed_of(e: &Evaluation, terrain: &str, setting: Setting, what: &str) -> u64 {
+    mix_seed(
+        e.settings.seed,
+        &format!("{terrain}/{}/{what}", setting.name()),
+        0,
+    )
+}
+
+/// The summary of an arm's records.
+fn summarize(
+    e: &Evaluation,
+    terrain: &TerrainResult,
+    arm: Arm,
+    records: &[TrialRecord],
+) -> MethodSummary {
+    let trials = trial_ids(records);
+    let sets = e.settings.sets;
+    let stat = |metric: Metric, name: &str| {
+        let what = format!("{}/{name}", arm.method.name());
+        Stat::of(
+            records,
+            sets,
+            &trials,
+            metric,
+            seed_of(e, &terrain.name, arm.setting, &what),
+        )
+    };
     let mut outcomes = BTreeMap::new();
-    for t in trials {
-        *outcomes.entry(t.outcome).or_insert(0) += 1;
+    for t in records {
+        *outcomes.entry(t.outcome.clone()).or_insert(0) += 1;
     }
+    let mut sr = stat(SR, "SR");
+    sr.best = None;
     MethodSummary {
-        sr_percent: if trials.is_empty() {
-            0.0
-        } else {
-            100.0 * successes as f64 / trials.len() as f64
-        },
-        successes,
-        trial_count: trials.len(),
-        pt_ms: Stat::of(trials.iter().filter_map(|t| t.planning_ms)),
-        tl_m: Stat::of(ok().filter_map(|t| t.length_m)),
-        csr: Stat::of(ok().filter_map(|t| t.csr)),
-        mhd_m: with_mhd.then(|| Stat::of(ok().filter_map(|t| t.mhd_m))),
+        sr_percent: sr,
+        successes: records.iter().filter(|r| r.success).count(),
+        trial_count: records.len(),
+        pt_ms: stat(PT, "PT"),
+        tl_m: stat(TL, "TL"),
+        csr: stat(CSR, "CSR"),
+        mhd_m: terrain.with_demonstrations.then(|| stat(MHD, "MHD")),
         outcomes,
-        trials: trials.to_vec(),
+        trials: records.to_vec(),
     }
 }
 
+/// Two methods compared trial by trial (the same set, poses and noise):
+/// `a` against `b`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Difference {
+    pub a: Method,
+    pub b: Method,
+    /// SR(a) − SR(b), percentage points.
+    pub sr_points: Option<Interval>,
+    /// Trials where both succeeded: TL, CSR and MHD are compared over them.
+    pub both_succeeded: usize,
+    /// How many per cent a's mean is above b's, over the trials both succeeded.
+    pub tl_percent: Option<Interval>,
+    pub csr_percent: Option<Interval>,
+    /// Only where demonstrations exist.
+    pub mhd_percent: Option<Interval>,
+}
+
+fn difference(
+    e: &Evaluation,
+    terrain: &TerrainResult,
+    setting: Setting,
+    (a, ra): (Method, &[TrialRecord]),
+    (b, rb): (Method, &[TrialRecord]),
+) -> Difference {
+    let trials = trial_ids(ra);
+    let sets = e.settings.sets;
+    let pair = |metric: Metric, statistic, name: &str| {
+        let (ta, tb) = (
+            table_of(ra, sets, &trials, metric),
+            table_of(rb, sets, &trials, metric),
+        );
+        let what = format!("{} vs {}/{name}", a.name(), b.name());
+        bootstrap(
+            &ta,
+            Some(&tb),
+            statistic,
+            seed_of(e, &terrain.name, setting, &what),
+        )
+    };
+    let (sa, sb) = (
+        table_of(ra, sets, &trials, CSR),
+        table_of(rb, sets, &trials, CSR),
+    );
+    let ok = |t: &Table, i: usize| t.values[i].is_some();
+    let both_succeeded = (0..sa.values.len())
+        .filter(|&i| ok(&sa, i) && ok(&sb, i))
+        .count();
+    Difference {
+        a,
+        b,
+        sr_points: pair(SR, Statistic::Difference, "SR"),
+        both_succeeded,
+        tl_percent: pair(TL, Statistic::PercentDifference, "TL"),
+        csr_percent: pair(CSR, Statistic::PercentDifference, "CSR"),
+        mhd_percent: terrain
+            .with_demonstrations
+            .then(|| pair(MHD, Statistic::PercentDifference, "MHD"))
+            .flatten(),
+    }
+}
+
+/// One terrain in one setting: each method's summary and every pair of methods' difference.
+#[derive(Debug, Clone, Serialize)]
+pub struct SettingSummary {
+    pub setting: Setting,
+    pub methods: Vec<(Method, MethodSummary)>,
+    pub differences: Vec<Difference>,
+}
+
 /// Every terrain's summaries, in evaluation order.
-pub fn summaries(e: &Evaluation) -> Vec<(String, Vec<(Method, MethodSummary)>)> {
+pub fn summaries(e: &Evaluation) -> Vec<(String, Vec<SettingSummary>)> {
     e.terrains
         .iter()
         .map(|t| {
-            let with_mhd = e.has_demonstrations(&t.name);
-            let per = t
-                .trials
+            let per = Setting::ALL
                 .iter()
-                .map(|(m, r)| (*m, summarize(r, with_mhd)))
+                .filter_map(|&setting| {
+                    let arms: Vec<(Method, &[TrialRecord])> = t
+                        .arms
+                        .iter()
+                        .filter(|(a, _)| a.setting == setting)
+                        .map(|(a, r)| (a.method, r.as_slice()))
+                        .collect();
+                    if arms.is_empty() {
+                        return None;
+                    }
+                    let methods = arms
+                        .iter()
+                        .map(|&(m, r)| {
+                            let arm = Arm { setting, method: m };
+                            (m, summarize(e, t, arm, r))
+                        })
+                        .collect();
+                    let mut differences = Vec::new();
+                    for (i, &a) in arms.iter().enumerate() {
+                        for &b in &arms[i + 1..] {
+                            differences.push(difference(e, t, setting, a, b));
+                        }
+                    }
+                    Some(SettingSummary {
+                        setting,
+                        methods,
+                        differences,
+                    })
+                })
                 .collect();
             (t.name.clone(), per)
         })
         .collect()
 }
 
-/// results.json: `{terrain: {method: {metric: …, trials: [...]}}}`, and
-/// beside the terrains `training` (each method's training on A),
-/// `learning_curve` (fig6's points) and `settings`.
+/// results.json: `settings`, `config`, `training` (each learning method's
+/// training on A per set), `learning_curve` (fig6's points) and `terrains`:
+/// `{terrain: {with_demonstrations, deployed | learned_only: {methods:
+/// {method: {metric: …, trials: [...]}}, differences: [...]}}}`.
 pub fn results_json(e: &Evaluation) -> Value {
-    let mut root = serde_json::Map::new();
-    for (name, per) in summaries(e) {
-        let mut methods = serde_json::Map::new();
-        for (m, s) in per {
-            methods.insert(m.name().to_string(), json!(s));
+    let mut terrains = serde_json::Map::new();
+    for ((name, per), t) in summaries(e).into_iter().zip(&e.terrains) {
+        let mut entry = serde_json::Map::new();
+        entry.insert("with_demonstrations".into(), t.with_demonstrations.into());
+        for s in per {
+            let methods: serde_json::Map<String, Value> = s
+                .methods
+                .iter()
+                .map(|(m, summary)| (m.name().to_string(), json!(summary)))
+                .collect();
+            entry.insert(
+                s.setting.name().into(),
+                json!({"methods": methods, "differences": s.differences}),
+            );
         }
-        root.insert(name, Value::Object(methods));
+        terrains.insert(name, Value::Object(entry));
     }
-    root.insert("training".into(), json!(e.training));
-    root.insert("learning_curve".into(), json!(e.curve));
-    root.insert("settings".into(), json!(e.settings));
-    Value::Object(root)
+    let order: Vec<&str> = e.terrains.iter().map(|t| t.name.as_str()).collect();
+    json!({
+        "settings": e.settings,
+        "terrain_order": order,
+        "config": e.config,
+        "training": e.training,
+        "learning_curve": e.curve,
+        "terrains": terrains,
+    })
+}
+
+/// An evaluation read back from its results.json (its pictures' cost maps
+/// are not there: `examples` is empty).
+pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
+    fn field<T: serde::de::DeserializeOwned>(v: &Value, key: &str) -> Result<T, String> {
+        let x = v.get(key).ok_or_else(|| format!("no {key:?}"))?;
+        serde_json::from_value(x.clone()).map_err(|e| format!("{key:?}: {e}"))
+    }
+    let settings: EvalSettings = field(v, "settings")?;
+    let config: crate::config::Config = field(v, "config")?;
+    let training: Vec<TrainingRecord> = field(v, "training")?;
+    let curve: Vec<CurvePoint> = field(v, "learning_curve")?;
+    let map = v
+        .get("terrains")
+        .and_then(Value::as_object)
+        .ok_or("no \"terrains\" object")?;
+    let mut terrains = Vec::new();
+    for (name, t) in map {
+        let with_demonstrations: bool =
+            field(t, "with_demonstrations").map_err(|e| format!("terrain {name}: {e}"))?;
+        let mut arms = Vec::new();
+        for setting in Setting::ALL {
+            let Some(s) = t.get(setting.name()) else {
+                continue;
+            };
+            let methods = s
+                .get("methods")
+                .and_then(Value::as_object)
+                .ok_or_else(|| format!("terrain {name}, {}: no methods", setting.name()))?;
+            for method in Method::ALL {
+                let Some(m) = methods.get(method.name()) else {
+                    continue;
+                };
+                let records: Vec<TrialRecord> = field(m, "trials").map_err(|e| {
+                    format!("terrain {name}, {} {}: {e}", setting.name(), method.name())
+                })?;
+                arms.push((Arm { setting, method }, records));
+            }
+        }
+        terrains.push(TerrainResult {
+            name: name.clone(),
+            with_demonstrations,
+            arms,
+            examples: Vec::new(),
+        });
+    }
+    // The map keeps its keys sorted; the run's order is its own.
+    let order: Vec<String> = field(v, "terrain_order")?;
+    if order.len() != terrains.len() {
+        return Err(format!(
+            "\"terrain_order\" names {} terrains of {}",
+            order.len(),
+            terrains.len()
+        ));
+    }
+    let mut ordered = Vec::new();
+    for name in &order {
+        let i = terrains
+            .iter()
+            .position(|t| t.name == *name)
+            .ok_or_else(|| {
+                format!("\"terrain_order\" names {name}, which is not in \"terrains\"")
+            })?;
+        ordered.push(terrains.swap_remove(i));
+    }
+    let terrains = ordered;
+    Ok(Evaluation {
+        settings,
+        config,
+        training,
+        terrains,
+        curve,
+    })
 }
 
 /// A table cell: the value with `digits` decimals, or "–".
@@ -113,101 +370,191 @@ pub fn cell(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".to_string(), |v| format!("{v:.digits$}"))
 }
 
-/// The paper's Table 4 layout: a row per metric and method, mean and best
-/// per terrain; then training times and each trial's outcome.
+/// A figure and its interval: `m [lo, hi]`, or `m` where no interval was drawn.
+pub fn with_interval(
+    mean: Option<f64>,
+    low: Option<f64>,
+    high: Option<f64>,
+    digits: usize,
+) -> String {
+    match (mean, low, high) {
+        (Some(_), Some(l), Some(h)) => format!(
+            "{} [{}, {}]",
+            cell(mean, digits),
+            cell(Some(l), digits),
+            cell(Some(h), digits)
+        ),
+        _ => cell(mean, digits),
+    }
+}
+
+fn interval_cell(i: Option<Interval>, digits: usize) -> String {
+    i.map_or_else(
+        || "–".to_string(),
+        |i| with_interval(Some(i.estimate), i.low, i.high, digits),
+    )
+}
+
+/// The rows of the metrics table: label, decimals, the figure.
+type Pick = fn(&MethodSummary) -> Option<Stat>;
+const ROWS: [(&str, usize, Pick); 5] = [
+    ("SR (%)", 1, |m| Some(m.sr_percent)),
+    ("PT (ms)", 2, |m| Some(m.pt_ms)),
+    ("TL (m)", 2, |m| Some(m.tl_m)),
+    ("CSR", 3, |m| Some(m.csr)),
+    ("MHD (m)", 3, |m| m.mhd_m),
+];
+
+/// The rows of a differences table: label, decimals, the figure.
+type PickDiff = fn(&Difference) -> Option<Interval>;
+const DIFF_ROWS: [(&str, usize, PickDiff); 4] = [
+    ("SR (points)", 1, |d| d.sr_points),
+    ("TL (%)", 1, |d| d.tl_percent),
+    ("CSR (%)", 1, |d| d.csr_percent),
+    ("MHD (%)", 1, |d| d.mhd_percent),
+];
+
+/// table.md: per setting, a row per metric and method with its mean and
+/// 95 % interval per terrain, then every pair of methods' paired
+/// difference; training, outcomes and the learning curve.
 pub fn table_md(e: &Evaluation) -> String {
     let sums = summaries(e);
     let s = &e.settings;
     let mut out = format!(
         "# Ridgeline evaluation\n\n\
-         Seed {}, {} trials per terrain (fewer where fewer start/goal pairs fit: trial_count \
-         in results.json), rewards learned on scenario A from {} demonstrations. \
-         SR over all trials; PT over the trials that planned; TL, CSR and MHD over the \
-         successful ones (n in results.json). Best = lowest.\n\n",
-        s.seed, s.trials, s.demos
+         Seed {}; {} demonstration sets of {} demonstrations on scenario A, each learned \
+         from by every learning method; {} trials per terrain, each shared by every set, \
+         method and setting. SR over all trials; PT over the trials that planned; TL, CSR \
+         and MHD over the successful ones. Each figure: the mean [95 % interval, bootstrap \
+         over sets and trials]{}.\n",
+        s.seed,
+        s.sets,
+        s.demos,
+        s.trials,
+        s.shard
+            .map_or_else(String::new, |sh| format!("; shard {sh}: only its trials")),
     );
-    out.push_str("| metric | method |");
-    for (name, _) in &sums {
-        out.push_str(&format!(" {name} mean | {name} best |"));
-    }
-    out.push_str("\n|---|---|");
-    for _ in &sums {
-        out.push_str("---:|---:|");
-    }
-    out.push('\n');
-    type Pick = fn(&super::report::MethodSummary) -> Option<Stat>;
-    let rows: [(&str, usize, Pick); 5] = [
-        ("SR (%)", 1, |m| {
-            Some(Stat {
-                mean: Some(m.sr_percent),
-                best: None,
-                n: m.trial_count,
-            })
-        }),
-        ("PT (ms)", 2, |m| Some(m.pt_ms)),
-        ("TL (m)", 2, |m| Some(m.tl_m)),
-        ("CSR", 3, |m| Some(m.csr)),
-        ("MHD (m)", 3, |m| m.mhd_m),
-    ];
-    for (label, digits, pick) in rows {
-        for method in Method::ALL {
-            out.push_str(&format!("| {label} | {} |", method.name()));
-            for (_, per) in &sums {
-                let stat = per
-                    .iter()
-                    .find(|(m, _)| *m == method)
-                    .and_then(|(_, s)| pick(s));
-                let (mean, best) = stat.map_or((None, None), |s| (s.mean, s.best));
-                out.push_str(&format!(
-                    " {} | {} |",
-                    cell(mean, digits),
-                    cell(best, digits)
-                ));
+    let header = |out: &mut String, first: &str, second: &str| {
+        out.push_str(&format!("\n| {first} | {second} |"));
+        for (name, _) in &sums {
+            out.push_str(&format!(" {name} |"));
+        }
+        out.push_str("\n|---|---|");
+        for _ in &sums {
+            out.push_str("---:|");
+        }
+        out.push('\n');
+    };
+    for setting in Setting::ALL {
+        let of = |per: &[SettingSummary]| per.iter().find(|x| x.setting == setting).cloned();
+        if sums.iter().all(|(_, per)| of(per).is_none()) {
+            continue;
+        }
+        out.push_str(&format!("\n## {}\n", setting.title()));
+        header(&mut out, "metric", "method");
+        for (label, digits, pick) in ROWS {
+            for method in Method::ALL {
+                out.push_str(&format!("| {label} | {} |", method.name()));
+                for (_, per) in &sums {
+                    let stat = of(per).and_then(|x| {
+                        x.methods
+                            .iter()
+                            .find(|(m, _)| *m == method)
+                            .and_then(|(_, s)| pick(s))
+                    });
+                    let text = stat.map_or_else(
+                        || "–".to_string(),
+                        |s| with_interval(s.mean, s.low, s.high, digits),
+                    );
+                    out.push_str(&format!(" {text} |"));
+                }
+                out.push('\n');
             }
-            out.push('\n');
+        }
+        out.push_str(&format!(
+            "\n### Paired differences, {}: a − b (SR in points; TL, CSR, MHD in per cent of b, over the trials both succeeded)\n",
+            setting.name().replace('_', " ")
+        ));
+        header(&mut out, "metric", "a − b");
+        let pairs: Vec<(Method, Method)> = sums
+            .iter()
+            .find_map(|(_, per)| of(per))
+            .map(|x| x.differences.iter().map(|d| (d.a, d.b)).collect())
+            .unwrap_or_default();
+        for (label, digits, pick) in DIFF_ROWS {
+            for &(a, b) in &pairs {
+                let cells: Vec<String> = sums
+                    .iter()
+                    .map(|(_, per)| {
+                        let d = of(per)
+                            .and_then(|x| x.differences.into_iter().find(|d| d.a == a && d.b == b));
+                        interval_cell(d.and_then(|d| pick(&d)), digits)
+                    })
+                    .collect();
+                if label.starts_with("MHD") && cells.iter().all(|c| c == "–") {
+                    continue;
+                }
+                out.push_str(&format!("| {label} | {} − {} |", a.name(), b.name()));
+                for c in cells {
+                    out.push_str(&format!(" {c} |"));
+                }
+                out.push('\n');
+            }
         }
     }
     out.push_str(&format!(
-        "\n## Training on scenario A ({} demonstrations)\n\n\
-         | method | time (s) | iterations | converged |\n|---|---:|---:|---|\n",
+        "\n## Training on scenario A ({} demonstrations per set)\n\n\
+         | method | sets | time (s), mean | iterations, mean | converged |\n|---|---:|---:|---:|---:|\n",
         s.demos
     ));
-    for t in &e.training {
+    for m in Method::ALL.into_iter().filter(|m| m.learns()) {
+        let runs: Vec<&TrainingRecord> = e.training.iter().filter(|t| t.method == m).collect();
+        if runs.is_empty() {
+            continue;
+        }
+        let n = runs.len() as f64;
         out.push_str(&format!(
-            "| {} | {:.1} | {} | {} |\n",
-            t.method.name(),
-            t.seconds,
-            t.iterations,
-            if t.converged { "yes" } else { "no (cap)" }
+            "| {} | {} | {:.2} | {:.0} | {} of {} |\n",
+            m.name(),
+            runs.len(),
+            runs.iter().map(|t| t.seconds).sum::<f64>() / n,
+            runs.iter().map(|t| t.iterations as f64).sum::<f64>() / n,
+            runs.iter().filter(|t| t.converged).count(),
+            runs.len()
         ));
     }
-    out.push_str("\n## Outcomes\n\n| terrain | method | outcomes |\n|---|---|---|\n");
+    out.push_str(
+        "\n## Outcomes (trials of every set)\n\n| terrain | setting | method | outcomes |\n|---|---|---|---|\n",
+    );
     for (name, per) in &sums {
-        for (m, summary) in per {
-            let list: Vec<String> = summary
-                .outcomes
-                .iter()
-                .map(|(k, n)| format!("{k} {n}"))
-                .collect();
-            out.push_str(&format!(
-                "| {name} | {} | {} |\n",
-                m.name(),
-                list.join(", ")
-            ));
+        for x in per {
+            for (m, summary) in &x.methods {
+                let list: Vec<String> = summary
+                    .outcomes
+                    .iter()
+                    .map(|(k, n)| format!("{k} {n}"))
+                    .collect();
+                out.push_str(&format!(
+                    "| {name} | {} | {} | {} |\n",
+                    x.setting.name(),
+                    m.name(),
+                    list.join(", ")
+                ));
+            }
         }
     }
     if !e.curve.is_empty() {
         out.push_str(
-            "\n## Learning curve on A (fig6.png; planned paths, not driven)\n\n\
-             | demos | method | CSR mean | MHD mean (m) | planned |\n|---:|---|---:|---:|---:|\n",
+            "\n## Learning curve on A (fig6.png; set 0, deployed; planned paths, not driven)\n\n\
+             | demos | method | CSR | MHD (m) | planned |\n|---:|---|---:|---:|---:|\n",
         );
         for p in &e.curve {
             out.push_str(&format!(
                 "| {} | {} | {} | {} | {}/{} |\n",
                 p.demos,
                 p.method.name(),
-                cell(p.csr.mean, 3),
-                cell(p.mhd_m.mean, 3),
+                with_interval(p.csr.mean, p.csr.low, p.csr.high, 3),
+                with_interval(p.mhd_m.mean, p.mhd_m.low, p.mhd_m.high, 3),
                 p.planned,
                 p.trials
             ));
@@ -219,7 +566,7 @@ pub fn table_md(e: &Evaluation) -> String {
 /// fig6.png: CSR and MHD of planned paths on A against the number of
 /// demonstrations, per method.
 pub fn fig6(path: &Path, e: &Evaluation) -> Result<(), PngError> {
-    let series = |pick: fn(&super::CurvePoint) -> Option<f64>| -> Vec<Series<'static>> {
+    let series = |pick: fn(&CurvePoint) -> Option<f64>| -> Vec<Series<'static>> {
         Method::ALL
             .iter()
             .zip(METHOD_COLOURS)
@@ -258,11 +605,13 @@ pub fn fig6(path: &Path, e: &Evaluation) -> Result<(), PngError> {
     )
 }
 
-/// fig7.png: log10 max |Δθ| per iteration of each method's training on A.
+/// fig7.png: log10 max |Δθ| per iteration of each learning method's
+/// training on A (set 0).
 pub fn fig7(path: &Path, e: &Evaluation, convergence: f64) -> Result<(), PngError> {
     let series = e
         .training
         .iter()
+        .filter(|t| t.set == 0)
         .map(|t| Series {
             label: t.method.name(),
             colour: t.method.colour(),
@@ -287,18 +636,23 @@ pub fn fig7(path: &Path, e: &Evaluation, convergence: f64) -> Result<(), PngErro
     )
 }
 
-/// scenario_X.png: the terrain's first trial, ours' cost map under the
-/// three methods' trajectories (driven where the plan was driven).
+/// The picture of a terrain's first trial in `setting`: `scenario_X.png`
+/// (deployed) or `scenario_X-learned-only.png`.
+pub fn picture_name(terrain: &str, setting: Setting) -> String {
+    match setting {
+        Setting::Deployed => format!("scenario_{terrain}.png"),
+        Setting::LearnedOnly => format!("scenario_{terrain}-learned-only.png"),
+    }
+}
+
+/// The terrain's first trial in the example's setting (set 0): ours' cost
+/// map under every method's trajectory (driven where the plan was driven).
 pub fn scenario_png(
     path: &Path,
-    e: &Evaluation,
-    terrain: usize,
+    terrain: &TerrainResult,
+    x: &super::Example,
     c_max: f64,
 ) -> Result<(), PngError> {
-    let t = &e.terrains[terrain];
-    let Some(x) = &t.example else {
-        return Ok(());
-    };
     let labels: Vec<String> = x
         .drawn
         .iter()
@@ -328,7 +682,11 @@ pub fn scenario_png(
         .collect();
     plan_png(
         path,
-        &format!("{}: trial 0 on ours' cost map", t.name),
+        &format!(
+            "{}, {}: trial 0 on ours' cost map",
+            terrain.name,
+            x.setting.name().replace('_', " ")
+        ),
         &x.cost,
         &x.unknown,
         c_max,
