@@ -1410,6 +1410,71 @@ mod tests {
     }
 
     #[test]
+    fn shards_parse_and_cut_the_trials_apart() {
+        let s: Shard = "2/3".parse().unwrap();
+        assert_eq!(s.to_string(), "2/3");
+        assert!(s.holds(1) && s.holds(4) && !s.holds(0) && !s.holds(2));
+        for bad in ["0/3", "4/3", "1/0", "a/3", "3", "1/10001", "-1/3", "1/3/4"] {
+            let e = bad.parse::<Shard>().unwrap_err();
+            assert!(e.contains("give I/N"), "{bad}: {e}");
+        }
+        // Every trial in exactly one shard.
+        for t in 0..20 {
+            let holders = (1..=3).filter(|&index| Shard { index, count: 3 }.holds(t));
+            assert_eq!(holders.count(), 1, "trial {t}");
+        }
+    }
+
+    fn part(shard: Option<&str>, seed: u64) -> (String, Evaluation) {
+        let settings = EvalSettings {
+            seed,
+            scenarios: vec![crate::domain::ScenarioName::A],
+            trials: 3,
+            sets: 1,
+            demos: 1,
+            curve_demos: Vec::new(),
+            curve_trials: 1,
+            test_dems: Vec::new(),
+            shard: shard.map(|s| s.parse().unwrap()),
+        };
+        let name = format!("{shard:?}");
+        let e = Evaluation {
+            settings,
+            config: Config::default(),
+            training: Vec::new(),
+            terrains: Vec::new(),
+            curve: Vec::new(),
+        };
+        (name, e)
+    }
+
+    #[test]
+    fn merge_takes_only_every_shard_of_one_run_once() {
+        let err = |parts| {
+            merge(parts)
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default()
+        };
+        let whole = err(vec![part(None, 1)]);
+        assert!(whole.contains("a whole run, not a shard"), "{whole}");
+        let missing = err(vec![part(Some("1/3"), 1), part(Some("3/3"), 1)]);
+        assert!(missing.contains("shard 2 of 3 is missing"), "{missing}");
+        let twice = err(vec![part(Some("1/2"), 1), part(Some("1/2"), 1)]);
+        assert!(twice.contains("both shard 1/2"), "{twice}");
+        let count = err(vec![part(Some("1/2"), 1), part(Some("2/3"), 1)]);
+        assert!(count.contains("of 2 shards"), "{count}");
+        let other = err(vec![part(Some("1/2"), 1), part(Some("2/2"), 2)]);
+        assert!(other.contains("other settings"), "{other}");
+        let (name, mut e) = part(Some("2/2"), 1);
+        e.config.costmap.c_max += 1.0;
+        let config = err(vec![part(Some("1/2"), 1), (name, e)]);
+        assert!(config.contains("other configuration"), "{config}");
+        let merged = merge(vec![part(Some("2/2"), 1), part(Some("1/2"), 1)]).unwrap();
+        assert_eq!(merged.settings.shard, None);
+    }
+
+    #[test]
     fn mix_seeds_follow_the_terrain_not_its_position() {
         assert_eq!(mix_seed(1, "B", 3), mix_seed(1, "B", 3));
         assert_ne!(mix_seed(1, "B", 3), mix_seed(1, "C", 3));

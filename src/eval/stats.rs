@@ -227,8 +227,9 @@ mod tests {
 
     #[test]
     fn too_few_values_give_no_interval() {
-        // One value among 40 cells: most resamples miss it.
-        let a = table(2, 20, |s, t| (s == 0 && t == 0).then_some(1.0));
+        // One value among 1000 cells: about 59 % of resamples miss it
+        // (set 0 drawn: 65 %; trial 0 drawn: 63 %).
+        let a = table(10, 100, |s, t| (s == 0 && t == 0).then_some(1.0));
         let i = bootstrap(&a, None, Statistic::Mean, 1).unwrap();
         assert_eq!(i.estimate, 1.0);
         assert_eq!((i.low, i.high), (None, None));
