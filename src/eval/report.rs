@@ -564,21 +564,26 @@ pub fn table_md(e: &Evaluation) -> String {
 }
 
 /// fig6.png: CSR and MHD of planned paths on A against the number of
-/// demonstrations, per method.
+/// demonstrations, per method, each with its 95 % interval as a band.
 pub fn fig6(path: &Path, e: &Evaluation) -> Result<(), PngError> {
-    let series = |pick: fn(&CurvePoint) -> Option<f64>| -> Vec<Series<'static>> {
+    let series = |pick: fn(&CurvePoint) -> Stat| -> Vec<Series<'static>> {
         Method::ALL
             .iter()
             .zip(METHOD_COLOURS)
-            .map(|(m, colour)| Series {
-                label: m.name(),
-                colour,
-                points: e
-                    .curve
-                    .iter()
-                    .filter(|p| p.method == *m)
-                    .map(|p| [p.demos as f64, pick(p).unwrap_or(f64::NAN)])
-                    .collect(),
+            .map(|(m, colour)| {
+                let points = e.curve.iter().filter(|p| p.method == *m);
+                let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
+                Series {
+                    label: m.name(),
+                    colour,
+                    points: points
+                        .clone()
+                        .map(|p| [p.demos as f64, nan(pick(p).mean)])
+                        .collect(),
+                    band: points
+                        .map(|p| [nan(pick(p).low), nan(pick(p).high)])
+                        .collect(),
+                }
             })
             .collect()
     };
@@ -589,7 +594,7 @@ pub fn fig6(path: &Path, e: &Evaluation) -> Result<(), PngError> {
                 title: "CSR on A vs demonstrations",
                 x_label: "demonstrations",
                 y_label: "CSR",
-                series: series(|p| p.csr.mean),
+                series: series(|p| p.csr),
                 threshold: None,
                 integer_y: false,
             },
@@ -597,7 +602,7 @@ pub fn fig6(path: &Path, e: &Evaluation) -> Result<(), PngError> {
                 title: "MHD on A vs demonstrations",
                 x_label: "demonstrations",
                 y_label: "MHD (m)",
-                series: series(|p| p.mhd_m.mean),
+                series: series(|p| p.mhd_m),
                 threshold: None,
                 integer_y: false,
             },
@@ -606,21 +611,40 @@ pub fn fig6(path: &Path, e: &Evaluation) -> Result<(), PngError> {
 }
 
 /// fig7.png: log10 max |Δθ| per iteration of each learning method's
-/// training on A (set 0).
+/// training on A: set 0's line, and as a band the range of every set's
+/// value at that iteration (of the sets still iterating).
 pub fn fig7(path: &Path, e: &Evaluation, convergence: f64) -> Result<(), PngError> {
     let series = e
         .training
         .iter()
         .filter(|t| t.set == 0)
-        .map(|t| Series {
-            label: t.method.name(),
-            colour: t.method.colour(),
-            points: t
-                .trace_log10_max_step
+        .map(|t| {
+            let traces: Vec<&[f64]> = e
+                .training
                 .iter()
-                .enumerate()
-                .map(|(i, &v)| [(i + 1) as f64, v])
-                .collect(),
+                .filter(|u| u.method == t.method)
+                .map(|u| u.trace_log10_max_step.as_slice())
+                .collect();
+            let band = (0..t.trace_log10_max_step.len())
+                .map(|i| {
+                    let at = traces.iter().filter_map(|tr| tr.get(i).copied());
+                    let (lo, hi) = at.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+                        (l.min(v), h.max(v))
+                    });
+                    [lo, hi]
+                })
+                .collect();
+            Series {
+                label: t.method.name(),
+                colour: t.method.colour(),
+                points: t
+                    .trace_log10_max_step
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &v)| [(i + 1) as f64, v])
+                    .collect(),
+                band,
+            }
         })
         .collect();
     figure_png(

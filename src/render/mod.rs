@@ -672,6 +672,14 @@ pub struct Series<'a> {
     pub colour: Rgb,
     /// (x, y) points; non-finite y values break the line.
     pub points: Vec<[f64; 2]>,
+    /// The interval (low, high) about each point, drawn as a tinted band
+    /// behind the lines; empty for none, non-finite values break it.
+    pub band: Vec<[f64; 2]>,
+}
+
+/// A band's tint of a line's colour: a quarter of it over white.
+fn tint(c: Rgb) -> Rgb {
+    c.map(|v| ((u16::from(v) + 3 * 255) / 4) as u8)
 }
 
 /// One panel of a figure: axes with ticks, lines, an optional dashed
@@ -700,10 +708,12 @@ fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
 
 fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Panel<'_>) {
     let (left, right, top, bottom) = (80i64, 20i64, 50i64, 50i64);
-    let ys = panel
-        .series
-        .iter()
-        .flat_map(|s| s.points.iter().map(|p| p[1]));
+    let ys = panel.series.iter().flat_map(|s| {
+        s.points
+            .iter()
+            .map(|p| p[1])
+            .chain(s.band.iter().flat_map(|b| *b))
+    });
     let (mut lo, mut hi) = range(ys.chain(panel.threshold)).unwrap_or((0.0, 1.0));
     if hi - lo < 1e-9 {
         (lo, hi) = (lo - 0.5, hi + 0.5);
@@ -759,6 +769,32 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
         let [_, y] = to_px(x_lo, t);
         for x in (x0 + left..x0 + w - right).step_by(8) {
             canvas.fill_rect(x, y as i64, 4, 1, [200, 20, 30]);
+        }
+    }
+    // Bands first, each pixel column between the two points' intervals.
+    for s in &panel.series {
+        let spans = s.points.iter().zip(&s.band).collect::<Vec<_>>();
+        for pair in spans.windows(2) {
+            let ([xa, _], [la, ha]) = (*pair[0].0, *pair[0].1);
+            let ([xb, _], [lb, hb]) = (*pair[1].0, *pair[1].1);
+            if ![la, ha, lb, hb].iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let (pa, pb) = (to_px(xa, la)[0], to_px(xb, lb)[0]);
+            let mut px = pa.round() as i64;
+            while px as f64 <= pb.round() {
+                let f = if pb > pa {
+                    (px as f64 - pa) / (pb - pa)
+                } else {
+                    0.0
+                };
+                let f = f.clamp(0.0, 1.0);
+                let low = to_px(xa, la + f * (lb - la))[1];
+                let high = to_px(xa, ha + f * (hb - ha))[1];
+                let (top_px, bottom_px) = (high.min(low) as i64, high.max(low) as i64);
+                canvas.fill_rect(px, top_px, 1, bottom_px - top_px + 1, tint(s.colour));
+                px += 1;
+            }
         }
     }
     for s in &panel.series {
@@ -842,6 +878,7 @@ pub fn line_plot_png(
             .enumerate()
             .map(|(i, &v)| [(i + 1) as f64, v])
             .collect(),
+        band: Vec::new(),
     };
     figure_png(
         path,
@@ -898,6 +935,7 @@ mod tests {
             label,
             colour,
             points: (0..=10).map(|i| [i as f64, y]).collect(),
+            band: Vec::new(),
         };
         let panel = Panel {
             title: "t",

@@ -1,6 +1,7 @@
 //! `ridgeline eval --quick` end to end: every output written, every trial
 //! of every set and arm accounted for, the table's numbers and the paired
-//! differences recomputed from the trial records, a user DEM evaluated;
+//! differences recomputed from the trial records, a user DEM (the real
+//! terrain of tests/data/jacksboro) evaluated;
 //! then the same run as three serial shards, merged: the records of the
 //! parallel run, so the same seed gives the same trials whatever the
 //! threads and the cut.
@@ -11,11 +12,11 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use cli::{fails, ok, ridgeline, scenario_set};
+use cli::{fails, ok, ridgeline};
 
 const METHODS: [&str; 4] = ["ours", "MPL", "IOC", "geometric"];
 const SETTINGS: [&str; 2] = ["deployed", "learned_only"];
-const TERRAINS: [&str; 4] = ["A", "B", "C", "dem"];
+const TERRAINS: [&str; 4] = ["A", "B", "C", "jacksboro"];
 
 /// `eval --quick --seed 3` on A, B, C and `test_dem` into `out`, with the
 /// baselines' training cut short by `config` (the machinery is tested
@@ -112,9 +113,8 @@ fn config_file(dir: &Path) -> PathBuf {
 #[test]
 fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
     let dir = tempfile::tempdir().unwrap();
-    // A user DEM: scenario B written as a demonstration set.
-    let set = scenario_set(dir.path(), "B");
-    let test_dem = set.join("dem.npy");
+    // A user DEM: the real terrain kept as test data.
+    let test_dem = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/jacksboro/jacksboro.npy");
     let config = config_file(dir.path());
     let out = dir.path().join("eval");
     let (stdout, table, json) = quick(&out, &test_dem, &config, &["--jobs", "2"]);
