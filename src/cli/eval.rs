@@ -76,6 +76,32 @@ pub struct MergeArgs {
 /// Most worker threads `--jobs` takes.
 const MAX_JOBS: usize = 1024;
 
+/// The worker threads: `--jobs`, or one per core, and no more planners
+/// (each worker holds one) than half the memory this process may allocate
+/// holds.
+fn workers(asked: Option<usize>, config: &Config) -> Result<usize> {
+    let (budget, source) = crate::config::memory_budget();
+    let per = crate::config::planner_reserved_bytes(config.planner.max_nodes).max(1) as u64;
+    let fit = usize::try_from(budget / 2 / per)
+        .unwrap_or(usize::MAX)
+        .max(1);
+    match asked {
+        Some(j) if j == 0 || j > MAX_JOBS => {
+            bail!("--jobs {j} is out of range: 1 to {MAX_JOBS} (leave it out for one per core)")
+        }
+        Some(j) if j > fit => bail!(
+            "--jobs {j}: each worker's planner reserves {} MB (planner.max_nodes = {}), and half of the {} MB this process may allocate ({source}) holds {fit}: give --jobs {fit} or fewer, or lower planner.max_nodes",
+            per >> 20,
+            config.planner.max_nodes,
+            budget >> 20
+        ),
+        Some(j) => Ok(j),
+        None => Ok(std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(fit)),
+    }
+}
+
 /// What `ridgeline eval` (or `eval merge`) produced.
 #[derive(Serialize)]
 pub struct Summary {
@@ -137,14 +163,11 @@ impl Args {
             .expect("clap requires --out-dir without a subcommand")
     }
 
-    /// The names of the files written into `--out-dir`.
+    /// The names of the files written into `--out-dir`: those of the
+    /// terrains as the evaluation names them.
     pub fn file_names(&self) -> Vec<String> {
-        let terrains = self
-            .scenarios
-            .iter()
-            .map(|s| format!("{s:?}"))
-            .chain(self.test_dems.iter().map(|p| test_dem_name(p)));
-        output_names(terrains)
+        let stems: Vec<String> = self.test_dems.iter().map(|p| test_dem_name(p)).collect();
+        output_names(crate::eval::terrain_names(&self.scenarios, &stems).into_iter())
     }
 
     /// The evaluation into `--out-dir` (table.md, results.json, fig6.png,
@@ -178,19 +201,22 @@ impl Args {
                 .collect(),
             shard: request.shard,
         };
-        if !(1..=10_000).contains(&settings.trials) {
-            bail!("--trials {} is out of range: 1 to 10000", settings.trials);
+        settings.check().map_err(anyhow::Error::msg)?;
+        if let Some(s) = settings.shard
+            && s.index > settings.trials
+        {
+            log::warn!(
+                "shard {s} holds none of the {} trials: it only learns",
+                settings.trials
+            );
         }
-        if !(1..=1000).contains(&settings.sets) {
-            bail!("--sets {} is out of range: 1 to 1000", settings.sets);
+        if settings.sets < 5 && !quick {
+            log::warn!(
+                "{} demonstration sets: the intervals' resampling of sets has few outcomes; 5 or more make them trustworthy",
+                settings.sets
+            );
         }
-        if !(1..=1000).contains(&settings.demos) {
-            bail!("--demos {} is out of range: 1 to 1000", settings.demos);
-        }
-        let jobs = request.jobs.unwrap_or(0);
-        if jobs > MAX_JOBS || request.jobs == Some(0) {
-            bail!("--jobs {jobs} is out of range: 1 to {MAX_JOBS} (leave it out for one per core)");
-        }
+        let jobs = workers(request.jobs, config)?;
         let mut dems = Vec::new();
         for path in &request.test_dems {
             let dem = load_dem(path, GeometryOverride::default())
@@ -312,16 +338,19 @@ impl super::Command for MergeArgs {
     }
 
     fn run(self, _ctx: &Context) -> Result<Summary> {
+        crate::runtime::stop::install()?;
         let started = Instant::now();
         let mut parts = Vec::new();
         for dir in &self.dirs {
             parts.push((dir.display().to_string(), read_shard(dir)?));
         }
         // Trial 0's pictures are the first shard's files: no cost map is in results.json.
-        let first = parts
+        let first = self
+            .dirs
             .iter()
-            .find(|p| p.1.settings.shard.is_some_and(|s| s.holds_first()))
-            .map(|p| PathBuf::from(&p.0));
+            .zip(&parts)
+            .find(|(_, p)| p.1.settings.shard.is_some_and(|s| s.holds_first()))
+            .map(|(d, _)| d.clone());
         let evaluation = crate::eval::merge(parts)?;
         let (table, mut files) = write_outputs(&evaluation, &self.out_dir)?;
         if let Some(first) = first {

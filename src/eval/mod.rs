@@ -323,8 +323,11 @@ struct PairJudge {
 }
 
 impl PairJudge {
+    /// The judge of the deployed setting (the geometric limits on, whatever
+    /// the configuration says: a pair is fair for every arm).
     fn new(truth: &GroundTruth, config: &Config) -> Option<Self> {
         let res = truth.features.slope_rad.geometry().resolution_m();
+        let config = &Setting::Deployed.config(config);
         let mut model = CostModel::from_config(config, res, None);
         model.unknown_cost = f64::INFINITY;
         let cost = model.cost_map(&truth.features);
@@ -509,6 +512,9 @@ pub struct Example {
 /// Every trial of a terrain, per arm.
 pub struct TerrainResult {
     pub name: String,
+    /// SHA-256 of the true surface's geometry and elevations: shards of one
+    /// run evaluated the same terrain whatever its path.
+    pub surface_sha256: String,
     /// Whether MHD applies (the terrain the demonstrations were driven on).
     pub with_demonstrations: bool,
     /// Per arm, in the order the arms ran ([`Arm::all`] for the main
@@ -619,17 +625,27 @@ pub fn run_trials(
         .iter()
         .flat_map(|&setting| Method::ALL.map(|method| Arm { setting, method }))
         .collect();
+    // Planners, one per trial running at once (at most one per worker): a
+    // trial takes one from the pool, or makes one, and gives it back.
+    let pool: std::sync::Mutex<Vec<Planner>> = std::sync::Mutex::new(Vec::new());
+    let take = || {
+        pool.lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .pop()
+    };
     let per_trial = trials
         .par_iter()
-        .map_init(
-            || Planner::new(geometry, config),
-            |planner, &t| {
-                let planner = planner.as_mut().map_err(|e| e.clone())?;
-                Ok(one_trial(
-                    terrain, t, runs, &configs, planner, seed, clock, tick,
-                ))
-            },
-        )
+        .map(|&t| {
+            let mut planner = match take() {
+                Some(p) => p,
+                None => Planner::new(geometry, config)?,
+            };
+            let out = one_trial(terrain, t, runs, &configs, &mut planner, seed, clock, tick);
+            pool.lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .push(planner);
+            Ok(out)
+        })
         .collect::<Result<Vec<_>, crate::plan::hybrid_astar::PlanError>>()?;
     let mut records: Vec<Vec<TrialRecord>> = vec![Vec::new(); arms.len()];
     let mut examples = Vec::new();
@@ -644,10 +660,26 @@ pub fn run_trials(
     }
     Ok(TerrainResult {
         name: terrain.name.clone(),
+        surface_sha256: surface_digest(&terrain.surface),
         with_demonstrations: terrain.demonstrations.is_some(),
         arms: arms.into_iter().zip(records).collect(),
         examples,
     })
+}
+
+/// SHA-256 (hex) of a grid's geometry and values.
+pub fn surface_digest(g: &Grid<f64>) -> String {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    let geo = g.geometry();
+    for v in [geo.rows() as f64, geo.cols() as f64, geo.resolution_m()]
+        .into_iter()
+        .chain(geo.origin_m())
+        .chain(g.data().iter().copied())
+    {
+        h.update(v.to_bits().to_le_bytes());
+    }
+    format!("{:x}", h.finalize())
 }
 
 /// One trial: (arm index, record) rows and, for trial 0, its pictures.
@@ -761,8 +793,23 @@ pub struct Shard {
 
 /// Most shards a run is cut into.
 pub const MAX_SHARDS: usize = 10_000;
+/// Most trials per terrain, demonstration sets, and demonstrations per set.
+pub const MAX_TRIALS: usize = 10_000;
+pub const MAX_SETS: usize = 1000;
+pub const MAX_DEMOS: usize = 1000;
 
 impl Shard {
+    /// Shard `index` of `count`, 1 ≤ index ≤ count ≤ [`MAX_SHARDS`].
+    pub fn new(index: usize, count: usize) -> Result<Self, String> {
+        if (1..=MAX_SHARDS).contains(&count) && (1..=count).contains(&index) {
+            Ok(Self { index, count })
+        } else {
+            Err(format!(
+                "{index}/{count} is not a shard: give I/N, 1 ≤ I ≤ N ≤ {MAX_SHARDS}, e.g. 2/3"
+            ))
+        }
+    }
+
     /// Whether trial `t` is this shard's.
     pub fn holds(&self, t: usize) -> bool {
         t % self.count == self.index - 1
@@ -785,10 +832,7 @@ impl std::str::FromStr for Shard {
             i.trim().parse::<usize>().map_err(|_| bad())?,
             n.trim().parse::<usize>().map_err(|_| bad())?,
         );
-        if !(1..=MAX_SHARDS).contains(&count) || !(1..=count).contains(&index) {
-            return Err(bad());
-        }
-        Ok(Self { index, count })
+        Self::new(index, count).map_err(|_| bad())
     }
 }
 
@@ -817,6 +861,28 @@ pub struct EvalSettings {
 }
 
 impl EvalSettings {
+    /// Refuse counts out of range (naming the flag) and a shard that is none.
+    pub fn check(&self) -> Result<(), String> {
+        let range = |flag: &str, v: usize, max: usize| {
+            if (1..=max).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{flag} {v} is out of range: 1 to {max}"))
+            }
+        };
+        range("--trials", self.trials, MAX_TRIALS)?;
+        range("--sets", self.sets, MAX_SETS)?;
+        range("--demos", self.demos, MAX_DEMOS)?;
+        range("eval.curve_trials", self.curve_trials, MAX_TRIALS)?;
+        for &d in &self.curve_demos {
+            range("eval.curve_demos", d, MAX_DEMOS)?;
+        }
+        if let Some(s) = self.shard {
+            Shard::new(s.index, s.count)?;
+        }
+        Ok(())
+    }
+
     /// The trials this run (or shard) runs, of `0..trials`.
     pub fn own_trials(&self) -> Vec<usize> {
         (0..self.trials)
@@ -893,6 +959,17 @@ fn unique_name<'a>(stem: &str, taken: impl Iterator<Item = &'a str> + Clone) -> 
         .map(|k| format!("{stem}-{k}"))
         .find(|n| free(n))
         .expect("some suffix is free")
+}
+
+/// The terrains' names, in evaluation order: the scenarios', then each
+/// user DEM's stem made unique ([`unique_name`]); what names the pictures.
+pub fn terrain_names(scenarios: &[crate::domain::ScenarioName], stems: &[String]) -> Vec<String> {
+    let mut names: Vec<String> = scenarios.iter().map(|s| format!("{s:?}")).collect();
+    for stem in stems {
+        let name = unique_name(stem, names.iter().map(String::as_str));
+        names.push(name);
+    }
+    names
 }
 
 /// Progress: (work done, work total, what is running); called from any worker.
@@ -993,9 +1070,13 @@ fn evaluate_here(
         };
         all.push(Terrain::scenario(&s, settings.trials, seed, demos, config));
     }
-    for (name, dem) in test_dems {
-        let name = unique_name(&name, all.iter().map(|t| t.name.as_str()));
-        all.push(Terrain::user_dem(&name, dem, settings.trials, seed, config));
+    let stems: Vec<String> = test_dems.iter().map(|(n, _)| n.clone()).collect();
+    let names = terrain_names(&settings.scenarios, &stems);
+    for ((_, dem), name) in test_dems
+        .into_iter()
+        .zip(&names[settings.scenarios.len()..])
+    {
+        all.push(Terrain::user_dem(name, dem, settings.trials, seed, config));
     }
     if let Some(t) = all.iter().find(|t| t.pairs.len() < settings.trials) {
         return Err(EvalError::TooFewPairs {
@@ -1006,7 +1087,12 @@ fn evaluate_here(
     }
     let learning: Vec<Method> = Method::ALL.into_iter().filter(|m| m.learns()).collect();
     let own = settings.own_trials();
-    let main_runs = (settings.sets * learning.len() + 1) as u64 * Setting::ALL.len() as u64;
+    let main_runs = Runs {
+        models: &vec![Vec::new(); sets],
+        settings: &Setting::ALL,
+        drive: true,
+    }
+    .per_trial();
     let curve_runs = if settings.runs_curve() {
         settings.curve_demos.len() as u64
             * (learning.len() as u64 + (learning.len() as u64 + 1) * settings.curve_trials as u64)
@@ -1219,8 +1305,51 @@ pub enum MergeError {
     Differs {
         part: String,
         first: String,
-        what: &'static str,
+        what: String,
     },
+    #[error("{part}: {detail}: not a shard's results as eval writes them; run the shard again")]
+    Records { part: String, detail: String },
+}
+
+/// The first field of `a` and `b` (JSON objects) that differs, as `key: a against b`.
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value) -> Option<String> {
+    let (a, b) = (a.as_object()?, b.as_object()?);
+    a.iter().find(|(k, v)| b.get(*k) != Some(v)).map(|(k, v)| {
+        let other = b.get(k).unwrap_or(&serde_json::Value::Null);
+        format!("{k}: {v} against {other}")
+    })
+}
+
+/// Check a part's records: each of its shard, of a set and a trial in range.
+fn check_part(name: &str, e: &Evaluation, shard: Shard) -> Result<(), MergeError> {
+    let bad = |detail: String| MergeError::Records {
+        part: name.to_string(),
+        detail,
+    };
+    if !shard.holds_first() && !e.curve.is_empty() {
+        return Err(bad(format!(
+            "shard {shard} holds a learning curve, which is shard 1's"
+        )));
+    }
+    for t in &e.terrains {
+        for (arm, records) in &t.arms {
+            if let Some(r) = records.iter().find(|r| {
+                r.set >= e.settings.sets || r.trial >= e.settings.trials || !shard.holds(r.trial)
+            }) {
+                return Err(bad(format!(
+                    "terrain {}, {} {}: a record of set {} trial {}, not of shard {shard} of {} sets × {} trials",
+                    t.name,
+                    arm.setting.name(),
+                    arm.method.name(),
+                    r.set,
+                    r.trial,
+                    e.settings.sets,
+                    e.settings.trials
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The shards of one run (each named by where it came from), merged into
@@ -1263,23 +1392,36 @@ pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeEr
     }) {
         return Err(MergeError::Missing { missing, count });
     }
+    for p in &parts {
+        check_part(&p.0, &p.1, shard(p)?)?;
+    }
     let mut parts = parts.into_iter();
     let (first_name, mut merged) = parts.next().expect("shard 1 is there");
     for (name, p) in parts {
-        let differs = |what| MergeError::Differs {
+        let differs = |what: &str| MergeError::Differs {
             part: name.clone(),
             first: first_name.clone(),
-            what,
+            what: what.to_string(),
         };
-        let unsharded = |s: &EvalSettings| EvalSettings {
-            shard: None,
-            ..s.clone()
+        // The DEMs' paths may differ between machines; their digests may not.
+        let unsharded = |s: &EvalSettings| {
+            serde_json::to_value(EvalSettings {
+                shard: None,
+                test_dems: Vec::new(),
+                ..s.clone()
+            })
+            .unwrap_or_default()
         };
-        if unsharded(&p.settings) != unsharded(&merged.settings) {
-            return Err(differs("settings"));
+        if let Some(d) = first_difference(&unsharded(&p.settings), &unsharded(&merged.settings)) {
+            return Err(differs(&format!("settings ({d})")));
         }
         if p.config != merged.config {
-            return Err(differs("configuration"));
+            let (a, b) = (
+                serde_json::to_value(&p.config).unwrap_or_default(),
+                serde_json::to_value(&merged.config).unwrap_or_default(),
+            );
+            let d = first_difference(&a, &b).unwrap_or_default();
+            return Err(differs(&format!("configuration ([{d}])")));
         }
         let learned = |t: &[TrainingRecord]| -> Vec<(usize, Method, Vec<f64>)> {
             t.iter()
@@ -1289,10 +1431,14 @@ pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeEr
         if learned(&p.training) != learned(&merged.training) {
             return Err(differs("learned parameters"));
         }
-        let names =
-            |e: &Evaluation| -> Vec<String> { e.terrains.iter().map(|t| t.name.clone()).collect() };
+        let names = |e: &Evaluation| -> Vec<(String, String)> {
+            e.terrains
+                .iter()
+                .map(|t| (t.name.clone(), t.surface_sha256.clone()))
+                .collect()
+        };
         if names(&p) != names(&merged) {
-            return Err(differs("terrains"));
+            return Err(differs("terrains (names or DEMs)"));
         }
         for (into, from) in merged.terrains.iter_mut().zip(p.terrains) {
             let arms = |t: &TerrainResult| -> Vec<Arm> { t.arms.iter().map(|a| a.0).collect() };
@@ -1306,6 +1452,25 @@ pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeEr
             into.examples.extend(from.examples);
         }
         merged.curve.extend(p.curve);
+    }
+    // Every arm now holds each set × trial once.
+    let (sets, trials) = (merged.settings.sets, merged.settings.trials);
+    for t in &merged.terrains {
+        for (arm, records) in &t.arms {
+            let ids = records.iter().map(|r| (r.set, r.trial));
+            let whole = (0..sets).flat_map(|s| (0..trials).map(move |t| (s, t)));
+            if !ids.eq(whole) {
+                return Err(MergeError::Records {
+                    part: first_name,
+                    detail: format!(
+                        "terrain {}, {} {}: the merged records are not each of {sets} sets × {trials} trials once",
+                        t.name,
+                        arm.setting.name(),
+                        arm.method.name()
+                    ),
+                });
+            }
+        }
     }
     merged.settings.shard = None;
     Ok(merged)
@@ -1472,6 +1637,45 @@ mod tests {
         assert!(config.contains("other configuration"), "{config}");
         let merged = merge(vec![part(Some("2/2"), 1), part(Some("1/2"), 1)]).unwrap();
         assert_eq!(merged.settings.shard, None);
+        // A record of another shard's trial, or of a set the run has not.
+        let record = |set, trial| TrialRecord {
+            set,
+            trial,
+            start: [0.0; 3],
+            goal: [0.0; 3],
+            success: true,
+            outcome: "success".into(),
+            detail: String::new(),
+            planning_ms: None,
+            length_m: None,
+            csr: None,
+            mhd_m: None,
+        };
+        let with = |shard, r: TrialRecord| {
+            let (name, mut e) = part(Some(shard), 1);
+            let arm = Arm {
+                setting: Setting::Deployed,
+                method: Method::Ours,
+            };
+            e.terrains.push(TerrainResult {
+                name: "A".into(),
+                surface_sha256: String::new(),
+                with_demonstrations: false,
+                arms: vec![(arm, vec![r])],
+                examples: Vec::new(),
+            });
+            (name, e)
+        };
+        let foreign = err(vec![with("1/2", record(0, 0)), with("2/2", record(0, 0))]);
+        assert!(foreign.contains("not of shard 2/2"), "{foreign}");
+        let set = err(vec![with("1/2", record(0, 0)), with("2/2", record(1, 1))]);
+        assert!(set.contains("set 1 trial 1"), "{set}");
+        // Trial 2 of 3 is nowhere: the merged records are not whole.
+        let short = err(vec![with("1/2", record(0, 0)), with("2/2", record(0, 1))]);
+        assert!(
+            short.contains("not each of 1 sets × 3 trials once"),
+            "{short}"
+        );
     }
 
     #[test]

@@ -267,6 +267,7 @@ pub fn results_json(e: &Evaluation) -> Value {
     for ((name, per), t) in summaries(e).into_iter().zip(&e.terrains) {
         let mut entry = serde_json::Map::new();
         entry.insert("with_demonstrations".into(), t.with_demonstrations.into());
+        entry.insert("surface_sha256".into(), t.surface_sha256.clone().into());
         for s in per {
             let methods: serde_json::Map<String, Value> = s
                 .methods
@@ -282,6 +283,7 @@ pub fn results_json(e: &Evaluation) -> Value {
     }
     let order: Vec<&str> = e.terrains.iter().map(|t| t.name.as_str()).collect();
     json!({
+        "ridgeline_version": VERSION,
         "settings": e.settings,
         "terrain_order": order,
         "config": e.config,
@@ -291,14 +293,30 @@ pub fn results_json(e: &Evaluation) -> Value {
     })
 }
 
+/// The version that writes results.json; a merge reads only its own.
+const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// Whether a terrain's name can name its pictures: a plain file stem.
+fn plain_name(name: &str) -> bool {
+    !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
+}
+
 /// An evaluation read back from its results.json (its pictures' cost maps
-/// are not there: `examples` is empty).
+/// are not there: `examples` is empty), its settings and names checked as
+/// `eval` checks its flags.
 pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
     fn field<T: serde::de::DeserializeOwned>(v: &Value, key: &str) -> Result<T, String> {
         let x = v.get(key).ok_or_else(|| format!("no {key:?}"))?;
         serde_json::from_value(x.clone()).map_err(|e| format!("{key:?}: {e}"))
     }
+    let version: String = field(v, "ridgeline_version")?;
+    if version != VERSION {
+        return Err(format!(
+            "written by ridgeline {version}, this is {VERSION}: merge with the build that ran the shards"
+        ));
+    }
     let settings: EvalSettings = field(v, "settings")?;
+    settings.check().map_err(|e| format!("\"settings\": {e}"))?;
     let config: crate::config::Config = field(v, "config")?;
     let training: Vec<TrainingRecord> = field(v, "training")?;
     let curve: Vec<CurvePoint> = field(v, "learning_curve")?;
@@ -308,8 +326,13 @@ pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
         .ok_or("no \"terrains\" object")?;
     let mut terrains = Vec::new();
     for (name, t) in map {
+        if !plain_name(name) {
+            return Err(format!("terrain {name:?}: not a plain name"));
+        }
         let with_demonstrations: bool =
             field(t, "with_demonstrations").map_err(|e| format!("terrain {name}: {e}"))?;
+        let surface_sha256: String =
+            field(t, "surface_sha256").map_err(|e| format!("terrain {name}: {e}"))?;
         let mut arms = Vec::new();
         for setting in Setting::ALL {
             let Some(s) = t.get(setting.name()) else {
@@ -331,6 +354,7 @@ pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
         }
         terrains.push(TerrainResult {
             name: name.clone(),
+            surface_sha256,
             with_demonstrations,
             arms,
             examples: Vec::new(),

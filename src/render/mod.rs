@@ -672,10 +672,15 @@ pub struct Series<'a> {
     pub colour: Rgb,
     /// (x, y) points; non-finite y values break the line.
     pub points: Vec<[f64; 2]>,
-    /// The interval (low, high) about each point, drawn as a tinted band
-    /// behind the lines; empty for none, non-finite values break it.
+    /// The interval (low, high) about each point; empty for none,
+    /// non-finite values break it. Drawn as a whisker at each point where
+    /// the points have discs (at most 40), else as a tinted band behind
+    /// the lines.
     pub band: Vec<[f64; 2]>,
 }
+
+/// Most points of a line drawn with a disc each (and whiskers for their intervals).
+const MAX_DISCS: usize = 40;
 
 /// A band's tint of a line's colour: a quarter of it over white.
 fn tint(c: Rgb) -> Rgb {
@@ -771,8 +776,23 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
             canvas.fill_rect(x, y as i64, 4, 1, [200, 20, 30]);
         }
     }
-    // Bands first, each pixel column between the two points' intervals.
-    for s in &panel.series {
+    // Bands first, each pixel column between the two points' intervals;
+    // whiskers, a few pixels apart per line so that they do not hide each other.
+    for (k, s) in panel.series.iter().enumerate() {
+        if s.points.len() <= MAX_DISCS {
+            let dx = 4 * k as i64 - 2 * (panel.series.len() as i64 - 1);
+            for (p, [l, h]) in s.points.iter().zip(&s.band) {
+                if !(l.is_finite() && h.is_finite()) {
+                    continue;
+                }
+                let ([x, yl], [_, yh]) = (to_px(p[0], *l), to_px(p[0], *h));
+                let (x, top_px, bottom_px) = (x as i64 + dx, yh.min(yl) as i64, yh.max(yl) as i64);
+                canvas.fill_rect(x, top_px, 1, bottom_px - top_px + 1, s.colour);
+                canvas.fill_rect(x - 3, top_px, 7, 1, s.colour);
+                canvas.fill_rect(x - 3, bottom_px, 7, 1, s.colour);
+            }
+            continue;
+        }
         let spans = s.points.iter().zip(&s.band).collect::<Vec<_>>();
         for pair in spans.windows(2) {
             let ([xa, _], [la, ha]) = (*pair[0].0, *pair[0].1);
@@ -808,7 +828,7 @@ fn draw_panel(canvas: &mut Canvas, x0: i64, y0: i64, w: i64, h: i64, panel: &Pan
                 );
             }
         }
-        if s.points.len() <= 40 {
+        if s.points.len() <= MAX_DISCS {
             for p in s.points.iter().filter(|p| p[1].is_finite()) {
                 canvas.disc(to_px(p[0], p[1]), 3.5, s.colour);
             }

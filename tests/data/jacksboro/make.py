@@ -15,7 +15,7 @@ one. The crop is 200 × 200 cells (20 m × 20 m at that scale) around the
 fault's steepest ridges. Standard library only.
 """
 
-import io
+import ast
 import json
 import math
 import struct
@@ -32,7 +32,7 @@ def npy(data):
     """A 2-D or 0-D .npy array as (shape, flat list)."""
     assert data[:6] == b"\x93NUMPY"
     n = struct.unpack("<H", data[8:10])[0]
-    header = eval(data[10 : 10 + n].decode("latin1"))  # a Python literal dict
+    header = ast.literal_eval(data[10 : 10 + n].decode("latin1"))
     body = data[10 + n :]
     code = {"<i2": "h", "<f8": "d"}[header["descr"]]
     count = len(body) // struct.calcsize(code)
