@@ -77,11 +77,19 @@ pub struct MergeArgs {
 const MAX_JOBS: usize = 1024;
 
 /// The worker threads: `--jobs`, or one per core, and no more planners
-/// (each worker holds one) than half the memory this process may allocate
-/// holds.
-fn workers(asked: Option<usize>, config: &Config) -> Result<usize> {
+/// (each worker holds one, for the largest of `geometries`) than half the
+/// memory this process may allocate holds.
+fn workers(
+    asked: Option<usize>,
+    config: &Config,
+    geometries: impl Iterator<Item = crate::terrain::GridGeometry>,
+) -> Result<usize> {
     let (budget, source) = crate::config::memory_budget();
-    let per = crate::config::planner_reserved_bytes(config.planner.max_nodes).max(1) as u64;
+    let per = geometries
+        .map(|g| crate::plan::hybrid_astar::Planner::bytes_for(&g, config))
+        .max()
+        .unwrap_or(0)
+        .max(1);
     let fit = usize::try_from(budget / 2 / per)
         .unwrap_or(usize::MAX)
         .max(1);
@@ -90,7 +98,7 @@ fn workers(asked: Option<usize>, config: &Config) -> Result<usize> {
             bail!("--jobs {j} is out of range: 1 to {MAX_JOBS} (leave it out for one per core)")
         }
         Some(j) if j > fit => bail!(
-            "--jobs {j}: each worker's planner reserves {} MB (planner.max_nodes = {}), and half of the {} MB this process may allocate ({source}) holds {fit}: give --jobs {fit} or fewer, or lower planner.max_nodes",
+            "--jobs {j}: each worker's planner takes about {} MB (planner.max_nodes = {}, the largest terrain), and half of the {} MB this process may allocate ({source}) holds {fit}: give --jobs {fit} or fewer, or lower planner.max_nodes",
             per >> 20,
             config.planner.max_nodes,
             budget >> 20
@@ -216,13 +224,21 @@ impl Args {
                 settings.sets
             );
         }
-        let jobs = workers(request.jobs, config)?;
         let mut dems = Vec::new();
         for path in &request.test_dems {
             let dem = load_dem(path, GeometryOverride::default())
                 .with_context(|| format!("--test-dem {}", path.display()))?;
             dems.push((test_dem_name(path), dem));
         }
+        let scenario = crate::terrain::GridGeometry::new(
+            crate::sim::scenario::SCENARIO_CELLS,
+            crate::sim::scenario::SCENARIO_CELLS,
+            crate::sim::scenario::SCENARIO_RESOLUTION_M,
+            [0.0, 0.0],
+        )
+        .ok();
+        let geometries = dems.iter().map(|(_, d)| *d.geometry()).chain(scenario);
+        let jobs = workers(request.jobs, config, geometries)?;
         create_dir(request.out_dir())?;
         let clock = ridgeline_hal::Monotonic;
         let evaluation = evaluate(&settings, dems, config, jobs, &clock, progress)?;
@@ -280,29 +296,40 @@ impl super::Command for Args {
     }
 }
 
-/// Largest results.json `eval merge` reads (bytes).
+/// Largest results.json `eval merge` reads (bytes), at most: also no more
+/// than a twentieth of the memory this process may allocate, since parsed
+/// JSON takes many times its text.
 const MAX_RESULTS_BYTES: u64 = 4 << 30;
 
-/// A shard's results.json, read back.
+/// A shard's results.json, read back: a regular file, read no further
+/// than the limit.
 fn read_shard(dir: &Path) -> Result<Evaluation> {
+    use std::io::Read as _;
     let path = dir.join("results.json");
-    let len = std::fs::metadata(&path)
-        .with_context(|| {
-            format!(
-                "{}: cannot read (is {} the --out-dir of an `eval --shard`?)",
-                path.display(),
-                dir.display()
-            )
-        })?
-        .len();
-    if len > MAX_RESULTS_BYTES {
+    let file = std::fs::File::open(&path).with_context(|| {
+        format!(
+            "{}: cannot read (is {} the --out-dir of an `eval --shard`?)",
+            path.display(),
+            dir.display()
+        )
+    })?;
+    let meta = file
+        .metadata()
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    if !meta.is_file() {
+        bail!("{}: not a regular file", path.display());
+    }
+    let limit = MAX_RESULTS_BYTES.min(crate::config::memory_budget().0 / 20);
+    let mut text = String::new();
+    file.take(limit + 1)
+        .read_to_string(&mut text)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    if text.len() as u64 > limit {
         bail!(
-            "{}: {len} bytes, more than the {MAX_RESULTS_BYTES} a results.json of eval holds",
+            "{}: more than {limit} bytes, more than eval merge reads on this machine",
             path.display()
         );
     }
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
     let value: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
     report::from_results_json(&value).map_err(|e| {

@@ -1076,6 +1076,11 @@ fn evaluate_here(
         .into_iter()
         .zip(&names[settings.scenarios.len()..])
     {
+        // A DEM the planner cannot take is said as such, not as a lack of pairs.
+        Planner::new(*dem.geometry(), config).map_err(|source| EvalError::Planner {
+            terrain: name.clone(),
+            source,
+        })?;
         all.push(Terrain::user_dem(name, dem, settings.trials, seed, config));
     }
     if let Some(t) = all.iter().find(|t| t.pairs.len() < settings.trials) {
@@ -1311,12 +1316,15 @@ pub enum MergeError {
     Records { part: String, detail: String },
 }
 
-/// The first field of `a` and `b` (JSON objects) that differs, as `key: a against b`.
+/// The first leaf of `a` and `b` (JSON objects) that differs, as
+/// `section.key: a against b`.
 fn first_difference(a: &serde_json::Value, b: &serde_json::Value) -> Option<String> {
     let (a, b) = (a.as_object()?, b.as_object()?);
-    a.iter().find(|(k, v)| b.get(*k) != Some(v)).map(|(k, v)| {
-        let other = b.get(k).unwrap_or(&serde_json::Value::Null);
-        format!("{k}: {v} against {other}")
+    let (k, v) = a.iter().find(|(k, v)| b.get(*k) != Some(v))?;
+    let other = b.get(k).unwrap_or(&serde_json::Value::Null);
+    Some(match first_difference(v, other) {
+        Some(inner) => format!("{k}.{inner}"),
+        None => format!("{k}: {v} against {other}"),
     })
 }
 
@@ -1355,6 +1363,12 @@ fn check_part(name: &str, e: &Evaluation, shard: Shard) -> Result<(), MergeError
 /// The shards of one run (each named by where it came from), merged into
 /// the evaluation the run would have been unsharded.
 pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeError> {
+    if parts.is_empty() {
+        return Err(MergeError::Missing {
+            missing: 1,
+            count: 1,
+        });
+    }
     let shard = |p: &(String, Evaluation)| {
         p.1.settings
             .shard
@@ -1421,7 +1435,7 @@ pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeEr
                 serde_json::to_value(&merged.config).unwrap_or_default(),
             );
             let d = first_difference(&a, &b).unwrap_or_default();
-            return Err(differs(&format!("configuration ([{d}])")));
+            return Err(differs(&format!("configuration ({d})")));
         }
         let learned = |t: &[TrainingRecord]| -> Vec<(usize, Method, Vec<f64>)> {
             t.iter()
@@ -1447,7 +1461,6 @@ pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeEr
             }
             for ((_, records), (_, more)) in into.arms.iter_mut().zip(from.arms) {
                 records.extend(more);
-                records.sort_by_key(|r| (r.set, r.trial));
             }
             into.examples.extend(from.examples);
         }
@@ -1455,6 +1468,11 @@ pub fn merge(mut parts: Vec<(String, Evaluation)>) -> Result<Evaluation, MergeEr
     }
     // Every arm now holds each set × trial once.
     let (sets, trials) = (merged.settings.sets, merged.settings.trials);
+    for t in &mut merged.terrains {
+        for (_, records) in &mut t.arms {
+            records.sort_by_key(|r| (r.set, r.trial));
+        }
+    }
     for t in &merged.terrains {
         for (arm, records) in &t.arms {
             let ids = records.iter().map(|r| (r.set, r.trial));

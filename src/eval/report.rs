@@ -286,7 +286,8 @@ pub fn results_json(e: &Evaluation) -> Value {
         "ridgeline_version": VERSION,
         "settings": e.settings,
         "terrain_order": order,
-        "config": e.config,
+        // TOML, which keeps an infinity (JSON has none: `unknown_cost = inf`).
+        "config": toml::to_string(&e.config).unwrap_or_default(),
         "training": e.training,
         "learning_curve": e.curve,
         "terrains": terrains,
@@ -307,7 +308,7 @@ fn plain_name(name: &str) -> bool {
 pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
     fn field<T: serde::de::DeserializeOwned>(v: &Value, key: &str) -> Result<T, String> {
         let x = v.get(key).ok_or_else(|| format!("no {key:?}"))?;
-        serde_json::from_value(x.clone()).map_err(|e| format!("{key:?}: {e}"))
+        T::deserialize(x).map_err(|e| format!("{key:?}: {e}"))
     }
     let version: String = field(v, "ridgeline_version")?;
     if version != VERSION {
@@ -317,13 +318,34 @@ pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
     }
     let settings: EvalSettings = field(v, "settings")?;
     settings.check().map_err(|e| format!("\"settings\": {e}"))?;
-    let config: crate::config::Config = field(v, "config")?;
+    let config_text: String = field(v, "config")?;
+    let config =
+        crate::config::Config::parse(&config_text, "its \"config\"").map_err(|e| e.to_string())?;
     let training: Vec<TrainingRecord> = field(v, "training")?;
+    check_training(&training, &settings, &config)?;
     let curve: Vec<CurvePoint> = field(v, "learning_curve")?;
+    let points = if settings.runs_curve() {
+        settings.curve_demos.len() * Method::ALL.len()
+    } else {
+        0
+    };
+    if curve.len() != points {
+        return Err(format!(
+            "\"learning_curve\" has {} points where this run draws {points}",
+            curve.len()
+        ));
+    }
     let map = v
         .get("terrains")
         .and_then(Value::as_object)
         .ok_or("no \"terrains\" object")?;
+    let expected = settings.scenarios.len() + settings.test_dems.len();
+    if map.len() != expected {
+        return Err(format!(
+            "{} terrains where the settings name {expected}",
+            map.len()
+        ));
+    }
     let mut terrains = Vec::new();
     for (name, t) in map {
         if !plain_name(name) {
@@ -388,6 +410,54 @@ pub fn from_results_json(v: &Value) -> Result<Evaluation, String> {
         curve,
     })
 }
+
+/// Each learning method trained once per set, its trace one value per
+/// iteration within its configured cap, its parameters few.
+fn check_training(
+    training: &[TrainingRecord],
+    settings: &EvalSettings,
+    config: &crate::config::Config,
+) -> Result<(), String> {
+    let learning: Vec<Method> = Method::ALL.into_iter().filter(|m| m.learns()).collect();
+    let expected = (0..settings.sets).flat_map(|k| learning.iter().map(move |&m| (k, m)));
+    if !training.iter().map(|t| (t.set, t.method)).eq(expected) {
+        return Err(format!(
+            "\"training\" is not each of {} learning methods once per set of {}",
+            learning.len(),
+            settings.sets
+        ));
+    }
+    for t in training {
+        let cap = match t.method {
+            Method::Ours => config.irl.max_iterations,
+            Method::Mpl => config.mpl.max_iterations,
+            Method::Ioc => config.ioc.max_iterations,
+            Method::Geometric => 0,
+        };
+        let n = t.trace_log10_max_step.len();
+        if t.iterations > cap || n != t.iterations || t.objective.len() > cap {
+            return Err(format!(
+                "training of {} on set {}: {} iterations with a trace of {n}, the cap {cap}",
+                t.method.name(),
+                t.set,
+                t.iterations
+            ));
+        }
+        if t.parameters.len() > MAX_PARAMETERS {
+            return Err(format!(
+                "training of {} on set {}: {} parameters",
+                t.method.name(),
+                t.set,
+                t.parameters.len()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Most learned parameters a training record holds: θ of the most
+/// feature states (k ≤ 64, k² states).
+const MAX_PARAMETERS: usize = 64 * 64;
 
 /// A table cell: the value with `digits` decimals, or "–".
 pub fn cell(v: Option<f64>, digits: usize) -> String {
@@ -742,4 +812,89 @@ pub fn scenario_png(
         [x.start.x, x.start.y, x.start.yaw],
         [x.goal.x, x.goal.y, x.goal.yaw],
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn evaluation(config: crate::config::Config) -> Evaluation {
+        let training = Method::ALL
+            .into_iter()
+            .filter(|m| m.learns())
+            .map(|method| TrainingRecord {
+                set: 0,
+                method,
+                demos: 1,
+                seconds: 0.5,
+                iterations: 2,
+                converged: true,
+                trace_log10_max_step: vec![-1.0, -2.0],
+                objective: Vec::new(),
+                parameters: vec![0.25, f64::MIN_POSITIVE],
+            })
+            .collect();
+        Evaluation {
+            settings: EvalSettings {
+                seed: 1,
+                scenarios: Vec::new(),
+                trials: 1,
+                sets: 1,
+                demos: 1,
+                curve_demos: Vec::new(),
+                curve_trials: 1,
+                test_dems: Vec::new(),
+                shard: Some(super::super::Shard { index: 1, count: 2 }),
+            },
+            config,
+            training,
+            terrains: Vec::new(),
+            curve: Vec::new(),
+        }
+    }
+
+    /// JSON has no infinity: the configuration travels as TOML, so a
+    /// shard of a run with `unknown_cost = inf` merges.
+    #[test]
+    fn results_read_back_as_written_with_an_infinite_key() {
+        let mut config = crate::config::Config::default();
+        config.costmap.unknown_cost = f64::INFINITY;
+        let e = evaluation(config.clone());
+        let text = results_json(&e).to_string();
+        let back = from_results_json(&serde_json::from_str(&text).unwrap()).unwrap();
+        assert_eq!(back.config, config);
+        assert_eq!(back.settings, e.settings);
+        let params = |e: &Evaluation| -> Vec<Vec<f64>> {
+            e.training.iter().map(|t| t.parameters.clone()).collect()
+        };
+        assert_eq!(params(&back), params(&e), "bit for bit");
+    }
+
+    #[test]
+    fn results_that_are_not_a_runs_are_refused_with_the_reason() {
+        let good = results_json(&evaluation(crate::config::Config::default()));
+        let refused = |change: &dyn Fn(&mut Value)| {
+            let mut v = good.clone();
+            change(&mut v);
+            from_results_json(&v).err().unwrap_or_default()
+        };
+        let e = refused(&|v| v["settings"]["shard"]["index"] = 0.into());
+        assert!(e.contains("not a shard"), "{e}");
+        let e = refused(&|v| v["training"].as_array_mut().unwrap().truncate(1));
+        assert!(
+            e.contains("not each of 3 learning methods once per set"),
+            "{e}"
+        );
+        let e = refused(&|v| v["training"][0]["iterations"] = 1_000_000.into());
+        assert!(e.contains("1000000 iterations"), "{e}");
+        let e = refused(&|v| v["config"] = "[costmap]\nc_max = -1\n".into());
+        assert!(e.contains("c_max"), "{e}");
+        let e = refused(&|v| {
+            v["terrains"]["../x"] = serde_json::json!({});
+            v["settings"]["scenarios"] = serde_json::json!(["A"]);
+        });
+        assert!(e.contains("not a plain name"), "{e}");
+        let e = refused(&|v| v["settings"]["scenarios"] = serde_json::json!(["A"]));
+        assert!(e.contains("0 terrains where the settings name 1"), "{e}");
+    }
 }

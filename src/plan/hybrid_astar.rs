@@ -248,6 +248,20 @@ enum Outcome {
 }
 
 impl Planner {
+    /// About the bytes a planner on `geometry` allocates when made: its
+    /// node pool and queue ([`crate::config::planner_reserved_bytes`]),
+    /// two u32 per cell and heading (the search's bins), and its per-cell
+    /// grids (cost, the two heuristic tables, the lethal field, the
+    /// Dijkstra's): what several planners at once cost.
+    pub fn bytes_for(geometry: &GridGeometry, config: &Config) -> u64 {
+        const PER_CELL: u64 = 64;
+        let cells = geometry.len() as u64;
+        let nodes = crate::config::planner_reserved_bytes(config.planner.max_nodes) as u64;
+        nodes
+            .saturating_add(cells.saturating_mul(config.planner.headings as u64 * 8))
+            .saturating_add(cells.saturating_mul(PER_CELL))
+    }
+
     /// A planner for maps of `geometry` with the configuration's planner,
     /// robot and cost-map sections; all its memory is allocated here.
     pub fn new(geometry: GridGeometry, config: &Config) -> Result<Self, PlanError> {

@@ -51,9 +51,13 @@ impl Canvas {
         }
     }
 
+    /// Fill a rectangle, clipped to the canvas (any size, any place).
     pub fn fill_rect(&mut self, x: i64, y: i64, w: i64, h: i64, colour: Rgb) {
-        for yy in y..y + h {
-            for xx in x..x + w {
+        let (x0, y0) = (x.max(0), y.max(0));
+        let x1 = x.saturating_add(w.max(0)).min(self.width as i64);
+        let y1 = y.saturating_add(h.max(0)).min(self.height as i64);
+        for yy in y0..y1 {
+            for xx in x0..x1 {
                 self.put(xx, yy, colour);
             }
         }

@@ -169,8 +169,10 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
                     assert_eq!(r["success"].as_bool().unwrap(), r["outcome"] == "success");
                 }
                 // The paired design: every arm's trial t starts and ends where the others' do.
+                // Set 0's trial t is every set's trial t.
                 let first = records(&json, terrain, "deployed", "ours");
-                for (r, f) in rs.iter().zip(first) {
+                for (i, r) in rs.iter().enumerate() {
+                    let f = &first[i % trials];
                     assert_eq!((&r["start"], &r["goal"]), (&f["start"], &f["goal"]));
                 }
                 // The metrics, recomputed from the records, inside their intervals.
@@ -197,6 +199,11 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
                             || got == m,
                         "{terrain} {setting} {method} {key}: {got:?} against {m:?}"
                     );
+                    if key == "sr_percent" {
+                        assert!(stat["low"].is_f64() && stat["high"].is_f64(), "{stat}");
+                        let cell = row(&table, section, label, method)[column];
+                        assert!(cell.contains(" ["), "SR with its interval: {cell}");
+                    }
                     if let (Some(l), Some(h), Some(m)) =
                         (stat["low"].as_f64(), stat["high"].as_f64(), m)
                     {
@@ -260,6 +267,8 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
         let rs = records(&json, terrain, "deployed", "geometric");
         let (s0, s1) = rs.split_at(trials);
         for (x, y) in s0.iter().zip(s1) {
+            // The planning time is the wall clock's: equal only if one run was copied.
+            assert_eq!(x["planning_ms"], y["planning_ms"]);
             assert_eq!(x["length_m"], y["length_m"]);
         }
     }
@@ -366,7 +375,9 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
             );
         }
     }
-    for (t, u) in training.iter().zip(m["training"].as_array().unwrap()) {
+    let merged_training = m["training"].as_array().unwrap();
+    assert_eq!(merged_training.len(), training.len());
+    for (t, u) in training.iter().zip(merged_training) {
         assert_eq!(t["parameters"], u["parameters"]);
     }
     let curve = |v: &Value| -> Vec<Value> {
@@ -421,7 +432,38 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
     ]);
     assert!(e.contains("a whole run, not a shard"), "{e}");
     let e = fails(&["eval", "merge", s(0), s(1), s(2), "--out-dir", s(0)]);
-    assert!(e.contains("results.json"), "{e}");
+    assert!(
+        e.contains("results.json") && e.contains("give another"),
+        "{e}"
+    );
+    // A shard's results altered: another version, another DEM, a count out of range.
+    let altered = |name: &str, change: &dyn Fn(&mut Value)| -> String {
+        let d = dir.path().join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        let (_, mut v) = outputs(&shards[2]);
+        change(&mut v);
+        std::fs::write(d.join("results.json"), v.to_string()).unwrap();
+        fails(&[
+            "eval",
+            "merge",
+            s(0),
+            s(1),
+            d.to_str().unwrap(),
+            "--out-dir",
+            elsewhere.to_str().unwrap(),
+        ])
+    };
+    let e = altered("version", &|v| v["ridgeline_version"] = "0.0.0".into());
+    assert!(e.contains("written by ridgeline 0.0.0"), "{e}");
+    let e = altered("dem", &|v| {
+        v["terrains"]["jacksboro"]["surface_sha256"] = "00".into()
+    });
+    assert!(e.contains("other terrains (names or DEMs)"), "{e}");
+    let e = altered("sets", &|v| v["settings"]["sets"] = 1_000_000_000u64.into());
+    assert!(e.contains("--sets 1000000000 is out of range"), "{e}");
+    let e = altered("seed", &|v| v["settings"]["seed"] = 4.into());
+    assert!(e.contains("other settings (seed: 4 against 3)"), "{e}");
+    assert!(!elsewhere.exists(), "nothing written by a refused merge");
 }
 
 #[test]
