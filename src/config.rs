@@ -223,6 +223,11 @@ config_section! {
         pub slope_scale_rad: f64 = FRAC_PI_4, valid if positive, "> 0";
         /// Roughness that maps to 1 on the [0, 1] feature scale (dimensionless); rougher saturates.
         pub roughness_scale: f64 = 0.3, valid if positive, "> 0";
+        /// Intervals S of the step height (the largest height change to a neighbour) in the
+        /// feature state: S·k² states. 1 is the paper's method (no step dimension).
+        pub step_bins: usize = 1, valid if |s| (1..=crate::terrain::features::MAX_STEP_BINS).contains(s), "1 ≤ S ≤ 8";
+        /// Step height that maps to 1 on the step's [0, 1] scale (m); taller saturates.
+        pub step_scale_m: f64 = 0.2, valid if positive, "> 0";
     }
 }
 
@@ -533,6 +538,9 @@ config_section! {
             valid if |v| !v.is_empty() && v.iter().all(|n| (1..=1000).contains(n)), "1 to 1000 each, at least one";
         /// Trials per point of the learning curve.
         pub curve_trials: usize = 10, valid if |n| (1..=10_000).contains(n), "1 ≤ n ≤ 10000";
+        /// Step intervals S of the "ours+step" variant's feature states (S·k² states;
+        /// `[features] step_bins` is the method's own, 1 by default: the paper's).
+        pub step_bins: usize = 3, valid if |s| (2..=crate::terrain::features::MAX_STEP_BINS).contains(s), "2 ≤ S ≤ 8";
         /// Start and goal of a user DEM's trials are at least this far apart (m).
         pub test_dem_min_distance_m: f64 = 8.0, valid if |v| *v > 0.0 && *v <= 1e4, "0 < d ≤ 1e4";
     }
@@ -969,6 +977,8 @@ impl Config {
             bins: self.features.bins,
             slope_scale_rad: self.features.slope_scale_rad,
             roughness_scale: self.features.roughness_scale,
+            step_bins: self.features.step_bins,
+            step_scale_m: self.features.step_scale_m,
         }
     }
 }

@@ -149,15 +149,18 @@ impl<'a> CostModel<'a> {
 
     /// Cost of one cell (+∞ lethal, `unknown_cost` where features are NaN).
     pub fn cell_cost(&self, slope_rad: f64, roughness: f64, step_m: f64) -> f64 {
-        let factor = self.factor_of(slope_rad, roughness);
+        let factor = self.factor_of(slope_rad, roughness, step_m);
         self.cost_with_factor(slope_rad, roughness, step_m, factor)
     }
 
     /// R_θ⁻¹ of the cell's feature state; 1 without a reward, any value for unknown cells.
     #[inline(always)]
-    fn factor_of(&self, slope_rad: f64, roughness: f64) -> f64 {
+    fn factor_of(&self, slope_rad: f64, roughness: f64, step_m: f64) -> f64 {
         self.inverse_preference.map_or(1.0, |p| {
-            p[self.bins.feature_state(slope_rad, roughness).unwrap_or(0)]
+            p[self
+                .bins
+                .feature_state(slope_rad, roughness, step_m)
+                .unwrap_or(0)]
         })
     }
 
@@ -233,8 +236,8 @@ impl<'a> CostModel<'a> {
     ) {
         // Two copies of the loop: without a reward it needs no feature state.
         match self.inverse_preference {
-            None => self.fill(features, cells, out, |_, _| 1.0),
-            Some(_) => self.fill(features, cells, out, |g, w| self.factor_of(g, w)),
+            None => self.fill(features, cells, out, |_, _, _| 1.0),
+            Some(_) => self.fill(features, cells, out, |g, w, s| self.factor_of(g, w, s)),
         }
     }
 
@@ -244,7 +247,7 @@ impl<'a> CostModel<'a> {
         features: &FeatureMaps,
         cells: std::ops::Range<usize>,
         out: &mut Grid<f64>,
-        factor: impl Fn(f64, f64) -> f64,
+        factor: impl Fn(f64, f64, f64) -> f64,
     ) {
         let (g, w, s) = (
             &features.slope_rad.data()[cells.clone()],
@@ -252,7 +255,7 @@ impl<'a> CostModel<'a> {
             &features.step_m.data()[cells.clone()],
         );
         for (i, c) in out.data_mut()[cells].iter_mut().enumerate() {
-            *c = self.cost_with_factor(g[i], w[i], s[i], factor(g[i], w[i]));
+            *c = self.cost_with_factor(g[i], w[i], s[i], factor(g[i], w[i], s[i]));
         }
     }
 
@@ -267,7 +270,7 @@ impl<'a> CostModel<'a> {
     ) -> Grid<f64> {
         let mut out = Grid::filled(*features.slope_rad.geometry(), 0.0);
         let cells = 0..out.data().len();
-        self.fill(features, cells, &mut out, factor);
+        self.fill(features, cells, &mut out, |g, w, _| factor(g, w));
         out
     }
 
@@ -288,6 +291,8 @@ mod tests {
                 bins: 2,
                 slope_scale_rad: 1.0,
                 roughness_scale: 1.0,
+                step_bins: 1,
+                step_scale_m: 0.2,
             },
             inverse_preference,
             c_max: 1.0,
@@ -297,6 +302,29 @@ mod tests {
                 max_step_m: Some(0.135),
             },
         }
+    }
+
+    /// With a step dimension, two cells of one slope and roughness but
+    /// different steps are different states with their own R⁻¹.
+    #[test]
+    fn a_step_dimension_prices_a_step_apart_from_an_incline() {
+        let table = [1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 3.0, 3.0];
+        let mut m = model(Some(&table));
+        m.c_max = 100.0;
+        m.limits = LethalLimits {
+            max_slope_rad: None,
+            max_step_m: None,
+        };
+        let (g, w) = (0.2, 0.1);
+        assert_eq!(m.cell_cost(g, w, 0.05), (g + w) * 1.0, "the paper's states");
+        m.bins.step_bins = 2;
+        assert_eq!(m.cell_cost(g, w, 0.05), (g + w) * 1.0, "a low step");
+        assert_eq!(m.cell_cost(g, w, 0.18), (g + w) * 3.0, "a curb");
+        assert_eq!(
+            m.cell_cost(g, w, f64::NAN),
+            (g + w) * 1.0,
+            "no neighbour known"
+        );
     }
 
     #[test]

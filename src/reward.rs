@@ -39,7 +39,7 @@ pub enum RewardError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Reward {
-    /// θ, one weight per feature state s = bγ·k + bω (k² values).
+    /// θ, one weight per feature state s = b_s·k² + bγ·k + bω (S·k² values).
     pub theta: Vec<f64>,
     /// k, intervals per feature.
     pub bins: usize,
@@ -47,6 +47,12 @@ pub struct Reward {
     pub slope_scale_rad: f64,
     /// Roughness that maps to 1 on the feature scale.
     pub roughness_scale: f64,
+    /// S, intervals of the step height (1, the paper's, in files without it).
+    #[serde(default = "one")]
+    pub step_bins: usize,
+    /// Step height that maps to 1 on its scale (m).
+    #[serde(default = "default_step_scale")]
+    pub step_scale_m: f64,
     /// Window side N (cells).
     pub window_cells: usize,
     /// Wheel diameter d (m) of eq. 4.
@@ -57,6 +63,14 @@ pub struct Reward {
     /// iterations, convergence trace, digest of the demonstrations).
     #[serde(default)]
     pub training: serde_json::Map<String, serde_json::Value>,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn default_step_scale() -> f64 {
+    crate::config::FeatureConfig::default().step_scale_m
 }
 
 impl Reward {
@@ -96,12 +110,20 @@ impl Reward {
         if !BINS_RANGE.contains(&self.bins) {
             return Err(format!("bins = {} must be in {BINS_RANGE:?}", self.bins));
         }
-        if self.theta.len() != self.bins * self.bins {
+        if !(1..=crate::terrain::features::MAX_STEP_BINS).contains(&self.step_bins) {
             return Err(format!(
-                "theta holds {} values; bins = {} needs k² = {}",
+                "step_bins = {} must be in 1..={}",
+                self.step_bins,
+                crate::terrain::features::MAX_STEP_BINS
+            ));
+        }
+        let states = self.step_bins * self.bins * self.bins;
+        if self.theta.len() != states {
+            return Err(format!(
+                "theta holds {} values; bins = {} and step_bins = {} need S·k² = {states}",
                 self.theta.len(),
                 self.bins,
-                self.bins * self.bins
+                self.step_bins,
             ));
         }
         if let Some(i) = self.theta.iter().position(|t| !t.is_finite()) {
@@ -129,6 +151,7 @@ impl Reward {
         };
         positive("slope_scale_rad", self.slope_scale_rad)?;
         positive("roughness_scale", self.roughness_scale)?;
+        positive("step_scale_m", self.step_scale_m)?;
         positive("wheel_diameter_m", self.wheel_diameter_m)?;
         if !window_cells_valid(self.window_cells) {
             return Err(format!(
@@ -144,6 +167,8 @@ impl Reward {
             bins: self.bins,
             slope_scale_rad: self.slope_scale_rad,
             roughness_scale: self.roughness_scale,
+            step_bins: self.step_bins,
+            step_scale_m: self.step_scale_m,
         }
     }
 
@@ -171,6 +196,18 @@ fn feature_setting_differences(r: &Reward, config: &Config) -> Vec<String> {
         f.window_cells.to_string(),
     );
     differ("bins", r.bins.to_string(), f.bins.to_string());
+    differ(
+        "step_bins",
+        r.step_bins.to_string(),
+        f.step_bins.to_string(),
+    );
+    if r.step_bins > 1 {
+        differ(
+            "step_scale_m",
+            r.step_scale_m.to_string(),
+            f.step_scale_m.to_string(),
+        );
+    }
     differ(
         "slope_scale_rad",
         r.slope_scale_rad.to_string(),
@@ -204,11 +241,43 @@ mod tests {
             bins: 2,
             slope_scale_rad: 0.8,
             roughness_scale: 0.3,
+            step_bins: 1,
+            step_scale_m: 0.2,
             window_cells: 5,
             wheel_diameter_m: 0.33,
             roughness: RoughnessKind::Std,
             training: Default::default(),
         }
+    }
+
+    /// A reward with a step dimension holds S·k² weights and names its S;
+    /// one without the keys (the paper's, older files) has S = 1.
+    #[test]
+    fn step_intervals_are_part_of_the_reward_and_checked() {
+        let mut r = reward();
+        r.step_bins = 3;
+        assert!(r.validate().unwrap_err().contains("S·k² = 12"));
+        r.theta = vec![0.0; 12];
+        r.validate().unwrap();
+        let mut config = Config::default();
+        config.features.bins = 2;
+        config.features.slope_scale_rad = 0.8;
+        config.features.window_cells = 5;
+        config.robot.wheel_diameter_m = 0.33;
+        let diffs = feature_setting_differences(&r, &config);
+        assert!(
+            diffs
+                .iter()
+                .any(|d| d == "step_bins = 3 (configuration: 1)"),
+            "{diffs:?}"
+        );
+        let mut v = serde_json::to_value(reward()).unwrap();
+        let o = v.as_object_mut().unwrap();
+        o.remove("step_bins");
+        o.remove("step_scale_m");
+        let old: Reward = serde_json::from_value(v).unwrap();
+        assert_eq!(old.step_bins, 1);
+        old.validate().unwrap();
     }
 
     #[test]
@@ -223,7 +292,7 @@ mod tests {
         std::fs::write(&path, serde_json::to_string(&r).unwrap()).unwrap();
         let err = Reward::load(&path).unwrap_err().to_string();
         assert!(
-            err.contains("k² = 4") && err.contains("reward.json"),
+            err.contains("S·k² = 4") && err.contains("reward.json"),
             "{err}"
         );
 

@@ -252,6 +252,8 @@ mod tests {
             bins: 10,
             slope_scale_rad: 1.0,
             roughness_scale: 1.0,
+            step_bins: 1,
+            step_scale_m: 0.2,
         }
     }
 

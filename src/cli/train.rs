@@ -257,6 +257,8 @@ impl Args {
             bins: bins.bins,
             slope_scale_rad: bins.slope_scale_rad,
             roughness_scale: bins.roughness_scale,
+            step_bins: bins.step_bins,
+            step_scale_m: bins.step_scale_m,
             window_cells: params.window_cells,
             wheel_diameter_m: params.wheel_diameter_m,
             roughness: params.roughness,

@@ -55,8 +55,13 @@ use ridgeline_hal::Now;
 /// The methods compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Method {
-    /// The method: MCE IRL over feature states (eq. 11–15).
+    /// The method: MCE IRL over feature states (eq. 11–15), as configured
+    /// (by default the paper's k² slope × roughness states).
     Ours,
+    /// The method with a step dimension in its feature state: S·k² states,
+    /// S = `eval.step_bins` intervals of the largest height change to a
+    /// neighbour, so that a curb is not a moderate incline.
+    OursStep,
     /// Maximum margin planning over per-cell features.
     Mpl,
     /// Maximum-entropy IOC on the cell grid.
@@ -83,11 +88,18 @@ impl<'de> Deserialize<'de> for Method {
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [Method::Ours, Method::Mpl, Method::Ioc, Method::Geometric];
+    pub const ALL: [Method; 5] = [
+        Method::Ours,
+        Method::OursStep,
+        Method::Mpl,
+        Method::Ioc,
+        Method::Geometric,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Ours => "ours",
+            Self::OursStep => "ours+step",
             Self::Mpl => "MPL",
             Self::Ioc => "IOC",
             Self::Geometric => "geometric",
@@ -103,6 +115,19 @@ impl Method {
     /// Its colour in the figures.
     pub fn colour(self) -> crate::render::Rgb {
         crate::render::METHOD_COLOURS[self as usize]
+    }
+
+    /// The configuration it learns and builds maps with: the given one, or
+    /// for ours+step the same with `eval.step_bins` step intervals.
+    pub fn config(self, config: &Config) -> std::borrow::Cow<'_, Config> {
+        match self {
+            Self::OursStep => {
+                let mut c = config.clone();
+                c.features.step_bins = config.eval.step_bins;
+                std::borrow::Cow::Owned(c)
+            }
+            _ => std::borrow::Cow::Borrowed(config),
+        }
     }
 }
 
@@ -173,10 +198,11 @@ impl Arm {
 /// What a method learned, applicable to the features of any DEM.
 #[derive(Debug, Clone)]
 pub enum Learned {
-    /// θ per feature state and its R⁻¹ table.
+    /// θ per feature state, its R⁻¹ table, and the states' binning.
     Ours {
         theta: Vec<f64>,
         inverse_preference: Vec<f64>,
+        bins: crate::terrain::features::FeatureBins,
     },
     /// A baseline's cost weights over [`cell_features`].
     Baseline { w: [f64; N_FEATURES] },
@@ -191,8 +217,14 @@ impl Learned {
         let res = features.slope_rad.geometry().resolution_m();
         match self {
             Self::Ours {
-                inverse_preference, ..
-            } => CostModel::from_config(config, res, Some(inverse_preference)).cost_map(features),
+                inverse_preference,
+                bins,
+                ..
+            } => {
+                let mut model = CostModel::from_config(config, res, Some(inverse_preference));
+                model.bins = *bins;
+                model.cost_map(features)
+            }
             Self::Baseline { w } => {
                 let bins = config.feature_bins();
                 CostModel::from_config(config, res, None)
@@ -243,8 +275,10 @@ pub fn learn(
 ) -> Result<(Learned, TrainingRecord), LearnError> {
     let t0 = Instant::now();
     let (learned, demos, iterations, converged, trace, objective) = match method {
-        Method::Ours => {
-            let l = crate::irl::learn(dem, drives, &LearnSettings::from_config(config), |_, _| {})?;
+        Method::Ours | Method::OursStep => {
+            let config = &*method.config(config);
+            let settings = LearnSettings::from_config(config);
+            let l = crate::irl::learn(dem, drives, &settings, |_, _| {})?;
             for (i, e) in &l.problem.skipped {
                 log::warn!("demonstration {i} left out: {e}");
             }
@@ -254,6 +288,7 @@ pub fn learn(
                 Learned::Ours {
                     theta: l.theta,
                     inverse_preference: inverse,
+                    bins: settings.bins,
                 },
                 l.problem.demos.len(),
                 t.iterations,

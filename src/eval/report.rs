@@ -429,7 +429,7 @@ fn check_training(
     }
     for t in training {
         let cap = match t.method {
-            Method::Ours => config.irl.max_iterations,
+            Method::Ours | Method::OursStep => config.irl.max_iterations,
             Method::Mpl => config.mpl.max_iterations,
             Method::Ioc => config.ioc.max_iterations,
             Method::Geometric => 0,
@@ -456,8 +456,8 @@ fn check_training(
 }
 
 /// Most learned parameters a training record holds: θ of the most
-/// feature states (k ≤ 64, k² states).
-const MAX_PARAMETERS: usize = 64 * 64;
+/// feature states (k ≤ 64, S ≤ 8: S·k² states).
+const MAX_PARAMETERS: usize = crate::terrain::features::MAX_STEP_BINS * 64 * 64;
 
 /// A table cell: the value with `digits` decimals, or "–".
 pub fn cell(v: Option<f64>, digits: usize) -> String {
@@ -882,7 +882,7 @@ mod tests {
         assert!(e.contains("not a shard"), "{e}");
         let e = refused(&|v| v["training"].as_array_mut().unwrap().truncate(1));
         assert!(
-            e.contains("not each of 3 learning methods once per set"),
+            e.contains("not each of 4 learning methods once per set"),
             "{e}"
         );
         let e = refused(&|v| v["training"][0]["iterations"] = 1_000_000.into());

@@ -700,7 +700,13 @@ pub struct Panel<'a> {
 }
 
 /// Colours of the evaluation's methods, in `eval::Method::ALL` order.
-pub const METHOD_COLOURS: [Rgb; 4] = [[20, 60, 200], [230, 110, 0], [0, 150, 60], [160, 40, 170]];
+pub const METHOD_COLOURS: [Rgb; 5] = [
+    [20, 60, 200],
+    [0, 170, 190],
+    [230, 110, 0],
+    [0, 150, 60],
+    [160, 40, 170],
+];
 
 fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     let (lo, hi) = values

@@ -399,14 +399,15 @@ impl CostmapUpdater {
             .mapping
             .validate("the configuration")
             .context("the cost-map updater")?;
-        let states = config.features.bins * config.features.bins;
+        let states = config.feature_bins().state_count();
         if let Some(theta) = &theta
             && theta.len() != states
         {
             bail!(
-                "the cost-map updater: the reward holds {} weights; [features] bins = {} needs k² = {states}: give a reward learned on these features",
+                "the cost-map updater: the reward holds {} weights; [features] bins = {} and step_bins = {} need S·k² = {states}: give a reward learned on these features",
                 theta.len(),
-                config.features.bins
+                config.features.bins,
+                config.features.step_bins
             );
         }
         let (node, _) = bus::node::<Ipc>("costmap", domain)?;

@@ -881,7 +881,8 @@ pub fn compute_features(dem: &Grid<f64>, params: &FeatureParams) -> FeatureMaps 
     out
 }
 
-/// Binning of the two features into k intervals each (docs/method.md, feature states).
+/// Binning of the two features into k intervals each, and optionally of
+/// the step height into `step_bins` more (docs/method.md, feature states).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FeatureBins {
     /// Number of intervals per feature, k.
@@ -890,12 +891,19 @@ pub struct FeatureBins {
     pub slope_scale_rad: f64,
     /// Roughness that maps to 1 on the [0, 1] scale; rougher saturates.
     pub roughness_scale: f64,
+    /// Intervals of the step height, S: 1 is the paper's k² states.
+    pub step_bins: usize,
+    /// Step height that maps to 1 on the [0, 1] scale (m); taller saturates.
+    pub step_scale_m: f64,
 }
 
+/// Most step intervals.
+pub const MAX_STEP_BINS: usize = 8;
+
 impl FeatureBins {
-    /// Number of feature states, k².
+    /// Number of feature states, S·k² (k² with the paper's S = 1).
     pub fn state_count(&self) -> usize {
-        self.bins * self.bins
+        self.step_bins * self.bins * self.bins
     }
 
     /// Interval index of a feature value scaled by `scale` to [0, 1]
@@ -910,12 +918,24 @@ impl FeatureBins {
         (!value.is_nan()).then_some(bin)
     }
 
-    /// Feature state s = bγ·k + bω of a cell, `None` (unknown) if either feature is NaN.
+    /// Feature state s = b_s·k² + bγ·k + bω of a cell (the paper's
+    /// bγ·k + bω with one step interval), `None` (unknown) if the slope or
+    /// the roughness is NaN; a NaN step (an unknown neighbour) is the
+    /// lowest step interval.
     #[inline(always)]
-    pub fn feature_state(&self, slope_rad: f64, roughness: f64) -> Option<usize> {
+    pub fn feature_state(&self, slope_rad: f64, roughness: f64, step_m: f64) -> Option<usize> {
         let bg = self.bin(slope_rad, self.slope_scale_rad)?;
         let bw = self.bin(roughness, self.roughness_scale)?;
-        Some(bg * self.bins + bw)
+        Some(self.step_bin(step_m) * self.bins * self.bins + bg * self.bins + bw)
+    }
+
+    /// The step interval of a step height: [0, 1/S), …, [(S−1)/S, 1] of
+    /// `step_scale_m` (saturating); 0 for NaN and with one interval.
+    #[inline(always)]
+    fn step_bin(&self, step_m: f64) -> usize {
+        let unit = (step_m * (1.0 / self.step_scale_m)).clamp(0.0, 1.0);
+        let bin = ((unit * self.step_bins as f64) as i32 as usize).min(self.step_bins - 1);
+        if step_m.is_nan() { 0 } else { bin }
     }
 
     /// The feature state of every cell, −1 for unknown (the `state.npy` convention).
@@ -940,12 +960,15 @@ impl FeatureBins {
         );
         let cols = out.cols();
         let cells = rows.start.min(out.rows()) * cols..rows.end.min(out.rows()) * cols;
-        let (g, w) = (
+        let (g, w, h) = (
             &features.slope_rad.data()[cells.clone()],
             &features.roughness.data()[cells.clone()],
+            &features.step_m.data()[cells.clone()],
         );
         for (i, s) in out.data_mut()[cells].iter_mut().enumerate() {
-            *s = self.feature_state(g[i], w[i]).map_or(-1, |s| s as i32);
+            *s = self
+                .feature_state(g[i], w[i], h[i])
+                .map_or(-1, |s| s as i32);
         }
     }
 }
@@ -1090,10 +1113,12 @@ mod tests {
 
     #[test]
     fn binning_saturates_and_numbers_states() {
-        let bins = FeatureBins {
+        let mut bins = FeatureBins {
             bins: 10,
             slope_scale_rad: 1.0,
             roughness_scale: 0.5,
+            step_bins: 1,
+            step_scale_m: 0.2,
         };
         assert_eq!(bins.bin(0.0, 1.0), Some(0));
         assert_eq!(bins.bin(0.0999, 1.0), Some(0));
@@ -1101,8 +1126,16 @@ mod tests {
         assert_eq!(bins.bin(1.0, 1.0), Some(9));
         assert_eq!(bins.bin(7.0, 1.0), Some(9));
         assert_eq!(bins.bin(f64::NAN, 1.0), None);
-        assert_eq!(bins.feature_state(0.35, 0.26), Some(3 * 10 + 5));
-        assert_eq!(bins.feature_state(0.35, f64::NAN), None);
+        assert_eq!(bins.feature_state(0.35, 0.26, 0.5), Some(3 * 10 + 5));
+        assert_eq!(bins.feature_state(0.35, f64::NAN, 0.0), None);
         assert_eq!(bins.state_count(), 100);
+        // Three step intervals of 0.2 m: below 0.067, below 0.133, above.
+        bins.step_bins = 3;
+        assert_eq!(bins.state_count(), 300);
+        assert_eq!(bins.feature_state(0.35, 0.26, 0.05), Some(35));
+        assert_eq!(bins.feature_state(0.35, 0.26, 0.1), Some(100 + 35));
+        assert_eq!(bins.feature_state(0.35, 0.26, 0.18), Some(200 + 35));
+        assert_eq!(bins.feature_state(0.35, 0.26, 9.0), Some(200 + 35));
+        assert_eq!(bins.feature_state(0.35, 0.26, f64::NAN), Some(35));
     }
 }

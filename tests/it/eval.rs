@@ -14,7 +14,7 @@ use serde_json::Value;
 
 use cli::{fails, ok, ridgeline};
 
-const METHODS: [&str; 4] = ["ours", "MPL", "IOC", "geometric"];
+const METHODS: [&str; 5] = ["ours", "ours+step", "MPL", "IOC", "geometric"];
 const SETTINGS: [&str; 2] = ["deployed", "learned_only"];
 const TERRAINS: [&str; 4] = ["A", "B", "C", "jacksboro"];
 
@@ -223,7 +223,7 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
             let diffs = json["terrains"][terrain][setting]["differences"]
                 .as_array()
                 .unwrap();
-            assert_eq!(diffs.len(), 6, "every pair of four methods");
+            assert_eq!(diffs.len(), 10, "every pair of five methods");
             for d in diffs {
                 let (a, b) = (d["a"].as_str().unwrap(), d["b"].as_str().unwrap());
                 let (ra, rb) = (
@@ -274,7 +274,7 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
     }
     // Training: each learning method once per set, its trace one value per iteration.
     let training = json["training"].as_array().unwrap();
-    assert_eq!(training.len(), 3 * sets);
+    assert_eq!(training.len(), 4 * sets);
     for t in training {
         let n = t["iterations"].as_u64().unwrap() as usize;
         assert!(n > 0);
@@ -291,7 +291,7 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
     };
     assert_ne!(theta(0), theta(1));
     // The learning curve: each count × each method.
-    assert_eq!(json["learning_curve"].as_array().unwrap().len(), 2 * 4);
+    assert_eq!(json["learning_curve"].as_array().unwrap().len(), 2 * 5);
     // The method, trained on A, reaches the goal on A.
     let ours_a = &json["terrains"]["A"]["deployed"]["methods"]["ours"]["successes"];
     assert!(ours_a.as_u64().unwrap() >= 4, "{table}");

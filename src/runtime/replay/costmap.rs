@@ -379,7 +379,7 @@ mod tests {
         };
         let e = made(vec![0.0; (k + 1) * (k + 1)]).err().expect("refused");
         assert!(
-            format!("{e:#}").contains(&format!("bins = {k} needs k² = {}", k * k)),
+            format!("{e:#}").contains(&format!("step_bins = 1 need S·k² = {}", k * k)),
             "{e:#}"
         );
         assert!(made(vec![0.0; k * k]).is_ok());
