@@ -47,11 +47,16 @@ pub struct Reward {
     pub slope_scale_rad: f64,
     /// Roughness that maps to 1 on the feature scale.
     pub roughness_scale: f64,
-    /// S, intervals of the step height (1, the paper's, in files without it).
-    #[serde(default = "one")]
+    /// S, intervals of the step height (1, the paper's, in files without
+    /// it; not written when 1, so that such a file reads in older builds).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
     pub step_bins: usize,
-    /// Step height that maps to 1 on its scale (m).
-    #[serde(default = "default_step_scale")]
+    /// Step height that maps to 1 on its scale (m); written unless it is
+    /// the default (which a file without it has).
+    #[serde(
+        default = "default_step_scale",
+        skip_serializing_if = "Reward::default_scale"
+    )]
     pub step_scale_m: f64,
     /// Window side N (cells).
     pub window_cells: usize,
@@ -69,11 +74,21 @@ fn one() -> usize {
     1
 }
 
+fn is_one(n: &usize) -> bool {
+    *n == 1
+}
+
 fn default_step_scale() -> f64 {
     crate::config::FeatureConfig::default().step_scale_m
 }
 
 impl Reward {
+    /// Whether the step scale is the default: not written, so that a file
+    /// of the paper's states reads in builds without the step dimension.
+    fn default_scale(scale: &f64) -> bool {
+        *scale == default_step_scale()
+    }
+
     pub fn load(path: &Path) -> Result<Self, RewardError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|cause| RewardError::Read {
@@ -271,10 +286,18 @@ mod tests {
                 .any(|d| d == "step_bins = 3 (configuration: 1)"),
             "{diffs:?}"
         );
-        let mut v = serde_json::to_value(reward()).unwrap();
-        let o = v.as_object_mut().unwrap();
-        o.remove("step_bins");
-        o.remove("step_scale_m");
+        // Written only with S > 1: an S = 1 file is the format older builds read.
+        let three = serde_json::to_value(&r).unwrap();
+        assert_eq!(three["step_bins"], 3);
+        assert!(three.get("step_scale_m").is_none(), "the default scale");
+        r.step_scale_m = 0.3;
+        assert_eq!(serde_json::to_value(&r).unwrap()["step_scale_m"], 0.3);
+        let v = serde_json::to_value(reward()).unwrap();
+        let o = v.as_object().unwrap();
+        assert!(
+            !o.contains_key("step_bins") && !o.contains_key("step_scale_m"),
+            "{v}"
+        );
         let old: Reward = serde_json::from_value(v).unwrap();
         assert_eq!(old.step_bins, 1);
         old.validate().unwrap();

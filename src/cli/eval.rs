@@ -239,6 +239,13 @@ impl Args {
         .ok();
         let geometries = dems.iter().map(|(_, d)| *d.geometry()).chain(scenario);
         let jobs = workers(request.jobs, config, geometries)?;
+        if config.features.step_bins > 1 {
+            log::warn!(
+                "[features] step_bins = {}: \"ours\" already has a step dimension, so ours+step (eval.step_bins = {}) is no ablation of the paper's method",
+                config.features.step_bins,
+                config.eval.step_bins
+            );
+        }
         create_dir(request.out_dir())?;
         let clock = ridgeline_hal::Monotonic;
         let evaluation = evaluate(&settings, dems, config, jobs, &clock, progress)?;

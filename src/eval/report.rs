@@ -294,8 +294,9 @@ pub fn results_json(e: &Evaluation) -> Value {
     })
 }
 
-/// The version that writes results.json; a merge reads only its own.
-const VERSION: &str = env!("CARGO_PKG_VERSION");
+/// The version that writes results.json, with the format's own number; a
+/// merge reads only its own.
+const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), "+results.2");
 
 /// Whether a terrain's name can name its pictures: a plain file stem.
 fn plain_name(name: &str) -> bool {

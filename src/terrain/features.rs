@@ -920,8 +920,9 @@ impl FeatureBins {
 
     /// Feature state s = b_s·k² + bγ·k + bω of a cell (the paper's
     /// bγ·k + bω with one step interval), `None` (unknown) if the slope or
-    /// the roughness is NaN; a NaN step (an unknown neighbour) is the
-    /// lowest step interval.
+    /// the roughness is NaN. A NaN step (a cell unknown itself, or with no
+    /// known neighbour) is the lowest step interval: optimistic where a
+    /// sparse map leaves cells unknown beside a curb (docs/method.md).
     #[inline(always)]
     pub fn feature_state(&self, slope_rad: f64, roughness: f64, step_m: f64) -> Option<usize> {
         let bg = self.bin(slope_rad, self.slope_scale_rad)?;

@@ -290,6 +290,14 @@ fn quick_evaluation_is_complete_consistent_and_its_shards_merge_to_it() {
             .clone()
     };
     assert_ne!(theta(0), theta(1));
+    // ours+step learns one weight per state of its three step intervals.
+    let k = 10; // [features] bins, the default
+    let step = training
+        .iter()
+        .find(|t| t["method"] == "ours+step" && t["set"] == 0)
+        .unwrap();
+    assert_eq!(step["parameters"].as_array().unwrap().len(), 3 * k * k);
+    assert_eq!(theta(0).as_array().unwrap().len(), k * k);
     // The learning curve: each count × each method.
     assert_eq!(json["learning_curve"].as_array().unwrap().len(), 2 * 5);
     // The method, trained on A, reaches the goal on A.
